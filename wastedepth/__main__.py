@@ -1,0 +1,5 @@
+import sys
+
+from wastedepth.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Evaluation suite: the paper's experiments in simulation and depth accuracy on real data."""
