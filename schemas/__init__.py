@@ -1,1 +1,43 @@
-"""The wire contract of wastedepth: one pydantic model per message, installed as ``wastedepth.schemas``."""
+"""The wire contract of wastedepth: pydantic message models, the msgpack codec and the key expressions.
+
+Installed as ``wastedepth.schemas``. ``README.md`` beside this file documents the key expressions
+and payload encoding for clients in other languages; ``jsonschema/`` holds the JSON Schema of
+every message (regenerate with ``python -m wastedepth.schemas.export``).
+"""
+
+from wastedepth.schemas.array import Array, Image
+from wastedepth.schemas.codec import (
+    COMPATIBLE_VERSIONS,
+    RejectedMessage,
+    decode,
+    decode_any,
+    decode_json,
+    encode,
+    encode_json,
+)
+from wastedepth.schemas.messages import (
+    MESSAGES,
+    SCHEMA_VERSION,
+    CameraCalibration,
+    CameraFrame,
+    Detections,
+    GroundTruth,
+    LatencySummary,
+    Latencies,
+    LidarScan,
+    LidarSpec,
+    MaskBits,
+    Message,
+    ObjectDepth,
+    ObjectDepths,
+    ServiceStatus,
+    TruthObject,
+)
+
+__all__ = [
+    "Array", "Image", "COMPATIBLE_VERSIONS", "RejectedMessage", "decode", "decode_any",
+    "decode_json", "encode", "encode_json", "MESSAGES", "SCHEMA_VERSION", "CameraCalibration",
+    "CameraFrame", "Detections", "GroundTruth", "LatencySummary", "Latencies", "LidarScan",
+    "LidarSpec", "MaskBits", "Message", "ObjectDepth", "ObjectDepths", "ServiceStatus",
+    "TruthObject",
+]

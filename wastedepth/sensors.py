@@ -83,7 +83,12 @@ VLP16 = LidarModel(
 class DepthCameraModel:
     """Range and noise of an active-stereo depth stream (RealSense D435i-like defaults).
 
-    The depth noise is ``sigma(z) = noise_coeff * z**2`` (metres), the usual stereo law.
+    The depth noise is ``sigma(z) = noise_coeff * z**2`` (metres), the usual stereo law
+    (``sigma_z = z**2 * sigma_d / (f * b)``: with the D435i's 50 mm baseline, f = 615 px and a
+    subpixel disparity error of 0.05-0.08 px, ``noise_coeff`` is 0.0016-0.0026 per metre).
+    ``baseline_m`` sets the width of the stereo-occlusion band left of near objects, where the
+    second imager cannot see and the camera returns no depth; ``edge_invalid_prob`` the chance that
+    a pixel on a depth discontinuity is invalid.
     """
 
     name: str = "D435i"
@@ -92,3 +97,5 @@ class DepthCameraModel:
     noise_coeff: float = 0.0016
     invalid_fraction: float = 0.02
     depth_scale_m: float = 0.001
+    baseline_m: float = 0.050
+    edge_invalid_prob: float = 0.5

@@ -149,3 +149,7 @@ class FusedDepth:
     @property
     def shape(self) -> tuple[int, int]:
         return self.depth_m.shape  # type: ignore[return-value]
+
+    def copy(self) -> FusedDepth:
+        """A copy owning its arrays (a fuser's output views buffers it reuses on the next frame)."""
+        return FusedDepth(self.depth_m.copy(), self.source.copy())

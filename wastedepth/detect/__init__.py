@@ -1,1 +1,11 @@
-"""Detector runtime: pre-processing, ONNX inference and post-processing for real model families."""
+"""Detector runtime: pre-processing, ONNX inference and post-processing for real model families.
+
+``Detector.load(path)`` opens any Ultralytics YOLOv5 / YOLOv8 / YOLO11 (detect or segment),
+YOLOX or NanoDet ONNX export; ``detect(rgb)`` returns :class:`~wastedepth.types.Detections` in
+original-image pixels. onnxruntime is imported only when a model is loaded.
+"""
+
+from wastedepth.detect.detector import BUNDLED_MODEL, Detector, default_model_path, file_model_id
+from wastedepth.detect.families import FAMILIES
+
+__all__ = ["BUNDLED_MODEL", "FAMILIES", "Detector", "default_model_path", "file_model_id"]

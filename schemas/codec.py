@@ -1,0 +1,123 @@
+"""Encode messages to msgpack payloads and decode them back, rejecting anything malformed.
+
+``encode(msg)`` packs the model as a msgpack map (field name -> value; ``bytes`` as msgpack
+``bin``; nested models as maps; ``None`` as nil). ``decode(payload, Model)`` checks, in order,
+that the payload is msgpack, a map, of the expected ``type``, of a compatible
+``schema_version``, and valid for the model; each failure raises :class:`RejectedMessage`
+(a :class:`~wastedepth.errors.SchemaError`) whose ``reason`` is one short word a service counts.
+``bin`` fields come back as ``bytes`` that arrays view with ``np.frombuffer``: no further copy.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import TypeVar
+
+import msgpack
+from pydantic import ValidationError
+
+from wastedepth.errors import SchemaError
+from wastedepth.schemas.messages import MESSAGES, SCHEMA_VERSION, Message
+
+M = TypeVar("M", bound=Message)
+
+# Schema versions this code reads. A newer major version is rejected with reason "version".
+COMPATIBLE_VERSIONS = frozenset({SCHEMA_VERSION})
+
+# Rejection reasons (the keys of ServiceStatus.rejected).
+REASONS = ("msgpack", "not_a_map", "wrong_type", "version", "invalid")
+
+BY_TYPE: dict[str, type[Message]] = {m.__name__: m for m in MESSAGES}
+
+MAX_PAYLOAD = 64 * 1024 * 1024
+
+
+class RejectedMessage(SchemaError):
+    """A payload that is not a valid message of the expected type; ``reason`` is in :data:`REASONS`."""
+
+    def __init__(self, reason: str, detail: str):
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}")
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack payload of ``msg``."""
+    return msgpack.packb(msg.model_dump(mode="python"), use_bin_type=True)
+
+
+def encode_json(msg: Message) -> bytes:
+    """The JSON form of ``msg`` (``bytes`` fields as standard base64), UTF-8."""
+    return msg.model_dump_json().encode()
+
+
+def _unpack(payload: bytes | bytearray | memoryview) -> dict:
+    if len(payload) > MAX_PAYLOAD:
+        raise RejectedMessage("msgpack", f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as e:
+        raise RejectedMessage("msgpack", f"not a msgpack payload ({type(e).__name__}: {e})") from None
+    if not isinstance(obj, dict):
+        raise RejectedMessage("not_a_map", f"expected a msgpack map, got {type(obj).__name__}")
+    return obj
+
+
+def check_header(obj: dict, expected: type[Message]) -> None:
+    """Raise :class:`RejectedMessage` unless ``obj`` claims to be ``expected`` at a version we read."""
+    want = expected.__name__
+    got = obj.get("type")
+    if got != want:
+        raise RejectedMessage("wrong_type", f"expected a {want} message, got type={got!r}")
+    version = obj.get("schema_version")
+    if version not in COMPATIBLE_VERSIONS:
+        raise RejectedMessage(
+            "version",
+            f"{want} schema_version {version!r} is not one this reader understands "
+            f"({sorted(COMPATIBLE_VERSIONS)})",
+        )
+
+
+def _validate(obj: dict, expected: type[M]) -> M:
+    try:
+        return expected.model_validate(obj)
+    except ValidationError as e:
+        first = e.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or expected.__name__
+        raise RejectedMessage(
+            "invalid", f"{expected.__name__}.{where}: {first['msg']} ({e.error_count()} errors)"
+        ) from None
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: type[M]) -> M:
+    """The ``expected`` message in a msgpack ``payload``; raises :class:`RejectedMessage`."""
+    obj = _unpack(payload)
+    check_header(obj, expected)
+    return _validate(obj, expected)
+
+
+def decode_json(payload: bytes | str, expected: type[M]) -> M:
+    """The ``expected`` message in a JSON payload (what ``format=json`` queries return)."""
+    try:
+        obj = json.loads(payload)
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RejectedMessage("msgpack", f"not JSON ({e})") from None
+    if not isinstance(obj, dict):
+        raise RejectedMessage("not_a_map", f"expected a JSON object, got {type(obj).__name__}")
+    check_header(obj, expected)
+    try:
+        return expected.model_validate_json(payload)
+    except ValidationError as e:
+        first = e.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise RejectedMessage("invalid", f"{expected.__name__}.{where}: {first['msg']}") from None
+
+
+def decode_any(payload: bytes | bytearray | memoryview) -> Message:
+    """Whatever known message ``payload`` holds (for tools that listen on wildcards)."""
+    obj = _unpack(payload)
+    model = BY_TYPE.get(obj.get("type"))  # type: ignore[arg-type]
+    if model is None:
+        raise RejectedMessage("wrong_type", f"unknown message type {obj.get('type')!r}")
+    check_header(obj, model)
+    return _validate(obj, model)

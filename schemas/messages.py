@@ -1,0 +1,333 @@
+"""The wire messages: one pydantic model per message, frozen, ``extra="forbid"``, versioned.
+
+Every message carries ``type`` (its model name, so a payload on the wrong key is recognised) and
+``schema_version`` (:data:`SCHEMA_VERSION`). Times are integer nanoseconds since the Unix epoch
+(``*_ns``), lengths metres (``*_m``), durations milliseconds (``*_ms``). Numeric arrays travel as
+:class:`~wastedepth.schemas.array.Array` (dtype + shape + bytes), images as
+:class:`~wastedepth.schemas.array.Image`. See ``schemas/README.md`` for the key expressions.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, Field, field_validator, model_validator
+
+from wastedepth.schemas.array import WIRE_CONFIG, Array, Image
+
+SCHEMA_VERSION = 1
+
+Name = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")
+Stamp = Field(ge=0, lt=2**63)
+Box = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+
+class Message(BaseModel):
+    """Common base: the model config and the schema version."""
+
+    model_config = WIRE_CONFIG
+
+    schema_version: int = SCHEMA_VERSION
+
+
+def _check_vector(a: Array | None, name: str, n: int, dtype: str) -> None:
+    if a is None:
+        return
+    if a.shape != (n,) or a.dtype != dtype:
+        raise ValueError(f"{name}: expected ({n},) {dtype}, got {list(a.shape)} {a.dtype}")
+
+
+class CameraFrame(Message):
+    """One RGB-D capture. Either image may be absent (the RGB-only stream for remote detectors
+    carries no depth; a frame whose depth stream died carries no depth)."""
+
+    type: Literal["CameraFrame"] = "CameraFrame"
+    robot: str = Name
+    frame_id: str = Field(min_length=1, max_length=128, description="unique id of this capture")
+    seq: int = Field(ge=0, description="capture counter of the publishing source")
+    stamp_ns: int = Stamp
+    sensor_frame: str = "camera_color_optical_frame"
+    rgb: Image | None = None
+    depth: Image | None = None
+    depth_scale_m: float = Field(0.001, gt=0, description="metres per depth unit")
+    published_ns: int = Stamp
+
+    @model_validator(mode="after")
+    def _check_images(self) -> CameraFrame:
+        if self.rgb is not None and self.rgb.encoding not in ("rgb8", "jpeg"):
+            raise ValueError(f"rgb: expected encoding rgb8 or jpeg, got {self.rgb.encoding}")
+        if self.depth is not None and self.depth.encoding not in ("z16", "png"):
+            raise ValueError(f"depth: expected encoding z16 or png, got {self.depth.encoding}")
+        return self
+
+
+class LidarSpec(BaseModel):
+    """The spinning LiDAR's geometry (mirrors ``wastedepth.sensors.LidarModel``)."""
+
+    model_config = WIRE_CONFIG
+
+    name: str
+    elevations_deg: list[float] = Field(min_length=1, max_length=256)
+    azimuth_step_deg: float = Field(gt=0, le=10)
+    rate_hz: float = Field(gt=0)
+    min_range_m: float = Field(ge=0)
+    max_range_m: float = Field(gt=0)
+    range_noise_m: float = Field(ge=0)
+
+
+class CameraCalibration(Message):
+    """Camera intrinsics, LiDAR-to-camera extrinsics and the LiDAR model of one robot."""
+
+    type: Literal["CameraCalibration"] = "CameraCalibration"
+    robot: str = Name
+    stamp_ns: int = Stamp
+    sensor_frame: str = "camera_color_optical_frame"
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    K: list[list[float]] = Field(description="3x3 camera matrix, row-major rows")
+    dist: list[float] = Field(default_factory=list, description="OpenCV distortion coefficients")
+    T_cam_lidar: list[list[float]] = Field(description="4x4 LiDAR -> camera transform, rows")
+    depth_scale_m: float = Field(0.001, gt=0)
+    lidar: LidarSpec
+
+    @field_validator("K")
+    @classmethod
+    def _k33(cls, v: list[list[float]]) -> list[list[float]]:
+        if len(v) != 3 or any(len(r) != 3 for r in v):
+            raise ValueError("K: expected 3 rows of 3 numbers")
+        return v
+
+    @field_validator("T_cam_lidar")
+    @classmethod
+    def _t44(cls, v: list[list[float]]) -> list[list[float]]:
+        if len(v) != 4 or any(len(r) != 4 for r in v):
+            raise ValueError("T_cam_lidar: expected 4 rows of 4 numbers")
+        return v
+
+
+class LidarScan(Message):
+    """One LiDAR revolution in the LiDAR frame (x forward, y left, z up)."""
+
+    type: Literal["LidarScan"] = "LidarScan"
+    robot: str = Name
+    seq: int = Field(ge=0)
+    stamp_ns: int = Stamp
+    sensor_frame: str = "lidar"
+    points: Array = Field(description="(N, 3) <f4 x, y, z metres")
+    intensity: Array | None = Field(None, description="(N,) <f4 reflectivity")
+    ring: Array | None = Field(None, description="(N,) <u2 laser id")
+    time_s: Array | None = Field(None, description="(N,) <f4 firing time after stamp_ns, s")
+    published_ns: int = Stamp
+
+    @model_validator(mode="after")
+    def _check_shapes(self) -> LidarScan:
+        p = self.points
+        if len(p.shape) != 2 or p.shape[1] != 3 or p.dtype != "<f4":
+            raise ValueError(f"points: expected (N, 3) <f4, got {list(p.shape)} {p.dtype}")
+        n = p.shape[0]
+        _check_vector(self.intensity, "intensity", n, "<f4")
+        _check_vector(self.ring, "ring", n, "<u2")
+        _check_vector(self.time_s, "time_s", n, "<f4")
+        return self
+
+
+class MaskBits(BaseModel):
+    """Per-instance masks (N, H, W) bool, packed 8 pixels per byte along each row
+    (``numpy.packbits(masks, axis=-1)``, most significant bit first): N * H * ceil(W / 8) bytes."""
+
+    model_config = WIRE_CONFIG
+
+    count: int = Field(ge=0)
+    height: int = Field(gt=0)
+    width: int = Field(gt=0)
+    bits: bytes
+
+    @model_validator(mode="after")
+    def _check_size(self) -> MaskBits:
+        want = self.count * self.height * math.ceil(self.width / 8)
+        if len(self.bits) != want:
+            raise ValueError(f"bits: expected {want} bytes, got {len(self.bits)}")
+        return self
+
+    @classmethod
+    def pack(cls, masks: np.ndarray) -> MaskBits:
+        m = np.asarray(masks, dtype=bool)
+        return cls(count=m.shape[0], height=m.shape[1], width=m.shape[2],
+                   bits=np.packbits(m, axis=-1).tobytes())
+
+    def unpack(self) -> np.ndarray:
+        """(N, H, W) bool."""
+        packed = np.frombuffer(self.bits, np.uint8).reshape(
+            self.count, self.height, math.ceil(self.width / 8)
+        )
+        return np.unpackbits(packed, axis=-1, count=self.width).astype(bool)
+
+
+class Detections(Message):
+    """A detector's output on one camera frame, tagged with that frame."""
+
+    type: Literal["Detections"] = "Detections"
+    robot: str = Name
+    frame_id: str = Field(min_length=1, max_length=128)
+    seq: int = Field(ge=0)
+    stamp_ns: int = Field(ge=0, lt=2**63, description="the frame's capture stamp")
+    detector_id: str = Name
+    model_id: str = Field(min_length=1, max_length=256)
+    names: list[str] = Field(description="class names of the model, index = class id")
+    image_width: int = Field(gt=0)
+    image_height: int = Field(gt=0)
+    boxes: Array = Field(description="(N, 4) <f4 x1, y1, x2, y2 image pixels")
+    scores: Array = Field(description="(N,) <f4 confidence")
+    class_ids: Array = Field(description="(N,) <i4 index into names")
+    masks: MaskBits | None = None
+    inference_ms: float = Field(ge=0)
+    received_ns: int = Field(ge=0, lt=2**63, description="when the detector took the frame")
+    published_ns: int = Stamp
+
+    @model_validator(mode="after")
+    def _check_shapes(self) -> Detections:
+        b = self.boxes
+        if len(b.shape) != 2 or b.shape[1] != 4 or b.dtype != "<f4":
+            raise ValueError(f"boxes: expected (N, 4) <f4, got {list(b.shape)} {b.dtype}")
+        n = b.shape[0]
+        _check_vector(self.scores, "scores", n, "<f4")
+        _check_vector(self.class_ids, "class_ids", n, "<i4")
+        if n and self.names:
+            c = self.class_ids.to_numpy()
+            if c.min() < 0 or c.max() >= len(self.names):
+                raise ValueError(f"class_ids: must be in [0, {len(self.names)})")
+        if self.masks is not None and (
+            self.masks.count != n or (self.masks.height, self.masks.width)
+            != (self.image_height, self.image_width)
+        ):
+            raise ValueError("masks: expected one image-sized mask per box")
+        return self
+
+
+class ObjectDepth(BaseModel):
+    """One detected object with its estimated depth (camera frame: x right, y down, z forward)."""
+
+    model_config = WIRE_CONFIG
+
+    id: int = Field(ge=0, description="index of the detection in its Detections message")
+    class_id: int
+    class_name: str
+    score: float
+    box: Box = Field(description="x1, y1, x2, y2 image pixels")
+    depth_m: float | None = Field(description="camera-frame Z; null = no depth")
+    xyz_m: Vec3 | None = None
+    method: str
+    n_points: int = Field(ge=0, description="supporting depth pixels")
+    spread_m: float | None = None
+    frac_camera: float = Field(ge=0, le=1)
+    frac_lidar: float = Field(ge=0, le=1)
+    stale: bool = False
+
+
+class Latencies(BaseModel):
+    """Per-stage latencies of one ObjectDepths, milliseconds."""
+
+    model_config = WIRE_CONFIG
+
+    inference_ms: float = Field(description="the detector's inference")
+    detection_ms: float = Field(description="capture stamp -> detections received by fusion")
+    fusion_ms: float = Field(description="depth fusion (camera + LiDAR)")
+    estimate_ms: float = Field(description="per-object estimation")
+    total_ms: float = Field(description="capture stamp -> objects published")
+
+
+class ObjectDepths(Message):
+    """The objects of one camera frame with their depths: what fusion publishes and the query
+    endpoint returns."""
+
+    type: Literal["ObjectDepths"] = "ObjectDepths"
+    robot: str = Name
+    frame_id: str = Field(min_length=1, max_length=128)
+    seq: int = Field(ge=0)
+    stamp_ns: int = Stamp
+    detector_id: str
+    model_id: str
+    method: str
+    shrink: float = Field(ge=0, lt=1)
+    objects: list[ObjectDepth]
+    camera_depth: bool = Field(description="the frame's camera depth was used")
+    lidar: bool = Field(description="a LiDAR scan within tolerance was used")
+    lidar_seq: int | None = Field(None, description="seq of the LidarScan fused, if any")
+    lidar_offset_ms: float | None = Field(None, description="scan stamp - frame stamp")
+    stale: bool = Field(False, description="no fresh detections: these objects are the last known")
+    latency: Latencies
+    published_ns: int = Stamp
+
+
+class LatencySummary(BaseModel):
+    """A latency distribution over a service's recent window, milliseconds."""
+
+    model_config = WIRE_CONFIG
+
+    n: int = Field(ge=0)
+    median_ms: float
+    p99_ms: float
+    max_ms: float
+
+
+class ServiceStatus(Message):
+    """A running service's health, published about once a second."""
+
+    type: Literal["ServiceStatus"] = "ServiceStatus"
+    robot: str
+    service: str = Field(description="service kind: ingest, detector, fusion")
+    instance: str = Field(description="the status/liveliness key segment, e.g. detector-yolox")
+    host: str
+    pid: int
+    model_id: str | None = None
+    state: Literal["starting", "running", "stopping"] = "running"
+    stamp_ns: int = Stamp
+    uptime_s: float = Field(ge=0)
+    rates_hz: dict[str, float] = Field(default_factory=dict)
+    latencies_ms: dict[str, LatencySummary] = Field(default_factory=dict)
+    counters: dict[str, int] = Field(default_factory=dict)
+    dropped: dict[str, int] = Field(default_factory=dict, description="messages dropped, by reason")
+    rejected: dict[str, int] = Field(
+        default_factory=dict, description="malformed/incompatible messages, by reason"
+    )
+    last_rejection: str | None = None
+    info: dict[str, str] = Field(default_factory=dict)
+
+
+class TruthObject(BaseModel):
+    """Simulator ground truth of one object (see ``wastedepth.simulate``)."""
+
+    model_config = WIRE_CONFIG
+
+    id: int
+    class_id: int
+    class_name: str
+    box: Box
+    depth_m: float
+    center_cam: Vec3
+    visible_fraction: float
+
+
+class GroundTruth(Message):
+    """The simulator's ground truth for one camera frame (published only with the sim source)."""
+
+    type: Literal["GroundTruth"] = "GroundTruth"
+    robot: str = Name
+    frame_id: str = Field(min_length=1, max_length=128)
+    seq: int = Field(ge=0)
+    stamp_ns: int = Stamp
+    objects: list[TruthObject]
+
+
+MESSAGES: tuple[type[Message], ...] = (
+    CameraFrame,
+    CameraCalibration,
+    LidarScan,
+    Detections,
+    ObjectDepths,
+    ServiceStatus,
+    GroundTruth,
+)

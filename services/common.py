@@ -1,0 +1,211 @@
+"""Plumbing shared by the service processes: flags, signals, meters, status and liveliness.
+
+A service builds a :class:`ServiceRuntime` in ``main()``: it owns the stop event (set by SIGINT or
+SIGTERM), the counters and meters that go into the ServiceStatus published about once a second on
+``wastedepth/<robot>/status/<instance>``, and the liveliness token
+``wastedepth/<robot>/alive/<instance>``. Nothing here knows about depth or detection.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+
+import numpy as np
+
+from wastedepth.errors import WastedepthError
+from wastedepth.schemas import keys
+from wastedepth.schemas.messages import LatencySummary, ServiceStatus
+from wastedepth.transport import Rejects, Transport, add_config_arguments
+
+# The robot segment under which a service serving every robot (--robot '*') reports itself.
+SHARED_ROBOT = "_shared"
+
+
+def add_service_arguments(parser: argparse.ArgumentParser, instance_default: str) -> None:
+    """Flags every service takes: the Zenoh flags, the robot, the instance name, logging."""
+    add_config_arguments(parser)
+    parser.add_argument("--robot", default="r1", help="robot namespace (default: r1)")
+    parser.add_argument("--instance", default=instance_default,
+                        help=f"name of this instance in status and liveliness keys "
+                             f"(default: {instance_default})")
+    parser.add_argument("--status-period", type=float, default=1.0, metavar="S",
+                        help="seconds between status publications (default: 1)")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the effective zenoh configuration and exit")
+    parser.add_argument("-v", "--verbose", action="count", default=0)
+
+
+class RateMeter:
+    """Events per second over the last ``window_s`` seconds (bounded memory)."""
+
+    def __init__(self, window_s: float = 2.0, maxlen: int = 4096):
+        self._t: deque[float] = deque(maxlen=maxlen)
+        self._window = window_s
+        self._lock = threading.Lock()
+
+    def mark(self, now: float | None = None) -> None:
+        with self._lock:
+            self._t.append(time.monotonic() if now is None else now)
+
+    def rate(self) -> float:
+        now = time.monotonic()
+        with self._lock:
+            recent = [t for t in self._t if now - t <= self._window]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
+
+
+class LatencyMeter:
+    """The last ``maxlen`` latency samples (ms) and their median / p99 / max."""
+
+    def __init__(self, maxlen: int = 512):
+        self._v: deque[float] = deque(maxlen=maxlen)
+        self._lock = threading.Lock()
+
+    def add(self, ms: float) -> None:
+        with self._lock:
+            self._v.append(float(ms))
+
+    def summary(self) -> LatencySummary:
+        with self._lock:
+            v = np.fromiter(self._v, float) if self._v else np.zeros(0)
+        if v.size == 0:
+            return LatencySummary(n=0, median_ms=0.0, p99_ms=0.0, max_ms=0.0)
+        return LatencySummary(n=int(v.size), median_ms=float(np.median(v)),
+                              p99_ms=float(np.percentile(v, 99)), max_ms=float(v.max()))
+
+
+class ServiceRuntime:
+    """Stop event, counters, meters, status publication and liveliness of one service process."""
+
+    def __init__(self, transport: Transport, *, service: str, robot: str, instance: str,
+                 status_period_s: float = 1.0, logger: logging.Logger | None = None):
+        self.transport = transport
+        self.service = service
+        self.robot = robot
+        self.status_robot = SHARED_ROBOT if robot == keys.ANY else robot
+        self.instance = keys.check_name(instance, "instance")
+        self.log = logger or logging.getLogger(f"wastedepth.{service}")
+        self.stop = threading.Event()
+        self.rejects = Rejects(self.log)
+        self.counters: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
+        self.rates: dict[str, RateMeter] = {}
+        self.latencies: dict[str, LatencyMeter] = {}
+        self.info: dict[str, str] = {}
+        self.model_id: str | None = None
+        self.extra_dropped: Callable[[], dict[str, int]] = dict
+        self._lock = threading.Lock()
+        self._started = time.monotonic()
+        self._period = status_period_s
+        self._status_pub = transport.publisher(keys.status(self.status_robot, self.instance),
+                                               express=False)
+        self._thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
+
+    # meters ---------------------------------------------------------------------------------
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] += n
+
+    def drop(self, reason: str, n: int = 1) -> None:
+        with self._lock:
+            self.dropped[reason] += n
+
+    def tick(self, name: str) -> None:
+        meter = self.rates.get(name)
+        if meter is None:
+            meter = self.rates.setdefault(name, RateMeter())
+        meter.mark()
+
+    def latency(self, name: str, ms: float) -> None:
+        meter = self.latencies.get(name)
+        if meter is None:
+            meter = self.latencies.setdefault(name, LatencyMeter())
+        meter.add(ms)
+
+    # status ---------------------------------------------------------------------------------
+    def status_message(self, state: str = "running") -> ServiceStatus:
+        with self._lock:
+            counters, dropped = dict(self.counters), dict(self.dropped)
+        for k, v in self.extra_dropped().items():
+            dropped[k] = dropped.get(k, 0) + v
+        return ServiceStatus(
+            robot=self.status_robot, service=self.service, instance=self.instance,
+            host=socket.gethostname(), pid=os.getpid(), model_id=self.model_id, state=state,
+            stamp_ns=time.time_ns(), uptime_s=time.monotonic() - self._started,
+            rates_hz={k: round(m.rate(), 3) for k, m in list(self.rates.items())},
+            latencies_ms={k: m.summary() for k, m in list(self.latencies.items())},
+            counters=counters, dropped=dropped, rejected=self.rejects.snapshot(),
+            last_rejection=self.rejects.last, info=dict(self.info),
+        )
+
+    def publish_status(self, state: str = "running") -> None:
+        self._status_pub.put(self.status_message(state))
+
+    def _status_loop(self) -> None:
+        while not self.stop.wait(self._period):
+            self.publish_status()
+
+    def start(self) -> None:
+        """Declare the liveliness token, install signal handlers, start publishing status."""
+        install_signal_handlers(self.stop)
+        self.transport.alive_token(keys.alive(self.status_robot, self.instance))
+        self.publish_status("starting")
+        self._thread.start()
+        self.log.info("%s %s running for robot %s (zenoh id %s)", self.service, self.instance,
+                      self.robot, self.transport.zid)
+
+    def shutdown(self) -> None:
+        """Publish a last 'stopping' status; the caller then closes the transport."""
+        self.stop.set()
+        try:
+            self.publish_status("stopping")
+        except Exception as e:  # the session may already be gone; shutting down regardless
+            self.log.debug("last status not sent: %s", e)
+        self.log.info("%s %s stopped", self.service, self.instance)
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (the main loop then winds down and closes the session)."""
+
+    def handler(signum, _frame):
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
+def setup_logging(verbose: int) -> None:
+    level = (logging.INFO, logging.DEBUG)[min(verbose, 1)]
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def run_main(build_parser: Callable[[], argparse.ArgumentParser],
+             run: Callable[[argparse.Namespace], int], argv: list[str] | None = None) -> int:
+    """Parse flags, set up logging, run; a WastedepthError at start-up exits 2 with its message."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    if args.print_config:
+        from wastedepth.transport import config_from_args, config_text
+
+        print(config_text(config_from_args(args)))
+        return 0
+    try:
+        return int(run(args) or 0)
+    except WastedepthError as e:
+        print(f"{parser.prog}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0

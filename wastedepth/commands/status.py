@@ -1,0 +1,73 @@
+"""``wastedepth status``: the running services, from their liveliness tokens and status messages.
+
+Lists every liveliness token under ``wastedepth/*/alive/*`` and the last ServiceStatus heard on
+``wastedepth/*/status/*`` within ``--wait`` seconds (services publish about once a second).
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+NAME = "status"
+HELP = "show the running services: liveliness, rates, latencies, drops, rejected messages"
+ORDER = 45
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from wastedepth.transport import add_config_arguments
+
+    add_config_arguments(parser)
+    parser.add_argument("--robot", default="*", help="robot name, or * for all (default *)")
+    parser.add_argument("--wait", type=float, default=1.5, help="seconds to listen (default 1.5)")
+    parser.add_argument("--json", action="store_true", help="one ServiceStatus JSON per line")
+
+
+def format_status(s, alive: bool) -> str:
+    rates = " ".join(f"{k}={v:.1f}/s" for k, v in sorted(s.rates_hz.items()))
+    lat = " ".join(f"{k}={v.median_ms:.1f}/{v.p99_ms:.1f}ms" for k, v in sorted(s.latencies_ms.items()))
+    drops = " ".join(f"{k}={v}" for k, v in sorted(s.dropped.items()) if v) or "-"
+    rej = " ".join(f"{k}={v}" for k, v in sorted(s.rejected.items())) or "-"
+    return (f"{s.robot}/{s.instance}  {s.service}  {'alive' if alive else 'GONE'}  {s.state}  "
+            f"pid {s.pid}@{s.host}  up {s.uptime_s:.0f}s"
+            + (f"  model {s.model_id}" if s.model_id else "")
+            + f"\n    rates: {rates or '-'}\n    latency median/p99: {lat or '-'}"
+            f"\n    dropped: {drops}\n    rejected: {rej}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from wastedepth.commands.query import default_connect
+    from wastedepth.schemas import keys
+    from wastedepth.schemas.messages import ServiceStatus
+    from wastedepth.transport import Rejects, Transport, config_from_args
+
+    default_connect(args)
+    statuses: dict[str, ServiceStatus] = {}
+    lock = threading.Lock()
+
+    def on_status(key: str, msg: ServiceStatus) -> None:
+        with lock:
+            statuses[key.split("/", 1)[1].replace("/status/", "/")] = msg
+
+    with Transport.open(config_from_args(args)) as t:
+        t.subscribe(keys.status(args.robot), ServiceStatus, on_status, Rejects())
+        robots = (args.robot, "_shared") if args.robot != "*" else ("*",)
+        alive = set()
+        for r in robots:
+            alive |= {k.split("/", 1)[1].replace("/alive/", "/") for k in t.alive_keys(keys.alive(r))}
+        time.sleep(args.wait)
+    with lock:
+        names = sorted(set(statuses) | alive)
+    if not names:
+        print("no wastedepth services found")
+        return 1
+    for name in names:
+        s = statuses.get(name)
+        if s is None:
+            print(f"{name}  alive (no status heard)")
+        elif args.json:
+            print(s.model_dump_json())
+        else:
+            print(format_status(s, name in alive))
+    return 0

@@ -1,0 +1,232 @@
+"""The detector interface: RGB images in, :class:`~wastedepth.types.Detections` out.
+
+One :class:`Detector` wraps one ONNX model of any known family (see
+:mod:`wastedepth.detect.families`): it pre-processes with the model's own conventions, runs
+onnxruntime (:mod:`wastedepth.detect.runtime`, imported only when a model is loaded) and decodes
+with :mod:`wastedepth.detect.decode`, so every model gives boxes in original-image pixels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+import wastedepth
+from wastedepth.detect import decode
+from wastedepth.detect import names as names_mod
+from wastedepth.detect.families import Layout, resolve_layout
+from wastedepth.detect.preprocess import Transform, prepare
+from wastedepth.errors import InputError, ModelError
+from wastedepth.types import Detections
+
+BUNDLED_MODEL = "wastedet.onnx"
+
+
+def default_model_path(*, must_exist: bool = True) -> Path:
+    """The bundled waste detector, ``wastedepth/models/wastedet.onnx``.
+
+    Raises :class:`ModelError` when it is missing (unless ``must_exist=False``), so a caller
+    that falls back to it fails at start-up with a message saying how to get one.
+    """
+    p = Path(wastedepth.__file__).resolve().parent / "models" / BUNDLED_MODEL
+    if must_exist and not p.is_file():
+        raise ModelError(
+            f"the bundled model {p} is missing: train and export it "
+            "(see wastedepth/models/README.md) "
+            "or pass another ONNX model (any Ultralytics YOLOv5/v8/11 export, YOLOX or NanoDet)"
+        )
+    return p
+
+
+def file_model_id(path: Path) -> str:
+    """``<file stem>@<first 12 hex of the file's sha256>``: the exact weights a result came from."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return f"{path.stem}@{h.hexdigest()[:12]}"
+
+
+class Detector:
+    """An ONNX detector. Create with :meth:`load`; call :meth:`detect` / :meth:`detect_batch`.
+
+    Attributes:
+        model_id: ``<file stem>@<sha256 prefix>``.
+        names: class names (index = class id).
+        family: the model family (``"yolov5"``, ``"yolov8"``, ``"yolov8-seg"``, ``"yolox"``, ...).
+        provider: the onnxruntime execution provider actually used.
+        precision: ``"fp32"`` or ``"fp16"`` as really computed (``precision_note``: why not fp16).
+        input_size: (h, w) network input.
+        conf_threshold, iou_threshold, max_det: post-processing settings (may be changed).
+        last_timing_ms: {"pre", "infer", "post"} of the last call, milliseconds.
+    """
+
+    def __init__(
+        self,
+        model,
+        layout: Layout,
+        names: tuple[str, ...],
+        model_id: str,
+        *,
+        conf_threshold,
+        iou_threshold,
+        max_det,
+    ):
+        self._model = model
+        self.layout = layout
+        self.names = names
+        self.model_id = model_id
+        self.conf_threshold = float(conf_threshold)
+        self.iou_threshold = float(iou_threshold)
+        self.max_det = int(max_det)
+        self.last_timing_ms: dict[str, float] = {}
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        *,
+        family: str = "auto",
+        names: Sequence[str] | str | Path | None = None,
+        providers=None,
+        conf_threshold: float = 0.25,
+        iou_threshold: float = 0.45,
+        max_det: int = 100,
+        fp16: bool = False,
+        input_size=None,
+        intra_op_threads: int | None = None,
+    ) -> Detector:
+        """Open an ONNX detector.
+
+        Args:
+            path: the .onnx file.
+            family: "auto" (from output shapes and metadata) or one of ``families.FAMILIES``.
+            names: class names (a list, or a names file); default: metadata, then a sidecar file.
+            providers: onnxruntime providers, in order; default: TensorRT, CUDA, CPU where present.
+            conf_threshold, iou_threshold, max_det: post-processing.
+            fp16: compute in fp16 where the provider and installed tools allow (else fp32, noted).
+            input_size: (h, w) for models with a dynamic input size and no ``imgsz`` metadata.
+            intra_op_threads: onnxruntime threads per operator (default: onnxruntime's choice).
+        """
+        from wastedepth.detect.runtime import OnnxModel
+
+        path = Path(path)
+        if not path.is_file():
+            if path.name == BUNDLED_MODEL:
+                default_model_path()  # raises with the message about the bundled model
+            raise ModelError(f"{path}: model file not found")
+        model = OnnxModel(path, providers=providers, fp16=fp16, intra_op_threads=intra_op_threads)
+        found, source = names_mod.resolve_names(names, model.metadata, path)
+        try:
+            layout = resolve_layout(
+                [o.name for o in model.outputs],
+                [o.shape for o in model.outputs],
+                model.input.shape,
+                model.metadata,
+                family=family,
+                input_size=input_size,
+                num_names=None if found is None else len(found),
+                names_source=source,
+            )
+        except ModelError as e:
+            raise ModelError(f"{path}: {e}") from e
+        if found is None:
+            found = tuple(str(i) for i in range(layout.num_classes))
+        return cls(
+            model,
+            layout,
+            tuple(found),
+            file_model_id(path),
+            conf_threshold=conf_threshold,
+            iou_threshold=iou_threshold,
+            max_det=max_det,
+        )
+
+    @property
+    def family(self) -> str:
+        return self.layout.family
+
+    @property
+    def input_size(self) -> tuple[int, int]:
+        return self.layout.input_hw
+
+    @property
+    def provider(self) -> str:
+        return self._model.provider
+
+    @property
+    def precision(self) -> str:
+        return self._model.precision
+
+    @property
+    def precision_note(self) -> str:
+        return self._model.precision_note
+
+    @property
+    def batch_size(self) -> int | None:
+        """The model's fixed batch size, or None when it takes any batch."""
+        return self._model.batch_size
+
+    def __repr__(self) -> str:
+        return (
+            f"Detector({self.model_id}, family={self.family}, input={self.input_size}, "
+            f"classes={len(self.names)}, provider={self.provider}, {self.precision})"
+        )
+
+    def warmup(self, n: int = 2) -> None:
+        """Run ``n`` inferences on a grey image so the first real frame pays no start-up costs."""
+        h, w = self.input_size
+        img = np.full((h, w, 3), 114, np.uint8)
+        for _ in range(n):
+            self.detect(img)
+
+    def detect(self, rgb: np.ndarray) -> Detections:
+        """Detect objects in one (H, W, 3) uint8 RGB image; boxes in its pixels."""
+        return self.detect_batch([rgb])[0]
+
+    def detect_batch(self, images: Sequence[np.ndarray]) -> list[Detections]:
+        """Detect objects in several (H, W, 3) uint8 RGB images (of any sizes).
+
+        A model with a dynamic batch runs all of them in one session call; a fixed-batch model
+        runs in chunks of its batch size (the last chunk padded).
+        """
+        if isinstance(images, np.ndarray) and images.ndim == 3:
+            raise InputError(
+                "images: expected a list of (H, W, 3) images, got one image: use detect()"
+            )
+        if len(images) == 0:
+            return []
+        t0 = time.perf_counter()
+        h, w = self.input_size
+        fixed = self.batch_size
+        chunk = fixed or len(images)
+        n_slots = -(-len(images) // chunk) * chunk
+        batch = np.zeros((n_slots, 3, h, w), np.float32)
+        transforms: list[Transform] = []
+        for i, img in enumerate(images):
+            _, tf = prepare(np.asarray(img), self.layout.preprocess, out=batch[i])
+            transforms.append(tf)
+        t1 = time.perf_counter()
+        outputs: list[list[np.ndarray]] = []
+        for start in range(0, n_slots, chunk):
+            outs = self._model.run(batch[start : start + chunk])
+            for j in range(chunk):
+                outputs.append([o[j] for o in outs])
+        t2 = time.perf_counter()
+        results = [self._postprocess(outputs[i], transforms[i]) for i in range(len(images))]
+        t3 = time.perf_counter()
+        self.last_timing_ms = {
+            "pre": (t1 - t0) * 1e3,
+            "infer": (t2 - t1) * 1e3,
+            "post": (t3 - t2) * 1e3,
+        }
+        return results
+
+    def _postprocess(self, outs: list[np.ndarray], tf: Transform) -> Detections:
+        cands, protos = self.layout.decode(outs, self.conf_threshold)
+        kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms)
+        return decode.to_detections(kept, tf, self.names, protos)

@@ -1,0 +1,145 @@
+"""Image pre-processing for detectors: resize or letterbox, colour order, normalisation, NCHW.
+
+Each model family fixes these choices (Ultralytics: centred letterbox padded with 114, RGB,
+divided by 255; YOLOX: top-left letterbox, BGR, 0-255; NanoDet: plain resize, BGR, mean/std),
+so they are data (:class:`PreprocessSpec`), not code paths. :func:`prepare` also returns the
+:class:`Transform` that maps boxes from network-input pixels back to original-image pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from wastedepth.errors import InputError
+
+LETTERBOX_CENTRE = "letterbox"
+LETTERBOX_TOPLEFT = "letterbox-topleft"
+RESIZE = "resize"
+MODES = (LETTERBOX_CENTRE, LETTERBOX_TOPLEFT, RESIZE)
+
+
+@dataclass(frozen=True)
+class PreprocessSpec:
+    """How a model wants its input.
+
+    Attributes:
+        size: (h, w) network input size, pixels.
+        mode: ``"letterbox"`` (keep aspect, centred, Ultralytics), ``"letterbox-topleft"``
+            (keep aspect, pasted at the top-left corner, YOLOX) or ``"resize"`` (stretch).
+        pad_value: grey level of the letterbox padding (0-255).
+        bgr: feed channels in BGR order (OpenCV-trained models) instead of RGB.
+        scale: multiply pixel values (0-255) by this first (1/255 for Ultralytics).
+        mean, std: per channel (fed order): ``(x * scale - mean) / std``; None = 0 / 1.
+    """
+
+    size: tuple[int, int]
+    mode: str = LETTERBOX_CENTRE
+    pad_value: int = 114
+    bgr: bool = False
+    scale: float = 1.0 / 255.0
+    mean: tuple[float, float, float] | None = None
+    std: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise InputError(f"preprocess mode: expected one of {MODES}, got {self.mode!r}")
+        h, w = self.size
+        if h <= 0 or w <= 0:
+            raise InputError(f"preprocess size: expected positive (h, w), got {self.size}")
+
+    def affine(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-channel gain and offset (3,) float32 so that fed value = pixel * gain + offset."""
+        mean = np.zeros(3) if self.mean is None else np.asarray(self.mean, np.float64)
+        std = np.ones(3) if self.std is None else np.asarray(self.std, np.float64)
+        return (self.scale / std).astype(np.float32), (-mean / std).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Transform:
+    """Original-image pixels -> network-input pixels: ``x_in = x * sx + pad_x`` (same for y).
+
+    Attributes:
+        sx, sy: scale factors (equal for letterbox).
+        pad_x, pad_y: padding added on the left and top, network-input pixels.
+        orig_hw: (h, w) of the original image.
+        input_hw: (h, w) of the network input.
+    """
+
+    sx: float
+    sy: float
+    pad_x: float
+    pad_y: float
+    orig_hw: tuple[int, int]
+    input_hw: tuple[int, int]
+
+    def boxes_to_original(self, xyxy: np.ndarray) -> np.ndarray:
+        """Map (N, 4) boxes from network-input pixels to original pixels, clipped to the image."""
+        out = np.empty_like(xyxy, dtype=np.float32)
+        out[:, 0::2] = (xyxy[:, 0::2] - self.pad_x) / self.sx
+        out[:, 1::2] = (xyxy[:, 1::2] - self.pad_y) / self.sy
+        h, w = self.orig_hw
+        np.clip(out[:, 0::2], 0, w, out=out[:, 0::2])
+        np.clip(out[:, 1::2], 0, h, out=out[:, 1::2])
+        return out
+
+    def content_box(self) -> tuple[float, float, float, float]:
+        """The (x1, y1, x2, y2) region of the network input that holds the image (no padding)."""
+        h, w = self.orig_hw
+        return self.pad_x, self.pad_y, self.pad_x + w * self.sx, self.pad_y + h * self.sy
+
+
+def resize_and_pad(rgb: np.ndarray, spec: PreprocessSpec) -> tuple[np.ndarray, Transform]:
+    """Resize (H, W, 3) uint8 to ``spec.size`` per ``spec.mode`` -> (uint8 canvas, transform)."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise InputError(f"image: expected shape (H, W, 3), got {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise InputError(f"image: expected dtype uint8, got {rgb.dtype}")
+    rgb = np.ascontiguousarray(rgb)  # OpenCV refuses negative strides (a BGR <-> RGB view)
+    h0, w0 = rgb.shape[:2]
+    ht, wt = spec.size
+    if spec.mode == RESIZE:
+        img = (
+            rgb
+            if (h0, w0) == (ht, wt)
+            else cv2.resize(rgb, (wt, ht), interpolation=cv2.INTER_LINEAR)
+        )
+        return img, Transform(wt / w0, ht / h0, 0.0, 0.0, (h0, w0), (ht, wt))
+    r = min(ht / h0, wt / w0)
+    nw, nh = min(wt, int(round(w0 * r))), min(ht, int(round(h0 * r)))
+    if spec.mode == LETTERBOX_CENTRE:
+        # Ultralytics' rounding: the odd pixel of padding goes to the bottom/right.
+        left, top = int(round((wt - nw) / 2 - 0.1)), int(round((ht - nh) / 2 - 0.1))
+    else:
+        left, top = 0, 0
+    img = rgb if (nh, nw) == (h0, w0) else cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_LINEAR)
+    if (nh, nw) != (ht, wt):
+        canvas = np.full((ht, wt, 3), spec.pad_value, np.uint8)
+        canvas[top : top + nh, left : left + nw] = img
+        img = canvas
+    return img, Transform(nw / w0, nh / h0, float(left), float(top), (h0, w0), (ht, wt))
+
+
+def to_tensor(img: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = None) -> np.ndarray:
+    """(h, w, 3) uint8 RGB -> (3, h, w) float32 in the model's channel order and value range.
+
+    ``out`` (3, h, w) float32, if given, is filled in place (a slot of a batch tensor).
+    """
+    gain, offset = spec.affine()
+    chw = img.transpose(2, 0, 1)
+    if spec.bgr:
+        chw = chw[::-1]
+    if out is None:
+        out = np.empty(chw.shape, np.float32)
+    np.multiply(chw, gain[:, None, None], out=out, dtype=np.float32)
+    if offset.any():
+        out += offset[:, None, None]
+    return out
+
+
+def prepare(rgb: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = None):
+    """One image -> ((3, h, w) float32 input, :class:`Transform`) for a model with ``spec``."""
+    img, tf = resize_and_pad(rgb, spec)
+    return to_tensor(img, spec, out), tf

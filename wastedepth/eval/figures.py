@@ -1,0 +1,157 @@
+"""Annotated frames for the results page, in the manner of the paper's figures.
+
+- :func:`annotate` (paper Fig. 5, 8, 10): the RGB image with each object's box, its estimated
+  depth and, where a ground truth exists, the error;
+- :func:`sources_panel` (paper Fig. 2): camera depth, projected LiDAR depth and the fused image
+  with each pixel coloured by the sensor it came from;
+- :func:`overlay_depth` (paper Fig. 1): projected (densified) LiDAR points over the image.
+
+All inputs are RGB uint8 (as the library passes images); outputs are BGR uint8 for cv2.imwrite.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
+
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def colorize_depth(depth_m: np.ndarray, max_m: float, min_m: float = 0.0, cmap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """(H, W, 3) BGR: depth through a colour map (near = blue end), black where depth is 0."""
+    d = np.asarray(depth_m, np.float32)
+    t = np.clip((d - min_m) / max(max_m - min_m, 1e-6), 0, 1)
+    img = cv2.applyColorMap((t * 255).astype(np.uint8), cmap)
+    img[d <= 0] = 0
+    return img
+
+
+def spread_points(depth_m: np.ndarray, size: int) -> np.ndarray:
+    """Each non-zero pixel grown to a ``size`` x ``size`` square; where squares meet the nearest wins."""
+    d = np.where(np.asarray(depth_m) > 0, depth_m, np.inf).astype(np.float32)
+    d = cv2.erode(d, np.ones((size, size), np.uint8))  # a minimum filter
+    d[~np.isfinite(d)] = 0.0
+    return d
+
+
+def _label(img: np.ndarray, text: str, x: int, y: int, color, scale: float = 0.45) -> None:
+    """A filled label box with ``text`` whose bottom-left corner is at (x, y), kept inside the image."""
+    (w, h), base = cv2.getTextSize(text, FONT, scale, 1)
+    H, W = img.shape[:2]
+    x = int(np.clip(x, 0, max(W - w - 4, 0)))
+    y = int(np.clip(y, h + 4, H - 1))
+    cv2.rectangle(img, (x, y - h - 4), (x + w + 4, y + base - 2), color, -1)
+    lum = 0.114 * color[0] + 0.587 * color[1] + 0.299 * color[2]
+    cv2.putText(img, text, (x + 2, y - 2), FONT, scale, (0, 0, 0) if lum > 140 else (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def annotate(
+    rgb: np.ndarray,
+    boxes: np.ndarray,
+    labels: Sequence[str],
+    est_m: Sequence[float],
+    true_m: Sequence[float] | None = None,
+    *,
+    regions: np.ndarray | None = None,
+    title: str | None = None,
+    scale: float = 0.45,
+) -> np.ndarray:
+    """Boxes labelled "class  z=1.23 m  err=+12 mm" (green <= 5 cm, orange <= 20 cm, red beyond).
+
+    Args:
+        rgb: (H, W, 3) uint8 RGB image.
+        boxes: (N, 4) xyxy pixels.
+        labels: class name per box.
+        est_m: estimated depth per box (NaN = no depth, shown as "no depth").
+        true_m: ground-truth depth per box, or None.
+        regions: (N, 4) the pixel regions the estimator used (shrunk boxes), drawn dashed-thin.
+    """
+    img = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+    for i, b in enumerate(np.asarray(boxes, float).reshape(-1, 4)):
+        e = float(est_m[i])
+        t = None if true_m is None else float(true_m[i])
+        if not np.isfinite(e):
+            color, text = (128, 128, 128), f"{labels[i]} no depth"
+        else:
+            text = f"{labels[i]} {e:.2f} m"
+            color = (255, 200, 0)
+            if t is not None and np.isfinite(t):
+                err = e - t
+                text += f" err {err * 1000:+.0f} mm" if abs(err) < 1 else f" err {err:+.2f} m"
+                color = (60, 200, 60) if abs(err) <= 0.05 else (0, 165, 255) if abs(err) <= 0.2 else (40, 40, 230)
+        x1, y1, x2, y2 = (int(round(v)) for v in b)
+        cv2.rectangle(img, (x1, y1), (x2 - 1, y2 - 1), color, 2)
+        if regions is not None:
+            r = regions[i]
+            cv2.rectangle(img, (int(r[0]), int(r[1])), (int(r[2]) - 1, int(r[3]) - 1), color, 1)
+        _label(img, text, x1, y1 - 2, color, scale)
+    if title:
+        _label(img, title, 4, 22, (255, 255, 255), 0.55)
+    return img
+
+
+def overlay_depth(rgb: np.ndarray, depth_m: np.ndarray, max_m: float, *, radius: int = 1, dim: float = 0.6) -> np.ndarray:
+    """The (dimmed) image with every non-zero depth pixel drawn in its depth colour (BGR)."""
+    img = (cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR) * dim).astype(np.uint8)
+    col = colorize_depth(depth_m, max_m)
+    m = np.asarray(depth_m) > 0
+    if radius > 1:  # sparse beams stay visible at page size (the nearest depth wins)
+        d = spread_points(depth_m, radius)
+        m = d > 0
+        col = colorize_depth(d, max_m)
+    img[m] = col[m]
+    return img
+
+
+def sources_panel(
+    camera_depth_m: np.ndarray | None,
+    lidar_depth_m: np.ndarray | None,
+    fused: FusedDepth,
+    *,
+    max_m: float,
+    width: int = 420,
+) -> np.ndarray:
+    """Fig. 2: (a) camera depth, (b) projected LiDAR depth, (c) fused, coloured by source.
+
+    In (c) camera pixels use a blue-green ramp and LiDAR pixels an orange-red ramp, brighter =
+    nearer, so the hand-over at 3 m and the holes each sensor fills are visible.
+    """
+    H, W = fused.shape
+    zero = np.zeros((H, W), np.float32)
+    a = colorize_depth(zero if camera_depth_m is None else camera_depth_m, max_m)
+    b = colorize_depth(zero if lidar_depth_m is None else lidar_depth_m, max_m)
+    if lidar_depth_m is not None:
+        b = colorize_depth(spread_points(lidar_depth_m, 3), max_m)
+    t = np.clip(1 - fused.depth_m / max_m, 0, 1)
+    c = np.zeros((H, W, 3), np.uint8)
+    cam = fused.source == SOURCE_CAMERA
+    lid = fused.source == SOURCE_LIDAR
+    ramp = (60 + 195 * t).astype(np.uint8)
+    c[cam] = np.stack([ramp[cam], (ramp[cam] * 0.75).astype(np.uint8), np.zeros(cam.sum(), np.uint8)], -1)
+    lid_d = cv2.dilate(lid.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~cam
+    ramp_l = cv2.dilate(np.where(lid, ramp, 0), np.ones((3, 3), np.uint8))
+    c[lid_d] = np.stack([np.zeros(lid_d.sum(), np.uint8), (ramp_l[lid_d] * 0.55).astype(np.uint8), ramp_l[lid_d]], -1)
+    tiles = []
+    for img, name in ((a, "(a) camera depth"), (b, "(b) LiDAR depth"), (c, "(c) fused: blue=camera, red=LiDAR")):
+        h = int(round(H * width / W))
+        t_img = cv2.resize(img, (width, h), interpolation=cv2.INTER_NEAREST)
+        _label(t_img, name, 3, 18, (255, 255, 255), 0.45)
+        tiles.append(t_img)
+    sep = np.full((tiles[0].shape[0], 4, 3), 255, np.uint8)
+    return np.concatenate([tiles[0], sep, tiles[1], sep, tiles[2]], axis=1)
+
+
+def stack(images: Sequence[np.ndarray], width: int | None = None, gap: int = 4) -> np.ndarray:
+    """Images one above the other, resized to a common width, white gaps between."""
+    width = width or max(i.shape[1] for i in images)
+    out = []
+    for k, im in enumerate(images):
+        h = int(round(im.shape[0] * width / im.shape[1]))
+        out.append(cv2.resize(im, (width, h), interpolation=cv2.INTER_AREA))
+        if k < len(images) - 1:
+            out.append(np.full((gap, width, 3), 255, np.uint8))
+    return np.concatenate(out, axis=0)

@@ -1,0 +1,265 @@
+"""The paper's experiments (section 3) and its Table 3 row, in simulation.
+
+- Experiment 1 (``paper_exp1``, 8 objects): every method x box shrink 0-90 % and the masks, on
+  ground-truth boxes and on the bundled detector's boxes -> Fig. 6 (error per object and shrink,
+  per method) and Fig. 7 (mean error and deviation against shrink, the mask level as a line).
+- Experiment 2 (``paper_exp2``, 6 objects): masks against the 40 %-shrunk detector box (average).
+- Experiment 3 (``paper_exp3``, 9 objects): two operating points of the detector (the paper's
+  small vs nano): depth accuracy against missed detections.
+- Overall (Table 3): the three scenarios plus random scenes, median error +- std over all objects
+  between 0.3 and 6.0 m, per range bin and class, with and without densification, camera-only and
+  LiDAR-only, the robust methods beside the paper's four.
+
+Every scenario is rendered for several frames: the scene is fixed and each frame draws new
+sensor noise (depth noise, invalid pixels, LiDAR range noise), so the statistics average over
+noise, not over one lucky draw.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wastedepth.eval.metrics import PAPER_RANGE_M, group_stats, pivot, range_bin
+from wastedepth.eval.runner import CAMERA_ONLY, FUSED, FUSED_RAW, LIDAR_ONLY, Modality, methods_available
+from wastedepth.eval.sim import OperatingPoint, run_detector, score_frame
+
+SHRINKS = tuple(round(0.1 * i, 1) for i in range(10))
+OVERALL_SHRINKS = (0.0, 0.2, 0.4, 0.6)
+OPERATING_POINTS = (
+    OperatingPoint("conf 0.25", conf=0.25),
+    OperatingPoint("conf 0.60", conf=0.60),
+    OperatingPoint("half-res input", conf=0.25, input_scale=0.5),
+)
+
+
+@dataclass
+class SimPlan:
+    """How much simulation to run (``quick`` = a smoke test of every code path)."""
+
+    frames_per_scenario: int = 6
+    random_scenes: int = 16
+    frames_per_random: int = 2
+    first_random_seed: int = 1000
+    shrinks: tuple[float, ...] = SHRINKS
+    detector: object | None = None
+    detector_note: str = ""
+    progress: bool = True
+    methods: tuple[str, ...] = field(default_factory=tuple)
+
+    @classmethod
+    def quick(cls) -> SimPlan:
+        return cls(frames_per_scenario=1, random_scenes=1, frames_per_random=1, shrinks=(0.0, 0.4, 0.8))
+
+
+def load_detector(conf: float = 0.05):
+    """The bundled detector (low threshold: each operating point filters), or (None, reason)."""
+    try:
+        from wastedepth.detect import Detector, default_model_path
+
+        return Detector.load(default_model_path(), conf_threshold=conf, intra_op_threads=1), ""
+    except Exception as e:  # noqa: BLE001 - any failure means "evaluate without the detector"
+        return None, f"bundled detector unavailable ({type(e).__name__}: {e}); ground-truth boxes only"
+
+
+def _sim():
+    from wastedepth import simulate
+
+    return simulate
+
+
+def _frames(scene, n: int):
+    sim_mod = _sim()
+    rig = sim_mod.SimRig.default()
+    sim = sim_mod.Simulator(scene, rig)
+    model = getattr(rig, "lidar", None) or getattr(rig, "lidar_model", None)
+    for i in range(n):
+        yield sim.frame(i), model
+
+
+def _dets(plan: SimPlan, rgb, ops=OPERATING_POINTS[:1]) -> dict:
+    if plan.detector is None:
+        return {}
+    return {op.name: run_detector(plan.detector, rgb, op) for op in ops}
+
+
+def _obj_label(r: dict) -> str:
+    return f"{r['object']} {r['class']} {r['true_m']:.1f}m"
+
+
+def experiment1(plan: SimPlan, bar=None) -> dict:
+    """Records and figures of experiment 1 (see the module docstring)."""
+    from wastedepth.eval import plots
+
+    methods = plan.methods
+    recs, det_rows, pictures = [], [], {}
+    scene = _sim().load_scenario("paper_exp1")
+    for i, (fr, model) in enumerate(_frames(scene, plan.frames_per_scenario)):
+        dets = _dets(plan, fr.rgb)
+        keep = (lambda n, f: pictures.setdefault(n, (fr, f))) if i == 0 else None
+        r, d = score_frame(fr, model, meta={"experiment": "exp1", "scene": scene.name, "frame": i},
+                           modalities=[FUSED], methods=methods, shrinks=plan.shrinks, masks=True,
+                           detections=dets, keep_fused=keep)  # fmt: skip
+        recs += r
+        det_rows += d
+        if bar:
+            bar.update()
+    src = "conf 0.25" if plan.detector is not None else "gt"
+    figs = {}
+    paper_m, robust_m, _ = methods_available()
+    for boxes in dict.fromkeys((src, "gt")):
+        box_recs = [r for r in recs if r["boxes"] == boxes and r["region"] == "box"]
+        per_obj = group_stats(box_recs, ("method", "object", "class", "shrink"))
+        panels = []
+        for m in methods:
+            rows = [dict(x, label=f"{x['object']} {x['class']}") for x in per_obj if x["method"] == m]
+            rk, ck, mat = pivot(rows, "label", "shrink", "mean_m")
+            panels.append(plots.Panel(m, mat, rk, [f"{int(round(c * 100))}" for c in ck]))
+        tag = "gt" if boxes == "gt" else "det"
+        figs[f"exp1_fig6_{tag}"] = plots.heatmap_grid(
+            panels, title=f"Exp. 1: mean |error| per object and box shrink ({_boxes_words(boxes)})",
+            xlabel="box shrink (%)", ylabel="object", value_label="mm", cols=4,
+        )  # fmt: skip
+        by = group_stats(box_recs, ("method", "shrink"))
+        mask = {x["method"]: x for x in group_stats(
+            [r for r in recs if r["boxes"] == "gt" and r["region"] == "mask"], ("method",))}  # fmt: skip
+        for name, ms in (("paper", paper_m), ("robust", (*robust_m, "average"))):
+            series = []
+            for k, m in enumerate(x for x in ms if x in methods):
+                rows = [x for x in by if x["method"] == m]
+                off = (k - len(ms) / 2) * 0.6  # small x offsets keep error bars apart
+                series.append(plots.Series(m, [100 * x["shrink"] + off for x in rows],
+                                           [x["mean_m"] for x in rows], [x["std_m"] for x in rows]))  # fmt: skip
+            hl = [plots.HLine("mask, average (+- std)", mask["average"]["mean_m"], band=mask["average"]["std_m"])] \
+                if "average" in mask else []  # fmt: skip
+            figs[f"exp1_fig7_{name}_{tag}"] = plots.line_plot(
+                series, title=f"Exp. 1: mean |error| +- std vs box shrink ({_boxes_words(boxes)})",
+                xlabel="box shrink (%)", ylabel="mean |error| (m)", hlines=hl,
+                ylim=None,
+            )  # fmt: skip
+    return {"records": recs, "detections": det_rows, "figures": figs, "pictures": pictures}
+
+
+def _boxes_words(boxes: str) -> str:
+    return "ground-truth boxes" if boxes == "gt" else f"detector boxes, {boxes}"
+
+
+def experiment2(plan: SimPlan, bar=None) -> dict:
+    """Masks against the 40 %-box average on experiment 2's six objects."""
+    from wastedepth.eval import plots
+
+    methods = plan.methods
+    recs, det_rows, pictures = [], [], {}
+    scene = _sim().load_scenario("paper_exp2")
+    for i, (fr, model) in enumerate(_frames(scene, plan.frames_per_scenario)):
+        dets = _dets(plan, fr.rgb)
+        keep = (lambda n, f: pictures.setdefault(n, (fr, f))) if i == 0 else None
+        r, d = score_frame(fr, model, meta={"experiment": "exp2", "scene": scene.name, "frame": i},
+                           modalities=[FUSED], methods=methods, shrinks=(0.4,), masks=True,
+                           detections=dets, keep_fused=keep)  # fmt: skip
+        recs += r
+        det_rows += d
+        if bar:
+            bar.update()
+    _, _, default = methods_available()
+    variants = [("mask (GT), average", "gt", "mask", "average"), ("GT box 40%, average", "gt", "box", "average")]
+    if plan.detector is not None:
+        variants.append(("detector box 40%, average", "conf 0.25", "box", "average"))
+        variants.append((f"detector box 40%, {default}", "conf 0.25", "box", default))
+    else:
+        variants.append((f"GT box 40%, {default}", "gt", "box", default))
+    objs = sorted({(r["object"], r["class"], round(r["true_m"], 2)) for r in recs})
+    groups, rows = [], []
+    for label, boxes, region, m in variants:
+        sel = [r for r in recs if r["boxes"] == boxes and r["region"] == region and r["method"] == m]
+        per = {x["object"]: x for x in group_stats(sel, ("object",))}
+        groups.append((label, [per.get(o[0], {}).get("mean_m", np.nan) for o in objs],
+                       [per.get(o[0], {}).get("std_m", np.nan) for o in objs]))  # fmt: skip
+        for x in group_stats(sel, ("experiment",)):
+            rows.append({"variant": label, **x})
+    fig = plots.bar_chart([f"{o[0]} {o[1]} {o[2]:.1f}m" for o in objs], groups,
+                          title="Exp. 2: mean |error| per object, mask vs 40%-shrunk box",
+                          ylabel="mean |error| (m)", size=(860, 420))  # fmt: skip
+    return {"records": recs, "detections": det_rows, "figures": {"exp2_fig9": fig}, "table": rows,
+            "pictures": pictures}
+
+
+def experiment3(plan: SimPlan, bar=None) -> dict:
+    """Two (three) detector operating points on experiment 3: accuracy against missed detections."""
+    from wastedepth.eval import plots
+
+    recs, det_rows, pictures = [], [], {}
+    scene = _sim().load_scenario("paper_exp3")
+    _, _, default = methods_available()
+    methods = tuple(dict.fromkeys(("average", default)))
+    for i, (fr, model) in enumerate(_frames(scene, plan.frames_per_scenario)):
+        dets = _dets(plan, fr.rgb, OPERATING_POINTS)
+        keep = (lambda n, f: pictures.setdefault(n, (fr, f, dets))) if i == 0 else None
+        r, d = score_frame(fr, model, meta={"experiment": "exp3", "scene": scene.name, "frame": i},
+                           modalities=[FUSED], methods=methods, shrinks=(0.4,), masks=False,
+                           detections=dets, keep_fused=keep)  # fmt: skip
+        recs += r
+        det_rows += d
+        if bar:
+            bar.update()
+    rows = []
+    ops = ["gt"] + ([op.name for op in OPERATING_POINTS] if plan.detector is not None else [])
+    for op in ops:
+        dr = [d for d in det_rows if d["boxes"] == op]
+        for m in methods:
+            sel = [r for r in recs if r["boxes"] == op and r["method"] == m]
+            st = group_stats(sel, ("boxes",))
+            if not st:
+                continue
+            row = {"operating_point": op, "method": m, **{k: v for k, v in st[0].items() if k != "boxes"}}
+            if dr:
+                row["recall"] = sum(d["n_matched"] for d in dr) / max(sum(d["n_truth"] for d in dr), 1)
+                row["false_pos_per_frame"] = sum(d["n_false_pos"] for d in dr) / len(dr)
+            else:
+                row["recall"], row["false_pos_per_frame"] = 1.0, 0.0
+            rows.append(row)
+    objs = sorted({(r["object"], r["class"], round(r["true_m"], 2)) for r in recs})
+    groups = []
+    for op in ops:
+        sel = [r for r in recs if r["boxes"] == op and r["method"] == "average"]
+        per = {x["object"]: x for x in group_stats(sel, ("object",))}
+        groups.append((op, [per.get(o[0], {}).get("mean_m", np.nan) for o in objs], None))
+    fig = plots.bar_chart([f"{o[0]} {o[2]:.1f}m" for o in objs], groups,
+                          title="Exp. 3: mean |error| per object (average, 40% box); no bar = never detected",
+                          ylabel="mean |error| (m)", size=(860, 420))  # fmt: skip
+    return {"records": recs, "detections": det_rows, "figures": {"exp3_fig11": fig}, "table": rows,
+            "pictures": pictures}
+
+
+OVERALL_MODALITIES: tuple[Modality, ...] = (FUSED, FUSED_RAW, CAMERA_ONLY, LIDAR_ONLY)
+
+
+def overall(plan: SimPlan, bar=None) -> dict:
+    """Table 3 in simulation: the paper's scenarios and random scenes, all modalities and methods."""
+    sim_mod = _sim()
+    scenes = [(sim_mod.load_scenario(n), plan.frames_per_scenario) for n in ("paper_exp1", "paper_exp2", "paper_exp3")]
+    scenes += [(sim_mod.random_scene(plan.first_random_seed + k), plan.frames_per_random)
+               for k in range(plan.random_scenes)]  # fmt: skip
+    recs, det_rows = [], []
+    for scene, n in scenes:
+        for i, (fr, model) in enumerate(_frames(scene, n)):
+            dets = _dets(plan, fr.rgb)
+            r, d = score_frame(fr, model, meta={"experiment": "overall", "scene": scene.name, "frame": i},
+                               modalities=OVERALL_MODALITIES, methods=plan.methods, shrinks=OVERALL_SHRINKS,
+                               masks=True, detections=dets, det_shrinks=(0.4,))  # fmt: skip
+            recs += r
+            det_rows += d
+            if bar:
+                bar.update()
+    lo, hi = PAPER_RANGE_M
+    for r in recs:
+        r["range_bin"] = range_bin(r["true_m"])
+        r["in_paper_range"] = lo <= r["true_m"] <= hi
+    return {"records": recs, "detections": det_rows}
+
+
+def n_frames(plan: SimPlan) -> dict[str, int]:
+    """Frames each part renders (for progress bars)."""
+    s = plan.frames_per_scenario
+    return {"exp1": s, "exp2": s, "exp3": s, "overall": 3 * s + plan.random_scenes * plan.frames_per_random}

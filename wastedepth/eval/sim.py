@@ -1,0 +1,178 @@
+"""Scoring simulated frames: every estimator setting on ground-truth and detector boxes.
+
+One simulated frame gives records for every (modality, box source, method, region) asked for.
+Box sources: ``"gt"`` (ground-truth boxes, and masks for the mask region) and one per detector
+operating point (``"det@0.25"``...), whose detections are matched one-to-one to the ground
+truth by IoU (greedy by score, IoU >= :data:`MATCH_IOU`). A ground-truth object no detection
+matched is a *missed* record (``detected=False``, ``est_m`` NaN): it counts against coverage,
+not as an error, exactly like an estimator's "no depth". Detections matching no object (false
+positives) are counted per frame, not scored (they have no ground-truth depth).
+
+The ground truth of an object is the simulator's: the median camera-frame Z of its visible
+surface in the noise-free render (``ObjectTruth.depth_m``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from wastedepth.eval.runner import Modality, estimate_sweep, fuse
+
+MATCH_IOU = 0.5
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A detector setting: confidence threshold and input scale (1 = full resolution).
+
+    ``input_scale`` < 1 feeds the detector a downscaled image (boxes scaled back): a cheaper,
+    lower-recall operating point, like the paper's YOLOv5-nano against -small.
+    """
+
+    name: str
+    conf: float = 0.25
+    input_scale: float = 1.0
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) IoU of xyxy boxes (exclusive right/bottom edges).
+
+    >>> iou_matrix(np.array([[0, 0, 10, 10]]), np.array([[5, 0, 15, 10], [20, 20, 30, 30]])).round(3).tolist()
+    [[0.333, 0.0]]
+    """
+    a = np.asarray(a, float).reshape(-1, 4)
+    b = np.asarray(b, float).reshape(-1, 4)
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def match(gt_xyxy: np.ndarray, det_xyxy: np.ndarray, det_score: np.ndarray, min_iou: float = MATCH_IOU) -> np.ndarray:
+    """(N_gt,) index of the detection matched to each ground-truth box, -1 where none.
+
+    Greedy: detections in order of decreasing score each take the free ground truth they
+    overlap most, if that IoU reaches ``min_iou``.
+    """
+    out = np.full(len(gt_xyxy), -1, np.int64)
+    if len(gt_xyxy) == 0 or len(det_xyxy) == 0:
+        return out
+    iou = iou_matrix(gt_xyxy, det_xyxy)
+    for d in np.argsort(-np.asarray(det_score), kind="stable"):
+        col = np.where(out < 0, iou[:, d], -1.0)
+        g = int(np.argmax(col))
+        if col[g] >= min_iou:
+            out[g] = d
+    return out
+
+
+def score_frame(
+    frame,
+    lidar_model,
+    *,
+    meta: dict,
+    modalities: Sequence[Modality],
+    methods: Sequence[str],
+    shrinks: Sequence[float],
+    masks: bool = True,
+    detections: dict[str, object] | None = None,
+    det_methods: Sequence[str] | None = None,
+    det_shrinks: Sequence[float] | None = None,
+    keep_fused: Callable[[str, object], None] | None = None,
+) -> tuple[list[dict], list[dict]]:
+    """Records of one simulated frame (see the module docstring).
+
+    Args:
+        frame: a ``SimFrame`` (rgb, depth_raw, depth_scale, scan, truth, calib).
+        lidar_model: the simulated LiDAR's model (ring elevations) for densification.
+        meta: fields copied into every record (experiment, scene, frame index ...).
+        modalities: sensor sets to fuse; every one is scored with ``methods`` x ``shrinks``.
+        masks: also score the ground-truth masks (region ``"mask"``).
+        detections: ``{operating point name: Detections}`` for this frame, scored on the first
+            modality with ``det_methods`` x ``det_shrinks`` (default: the same as GT).
+        keep_fused: called with (modality name, FusedDepth) so a caller can keep pictures.
+
+    Returns:
+        (records, detection summaries): one summary per operating point with the counts of
+        ground-truth objects, matches and false positives.
+    """
+    truth = list(frame.truth)
+    recs: list[dict] = []
+    det_rows: list[dict] = []
+    if not truth:
+        return recs, det_rows
+    gt_xyxy = np.array([t.xyxy for t in truth], float)
+    gt_masks = np.stack([t.mask for t in truth]) if masks else None
+    base = [
+        {**meta, "object": i, "class": t.class_name, "true_m": float(t.depth_m),
+         "visible": float(getattr(t, "visible_fraction", 1.0))}
+        for i, t in enumerate(truth)
+    ]  # fmt: skip
+    fused_cache = {}
+    for mod in modalities:
+        fused = fuse(mod, frame.calib, depth_raw=frame.depth_raw, depth_scale=frame.depth_scale,
+                     scan=frame.scan, lidar_model=lidar_model)  # fmt: skip
+        fused_cache[mod.name] = fused
+        if keep_fused is not None:
+            keep_fused(mod.name, fused)
+        sweep = estimate_sweep(fused, frame.calib, gt_xyxy, methods=methods, shrinks=shrinks, masks=gt_masks)
+        recs += _records(base, sweep, {"modality": mod.name, "boxes": "gt", "detected": True, "iou": 1.0})
+    if detections:
+        mod = modalities[0]
+        fused = fused_cache[mod.name]
+        for op_name, dets in detections.items():
+            idx = match(gt_xyxy, dets.xyxy, dets.score)
+            hit = idx >= 0
+            det_rows.append({**meta, "boxes": op_name, "n_truth": len(truth), "n_matched": int(hit.sum()),
+                             "n_detections": len(dets), "n_false_pos": int(len(dets) - hit.sum())})  # fmt: skip
+            boxes = np.where(hit[:, None], dets.xyxy[np.clip(idx, 0, None)] if len(dets) else gt_xyxy, gt_xyxy)
+            sweep = estimate_sweep(fused, frame.calib, boxes, methods=det_methods or methods,
+                                   shrinks=det_shrinks or shrinks)  # fmt: skip
+            ious = iou_matrix(gt_xyxy, dets.xyxy) if len(dets) else np.zeros((len(truth), 0))
+            for key in sweep:
+                sweep[key] = np.where(hit, sweep[key], np.nan)
+            extra = {"modality": mod.name, "boxes": op_name}
+            rs = _records(base, sweep, extra)
+            n = len(truth)
+            for k, r in enumerate(rs):
+                i = k % n
+                r["detected"] = bool(hit[i])
+                r["iou"] = float(ious[i, idx[i]]) if hit[i] else 0.0
+            recs += rs
+    return recs, det_rows
+
+
+def _records(base: list[dict], sweep: dict, extra: dict) -> list[dict]:
+    out = []
+    for (m, s), est in sweep.items():
+        region = "mask" if s is None else "box"
+        for b, e in zip(base, est, strict=True):
+            out.append({**b, **extra, "method": m, "region": region, "shrink": s, "est_m": float(e)})
+    return out
+
+
+def run_detector(detector, rgb: np.ndarray, op: OperatingPoint):
+    """Detections of ``rgb`` at operating point ``op`` (threshold and input scale applied here)."""
+    import cv2
+
+    from wastedepth.types import Detections
+
+    img = rgb
+    if op.input_scale != 1.0:
+        h, w = rgb.shape[:2]
+        img = cv2.resize(rgb, (max(1, int(round(w * op.input_scale))), max(1, int(round(h * op.input_scale)))),
+                         interpolation=cv2.INTER_AREA)  # fmt: skip
+    dets = detector.detect(img)
+    keep = dets.score >= op.conf
+    dets = dets[keep]
+    if op.input_scale != 1.0 and len(dets):
+        dets = Detections(dets.xyxy / op.input_scale, dets.score, dets.class_id, dets.names)
+    return dets

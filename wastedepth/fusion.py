@@ -1,0 +1,234 @@
+"""Merge the camera depth image with the projected LiDAR depth image (paper section 2.2, Fig. 2).
+
+The paper uses the RGB-D camera for 0.3-3.0 m and the LiDAR beyond 3.0 m, each filling the
+other's holes. Per pixel, with ``c`` the camera depth and ``l`` the projected LiDAR depth
+(metres, 0 = no data), the rules are tried in this order and the first that matches wins:
+
+1. ``camera_min_m <= c <= camera_max_m``           -> camera (its trusted band; it beats the
+   LiDAR there because it is denser and sees thin near objects the beams miss);
+2. ``l >= lidar_min_m``                            -> LiDAR (its trusted band, beyond 3 m);
+3. ``camera_max_m < c <= camera_fill_max_m``       -> camera (hole filling: far camera depth,
+   noisy but better than nothing where no beam landed);
+4. ``0 < l < lidar_min_m``                         -> LiDAR (hole filling: a near LiDAR return
+   where the camera has no valid depth);
+5. otherwise                                        -> no data (0, ``SOURCE_NONE``).
+
+Camera depths below ``camera_min_m`` (under the stereo minimum distance) or above
+``camera_fill_max_m`` count as invalid, like the sensor's own 0. So with the defaults:
+camera valid and in range -> camera (whatever the LiDAR says); camera valid beyond 3 m and a
+LiDAR return beyond 3 m -> LiDAR; camera beyond 3 m and no LiDAR -> camera; camera invalid ->
+LiDAR whatever its depth; neither -> none. The one conflict of two out-of-band readings, camera
+beyond ``camera_max_m`` and a LiDAR return nearer than ``lidar_min_m`` at the same pixel, goes
+to the camera: the camera is registered to the RGB image, and such a pair mostly comes from a
+LiDAR point bleeding over an object edge (calibration error, interpolation across an edge);
+set ``lidar_min_m=0`` to let every LiDAR return win outside the camera's band. Camera-only (no
+LiDAR image) and LiDAR-only (no camera image) both work: the missing sensor never matches.
+
+:class:`Fuser` holds preallocated frame-sized buffers and reuses them on every call, so a
+stream of frames allocates nothing per frame beyond a few small temporaries.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from wastedepth.errors import ConfigError, InputError
+from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, SOURCE_NONE, FusedDepth
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Thresholds of the fusion and of the LiDAR preparation before it.
+
+    Attributes:
+        camera_min_m, camera_max_m: the camera's trusted band (paper: 0.3-3.0 m).
+        camera_fill_max_m: camera depths in (camera_max_m, camera_fill_max_m] fill LiDAR holes;
+            beyond it camera depth is discarded (D435i-like streams stop at about 10 m).
+        lidar_min_m: the LiDAR's trusted band starts here (paper: beyond 3.0 m); nearer returns
+            only fill camera holes.
+        lidar_min_depth_m: LiDAR points nearer than this along the optical axis are not
+            projected (behind or grazing the camera).
+        densify_factor: LiDAR densification factor between adjacent beams (1 = none; paper: 2).
+        max_range_jump_m: densification rejects interpolated points between two beams whose
+            ranges differ by more than this plus 10% (a depth discontinuity, unless one plane).
+        crop_to_camera: crop the scan to the camera's azimuth window before densifying.
+    """
+
+    camera_min_m: float = 0.3
+    camera_max_m: float = 3.0
+    camera_fill_max_m: float = 10.0
+    lidar_min_m: float = 3.0
+    lidar_min_depth_m: float = 0.05
+    densify_factor: int = 2
+    max_range_jump_m: float = 0.3
+    crop_to_camera: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("camera_min_m", "camera_max_m", "camera_fill_max_m", "lidar_min_m",
+                     "lidar_min_depth_m", "max_range_jump_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"FusionConfig.{name}: expected a finite number >= 0, got {v!r}")
+        if not self.camera_min_m <= self.camera_max_m <= self.camera_fill_max_m:
+            raise ConfigError(
+                "FusionConfig: expected camera_min_m <= camera_max_m <= camera_fill_max_m, got "
+                f"{self.camera_min_m} / {self.camera_max_m} / {self.camera_fill_max_m}"
+            )
+        if not (isinstance(self.densify_factor, int) and self.densify_factor >= 1):
+            raise ConfigError(
+                f"FusionConfig.densify_factor: expected an integer >= 1, got {self.densify_factor!r}"
+            )
+
+
+class Fuser:
+    """Fuses frames of one image size into reused buffers.
+
+    The :class:`FusedDepth` returned by :meth:`fuse` is a view of this object's buffers: it is
+    valid until the next call. Keep a frame with ``fused.copy()``.
+
+    Args:
+        width, height: the camera image size every frame must have.
+        config: the fusion thresholds.
+    """
+
+    def __init__(self, width: int, height: int, config: FusionConfig | None = None):
+        if width <= 0 or height <= 0:
+            raise InputError(f"Fuser: image size must be positive, got {width}x{height}")
+        self.width, self.height = int(width), int(height)
+        self.config = config or FusionConfig()
+        shape = (self.height, self.width)
+        self._depth = np.zeros(shape, np.float32)
+        self._source = np.zeros(shape, np.uint8)
+        self._cam = np.zeros(shape, np.float32)
+        # uint8 0/255 masks for OpenCV
+        self._m1 = np.zeros(shape, np.uint8)
+        self._m2 = np.zeros(shape, np.uint8)
+        self._m3 = np.zeros(shape, np.uint8)
+        self._m4 = np.zeros(shape, np.uint8)
+        self._bad = np.zeros(shape, bool)
+        self._out = FusedDepth(self._depth, self._source)
+
+    def _check(self, a: np.ndarray, name: str) -> None:
+        if a.shape != (self.height, self.width):
+            raise InputError(
+                f"{name}: expected an image of {self.width}x{self.height} (the calibration's size), "
+                f"got {a.shape[1] if a.ndim > 1 else '?'}x{a.shape[0]} (shape {a.shape})"
+            )
+
+    def camera_metres(self, depth: np.ndarray, depth_scale: float) -> np.ndarray:
+        """The camera depth in metres in the internal buffer: z16 x ``depth_scale``, or float metres as is."""
+        self._check(depth, "camera depth")
+        if depth.dtype == np.uint16:
+            if not (math.isfinite(depth_scale) and depth_scale > 0):
+                raise InputError(f"depth_scale: expected a positive number, got {depth_scale!r}")
+            np.multiply(depth, np.float32(depth_scale), out=self._cam, casting="unsafe")
+        elif depth.dtype.kind == "f":
+            np.copyto(self._cam, depth, casting="same_kind")
+            # NaN / inf mean "no data" in float depth maps.
+            np.isfinite(self._cam, out=self._bad)
+            np.logical_not(self._bad, out=self._bad)
+            self._cam[self._bad] = 0.0
+        else:
+            raise InputError(f"camera depth: expected uint16 (z16) or float metres, got {depth.dtype}")
+        return self._cam
+
+    def fuse(
+        self,
+        depth: np.ndarray | None,
+        depth_scale: float = 0.001,
+        lidar_depth_m: np.ndarray | None = None,
+    ) -> FusedDepth:
+        """Fuse one frame by the rules of the module docstring.
+
+        Args:
+            depth: (H, W) camera depth, uint16 z16 (0 = invalid, metres = value x depth_scale) or
+                float metres (0 / NaN = invalid); None when the camera stream is missing.
+            depth_scale: metres per z16 unit.
+            lidar_depth_m: (H, W) float32 projected LiDAR depth, metres, 0 = no return; None
+                when the LiDAR stream is missing.
+
+        Returns:
+            FusedDepth viewing this Fuser's buffers (valid until the next call).
+        """
+        import cv2  # masks as uint8 0/255: OpenCV's masked copies are 3-4x numpy's
+
+        cfg = self.config
+        d, s = self._depth, self._source
+        cam_sel, lid_sel, taken, tmp = self._m1, self._m2, self._m3, self._m4
+        lid = None
+        if lidar_depth_m is not None:
+            self._check(lidar_depth_m, "LiDAR depth image")
+            lid = np.asarray(lidar_depth_m, dtype=np.float32)
+        d.fill(0.0)
+        if depth is None:
+            if lid is None:
+                s.fill(SOURCE_NONE)
+            else:
+                cv2.inRange(lid, _TINY, _BIG, dst=lid_sel)
+                cv2.copyTo(lid, lid_sel, d)
+                cv2.bitwise_and(lid_sel, SOURCE_LIDAR, dst=s)
+            return self._out
+        c = self.camera_metres(depth, depth_scale)
+        cmax = np.float32(cfg.camera_max_m)
+        # Rule 1: the camera's trusted band.
+        cv2.inRange(c, float(np.float32(cfg.camera_min_m)), float(cmax), dst=cam_sel)
+        # Rule 3 candidates: far camera depth (computed first, masked below).
+        cv2.inRange(c, float(np.nextafter(cmax, np.float32(np.inf))),
+                    float(np.float32(cfg.camera_fill_max_m)), dst=tmp)
+        if lid is None:
+            cv2.bitwise_or(cam_sel, tmp, dst=cam_sel)
+            cv2.copyTo(c, cam_sel, d)
+            cv2.bitwise_and(cam_sel, SOURCE_CAMERA, dst=s)
+            return self._out
+        # Rule 2: the LiDAR's trusted band where the camera is not in its band.
+        cv2.inRange(lid, max(float(np.float32(cfg.lidar_min_m)), _TINY), _BIG, dst=lid_sel)
+        cv2.bitwise_not(cam_sel, dst=taken)
+        cv2.bitwise_and(lid_sel, taken, dst=lid_sel)
+        cv2.bitwise_or(cam_sel, lid_sel, dst=taken)
+        # Rule 3: far camera depth where nothing was taken yet.
+        cv2.bitwise_not(taken, dst=taken)
+        cv2.bitwise_and(tmp, taken, dst=tmp)
+        cv2.bitwise_or(cam_sel, tmp, dst=cam_sel)
+        # Rule 4: any LiDAR return in what is left.
+        cv2.bitwise_not(tmp, dst=tmp)
+        cv2.bitwise_and(taken, tmp, dst=taken)  # still free after rule 3
+        cv2.inRange(lid, _TINY, _BIG, dst=tmp)
+        cv2.bitwise_and(tmp, taken, dst=tmp)
+        cv2.bitwise_or(lid_sel, tmp, dst=lid_sel)
+        cv2.copyTo(c, cam_sel, d)
+        cv2.copyTo(lid, lid_sel, d)
+        cv2.bitwise_and(cam_sel, SOURCE_CAMERA, dst=s)
+        cv2.bitwise_and(lid_sel, SOURCE_LIDAR, dst=tmp)
+        cv2.bitwise_or(s, tmp, dst=s)
+        return self._out
+
+
+_TINY = 1e-30  # smallest LiDAR depth that counts as a return (0 = none)
+_BIG = 3.0e38
+
+
+def fuse_depth(
+    camera_depth_m: np.ndarray | None,
+    lidar_depth_m: np.ndarray | None,
+    config: FusionConfig | None = None,
+) -> FusedDepth:
+    """One-shot fusion of float metre images (0 = no data) into new arrays; see the module rules.
+
+    Args:
+        camera_depth_m: (H, W) camera depth in metres, or None.
+        lidar_depth_m: (H, W) projected LiDAR depth in metres, or None.
+        config: thresholds (defaults: the paper's 0.3 / 3.0 / 3.0 m).
+    """
+    if camera_depth_m is None and lidar_depth_m is None:
+        raise InputError("fuse_depth: need a camera depth image, a LiDAR depth image, or both")
+    ref = camera_depth_m if camera_depth_m is not None else lidar_depth_m
+    ref = np.asarray(ref)
+    if ref.ndim != 2:
+        raise InputError(f"fuse_depth: expected (H, W) images, got shape {ref.shape}")
+    fuser = Fuser(ref.shape[1], ref.shape[0], config)
+    cam = None if camera_depth_m is None else np.asarray(camera_depth_m, dtype=np.float32)
+    lid = None if lidar_depth_m is None else np.asarray(lidar_depth_m, dtype=np.float32)
+    return fuser.fuse(cam, 1.0, lid).copy()

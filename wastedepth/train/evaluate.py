@@ -1,0 +1,224 @@
+"""Measure an ONNX detector on held-out simulator scenes, through the project's runtime.
+
+    python -m wastedepth.train.evaluate --model wastedepth/models/wastedet.onnx --n 300 \
+        --json runs/eval.json
+
+Scenes ``EVAL_SEED0 + seed + i`` (never used for training). The model runs through
+``wastedepth.detect.Detector`` exactly as the services run it (letterbox, decode, class-aware NMS);
+only numpy, OpenCV and onnxruntime are needed, never torch.
+
+Metrics (all at IoU 0.5, a detection must have the object's class):
+
+- AP per class: COCO-style 101-point interpolated precision-recall area, from detections down to
+  score 0.001. Ground-truth objects whose visible box is under ``--min-px`` (12) pixels tall are
+  "ignore" regions, as COCO treats crowds: a detection on one is neither a true nor a false
+  positive, and missing one costs nothing. ``mAP50_all`` repeats the measurement with every
+  visible object counted.
+- At the operating threshold (``--conf``, the runtime's default 0.25): precision, and recall of
+  objects at least ``--min-px`` tall, overall, per height bin and per depth bin.
+- Speed: median / p90 milliseconds per frame of ``Detector.detect`` (pre + inference + post).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from wastedepth.train.data import EVAL_SEED0
+
+HEIGHT_BINS = ((12, 24), (24, 48), (48, 96), (96, 10_000))
+DEPTH_BINS = ((0.3, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, 4.5), (4.5, 6.0))
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of xyxy boxes a (N, 4) and b (M, 4); returns (N, M)."""
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.clip(rb - lt, 0, None).prod(-1)
+    aa = np.clip(a[:, 2:] - a[:, :2], 0, None).prod(-1)
+    ab = np.clip(b[:, 2:] - b[:, :2], 0, None).prod(-1)
+    return inter / (aa[:, None] + ab[None, :] - inter + 1e-9)
+
+
+def match(det_xyxy, det_score, gt_xyxy, gt_ignore, iou_thr: float = 0.5):
+    """Greedy COCO matching of one image and class, detections in descending score.
+
+    Returns: det_state (N,) int (1 = true positive, 0 = false positive, -1 = on an ignored object),
+    gt_hit (M,) bool.
+    """
+    order = np.argsort(-det_score, kind="stable")
+    state = np.zeros(len(det_score), np.int8)
+    hit = np.zeros(len(gt_xyxy), bool)
+    if len(gt_xyxy) == 0:
+        return state, hit
+    ious = iou_matrix(det_xyxy, gt_xyxy)
+    for d in order:
+        free = np.where(~hit & ~gt_ignore & (ious[d] >= iou_thr), ious[d], -1.0)
+        if free.max() >= 0:
+            g = int(free.argmax())
+            hit[g], state[d] = True, 1
+        elif (gt_ignore & (ious[d] >= iou_thr)).any():
+            state[d] = -1
+    return state, hit
+
+
+def average_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
+    """COCO 101-point interpolated AP from detection scores, true-positive flags and object count."""
+    if n_gt == 0:
+        return float("nan")
+    if len(scores) == 0:
+        return 0.0
+    o = np.argsort(-scores, kind="stable")
+    tps = np.cumsum(tp[o])
+    fps = np.cumsum(~tp[o])
+    rec = tps / n_gt
+    prec = tps / np.maximum(tps + fps, 1e-9)
+    prec = np.maximum.accumulate(prec[::-1])[::-1]
+    idx = np.searchsorted(rec, np.linspace(0, 1, 101), side="left")
+    return float(np.mean([prec[i] if i < len(prec) else 0.0 for i in idx]))
+
+
+def load_frames(n: int, seed: int, cache: Path | None):
+    """(rgb, boxes, labels, depth_m) of held-out scenes, rendered or read from ``cache``."""
+    import cv2
+
+    from wastedepth.simulate import SimRig, Simulator, random_scene
+
+    frames = []
+    for i in range(n):
+        s = EVAL_SEED0 + seed + i
+        f = cache / f"{s}.npz" if cache else None
+        if f is not None and f.exists():
+            z = np.load(f)
+            frames.append((cv2.imdecode(z["png"], cv2.IMREAD_COLOR)[..., ::-1].copy(), z["boxes"],
+                           z["labels"], z["depth"]))
+            continue
+        fr = Simulator(random_scene(s), SimRig.default()).frame(0)
+        objs = [t for t in fr.truth if t.xyxy is not None and t.visible_fraction > 0]
+        boxes = np.array([t.xyxy for t in objs], np.float32).reshape(-1, 4)
+        labels = np.array([t.class_id for t in objs], np.int64)
+        depth = np.array([np.nan if t.depth_m is None else t.depth_m for t in objs], np.float32)
+        if f is not None:
+            f.parent.mkdir(parents=True, exist_ok=True)
+            ok, png = cv2.imencode(".png", fr.rgb[..., ::-1])
+            np.savez(f, png=png, boxes=boxes, labels=labels, depth=depth)
+        frames.append((fr.rgb, boxes, labels, depth))
+    return frames
+
+
+def evaluate(model: Path, frames, conf: float = 0.25, min_px: float = 12.0, threads: int = 2) -> dict:
+    """All metrics of ``model`` on ``frames`` (see the module docstring); returns a JSON-able dict."""
+    from wastedepth.detect import Detector
+
+    det = Detector.load(model, conf_threshold=0.001, iou_threshold=0.6, max_det=100,
+                        intra_op_threads=threads)
+    names = det.names
+    det.warmup(3)
+    per_class = {c: {"scores": [], "tp": [], "n_gt": 0, "scores_all": [], "tp_all": [], "n_all": 0}
+                 for c in range(len(names))}
+    n_det_op = n_tp_op = 0
+    rec_rows = []  # (height, depth, hit at conf) for counted objects
+    times = []
+    for rgb, boxes, labels, depth in frames:
+        t = time.perf_counter()
+        d = det.detect(rgb)
+        times.append((time.perf_counter() - t) * 1e3)
+        h = boxes[:, 3] - boxes[:, 1]
+        ignore = h < min_px
+        for c in range(len(names)):
+            dm, gm = d.class_id == c, labels == c
+            for all_mode in (False, True):
+                ign = np.zeros(gm.sum(), bool) if all_mode else ignore[gm]
+                state, _ = match(d.xyxy[dm], d.score[dm], boxes[gm], ign)
+                keep = state >= 0
+                key = "_all" if all_mode else ""
+                per_class[c]["scores" + key].extend(d.score[dm][keep].tolist())
+                per_class[c]["tp" + key].extend((state[keep] == 1).tolist())
+                per_class[c]["n_gt" if not all_mode else "n_all"] += int((~ign).sum())
+            # operating point
+            op = dm & (d.score >= conf)
+            state, hit = match(d.xyxy[op], d.score[op], boxes[gm], ignore[gm])
+            n_det_op += int((state >= 0).sum())
+            n_tp_op += int((state == 1).sum())
+            for hh, dd, ht, ig in zip(h[gm], depth[gm], hit, ignore[gm], strict=True):
+                if not ig:
+                    rec_rows.append((float(hh), float(dd), bool(ht)))
+    ap = {}
+    ap_all = {}
+    for c, name in enumerate(names):
+        pc = per_class[c]
+        ap[name] = average_precision(np.array(pc["scores"]), np.array(pc["tp"], bool), pc["n_gt"])
+        ap_all[name] = average_precision(np.array(pc["scores_all"]), np.array(pc["tp_all"], bool),
+                                         pc["n_all"])
+    rows = np.array(rec_rows, np.float64).reshape(-1, 3)
+
+    def recall(sel) -> dict:
+        n = int(sel.sum())
+        return {"n": n, "recall": float(rows[sel, 2].mean()) if n else None}
+
+    by_h = {f"{lo}-{hi}px": recall((rows[:, 0] >= lo) & (rows[:, 0] < hi)) for lo, hi in HEIGHT_BINS}
+    by_d = {f"{lo}-{hi}m": recall((rows[:, 1] >= lo) & (rows[:, 1] < hi)) for lo, hi in DEPTH_BINS}
+    valid = [v for v in ap.values() if not np.isnan(v)]
+    valid_all = [v for v in ap_all.values() if not np.isnan(v)]
+    return {
+        "model": str(model),
+        "model_id": det.model_id,
+        "frames": len(frames),
+        "objects_counted": int(len(rows)),
+        "min_px": min_px,
+        "ap_method": "COCO 101-point interpolated, IoU 0.5",
+        "mAP50": float(np.mean(valid)) if valid else None,
+        "AP50": ap,
+        "mAP50_all": float(np.mean(valid_all)) if valid_all else None,
+        "AP50_all": ap_all,
+        "conf": conf,
+        "recall": recall(np.ones(len(rows), bool))["recall"],
+        "precision": n_tp_op / n_det_op if n_det_op else None,
+        "recall_by_height": by_h,
+        "recall_by_depth": by_d,
+        "ms_median": float(np.median(times)),
+        "ms_p90": float(np.percentile(times, 90)),
+        "threads": threads,
+    }
+
+
+def print_table(r: dict) -> None:
+    """The metrics as a plain-text table."""
+    print(f"model {r['model_id']}  frames {r['frames']}  objects >= {r['min_px']:g} px: {r['objects_counted']}")
+    print(f"mAP@0.5 ({r['ap_method']}): {r['mAP50']:.4f}   (every visible object counted: {r['mAP50_all']:.4f})")
+    print("class      AP50    AP50(all)")
+    for name, v in r["AP50"].items():
+        print(f"{name:<10} {v:.4f}  {r['AP50_all'][name]:.4f}")
+    print(f"at conf {r['conf']}: recall (>= {r['min_px']:g} px) {r['recall']:.4f}  precision {r['precision']:.4f}")
+    for title, key in (("height", "recall_by_height"), ("depth", "recall_by_depth")):
+        for b, v in r[key].items():
+            rec = "-" if v["recall"] is None else f"{v['recall']:.4f}"
+            print(f"  recall {title} {b:<10} n={v['n']:<5} {rec}")
+    print(f"detect() per frame: median {r['ms_median']:.2f} ms, p90 {r['ms_p90']:.2f} ms ({r['threads']} threads)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", type=Path, default=Path("wastedepth/models/wastedet.onnx"))
+    p.add_argument("--n", type=int, default=300, help="held-out scenes")
+    p.add_argument("--seed", type=int, default=0, help="offset of the held-out scene seeds")
+    p.add_argument("--conf", type=float, default=0.25, help="operating threshold")
+    p.add_argument("--min-px", type=float, default=12.0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--cache", type=Path, default=None, help="keep rendered held-out frames here")
+    p.add_argument("--json", type=Path, default=None)
+    a = p.parse_args(argv)
+    frames = load_frames(a.n, a.seed, a.cache)
+    r = evaluate(a.model, frames, a.conf, a.min_px, a.threads)
+    print_table(r)
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(r, indent=2))
+
+
+if __name__ == "__main__":
+    main()

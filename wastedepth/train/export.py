@@ -1,0 +1,117 @@
+"""Export a trained WasteDet to ONNX in the Ultralytics YOLOv8 layout, with its metadata.
+
+The graph takes ``images`` float32 (1, 3, H, W) (a fixed batch of 1, as Ultralytics exports by default), RGB in [0, 1] (the runtime letterboxes with pad
+114 and divides by 255, as for any YOLOv8 export) and gives ``output0`` float32 (1, 4 + C, N):
+cx, cy, w, h in input pixels, then C sigmoid class scores. Metadata as Ultralytics writes it
+(``names``, ``imgsz``, ``stride``, ``task``) so the runtime needs nothing else.
+
+    python -m wastedepth.train.export --checkpoint runs/wastedet/best.pt --out wastedepth/models/wastedet.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from wastedepth.train.model import ExportWrapper, WasteDet
+
+AUTHOR = "wastedepth project"
+LICENSE = "Apache-2.0"
+
+
+def names_string(names: tuple[str, ...]) -> str:
+    """The Ultralytics ``names`` metadata string, e.g. "{0: 'plastic', 1: 'carton'}"."""
+    return "{" + ", ".join(f"{i}: '{n}'" for i, n in enumerate(names)) + "}"
+
+
+def export_onnx(
+    model: WasteDet,
+    names: tuple[str, ...],
+    out: Path,
+    imgsz: tuple[int, int] = (480, 640),
+    description: str = "WasteDet: tiny anchor-free waste detector trained on wastedepth simulator scenes",
+    extra_meta: dict[str, str] | None = None,
+) -> Path:
+    """Write ``model`` as an opset-17 ONNX graph at ``out`` and check it (onnx.checker, onnxruntime).
+
+    Returns ``out``. Raises AssertionError if onnxruntime's output differs from torch's.
+    """
+    model = model.eval()
+    wrapper = ExportWrapper(model, imgsz).eval()
+    x = torch.rand(1, 3, *imgsz, generator=torch.Generator().manual_seed(0))
+    buf = io.BytesIO()
+    torch.onnx.export(
+        wrapper,
+        (x,),
+        buf,
+        input_names=["images"],
+        output_names=["output0"],
+        opset_version=17,
+        do_constant_folding=True,
+        dynamo=False,
+    )
+    proto = onnx.load_from_string(buf.getvalue())
+    meta = {
+        "names": names_string(names),
+        "imgsz": f"[{imgsz[0]}, {imgsz[1]}]",
+        "stride": str(max(model.strides)),
+        "task": "detect",
+        "description": description,
+        "license": LICENSE,
+        "author": AUTHOR,
+        "batch": "1",
+    }
+    meta.update(extra_meta or {})
+    del proto.metadata_props[:]
+    for k, v in meta.items():
+        proto.metadata_props.add(key=k, value=v)
+    proto.producer_name = "wastedepth.train"
+    onnx.checker.check_model(proto, full_check=True)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(proto.SerializeToString())
+    check_against_torch(wrapper, out, x)
+    return out
+
+
+def check_against_torch(wrapper: torch.nn.Module, path: Path, x: torch.Tensor, atol: float = 1e-3) -> float:
+    """Run ``path`` in onnxruntime on ``x`` and compare with ``wrapper(x)``; returns the max abs diff."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"images": x.numpy()})[0]
+    with torch.no_grad():
+        want = wrapper(x).numpy()
+    diff = float(np.abs(got - want).max())
+    assert got.shape == want.shape, f"onnxruntime output shape {got.shape} != torch {want.shape}"
+    assert diff <= atol, f"onnxruntime output differs from torch by {diff} (> {atol})"
+    return diff
+
+
+def load_checkpoint(path: Path) -> tuple[WasteDet, dict]:
+    """A WasteDet and its checkpoint dict (``config``, ``names``, ...) from ``train.py``'s file."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    cfg = ckpt["config"]
+    model = WasteDet(len(ckpt["names"]), tuple(cfg["widths"]), tuple(cfg["neck"]))
+    model.load_state_dict(ckpt["ema"] if ckpt.get("ema") is not None else ckpt["model"])
+    return model.eval(), ckpt
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("wastedepth/models/wastedet.onnx"))
+    p.add_argument("--imgsz", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    a = p.parse_args(argv)
+    model, ckpt = load_checkpoint(a.checkpoint)
+    out = export_onnx(model, tuple(ckpt["names"]), a.out, tuple(a.imgsz))
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
+
+
+if __name__ == "__main__":
+    main()
