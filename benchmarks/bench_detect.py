@@ -5,7 +5,7 @@ on ``rgbd_open3d_testdata/TUM_color.png``, the bare ``session.run`` on a ready t
 baseline for each model (what the runtime adds on top of onnxruntime), and images/s for a batch
 of 8 frames through ``detect_batch``. Issue 3's target: bundled model median <= 15 ms on this CPU.
 
-    python benchmarks/bench_detect.py [--threads N] [--runs 200] [--data ../shared/data]
+    python benchmarks/bench_detect.py [--threads N] [--runs 200] [--data DIR] [--bundled MODEL]
 """
 
 from __future__ import annotations
@@ -39,6 +39,18 @@ def time_calls(fn, runs: int) -> list[float]:
     return out
 
 
+def time_interleaved(fns, runs: int) -> list[list[float]]:
+    """Seconds per call of each of ``fns``, called in turn, so that a load spike from another
+    process hits all of them alike (this machine is shared)."""
+    out: list[list[float]] = [[] for _ in fns]
+    for _ in range(runs):
+        for fn, times in zip(fns, out, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    return out
+
+
 def bench(
     label: str, path: Path, rgb: np.ndarray, runs: int, threads: int | None, batch: int
 ) -> None:
@@ -47,8 +59,7 @@ def bench(
     x, _ = prepare(rgb, det.layout.preprocess)
     x = x[None]
     model = det._model  # the bare session, for the baseline
-    bare = time_calls(lambda: model.run(x), runs)
-    full = time_calls(lambda: det.detect(rgb), runs)
+    full, bare = time_interleaved([lambda: det.detect(rgb), lambda: model.run(x)], runs)
     n = len(det.detect(rgb))
     print(
         f"{label}: {det.model_id}  {det.family}  input {det.input_size[0]}x{det.input_size[1]}  "
@@ -79,6 +90,7 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--data", type=Path, default=DATA)
+    p.add_argument("--bundled", type=Path, help="benchmark this file as the bundled model")
     args = p.parse_args()
     bgr = cv2.imread(str(args.data / "rgbd_open3d_testdata/TUM_color.png"), cv2.IMREAD_COLOR)
     if bgr is None:
@@ -89,7 +101,7 @@ def main() -> int:
         f"threads {args.threads or 'default'}, "
         f"{os.cpu_count()} CPUs"
     )
-    bundled = default_model_path(must_exist=False)
+    bundled = args.bundled or default_model_path(must_exist=False)
     if bundled.is_file():
         bench("bundled", bundled, rgb, args.runs, args.threads, args.batch)
     else:

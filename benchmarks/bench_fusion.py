@@ -150,9 +150,9 @@ def main(repeat: int = 300, frames: int = 0) -> None:
         t0 = time.perf_counter()
         frame()
         t1 = time.perf_counter()
-        lid = pipe.lidar_depth(scan)
+        lid, flat = pipe._project(scan)
         t2 = time.perf_counter()
-        fused = pipe._fuser.fuse(depth_raw, scale, lid)
+        fused = pipe._fuser.fuse(depth_raw, scale, lid, lidar_flat=flat)
         t3 = time.perf_counter()
         pipe.estimate_methods(fused, boxes, methods=PAPER_METHODS)
         t4 = time.perf_counter()
@@ -167,7 +167,7 @@ def main(repeat: int = 300, frames: int = 0) -> None:
     gc.enable()
     res = frame()
     n_ok = int(sum(r.valid.sum() for r in res.values()))
-    print(f"points projected per frame: {pipe.stats.points_projected // max(pipe.stats.frames, 1)}; "
+    print(f"points projected per frame: {len(pipe.lidar_points(scan))}; "
           f"objects with depth: {n_ok} of {len(boxes) * len(res)}")
     print(f"frame (fuse + estimate)      {_stats(t_frame)}")
     print(f"  LiDAR densify + project    {_stats(t_lidar)}")

@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         rt.model_id = det.model_id
         rt.info.update(detector_id=detector_id, provider=det.provider, family=det.family,
                        model=str(model_path))
-        slot = t.subscribe_latest(keys.camera_rgb(args.robot))
+        slot = t.subscribe_latest(keys.camera_rgb(args.robot), CameraFrame, rt.rejects)
         rt.extra_dropped = lambda: {"frame_overwritten": slot.overwritten}
         pubs: dict[str, object] = {}
         held: deque = deque()
@@ -76,9 +76,7 @@ def run(args: argparse.Namespace) -> int:
                 item = slot.take(timeout=0.2)
                 if item is None:
                     continue
-                frame = rt.rejects.decode(item.payload, CameraFrame, item.key)
-                if frame is None:
-                    continue
+                frame = item.value
                 if keys.robot_of(item.key) != frame.robot:
                     rt.rejects.count("key_mismatch", f"{item.key}: robot {frame.robot!r}")
                     continue

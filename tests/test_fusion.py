@@ -153,3 +153,22 @@ def test_no_per_frame_allocation_of_frame_buffers():
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak < 480 * 640  # less than one byte per pixel: no frame-sized temporaries
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 6.0), st.booleans())
+def test_sparse_lidar_path_equals_dense(seed, lmin, with_camera):
+    rng = np.random.default_rng(seed)
+    h, w = 12, 16
+    raw = rng.integers(0, 12000, (h, w)).astype(np.uint16)
+    hits = rng.integers(0, h * w, 60)
+    z = rng.uniform(0.2, 20.0, 60).astype(np.float32)
+    buf = np.full(h * w, np.inf, np.float32)
+    np.minimum.at(buf, hits, z)
+    lid = np.where(np.isfinite(buf), buf, 0).astype(np.float32).reshape(h, w)
+    cfg = FusionConfig(lidar_min_m=lmin)
+    cam = raw if with_camera else None
+    dense = Fuser(w, h, cfg).fuse(cam, 0.001, lid).copy()
+    sparse = Fuser(w, h, cfg).fuse(cam, 0.001, lid, lidar_flat=hits)
+    assert np.array_equal(dense.depth_m, sparse.depth_m)
+    assert np.array_equal(dense.source, sparse.source)

@@ -84,7 +84,14 @@ def _int(value: Any, src: str | None, fld: str) -> int:
 
 
 def make_camera(
-    K: Any, width: int, height: int, dist: Any = (), *, source: str | None = None, field: str = "K"
+    K: Any,
+    width: int,
+    height: int,
+    dist: Any = (),
+    *,
+    source: str | None = None,
+    field: str = "K",
+    dist_field: str = "dist",
 ) -> CameraIntrinsics:
     """Validated intrinsics, with errors naming ``source``; also checks K against the image size.
 
@@ -96,7 +103,7 @@ def make_camera(
     try:
         cam = CameraIntrinsics(K=K, width=width, height=height, dist=np.asarray(dist, np.float64))
     except CalibrationError as e:
-        fld = field if e.field == "K" else e.field
+        fld = {"K": field, "dist": dist_field}.get(e.field, e.field)
         raise CalibrationError(e.problem, source=source, field=fld) from None
     if not (0.0 <= cam.cx <= cam.width and 0.0 <= cam.cy <= cam.height):
         raise CalibrationError(
@@ -181,7 +188,9 @@ def _project_camera(cam: Any, src: str | None) -> CameraIntrinsics:
         K = np.array([[v["fx"], 0, v["cx"]], [0, v["fy"], v["cy"]], [0, 0, 1]], dtype=np.float64)
     dist = cam.get("dist", [])
     dist = np.zeros(0) if dist is None or dist == [] else _num_array(dist, (len(dist),), src, "camera.dist")
-    return make_camera(K, w, h, dist, source=src, field="camera.K" if "K" in cam else "camera")
+    return make_camera(
+        K, w, h, dist, source=src, field="camera.K" if "K" in cam else "camera", dist_field="camera.dist"
+    )
 
 
 def _project_T(spec: Any, src: str | None) -> np.ndarray:
@@ -467,7 +476,7 @@ def intrinsics_from_opencv_dict(doc: dict, *, source: str | None = None, rectifi
         P = _matrix_node(doc["projection_matrix"], src, "projection_matrix")
         if P.shape != (3, 4):
             raise CalibrationError(f"expected 3x4, got {P.shape}", source=src, field="projection_matrix")
-    return make_camera(K, w, h, dist, source=src, field=kk)
+    return make_camera(K, w, h, dist, source=src, field=kk, dist_field=kd or "distortion_coefficients")
 
 
 def _read_opencv_xml(path: Path) -> dict:
@@ -548,8 +557,8 @@ def load_kitti_calibration(
         raise CalibrationError(f"cam must be 0..3, got {cam}", source=src, field="cam")
     d = parse_kitti_calib(_read_text(Path(path)), source=src)
     pk = f"P{cam}"
-    rk = "R0_rect" if "R0_rect" in d else "R_rect"
-    tk = "Tr_velo_to_cam" if "Tr_velo_to_cam" in d else "Tr_velo_cam"
+    rk = "R_rect" if "R_rect" in d and "R0_rect" not in d else "R0_rect"
+    tk = "Tr_velo_cam" if "Tr_velo_cam" in d and "Tr_velo_to_cam" not in d else "Tr_velo_to_cam"
     for k in (pk, rk, tk):
         if k not in d:
             raise CalibrationError(f"missing (have {sorted(d)})", source=src, field=k)

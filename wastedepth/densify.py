@@ -197,8 +197,11 @@ def range_image(
         scan = LidarScan(xyz=scan)
     lo, hi = _check_window(azimuth_range_deg)
     xt, r, ring = _select(scan, model, lo, hi, keep_all_finite=False)
-    rng, planes = _grid(xt, r, ring, model, lo, hi)
+    rng, cell_point = _grid(xt, r, ring, model, lo, hi)
     n_rows, n_cols = rng.shape
+    planes = np.zeros((3, n_rows * n_cols), np.float32)
+    filled = np.flatnonzero(cell_point >= 0)
+    planes[:, filled] = np.take(xt, cell_point[filled], axis=1)
     return RangeImage(
         range_m=rng,
         xyz=np.moveaxis(planes.reshape(3, n_rows, n_cols), 0, -1),
@@ -210,19 +213,20 @@ def range_image(
 
 
 def _grid(xt, r, ring, model: LidarModel, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """(R, C) float32 range (0 = empty) and (3, R*C) float32 point planes of the range image."""
+    """The range image as (R, C) float32 range (0 = empty) and (R*C,) intp index of each cell's
+    point into the columns of ``xt`` (-1 = empty)."""
     step = model.azimuth_step_deg
     n_cols = max(1, int(np.ceil((hi - lo) / step - 1e-9)))
     n_rows = model.n_rings
     rng = np.zeros((n_rows, n_cols), np.float32)
-    planes = np.zeros((3, n_rows * n_cols), np.float32)
+    cell_point = np.full(n_rows * n_cols, -1, np.intp)
     ok = (r >= model.min_range_m) & (r <= model.max_range_m)
-    if not ok.all():
-        idx = np.flatnonzero(ok)
+    idx = None if ok.all() else np.flatnonzero(ok)
+    if idx is not None:
         xt, r = np.take(xt, idx, axis=1), np.take(r, idx)
         ring = None if ring is None else np.take(ring, idx)
     if len(r) == 0:
-        return rng, planes
+        return rng, cell_point
     x, y, z = xt
     rows = _ring_rows(ring, z / r, model)
     az = np.arctan2(y, x)
@@ -232,7 +236,7 @@ def _grid(xt, r, ring, model: LidarModel, lo: float, hi: float) -> tuple[np.ndar
     az *= np.float32(1.0 / step)
     cols = az.astype(np.intp)
     inside = np.flatnonzero(cols < n_cols)
-    key = rows[inside] * n_cols + cols[inside]
+    key = np.take(rows, inside) * n_cols + np.take(cols, inside)
     rr = np.take(r, inside)
     flat = rng.reshape(-1)
     flat[key] = np.inf
@@ -241,15 +245,16 @@ def _grid(xt, r, ring, model: LidarModel, lo: float, hi: float) -> tuple[np.ndar
     flat.fill(0.0)
     flat[key] = nearest
     win = np.flatnonzero(nearest == rr)
-    planes[:, key[win]] = np.take(xt, inside[win], axis=1)
-    return rng, planes
+    src = np.take(inside, win)
+    cell_point[np.take(key, win)] = src if idx is None else np.take(idx, src)
+    return rng, cell_point
 
 
 def _plane_predicts(h, z, r, i0, i1, iq, tol: float) -> np.ndarray:
     """True where the line through cells i0, i1 meets the ray of cell iq within tol * r_q.
 
     Works in the column's vertical plane, coordinates (horizontal distance ``h``, height
-    ``z``); the cells (flat indices into the range image) all hold returns.
+    ``z``), range ``r``, all per point; ``i0, i1, iq`` index points.
     """
     h0, z0 = np.take(h, i0), np.take(z, i0)
     dh, dz = np.take(h, i1) - h0, np.take(z, i1) - z0
@@ -260,7 +265,9 @@ def _plane_predicts(h, z, r, i0, i1, iq, tol: float) -> np.ndarray:
         return np.abs(s - rq) <= tol * rq
 
 
-def _accepted_pairs(rng, planes, max_range_jump_m, max_range_jump_rel, plane_tol_rel) -> np.ndarray:
+def _accepted_pairs(
+    rng, xt, cell_point, max_range_jump_m, max_range_jump_rel, plane_tol_rel
+) -> np.ndarray:
     """Flat indices ``a`` (lower cell; the upper is ``a + C``) of the pairs to interpolate."""
     n_rows, n_cols = rng.shape
     ra, rb = rng[:-1], rng[1:]
@@ -277,26 +284,28 @@ def _accepted_pairs(rng, planes, max_range_jump_m, max_range_jump_rel, plane_tol
         i_hi = np.where(cand + 2 * C < size, cand + 2 * C, -1)
         valid_lo = (i_lo >= 0) & (np.take(rflat, i_lo) > 0)
         valid_hi = (i_hi >= 0) & (np.take(rflat, i_hi) > 0)
-        i0 = np.concatenate([i_lo, i_hi])
-        i1 = np.concatenate([cand, cand + C])
-        iq = np.concatenate([cand + C, cand])
-        x, y, z = planes
+        # cells -> points (an empty cell maps to point -1: masked by valid_lo/hi below)
+        i0 = np.take(cell_point, np.concatenate([i_lo, i_hi]))
+        i1 = np.take(cell_point, np.concatenate([cand, cand + C]))
+        iq = np.take(cell_point, np.concatenate([cand + C, cand]))
+        x, y, z = xt
         h = np.hypot(x, y)
-        hit = _plane_predicts(h, z, rflat, i0, i1, iq, plane_tol_rel)
+        r = np.sqrt(h * h + z * z)
+        hit = _plane_predicts(h, z, r, i0, i1, iq, plane_tol_rel)
         hit &= np.concatenate([valid_lo, valid_hi])
         n = len(cand)
         ok.reshape(-1)[cand[hit[:n] | hit[n:]]] = True
     return np.flatnonzero(ok)
 
 
-def _interpolate(rng, planes, a, factor: int, interpolation: str, out: np.ndarray) -> None:
+def _interpolate(rng, xt, cell_point, a, factor: int, interpolation: str, out: np.ndarray) -> None:
     """Write the ``(factor - 1) * len(a)`` interpolated points into ``out`` (n, 3)."""
     C = rng.shape[1]
     rflat = rng.reshape(-1)
     b = a + C
     ra, rb = np.take(rflat, a), np.take(rflat, b)
-    pa = np.take(planes, a, axis=1)
-    d = np.take(planes, b, axis=1)
+    pa = np.take(xt, np.take(cell_point, a), axis=1)
+    d = np.take(xt, np.take(cell_point, b), axis=1)
     d -= pa
     m = len(a)
     for k in range(1, factor):
@@ -333,11 +342,12 @@ def interpolate_beams(
     n_rows, n_cols = rimg.range_m.shape
     if factor == 1 or n_rows < 2:
         return np.zeros((0, 3), np.float32)
-    planes = np.ascontiguousarray(np.moveaxis(rimg.xyz, -1, 0).reshape(3, -1), np.float32)
+    xt = np.ascontiguousarray(np.moveaxis(rimg.xyz, -1, 0).reshape(3, -1), np.float32)
     rng = np.ascontiguousarray(rimg.range_m, np.float32)
-    a = _accepted_pairs(rng, planes, max_range_jump_m, max_range_jump_rel, plane_tol_rel)
+    cell_point = np.where(rng.reshape(-1) > 0, np.arange(rng.size), -1)  # cell i = point i
+    a = _accepted_pairs(rng, xt, cell_point, max_range_jump_m, max_range_jump_rel, plane_tol_rel)
     out = np.empty(((factor - 1) * len(a), 3), np.float32)
-    _interpolate(rng, planes, a, factor, interpolation, out)
+    _interpolate(rng, xt, cell_point, a, factor, interpolation, out)
     return out
 
 
@@ -374,9 +384,9 @@ def densify(
     n0 = xt.shape[1]
     if factor == 1 or n0 == 0:
         return np.ascontiguousarray(xt.T)
-    rng, planes = _grid(xt, r, ring, model, lo, hi)
-    a = _accepted_pairs(rng, planes, max_range_jump_m, max_range_jump_rel, plane_tol_rel)
+    rng, cell_point = _grid(xt, r, ring, model, lo, hi)
+    a = _accepted_pairs(rng, xt, cell_point, max_range_jump_m, max_range_jump_rel, plane_tol_rel)
     out = np.empty((n0 + (factor - 1) * len(a), 3), np.float32)
     out[:n0] = xt.T
-    _interpolate(rng, planes, a, factor, interpolation, out[n0:])
+    _interpolate(rng, xt, cell_point, a, factor, interpolation, out[n0:])
     return out

@@ -234,6 +234,14 @@ def _median_sorted(v: np.ndarray) -> float:
     return (float(v[h - 1]) + float(v[h])) / 2.0
 
 
+def _std(v: np.ndarray, mean: float | None = None) -> float:
+    """Population standard deviation of a float32 array (a dot product: fast on small crops)."""
+    if mean is None:
+        mean = np.add.reduce(v, dtype=np.float64) / len(v)
+    dv = v - np.float32(mean)
+    return math.sqrt(max(float(np.dot(dv, dv)) / len(v), 0.0))
+
+
 def _nearest_cluster(v: np.ndarray, p: RobustParams) -> tuple[int, int]:
     n = len(v)
     if n < 2:
@@ -388,8 +396,7 @@ def estimate_methods(
     sp_out = np.full((k, n), np.nan)
     fc_out = np.full((k, n), np.nan)
     fl_out = np.full((k, n), np.nan)
-    need_sources = any(nm in _RANGE_METHODS for nm in names)
-    need_sort = "median" in names
+    need_sort = any(nm == "median" or nm in _RANGE_METHODS for nm in names)
     for i in range(n):
         x0, y0, x1, y1 = regions[i].tolist()
         if empty_box[i]:
@@ -411,12 +418,8 @@ def estimate_methods(
         vals = dc[sel]
         nv = len(vals)
         srcs = source[y0:y1, x0:x1][sel] if nv else None
-        vs = ss = None
-        if nv and need_sources:
-            order = np.argsort(vals, kind="stable")
-            vs, ss = vals[order], srcs[order]
-        elif nv and need_sort:
-            vs = np.sort(vals)
+        vs = np.sort(vals) if nv and need_sort else None
+        full = None  # (mean, std, frac_camera, frac_lidar) of all values, computed once
         for j, nm in enumerate(names):
             if nm == "centre":
                 u, v = int(cu[i]), int(cv[i])
@@ -436,21 +439,32 @@ def estimate_methods(
                 continue
             if nm in _RANGE_METHODS:
                 a, b = _RANGE_FUNCS[nm](vs, p)
-                sup, ssup = vs[a:b], ss[a:b]
-                z = sup.mean(dtype=np.float64) if nm == "trimmed" else _median_sorted(sup)
-            else:
-                sup, ssup = vals, srcs
-                if nm == "average":
-                    z = vals.mean(dtype=np.float64)
-                elif nm == "nearest":
-                    z = float(vals.min())
-                else:  # median
-                    z = _median_sorted(vs)
-            cnt = len(sup)
-            d_out[j, i], np_out[j, i] = float(z), cnt
-            sp_out[j, i] = float(sup.std(dtype=np.float64))
-            fc_out[j, i] = np.count_nonzero(ssup == SOURCE_CAMERA) / cnt
-            fl_out[j, i] = np.count_nonzero(ssup == SOURCE_LIDAR) / cnt
+                # The support is every value in [vs[a], vs[b - 1]] (ties included).
+                lo, hi = vs[a], vs[b - 1]
+                a = int(np.searchsorted(vs, lo, side="left"))
+                b = int(np.searchsorted(vs, hi, side="right"))
+                sup = vs[a:b]
+                cnt = b - a
+                z = np.add.reduce(sup, dtype=np.float64) / cnt if nm == "trimmed" else _median_sorted(sup)
+                inr = (vals >= lo) & (vals <= hi)
+                ssup = srcs[inr]
+                d_out[j, i], np_out[j, i] = float(z), cnt
+                sp_out[j, i] = _std(sup)
+                fc_out[j, i] = np.count_nonzero(ssup == SOURCE_CAMERA) / cnt
+                fl_out[j, i] = np.count_nonzero(ssup == SOURCE_LIDAR) / cnt
+                continue
+            if full is None:
+                mean = np.add.reduce(vals, dtype=np.float64) / nv
+                full = (mean, _std(vals, mean), np.count_nonzero(srcs == SOURCE_CAMERA) / nv,
+                        np.count_nonzero(srcs == SOURCE_LIDAR) / nv)
+            if nm == "average":
+                z = full[0]
+            elif nm == "nearest":
+                z = float(vs[0]) if vs is not None else float(np.minimum.reduce(vals))
+            else:  # median
+                z = _median_sorted(vs)
+            d_out[j, i], np_out[j, i] = float(z), nv
+            sp_out[j, i], fc_out[j, i], fl_out[j, i] = full[1], full[2], full[3]
     out = {}
     for j, nm in enumerate(names):
         ok = st_out[j] == Status.OK

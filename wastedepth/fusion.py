@@ -103,11 +103,11 @@ class Fuser:
         self._depth = np.zeros(shape, np.float32)
         self._source = np.zeros(shape, np.uint8)
         self._cam = np.zeros(shape, np.float32)
-        # uint8 0/255 masks for OpenCV
-        self._m1 = np.zeros(shape, np.uint8)
-        self._m2 = np.zeros(shape, np.uint8)
-        self._m3 = np.zeros(shape, np.uint8)
-        self._m4 = np.zeros(shape, np.uint8)
+        self._m1 = np.zeros(shape, bool)
+        self._m2 = np.zeros(shape, bool)
+        self._m3 = np.zeros(shape, bool)
+        self._m4 = np.zeros(shape, bool)
+        self._m5 = np.zeros(shape, bool)
         self._bad = np.zeros(shape, bool)
         self._out = FusedDepth(self._depth, self._source)
 
@@ -140,6 +140,8 @@ class Fuser:
         depth: np.ndarray | None,
         depth_scale: float = 0.001,
         lidar_depth_m: np.ndarray | None = None,
+        *,
+        lidar_flat: np.ndarray | None = None,
     ) -> FusedDepth:
         """Fuse one frame by the rules of the module docstring.
 
@@ -149,65 +151,103 @@ class Fuser:
             depth_scale: metres per z16 unit.
             lidar_depth_m: (H, W) float32 projected LiDAR depth, metres, 0 = no return; None
                 when the LiDAR stream is missing.
+            lidar_flat: optional (M,) flat indices (``row * W + col``) covering every non-zero
+                pixel of ``lidar_depth_m`` (repeats allowed, e.g. the projection's hits before
+                the z-buffer): the LiDAR rules then run on those pixels only (the fast path
+                of :class:`wastedepth.pipeline.DepthPipeline`); same result as without.
 
         Returns:
             FusedDepth viewing this Fuser's buffers (valid until the next call).
         """
-        import cv2  # masks as uint8 0/255: OpenCV's masked copies are 3-4x numpy's
+        import cv2  # its masked copy is 10-30x numpy's boolean-mask assignment
 
         cfg = self.config
         d, s = self._depth, self._source
-        cam_sel, lid_sel, taken, tmp = self._m1, self._m2, self._m3, self._m4
+        cam_sel, lid_sel, taken, tmp, tmp2 = self._m1, self._m2, self._m3, self._m4, self._m5
+        u8 = lambda m: m.view(np.uint8)  # noqa: E731  (bool buffers as 0/1 masks)
         lid = None
         if lidar_depth_m is not None:
             self._check(lidar_depth_m, "LiDAR depth image")
-            lid = np.asarray(lidar_depth_m, dtype=np.float32)
+            lid = np.ascontiguousarray(lidar_depth_m, dtype=np.float32)
         d.fill(0.0)
         if depth is None:
             if lid is None:
                 s.fill(SOURCE_NONE)
             else:
-                cv2.inRange(lid, _TINY, _BIG, dst=lid_sel)
-                cv2.copyTo(lid, lid_sel, d)
-                cv2.bitwise_and(lid_sel, SOURCE_LIDAR, dst=s)
+                np.greater(lid, 0.0, out=lid_sel)
+                cv2.copyTo(lid, u8(lid_sel), d)
+                np.left_shift(u8(lid_sel), 1, out=s)  # 1 -> 2 == SOURCE_LIDAR
             return self._out
         c = self.camera_metres(depth, depth_scale)
+        if lid is not None and lidar_flat is not None:
+            return self._fuse_sparse(c, lid, np.asarray(lidar_flat, dtype=np.intp))
         cmax = np.float32(cfg.camera_max_m)
         # Rule 1: the camera's trusted band.
-        cv2.inRange(c, float(np.float32(cfg.camera_min_m)), float(cmax), dst=cam_sel)
-        # Rule 3 candidates: far camera depth (computed first, masked below).
-        cv2.inRange(c, float(np.nextafter(cmax, np.float32(np.inf))),
-                    float(np.float32(cfg.camera_fill_max_m)), dst=tmp)
+        np.greater_equal(c, np.float32(cfg.camera_min_m), out=cam_sel)
+        np.less_equal(c, cmax, out=tmp)
+        np.logical_and(cam_sel, tmp, out=cam_sel)
+        # Rule 3 candidates: far camera depth (masked by what rule 2 takes, below).
+        np.greater(c, cmax, out=tmp)
+        np.less_equal(c, np.float32(cfg.camera_fill_max_m), out=tmp2)
+        np.logical_and(tmp, tmp2, out=tmp)
         if lid is None:
-            cv2.bitwise_or(cam_sel, tmp, dst=cam_sel)
-            cv2.copyTo(c, cam_sel, d)
-            cv2.bitwise_and(cam_sel, SOURCE_CAMERA, dst=s)
+            np.logical_or(cam_sel, tmp, out=cam_sel)
+            cv2.copyTo(c, u8(cam_sel), d)
+            np.copyto(u8(s), u8(cam_sel))  # 1 == SOURCE_CAMERA
             return self._out
         # Rule 2: the LiDAR's trusted band where the camera is not in its band.
-        cv2.inRange(lid, max(float(np.float32(cfg.lidar_min_m)), _TINY), _BIG, dst=lid_sel)
-        cv2.bitwise_not(cam_sel, dst=taken)
-        cv2.bitwise_and(lid_sel, taken, dst=lid_sel)
-        cv2.bitwise_or(cam_sel, lid_sel, dst=taken)
+        if np.float32(cfg.lidar_min_m) > 0:
+            np.greater_equal(lid, np.float32(cfg.lidar_min_m), out=lid_sel)
+        else:
+            np.greater(lid, 0.0, out=lid_sel)
+        np.logical_not(cam_sel, out=taken)
+        np.logical_and(lid_sel, taken, out=lid_sel)
+        np.logical_or(cam_sel, lid_sel, out=taken)
         # Rule 3: far camera depth where nothing was taken yet.
-        cv2.bitwise_not(taken, dst=taken)
-        cv2.bitwise_and(tmp, taken, dst=tmp)
-        cv2.bitwise_or(cam_sel, tmp, dst=cam_sel)
-        # Rule 4: any LiDAR return in what is left.
-        cv2.bitwise_not(tmp, dst=tmp)
-        cv2.bitwise_and(taken, tmp, dst=taken)  # still free after rule 3
-        cv2.inRange(lid, _TINY, _BIG, dst=tmp)
-        cv2.bitwise_and(tmp, taken, dst=tmp)
-        cv2.bitwise_or(lid_sel, tmp, dst=lid_sel)
-        cv2.copyTo(c, cam_sel, d)
-        cv2.copyTo(lid, lid_sel, d)
-        cv2.bitwise_and(cam_sel, SOURCE_CAMERA, dst=s)
-        cv2.bitwise_and(lid_sel, SOURCE_LIDAR, dst=tmp)
-        cv2.bitwise_or(s, tmp, dst=s)
+        np.logical_not(taken, out=tmp2)  # free
+        np.logical_and(tmp, tmp2, out=tmp)
+        np.logical_or(cam_sel, tmp, out=cam_sel)
+        # Rule 4: any LiDAR return in what is still free.
+        np.logical_not(tmp, out=tmp)
+        np.logical_and(tmp2, tmp, out=tmp2)
+        np.greater(lid, 0.0, out=tmp)
+        np.logical_and(tmp, tmp2, out=tmp)
+        np.logical_or(lid_sel, tmp, out=lid_sel)
+        cv2.copyTo(c, u8(cam_sel), d)
+        cv2.copyTo(lid, u8(lid_sel), d)
+        np.left_shift(u8(lid_sel), 1, out=s)
+        np.bitwise_or(s, u8(cam_sel), out=s)
         return self._out
 
 
-_TINY = 1e-30  # smallest LiDAR depth that counts as a return (0 = none)
-_BIG = 3.0e38
+    def _fuse_sparse(self, c: np.ndarray, lid: np.ndarray, flat: np.ndarray) -> FusedDepth:
+        """The rules with the camera dense and the LiDAR only at its pixels ``flat``."""
+        import cv2
+
+        cfg = self.config
+        d, s = self._depth, self._source
+        keep, tmp = self._m1, self._m4
+        cmin, cmax = np.float32(cfg.camera_min_m), np.float32(cfg.camera_max_m)
+        # Camera everywhere it is valid (rules 1 and 3), then the LiDAR where it wins.
+        np.greater_equal(c, cmin, out=keep)
+        np.less_equal(c, np.float32(cfg.camera_fill_max_m), out=tmp)
+        np.logical_and(keep, tmp, out=keep)
+        cv2.copyTo(c, keep.view(np.uint8), d)
+        np.copyto(s.view(bool), keep)
+        if len(flat) == 0:
+            return self._out
+        if (flat.min() < 0 or flat.max() >= d.size):
+            raise InputError(f"lidar_flat: indices must lie in [0, {d.size}), got {flat.min()}..{flat.max()}")
+        c_at = c.reshape(-1)[flat]
+        l_at = lid.reshape(-1)[flat]
+        band = (c_at >= cmin) & (c_at <= cmax)
+        fill = (c_at > cmax) & (c_at <= np.float32(cfg.camera_fill_max_m))
+        l_trusted = l_at >= np.float32(cfg.lidar_min_m) if np.float32(cfg.lidar_min_m) > 0 else l_at > 0
+        win = (l_at > 0) & ~band & (l_trusted | ~fill)
+        idx = flat[win]
+        d.reshape(-1)[idx] = l_at[win]
+        s.reshape(-1)[idx] = SOURCE_LIDAR
+        return self._out
 
 
 def fuse_depth(

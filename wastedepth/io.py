@@ -45,7 +45,7 @@ def _check_empty(scan: LidarScan, src: str, allow_empty: bool) -> LidarScan:
 
 def clean_scan(scan: LidarScan) -> tuple[LidarScan, int]:
     """The scan without its non-finite points (NaN/inf in x, y or z), and how many were dropped."""
-    finite = np.isfinite(scan.xyz).all(axis=1)
+    finite = np.isfinite(scan.xyz @ np.ones(3, np.float32))  # NaN/inf in any coordinate
     n_bad = int(len(finite) - np.count_nonzero(finite))
     return (scan if n_bad == 0 else scan.select(finite)), n_bad
 

@@ -25,7 +25,7 @@ from wastedepth.estimate import (
 )
 from wastedepth.densify import camera_azimuth_window, densify
 from wastedepth.fusion import Fuser, FusionConfig
-from wastedepth.projection import lidar_depth_image
+from wastedepth.projection import project_to_pixels, zbuffer
 from wastedepth.sensors import VLP16, LidarModel
 from wastedepth.types import Detections, FusedDepth, LidarScan
 
@@ -111,9 +111,14 @@ class DepthPipeline:
 
     def lidar_depth(self, scan: LidarScan) -> np.ndarray:
         """(H, W) float32 sparse LiDAR depth of ``scan`` (z-buffered; a reused buffer)."""
+        return self._project(scan)[0]
+
+    def _project(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
+        """The z-buffered LiDAR depth image (reused buffer) and the flat pixel index of every hit."""
         pts = self.lidar_points(scan)
         self.stats.points_projected += len(pts)
-        return lidar_depth_image(pts, self.calib, min_depth_m=self.config.lidar_min_depth_m, out=self._lidar)
+        flat, z, _ = project_to_pixels(pts, self.calib, min_depth_m=self.config.lidar_min_depth_m)
+        return zbuffer(flat, z, self._lidar), flat
 
     def fuse(
         self,
@@ -143,13 +148,15 @@ class DepthPipeline:
                     "align the depth to the colour stream or load the matching calibration"
                 )
         self.stats.frames += 1
-        lid = None
+        lid = flat = None
         if scan is not None:
             self.stats.lidar_frames += 1
-            lid = self.lidar_depth(scan)
+            lid, flat = self._project(scan)
+        else:
+            self._lidar.fill(0.0)
         if depth_raw is not None:
             self.stats.camera_frames += 1
-        return self._fuser.fuse(depth_raw, depth_scale, lid)
+        return self._fuser.fuse(depth_raw, depth_scale, lid, lidar_flat=flat)
 
     @property
     def last_lidar_depth(self) -> np.ndarray:

@@ -128,17 +128,17 @@ def load_json5_file(path: str | os.PathLike) -> zenoh.Config:
 
 @dataclass(frozen=True)
 class Received:
-    """One raw sample: its key, payload bytes and local arrival time (ns)."""
+    """One sample: its key, its decoded message (or raw payload bytes) and local arrival time (ns)."""
 
     key: str
-    payload: bytes
+    value: object
     received_ns: int
 
 
 class LatestSlot:
     """Latest-wins delivery: one slot per key, a newer sample overwrites an unread one.
 
-    The zenoh callback only stores bytes (no decoding), so it never blocks the session. ``take``
+    The zenoh callback stores the (validated) message only, so it never blocks the session. ``take``
     returns the oldest pending key's sample first, so several robots on a wildcard are served in
     turn. ``overwritten`` counts the samples dropped because a newer one arrived first.
     """
@@ -323,12 +323,26 @@ class Transport:
 
         self._keep(self.session.declare_subscriber(key, on_sample))
 
-    def subscribe_latest(self, key: str, slot: LatestSlot | None = None) -> LatestSlot:
-        """Store raw samples of ``key`` into a :class:`LatestSlot` (latest wins per key)."""
+    def subscribe_latest(self, key: str, model: type[Message] | None, rejects: Rejects | None,
+                         slot: LatestSlot | None = None) -> LatestSlot:
+        """Deliver samples of ``key`` into a :class:`LatestSlot` (latest wins per key).
+
+        With ``model``, each payload is decoded and validated in the callback (msgpack and
+        pydantic only: a fraction of a millisecond for a camera frame) and only valid messages
+        enter the slot, so a malformed sample is counted in ``rejects`` and never displaces a
+        good one; without, the raw bytes are stored.
+        """
         slot = slot or LatestSlot()
 
         def on_sample(sample: zenoh.Sample) -> None:
-            slot.put(Received(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+            k = str(sample.key_expr)
+            now = time.time_ns()
+            value = sample.payload.to_bytes()
+            if model is not None:
+                value = rejects.decode(value, model, k)
+                if value is None:
+                    return
+            slot.put(Received(k, value, now))
 
         self._keep(self.session.declare_subscriber(key, on_sample))
         return slot

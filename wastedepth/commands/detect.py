@@ -33,7 +33,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--family",
         default="auto",
-        choices=["auto", "yolov5", "yolov5-seg", "yolov8", "yolov8-seg", "yolox", "nanodet"],
+        choices=[
+            "auto",
+            "yolov5",
+            "yolov5-seg",
+            "yolov8",
+            "yolov8-seg",
+            "yolo-end2end",
+            "yolox",
+            "nanodet",
+        ],
         help="model family (default: detected from the outputs)",
     )
     parser.add_argument("--fp16", action="store_true", help="fp16 where the provider allows it")

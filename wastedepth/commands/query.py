@@ -62,6 +62,16 @@ def format_table(msg, now_ns: int | None = None) -> str:
     return "\n".join(lines)
 
 
+def ask(t, key: str, params: dict, timeout: float) -> list:
+    """Query ``key``, retrying while a just-opened session has not yet learned the routes."""
+    deadline = time.monotonic() + timeout
+    while True:
+        replies = t.get(key, params, timeout=max(0.1, deadline - time.monotonic()))
+        if replies or time.monotonic() >= deadline:
+            return replies
+        time.sleep(0.1)
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.schemas import keys
     from wastedepth.schemas.codec import RejectedMessage, decode_json
@@ -74,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     with Transport.open(config_from_args(args)) as t:
         while True:
-            replies = t.get(keys.query_objects(args.robot), params, timeout=args.timeout)
+            replies = ask(t, keys.query_objects(args.robot), params, args.timeout)
             if not replies:
                 print(f"no reply from {keys.query_objects(args.robot)} (is fusion running?)",
                       file=sys.stderr)

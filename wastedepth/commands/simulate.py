@@ -18,12 +18,22 @@ ORDER = 20
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group()
-    src.add_argument("--scenario", default=None, metavar="NAME|PATH",
-                     help="shipped scenario name or .toml/.json file (default: paper_exp1)")
+    src.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|PATH",
+        help="shipped scenario name or .toml/.json file (default: paper_exp1)",
+    )
     src.add_argument("--random", type=int, metavar="SEED", help="a random scene from this seed")
-    parser.add_argument("--objects", type=int, metavar="N", help="with --random: number of objects (1-12)")
-    parser.add_argument("--frames", type=int, default=1, metavar="N", help="frames to write (default 1)")
-    parser.add_argument("--start", type=int, default=0, metavar="I", help="first frame index (default 0)")
+    parser.add_argument(
+        "--objects", type=int, metavar="N", help="with --random: number of objects (1-12)"
+    )
+    parser.add_argument(
+        "--frames", type=int, default=1, metavar="N", help="frames to write (default 1)"
+    )
+    parser.add_argument(
+        "--start", type=int, default=0, metavar="I", help="first frame index (default 0)"
+    )
     parser.add_argument("--out", required=True, metavar="FOLDER", help="output folder (created)")
 
 
@@ -46,10 +56,14 @@ def run(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     folder = write_recording(args.out, sim, args.frames, start=args.start)
     t2 = time.perf_counter()
-    print(f"{scene.name}: {len(scene.objects)} objects, {len(sim.truth)} visible; rendered in "
-          f"{t1 - t0:.2f} s, wrote {args.frames} frame(s) to {folder} in {t2 - t1:.2f} s")
+    print(
+        f"{scene.name}: {len(scene.objects)} objects, {len(sim.truth)} visible; rendered in "
+        f"{t1 - t0:.2f} s, wrote {args.frames} frame(s) to {folder} in {t2 - t1:.2f} s"
+    )
     for t in sim.truth:
         x1, y1, x2, y2 = (int(v) for v in t.xyxy)
-        print(f"  #{t.id:<2d} {t.class_name:8s} depth {t.depth_m:6.3f} m  box [{x1}, {y1}, {x2}, {y2}]"
-              f"  visible {t.visible_fraction:4.0%}")
+        print(
+            f"  #{t.id:<2d} {t.class_name:8s} depth {t.depth_m:6.3f} m  box [{x1}, {y1}, {x2}, {y2}]"
+            f"  visible {t.visible_fraction:4.0%}"
+        )
     return 0

@@ -52,11 +52,11 @@ def run(args: argparse.Namespace) -> int:
 
     with Transport.open(config_from_args(args)) as t:
         t.subscribe(keys.status(args.robot), ServiceStatus, on_status, Rejects())
+        time.sleep(args.wait)  # statuses come about once a second; routes settle meanwhile
         robots = (args.robot, "_shared") if args.robot != "*" else ("*",)
         alive = set()
         for r in robots:
             alive |= {k.split("/", 1)[1].replace("/alive/", "/") for k in t.alive_keys(keys.alive(r))}
-        time.sleep(args.wait)
     with lock:
         names = sorted(set(statuses) | alive)
     if not names:

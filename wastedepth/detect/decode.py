@@ -206,38 +206,31 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
 
 
-NMS_BLOCK = 128  # boxes resolved per step of the blocked NMS
-
-
 def nms(
     xyxy: np.ndarray, score: np.ndarray, iou_threshold: float, max_det: int | None = None
 ) -> np.ndarray:
     """Greedy NMS: indices of kept boxes, best score first; a box is dropped when its IoU with a
     kept, higher-scoring box is above ``iou_threshold``. Stops after ``max_det`` kept boxes.
 
-    Blocked so that Python loops over blocks, not boxes: the best :data:`NMS_BLOCK` boxes still
-    alive are resolved among themselves (a small IoU matrix), then the boxes they keep suppress
-    all later boxes in one vectorised step. The result equals the one-box-at-a-time greedy NMS.
+    One vectorised pass over the remaining boxes per kept box. (A blocked Cluster-NMS variant
+    was measured slower on real YOLOX / NanoDet outputs at thresholds 0.25 to 0.001.)
     """
-    n = len(score)
-    limit = n if max_det is None else min(n, max_det)
     order = np.argsort(-score, kind="stable")
-    boxes = xyxy.astype(np.float32, copy=False)
-    keep: list[np.ndarray] = []
-    kept = 0
-    while order.size and kept < limit:
-        blk, order = order[:NMS_BLOCK], order[NMS_BLOCK:]
-        over = box_iou(boxes[blk], boxes[blk]) > iou_threshold
-        alive = np.ones(len(blk), bool)
-        for i in range(len(blk)):
-            if alive[i]:
-                alive[i + 1 :] &= ~over[i, i + 1 :]
-        winners = blk[alive][: limit - kept]
-        keep.append(winners)
-        kept += len(winners)
-        if order.size and kept < limit:
-            order = order[~(box_iou(boxes[winners], boxes[order]) > iou_threshold).any(0)]
-    return np.concatenate(keep) if keep else np.zeros(0, np.int64)
+    x1, y1, x2, y2 = (np.ascontiguousarray(xyxy[:, i], np.float32) for i in range(4))
+    area = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    keep = []
+    while order.size:
+        i = order[0]
+        keep.append(i)
+        if max_det is not None and len(keep) >= max_det:
+            break
+        rest = order[1:]
+        iw = np.clip(np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest]), 0, None)
+        ih = np.clip(np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest]), 0, None)
+        inter = iw * ih
+        iou = inter / np.maximum(area[i] + area[rest] - inter, 1e-9)
+        order = rest[iou <= iou_threshold]
+    return np.asarray(keep, np.int64)
 
 
 def batched_nms(

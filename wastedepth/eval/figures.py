@@ -130,13 +130,15 @@ def sources_panel(
     c = np.zeros((H, W, 3), np.uint8)
     cam = fused.source == SOURCE_CAMERA
     lid = fused.source == SOURCE_LIDAR
-    ramp = (60 + 195 * t).astype(np.uint8)
-    c[cam] = np.stack([ramp[cam], (ramp[cam] * 0.75).astype(np.uint8), np.zeros(cam.sum(), np.uint8)], -1)
-    lid_d = cv2.dilate(lid.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~cam
-    ramp_l = cv2.dilate(np.where(lid, ramp, 0), np.ones((3, 3), np.uint8))
-    c[lid_d] = np.stack([np.zeros(lid_d.sum(), np.uint8), (ramp_l[lid_d] * 0.55).astype(np.uint8), ramp_l[lid_d]], -1)
+    ramp = (110 + 145 * t).astype(np.uint8)
+    c[cam] = np.stack([ramp[cam], (ramp[cam] * 0.6).astype(np.uint8), np.zeros(cam.sum(), np.uint8)], -1)
+    # LiDAR pixels are thin beam lines: drawn 3 px wide (over camera pixels) to be visible.
+    grown = spread_points(np.where(lid, fused.depth_m, 0), 3) > 0
+    tl = np.clip(1 - spread_points(np.where(lid, fused.depth_m, 0), 3) / max_m, 0, 1)
+    rl = (150 + 105 * tl).astype(np.uint8)
+    c[grown] = np.stack([np.zeros(grown.sum(), np.uint8), (rl[grown] * 0.45).astype(np.uint8), rl[grown]], -1)
     tiles = []
-    for img, name in ((a, "(a) camera depth"), (b, "(b) LiDAR depth"), (c, "(c) fused: blue=camera, red=LiDAR")):
+    for img, name in ((a, "(a) camera depth"), (b, "(b) LiDAR depth"), (c, "(c) fused source: blue=camera, red=LiDAR")):
         h = int(round(H * width / W))
         t_img = cv2.resize(img, (width, h), interpolation=cv2.INTER_NEAREST)
         _label(t_img, name, 3, 18, (255, 255, 255), 0.45)

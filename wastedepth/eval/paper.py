@@ -47,10 +47,13 @@ class SimPlan:
     detector_note: str = ""
     progress: bool = True
     methods: tuple[str, ...] = field(default_factory=tuple)
+    overall_scenarios: tuple[str, ...] = ("paper_exp1", "paper_exp2", "paper_exp3")
+    simulators: dict = field(default_factory=dict)  # rendered scenes, reused across experiments
 
     @classmethod
     def quick(cls) -> SimPlan:
-        return cls(frames_per_scenario=1, random_scenes=1, frames_per_random=1, shrinks=(0.0, 0.4, 0.8))
+        return cls(frames_per_scenario=1, random_scenes=1, frames_per_random=1, shrinks=(0.0, 0.4, 0.8),
+                   overall_scenarios=("paper_exp1",))
 
 
 def load_detector(conf: float = 0.05):
@@ -69,13 +72,15 @@ def _sim():
     return simulate
 
 
-def _frames(scene, n: int):
+def _frames(plan: SimPlan, scene, n: int):
+    """Frames 0..n-1 of ``scene`` (rendered once per plan: experiments and overall share it)."""
     sim_mod = _sim()
-    rig = sim_mod.SimRig.default()
-    sim = sim_mod.Simulator(scene, rig)
-    model = getattr(rig, "lidar", None) or getattr(rig, "lidar_model", None)
+    key = (scene.name, scene.seed)
+    if key not in plan.simulators:
+        plan.simulators[key] = sim_mod.Simulator(scene, sim_mod.SimRig.default())
+    sim = plan.simulators[key]
     for i in range(n):
-        yield sim.frame(i), model
+        yield sim.frame(i), sim.rig.lidar
 
 
 def _dets(plan: SimPlan, rgb, ops=OPERATING_POINTS[:1]) -> dict:
@@ -95,7 +100,7 @@ def experiment1(plan: SimPlan, bar=None) -> dict:
     methods = plan.methods
     recs, det_rows, pictures = [], [], {}
     scene = _sim().load_scenario("paper_exp1")
-    for i, (fr, model) in enumerate(_frames(scene, plan.frames_per_scenario)):
+    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
         dets = _dets(plan, fr.rgb)
         keep = (lambda n, f: pictures.setdefault(n, (fr, f))) if i == 0 else None
         r, d = score_frame(fr, model, meta={"experiment": "exp1", "scene": scene.name, "frame": i},
@@ -152,7 +157,7 @@ def experiment2(plan: SimPlan, bar=None) -> dict:
     methods = plan.methods
     recs, det_rows, pictures = [], [], {}
     scene = _sim().load_scenario("paper_exp2")
-    for i, (fr, model) in enumerate(_frames(scene, plan.frames_per_scenario)):
+    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
         dets = _dets(plan, fr.rgb)
         keep = (lambda n, f: pictures.setdefault(n, (fr, f))) if i == 0 else None
         r, d = score_frame(fr, model, meta={"experiment": "exp2", "scene": scene.name, "frame": i},
@@ -193,7 +198,7 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
     scene = _sim().load_scenario("paper_exp3")
     _, _, default = methods_available()
     methods = tuple(dict.fromkeys(("average", default)))
-    for i, (fr, model) in enumerate(_frames(scene, plan.frames_per_scenario)):
+    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
         dets = _dets(plan, fr.rgb, OPERATING_POINTS)
         keep = (lambda n, f: pictures.setdefault(n, (fr, f, dets))) if i == 0 else None
         r, d = score_frame(fr, model, meta={"experiment": "exp3", "scene": scene.name, "frame": i},
@@ -238,12 +243,12 @@ OVERALL_MODALITIES: tuple[Modality, ...] = (FUSED, FUSED_RAW, CAMERA_ONLY, LIDAR
 def overall(plan: SimPlan, bar=None) -> dict:
     """Table 3 in simulation: the paper's scenarios and random scenes, all modalities and methods."""
     sim_mod = _sim()
-    scenes = [(sim_mod.load_scenario(n), plan.frames_per_scenario) for n in ("paper_exp1", "paper_exp2", "paper_exp3")]
+    scenes = [(sim_mod.load_scenario(n), plan.frames_per_scenario) for n in plan.overall_scenarios]
     scenes += [(sim_mod.random_scene(plan.first_random_seed + k), plan.frames_per_random)
                for k in range(plan.random_scenes)]  # fmt: skip
     recs, det_rows = [], []
     for scene, n in scenes:
-        for i, (fr, model) in enumerate(_frames(scene, n)):
+        for i, (fr, model) in enumerate(_frames(plan, scene, n)):
             dets = _dets(plan, fr.rgb)
             r, d = score_frame(fr, model, meta={"experiment": "overall", "scene": scene.name, "frame": i},
                                modalities=OVERALL_MODALITIES, methods=plan.methods, shrinks=OVERALL_SHRINKS,
@@ -262,4 +267,5 @@ def overall(plan: SimPlan, bar=None) -> dict:
 def n_frames(plan: SimPlan) -> dict[str, int]:
     """Frames each part renders (for progress bars)."""
     s = plan.frames_per_scenario
-    return {"exp1": s, "exp2": s, "exp3": s, "overall": 3 * s + plan.random_scenes * plan.frames_per_random}
+    return {"exp1": s, "exp2": s, "exp3": s,
+            "overall": len(plan.overall_scenarios) * s + plan.random_scenes * plan.frames_per_random}

@@ -9,7 +9,6 @@ recommended default) are computed here from those numbers rather than typed in.
 from __future__ import annotations
 
 import math
-import shutil
 import sys
 from pathlib import Path
 
@@ -75,8 +74,6 @@ def _copy_figure(src: Path, dst: Path, max_side: int) -> None:
 
 def write_report(res: Results, page: Path) -> Path:
     """Write the results page to ``page`` and its pictures to ``page.parent / "img"``."""
-    from wastedepth.eval.report_page import render
-
     img_dir = page.parent / "img"
     copied = {}
     for name, side in PAGE_FIGURES:
@@ -85,9 +82,6 @@ def write_report(res: Results, page: Path) -> Path:
             copied[name] = f"img/eval_{name}.png"
     page.parent.mkdir(parents=True, exist_ok=True)
     page.write_text(render(res, copied))
-    summary = res.out / "summary.json"
-    if summary.exists():
-        shutil.copyfile(summary, img_dir.parent / "results_summary.json") if False else None
     return page
 
 

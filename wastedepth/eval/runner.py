@@ -92,17 +92,23 @@ def estimate_sweep(
     ``(method, None)`` holds the mask-region estimates when ``masks`` is given.
     """
     from wastedepth.estimate import estimate_methods
+    from wastedepth.eval.proposed import PROPOSED_METHODS, centre_cluster
 
     out: dict[tuple[str, float | None], np.ndarray] = {}
     boxes = np.asarray(boxes, float).reshape(-1, 4)
+    lib = tuple(m for m in methods if m not in PROPOSED_METHODS)
     for s in shrinks:
-        res = estimate_methods(fused, boxes, calib.camera, methods=tuple(methods), shrink=float(s))
+        res = estimate_methods(fused, boxes, calib.camera, methods=lib, shrink=float(s)) if lib else {}
         for m in methods:
-            out[(m, float(s))] = _depths(res, m)
+            out[(m, float(s))] = centre_cluster(fused, boxes, float(s)) if m in PROPOSED_METHODS else _depths(res, m)
     if masks is not None and len(boxes):
-        res = estimate_methods(fused, boxes, calib.camera, methods=tuple(methods), masks=masks)
+        res = estimate_methods(fused, boxes, calib.camera, methods=lib, masks=masks) if lib else {}
         for m in methods:
-            out[(m, None)] = _depths(res, m)
+            if m in PROPOSED_METHODS:  # a mask has no centre prior to add: its median cluster
+                out[(m, None)] = _depths(estimate_methods(fused, boxes, calib.camera, methods=("median",),
+                                                          masks=masks), "median")  # fmt: skip
+            else:
+                out[(m, None)] = _depths(res, m)
     return out
 
 
@@ -114,7 +120,13 @@ def _depths(res: dict, method: str) -> np.ndarray:
 
 
 def methods_available() -> tuple[tuple[str, ...], tuple[str, ...], str]:
-    """(paper methods, robust methods, default method) as the estimator module declares them."""
-    from wastedepth import estimate as est
+    """(paper methods, robust methods, default method) as the estimator module declares them.
 
-    return tuple(est.PAPER_METHODS), tuple(est.ROBUST_METHODS), est.DEFAULT_METHOD
+    The robust methods include the evaluation's own candidates (:mod:`wastedepth.eval.proposed`)
+    that the library does not (yet) have.
+    """
+    from wastedepth import estimate as est
+    from wastedepth.eval.proposed import PROPOSED_METHODS
+
+    robust = tuple(est.ROBUST_METHODS) + tuple(m for m in PROPOSED_METHODS if m not in est.METHODS)
+    return tuple(est.PAPER_METHODS), robust, est.DEFAULT_METHOD

@@ -26,23 +26,64 @@ from wastedepth.simulate.scene import CLASSES, Clutter, Scene, SceneObject
 
 UP = np.array([0.0, -1.0, 0.0])
 
-PLASTIC_TINTS = [(0.72, 0.84, 0.92), (0.40, 0.70, 0.48), (0.38, 0.56, 0.86), (0.86, 0.88, 0.90),
-                 (0.92, 0.55, 0.25), (0.85, 0.85, 0.55)]
-LABEL_COLORS = [(0.85, 0.12, 0.12), (0.10, 0.30, 0.75), (0.95, 0.75, 0.10), (0.10, 0.55, 0.25),
-                (0.95, 0.95, 0.95), (0.55, 0.10, 0.55), (0.95, 0.45, 0.05)]
-CAP_COLORS = [(0.95, 0.95, 0.95), (0.10, 0.30, 0.80), (0.85, 0.10, 0.10), (0.10, 0.60, 0.20),
-              (0.95, 0.80, 0.10), (0.15, 0.15, 0.15)]
+PLASTIC_TINTS = [
+    (0.72, 0.84, 0.92),
+    (0.40, 0.70, 0.48),
+    (0.38, 0.56, 0.86),
+    (0.86, 0.88, 0.90),
+    (0.92, 0.55, 0.25),
+    (0.85, 0.85, 0.55),
+]
+LABEL_COLORS = [
+    (0.85, 0.12, 0.12),
+    (0.10, 0.30, 0.75),
+    (0.95, 0.75, 0.10),
+    (0.10, 0.55, 0.25),
+    (0.95, 0.95, 0.95),
+    (0.55, 0.10, 0.55),
+    (0.95, 0.45, 0.05),
+]
+CAP_COLORS = [
+    (0.95, 0.95, 0.95),
+    (0.10, 0.30, 0.80),
+    (0.85, 0.10, 0.10),
+    (0.10, 0.60, 0.20),
+    (0.95, 0.80, 0.10),
+    (0.15, 0.15, 0.15),
+]
 GLASS_TINTS = [(0.08, 0.30, 0.10), (0.32, 0.17, 0.05), (0.60, 0.68, 0.64), (0.05, 0.14, 0.07)]
-CAN_COLORS = [(0.80, 0.08, 0.10), (0.75, 0.76, 0.78), (0.10, 0.25, 0.70), (0.10, 0.45, 0.20),
-              (0.12, 0.12, 0.12), (0.85, 0.65, 0.15), (0.95, 0.95, 0.95)]
-CARTON_BASES = [(0.95, 0.95, 0.92), (0.98, 0.85, 0.25), (0.95, 0.55, 0.15), (0.35, 0.60, 0.90),
-                (0.60, 0.45, 0.30), (0.90, 0.90, 0.95), (0.80, 0.15, 0.15)]
+CAN_COLORS = [
+    (0.80, 0.08, 0.10),
+    (0.75, 0.76, 0.78),
+    (0.10, 0.25, 0.70),
+    (0.10, 0.45, 0.20),
+    (0.12, 0.12, 0.12),
+    (0.85, 0.65, 0.15),
+    (0.95, 0.95, 0.95),
+]
+CARTON_BASES = [
+    (0.95, 0.95, 0.92),
+    (0.98, 0.85, 0.25),
+    (0.95, 0.55, 0.15),
+    (0.35, 0.60, 0.90),
+    (0.60, 0.45, 0.30),
+    (0.90, 0.90, 0.95),
+    (0.80, 0.15, 0.15),
+]
 
 # (radius, height) or (w, d, h) per variant, metres
 VARIANTS = {
-    "plastic": {"bottle": (0.033, 0.21), "big_bottle": (0.045, 0.31), "small_bottle": (0.028, 0.17)},
-    "carton": {"milk": (0.07, 0.07, 0.20), "juice": (0.063, 0.04, 0.105), "box": (0.16, 0.11, 0.07),
-               "tall": (0.095, 0.065, 0.24)},
+    "plastic": {
+        "bottle": (0.033, 0.21),
+        "big_bottle": (0.045, 0.31),
+        "small_bottle": (0.028, 0.17),
+    },
+    "carton": {
+        "milk": (0.07, 0.07, 0.20),
+        "juice": (0.063, 0.04, 0.105),
+        "box": (0.16, 0.11, 0.07),
+        "tall": (0.095, 0.065, 0.24),
+    },
     "glass": {"wine": (0.037, 0.30), "beer": (0.031, 0.23), "jar": (0.040, 0.11)},
     "metal": {"can": (0.033, 0.115), "tall_can": (0.033, 0.168), "tin": (0.042, 0.055)},
 }
@@ -84,7 +125,9 @@ def _cyl_parts(o: SceneObject, parts, R_axis, base, axis, s_ref):
     return out
 
 
-def object_prims(o: SceneObject, index: int, scene: Scene) -> tuple[list[Prim], np.ndarray, np.ndarray]:
+def object_prims(
+    o: SceneObject, index: int, scene: Scene
+) -> tuple[list[Prim], np.ndarray, np.ndarray]:
     """The primitives of one waste object, its centre and its size (level frame, metres)."""
     rng = np.random.default_rng([scene.seed, 1, index])
     cls = o.class_name
@@ -92,8 +135,11 @@ def object_prims(o: SceneObject, index: int, scene: Scene) -> tuple[list[Prim], 
     if variant not in VARIANTS[cls]:
         from wastedepth.simulate.scene import ScenarioError
 
-        raise ScenarioError(f"unknown variant {variant!r} for class {cls!r}, expected one of "
-                            f"{', '.join(VARIANTS[cls])}", field=f"objects[{index}].variant")
+        raise ScenarioError(
+            f"unknown variant {variant!r} for class {cls!r}, expected one of "
+            f"{', '.join(VARIANTS[cls])}",
+            field=f"objects[{index}].variant",
+        )
     dims = VARIANTS[cls][variant]
     scale = 1.0 + 0.1 * (rng.random() * 2 - 1) if o.variant is None else 1.0
     R_yaw = rot_y(o.yaw_deg)
@@ -102,9 +148,15 @@ def object_prims(o: SceneObject, index: int, scene: Scene) -> tuple[list[Prim], 
     if cls == "carton":
         w, d, h = o.size_m or tuple(x * scale for x in dims)
         color = o.color or _pick(rng, CARTON_BASES)
-        prm = {"color": color, "accent": _pick(rng, LABEL_COLORS), "logo": _pick(rng, LABEL_COLORS),
-               "band_z": float(rng.uniform(-0.4, 0.4)), "band_w": float(rng.uniform(0.12, 0.35)),
-               "phase": float(rng.uniform(0, 6.28)), "hh": h / 2}
+        prm = {
+            "color": color,
+            "accent": _pick(rng, LABEL_COLORS),
+            "logo": _pick(rng, LABEL_COLORS),
+            "band_z": float(rng.uniform(-0.4, 0.4)),
+            "band_w": float(rng.uniform(0.12, 0.35)),
+            "phase": float(rng.uniform(0, 6.28)),
+            "hh": h / 2,
+        }
         if variant == "box":
             prm.update(color=o.color or (0.62, 0.47, 0.30), band_w=0.05)
         if o.pose == "standing":
@@ -113,7 +165,11 @@ def object_prims(o: SceneObject, index: int, scene: Scene) -> tuple[list[Prim], 
             R, half_up = R_yaw @ axes_horizontal(), d / 2
         c = foot + UP * half_up
         size = np.array([w, d, h]) if o.pose == "standing" else np.array([h, d, w])
-        return [Prim(BOX, R, c, np.array([w / 2, d / 2, h / 2]), material="carton", params=prm)], c, size
+        return (
+            [Prim(BOX, R, c, np.array([w / 2, d / 2, h / 2]), material="carton", params=prm)],
+            c,
+            size,
+        )
     r, H = (o.radius_m or dims[0] * scale), (o.height_m or dims[1] * scale)
     if o.pose == "standing":
         R_axis, axis = R_yaw @ axes_vertical(), UP
@@ -125,37 +181,63 @@ def object_prims(o: SceneObject, index: int, scene: Scene) -> tuple[list[Prim], 
         color = o.color or _pick(rng, PLASTIC_TINTS)
         neck_r = max(0.011, 0.36 * r)
         body_top = 0.72 * H
-        lab = {"color": color, "label": bool(rng.random() < 0.85), "label_color": _pick(rng, LABEL_COLORS),
-               "label_z": float(rng.uniform(-0.1, 0.15)) * H, "label_h": float(rng.uniform(0.2, 0.35)) * H}
-        parts = [(CYLINDER, 0.0, body_top, r, "plastic", lab),
-                 (ELLIPSOID, body_top - 0.12 * H, body_top + 0.12 * H, r, "plastic", {"color": color,
-                                                                                      "label": False}),
-                 (CYLINDER, body_top, 0.92 * H, neck_r, "plastic", {"color": color, "label": False}),
-                 (CYLINDER, 0.92 * H, H, neck_r + 0.0025, "cap", {"color": _pick(rng, CAP_COLORS)})]
+        lab = {
+            "color": color,
+            "label": bool(rng.random() < 0.85),
+            "label_color": _pick(rng, LABEL_COLORS),
+            "label_z": float(rng.uniform(-0.1, 0.15)) * H,
+            "label_h": float(rng.uniform(0.2, 0.35)) * H,
+        }
+        parts = [
+            (CYLINDER, 0.0, body_top, r, "plastic", lab),
+            (
+                ELLIPSOID,
+                body_top - 0.12 * H,
+                body_top + 0.12 * H,
+                r,
+                "plastic",
+                {"color": color, "label": False},
+            ),
+            (CYLINDER, body_top, 0.92 * H, neck_r, "plastic", {"color": color, "label": False}),
+            (CYLINDER, 0.92 * H, H, neck_r + 0.0025, "cap", {"color": _pick(rng, CAP_COLORS)}),
+        ]
         prims = _cyl_parts(o, parts, R_axis, base, axis, H / 2)
         prims[1].c = base + axis * (body_top - H / 2)
         prims[1].e = np.array([r, r, 0.13 * H])
     elif cls == "glass":
         color = o.color or _pick(rng, GLASS_TINTS)
-        gl = {"color": color, "label": bool(rng.random() < 0.6), "label_color": _pick(rng, CARTON_BASES),
-              "label_z": -0.05 * H, "label_h": 0.25 * H}
+        gl = {
+            "color": color,
+            "label": bool(rng.random() < 0.6),
+            "label_color": _pick(rng, CARTON_BASES),
+            "label_z": -0.05 * H,
+            "label_h": 0.25 * H,
+        }
         if variant == "jar":
-            parts = [(CYLINDER, 0.0, 0.86 * H, r, "glass", gl),
-                     (CYLINDER, 0.86 * H, H, 0.9 * r, "can_end", {"color": _pick(rng, CAN_COLORS)})]
+            parts = [
+                (CYLINDER, 0.0, 0.86 * H, r, "glass", gl),
+                (CYLINDER, 0.86 * H, H, 0.9 * r, "can_end", {"color": _pick(rng, CAN_COLORS)}),
+            ]
             prims = _cyl_parts(o, parts, R_axis, base, axis, H / 2)
         else:
             body_top = 0.6 * H
             neck_r = max(0.011, 0.38 * r)
-            parts = [(CYLINDER, 0.0, body_top, r, "glass", gl),
-                     (ELLIPSOID, 0, 0, r, "glass", {"color": color}),
-                     (CYLINDER, body_top, 0.96 * H, neck_r, "glass", {"color": color}),
-                     (CYLINDER, 0.96 * H, H, neck_r + 0.002, "glass", {"color": color})]
+            parts = [
+                (CYLINDER, 0.0, body_top, r, "glass", gl),
+                (ELLIPSOID, 0, 0, r, "glass", {"color": color}),
+                (CYLINDER, body_top, 0.96 * H, neck_r, "glass", {"color": color}),
+                (CYLINDER, 0.96 * H, H, neck_r + 0.002, "glass", {"color": color}),
+            ]
             prims = _cyl_parts(o, parts, R_axis, base, axis, H / 2)
             prims[1].c = base + axis * (body_top - H / 2)
             prims[1].e = np.array([r, r, 0.16 * H])
     else:  # metal
         color = o.color or _pick(rng, CAN_COLORS)
-        prm = {"color": color, "accent": _pick(rng, CAN_COLORS), "phase": float(rng.uniform(0, 6.28))}
+        prm = {
+            "color": color,
+            "accent": _pick(rng, CAN_COLORS),
+            "phase": float(rng.uniform(0, 6.28)),
+        }
         prims = _cyl_parts(o, [(CYLINDER, 0.0, H, r, "can", prm)], R_axis, base, axis, H / 2)
     size = np.array([2 * r, 2 * r, H]) if o.pose == "standing" else np.array([H, 2 * r, 2 * r])
     return prims, base, size
@@ -168,12 +250,24 @@ def clutter_prims(c: Clutter, index: int, scene: Scene) -> list[Prim]:
     g = np.array([c.x_m, scene.camera.height_m, c.z_m])
 
     def box(w, d, h, lift, mat, **prm):
-        return Prim(BOX, R, g + UP * (lift + h / 2), np.array([w / 2, d / 2, h / 2]), material=mat,
-                    params={"hh": h / 2, **prm})
+        return Prim(
+            BOX,
+            R,
+            g + UP * (lift + h / 2),
+            np.array([w / 2, d / 2, h / 2]),
+            material=mat,
+            params={"hh": h / 2, **prm},
+        )
 
     def cyl(r, h, lift, mat, **prm):
-        return Prim(CYLINDER, R, g + UP * (lift + h / 2), np.array([r, r, h / 2]), material=mat,
-                    params={"r": r, "hh": h / 2, **prm})
+        return Prim(
+            CYLINDER,
+            R,
+            g + UP * (lift + h / 2),
+            np.array([r, r, h / 2]),
+            material=mat,
+            params={"r": r, "hh": h / 2, **prm},
+        )
 
     col = {"color": c.color} if c.color else {}
     k = c.kind
@@ -181,11 +275,21 @@ def clutter_prims(c: Clutter, index: int, scene: Scene) -> list[Prim]:
         mat = c.material or _pick(rng, ["brick", "concrete", "plaster"])
         return [box(c.width_m or 8.0, c.depth_m or 0.25, c.height_m or 2.0, 0.0, mat, **col)]
     if k == "kerb":
-        return [box(c.width_m or 6.0, c.depth_m or 0.15, c.height_m or 0.12, 0.0, c.material or "concrete",
-                    **col)]
+        return [
+            box(
+                c.width_m or 6.0,
+                c.depth_m or 0.15,
+                c.height_m or 0.12,
+                0.0,
+                c.material or "concrete",
+                **col,
+            )
+        ]
     if k == "crate":
         color = c.color or _pick(rng, [(0.15, 0.35, 0.7), (0.2, 0.5, 0.25), (0.6, 0.1, 0.1)])
-        return [box(c.width_m or 0.5, c.depth_m or 0.35, c.height_m or 0.3, 0.0, "paint", color=color)]
+        return [
+            box(c.width_m or 0.5, c.depth_m or 0.35, c.height_m or 0.3, 0.0, "paint", color=color)
+        ]
     if k == "pole":
         color = c.color or _pick(rng, [(0.3, 0.3, 0.32), (0.15, 0.3, 0.2), (0.6, 0.6, 0.6)])
         return [cyl(c.radius_m or 0.04, c.height_m or 2.5, 0.0, "metal_pole", color=color)]
@@ -196,11 +300,25 @@ def clutter_prims(c: Clutter, index: int, scene: Scene) -> list[Prim]:
     if k == "bench":
         w = c.width_m or 1.6
         wood = {"color": c.color or (0.5, 0.33, 0.18)}
-        legs = [Prim(BOX, R, g + R @ np.array([sx * (w / 2 - 0.1), 0.0, 0.22]),
-                     np.array([0.03, 0.2, 0.22]), material="metal_pole", params={"color": (0.2, 0.2, 0.2)})
-                for sx in (-1, 1)]
-        back = Prim(BOX, R, g + R @ np.array([0.0, 0.2, 0.68]), np.array([w / 2, 0.02, 0.16]),
-                    material="wood", params=wood)
+        legs = [
+            Prim(
+                BOX,
+                R,
+                g + R @ np.array([sx * (w / 2 - 0.1), 0.0, 0.22]),
+                np.array([0.03, 0.2, 0.22]),
+                material="metal_pole",
+                params={"color": (0.2, 0.2, 0.2)},
+            )
+            for sx in (-1, 1)
+        ]
+        back = Prim(
+            BOX,
+            R,
+            g + R @ np.array([0.0, 0.2, 0.68]),
+            np.array([w / 2, 0.02, 0.16]),
+            material="wood",
+            params=wood,
+        )
         return [box(w, 0.42, 0.05, 0.43, "wood", **wood), back, *legs]
     if k == "bush":
         r = c.radius_m or 0.6
@@ -209,15 +327,31 @@ def clutter_prims(c: Clutter, index: int, scene: Scene) -> list[Prim]:
             off = np.array([rng.uniform(-0.6, 0.6) * r, 0.0, rng.uniform(-0.3, 0.3) * r])
             rr = r * rng.uniform(0.6, 1.0)
             e = np.array([rr, rr * rng.uniform(0.7, 1.0), rr * rng.uniform(0.6, 0.9)])
-            out.append(Prim(ELLIPSOID, R, g + R @ off + UP * e[2] * 0.8, e, material="foliage",
-                            params={"color": c.color or (0.16, 0.30, 0.10)}))
+            out.append(
+                Prim(
+                    ELLIPSOID,
+                    R,
+                    g + R @ off + UP * e[2] * 0.8,
+                    e,
+                    material="foliage",
+                    params={"color": c.color or (0.16, 0.30, 0.10)},
+                )
+            )
         return out
     if k == "tree":
         h = c.height_m or 4.0
         crown = c.radius_m or 1.4
-        return [cyl(0.12, h * 0.7, 0.0, "bark"),
-                Prim(ELLIPSOID, R, g + UP * (h - crown * 0.8), np.array([crown, crown, crown * 0.85]),
-                     material="foliage", params={"color": (0.14, 0.28, 0.09)})]
+        return [
+            cyl(0.12, h * 0.7, 0.0, "bark"),
+            Prim(
+                ELLIPSOID,
+                R,
+                g + UP * (h - crown * 0.8),
+                np.array([crown, crown, crown * 0.85]),
+                material="foliage",
+                params={"color": (0.14, 0.28, 0.09)},
+            ),
+        ]
     # rock
     r = c.radius_m or 0.25
     e = np.array([r, r * 0.8, r * 0.55])
@@ -240,10 +374,15 @@ def build_world(scene: Scene) -> World:
     rng = np.random.default_rng([scene.seed, 3])
     gp = {
         "asphalt": {"tone": float(rng.uniform(0.2, 0.34))},
-        "grass": {"color": tuple(np.array([0.20, 0.36, 0.11]) * rng.uniform(0.75, 1.2)),
-                  "dryness": float(rng.uniform(-0.3, 0.25))},
-        "pavement": {"color": _pick(rng, [(0.55, 0.53, 0.50), (0.58, 0.40, 0.33), (0.65, 0.63, 0.6)]),
-                     "tile_w": float(_pick(rng, [0.2, 0.3, 0.4])), "tile_h": float(_pick(rng, [0.1, 0.2]))},
+        "grass": {
+            "color": tuple(np.array([0.20, 0.36, 0.11]) * rng.uniform(0.75, 1.2)),
+            "dryness": float(rng.uniform(-0.3, 0.25)),
+        },
+        "pavement": {
+            "color": _pick(rng, [(0.55, 0.53, 0.50), (0.58, 0.40, 0.33), (0.65, 0.63, 0.6)]),
+            "tile_w": float(_pick(rng, [0.2, 0.3, 0.4])),
+            "tile_h": float(_pick(rng, [0.1, 0.2])),
+        },
         "gravel": {},
         "dirt": {"color": tuple(np.array([0.42, 0.32, 0.22]) * rng.uniform(0.8, 1.15))},
     }[scene.ground]

@@ -33,7 +33,9 @@ def _visible_z_range(cam: CameraIntrinsics, pose: CameraPose) -> tuple[float, fl
     return max(0.25, float(z0) + 0.03), 6.0
 
 
-def random_scene(seed: int, n_objects: int | None = None, camera: CameraIntrinsics | None = None) -> Scene:
+def random_scene(
+    seed: int, n_objects: int | None = None, camera: CameraIntrinsics | None = None
+) -> Scene:
     """A random outdoor scene with ``n_objects`` (default: 1-12 drawn) waste items.
 
     Classes are balanced (each consecutive block of four objects holds every class once), poses,
@@ -82,22 +84,37 @@ def random_scene(seed: int, n_objects: int | None = None, camera: CameraIntrinsi
                 z = float(rng.uniform(z_lo, z_hi))
                 u = float(rng.uniform(0.03, 0.97) * camera.width)
                 x = (u - camera.cx) / camera.fx * z
-            if z > z_hi + 0.5 or any((x - a) ** 2 + (z - b) ** 2 < (foot + r) ** 2 for a, b, r in placed):
+            if z > z_hi + 0.5 or any(
+                (x - a) ** 2 + (z - b) ** 2 < (foot + r) ** 2 for a, b, r in placed
+            ):
                 continue
             break
         else:
             continue
         placed.append((x, z, foot))
         lying = rng.random() < (0.6 if cls in ("plastic", "glass") else 0.35)
-        objects.append(SceneObject(
-            class_name=cls, x_m=float(x), z_m=float(z), yaw_deg=float(rng.uniform(0, 360)),
-            pose="lying" if lying else "standing",
-            variant=str(rng.choice(list(VARIANTS[cls]))),
-            lift_m=0.0,
-        ))
+        objects.append(
+            SceneObject(
+                class_name=cls,
+                x_m=float(x),
+                z_m=float(z),
+                yaw_deg=float(rng.uniform(0, 360)),
+                pose="lying" if lying else "standing",
+                variant=str(rng.choice(list(VARIANTS[cls]))),
+                lift_m=0.0,
+            )
+        )
     clutter = _clutter(rng, pose)
-    return Scene(name=f"random_{seed}", seed=int(seed) % (2**31), description="random_scene",
-                 ground=ground, camera=pose, lighting=light, objects=tuple(objects), clutter=tuple(clutter))
+    return Scene(
+        name=f"random_{seed}",
+        seed=int(seed) % (2**31),
+        description="random_scene",
+        ground=ground,
+        camera=pose,
+        lighting=light,
+        objects=tuple(objects),
+        clutter=tuple(clutter),
+    )
 
 
 def _clutter(rng: np.random.Generator, pose: CameraPose) -> list[Clutter]:
@@ -106,16 +123,37 @@ def _clutter(rng: np.random.Generator, pose: CameraPose) -> list[Clutter]:
         z = float(rng.uniform(7.5, 20))
         kind = "wall" if rng.random() < 0.7 else "bush"
         if kind == "wall":
-            out.append(Clutter("wall", float(rng.normal(0, 2)), z, float(rng.normal(0, 12)),
-                               width_m=float(rng.uniform(8, 30)), height_m=float(rng.uniform(1.0, 4.0))))
+            out.append(
+                Clutter(
+                    "wall",
+                    float(rng.normal(0, 2)),
+                    z,
+                    float(rng.normal(0, 12)),
+                    width_m=float(rng.uniform(8, 30)),
+                    height_m=float(rng.uniform(1.0, 4.0)),
+                )
+            )
         else:
             for k in range(int(rng.integers(3, 7))):
-                out.append(Clutter("bush", float(-6 + 2.2 * k + rng.normal(0, 0.3)), z + float(rng.normal(0, 0.5)),
-                                   radius_m=float(rng.uniform(0.6, 1.2))))
+                out.append(
+                    Clutter(
+                        "bush",
+                        float(-6 + 2.2 * k + rng.normal(0, 0.3)),
+                        z + float(rng.normal(0, 0.5)),
+                        radius_m=float(rng.uniform(0.6, 1.2)),
+                    )
+                )
     if rng.random() < 0.5:  # a kerb along one side
         side = float(rng.choice([-1, 1]))
-        out.append(Clutter("kerb", side * float(rng.uniform(1.3, 3)), float(rng.uniform(3, 8)), 90.0 + float(rng.normal(0, 5)),
-                           width_m=float(rng.uniform(8, 16))))
+        out.append(
+            Clutter(
+                "kerb",
+                side * float(rng.uniform(1.3, 3)),
+                float(rng.uniform(3, 8)),
+                90.0 + float(rng.normal(0, 5)),
+                width_m=float(rng.uniform(8, 16)),
+            )
+        )
     kinds = ["pole", "bench", "bin", "tree", "crate", "rock", "bush"]
     for _ in range(int(rng.integers(1, 6))):
         k = str(rng.choice(kinds))

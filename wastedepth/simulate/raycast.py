@@ -42,13 +42,17 @@ class Prim:
 
 
 def to_local(p: Prim, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ray origins (3,) or (N, 3) and directions (N, 3) in the primitive's local frame."""
+    """Ray origins and directions, each (3,) or (N, 3), in the primitive's local frame."""
     R = p.R.astype(d.dtype)
     return (o - p.c).astype(d.dtype) @ R, d @ R
 
 
 def intersect(p: Prim, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(N,) ray parameter of the first hit in front of the origin (t > EPS), inf where none."""
+    """(N,) ray parameter of the first hit in front of the origin (t > EPS), inf where none.
+
+    ``o`` and ``d`` are (3,) or (N, 3) and broadcast: one origin and many directions (camera
+    rays), or many origins and one direction (shadow rays towards the sun).
+    """
     lo, ld = to_local(p, o, d)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         if p.kind == BOX:
@@ -59,11 +63,14 @@ def intersect(p: Prim, o: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 
 def _box(lo, ld, e):
-    inv = 1.0 / ld
-    t1 = (-e - lo) * inv
-    t2 = (e - lo) * inv
-    tn = np.nan_to_num(np.minimum(t1, t2), nan=-np.inf).max(axis=-1)
-    tf = np.nan_to_num(np.maximum(t1, t2), nan=np.inf).min(axis=-1)
+    tn = tf = None
+    for k in range(3):
+        o, d = lo[..., k], ld[..., k]
+        inv = 1.0 / d
+        t1, t2 = (-e[k] - o) * inv, (e[k] - o) * inv
+        lo_k, hi_k = np.fmin(t1, t2), np.fmax(t1, t2)  # NaN (ray in the slab's face) is ignored
+        tn = lo_k if tn is None else np.fmax(tn, lo_k)
+        tf = hi_k if tf is None else np.fmin(tf, hi_k)
     return np.where((tn <= tf) & (tn > EPS), tn, np.inf)
 
 

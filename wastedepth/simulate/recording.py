@@ -46,8 +46,17 @@ def write_frame(folder: Path, f: SimFrame) -> dict:
     from wastedepth.io import write_pcd
 
     stem = f"{f.index:06d}"
-    names = {k: f"{stem}.{k}.{ext}" for k, ext in (("rgb", "png"), ("depth", "png"), ("lidar", "pcd"),
-                                                      ("truth", "json"), ("mask", "png"), ("boxes", "json"))}
+    names = {
+        k: f"{stem}.{k}.{ext}"
+        for k, ext in (
+            ("rgb", "png"),
+            ("depth", "png"),
+            ("lidar", "pcd"),
+            ("truth", "json"),
+            ("mask", "png"),
+            ("boxes", "json"),
+        )
+    }
     if not cv2.imwrite(str(folder / names["rgb"]), cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)):
         raise InputError(f"{folder / names['rgb']}: cannot write")
     cv2.imwrite(str(folder / names["depth"]), f.depth_raw)
@@ -56,15 +65,32 @@ def write_frame(folder: Path, f: SimFrame) -> dict:
     for t in f.truth:
         ids[t.mask] = t.id + 1
     cv2.imwrite(str(folder / names["mask"]), ids)
-    truth = {"index": f.index, "stamp_ns": f.stamp_ns, "depth_definition": DEPTH_DEFINITION,
-             "mask_png": names["mask"], "mask_values": "object id + 1 (0 = no object)",
-             "objects": [_truth_json(t) for t in f.truth]}
+    truth = {
+        "index": f.index,
+        "stamp_ns": f.stamp_ns,
+        "depth_definition": DEPTH_DEFINITION,
+        "mask_png": names["mask"],
+        "mask_values": "object id + 1 (0 = no object)",
+        "objects": [_truth_json(t) for t in f.truth],
+    }
     (folder / names["truth"]).write_text(json.dumps(truth, indent=1))
-    boxes = [{"xyxy": [float(v) for v in t.xyxy], "label": t.class_name, "id": t.id,
-              "depth_m": t.depth_m} for t in f.truth]
+    boxes = [
+        {
+            "xyxy": [float(v) for v in t.xyxy],
+            "label": t.class_name,
+            "id": t.id,
+            "depth_m": t.depth_m,
+        }
+        for t in f.truth
+    ]
     (folder / names["boxes"]).write_text(json.dumps(boxes, indent=1))
-    return {"index": f.index, "stamp_ns": f.stamp_ns, "depth_scale": f.depth_scale,
-            "lidar_stamp_ns": f.scan.stamp_ns, **names}
+    return {
+        "index": f.index,
+        "stamp_ns": f.stamp_ns,
+        "depth_scale": f.depth_scale,
+        "lidar_stamp_ns": f.scan.stamp_ns,
+        **names,
+    }
 
 
 def write_recording(folder: str | Path, sim: Simulator, n_frames: int, start: int = 0) -> Path:
@@ -77,15 +103,30 @@ def write_recording(folder: str | Path, sim: Simulator, n_frames: int, start: in
     (folder / "calibration.json").write_text(dumps_project_calibration(sim.rig.calib))
     (folder / "scene.json").write_text(json.dumps(scene_to_dict(sim.scene), indent=1))
     rig = sim.rig
-    (folder / "rig.json").write_text(json.dumps({
-        "format": FORMAT, "camera_fps": rig.camera_fps, "lidar_rate_hz": rig.lidar_rate_hz,
-        "lidar": {"name": rig.lidar.name, "elevations_deg": list(rig.lidar.elevations_deg),
-                  "azimuth_step_deg": rig.lidar.azimuth_step_deg, "range_noise_m": rig.lidar.range_noise_m},
-        "depth_camera": {"name": rig.depth_camera.name, "noise_coeff": rig.depth_camera.noise_coeff,
-                         "depth_scale_m": rig.depth_camera.depth_scale_m,
-                         "min_depth_m": rig.depth_camera.min_depth_m, "max_depth_m": rig.depth_camera.max_depth_m},
-        "classes": list(CLASSES),
-    }, indent=1))
+    (folder / "rig.json").write_text(
+        json.dumps(
+            {
+                "format": FORMAT,
+                "camera_fps": rig.camera_fps,
+                "lidar_rate_hz": rig.lidar_rate_hz,
+                "lidar": {
+                    "name": rig.lidar.name,
+                    "elevations_deg": list(rig.lidar.elevations_deg),
+                    "azimuth_step_deg": rig.lidar.azimuth_step_deg,
+                    "range_noise_m": rig.lidar.range_noise_m,
+                },
+                "depth_camera": {
+                    "name": rig.depth_camera.name,
+                    "noise_coeff": rig.depth_camera.noise_coeff,
+                    "depth_scale_m": rig.depth_camera.depth_scale_m,
+                    "min_depth_m": rig.depth_camera.min_depth_m,
+                    "max_depth_m": rig.depth_camera.max_depth_m,
+                },
+                "classes": list(CLASSES),
+            },
+            indent=1,
+        )
+    )
     lines = [json.dumps(write_frame(folder, sim.frame(i))) for i in range(start, start + n_frames)]
     (folder / "frames.jsonl").write_text("".join(line + "\n" for line in lines))
     return folder
@@ -119,16 +160,37 @@ class Recording(Sequence):
         if bgr is None or depth is None or ids is None:
             raise InputError(f"{p}: frame {e['index']}: missing or unreadable image file")
         scan = read_pcd(p / e["lidar"], allow_empty=True)
-        scan = type(scan)(scan.xyz, scan.intensity, scan.ring, scan.time_s, int(e["lidar_stamp_ns"]))
+        scan = type(scan)(
+            scan.xyz, scan.intensity, scan.ring, scan.time_s, int(e["lidar_stamp_ns"])
+        )
         doc = json.loads((p / e["truth"]).read_text())
         truth = tuple(
-            ObjectTruth(o["id"], o["class_id"], o["class"], np.asarray(o["xyxy"], float), ids == o["id"] + 1,
-                        float(o["depth_m"]), np.asarray(o["center_cam"], float), float(o["visible_fraction"]),
-                        bool(o["occluded"]), int(o["n_pixels"]), bool(o.get("truncated", False)))
+            ObjectTruth(
+                o["id"],
+                o["class_id"],
+                o["class"],
+                np.asarray(o["xyxy"], float),
+                ids == o["id"] + 1,
+                float(o["depth_m"]),
+                np.asarray(o["center_cam"], float),
+                float(o["visible_fraction"]),
+                bool(o["occluded"]),
+                int(o["n_pixels"]),
+                bool(o.get("truncated", False)),
+            )
             for o in doc["objects"]
         )
-        return SimFrame(int(e["index"]), int(e["stamp_ns"]), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-                        depth.astype(np.uint16), float(e["depth_scale"]), None, scan, self.calib, truth)
+        return SimFrame(
+            int(e["index"]),
+            int(e["stamp_ns"]),
+            cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+            depth.astype(np.uint16),
+            float(e["depth_scale"]),
+            None,
+            scan,
+            self.calib,
+            truth,
+        )
 
 
 def read_recording(folder: str | Path) -> Recording:
@@ -140,5 +202,7 @@ def read_recording(folder: str | Path) -> Recording:
     if not index.is_file():
         raise InputError(f"{folder}: not a recording (no frames.jsonl)")
     entries = tuple(json.loads(line) for line in index.read_text().splitlines() if line.strip())
-    scene = scene_from_dict(json.loads((folder / "scene.json").read_text()), str(folder / "scene.json"))
+    scene = scene_from_dict(
+        json.loads((folder / "scene.json").read_text()), str(folder / "scene.json")
+    )
     return Recording(folder, load_project_calibration(folder / "calibration.json"), scene, entries)

@@ -35,11 +35,19 @@ def R_level_cam(pitch_deg: float, roll_deg: float) -> np.ndarray:
 
 def camera_rays(cam: CameraIntrinsics) -> np.ndarray:
     """(H, W, 3) float64 ray directions in the camera frame with z = 1, one per pixel."""
-    u, v = np.meshgrid(np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64))
+    u, v = np.meshgrid(
+        np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64)
+    )
     if cam.has_distortion:
         pts = np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2)
-        n = cv2.undistortPointsIter(pts, cam.K, cam.dist, None, None,
-                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+        n = cv2.undistortPointsIter(
+            pts,
+            cam.K,
+            cam.dist,
+            None,
+            None,
+            (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10),
+        )
         x, y = n[:, 0, 0].reshape(u.shape), n[:, 0, 1].reshape(u.shape)
     else:
         Kinv = np.linalg.inv(cam.K)
@@ -48,7 +56,9 @@ def camera_rays(cam: CameraIntrinsics) -> np.ndarray:
     return np.stack([x, y, np.ones_like(x)], -1)
 
 
-def _image_rect(p: Prim, R_cl: np.ndarray, cam: CameraIntrinsics) -> tuple[int, int, int, int] | None:
+def _image_rect(
+    p: Prim, R_cl: np.ndarray, cam: CameraIntrinsics
+) -> tuple[int, int, int, int] | None:
     """Pixel rectangle (v0, v1, u0, u1) that ``p`` can cover, None if it is behind the camera."""
     pc = p.corners() @ R_cl.T
     if pc[:, 2].max() <= 1e-3:
@@ -105,12 +115,18 @@ def sky_color(dirs: np.ndarray, light: Lighting, seed: int) -> np.ndarray:
     col = hor * (1 - w) + zen * w
     k = np.maximum(up, 0.03)
     cx, cz = dirs[:, 0] / k, dirs[:, 2] / k
-    cloud = np.clip(fbm(cx, cz, seed + 77, 0.6, 4) * 2.5 + (0.1 if light.sky == "overcast" else -0.15), 0, 1)
+    cloud = np.clip(
+        fbm(cx, cz, seed + 77, 0.6, 4) * 2.5 + (0.1 if light.sky == "overcast" else -0.15), 0, 1
+    )
     cloud = cloud * np.clip(up * 8, 0, 1)
-    return (col * (1 - cloud[:, None]) + np.array([0.96, 0.96, 0.97]) * cloud[:, None]).astype(np.float32)
+    return (col * (1 - cloud[:, None]) + np.array([0.96, 0.96, 0.97]) * cloud[:, None]).astype(
+        np.float32
+    )
 
 
-def render_camera(world: World, scene: Scene, cam: CameraIntrinsics, R_lc: np.ndarray) -> CameraRender:
+def render_camera(
+    world: World, scene: Scene, cam: CameraIntrinsics, R_lc: np.ndarray
+) -> CameraRender:
     """Cast one ray per pixel; shade with sun (with shadows), sky ambient and specular highlights."""
     H, W = cam.height, cam.width
     dirs_c = camera_rays(cam)
@@ -180,27 +196,49 @@ def render_camera(world: World, scene: Scene, cam: CameraIntrinsics, R_lc: np.nd
         normal[idx] = nw
         material[idx] = mat_index[mname]
     rgb, spec = _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W)
-    return CameraRender(depth, pid, object_id.astype(np.int16), solo, rgb,
-                        albedo.reshape(H, W, 3), normal.reshape(H, W, 3).astype(np.float32),
-                        spec.reshape(H, W), material.reshape(H, W), names)
+    return CameraRender(
+        depth,
+        pid,
+        object_id.astype(np.int16),
+        solo,
+        rgb,
+        albedo.reshape(H, W, 3),
+        normal.reshape(H, W, 3).astype(np.float32),
+        spec.reshape(H, W),
+        material.reshape(H, W),
+        names,
+    )
 
 
-def _shadow(world: World, pts: np.ndarray, normal: np.ndarray, hit: np.ndarray, L: np.ndarray) -> np.ndarray:
-    """(N,) 1 where the sun is blocked by a primitive, 0 elsewhere."""
+def _shadow(world: World, pts: np.ndarray, normal: np.ndarray, lit: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """(N,) 1 where the sun is blocked by a primitive, 0 elsewhere (tested where ``lit``).
+
+    Points are projected along ``L`` onto a plane and sorted by one coordinate there, so each
+    primitive tests only the points inside the shadow cylinder its bounding sphere sweeps.
+    """
     sh = np.zeros(len(pts), np.float32)
-    idx = np.nonzero(hit)[0]
+    idx = np.nonzero(lit)[0]
+    if len(idx) == 0:
+        return sh
+    e1 = np.cross(L, [0.0, 0.0, 1.0] if abs(L[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(L, e1)
     P = pts[idx] + normal[idx] * 2e-4
-    PL = P @ L
-    PP = (P * P).sum(1)
+    a, b, s_ = P @ e1, P @ e2, P @ L
+    order = np.argsort(a, kind="stable")
+    a_sorted = a[order]
     for p in world.prims:
         rad = p.radius
-        c = p.c
-        s = c @ L - PL
-        d2 = (c @ c) - 2 * (P @ c) + PP - s * s
-        cand = np.nonzero((s > -rad) & (d2 < rad * rad))[0]
+        ca, cb, cs = p.c @ e1, p.c @ e2, p.c @ L
+        i0, i1 = np.searchsorted(a_sorted, [ca - rad, ca + rad])
+        if i0 >= i1:
+            continue
+        sub = order[i0:i1]
+        near = ((a[sub] - ca) ** 2 + (b[sub] - cb) ** 2 < rad * rad) & (cs - s_[sub] > -rad)
+        cand = sub[near]
         if len(cand) == 0:
             continue
-        t = intersect(p, P[cand], np.broadcast_to(L, (len(cand), 3)))
+        t = intersect(p, P[cand], L)
         sh[idx[cand[np.isfinite(t)]]] = 1.0
     return sh
 
@@ -209,12 +247,17 @@ def _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W)
     light = scene.lighting
     L = sun_direction(light)
     hit = pidf != SKY
-    sh = _shadow(world, pts, normal, hit, L) if light.shadows else np.zeros(len(pts), np.float32)
+    lit = hit & (normal @ L > 0)
+    sh = _shadow(world, pts, normal, lit, L) if light.shadows else np.zeros(len(pts), np.float32)
     soft = 1.2 if light.sky == "clear" else 3.0
     sh = cv2.GaussianBlur(sh.reshape(H, W), (0, 0), soft).ravel()
     sun_scale = {"clear": 1.0, "hazy": 0.75, "overcast": 0.25}[light.sky]
     sun = light.sun_intensity * sun_scale * np.array([1.0, 0.96, 0.88], np.float32)
-    amb = light.ambient * (1.0 if light.sky == "clear" else 1.6) * np.array([0.82, 0.88, 1.0], np.float32)
+    amb = (
+        light.ambient
+        * (1.0 if light.sky == "clear" else 1.6)
+        * np.array([0.82, 0.88, 1.0], np.float32)
+    )
     ndl = np.clip(normal @ L, 0, None).astype(np.float32) * (1 - sh)
     up = np.clip(-normal[:, 1], -1, 1).astype(np.float32)
     spec_k = np.array([MATERIALS[n].spec for n in names], np.float32)[material]
@@ -224,12 +267,15 @@ def _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W)
     hvec = L[None, :] - unit
     hvec /= np.maximum(np.linalg.norm(hvec, axis=1, keepdims=True), 1e-9)
     ndh = np.clip((normal * hvec).sum(1), 0, 1).astype(np.float32)
-    spec = spec_k * ndh ** shin * (1 - sh) * (light.sun_intensity * sun_scale)
-    refl = unit - 2 * (unit * normal).sum(1, keepdims=True) * normal
-    env = sky_color(refl / np.maximum(np.linalg.norm(refl, axis=1, keepdims=True), 1e-9), light, scene.seed)
+    spec = spec_k * ndh**shin * (1 - sh) * (light.sun_intensity * sun_scale)
+    shiny = np.nonzero(metal > 0)[0]
+    u_s, n_s = unit[shiny], normal[shiny]
+    refl = u_s - 2 * (u_s * n_s).sum(1, keepdims=True) * n_s
+    refl /= np.maximum(np.linalg.norm(refl, axis=1, keepdims=True), 1e-9)
+    env = sky_color(refl, light, scene.seed)
     col = albedo * (amb[None] * (0.7 + 0.3 * up)[:, None] + sun[None] * ndl[:, None])
     col += albedo * trans[:, None] * (0.5 * sun[None] + 0.3 * amb[None])
-    col += metal[:, None] * 0.35 * env * (0.5 + 0.5 * albedo)
+    col[shiny] += metal[shiny, None] * 0.35 * env * (0.5 + 0.5 * albedo[shiny])
     col += spec[:, None] * np.array([1.0, 0.98, 0.95], np.float32)
     rng_m = np.linalg.norm(pts, axis=1)
     haze = (1 - np.exp(-rng_m / (250.0 if light.sky == "clear" else 90.0))).astype(np.float32)
@@ -262,16 +308,28 @@ class LidarRender:
     n_rays: int
 
 
-def render_lidar(world: World, elevations_deg, azimuth_step_deg: float, min_range_m: float,
-                 max_range_m: float, T_level_lidar: np.ndarray) -> LidarRender:
+def render_lidar(
+    world: World,
+    elevations_deg,
+    azimuth_step_deg: float,
+    min_range_m: float,
+    max_range_m: float,
+    T_level_lidar: np.ndarray,
+) -> LidarRender:
     """Cast the full revolution: rays start behind the sensor (azimuth 180 deg) and sweep clockwise
     seen from above, as a Velodyne does; every laser fires once per azimuth step."""
     el = np.radians(np.asarray(elevations_deg, np.float64))
     n_az = int(round(360.0 / azimuth_step_deg))
     phi = np.pi - np.arange(n_az) * np.radians(azimuth_step_deg)
     ce = np.cos(el)[None, :]
-    d = np.stack([ce * np.cos(phi)[:, None], ce * np.sin(phi)[:, None],
-                  np.broadcast_to(np.sin(el)[None, :], (n_az, len(el)))], -1).reshape(-1, 3)
+    d = np.stack(
+        [
+            ce * np.cos(phi)[:, None],
+            ce * np.sin(phi)[:, None],
+            np.broadcast_to(np.sin(el)[None, :], (n_az, len(el))),
+        ],
+        -1,
+    ).reshape(-1, 3)
     ring = np.tile(np.arange(len(el), dtype=np.uint16), n_az)
     az = np.repeat(np.arange(n_az, dtype=np.int32), len(el))
     R, o = T_level_lidar[:3, :3], T_level_lidar[:3, 3]

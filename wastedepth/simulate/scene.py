@@ -148,7 +148,9 @@ def _choice(d: dict, key: str, where: str, src: str | None, options, default):
     v = d.get(key, default)
     if v is not default and v not in options:
         raise ScenarioError(
-            f"unknown value {v!r}, expected one of {', '.join(options)}", source=src, field=f"{where}{key}"
+            f"unknown value {v!r}, expected one of {', '.join(options)}",
+            source=src,
+            field=f"{where}{key}",
         )
     return v
 
@@ -157,10 +159,18 @@ def _vec(d: dict, key: str, where: str, src: str | None, n: int, lo: float, hi: 
     if d.get(key) is None:
         return None
     v = d[key]
-    if not isinstance(v, list | tuple) or len(v) != n or not all(isinstance(x, int | float) for x in v):
-        raise ScenarioError(f"expected a list of {n} numbers, got {v!r}", source=src, field=f"{where}{key}")
+    if (
+        not isinstance(v, list | tuple)
+        or len(v) != n
+        or not all(isinstance(x, int | float) for x in v)
+    ):
+        raise ScenarioError(
+            f"expected a list of {n} numbers, got {v!r}", source=src, field=f"{where}{key}"
+        )
     if not all(lo <= x <= hi for x in v):
-        raise ScenarioError(f"values must be in [{lo}, {hi}], got {v}", source=src, field=f"{where}{key}")
+        raise ScenarioError(
+            f"values must be in [{lo}, {hi}], got {v}", source=src, field=f"{where}{key}"
+        )
     return tuple(float(x) for x in v)
 
 
@@ -189,8 +199,22 @@ def scene_from_dict(d: dict[str, Any], source: str | None = None) -> Scene:
     """
     if not isinstance(d, dict):
         raise ScenarioError(f"expected a table at top level, got {type(d).__name__}", source=source)
-    _unknown(d, {"name", "seed", "description", "ground", "camera", "lighting", "objects", "clutter",
-                 "start_ns"}, "", source)
+    _unknown(
+        d,
+        {
+            "name",
+            "seed",
+            "description",
+            "ground",
+            "camera",
+            "lighting",
+            "objects",
+            "clutter",
+            "start_ns",
+        },
+        "",
+        source,
+    )
     cam, light = _table(d, "camera", source), _table(d, "lighting", source)
     _unknown(cam, {f.name for f in fields(CameraPose)}, "camera.", source)
     _unknown(light, {f.name for f in fields(Lighting)}, "lighting.", source)
@@ -199,8 +223,11 @@ def scene_from_dict(d: dict[str, Any], source: str | None = None) -> Scene:
         _unknown(ground, {"material"}, "ground.", source)
         ground = ground.get("material", "asphalt")
     if ground not in GROUNDS:
-        raise ScenarioError(f"unknown ground {ground!r}, expected one of {', '.join(GROUNDS)}",
-                            source=source, field="ground")
+        raise ScenarioError(
+            f"unknown ground {ground!r}, expected one of {', '.join(GROUNDS)}",
+            source=source,
+            field="ground",
+        )
     camera = CameraPose(
         height_m=_num(cam, "height_m", "camera.", source, 0.65, 0.1, 3.0),
         pitch_deg=_num(cam, "pitch_deg", "camera.", source, 10.0, -30.0, 60.0),
@@ -219,7 +246,9 @@ def scene_from_dict(d: dict[str, Any], source: str | None = None) -> Scene:
     clutter = tuple(_clutter(o, i, source) for i, o in enumerate(_list(d, "clutter", source)))
     seed = d.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ScenarioError(f"expected a non-negative integer, got {seed!r}", source=source, field="seed")
+        raise ScenarioError(
+            f"expected a non-negative integer, got {seed!r}", source=source, field="seed"
+        )
     return Scene(
         name=str(d.get("name", Path(source).stem if source else "scene")),
         seed=seed,
@@ -240,8 +269,19 @@ def _list(d: dict, key: str, src: str | None) -> list:
     return v
 
 
-_OBJ_FIELDS = {"class", "x", "z", "yaw_deg", "pose", "lift_m", "variant", "radius_m", "height_m",
-               "size_m", "color"}
+_OBJ_FIELDS = {
+    "class",
+    "x",
+    "z",
+    "yaw_deg",
+    "pose",
+    "lift_m",
+    "variant",
+    "radius_m",
+    "height_m",
+    "size_m",
+    "color",
+}
 
 
 def _object(o: dict, i: int, src: str | None) -> SceneObject:
@@ -250,12 +290,16 @@ def _object(o: dict, i: int, src: str | None) -> SceneObject:
     if "class" not in o:
         raise ScenarioError("missing required field", source=src, field=f"{w}class")
     if o["class"] not in CLASSES:
-        raise ScenarioError(f"unknown class {o['class']!r}, expected one of {', '.join(CLASSES)}",
-                            source=src, field=f"{w}class")
+        raise ScenarioError(
+            f"unknown class {o['class']!r}, expected one of {', '.join(CLASSES)}",
+            source=src,
+            field=f"{w}class",
+        )
     lift = _num(o, "lift_m", w, src, 0.0)
     if lift < 0:
-        raise ScenarioError(f"object is under the ground (lift_m = {lift} < 0)", source=src,
-                            field=f"{w}lift_m")
+        raise ScenarioError(
+            f"object is under the ground (lift_m = {lift} < 0)", source=src, field=f"{w}lift_m"
+        )
     z = _num(o, "z", w, src, ..., 0.05, 100.0)
     return SceneObject(
         class_name=o["class"],
@@ -272,8 +316,18 @@ def _object(o: dict, i: int, src: str | None) -> SceneObject:
     )
 
 
-_CLUTTER_FIELDS = {"kind", "x", "z", "yaw_deg", "width_m", "height_m", "depth_m", "radius_m",
-                   "material", "color"}
+_CLUTTER_FIELDS = {
+    "kind",
+    "x",
+    "z",
+    "yaw_deg",
+    "width_m",
+    "height_m",
+    "depth_m",
+    "radius_m",
+    "material",
+    "color",
+}
 
 
 def _clutter(o: dict, i: int, src: str | None) -> Clutter:
@@ -282,8 +336,11 @@ def _clutter(o: dict, i: int, src: str | None) -> Clutter:
     if "kind" not in o:
         raise ScenarioError("missing required field", source=src, field=f"{w}kind")
     if o["kind"] not in CLUTTER_KINDS:
-        raise ScenarioError(f"unknown kind {o['kind']!r}, expected one of {', '.join(CLUTTER_KINDS)}",
-                            source=src, field=f"{w}kind")
+        raise ScenarioError(
+            f"unknown kind {o['kind']!r}, expected one of {', '.join(CLUTTER_KINDS)}",
+            source=src,
+            field=f"{w}kind",
+        )
     return Clutter(
         kind=o["kind"],
         x_m=_num(o, "x", w, src, ..., -200.0, 200.0),

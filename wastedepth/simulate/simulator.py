@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from wastedepth.calib import R_OPTICAL_FROM_LIDAR, CameraIntrinsics, Calibration
+from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
 from wastedepth.sensors import VLP16, DepthCameraModel, LidarModel
 from wastedepth.simulate.build import build_world
 from wastedepth.simulate.render import R_level_cam, render_camera, render_lidar
@@ -66,12 +66,17 @@ class SimRig:
     @staticmethod
     def default_intrinsics() -> CameraIntrinsics:
         """RealSense D435i colour stream at 640x480 (fx = fy = 615 px, principal point at the centre)."""
-        return CameraIntrinsics(K=np.array([[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]]),
-                                width=640, height=480)
+        return CameraIntrinsics(
+            K=np.array([[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]]), width=640, height=480
+        )
 
     @staticmethod
-    def lidar_mount(above_m: float = 0.30, behind_m: float = 0.10, camera_pitch_deg: float = 10.0,
-                    lidar_pitch_deg: float = 0.0) -> np.ndarray:
+    def lidar_mount(
+        above_m: float = 0.30,
+        behind_m: float = 0.10,
+        camera_pitch_deg: float = 10.0,
+        lidar_pitch_deg: float = 0.0,
+    ) -> np.ndarray:
         """(4, 4) ``T_cam_lidar`` for a LiDAR ``above_m`` over and ``behind_m`` behind the camera,
         pitched down ``lidar_pitch_deg`` from level when the camera is pitched ``camera_pitch_deg``."""
         R_lc = R_level_cam(camera_pitch_deg, 0.0)
@@ -161,8 +166,14 @@ class Simulator:
         self.world = build_world(scene)
         self.render = render_camera(self.world, scene, cam, self.R_level_cam)
         lm = self.rig.lidar
-        self.lidar_render = render_lidar(self.world, lm.elevations_deg, lm.azimuth_step_deg,
-                                         lm.min_range_m, lm.max_range_m, self.T_level_lidar)
+        self.lidar_render = render_lidar(
+            self.world,
+            lm.elevations_deg,
+            lm.azimuth_step_deg,
+            lm.min_range_m,
+            lm.max_range_m,
+            self.T_level_lidar,
+        )
         self.depth_true_m = self.render.depth_m
         self.depth_true_m.setflags(write=False)
         self.truth = self._truth()
@@ -184,11 +195,26 @@ class Simulator:
             xyxy = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], np.float64)
             depth = float(np.median(self.depth_true_m[mask].astype(np.float64)))
             frac = n / max(int(r.solo_pixels[info.index]), 1)
-            trunc = bool(xyxy[0] == 0 or xyxy[1] == 0 or xyxy[2] == cam.width or xyxy[3] == cam.height)
+            trunc = bool(
+                xyxy[0] == 0 or xyxy[1] == 0 or xyxy[2] == cam.width or xyxy[3] == cam.height
+            )
             mask.setflags(write=False)
             xyxy.setflags(write=False)
-            out.append(ObjectTruth(info.index, info.class_id, info.class_name, xyxy, mask, depth,
-                                   R_cl @ info.center, min(frac, 1.0), frac < 0.98, n, trunc))
+            out.append(
+                ObjectTruth(
+                    info.index,
+                    info.class_id,
+                    info.class_name,
+                    xyxy,
+                    mask,
+                    depth,
+                    R_cl @ info.center,
+                    min(frac, 1.0),
+                    frac < 0.98,
+                    n,
+                    trunc,
+                )
+            )
         return tuple(out)
 
     def _prepare_depth_noise(self) -> None:
@@ -201,7 +227,7 @@ class Simulator:
         zp = np.pad(z, 1, mode="edge")
         jump = np.zeros(z.shape, bool)
         for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-            nb = zp[dy:dy + z.shape[0], dx:dx + z.shape[1]]
+            nb = zp[dy : dy + z.shape[0], dx : dx + z.shape[1]]
             jump |= np.abs(nb - z) > 0.04 * np.maximum(z, nb)
         p[jump] = np.maximum(p[jump], dm.edge_invalid_prob)
         # Dark and glossy surfaces reflect little of the projector pattern.
@@ -251,7 +277,7 @@ class Simulator:
         rng = np.random.default_rng([self.scene.seed, _CAMERA_STREAM, index])
         H, W = self.depth_true_m.shape
         dy, dx = (int(v) for v in rng.integers(0, self._bank_pad, 2))
-        rgb = self._rgb_base + self._rgb_bank[dy:dy + H, dx:dx + W]
+        rgb = self._rgb_base + self._rgb_bank[dy : dy + H, dx : dx + W]
         np.clip(rgb, 0, 255, out=rgb)
         rgb = rgb.astype(np.uint8)
         dm = self.rig.depth_camera
@@ -276,15 +302,29 @@ class Simulator:
         inten = np.clip(lr.reflectivity[keep] + rng.normal(0, 1.5, int(keep.sum())), 0, 255)
         n_az = lm.n_azimuth
         t = lr.az_index[keep] / (n_az * lm.rate_hz) + lr.ring[keep] * _LASER_PERIOD_S
-        return LidarScan(xyz, inten.astype(np.float32), lr.ring[keep], t.astype(np.float32),
-                         self.scan_stamp_ns(index))
+        return LidarScan(
+            xyz,
+            inten.astype(np.float32),
+            lr.ring[keep],
+            t.astype(np.float32),
+            self.scan_stamp_ns(index),
+        )
 
     def frame(self, index: int) -> SimFrame:
         """Camera frame ``index`` at ``camera_stamp_ns(index)`` with the latest scan and the truth."""
         rgb, raw = self.camera(index)
         stamp = self.camera_stamp_ns(index)
-        return SimFrame(index, stamp, rgb, raw, self.rig.depth_camera.depth_scale_m, self.depth_true_m,
-                        self.scan(self.scan_index_at(stamp)), self.rig.calib, self.truth)
+        return SimFrame(
+            index,
+            stamp,
+            rgb,
+            raw,
+            self.rig.depth_camera.depth_scale_m,
+            self.depth_true_m,
+            self.scan(self.scan_index_at(stamp)),
+            self.rig.calib,
+            self.truth,
+        )
 
     def __repr__(self) -> str:
         return f"Simulator({self.scene.name!r}, {len(self.scene.objects)} objects, seed={self.scene.seed})"

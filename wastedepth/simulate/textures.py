@@ -64,7 +64,9 @@ def value_noise(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
     return a + (b - a) * fx + (c - a) * fy + (a - b - c + d) * fx * fy
 
 
-def fbm(x, y, seed: int, freq: float, octaves: int, footprint=None, gain: float = 0.5) -> np.ndarray:
+def fbm(
+    x, y, seed: int, freq: float, octaves: int, footprint=None, gain: float = 0.5
+) -> np.ndarray:
     """Fractal sum of ``octaves`` of value noise from ``freq`` cycles/m, centred on 0 (about +-0.5)."""
     out = np.zeros(np.shape(x), np.float32)
     amp, total = 1.0, 0.0
@@ -119,7 +121,9 @@ def grass(s: Surface) -> np.ndarray:
     x, z, fp = s.wp[:, 0], s.wp[:, 2], s.footprint_m
     base = _rgb(s.params.get("color", (0.20, 0.36, 0.11)))
     dry = _rgb((0.46, 0.42, 0.22))
-    col = _mix(base, dry, 0.5 + 2.0 * fbm(x, z, s.seed, 0.3, 3) + float(s.params.get("dryness", 0.0)))
+    col = _mix(
+        base, dry, 0.5 + 2.0 * fbm(x, z, s.seed, 0.3, 3) + float(s.params.get("dryness", 0.0))
+    )
     blades = fbm(x * 3.0, z, s.seed + 3, 25.0, 3, fp)
     lum = 1.0 + 1.1 * blades + 0.25 * fbm(x, z, s.seed + 4, 2.0, 2, fp)
     return col * lum[:, None]
@@ -170,8 +174,14 @@ def brick(s: Surface) -> np.ndarray:
     colx = np.floor(us)
     rnd = cell_hash(colx, row, s.seed)
     base = _rgb(s.params.get("color", (0.55, 0.27, 0.18)))
-    b = base * (0.75 + 0.45 * rnd)[:, None] * (1 + 0.3 * fbm(u, v, s.seed + 1, 30, 2, s.footprint_m))[:, None]
-    gap = np.minimum(np.minimum(us - colx, 1 - us + colx) * bw, np.minimum(v / bh - row, 1 - v / bh + row) * bh)
+    b = (
+        base
+        * (0.75 + 0.45 * rnd)[:, None]
+        * (1 + 0.3 * fbm(u, v, s.seed + 1, 30, 2, s.footprint_m))[:, None]
+    )
+    gap = np.minimum(
+        np.minimum(us - colx, 1 - us + colx) * bw, np.minimum(v / bh - row, 1 - v / bh + row) * bh
+    )
     mortar = np.clip(1.0 - (gap - 0.005) / np.maximum(s.footprint_m, 0.002), 0, 1)
     return _mix(b, _rgb((0.68, 0.66, 0.6)), mortar)
 
@@ -179,7 +189,11 @@ def brick(s: Surface) -> np.ndarray:
 def concrete(s: Surface) -> np.ndarray:
     u, v = face_uv(s)
     base = _rgb(s.params.get("color", (0.62, 0.61, 0.58)))
-    lum = 1 + 0.35 * fbm(u + s.wp[:, 2], v, s.seed, 1.0, 4) + 0.25 * fbm(u, v, s.seed + 1, 40, 2, s.footprint_m)
+    lum = (
+        1
+        + 0.35 * fbm(u + s.wp[:, 2], v, s.seed, 1.0, 4)
+        + 0.25 * fbm(u, v, s.seed + 1, 40, 2, s.footprint_m)
+    )
     return base * lum[:, None]
 
 
@@ -266,7 +280,9 @@ def carton(s: Surface) -> np.ndarray:
     wave = 0.5 + 0.5 * np.sin(u * 40 + p.get("phase", 0.0))
     col = _mix(base, accent, band * (0.6 + 0.4 * wave))
     logo = (value_noise(u * 25, v * 25, s.seed + 3) > 0.72).astype(np.float32) * (1 - band)
-    col = _mix(col, _rgb(p.get("logo", (0.85, 0.1, 0.1))), logo * np.clip(1.5 - 40 * s.footprint_m, 0, 1))
+    col = _mix(
+        col, _rgb(p.get("logo", (0.85, 0.1, 0.1))), logo * np.clip(1.5 - 40 * s.footprint_m, 0, 1)
+    )
     ink = _stripes(u, v, s.seed + 5, s.footprint_m) * (np.abs(vv - 0.55) < 0.12) * side
     col = _mix(col, _rgb((0.1, 0.1, 0.1)), 0.7 * ink)
     grime = 1 + 0.15 * fbm(u, v, s.seed + 9, 20, 2, s.footprint_m)
@@ -294,8 +310,11 @@ def can_body(s: Surface) -> np.ndarray:
     body = _rgb(p.get("color", (0.8, 0.1, 0.1)))
     rim = np.abs(z) > hh * 0.82
     wave = np.sin(a * 30 + 8 * z + p.get("phase", 0.0)) > 0.3
-    col = _mix(np.broadcast_to(body, (len(z), 3)), _rgb(p.get("accent", (0.92, 0.92, 0.92))),
-               wave * (np.abs(z) < hh * 0.3) * 0.9)
+    col = _mix(
+        np.broadcast_to(body, (len(z), 3)),
+        _rgb(p.get("accent", (0.92, 0.92, 0.92))),
+        wave * (np.abs(z) < hh * 0.3) * 0.9,
+    )
     col = np.where(rim[:, None], _rgb((0.72, 0.72, 0.74)), col)
     return col
 
@@ -315,7 +334,9 @@ MATERIALS: dict[str, Material] = {
     "paint": Material(paint, spec=0.25, shininess=30.0, reflectivity=40.0),
     "metal_pole": Material(paint, spec=0.5, shininess=40.0, reflectivity=60.0, metallic=0.3),
     "rock": Material(rock, spec=0.03, reflectivity=25.0),
-    "plastic": Material(plastic_body, spec=0.6, shininess=60.0, translucency=0.35, reflectivity=35.0),
+    "plastic": Material(
+        plastic_body, spec=0.6, shininess=60.0, translucency=0.35, reflectivity=35.0
+    ),
     "cap": Material(plain, spec=0.3, shininess=30.0, reflectivity=40.0),
     "carton": Material(carton, spec=0.12, shininess=15.0, reflectivity=60.0),
     "glass": Material(glass_body, spec=0.9, shininess=120.0, translucency=0.15, reflectivity=15.0),

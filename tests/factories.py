@@ -1,0 +1,149 @@
+"""Shared builders for tests: cameras, calibrations, and ray-cast synthetic LiDAR scans.
+
+Everything is deterministic given its arguments (seeded ``numpy`` generators), so tests can
+build the same scene twice and compare.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics, rpy_xyz_to_T
+from wastedepth.sensors import LidarModel
+from wastedepth.types import LidarScan
+
+
+def make_camera(
+    width: int = 640,
+    height: int = 480,
+    fx: float = 615.0,
+    fy: float | None = None,
+    cx: float | None = None,
+    cy: float | None = None,
+    dist=(),
+) -> CameraIntrinsics:
+    """A pinhole camera (RealSense-D435-like colour stream by default)."""
+    fy = fx if fy is None else fy
+    cx = (width - 1) / 2 if cx is None else cx
+    cy = (height - 1) / 2 if cy is None else cy
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return CameraIntrinsics(K=K, width=width, height=height, dist=np.asarray(dist, float))
+
+
+def lidar_to_camera(
+    rpy_deg=(0.0, 0.0, 0.0), xyz=(0.0, -0.1, -0.05)
+) -> np.ndarray:
+    """(4, 4) T_cam_lidar for a LiDAR looking the camera's way, perturbed by a small rotation
+    (roll, pitch, yaw in degrees about the LiDAR axes), with the LiDAR at ``xyz`` in the camera frame."""
+    T_rot = rpy_xyz_to_T(*np.radians(rpy_deg), (0.0, 0.0, 0.0))
+    T = np.eye(4)
+    T[:3, :3] = R_OPTICAL_FROM_LIDAR @ T_rot[:3, :3]
+    T[:3, 3] = xyz
+    return T
+
+
+def make_calibration(camera: CameraIntrinsics | None = None, **kw) -> Calibration:
+    """A calibration of ``camera`` (default :func:`make_camera`) and :func:`lidar_to_camera`."""
+    return Calibration(camera=camera or make_camera(), T_cam_lidar=lidar_to_camera(**kw))
+
+
+def random_calibration(rng: np.random.Generator, *, distortion: bool = False) -> Calibration:
+    """A plausible random camera + extrinsics (focal 300-1200 px, principal point near centre)."""
+    w = int(rng.integers(160, 1281))
+    h = int(rng.integers(120, 961))
+    f = float(rng.uniform(300, 1200))
+    cam = make_camera(
+        w, h, f, f * float(rng.uniform(0.95, 1.05)),
+        w / 2 + float(rng.uniform(-0.1, 0.1)) * w, h / 2 + float(rng.uniform(-0.1, 0.1)) * h,
+        dist=rng.uniform(-0.05, 0.05, 5) if distortion else (),
+    )
+    T = lidar_to_camera(rpy_deg=rng.uniform(-10, 10, 3), xyz=rng.uniform(-0.3, 0.3, 3))
+    return Calibration(cam, T)
+
+
+def small_lidar(n_rings: int = 16, fov_deg=(-15.0, 15.0), azimuth_step_deg: float = 0.4) -> LidarModel:
+    """A LiDAR with ``n_rings`` evenly spaced beams, ring ids in a shuffled (laser-id-like) order."""
+    el = np.linspace(fov_deg[0], fov_deg[1], n_rings)
+    order = np.argsort(np.arange(n_rings) % 2, kind="stable")  # even ids low half: interleaved
+    table = np.empty(n_rings)
+    table[order] = el
+    return LidarModel(name=f"test-{n_rings}", elevations_deg=tuple(float(e) for e in table),
+                      azimuth_step_deg=azimuth_step_deg, min_range_m=0.3, max_range_m=120.0)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box in the LiDAR frame: min and max corners, metres."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Ground plane ``z = -sensor_height_m`` (if not None), optional wall ``x = wall_x_m``, boxes."""
+
+    sensor_height_m: float | None = 1.0
+    wall_x_m: float | None = None
+    boxes: tuple[Box, ...] = ()
+
+
+def ray_cast(dirs: np.ndarray, scene: Scene) -> np.ndarray:
+    """Range (N,) along unit directions ``dirs`` (N, 3) from the origin to the scene (inf = no hit)."""
+    t = np.full(len(dirs), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if scene.sensor_height_m is not None:
+            tg = -scene.sensor_height_m / dirs[:, 2]
+            t = np.where((dirs[:, 2] < 0) & (tg < t), tg, t)
+        if scene.wall_x_m is not None:
+            tw = scene.wall_x_m / dirs[:, 0]
+            t = np.where((dirs[:, 0] > 0) & (tw < t), tw, t)
+        for b in scene.boxes:
+            lo, hi = np.asarray(b.lo), np.asarray(b.hi)
+            t1, t2 = lo / dirs, hi / dirs
+            tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+            tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+            hit = (tmax >= tmin) & (tmin > 0)
+            t = np.where(hit & (tmin < t), tmin, t)
+    return t
+
+
+def synthetic_scan(
+    model: LidarModel,
+    scene: Scene = Scene(),
+    *,
+    noise_m: float = 0.0,
+    seed: int = 0,
+    azimuth_offset_deg: float = 0.1,
+    with_ring: bool = True,
+) -> LidarScan:
+    """A ray-cast revolution of ``model`` in ``scene``: one firing per ring and azimuth step."""
+    rng = np.random.default_rng(seed)
+    el = np.radians(np.asarray(model.elevations_deg))
+    az = np.radians(-180.0 + azimuth_offset_deg + model.azimuth_step_deg * np.arange(model.n_azimuth))
+    ring = np.repeat(np.arange(model.n_rings), len(az))
+    E, A = el[ring], np.tile(az, model.n_rings)
+    dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=1)
+    r = ray_cast(dirs, scene)
+    r = r + rng.normal(0.0, noise_m, len(r)) if noise_m else r
+    hit = np.isfinite(r) & (r >= model.min_range_m) & (r <= model.max_range_m)
+    xyz = dirs[hit] * r[hit, None]
+    return LidarScan(
+        xyz=xyz.astype(np.float32),
+        intensity=np.full(int(hit.sum()), 10.0, np.float32),
+        ring=ring[hit].astype(np.uint16) if with_ring else None,
+        time_s=(np.tile(np.arange(len(az)), model.n_rings)[hit] / len(az) / model.rate_hz).astype(np.float32),
+    )
+
+
+def vlp16_like_points(n: int = 28_800, seed: int = 0) -> np.ndarray:
+    """(n, 3) float32 points on VLP-16 beams at random azimuths and ranges 1-30 m (benchmarks)."""
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(-np.pi, np.pi, n)
+    el = np.radians(rng.choice(np.arange(-15, 16, 2), n))
+    r = rng.uniform(1, 30, n)
+    return np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], 1).astype(
+        np.float32
+    )

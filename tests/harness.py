@@ -1,0 +1,141 @@
+"""Builders for the service tests: a router on a free loopback port, service processes, a client.
+
+Real Zenoh sessions (multicast scouting off, random free ports) and real OS processes; services
+are stopped with SIGINT like a user's Ctrl-C, and their logs are shown when a test fails.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from wastedepth.transport import Transport, make_config, open_router
+
+SHARED = Path(os.environ.get("WASTEDEPTH_SHARED_DATA",
+                             Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+YOLOX = SHARED / "onnx_yolox_nano" / "yolox_nano.onnx"
+YOLOX_NAMES = SHARED / "onnx_yolox_nano" / "coco_classes.txt"
+NANODET = SHARED / "onnx_nanodet_m" / "nanodet_m_320.onnx"
+NANODET_NAMES = SHARED / "onnx_nanodet_m" / "coco_classes.txt"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bundled_model() -> Path | None:
+    from wastedepth.detect import default_model_path
+
+    p = default_model_path(must_exist=False)
+    return p if p.is_file() else None
+
+
+class Service:
+    """One service process (``python -m wastedepth.services.<name>``) with its log in a file."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path, prefix: list[str] | None = None):
+        self.name = name
+        self.log = log_dir / f"{name}-{time.monotonic_ns()}.log"
+        cmd = [*(prefix or []), sys.executable, "-m", f"wastedepth.services.{name}", *args]
+        env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
+        with open(self.log, "wb") as f:
+            self.proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, env=env)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise AssertionError(f"{self.name} did not stop on {sig!r}:\n{self.output()[-3000:]}")
+
+
+class Pipeline:
+    """A router in this process, service processes connected to it, and a client session."""
+
+    def __init__(self, log_dir: Path):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.router = open_router([self.endpoint])
+        self.log_dir = log_dir
+        self.services: list[Service] = []
+        self.client = Transport.open(make_config(connect=[self.endpoint], multicast_scouting=False))
+
+    def common(self, robot: str) -> list[str]:
+        return ["--connect", self.endpoint, "--no-multicast-scouting", "--robot", robot]
+
+    def start(self, name: str, robot: str, *args: str) -> Service:
+        s = Service(name, [*self.common(robot), *map(str, args)], self.log_dir)
+        self.services.append(s)
+        return s
+
+    def logs(self) -> str:
+        return "\n".join(f"----- {s.name} (rc {s.proc.poll()}):\n{s.output()[-2500:]}"
+                         for s in self.services)
+
+    def close(self) -> dict[str, int]:
+        codes = {}
+        for s in reversed(self.services):
+            codes[f"{s.name}:{s.pid}"] = s.stop()
+        self.client.close()
+        self.router.close()
+        return codes
+
+
+class Collector:
+    """Decoded messages of one type arriving on a key, kept in arrival order (thread-safe)."""
+
+    def __init__(self, transport: Transport, key: str, model):
+        from wastedepth.transport import Rejects
+
+        self.items: list = []
+        self.lock = threading.Lock()
+        self.rejects = Rejects()
+        transport.subscribe(key, model, self._on, self.rejects)
+
+    def _on(self, key, msg) -> None:
+        with self.lock:
+            self.items.append((time.monotonic(), msg))
+
+    def snapshot(self) -> list:
+        with self.lock:
+            return [m for _, m in self.items]
+
+    def since(self, t0: float) -> list:
+        with self.lock:
+            return [m for t, m in self.items if t >= t0]
+
+
+def wait_for(predicate: Callable[[], object], timeout: float, what: str, logs=None,
+             period: float = 0.05):
+    """Poll ``predicate`` until truthy (returned) or fail after ``timeout`` s naming ``what``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = predicate()
+        if v:
+            return v
+        time.sleep(period)
+    extra = f"\n{logs()}" if logs else ""
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}{extra}")

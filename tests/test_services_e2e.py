@@ -1,0 +1,166 @@
+"""End to end on loopback: router + ingest + detector + fusion as real processes over real Zenoh.
+
+Robot ``e2e`` runs the full pipeline on the simulator's ``paper_exp1``; robot ``deg`` has no camera
+depth and loses its LiDAR after a few seconds (degraded streams). One detector serves both robots
+(``--robot '*'``). The query endpoint must return every visible object with a depth within the
+simulator accuracy, honour its parameters, and answer wildcard queries across robots.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, bundled_model, wait_for
+from wastedepth.schemas import keys
+from wastedepth.schemas.codec import decode, decode_json
+from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
+    return ix * iy / u if u > 0 else 0.0
+
+
+@pytest.fixture(scope="module")
+def pipe(tmp_path_factory, shared_data):
+    p = Pipeline(tmp_path_factory.mktemp("e2e"))
+    model = bundled_model()
+    det_args = [] if model else ["--model", YOLOX, "--names", YOLOX_NAMES, "--conf", "0.2"]
+    p.objects = Collector(p.client, keys.objects("*"), ObjectDepths)
+    p.truth = Collector(p.client, keys.sim_truth("e2e"), GroundTruth)
+    p.status = Collector(p.client, keys.status("*"), ServiceStatus)
+    p.bundled = model is not None
+    p.start("fusion", "e2e")
+    p.start("fusion", "deg", "--stale-after", "5")
+    p.start("detector", "*", *det_args, "--detector-id", "det", "--threads", "1")
+    p.start("ingest", "e2e", "--scenario", "paper_exp1")
+    p.start("ingest", "deg", "--scenario", "paper_exp1", "--camera-fps", "5", "--no-depth",
+            "--stop-lidar-after", "8")
+    try:
+        wait_for(lambda: [m for m in p.objects.snapshot() if m.robot == "e2e" and m.objects],
+                 60, "objects from robot e2e", p.logs)
+        yield p
+    finally:
+        p.close()
+
+
+def _query(pipe, robot="e2e", **params):
+    replies = pipe.client.get(keys.query_objects(robot), params or None, timeout=3.0)
+    assert replies, f"no reply to the query on {robot}"
+    return replies
+
+
+def test_query_returns_every_visible_object_with_depth(pipe):
+    (reply,) = _query(pipe)
+    assert reply.error is None, reply.error
+    msg = decode(reply.payload, ObjectDepths)
+    assert reply.key == keys.query_objects("e2e")
+    truth = {t.frame_id: t for t in pipe.truth.snapshot()}[msg.frame_id]
+    assert msg.camera_depth and msg.lidar
+    matched = []
+    for t in truth.objects:
+        best = max(msg.objects, key=lambda o: _iou(o.box, t.box), default=None)
+        if best is not None and _iou(best.box, t.box) >= 0.5:
+            matched.append((best, t))
+    tol = lambda d: max(0.05, 0.02 * d)  # noqa: E731  (evaluation: median error ~ 0.005 m here)
+    for o, t in matched:
+        assert o.depth_m is not None and abs(o.depth_m - t.depth_m) <= tol(t.depth_m), (o, t)
+        assert o.xyz_m is not None and abs(o.xyz_m[2] - o.depth_m) < 1e-6
+        assert 0.0 <= o.frac_camera <= 1.0 and o.n_points > 0
+    if pipe.bundled:
+        visible = [t for t in truth.objects if t.visible_fraction >= 0.5]
+        assert len(matched) >= len(visible), (msg.objects, truth.objects)
+        assert all(o.class_name == t.class_name for o, t in matched)
+    else:  # COCO stand-in until the bundled model exists: it sees only a few of the objects
+        assert len(matched) >= 2, (msg.objects, truth.objects)
+
+
+def test_query_parameters_recompute_and_filter(pipe):
+    base = decode(_query(pipe)[0].payload, ObjectDepths)
+    rep = _query(pipe, method="median", shrink=0.2)[0]
+    med = decode(rep.payload, ObjectDepths)
+    assert (med.method, med.shrink) == ("median", 0.2)
+    assert [o.box for o in med.objects] == [o.box for o in base.objects] or med.seq != base.seq
+    assert all(o.method == "median" for o in med.objects)
+    # URL-style '&' separators as users type them, and JSON output.
+    r = pipe.client.session.get(keys.query_objects("e2e") + "?method=average&format=json")
+    j = [x.ok.payload.to_bytes() for x in r if x.ok is not None]
+    msg = decode_json(j[0], ObjectDepths)
+    assert msg.method == "average" and json.loads(j[0])["type"] == "ObjectDepths"
+    hi = decode(_query(pipe, min_score=0.99)[0].payload, ObjectDepths)
+    assert all(o.score >= 0.99 for o in hi.objects)
+    old = decode(_query(pipe, max_age=1e-6)[0].payload, ObjectDepths)
+    assert old.objects == []
+    bad = _query(pipe, method="nonsense")[0]
+    assert bad.payload is None and "nonsense" in bad.error
+    bad = _query(pipe, shrink=1.5)[0]
+    assert bad.error and "shrink" in bad.error
+
+
+def test_wildcard_query_across_robots(pipe):
+    wait_for(lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"], 30,
+             "objects from robot deg", pipe.logs)
+    replies = pipe.client.get(keys.query_objects("*"), timeout=3.0)
+    assert {r.key for r in replies if r.error is None} >= {
+        keys.query_objects("e2e"), keys.query_objects("deg")}
+
+
+def test_streams_that_stop_are_flagged_and_fusion_goes_on(pipe):
+    # deg: no camera depth at all (LiDAR-only), then the LiDAR stops too.
+    lidar_only = wait_for(lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"
+                                   and m.lidar and not m.camera_depth], 30, "LiDAR-only objects")
+    far = [o for m in lidar_only for o in m.objects if o.depth_m is not None]
+    assert all(o.frac_lidar == 1.0 for o in far)
+    none = wait_for(lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"
+                             and not m.lidar and not m.camera_depth and not m.stale], 30,
+                    "objects after both depth streams stopped", pipe.logs)
+    assert all(o.depth_m is None and o.xyz_m is None for m in none for o in m.objects)
+
+
+def test_cli_query_and_status(pipe):
+    env_cmd = [sys.executable, "-m", "wastedepth"]
+    out = subprocess.run([*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e",
+                          "--json", "--method", "median"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepths)
+    assert msg.robot == "e2e" and msg.method == "median"
+    out = subprocess.run([*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "depth m" in out.stdout, out.stderr
+    out = subprocess.run([*env_cmd, "status", "--connect", pipe.endpoint],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    for name in ("e2e/ingest", "e2e/fusion", "_shared/detector-det", "deg/fusion"):
+        assert name in out.stdout, out.stdout
+    assert "GONE" not in out.stdout
+
+
+def test_status_reports_rates_and_latencies(pipe):
+    t0 = time.monotonic()
+    wait_for(lambda: {s.instance for s in pipe.status.since(t0)} >= {"ingest", "fusion",
+                                                                       "detector-det"}, 10,
+             "a status from every service")
+    last = {(s.robot, s.instance): s for s in pipe.status.since(t0)}
+    fusion = last[("e2e", "fusion")]
+    assert fusion.rates_hz.get("published", 0) > 1 and fusion.latencies_ms["total"].n > 0
+    assert last[("e2e", "ingest")].rates_hz["frames"] > 5
+    assert last[("_shared", "detector-det")].model_id
+
+
+def test_services_stop_cleanly_on_sigint_and_sigterm(pipe):
+    services = list(pipe.services)
+    for i, s in enumerate(services):
+        rc = s.stop(signal.SIGTERM if i % 2 else signal.SIGINT)
+        assert rc == 0, f"{s.name} exited {rc}:\n{s.output()[-2000:]}"
+        assert "Traceback" not in s.output(), s.output()[-3000:]
