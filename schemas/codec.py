@@ -47,7 +47,7 @@ def encode(msg: Message) -> bytes:
 
 
 def encode_json(msg: Message) -> bytes:
-    """The JSON form of ``msg`` (``bytes`` fields as standard base64), UTF-8."""
+    """The JSON form of ``msg`` (``bytes`` fields as base64url, RFC 4648 section 5, padded), UTF-8."""
     return msg.model_dump_json().encode()
 
 

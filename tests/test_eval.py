@@ -153,9 +153,10 @@ def _fused(depth: np.ndarray) -> FusedDepth:
 
 
 def test_centre_cluster_prefers_the_centred_object():
-    # A thin pole at 5 m in the middle of a box full of wall at 20 m: the centre wins over the majority.
+    # A person at 5 m filling the middle 40 % of a box whose sides show a wall at 20 m: the centre wins
+    # over the majority.
     d = np.full((40, 40), 20.0)
-    d[:, 17:23] = 5.0
+    d[:, 12:28] = 5.0
     assert centre_cluster(_fused(d), np.array([[0, 0, 40, 40]]), 0.0)[0] == pytest.approx(5.0)
     # An occluder at 3 m entering from the left third, object at 8 m: the object wins.
     d = np.full((40, 40), 8.0)

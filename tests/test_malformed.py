@@ -69,7 +69,9 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
         junk_jpeg = CameraFrame(robot=R, frame_id="x-1", seq=1, stamp_ns=time.time_ns(),
                                 rgb=Image(encoding="jpeg", width=640, height=480, data=b"junk"),
                                 published_ns=0)
-        p.client.put(keys.camera_rgb(R), junk_jpeg)
+        for _ in range(5):  # latest frame wins: a real frame may overwrite one before it is read
+            p.client.put(keys.camera_rgb(R), junk_jpeg)
+            time.sleep(0.15)
         p.client.put(keys.camera_rgb(R), junk_jpeg.model_copy(update={"robot": "other"}))
         scan = LidarScan(robot=R, seq=0, stamp_ns=1, points=Array.from_numpy(np.zeros((3, 3), "<f4")),
                          published_ns=0)
@@ -84,7 +86,6 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
             if {"fusion", "detector-yx"} - set(last):
                 return None
             f, d = last["fusion"].rejected, last["detector-yx"].rejected
-            print(f, d)
             if sum(f.values()) >= 5 * 8 + 1 and sum(d.values()) >= 8 + 2:
                 return last
             return None

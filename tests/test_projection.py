@@ -53,9 +53,11 @@ def test_round_trip_with_distortion(seed):
     calib = random_calibration(rng, distortion=True)
     xyz = _points_in_view(rng, Calibration(make_camera(calib.camera.width, calib.camera.height,
                                                        calib.camera.fx), calib.T_cam_lidar), 100)
+    p = transform_points(calib.T_cam_lidar, xyz)
+    xyz = xyz[np.hypot(p[:, 0], p[:, 1]) < 0.6 * p[:, 2]]  # where the inverse model converges
     uv, z = project_points(xyz, calib)
     back = transform_points(calib.T_lidar_cam, unproject(uv, z, calib.camera.K, calib.camera.dist))
-    np.testing.assert_allclose(back, xyz, atol=1e-4 * np.abs(z).max())
+    np.testing.assert_allclose(back, xyz, atol=1e-6 * np.abs(z).max())
 
 
 @settings(max_examples=50, deadline=None)

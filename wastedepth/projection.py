@@ -103,7 +103,7 @@ def unproject(uv: np.ndarray, z: np.ndarray, K: np.ndarray, dist: np.ndarray | N
     """Camera-frame points (N, 3) from pixel coordinates ``uv`` (N, 2) and depths ``z`` (N,).
 
     The inverse of :func:`project_points` in the camera frame. With ``dist`` the pixels are
-    first undistorted (``cv2.undistortPointsIter``, 50 fixed-point iterations: accurate to
+    first undistorted (``cv2.undistortPoints``, 50 fixed-point iterations: accurate to
     about 1e-9 inside the image for moderate distortion).
     """
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
@@ -115,8 +115,8 @@ def unproject(uv: np.ndarray, z: np.ndarray, K: np.ndarray, dist: np.ndarray | N
         import cv2
 
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-        n = cv2.undistortPointsIter(
-            uv[:, None, :], K, np.asarray(dist, np.float64), None, None, crit
+        n = cv2.undistortPoints(
+            uv[:, None, :], K, np.asarray(dist, np.float64), None, None, None, crit
         ).reshape(-1, 2)
         x, y = n[:, 0], n[:, 1]
     else:

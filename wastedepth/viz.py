@@ -89,7 +89,7 @@ def draw_sources(
     d, s = fused.depth_m, fused.source
     vmin, vmax = vrange or depth_range(d)
     t = np.clip((d - vmin) / max(vmax - vmin, 1e-6), 0.0, 1.0)
-    grey = (235 - 175 * t).astype(np.uint8)
+    grey = (250 - 190 * t).astype(np.uint8)
     out = np.zeros(d.shape + (3,), np.uint8)
     cam = s == SOURCE_CAMERA
     out[cam] = grey[cam, None]
@@ -99,7 +99,7 @@ def draw_sources(
     out[have] = colorize(dots, vmin, vmax)[have]
     if legend:
         n_cam, n_lid = int(cam.sum()), int((s == SOURCE_LIDAR).sum())
-        out = draw_legend(out, [(f"camera  {n_cam} px", (200, 200, 200)),
+        out = draw_legend(out, [(f"camera  {n_cam} px (grey, bright = near)", (200, 200, 200)),
                                 (f"LiDAR  {n_lid} px", (255, 120, 40)),
                                 ("no data", (0, 0, 0))])
         out = draw_colorbar(out, vmin, vmax)
@@ -141,6 +141,7 @@ def draw_boxes(
     out = np.ascontiguousarray(rgb.copy())
     scale, th = _text_scale(out)
     xyxy = np.asarray(xyxy, dtype=np.float64).reshape(-1, 4)
+    tags = []
     for i, b in enumerate(xyxy):
         if not np.isfinite(b).all():
             continue
@@ -156,7 +157,9 @@ def draw_boxes(
             dep = format_depth(float(objects.depth_m[i]), ok, "no depth")
             text = f"{text} {dep}".strip()
         if text:
-            _label(out, text, (p1[0], p1[1] - 2), color)
+            tags.append((text, (p1[0], p1[1] - 2), color))
+    for text, org, color in tags:  # labels last, so that no box line crosses one
+        _label(out, text, org, color)
     return out
 
 
@@ -185,15 +188,15 @@ def draw_colorbar(
     (tw, tht), _ = cv2.getTextSize(f"{vmax:.1f}", _FONT, scale, th)
     (ttw, _), _ = cv2.getTextSize(title, _FONT, scale, th)
     panel_w = max(bar_w + tw + 18, ttw + 12)
-    x0, y0 = w - panel_w - 6, (h - bar_h) // 2
+    x0, y0 = w - panel_w - 6, (h - bar_h) // 2 + tht // 2
     if x0 < 0 or bar_h < 20:
         return out
-    pan = out[y0 - tht - 14:y0 + bar_h + 8, x0:x0 + panel_w]
+    pan = out[max(y0 - 2 * tht - 16, 0):y0 + bar_h + 8, x0:x0 + panel_w]
     pan[:] = (pan.astype(np.float32) * 0.35).astype(np.uint8)
     lut = _turbo_lut()
     rows = lut[np.linspace(0, 255, bar_h).astype(int)]
     out[y0:y0 + bar_h, x0 + 6:x0 + 6 + bar_w] = rows[:, None, :]
-    cv2.putText(out, title, (x0 + 4, y0 - 8), _FONT, scale, (255, 255, 255), th, cv2.LINE_AA)
+    cv2.putText(out, title, (x0 + 4, y0 - tht - 6), _FONT, scale, (255, 255, 255), th, cv2.LINE_AA)
     for k in range(ticks):
         f = k / (ticks - 1)
         y = y0 + int(f * (bar_h - 1))
@@ -242,7 +245,7 @@ def overlay(
         raise ValueError(f"rgb: expected (H, W, 3), got {rgb.shape}")
     vr = vrange or depth_range(*(a for a in (lidar_depth_m, None if fused is None else fused.depth_m)))
     if lidar_depth_m is not None and np.any(lidar_depth_m > 0):
-        out = draw_depth_points(rgb, lidar_depth_m, vrange=vr, radius=max(1, rgb.shape[1] // 400))
+        out = draw_depth_points(rgb, lidar_depth_m, vrange=vr, radius=max(1, rgb.shape[1] // 640))
     elif fused is not None:
         col = colorize(fused.depth_m, *vr)
         have = (fused.depth_m > 0)[..., None]

@@ -1,4 +1,5 @@
-"""``wastedepth simulate``: render a scenario's frames to a folder that ``wastedepth fuse`` reads."""
+"""``wastedepth simulate``: render a scenario's frames into a folder that ``wastedepth fuse`` reads
+(layout in ``docs/recording.md``)."""
 
 from __future__ import annotations
 
@@ -63,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     for t in sim.truth:
         x1, y1, x2, y2 = (int(v) for v in t.xyxy)
         print(
-            f"  #{t.id:<2d} {t.class_name:8s} depth {t.depth_m:6.3f} m  box [{x1}, {y1}, {x2}, {y2}]"
+            f"  #{t.id:<2d} {t.class_name:8s} depth {t.depth_m:6.3f} m"
+            f"  box [{x1}, {y1}, {x2}, {y2}]"
             f"  visible {t.visible_fraction:4.0%}"
         )
     return 0

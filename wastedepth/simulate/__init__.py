@@ -1,4 +1,4 @@
-"""Seeded outdoor-scene simulator: RGB, RealSense-like depth, VLP-16-like scans and exact ground truth.
+"""Seeded outdoor-scene simulator: RGB, RealSense-like depth, VLP-16-like scans, exact ground truth.
 
 ``Simulator(scene, rig)`` ray-casts a static scene (textured ground, background clutter and 1-12
 waste items of the four classes) once; ``sim.frame(i)`` adds fresh seeded sensor noise.

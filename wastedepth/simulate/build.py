@@ -323,7 +323,7 @@ def clutter_prims(c: Clutter, index: int, scene: Scene) -> list[Prim]:
     if k == "bush":
         r = c.radius_m or 0.6
         out = []
-        for j in range(3):
+        for _ in range(3):
             off = np.array([rng.uniform(-0.6, 0.6) * r, 0.0, rng.uniform(-0.3, 0.3) * r])
             rr = r * rng.uniform(0.6, 1.0)
             e = np.array([rr, rr * rng.uniform(0.7, 1.0), rr * rng.uniform(0.6, 0.9)])

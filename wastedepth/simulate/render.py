@@ -127,7 +127,7 @@ def sky_color(dirs: np.ndarray, light: Lighting, seed: int) -> np.ndarray:
 def render_camera(
     world: World, scene: Scene, cam: CameraIntrinsics, R_lc: np.ndarray
 ) -> CameraRender:
-    """Cast one ray per pixel; shade with sun (with shadows), sky ambient and specular highlights."""
+    """Cast one ray per pixel; shade with the sun (and shadows), sky ambient and highlights."""
     H, W = cam.height, cam.width
     dirs_c = camera_rays(cam)
     dirs = dirs_c @ R_lc.T  # level frame, t = camera Z
@@ -210,7 +210,9 @@ def render_camera(
     )
 
 
-def _shadow(world: World, pts: np.ndarray, normal: np.ndarray, lit: np.ndarray, L: np.ndarray) -> np.ndarray:
+def _shadow(
+    world: World, pts: np.ndarray, normal: np.ndarray, lit: np.ndarray, L: np.ndarray
+) -> np.ndarray:
     """(N,) 1 where the sun is blocked by a primitive, 0 elsewhere (tested where ``lit``).
 
     Points are projected along ``L`` onto a plane and sorted by one coordinate there, so each

@@ -43,7 +43,7 @@ class ScenarioError(InputError):
 
 @dataclass(frozen=True)
 class CameraPose:
-    """Where the camera sits over the ground: height of its centre (m), pitch down and roll (deg)."""
+    """Where the camera sits over the ground: height of its centre (m), pitch down, roll (deg)."""
 
     height_m: float = 0.65
     pitch_deg: float = 10.0
@@ -73,7 +73,8 @@ class SceneObject:
         yaw_deg: turn about the vertical (deg).
         pose: ``"standing"`` (axis vertical) or ``"lying"`` (axis horizontal).
         lift_m: height of the resting point above the ground (m, >= 0; e.g. on a kerb).
-        variant: shape family of the class (``bottle``, ``big_bottle``, ``milk``, ``juice``, ``wine``,
+        variant: shape family of the class (``bottle``, ``big_bottle``, ``milk``, ``juice``,
+            ``wine``,
             ``beer``, ``can``, ``tall_can``, ``tin``), or None for the class default.
         radius_m, height_m: cylinder radius and full length (bottles, cans), or None.
         size_m: (width, depth, height) of a carton (m), or None.
@@ -99,7 +100,7 @@ class SceneObject:
 
 @dataclass(frozen=True)
 class Clutter:
-    """A background item that is not waste (walls, kerbs, bushes, poles, benches, bins, trees...)."""
+    """A background item that is not waste (walls, kerbs, bushes, poles, benches, bins, trees)."""
 
     kind: str
     x_m: float
@@ -356,7 +357,7 @@ def _clutter(o: dict, i: int, src: str | None) -> Clutter:
 
 
 def scene_to_dict(scene: Scene) -> dict[str, Any]:
-    """The scenario layout of ``scene`` (what :func:`scene_from_dict` reads back), for ``scene.json``."""
+    """The scenario layout of ``scene`` (what :func:`scene_from_dict` reads), for ``scene.json``."""
 
     def clean(d: dict) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}

@@ -65,7 +65,7 @@ class SimRig:
 
     @staticmethod
     def default_intrinsics() -> CameraIntrinsics:
-        """RealSense D435i colour stream at 640x480 (fx = fy = 615 px, principal point at the centre)."""
+        """RealSense D435i colour stream at 640x480 (fx = fy = 615 px, principal point centred)."""
         return CameraIntrinsics(
             K=np.array([[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]]), width=640, height=480
         )
@@ -78,7 +78,8 @@ class SimRig:
         lidar_pitch_deg: float = 0.0,
     ) -> np.ndarray:
         """(4, 4) ``T_cam_lidar`` for a LiDAR ``above_m`` over and ``behind_m`` behind the camera,
-        pitched down ``lidar_pitch_deg`` from level when the camera is pitched ``camera_pitch_deg``."""
+        pitched down ``lidar_pitch_deg`` from level when the camera is pitched
+        ``camera_pitch_deg``."""
         R_lc = R_level_cam(camera_pitch_deg, 0.0)
         R_l_lidar = R_level_cam(lidar_pitch_deg, 0.0) @ R_OPTICAL_FROM_LIDAR
         T_level_lidar = _T(R_l_lidar, [0.0, -above_m, -behind_m])
@@ -128,8 +129,9 @@ class SimFrame:
 
     ``rgb`` (H, W, 3) uint8 RGB; ``depth_raw`` (H, W) uint16 z16 in units of ``depth_scale`` m
     (0 = invalid); ``depth_true_m`` (H, W) float32 noise-free camera Z (0 = nothing / sky;
-    shared read-only between frames; None in frames read back from a recording); ``scan`` the LiDAR revolution that started last at or before
-    ``stamp_ns``; ``truth`` the visible objects."""
+    shared read-only between frames; None in frames read back from a recording); ``scan`` the
+    LiDAR revolution that started last at or before ``stamp_ns``; ``truth`` the visible objects.
+    """
 
     index: int
     stamp_ns: int
@@ -218,7 +220,7 @@ class Simulator:
         return tuple(out)
 
     def _prepare_depth_noise(self) -> None:
-        """Per-pixel noise sigma and invalid probability of the depth stream (the D435i artefacts)."""
+        """Per-pixel noise sigma and invalid probability of the depth stream (D435i artefacts)."""
         dm, r = self.rig.depth_camera, self.render
         z = self.depth_true_m.astype(np.float32)
         self._depth_sigma = (dm.noise_coeff * z * z).astype(np.float32)
@@ -311,7 +313,7 @@ class Simulator:
         )
 
     def frame(self, index: int) -> SimFrame:
-        """Camera frame ``index`` at ``camera_stamp_ns(index)`` with the latest scan and the truth."""
+        """Camera frame ``index`` at ``camera_stamp_ns(index)``, the latest scan and the truth."""
         rgb, raw = self.camera(index)
         stamp = self.camera_stamp_ns(index)
         return SimFrame(
@@ -327,7 +329,8 @@ class Simulator:
         )
 
     def __repr__(self) -> str:
-        return f"Simulator({self.scene.name!r}, {len(self.scene.objects)} objects, seed={self.scene.seed})"
+        n = len(self.scene.objects)
+        return f"Simulator({self.scene.name!r}, {n} objects, seed={self.scene.seed})"
 
 
 def with_seed(scene: Scene, seed: int) -> Scene:

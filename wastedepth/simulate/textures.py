@@ -67,7 +67,7 @@ def value_noise(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
 def fbm(
     x, y, seed: int, freq: float, octaves: int, footprint=None, gain: float = 0.5
 ) -> np.ndarray:
-    """Fractal sum of ``octaves`` of value noise from ``freq`` cycles/m, centred on 0 (about +-0.5)."""
+    """Fractal sum of ``octaves`` of value noise from ``freq`` cycles/m, centred on 0 (+-0.5)."""
     out = np.zeros(np.shape(x), np.float32)
     amp, total = 1.0, 0.0
     for k in range(octaves):
@@ -146,14 +146,40 @@ def pavement(s: Surface) -> np.ndarray:
     return _mix(tile, base * 0.45, grout * np.clip(1.2 - 80 * fp, 0.3, 1))
 
 
+def voronoi(x: np.ndarray, y: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cellular noise on a unit lattice: distances to the nearest and second-nearest jittered
+    feature point (F1, F2) and a [0, 1) value of the nearest feature's cell."""
+    cx, cy = np.floor(x), np.floor(y)
+    f1 = np.full(np.shape(x), 9.0, np.float32)
+    f2 = f1.copy()
+    cell = np.zeros(np.shape(x), np.float32)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            gx, gy = cx + dx, cy + dy
+            px = gx + _hash(gx, gy, seed)
+            py = gy + _hash(gx, gy, seed + 1)
+            d = np.hypot(px - x, py - y).astype(np.float32)
+            closer = d < f1
+            f2 = np.where(closer, f1, np.minimum(f2, d))
+            cell = np.where(closer, _hash(gx, gy, seed + 2), cell)
+            f1 = np.where(closer, d, f1)
+    return f1, f2, cell
+
+
 def gravel(s: Surface) -> np.ndarray:
     x, z, fp = s.wp[:, 0], s.wp[:, 2], s.footprint_m
-    n = value_noise(x * 45, z * 45, s.seed)
-    stone = cell_hash(np.floor(x * 45), np.floor(z * 45), s.seed + 1)
-    base = _rgb((0.50, 0.47, 0.42)) * (0.65 + 0.6 * stone)[:, None]
-    lod = np.clip(1.5 - 90 * fp, 0, 1)
-    g = 0.75 + (0.5 * (n - 0.5) + 0.08 * fbm(x, z, s.seed + 2, 1.0, 2)) * lod
-    return base * g[:, None]
+    f = 40.0
+    f1, f2, cell = voronoi(x * f, z * f, s.seed)
+    b = 0.36 + 0.34 * cell
+    warm = 0.9 + 0.12 * ((cell * 7.31) % 1.0)
+    tone = np.stack([b * warm, b * 0.97, b * (1.9 - warm) * 0.9], -1)
+    dome = np.clip(1.15 - 0.9 * f1, 0.5, 1.15)
+    gap = np.clip((f2 - f1) / 0.12, 0, 1)
+    stone = tone * (dome * (0.45 + 0.55 * gap))[:, None]
+    lod = np.clip(1.5 - 1.2 * f * fp, 0, 1)[:, None]
+    far = _rgb((0.50, 0.47, 0.42)) * 0.78
+    col = stone * lod + far * (1 - lod)
+    return col * (1 + 0.25 * fbm(x, z, s.seed + 2, 0.8, 2))[:, None]
 
 
 def dirt(s: Surface) -> np.ndarray:

@@ -153,4 +153,4 @@ class DetectionLoss:
         else:
             l_box = boxes.sum() * 0.0
         loss = self.w_cls * l_cls + self.w_box * l_box
-        return loss, {"cls": float(l_cls), "box": float(l_box), "pos": int(fg.sum())}
+        return loss, {"cls": float(l_cls.detach()), "box": float(l_box.detach()), "pos": int(fg.sum())}

@@ -1,0 +1,220 @@
+"""The wire contract: round trips, zero-copy decoding, versions, rejections, JSON Schema sync."""
+
+from __future__ import annotations
+
+import json
+
+import msgpack
+import numpy as np
+import pytest
+
+from wastedepth.errors import ConfigError, SchemaError
+from wastedepth.schemas import keys
+from wastedepth.schemas.array import Array, Image
+from wastedepth.schemas.codec import RejectedMessage, decode, decode_any, decode_json, encode, encode_json
+from wastedepth.schemas.convert import (
+    calibration_to_msg,
+    detections_to_msg,
+    msg_to_calibration,
+    msg_to_detections,
+    msg_to_scan,
+    scan_to_msg,
+)
+from wastedepth.schemas.export import main as export_main
+from wastedepth.schemas.export import schema_texts
+from wastedepth.schemas.messages import (
+    MESSAGES,
+    CameraCalibration,
+    CameraFrame,
+    Detections,
+    Latencies,
+    LidarScan,
+    ObjectDepth,
+    ObjectDepths,
+    ServiceStatus,
+)
+
+
+def _frame(**kw) -> CameraFrame:
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (48, 64, 3), np.uint8)
+    depth = rng.integers(0, 6000, (48, 64), np.uint16)
+    base = dict(robot="r1", frame_id="ab-1", seq=1, stamp_ns=10, rgb=Image.rgb(rgb),
+                depth=Image.depth(depth), published_ns=11)
+    return CameraFrame(**{**base, **kw})
+
+
+def _dets(n: int = 2, masks: bool = False):
+    from wastedepth.types import Detections as D
+
+    xyxy = np.array([[1, 2, 30, 40], [5, 5, 20, 20]][:n], np.float32).reshape(-1, 4)
+    m = np.zeros((n, 48, 64), bool)
+    m[:, 10:20, 3:13] = True
+    return D(xyxy, np.array([0.9, 0.5][:n], np.float32), np.array([1, 0][:n], np.int32),
+             ("a", "b"), m if masks else None)
+
+
+def test_camera_frame_round_trip_decodes_without_copies():
+    f = _frame()
+    payload = encode(f)
+    g = decode(payload, CameraFrame)
+    assert g == f
+    rgb, depth = g.rgb.to_numpy(), g.depth.to_numpy()
+    assert rgb.shape == (48, 64, 3) and depth.dtype == np.uint16
+    np.testing.assert_array_equal(depth, f.depth.to_numpy())
+    # Views over the bytes msgpack produced: no copy, read-only.
+    assert not rgb.flags.owndata and not rgb.flags.writeable
+    assert np.shares_memory(depth, np.frombuffer(g.depth.data, np.uint8))
+
+
+def test_array_rejects_size_mismatch_and_odd_dtypes():
+    a = Array.from_numpy(np.arange(6, dtype=">i4").reshape(2, 3))
+    assert a.dtype == "<i4" and a.to_numpy().tolist() == [[0, 1, 2], [3, 4, 5]]
+    with pytest.raises(ValueError, match="needs 24"):
+        Array(dtype="<f4", shape=(2, 3), data=b"\0" * 20)
+    with pytest.raises(ValueError):
+        Array(dtype="object", shape=(1,), data=b"\0" * 8)
+    with pytest.raises(ValueError):
+        Array.from_numpy(np.zeros(2, np.complex64))
+    assert Array.from_numpy(np.zeros((0, 3), np.float32)).to_numpy().shape == (0, 3)
+
+
+def test_compressed_images_round_trip():
+    rng = np.random.default_rng(1)
+    depth = rng.integers(0, 65535, (48, 64), np.uint16)
+    png = Image.depth(depth, png=True)
+    assert png.encoding == "png"
+    np.testing.assert_array_equal(png.to_numpy(), depth)  # lossless
+    rgb = np.full((48, 64, 3), (200, 30, 90), np.uint8)
+    jpg = Image.rgb(rgb, jpeg_quality=90)
+    assert jpg.encoding == "jpeg" and len(jpg.data) < rgb.nbytes
+    assert np.abs(jpg.to_numpy().astype(int) - rgb).max() <= 8  # RGB order kept
+    with pytest.raises(ValueError, match="do not decode"):
+        Image(encoding="jpeg", width=64, height=48, data=b"nope").to_numpy()
+    with pytest.raises(ValueError, match="decodes to"):
+        Image(encoding="png", width=10, height=10, data=png.data).to_numpy()
+
+
+def test_frame_rejects_depth_in_the_rgb_slot():
+    with pytest.raises(ValueError, match="rgb"):
+        _frame(rgb=Image.depth(np.zeros((4, 4), np.uint16)))
+
+
+def test_detections_round_trip_with_packed_masks():
+    f = _frame()
+    d = _dets(masks=True)
+    msg = detections_to_msg(f, d, detector_id="det", model_id="m@1", inference_ms=3.0,
+                            received_ns=12)
+    assert len(msg.masks.bits) == 2 * 48 * 8
+    back = msg_to_detections(decode(encode(msg), Detections))
+    np.testing.assert_array_equal(back.xyxy, d.xyxy)
+    np.testing.assert_array_equal(back.masks, d.masks)
+    assert back.labels == ["b", "a"] and (msg.frame_id, msg.seq, msg.stamp_ns) == ("ab-1", 1, 10)
+    empty = detections_to_msg(f, _dets(0), detector_id="det", model_id="m", inference_ms=1,
+                              received_ns=0)
+    assert len(msg_to_detections(decode(encode(empty), Detections))) == 0
+
+
+def test_detections_validation():
+    msg = detections_to_msg(_frame(), _dets(), detector_id="d", model_id="m", inference_ms=1,
+                            received_ns=0)
+    raw = msgpack.unpackb(encode(msg))
+    raw["class_ids"] = Array.from_numpy(np.array([5, 0], np.int32)).model_dump()
+    with pytest.raises(RejectedMessage, match="class_ids") as e:
+        decode(msgpack.packb(raw), Detections)
+    assert e.value.reason == "invalid"
+
+
+def test_scan_and_calibration_round_trip():
+    from wastedepth.calib import CameraIntrinsics, Calibration
+    from wastedepth.sensors import VLP16
+    from wastedepth.types import LidarScan as S
+
+    rng = np.random.default_rng(2)
+    s = S(rng.normal(size=(100, 3)), rng.random(100), rng.integers(0, 16, 100),
+          rng.random(100), 123)
+    back = msg_to_scan(decode(encode(scan_to_msg("r1", 7, s)), LidarScan))
+    np.testing.assert_array_equal(back.xyz, s.xyz)
+    np.testing.assert_array_equal(back.ring, s.ring)
+    assert back.stamp_ns == 123
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    calib = Calibration(CameraIntrinsics(K, 640, 480), np.eye(4))
+    msg = calibration_to_msg("r1", calib, VLP16, 5)
+    c2, lidar = msg_to_calibration(decode(encode(msg), CameraCalibration))
+    np.testing.assert_array_equal(c2.camera.K, K)
+    assert lidar == VLP16
+    with pytest.raises(ValueError, match="K"):
+        CameraCalibration(**{**msg.model_dump(), "K": [[1, 2], [3, 4]]})
+
+
+@pytest.mark.parametrize("payload,reason", [
+    (b"", "msgpack"),
+    (b"\xc1", "msgpack"),
+    (msgpack.packb([1, 2]), "not_a_map"),
+    (msgpack.packb({"type": "LidarScan", "schema_version": 1}), "wrong_type"),
+    (msgpack.packb({"type": "CameraFrame", "schema_version": 2}), "version"),
+    (msgpack.packb({"type": "CameraFrame"}), "version"),
+    (msgpack.packb({"type": "CameraFrame", "schema_version": 1, "robot": "r1"}), "invalid"),
+])
+def test_malformed_payloads_raise_schema_error_with_reason(payload, reason):
+    with pytest.raises(SchemaError) as e:
+        decode(payload, CameraFrame)
+    assert e.value.reason == reason and str(e.value).startswith(reason)
+
+
+def test_unknown_fields_are_rejected():
+    raw = msgpack.unpackb(encode(_frame()))
+    raw["surprise"] = 1
+    with pytest.raises(RejectedMessage, match="surprise|Extra"):
+        decode(msgpack.packb(raw), CameraFrame)
+
+
+def test_messages_are_frozen():
+    f = _frame()
+    with pytest.raises(ValueError):
+        f.seq = 2
+
+
+def test_object_depths_json_round_trip_and_decode_any():
+    lat = Latencies(inference_ms=1, detection_ms=2, fusion_ms=3, estimate_ms=0.5, total_ms=9)
+    o = ObjectDepth(id=0, class_id=1, class_name="carton", score=0.9, box=(1, 2, 3, 4),
+                    depth_m=None, method="median", n_points=0, frac_camera=0, frac_lidar=0)
+    msg = ObjectDepths(robot="r1", frame_id="x-1", seq=1, stamp_ns=1, detector_id="d",
+                       model_id="m", method="median", shrink=0.4, objects=[o],
+                       camera_depth=True, lidar=False, latency=lat, published_ns=2)
+    j = encode_json(msg)
+    assert json.loads(j)["objects"][0]["depth_m"] is None
+    assert decode_json(j, ObjectDepths) == msg
+    assert decode_any(encode(msg)) == msg
+    s = ServiceStatus(robot="r1", service="fusion", instance="fusion", host="h", pid=1,
+                      stamp_ns=1, uptime_s=1.0, rejected={"msgpack": 2})
+    assert decode_any(encode(s)) == s
+    with pytest.raises(RejectedMessage, match="unknown"):
+        decode_any(msgpack.packb({"type": "Other", "schema_version": 1}))
+
+
+def test_bytes_in_json_are_base64url():
+    a = Array(dtype="|u1", shape=(3,), data=b"\xfb\xff\xfe")
+    assert json.loads(a.model_dump_json())["data"] == "-__-"  # RFC 4648 base64url, padded
+
+
+def test_json_schemas_are_in_sync_with_the_models(tmp_path):
+    assert export_main(check=True) == 0, "run python -m wastedepth.schemas.export"
+    texts = schema_texts()
+    assert set(texts) == {f"{m.__name__}.json" for m in MESSAGES}
+    for text in texts.values():
+        s = json.loads(text)
+        assert s["additionalProperties"] is False and "schema_version" in s["properties"]
+    assert export_main(tmp_path, check=True) == 1  # an empty folder is out of date
+
+
+def test_keys_are_built_in_one_place():
+    assert keys.camera_frame("r1") == "wastedepth/r1/camera/frame"
+    assert keys.detections("r1", "yolo") == "wastedepth/r1/detections/yolo"
+    assert keys.detections("*") == "wastedepth/*/detections/*"
+    assert keys.query_objects("*") == "wastedepth/*/query/objects"
+    assert keys.alive("r1", "fusion") == "wastedepth/r1/alive/fusion"
+    assert keys.robot_of("wastedepth/r2/objects") == "r2"
+    for bad in ("", "a/b", "a*", "x?y", "$z"):
+        with pytest.raises(ConfigError):
+            keys.objects(bad)

@@ -1,0 +1,182 @@
+"""The Zenoh transport on real sessions over loopback (multicast scouting off, free ports)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from harness import free_port, wait_for
+from wastedepth.errors import ConfigError, InputError
+from wastedepth.schemas.array import Image
+from wastedepth.schemas.codec import decode, encode
+from wastedepth.schemas.messages import CameraFrame
+from wastedepth.transport import (
+    LatestSlot,
+    Received,
+    Rejects,
+    Transport,
+    add_config_arguments,
+    config_from_args,
+    make_config,
+    open_router,
+    parse_parameters,
+)
+
+
+def _frame(seq: int) -> CameraFrame:
+    return CameraFrame(robot="r1", frame_id=f"t-{seq}", seq=seq, stamp_ns=seq,
+                       depth=Image.depth(np.full((4, 4), seq, np.uint16)), published_ns=0)
+
+
+@pytest.fixture()
+def net():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([ep])
+    a = Transport.open(make_config(connect=[ep], multicast_scouting=False))
+    b = Transport.open(make_config(connect=[ep], multicast_scouting=False))
+    yield a, b, ep
+    a.close()
+    b.close()
+    router.close()
+
+
+def test_config_flags_lay_over_a_json5_file(tmp_path, monkeypatch):
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "client", // comment\n connect: { endpoints: ["tcp/10.0.0.1:7447"] } }')
+    p = argparse.ArgumentParser()
+    add_config_arguments(p)
+    args = p.parse_args(["--config", str(f), "--listen", "tcp/127.0.0.1:0",
+                         "--cfg", "transport/unicast/max_links:2", "--no-multicast-scouting"])
+    conf = json.loads(str(config_from_args(args)))
+    assert conf["mode"] == "client"
+    assert conf["connect"]["endpoints"] == ["tcp/10.0.0.1:7447"]
+    assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:0"]
+    assert conf["transport"]["unicast"]["max_links"] == 2
+    assert conf["scouting"]["multicast"]["enabled"] is False
+    args = p.parse_args(["--config", str(f), "--mode", "peer"])
+    assert json.loads(str(config_from_args(args)))["mode"] == "peer"  # flags beat the file
+    monkeypatch.setenv("WASTEDEPTH_ZENOH_CONFIG", str(f))
+    assert json.loads(str(make_config()))["mode"] == "client"  # environment gives the file
+
+
+def test_config_errors_name_the_problem(tmp_path):
+    with pytest.raises(ConfigError, match="KEY:VALUE"):
+        make_config(cfg=["novalue"])
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    with pytest.raises(ConfigError, match="bad.json5"):
+        make_config(config_file=bad)
+    with pytest.raises(ConfigError, match="nonsense"):
+        make_config(cfg=["nonsense/key:1"])
+
+
+def test_deploy_configs_parse():
+    from pathlib import Path
+
+    deploy = Path(__file__).resolve().parents[1] / "deploy"
+    files = sorted(deploy.glob("*.json5"))
+    assert {f.name for f in files} >= {"router.json5", "robot.json5", "gpu.json5"}
+    for f in files:
+        make_config(config_file=f)
+
+
+def test_parse_parameters_accepts_both_separators():
+    assert parse_parameters("method=median;shrink=0.3&format=json") == {
+        "method": "median", "shrink": "0.3", "format": "json"}
+    assert parse_parameters("") == {}
+
+
+def test_latest_slot_keeps_only_the_newest_per_key():
+    slot = LatestSlot(max_keys=2)
+    for i in range(5):
+        slot.put(Received("a", i, i))
+    slot.put(Received("b", "x", 10))
+    slot.put(Received("c", "dropped", 11))  # a third key beyond max_keys
+    assert slot.overwritten == 4 and slot.dropped_keys == 1
+    assert slot.take(0).value == 4  # oldest pending key first
+    assert slot.take(0).value == "x"
+    assert slot.take(0.01) is None
+    t = threading.Timer(0.05, lambda: slot.put(Received("a", "late", 20)))
+    t.start()
+    assert slot.take(2).value == "late"
+
+
+def test_publish_subscribe_typed_and_rejects(net):
+    a, b, _ = net
+    got, rejects = [], Rejects()
+    b.subscribe("test/frames", CameraFrame, lambda k, m: got.append((k, m)), rejects)
+    time.sleep(0.3)
+    pub = a.publisher("test/frames")
+    wait_for(lambda: pub.put(_frame(1)) and got, 5, "a frame")
+    a.put("test/frames", b"\x00garbage")
+    a.put("test/frames", encode(_frame(2)))
+    wait_for(lambda: len(got) >= 2 and rejects.snapshot(), 5, "a rejection and a frame")
+    assert got[0][0] == "test/frames" and got[-1][1] == _frame(2)
+    assert rejects.snapshot() == {"msgpack": 1} and "test/frames" in rejects.last
+
+
+def test_subscribe_latest_never_queues(net):
+    a, b, _ = net
+    rejects = Rejects()
+    slot = b.subscribe_latest("test/latest", CameraFrame, rejects)
+    time.sleep(0.3)
+    pub = a.publisher("test/latest")
+    wait_for(lambda: pub.put(_frame(0)) and slot.received, 5, "the first frame")
+    slot.take(0)
+    for i in range(1, 51):
+        pub.put(_frame(i))
+    pub.put(b"not a frame")  # rejected before the slot: cannot displace the good frame
+    wait_for(lambda: rejects.snapshot(), 5, "the rejection")
+    item = slot.take(1)
+    assert item.value.seq == 50 and slot.take(0.05) is None
+    assert slot.overwritten >= 1
+
+
+def test_queryable_replies_and_wildcard_get(net):
+    a, b, _ = net
+
+    def handler(key):
+        def h(req):
+            if "fail" in req.params:
+                raise InputError("bad parameter fail")
+            return [(key, json.dumps(req.params).encode(), "application/json")]
+        return h
+
+    a.queryable("wastedepth/r1/query/objects", handler("wastedepth/r1/query/objects"))
+    b.queryable("wastedepth/r2/query/objects", handler("wastedepth/r2/query/objects"))
+    time.sleep(0.3)
+    replies = wait_for(lambda: (r := a.get("wastedepth/*/query/objects", {"method": "median",
+                                                                          "x": 1})) and
+                       len(r) == 2 and r, 5, "two replies")
+    assert sorted(r.key for r in replies) == ["wastedepth/r1/query/objects",
+                                              "wastedepth/r2/query/objects"]
+    assert json.loads(replies[0].payload) == {"method": "median", "x": "1"}
+    (err,) = b.get("wastedepth/r1/query/objects", {"fail": 1})
+    assert err.payload is None and "bad parameter" in err.error
+
+
+def test_liveliness_tokens_appear_and_vanish(net, tmp_path):
+    a, _, ep = net
+    events = []
+    a.on_alive("wastedepth/*/alive/*", lambda k, up: events.append((k, up)))
+    c = Transport.open(make_config(connect=[ep], multicast_scouting=False))
+    c.alive_token("wastedepth/r1/alive/fusion")
+    wait_for(lambda: ("wastedepth/r1/alive/fusion", True) in events, 5, "token")
+    assert a.alive_keys("wastedepth/*/alive/*") == ["wastedepth/r1/alive/fusion"]
+    c.close()
+    wait_for(lambda: ("wastedepth/r1/alive/fusion", False) in events, 5, "token gone")
+
+
+def test_round_trip_through_router_is_exact(net):
+    a, b, _ = net
+    got = []
+    b.subscribe_raw("test/raw", lambda k, p: got.append(p))
+    time.sleep(0.3)
+    f = _frame(3)
+    wait_for(lambda: a.put("test/raw", f) or got, 5, "raw payload")
+    assert decode(got[0], CameraFrame) == f

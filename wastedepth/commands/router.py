@@ -1,0 +1,43 @@
+"""``wastedepth router``: a Zenoh router in this process (zenoh-python, no external zenohd).
+
+What ``wastedepth up`` starts inside itself, on its own: for the robot of a two-machine layout
+(``deploy/router.json5``). Runs until Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "router"
+HELP = "run a Zenoh router (for robots and multi-host layouts)"
+ORDER = 55
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from wastedepth.transport import add_config_arguments
+
+    add_config_arguments(parser, mode_choices=("router",))
+    parser.add_argument("--print-config", action="store_true", help="print the config and exit")
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from wastedepth.transport import DEFAULT_ROUTER, Transport, config_from_args, config_text
+
+    args.mode = "router"
+    if not args.listen and not args.config:
+        args.listen = [DEFAULT_ROUTER]
+    conf = config_from_args(args)
+    if args.print_config:
+        print(config_text(conf))
+        return 0
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Transport.open(conf) as t:
+        print(f"wastedepth router {t.zid} listening on {args.listen or 'the config endpoints'}",
+              flush=True)
+        stop.wait()
+    return 0
