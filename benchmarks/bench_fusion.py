@@ -60,7 +60,7 @@ def _boxes(rng: np.random.Generator, n: int = 10) -> list[tuple[np.ndarray, np.n
 
 
 def _cast(o: np.ndarray, d: np.ndarray, boxes) -> np.ndarray:
-    """Distance along unit rays d from o to the scene: ground, walls at 8 m ahead and 20 m round, boxes."""
+    """Distance along unit rays d from o to the scene: ground, walls 8 m ahead and 20 m round."""
     with np.errstate(divide="ignore", invalid="ignore"):
         t_ground = np.where(d[:, 2] < 0, (-LIDAR_HEIGHT_M - o[2]) / d[:, 2], np.inf)
         t_ahead = np.where(d[:, 0] > 0, (8.0 - o[0]) / d[:, 0], np.inf)
@@ -91,14 +91,18 @@ def synthetic_frame(seed: int = 0):
     ring = np.repeat(np.arange(16), 1800).astype(np.uint16)
     scan = LidarScan(xyz=xyz, ring=ring, intensity=np.full(len(xyz), 50, np.float32))
     # Camera 0.1 m under the LiDAR, looking forward.
-    cam = CameraIntrinsics(K=[[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]], width=640, height=480)
+    cam = CameraIntrinsics(
+        K=[[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]], width=640, height=480
+    )
     t_lidar_in_cam = np.array([0.0, -0.1, 0.0])  # LiDAR origin is 0.1 m above: y down
     T = np.eye(4)
     T[:3, :3] = R_OPTICAL_FROM_LIDAR
     T[:3, 3] = t_lidar_in_cam
     calib = Calibration(cam, T)
     v, u = np.mgrid[0:480, 0:640]
-    rays_cam = np.stack([(u - 320.0) / 615.0, (v - 240.0) / 615.0, np.ones_like(u, float)], -1).reshape(-1, 3)
+    rays_cam = np.stack(
+        [(u - 320.0) / 615.0, (v - 240.0) / 615.0, np.ones_like(u, float)], -1
+    ).reshape(-1, 3)
     rays_l = rays_cam @ R_OPTICAL_FROM_LIDAR  # camera-frame rays in the LiDAR frame
     norm = np.linalg.norm(rays_l, axis=1)
     origin_l = np.array([0.0, 0.0, -0.1])
@@ -110,7 +114,9 @@ def synthetic_frame(seed: int = 0):
     # Image boxes of the 3D boxes (projected corners).
     xyxy = []
     for lo, hi in boxes3d:
-        corners = np.array([[x, y, zz] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for zz in (lo[2], hi[2])])
+        corners = np.array(
+            [[x, y, zz] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for zz in (lo[2], hi[2])]
+        )
         pc = corners @ T[:3, :3].T + T[:3, 3]
         uv = pc[:, :2] / pc[:, 2:] * 615.0 + [320.0, 240.0]
         xyxy.append([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
@@ -133,8 +139,10 @@ def _rss_mb() -> float:
 def main(repeat: int = 300, frames: int = 0) -> None:
     calib, scan, depth_raw, scale, boxes = synthetic_frame()
     pipe = DepthPipeline(calib, VLP16, FusionConfig(densify_factor=2))
-    print(f"scan {len(scan)} points, depth {depth_raw.shape[1]}x{depth_raw.shape[0]} z16, "
-          f"{len(boxes)} objects, methods {', '.join(PAPER_METHODS)}, densify x2")
+    print(
+        f"scan {len(scan)} points, depth {depth_raw.shape[1]}x{depth_raw.shape[0]} z16, "
+        f"{len(boxes)} objects, methods {', '.join(PAPER_METHODS)}, densify x2"
+    )
 
     def frame():
         fused = pipe.fuse(depth_raw, scale, scan)
@@ -167,8 +175,10 @@ def main(repeat: int = 300, frames: int = 0) -> None:
     gc.enable()
     res = frame()
     n_ok = int(sum(r.valid.sum() for r in res.values()))
-    print(f"points projected per frame: {len(pipe.lidar_points(scan))}; "
-          f"objects with depth: {n_ok} of {len(boxes) * len(res)}")
+    print(
+        f"points projected per frame: {len(pipe.lidar_points(scan))}; "
+        f"objects with depth: {n_ok} of {len(boxes) * len(res)}"
+    )
     print(f"frame (fuse + estimate)      {_stats(t_frame)}")
     print(f"  LiDAR densify + project    {_stats(t_lidar)}")
     print(f"  fusion                     {_stats(t_fuse)}")
@@ -189,8 +199,10 @@ def main(repeat: int = 300, frames: int = 0) -> None:
         peak = tracemalloc.get_traced_memory()[1] - s0
         tracemalloc.stop()
         frame_bytes = depth_raw.size * 4
-        print(f"one frame allocates at peak {peak / 1e6:.2f} MB = {peak / frame_bytes:.2f} float32 "
-              f"frame buffers ({frame_bytes / 1e6:.2f} MB each)")
+        print(
+            f"one frame allocates at peak {peak / 1e6:.2f} MB = {peak / frame_bytes:.2f} float32 "
+            f"frame buffers ({frame_bytes / 1e6:.2f} MB each)"
+        )
         gc.collect()
         rss0 = _rss_mb()
         tracemalloc.start()
@@ -204,13 +216,18 @@ def main(repeat: int = 300, frames: int = 0) -> None:
         m1 = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()
         rss1 = _rss_mb()
-        print(f"{frames} frames in {time.perf_counter() - t0:.1f} s (tracemalloc on): RSS "
-              f"{rss0:.1f} -> {rss_mid:.1f} (half) -> {rss1:.1f} MB; traced growth {(m1 - m0) / 1e3:.1f} kB")
+        print(
+            f"{frames} frames in {time.perf_counter() - t0:.1f} s (tracemalloc on): RSS "
+            f"{rss0:.1f} -> {rss_mid:.1f} (half) -> {rss1:.1f} MB; "
+            f"traced growth {(m1 - m0) / 1e3:.1f} kB"
+        )
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=300, help="timed frames (default 300)")
-    ap.add_argument("--frames", type=int, default=0, help="also run N frames for the memory check (e.g. 10000)")
+    ap.add_argument(
+        "--frames", type=int, default=0, help="also run N frames for the memory check (e.g. 10000)"
+    )
     a = ap.parse_args()
     main(a.repeat, a.frames)

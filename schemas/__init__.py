@@ -1,4 +1,4 @@
-"""The wire contract of wastedepth: pydantic message models, the msgpack codec and the key expressions.
+"""The wire contract of wastedepth: pydantic message models, msgpack codec, key expressions.
 
 Installed as ``wastedepth.schemas``. ``README.md`` beside this file documents the key expressions
 and payload encoding for clients in other languages; ``jsonschema/`` holds the JSON Schema of
@@ -22,8 +22,8 @@ from wastedepth.schemas.messages import (
     CameraFrame,
     Detections,
     GroundTruth,
-    LatencySummary,
     Latencies,
+    LatencySummary,
     LidarScan,
     LidarSpec,
     MaskBits,
@@ -35,9 +35,29 @@ from wastedepth.schemas.messages import (
 )
 
 __all__ = [
-    "Array", "Image", "COMPATIBLE_VERSIONS", "RejectedMessage", "decode", "decode_any",
-    "decode_json", "encode", "encode_json", "MESSAGES", "SCHEMA_VERSION", "CameraCalibration",
-    "CameraFrame", "Detections", "GroundTruth", "LatencySummary", "Latencies", "LidarScan",
-    "LidarSpec", "MaskBits", "Message", "ObjectDepth", "ObjectDepths", "ServiceStatus",
+    "Array",
+    "Image",
+    "COMPATIBLE_VERSIONS",
+    "RejectedMessage",
+    "decode",
+    "decode_any",
+    "decode_json",
+    "encode",
+    "encode_json",
+    "MESSAGES",
+    "SCHEMA_VERSION",
+    "CameraCalibration",
+    "CameraFrame",
+    "Detections",
+    "GroundTruth",
+    "LatencySummary",
+    "Latencies",
+    "LidarScan",
+    "LidarSpec",
+    "MaskBits",
+    "Message",
+    "ObjectDepth",
+    "ObjectDepths",
+    "ServiceStatus",
     "TruthObject",
 ]

@@ -101,7 +101,9 @@ class Image(BaseModel):
             return cls(encoding="rgb8", width=w, height=h, data=rgb.tobytes())
         import cv2
 
-        ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        ok, buf = cv2.imencode(
+            ".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+        )
         if not ok:
             raise ValueError("JPEG encoding failed")
         return cls(encoding="jpeg", width=w, height=h, data=buf.tobytes())
@@ -141,7 +143,9 @@ class Image(BaseModel):
         if self.encoding == "jpeg":
             img = img[..., ::-1]
         elif img.dtype != np.uint16 or img.ndim != 2:
-            raise ValueError(f"png: expected a 16-bit single-channel image, got {img.dtype} {img.shape}")
+            raise ValueError(
+                f"png: expected a 16-bit single-channel image, got {img.dtype} {img.shape}"
+            )
         if img.shape[:2] != (self.height, self.width):
             raise ValueError(
                 f"{self.encoding}: decodes to {img.shape[1]}x{img.shape[0]}, "

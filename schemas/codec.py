@@ -15,9 +15,9 @@ from typing import TypeVar
 
 import msgpack
 from pydantic import ValidationError
+from wastedepth.schemas.messages import MESSAGES, SCHEMA_VERSION, Message
 
 from wastedepth.errors import SchemaError
-from wastedepth.schemas.messages import MESSAGES, SCHEMA_VERSION, Message
 
 M = TypeVar("M", bound=Message)
 
@@ -33,7 +33,7 @@ MAX_PAYLOAD = 64 * 1024 * 1024
 
 
 class RejectedMessage(SchemaError):
-    """A payload that is not a valid message of the expected type; ``reason`` is in :data:`REASONS`."""
+    """A payload that is not a valid expected message; ``reason`` is in :data:`REASONS`."""
 
     def __init__(self, reason: str, detail: str):
         self.reason = reason
@@ -47,7 +47,7 @@ def encode(msg: Message) -> bytes:
 
 
 def encode_json(msg: Message) -> bytes:
-    """The JSON form of ``msg`` (``bytes`` fields as base64url, RFC 4648 section 5, padded), UTF-8."""
+    """The JSON form of ``msg``, UTF-8; ``bytes`` fields as base64url (RFC 4648 s. 5, padded)."""
     return msg.model_dump_json().encode()
 
 
@@ -57,14 +57,16 @@ def _unpack(payload: bytes | bytearray | memoryview) -> dict:
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as e:
-        raise RejectedMessage("msgpack", f"not a msgpack payload ({type(e).__name__}: {e})") from None
+        raise RejectedMessage(
+            "msgpack", f"not a msgpack payload ({type(e).__name__}: {e})"
+        ) from None
     if not isinstance(obj, dict):
         raise RejectedMessage("not_a_map", f"expected a msgpack map, got {type(obj).__name__}")
     return obj
 
 
 def check_header(obj: dict, expected: type[Message]) -> None:
-    """Raise :class:`RejectedMessage` unless ``obj`` claims to be ``expected`` at a version we read."""
+    """Raise :class:`RejectedMessage` unless ``obj`` is an ``expected`` at a version we read."""
     want = expected.__name__
     got = obj.get("type")
     if got != want:

@@ -92,5 +92,5 @@ def robot_of(key: str) -> str:
 
 
 def last_chunk(key: str) -> str:
-    """The last chunk of a key (the detector id of a detections key, the instance of a status key)."""
+    """The last chunk of a key (a detections key's detector id, a status key's instance)."""
     return str(key).rsplit("/", 1)[-1]

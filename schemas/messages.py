@@ -14,7 +14,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, field_validator, model_validator
-
 from wastedepth.schemas.array import WIRE_CONFIG, Array, Image
 
 SCHEMA_VERSION = 1
@@ -155,8 +154,12 @@ class MaskBits(BaseModel):
     @classmethod
     def pack(cls, masks: np.ndarray) -> MaskBits:
         m = np.asarray(masks, dtype=bool)
-        return cls(count=m.shape[0], height=m.shape[1], width=m.shape[2],
-                   bits=np.packbits(m, axis=-1).tobytes())
+        return cls(
+            count=m.shape[0],
+            height=m.shape[1],
+            width=m.shape[2],
+            bits=np.packbits(m, axis=-1).tobytes(),
+        )
 
     def unpack(self) -> np.ndarray:
         """(N, H, W) bool."""
@@ -200,8 +203,8 @@ class Detections(Message):
             if c.min() < 0 or c.max() >= len(self.names):
                 raise ValueError(f"class_ids: must be in [0, {len(self.names)})")
         if self.masks is not None and (
-            self.masks.count != n or (self.masks.height, self.masks.width)
-            != (self.image_height, self.image_width)
+            self.masks.count != n
+            or (self.masks.height, self.masks.width) != (self.image_height, self.image_width)
         ):
             raise ValueError("masks: expected one image-sized mask per box")
         return self

@@ -20,10 +20,10 @@ from collections import Counter, deque
 from collections.abc import Callable
 
 import numpy as np
-
-from wastedepth.errors import WastedepthError
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import LatencySummary, ServiceStatus
+
+from wastedepth.errors import WastedepthError
 from wastedepth.transport import Rejects, Transport, add_config_arguments
 
 # The robot segment under which a service serving every robot (--robot '*') reports itself.
@@ -34,13 +34,23 @@ def add_service_arguments(parser: argparse.ArgumentParser, instance_default: str
     """Flags every service takes: the Zenoh flags, the robot, the instance name, logging."""
     add_config_arguments(parser)
     parser.add_argument("--robot", default="r1", help="robot namespace (default: r1)")
-    parser.add_argument("--instance", default=instance_default,
-                        help=f"name of this instance in status and liveliness keys "
-                             f"(default: {instance_default})")
-    parser.add_argument("--status-period", type=float, default=1.0, metavar="S",
-                        help="seconds between status publications (default: 1)")
-    parser.add_argument("--print-config", action="store_true",
-                        help="print the effective zenoh configuration and exit")
+    parser.add_argument(
+        "--instance",
+        default=instance_default,
+        help=f"name of this instance in status and liveliness keys (default: {instance_default})",
+    )
+    parser.add_argument(
+        "--status-period",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="seconds between status publications (default: 1)",
+    )
+    parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the effective zenoh configuration and exit",
+    )
     parser.add_argument("-v", "--verbose", action="count", default=0)
 
 
@@ -81,15 +91,27 @@ class LatencyMeter:
             v = np.fromiter(self._v, float) if self._v else np.zeros(0)
         if v.size == 0:
             return LatencySummary(n=0, median_ms=0.0, p99_ms=0.0, max_ms=0.0)
-        return LatencySummary(n=int(v.size), median_ms=float(np.median(v)),
-                              p99_ms=float(np.percentile(v, 99)), max_ms=float(v.max()))
+        return LatencySummary(
+            n=int(v.size),
+            median_ms=float(np.median(v)),
+            p99_ms=float(np.percentile(v, 99)),
+            max_ms=float(v.max()),
+        )
 
 
 class ServiceRuntime:
     """Stop event, counters, meters, status publication and liveliness of one service process."""
 
-    def __init__(self, transport: Transport, *, service: str, robot: str, instance: str,
-                 status_period_s: float = 1.0, logger: logging.Logger | None = None):
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        service: str,
+        robot: str,
+        instance: str,
+        status_period_s: float = 1.0,
+        logger: logging.Logger | None = None,
+    ):
         self.transport = transport
         self.service = service
         self.robot = robot
@@ -108,8 +130,9 @@ class ServiceRuntime:
         self._lock = threading.Lock()
         self._started = time.monotonic()
         self._period = status_period_s
-        self._status_pub = transport.publisher(keys.status(self.status_robot, self.instance),
-                                               express=False)
+        self._status_pub = transport.publisher(
+            keys.status(self.status_robot, self.instance), express=False
+        )
         self._thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
 
     # meters ---------------------------------------------------------------------------------
@@ -140,13 +163,22 @@ class ServiceRuntime:
         for k, v in self.extra_dropped().items():
             dropped[k] = dropped.get(k, 0) + v
         return ServiceStatus(
-            robot=self.status_robot, service=self.service, instance=self.instance,
-            host=socket.gethostname(), pid=os.getpid(), model_id=self.model_id, state=state,
-            stamp_ns=time.time_ns(), uptime_s=time.monotonic() - self._started,
+            robot=self.status_robot,
+            service=self.service,
+            instance=self.instance,
+            host=socket.gethostname(),
+            pid=os.getpid(),
+            model_id=self.model_id,
+            state=state,
+            stamp_ns=time.time_ns(),
+            uptime_s=time.monotonic() - self._started,
             rates_hz={k: round(m.rate(), 3) for k, m in list(self.rates.items())},
             latencies_ms={k: m.summary() for k, m in list(self.latencies.items())},
-            counters=counters, dropped=dropped, rejected=self.rejects.snapshot(),
-            last_rejection=self.rejects.last, info=dict(self.info),
+            counters=counters,
+            dropped=dropped,
+            rejected=self.rejects.snapshot(),
+            last_rejection=self.rejects.last,
+            info=dict(self.info),
         )
 
     def publish_status(self, state: str = "running") -> None:
@@ -162,8 +194,13 @@ class ServiceRuntime:
         self.transport.alive_token(keys.alive(self.status_robot, self.instance))
         self.publish_status("starting")
         self._thread.start()
-        self.log.info("%s %s running for robot %s (zenoh id %s)", self.service, self.instance,
-                      self.robot, self.transport.zid)
+        self.log.info(
+            "%s %s running for robot %s (zenoh id %s)",
+            self.service,
+            self.instance,
+            self.robot,
+            self.transport.zid,
+        )
 
     def shutdown(self) -> None:
         """Publish a last 'stopping' status; the caller then closes the transport."""
@@ -187,12 +224,16 @@ def install_signal_handlers(stop: threading.Event) -> None:
 
 def setup_logging(verbose: int) -> None:
     level = (logging.INFO, logging.DEBUG)[min(verbose, 1)]
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
 
 
-def run_main(build_parser: Callable[[], argparse.ArgumentParser],
-             run: Callable[[argparse.Namespace], int], argv: list[str] | None = None) -> int:
+def run_main(
+    build_parser: Callable[[], argparse.ArgumentParser],
+    run: Callable[[argparse.Namespace], int],
+    argv: list[str] | None = None,
+) -> int:
     """Parse flags, set up logging, run; a WastedepthError at start-up exits 2 with its message."""
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -37,9 +37,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--conf", type=float, default=0.25, help="confidence threshold (default 0.25)")
     p.add_argument("--detector-id", help="id in the detections key (default: the model file stem)")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads")
-    p.add_argument("--delay-frames", type=int, default=0, metavar="N",
-                   help="(testing) hold each result until N more frames were processed, "
-                        "as a slow remote link would")
+    p.add_argument(
+        "--delay-frames",
+        type=int,
+        default=0,
+        metavar="N",
+        help="(testing) hold each result until N more frames were processed, "
+        "as a slow remote link would",
+    )
 
 
 def _names(value: str | None):
@@ -53,19 +58,30 @@ def run(args: argparse.Namespace) -> int:
     from wastedepth.transport import Transport, config_from_args
 
     model_path = args.model or default_model_path()
-    det = Detector.load(model_path, family=args.family, names=_names(args.names),
-                        conf_threshold=args.conf, intra_op_threads=args.threads)
+    det = Detector.load(
+        model_path,
+        family=args.family,
+        names=_names(args.names),
+        conf_threshold=args.conf,
+        intra_op_threads=args.threads,
+    )
     det.warmup()
     detector_id = args.detector_id or re.sub(r"[^A-Za-z0-9_.\-]", "_", det.model_id.split("@")[0])
     keys.check_name(detector_id, "detector id")
     instance = f"detector-{detector_id}" if args.instance == "detector-<id>" else args.instance
 
     with Transport.open(config_from_args(args)) as t:
-        rt = ServiceRuntime(t, service="detector", robot=args.robot, instance=instance,
-                            status_period_s=args.status_period)
+        rt = ServiceRuntime(
+            t,
+            service="detector",
+            robot=args.robot,
+            instance=instance,
+            status_period_s=args.status_period,
+        )
         rt.model_id = det.model_id
-        rt.info.update(detector_id=detector_id, provider=det.provider, family=det.family,
-                       model=str(model_path))
+        rt.info.update(
+            detector_id=detector_id, provider=det.provider, family=det.family, model=str(model_path)
+        )
         slot = t.subscribe_latest(keys.camera_rgb(args.robot), CameraFrame, rt.rejects)
         rt.extra_dropped = lambda: {"frame_overwritten": slot.overwritten}
         pubs: dict[str, object] = {}
@@ -93,9 +109,14 @@ def run(args: argparse.Namespace) -> int:
                 dets = det.detect(rgb)
                 infer_ms = (time.perf_counter() - t0) * 1e3
                 rt.latency("inference", infer_ms)
-                msg = detections_to_msg(frame, dets, detector_id=detector_id,
-                                        model_id=det.model_id, inference_ms=infer_ms,
-                                        received_ns=item.received_ns)
+                msg = detections_to_msg(
+                    frame,
+                    dets,
+                    detector_id=detector_id,
+                    model_id=det.model_id,
+                    inference_ms=infer_ms,
+                    received_ns=item.received_ns,
+                )
                 held.append(msg)
                 if len(held) <= args.delay_frames:
                     continue

@@ -30,8 +30,6 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from wastedepth.errors import InputError, WastedepthError
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import encode, encode_json
 from wastedepth.schemas.convert import msg_to_calibration, msg_to_detections, msg_to_scan
@@ -46,6 +44,8 @@ from wastedepth.schemas.messages import (
 )
 from wastedepth.services.common import ServiceRuntime, add_service_arguments, run_main
 
+from wastedepth.errors import InputError, WastedepthError
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wastedepth-fusion", description=__doc__.splitlines()[0])
@@ -57,19 +57,48 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from wastedepth.estimate import DEFAULT_METHOD, DEFAULT_SHRINK
 
     add_service_arguments(p, instance_default="fusion")
-    p.add_argument("--method", default=DEFAULT_METHOD, help=f"depth method (default {DEFAULT_METHOD})")
-    p.add_argument("--shrink", type=float, default=DEFAULT_SHRINK,
-                   help=f"box shrink fraction (default {DEFAULT_SHRINK})")
-    p.add_argument("--detectors", default="*",
-                   help="detector ids in order of preference, comma-separated, or * (default)")
-    p.add_argument("--history", type=int, default=45, metavar="N",
-                   help="camera frames kept for late detections (default 45 = 3 s at 15 FPS)")
-    p.add_argument("--lidar-tolerance", type=float, default=0.1, metavar="S",
-                   help="max |scan stamp - frame stamp| for a scan to be fused (default 0.1 s)")
-    p.add_argument("--stale-after", type=float, default=0.5, metavar="S",
-                   help="detections older than this mark objects stale (default 0.5 s)")
-    p.add_argument("--densify", type=int, default=None, metavar="FACTOR",
-                   help="LiDAR densification factor (default: the pipeline's)")
+    p.add_argument(
+        "--method", default=DEFAULT_METHOD, help=f"depth method (default {DEFAULT_METHOD})"
+    )
+    p.add_argument(
+        "--shrink",
+        type=float,
+        default=DEFAULT_SHRINK,
+        help=f"box shrink fraction (default {DEFAULT_SHRINK})",
+    )
+    p.add_argument(
+        "--detectors",
+        default="*",
+        help="detector ids in order of preference, comma-separated, or * (default)",
+    )
+    p.add_argument(
+        "--history",
+        type=int,
+        default=45,
+        metavar="N",
+        help="camera frames kept for late detections (default 45 = 3 s at 15 FPS)",
+    )
+    p.add_argument(
+        "--lidar-tolerance",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="max |scan stamp - frame stamp| for a scan to be fused (default 0.1 s)",
+    )
+    p.add_argument(
+        "--stale-after",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="detections older than this mark objects stale (default 0.5 s)",
+    )
+    p.add_argument(
+        "--densify",
+        type=int,
+        default=None,
+        metavar="FACTOR",
+        help="LiDAR densification factor (default: the pipeline's)",
+    )
 
 
 # ------------------------------------------------------------------------------- state
@@ -180,17 +209,23 @@ def objects_from_estimate(est, dets, stale: bool = False) -> list[ObjectDepth]:
     for i in range(len(dets)):
         ok = bool(valid[i])
         xyz = est.xyz_m[i]
-        out.append(ObjectDepth(
-            id=i, class_id=int(dets.class_id[i]), class_name=labels[i],
-            score=round(float(dets.score[i]), 4),
-            box=tuple(float(v) for v in dets.xyxy[i]),
-            depth_m=_num(est.depth_m[i]) if ok else None,
-            xyz_m=tuple(float(v) for v in xyz) if ok and np.all(np.isfinite(xyz)) else None,
-            method=est.method, n_points=int(est.n_points[i]),
-            spread_m=_num(est.spread_m[i]),
-            frac_camera=_num(est.frac_camera[i]) or 0.0, frac_lidar=_num(est.frac_lidar[i]) or 0.0,
-            stale=stale,
-        ))
+        out.append(
+            ObjectDepth(
+                id=i,
+                class_id=int(dets.class_id[i]),
+                class_name=labels[i],
+                score=round(float(dets.score[i]), 4),
+                box=tuple(float(v) for v in dets.xyxy[i]),
+                depth_m=_num(est.depth_m[i]) if ok else None,
+                xyz_m=tuple(float(v) for v in xyz) if ok and np.all(np.isfinite(xyz)) else None,
+                method=est.method,
+                n_points=int(est.n_points[i]),
+                spread_m=_num(est.spread_m[i]),
+                frac_camera=_num(est.frac_camera[i]) or 0.0,
+                frac_lidar=_num(est.frac_lidar[i]) or 0.0,
+                stale=stale,
+            )
+        )
     return out
 
 
@@ -214,8 +249,9 @@ def _params(req_params: dict[str, str]) -> dict:
                     raise ValueError("expected json or msgpack")
                 out[k] = v
             else:
-                raise ValueError("unknown parameter (known: method, shrink, min_score, max_age, "
-                                 "format)")
+                raise ValueError(
+                    "unknown parameter (known: method, shrink, min_score, max_age, format)"
+                )
         except ValueError as e:
             raise InputError(f"query parameter {k}={v!r}: {e}") from None
     return out
@@ -225,7 +261,7 @@ def _params(req_params: dict[str, str]) -> dict:
 
 
 class FusionService:
-    """Wires subscriptions, the fusion worker and the queryable; the depth work is the pipeline's."""
+    """Subscriptions, the fusion worker and the queryable; the depth work is the pipeline's."""
 
     def __init__(self, rt: ServiceRuntime, args: argparse.Namespace):
         self.rt, self.args, self.robot = rt, args, args.robot
@@ -244,8 +280,9 @@ class FusionService:
 
     # callbacks (zenoh threads) -----------------------------------------------------------
     def on_calibration(self, key: str, msg: CameraCalibration) -> None:
-        if self.calib_msg is not None and msg.model_copy(update={"stamp_ns": 0}) == \
-                self.calib_msg.model_copy(update={"stamp_ns": 0}):
+        if self.calib_msg is not None and msg.model_copy(
+            update={"stamp_ns": 0}
+        ) == self.calib_msg.model_copy(update={"stamp_ns": 0}):
             return
         from wastedepth.pipeline import DepthPipeline
 
@@ -265,8 +302,9 @@ class FusionService:
         if msg.robot != self.robot:
             self.rt.rejects.count("key_mismatch", f"{key}: robot {msg.robot!r}")
             return
-        self.frames.add(FrameEntry(msg.frame_id, msg.seq, msg.stamp_ns, msg.depth,
-                                   msg.depth_scale_m))
+        self.frames.add(
+            FrameEntry(msg.frame_id, msg.seq, msg.stamp_ns, msg.depth, msg.depth_scale_m)
+        )
         self.rt.tick("frames")
         with self.cond:
             if self.waiting:
@@ -285,8 +323,9 @@ class FusionService:
 
     def on_detections(self, key: str, msg: Detections) -> None:
         if msg.robot != self.robot or keys.last_chunk(key) != msg.detector_id:
-            self.rt.rejects.count("key_mismatch", f"{key}: robot {msg.robot!r}, "
-                                                  f"detector {msg.detector_id!r}")
+            self.rt.rejects.count(
+                "key_mismatch", f"{key}: robot {msg.robot!r}, detector {msg.detector_id!r}"
+            )
             return
         self.rt.tick("detections")
         with self.cond:
@@ -299,8 +338,10 @@ class FusionService:
     def run(self) -> None:
         while not self.rt.stop.is_set():
             with self.cond:
-                self.cond.wait_for(lambda: self.pending or self.rt.stop.is_set(),
-                                   timeout=min(0.1, self.args.stale_after / 2))
+                self.cond.wait_for(
+                    lambda: self.pending or self.rt.stop.is_set(),
+                    timeout=min(0.1, self.args.stale_after / 2),
+                )
                 batch = list(self.pending.values()) + list(self.waiting)
                 self.pending.clear()
                 self.waiting.clear()
@@ -331,11 +372,13 @@ class FusionService:
         fused, has_depth, scan = self.fused_for(pipe, entry)
         t1 = time.perf_counter()
         dets = msg_to_detections(det)
-        est = pipe.estimate(fused, dets, masks=dets.masks, method=self.args.method,
-                            shrink=self.args.shrink)
+        est = pipe.estimate(
+            fused, dets, masks=dets.masks, method=self.args.method, shrink=self.args.shrink
+        )
         t2 = time.perf_counter()
-        self.publish(det, entry, fused, dets, est, has_depth, scan, recv_ns,
-                     (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+        self.publish(
+            det, entry, fused, dets, est, has_depth, scan, recv_ns, (t1 - t0) * 1e3, (t2 - t1) * 1e3
+        )
 
     def fused_for(self, pipe, entry: FrameEntry):
         """The fused depth of ``entry`` (cached for the last few frames)."""
@@ -360,16 +403,26 @@ class FusionService:
     def publish(self, det, entry, fused, dets, est, has_depth, scan, recv_ns, fuse_ms, est_ms):
         now = time.time_ns()
         msg = ObjectDepths(
-            robot=self.robot, frame_id=entry.frame_id, seq=entry.seq, stamp_ns=entry.stamp_ns,
-            detector_id=det.detector_id, model_id=det.model_id, method=est.method,
-            shrink=float(self.args.shrink), objects=objects_from_estimate(est, dets),
-            camera_depth=has_depth, lidar=scan is not None,
+            robot=self.robot,
+            frame_id=entry.frame_id,
+            seq=entry.seq,
+            stamp_ns=entry.stamp_ns,
+            detector_id=det.detector_id,
+            model_id=det.model_id,
+            method=est.method,
+            shrink=float(self.args.shrink),
+            objects=objects_from_estimate(est, dets),
+            camera_depth=has_depth,
+            lidar=scan is not None,
             lidar_seq=None if scan is None else scan[0],
             lidar_offset_ms=None if scan is None else (scan[1].stamp_ns - entry.stamp_ns) / 1e6,
-            latency=Latencies(inference_ms=det.inference_ms,
-                              detection_ms=(recv_ns - entry.stamp_ns) / 1e6,
-                              fusion_ms=fuse_ms, estimate_ms=est_ms,
-                              total_ms=(now - entry.stamp_ns) / 1e6),
+            latency=Latencies(
+                inference_ms=det.inference_ms,
+                detection_ms=(recv_ns - entry.stamp_ns) / 1e6,
+                fusion_ms=fuse_ms,
+                estimate_ms=est_ms,
+                total_ms=(now - entry.stamp_ns) / 1e6,
+            ),
             published_ns=now,
         )
         self.pub.put(msg)
@@ -391,8 +444,9 @@ class FusionService:
         if latest is None or latest.msg.stale or now - self.last_accept <= self.args.stale_after:
             return
         objs = [o.model_copy(update={"stale": True}) for o in latest.msg.objects]
-        msg = latest.msg.model_copy(update={"stale": True, "objects": objs,
-                                            "published_ns": time.time_ns()})
+        msg = latest.msg.model_copy(
+            update={"stale": True, "objects": objs, "published_ns": time.time_ns()}
+        )
         self.pub.put(msg)
         self.latest = Latest(msg, latest.fused, latest.dets, latest.published_mono)
         self.rt.count("stale_published")
@@ -410,17 +464,26 @@ class FusionService:
         msg = latest.msg
         method = p.get("method", msg.method)
         shrink = p.get("shrink", msg.shrink)
-        if "min_score" not in p and "max_age" not in p and method == msg.method \
-                and shrink == msg.shrink:
+        if (
+            "min_score" not in p
+            and "max_age" not in p
+            and method == msg.method
+            and shrink == msg.shrink
+        ):
             return [(key, latest.encoded(fmt), enc)]
         if method != msg.method or shrink != msg.shrink:
             with self.pipe_lock:
                 pipe = self.pipeline
-            est = pipe.estimate(latest.fused, latest.dets, masks=latest.dets.masks,
-                                method=method, shrink=shrink)
-            msg = msg.model_copy(update={
-                "method": est.method, "shrink": float(shrink),
-                "objects": objects_from_estimate(est, latest.dets, stale=msg.stale)})
+            est = pipe.estimate(
+                latest.fused, latest.dets, masks=latest.dets.masks, method=method, shrink=shrink
+            )
+            msg = msg.model_copy(
+                update={
+                    "method": est.method,
+                    "shrink": float(shrink),
+                    "objects": objects_from_estimate(est, latest.dets, stale=msg.stale),
+                }
+            )
         objs = msg.objects
         if "min_score" in p:
             objs = [o for o in objs if o.score >= p["min_score"]]
@@ -446,8 +509,13 @@ def run(args: argparse.Namespace) -> int:
     keys.check_name(args.robot, "robot")
     args.method = canonical_method(args.method)
     with Transport.open(config_from_args(args)) as t:
-        rt = ServiceRuntime(t, service="fusion", robot=args.robot, instance=args.instance,
-                            status_period_s=args.status_period)
+        rt = ServiceRuntime(
+            t,
+            service="fusion",
+            robot=args.robot,
+            instance=args.instance,
+            status_period_s=args.status_period,
+        )
         svc = FusionService(rt, args)
         svc.pub = t.publisher(keys.objects(args.robot))
         rt.info.update(method=args.method, shrink=str(args.shrink), detectors=args.detectors)

@@ -12,7 +12,8 @@ Sources: the simulator (``--scenario``, default ``paper_exp1``), live at the sen
 - ``lidar/scan``: LidarScan;
 - ``sim/truth``: GroundTruth per frame (simulator source only).
 
-    python -m wastedepth.services.ingest --connect tcp/127.0.0.1:7447 --robot r1 --scenario paper_exp1
+    python -m wastedepth.services.ingest --connect tcp/127.0.0.1:7447 --robot r1 \
+        --scenario paper_exp1
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import secrets
 import time
 
 import numpy as np
-
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.convert import calibration_to_msg, scan_to_msg
@@ -39,45 +39,73 @@ def build_parser() -> argparse.ArgumentParser:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p, instance_default="ingest")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--scenario", default="paper_exp1",
-                     help="simulator scenario: a shipped name, a TOML/JSON file, or random:SEED "
-                          "(default: paper_exp1)")
+    src.add_argument(
+        "--scenario",
+        default="paper_exp1",
+        help="simulator scenario: a shipped name, a TOML/JSON file, or random:SEED "
+        "(default: paper_exp1)",
+    )
     src.add_argument("--recording", metavar="DIR", help="a folder written by wastedepth simulate")
     p.add_argument("--camera-fps", type=float, help="camera rate (default: the source's, 15)")
     p.add_argument("--lidar-hz", type=float, help="LiDAR rate (default: the source's, 10)")
-    p.add_argument("--rgb-jpeg", type=int, metavar="QUALITY",
-                   help="JPEG-compress the RGB stream for detectors (1-100; default raw)")
-    p.add_argument("--frame-rgb", action="store_true",
-                   help="also put the raw RGB into camera/frame (default: depth only)")
+    p.add_argument(
+        "--rgb-jpeg",
+        type=int,
+        metavar="QUALITY",
+        help="JPEG-compress the RGB stream for detectors (1-100; default raw)",
+    )
+    p.add_argument(
+        "--frame-rgb",
+        action="store_true",
+        help="also put the raw RGB into camera/frame (default: depth only)",
+    )
     p.add_argument("--depth-png", action="store_true", help="send depth as 16-bit PNG (lossless)")
     p.add_argument("--no-lidar", action="store_true", help="do not publish LiDAR scans")
     p.add_argument("--no-depth", action="store_true", help="do not publish camera depth")
     p.add_argument("--no-truth", action="store_true", help="do not publish simulator ground truth")
-    p.add_argument("--stop-lidar-after", type=float, metavar="S",
-                   help="(testing) stop the LiDAR stream after S seconds")
-    p.add_argument("--stop-depth-after", type=float, metavar="S",
-                   help="(testing) stop the camera depth after S seconds")
+    p.add_argument(
+        "--stop-lidar-after",
+        type=float,
+        metavar="S",
+        help="(testing) stop the LiDAR stream after S seconds",
+    )
+    p.add_argument(
+        "--stop-depth-after",
+        type=float,
+        metavar="S",
+        help="(testing) stop the camera depth after S seconds",
+    )
     p.add_argument("--frames", type=int, metavar="N", help="stop after N camera frames")
-    p.add_argument("--calib-period", type=float, default=1.0, metavar="S",
-                   help="seconds between calibration publications (default 1)")
+    p.add_argument(
+        "--calib-period",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="seconds between calibration publications (default 1)",
+    )
 
 
 def _truth_msg(robot: str, frame: CameraFrame, truth: tuple) -> GroundTruth:
     objs = [
         TruthObject(
-            id=int(o.id), class_id=int(o.class_id), class_name=str(o.class_name),
-            box=tuple(float(v) for v in o.xyxy), depth_m=float(o.depth_m),
+            id=int(o.id),
+            class_id=int(o.class_id),
+            class_name=str(o.class_name),
+            box=tuple(float(v) for v in o.xyxy),
+            depth_m=float(o.depth_m),
             center_cam=tuple(float(v) for v in o.center_cam),
             visible_fraction=float(o.visible_fraction),
         )
         for o in truth
     ]
-    return GroundTruth(robot=robot, frame_id=frame.frame_id, seq=frame.seq,
-                       stamp_ns=frame.stamp_ns, objects=objs)
+    return GroundTruth(
+        robot=robot, frame_id=frame.frame_id, seq=frame.seq, stamp_ns=frame.stamp_ns, objects=objs
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from wastedepth.services.sources import RecordingSource, SimSource
+
     from wastedepth.transport import Transport, config_from_args
 
     keys.check_name(args.robot, "robot")
@@ -88,22 +116,30 @@ def run(args: argparse.Namespace) -> int:
     cam_period = 1.0 / (args.camera_fps or source.camera_fps)
     lidar_period = 1.0 / (args.lidar_hz or source.lidar_hz)
     calib_msg = lambda: calibration_to_msg(  # noqa: E731
-        args.robot, source.calibration, source.lidar_model, time.time_ns())
+        args.robot, source.calibration, source.lidar_model, time.time_ns()
+    )
     source.capture(0)  # render (or read) the first capture before announcing ourselves
     run_id = secrets.token_hex(4)
     robot = args.robot
 
     with Transport.open(config_from_args(args)) as t:
-        rt = ServiceRuntime(t, service="ingest", robot=robot, instance=args.instance,
-                            status_period_s=args.status_period)
+        rt = ServiceRuntime(
+            t,
+            service="ingest",
+            robot=robot,
+            instance=args.instance,
+            status_period_s=args.status_period,
+        )
         rt.info.update(source=source.name, run_id=run_id)
         pub_frame = t.publisher(keys.camera_frame(robot))
         pub_rgb = t.publisher(keys.camera_rgb(robot))
         pub_scan = t.publisher(keys.lidar_scan(robot))
         pub_calib = t.publisher(keys.camera_calibration(robot), express=False)
         pub_truth = t.publisher(keys.sim_truth(robot), express=False)
-        t.queryable(keys.camera_calibration(robot),
-                    lambda req: [(keys.camera_calibration(robot), _encode(calib_msg()), "")])
+        t.queryable(
+            keys.camera_calibration(robot),
+            lambda req: [(keys.camera_calibration(robot), _encode(calib_msg()), "")],
+        )
         rt.start()
         start = time.monotonic()
         next_cam = next_scan = next_calib = start
@@ -117,13 +153,16 @@ def run(args: argparse.Namespace) -> int:
                     next_calib += args.calib_period
                 if now >= next_cam:
                     depth_on = not args.no_depth and (
-                        args.stop_depth_after is None or elapsed < args.stop_depth_after)
-                    _publish_capture(rt, source, i, run_id, depth_on, args,
-                                     pub_frame, pub_rgb, pub_truth)
+                        args.stop_depth_after is None or elapsed < args.stop_depth_after
+                    )
+                    _publish_capture(
+                        rt, source, i, run_id, depth_on, args, pub_frame, pub_rgb, pub_truth
+                    )
                     i += 1
                     next_cam = _advance(rt, "camera_late", next_cam, cam_period)
                 lidar_on = not args.no_lidar and (
-                    args.stop_lidar_after is None or elapsed < args.stop_lidar_after)
+                    args.stop_lidar_after is None or elapsed < args.stop_lidar_after
+                )
                 if now >= next_scan:
                     if lidar_on:
                         scan = source.scan(j)
@@ -147,7 +186,7 @@ def _encode(msg) -> bytes:
 
 
 def _advance(rt: ServiceRuntime, late_reason: str, due: float, period: float) -> float:
-    """The next due time; a source too slow for its rate skips ticks (counted) instead of bursting."""
+    """The next due time; a source too slow for its rate skips ticks (counted), never bursts."""
     due += period
     now = time.monotonic()
     if due < now - period:
@@ -167,15 +206,21 @@ def _publish_capture(rt, source, i, run_id, depth_on, args, pub_frame, pub_rgb, 
     cap = source.capture(i)
     stamp = time.time_ns()
     robot = args.robot
-    common = dict(robot=robot, frame_id=f"{run_id}-{i}", seq=i, stamp_ns=stamp,
-                  depth_scale_m=cap.depth_scale_m)
+    common = dict(
+        robot=robot,
+        frame_id=f"{run_id}-{i}",
+        seq=i,
+        stamp_ns=stamp,
+        depth_scale_m=cap.depth_scale_m,
+    )
     depth = None
     if depth_on and cap.depth_raw is not None:
         depth = Image.depth(np.asarray(cap.depth_raw), png=args.depth_png)
     rgb_for_detector = Image.rgb(cap.rgb, jpeg_quality=args.rgb_jpeg)
     raw_rgb = rgb_for_detector if args.rgb_jpeg is None else Image.rgb(cap.rgb)
-    frame = CameraFrame(**common, depth=depth, rgb=raw_rgb if args.frame_rgb else None,
-                        published_ns=time.time_ns())
+    frame = CameraFrame(
+        **common, depth=depth, rgb=raw_rgb if args.frame_rgb else None, published_ns=time.time_ns()
+    )
     if cap.truth and not args.no_truth:
         pub_truth.put(_truth_msg(robot, frame, cap.truth))
     pub_frame.put(frame)

@@ -1,4 +1,4 @@
-"""Sensor sources for the ingest service: the simulator, or a folder recorded by ``wastedepth simulate``.
+"""Sensor sources for ingest: the simulator, or a folder recorded by ``wastedepth simulate``.
 
 A source gives the calibration once, then camera captures and LiDAR scans by index; ingest
 decides when to publish them (the sensors' real rates) and stamps them with the wall clock.

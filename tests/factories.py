@@ -32,11 +32,10 @@ def make_camera(
     return CameraIntrinsics(K=K, width=width, height=height, dist=np.asarray(dist, float))
 
 
-def lidar_to_camera(
-    rpy_deg=(0.0, 0.0, 0.0), xyz=(0.0, -0.1, -0.05)
-) -> np.ndarray:
+def lidar_to_camera(rpy_deg=(0.0, 0.0, 0.0), xyz=(0.0, -0.1, -0.05)) -> np.ndarray:
     """(4, 4) T_cam_lidar for a LiDAR looking the camera's way, perturbed by a small rotation
-    (roll, pitch, yaw in degrees about the LiDAR axes), with the LiDAR at ``xyz`` in the camera frame."""
+    (roll, pitch, yaw in degrees about the LiDAR axes), with the LiDAR at ``xyz`` in the camera
+    frame."""
     T_rot = rpy_xyz_to_T(*np.radians(rpy_deg), (0.0, 0.0, 0.0))
     T = np.eye(4)
     T[:3, :3] = R_OPTICAL_FROM_LIDAR @ T_rot[:3, :3]
@@ -55,22 +54,33 @@ def random_calibration(rng: np.random.Generator, *, distortion: bool = False) ->
     h = int(rng.integers(120, 961))
     f = float(rng.uniform(300, 1200))
     cam = make_camera(
-        w, h, f, f * float(rng.uniform(0.95, 1.05)),
-        w / 2 + float(rng.uniform(-0.1, 0.1)) * w, h / 2 + float(rng.uniform(-0.1, 0.1)) * h,
+        w,
+        h,
+        f,
+        f * float(rng.uniform(0.95, 1.05)),
+        w / 2 + float(rng.uniform(-0.1, 0.1)) * w,
+        h / 2 + float(rng.uniform(-0.1, 0.1)) * h,
         dist=rng.uniform(-0.05, 0.05, 5) if distortion else (),
     )
     T = lidar_to_camera(rpy_deg=rng.uniform(-10, 10, 3), xyz=rng.uniform(-0.3, 0.3, 3))
     return Calibration(cam, T)
 
 
-def small_lidar(n_rings: int = 16, fov_deg=(-15.0, 15.0), azimuth_step_deg: float = 0.4) -> LidarModel:
-    """A LiDAR with ``n_rings`` evenly spaced beams, ring ids in a shuffled (laser-id-like) order."""
+def small_lidar(
+    n_rings: int = 16, fov_deg=(-15.0, 15.0), azimuth_step_deg: float = 0.4
+) -> LidarModel:
+    """A LiDAR with ``n_rings`` evenly spaced beams, ring ids interleaved (laser-id-like)."""
     el = np.linspace(fov_deg[0], fov_deg[1], n_rings)
     order = np.argsort(np.arange(n_rings) % 2, kind="stable")  # even ids low half: interleaved
     table = np.empty(n_rings)
     table[order] = el
-    return LidarModel(name=f"test-{n_rings}", elevations_deg=tuple(float(e) for e in table),
-                      azimuth_step_deg=azimuth_step_deg, min_range_m=0.3, max_range_m=120.0)
+    return LidarModel(
+        name=f"test-{n_rings}",
+        elevations_deg=tuple(float(e) for e in table),
+        azimuth_step_deg=azimuth_step_deg,
+        min_range_m=0.3,
+        max_range_m=120.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -83,23 +93,29 @@ class Box:
 
 @dataclass(frozen=True)
 class Scene:
-    """Ground plane ``z = -sensor_height_m`` (if not None), optional wall ``x = wall_x_m``, boxes."""
+    """Ground plane ``z = -sensor_height_m`` (if not None), optional wall plane ``x = wall_x_m``
+    (in front or behind), axis-aligned boxes, and an optional cylinder round the sensor (every
+    ray then returns: a full 28,800-point VLP-16 scan)."""
 
     sensor_height_m: float | None = 1.0
     wall_x_m: float | None = None
     boxes: tuple[Box, ...] = ()
+    cylinder_radius_m: float | None = None  # a vertical cylinder round the sensor (a "room")
 
 
 def ray_cast(dirs: np.ndarray, scene: Scene) -> np.ndarray:
-    """Range (N,) along unit directions ``dirs`` (N, 3) from the origin to the scene (inf = no hit)."""
+    """Range (N,) along unit directions ``dirs`` (N, 3) from the origin (inf = no hit)."""
     t = np.full(len(dirs), np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         if scene.sensor_height_m is not None:
             tg = -scene.sensor_height_m / dirs[:, 2]
-            t = np.where((dirs[:, 2] < 0) & (tg < t), tg, t)
+            t = np.where((tg > 0) & (tg < t), tg, t)
         if scene.wall_x_m is not None:
             tw = scene.wall_x_m / dirs[:, 0]
-            t = np.where((dirs[:, 0] > 0) & (tw < t), tw, t)
+            t = np.where((tw > 0) & (tw < t), tw, t)
+        if scene.cylinder_radius_m is not None:
+            tc = scene.cylinder_radius_m / np.hypot(dirs[:, 0], dirs[:, 1])
+            t = np.minimum(t, tc)
         for b in scene.boxes:
             lo, hi = np.asarray(b.lo), np.asarray(b.hi)
             t1, t2 = lo / dirs, hi / dirs
@@ -122,7 +138,9 @@ def synthetic_scan(
     """A ray-cast revolution of ``model`` in ``scene``: one firing per ring and azimuth step."""
     rng = np.random.default_rng(seed)
     el = np.radians(np.asarray(model.elevations_deg))
-    az = np.radians(-180.0 + azimuth_offset_deg + model.azimuth_step_deg * np.arange(model.n_azimuth))
+    az = np.radians(
+        -180.0 + azimuth_offset_deg + model.azimuth_step_deg * np.arange(model.n_azimuth)
+    )
     ring = np.repeat(np.arange(model.n_rings), len(az))
     E, A = el[ring], np.tile(az, model.n_rings)
     dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=1)
@@ -134,7 +152,9 @@ def synthetic_scan(
         xyz=xyz.astype(np.float32),
         intensity=np.full(int(hit.sum()), 10.0, np.float32),
         ring=ring[hit].astype(np.uint16) if with_ring else None,
-        time_s=(np.tile(np.arange(len(az)), model.n_rings)[hit] / len(az) / model.rate_hz).astype(np.float32),
+        time_s=(np.tile(np.arange(len(az)), model.n_rings)[hit] / len(az) / model.rate_hz).astype(
+            np.float32
+        ),
     )
 
 
@@ -144,6 +164,59 @@ def vlp16_like_points(n: int = 28_800, seed: int = 0) -> np.ndarray:
     az = rng.uniform(-np.pi, np.pi, n)
     el = np.radians(rng.choice(np.arange(-15, 16, 2), n))
     r = rng.uniform(1, 30, n)
-    return np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], 1).astype(
-        np.float32
+    return np.stack(
+        [r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], 1
+    ).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Camera depth of the same ray-cast scenes (fusion, estimation and pipeline tests)
+
+
+def shifted_scene(scene: Scene, origin) -> Scene:
+    """``scene`` as seen from ``origin`` (LiDAR frame, metres): everything moved by ``-origin``."""
+    o = np.asarray(origin, float)
+    return Scene(
+        sensor_height_m=None if scene.sensor_height_m is None else scene.sensor_height_m + o[2],
+        wall_x_m=None if scene.wall_x_m is None else scene.wall_x_m - o[0],
+        boxes=tuple(
+            Box(tuple(np.subtract(b.lo, o)), tuple(np.subtract(b.hi, o))) for b in scene.boxes
+        ),
+    )
+
+
+def render_depth_m(calib: Calibration, scene: Scene, *, max_m: float = 10.0) -> np.ndarray:
+    """(H, W) float32 camera-frame Z of ``scene`` for every pixel of ``calib.camera`` (0 = none).
+
+    Pixel centres at integer coordinates (OpenCV), no distortion; beyond ``max_m`` -> 0.
+    """
+    cam = calib.camera
+    v, u = np.mgrid[0 : cam.height, 0 : cam.width]
+    K = cam.K
+    y = (v - K[1, 2]) / K[1, 1]
+    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    rays_cam = np.stack([x, y, np.ones_like(x)], -1).reshape(-1, 3)
+    T = calib.T_lidar_cam
+    rays = rays_cam @ T[:3, :3].T
+    norm = np.linalg.norm(rays, axis=1)
+    t = ray_cast(rays / norm[:, None], shifted_scene(scene, T[:3, 3]))
+    z = (t / norm).reshape(cam.height, cam.width)
+    return np.where(np.isfinite(z) & (z <= max_m), z, 0.0).astype(np.float32)
+
+
+def box_xyxy(calib: Calibration, box: Box) -> np.ndarray:
+    """(4,) image box (x1, y1, x2, y2) around the projected corners of a LiDAR-frame box."""
+    c = np.array(
+        [
+            [x, y, z]
+            for x in (box.lo[0], box.hi[0])
+            for y in (box.lo[1], box.hi[1])
+            for z in (box.lo[2], box.hi[2])
+        ]
+    )
+    T = calib.T_cam_lidar
+    p = c @ T[:3, :3].T + T[:3, 3]
+    uv = (p @ calib.camera.K.T)[:, :2] / p[:, 2:]
+    return np.array(
+        [uv[:, 0].min() + 0.5, uv[:, 1].min() + 0.5, uv[:, 0].max() + 0.5, uv[:, 1].max() + 0.5]
     )

@@ -18,8 +18,11 @@ from pathlib import Path
 
 from wastedepth.transport import Transport, make_config, open_router
 
-SHARED = Path(os.environ.get("WASTEDEPTH_SHARED_DATA",
-                             Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+SHARED = Path(
+    os.environ.get(
+        "WASTEDEPTH_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"
+    )
+)
 YOLOX = SHARED / "onnx_yolox_nano" / "yolox_nano.onnx"
 YOLOX_NAMES = SHARED / "onnx_yolox_nano" / "coco_classes.txt"
 NANODET = SHARED / "onnx_nanodet_m" / "nanodet_m_320.onnx"
@@ -48,8 +51,9 @@ class Service:
         cmd = [*(prefix or []), sys.executable, "-m", f"wastedepth.services.{name}", *args]
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
         with open(self.log, "wb") as f:
-            self.proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, env=env)
+            self.proc = subprocess.Popen(
+                cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
+            )
 
     @property
     def pid(self) -> int:
@@ -69,7 +73,9 @@ class Service:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-            raise AssertionError(f"{self.name} did not stop on {sig!r}:\n{self.output()[-3000:]}")
+            raise AssertionError(
+                f"{self.name} did not stop on {sig!r}:\n{self.output()[-3000:]}"
+            ) from None
 
 
 class Pipeline:
@@ -92,8 +98,9 @@ class Pipeline:
         return s
 
     def logs(self) -> str:
-        return "\n".join(f"----- {s.name} (rc {s.proc.poll()}):\n{s.output()[-2500:]}"
-                         for s in self.services)
+        return "\n".join(
+            f"----- {s.name} (rc {s.proc.poll()}):\n{s.output()[-2500:]}" for s in self.services
+        )
 
     def close(self) -> dict[str, int]:
         codes = {}
@@ -128,8 +135,9 @@ class Collector:
             return [m for t, m in self.items if t >= t0]
 
 
-def wait_for(predicate: Callable[[], object], timeout: float, what: str, logs=None,
-             period: float = 0.05):
+def wait_for(
+    predicate: Callable[[], object], timeout: float, what: str, logs=None, period: float = 0.05
+):
     """Poll ``predicate`` until truthy (returned) or fail after ``timeout`` s naming ``what``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

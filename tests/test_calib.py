@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from factories import lidar_to_camera, make_camera
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics, rpy_xyz_to_T
 from wastedepth.errors import CalibrationError, InputError
-
-from factories import lidar_to_camera, make_camera
 
 K = [[600.0, 0.0, 320.0], [0.0, 610.0, 240.0], [0.0, 0.0, 1.0]]
 
@@ -91,8 +90,11 @@ def test_rpy_convention():
     np.testing.assert_allclose(Rx @ [0, 1, 0], [0, 0, 1], atol=1e-12)
     T = rpy_xyz_to_T(0.1, 0.2, 0.3, (1, 2, 3))
     r, p, y = 0.1, 0.2, 0.3
-    Rzyx = (rpy_xyz_to_T(0, 0, y, (0, 0, 0)) @ rpy_xyz_to_T(0, p, 0, (0, 0, 0))
-            @ rpy_xyz_to_T(r, 0, 0, (0, 0, 0)))
+    Rzyx = (
+        rpy_xyz_to_T(0, 0, y, (0, 0, 0))
+        @ rpy_xyz_to_T(0, p, 0, (0, 0, 0))
+        @ rpy_xyz_to_T(r, 0, 0, (0, 0, 0))
+    )
     np.testing.assert_allclose(T[:3, :3], Rzyx[:3, :3], atol=1e-12)
     assert T[:3, 3].tolist() == [1, 2, 3]
 

@@ -68,26 +68,41 @@ def test_project_file_round_trip_and_auto_detect(tmp_path):
 
 def test_project_transform_forms_agree():
     T = lidar_to_camera(rpy_deg=(0, 0, 0), xyz=(0.1, -0.2, 0.3))
-    rot = loads_project_calibration(json.dumps(_project(T_cam_lidar={
-        "rotation": T[:3, :3].tolist(), "translation": T[:3, 3].tolist()})))
+    rot = loads_project_calibration(
+        json.dumps(
+            _project(T_cam_lidar={"rotation": T[:3, :3].tolist(), "translation": T[:3, 3].tolist()})
+        )
+    )
     m34 = loads_project_calibration(json.dumps(_project(T_cam_lidar={"matrix": T[:3].tolist()})))
     for c in (rot, m34):
         np.testing.assert_allclose(c.T_cam_lidar, T, atol=1e-12)
     # rpy in degrees, R = Rz(yaw) Ry(pitch) Rx(roll); the LiDAR-to-optical rotation inverted is
     # roll -90, yaw -90 (R_lidar_from_optical = Rz(-90) Rx(-90))
-    rpy = loads_project_calibration(json.dumps(_project(T_cam_lidar={
-        "rpy_deg": [-90, 0, -90], "xyz": [0.1, -0.2, 0.3]})))
+    rpy = loads_project_calibration(
+        json.dumps(_project(T_cam_lidar={"rpy_deg": [-90, 0, -90], "xyz": [0.1, -0.2, 0.3]}))
+    )
     np.testing.assert_allclose(rpy.T_cam_lidar[:3, :3], R_OPTICAL_FROM_LIDAR.T, atol=1e-12)
     np.testing.assert_allclose(rpy.T_cam_lidar[:3, 3], [0.1, -0.2, 0.3])
-    c = loads_project_calibration(json.dumps(_project(T_cam_lidar={
-        "rpy_deg": [10, 20, 30], "xyz": [1, 2, 3]})))
+    c = loads_project_calibration(
+        json.dumps(_project(T_cam_lidar={"rpy_deg": [10, 20, 30], "xyz": [1, 2, 3]}))
+    )
     np.testing.assert_allclose(c.T_cam_lidar, rpy_xyz_to_T(*np.radians([10, 20, 30]), (1, 2, 3)))
 
 
 def test_project_scalar_intrinsics_and_optical_axes():
-    doc = _project(camera={"width": 640, "height": 480, "fx": 600, "fy": 601, "cx": 320, "cy": 240,
-                           "dist": [0.1, 0.01, 0, 0, 0]}, lidar_axes="optical",
-                   T_cam_lidar={"rotation": np.eye(3).tolist(), "translation": [0, 0, 0]})
+    doc = _project(
+        camera={
+            "width": 640,
+            "height": 480,
+            "fx": 600,
+            "fy": 601,
+            "cx": 320,
+            "cy": 240,
+            "dist": [0.1, 0.01, 0, 0, 0],
+        },
+        lidar_axes="optical",
+        T_cam_lidar={"rotation": np.eye(3).tolist(), "translation": [0, 0, 0]},
+    )
     c = loads_project_calibration(json.dumps(doc))
     assert (c.camera.fx, c.camera.fy) == (600, 601) and c.camera.has_distortion
     np.testing.assert_allclose(c.T_cam_lidar[:3, :3], R_OPTICAL_FROM_LIDAR)
@@ -117,23 +132,44 @@ def _bad_rotation():
         (lambda d: d["camera"].update(width=640.5), "camera.width", "whole number"),
         (lambda d: d["camera"].update(height=True), "camera.height", "whole number"),
         (lambda d: d["camera"].update(K=[[600, 0, 320], [0, 600, 240]]), "camera.K", "shape"),
-        (lambda d: d["camera"].update(K=[[600, 0, 320], [0, float("nan"), 240], [0, 0, 1]]),
-         "camera.K", "NaN"),
-        (lambda d: d["camera"].update(K=[[0, 0, 320], [0, 600, 240], [0, 0, 1]]), "camera.K",
-         "positive"),
-        (lambda d: d["camera"].update(K=[[600, 0, 1320], [0, 600, 240], [0, 0, 1]]), "camera.K",
-         "outside the 640x480 image"),
+        (
+            lambda d: d["camera"].update(K=[[600, 0, 320], [0, float("nan"), 240], [0, 0, 1]]),
+            "camera.K",
+            "NaN",
+        ),
+        (
+            lambda d: d["camera"].update(K=[[0, 0, 320], [0, 600, 240], [0, 0, 1]]),
+            "camera.K",
+            "positive",
+        ),
+        (
+            lambda d: d["camera"].update(K=[[600, 0, 1320], [0, 600, 240], [0, 0, 1]]),
+            "camera.K",
+            "outside the 640x480 image",
+        ),
         (lambda d: d["camera"].update(fx=600), "camera", "not both"),
         (lambda d: d["camera"].update(dist=[0.1, 0.2, 0.3]), "camera.dist", "got 3"),
         (lambda d: d.update(T_cam_lidar=_bad_rotation()), "T_cam_lidar.rotation", "orthonormal"),
-        (lambda d: d.update(T_cam_lidar={"matrix": [[1, 0], [0, 1]]}), "T_cam_lidar.matrix",
-         "shape"),
-        (lambda d: d.update(T_cam_lidar={"matrix": np.eye(4).tolist(), "xyz": [0, 0, 0]}),
-         "T_cam_lidar", "exactly one of"),
-        (lambda d: d.update(T_cam_lidar={"rpy_deg": [0, 0], "xyz": [0, 0, 0]}),
-         "T_cam_lidar.rpy_deg", "3 numbers"),
-        (lambda d: d.update(T_cam_lidar={"rotation": np.eye(3).tolist(), "translation": "0"}),
-         "T_cam_lidar.translation", "expected"),
+        (
+            lambda d: d.update(T_cam_lidar={"matrix": [[1, 0], [0, 1]]}),
+            "T_cam_lidar.matrix",
+            "shape",
+        ),
+        (
+            lambda d: d.update(T_cam_lidar={"matrix": np.eye(4).tolist(), "xyz": [0, 0, 0]}),
+            "T_cam_lidar",
+            "exactly one of",
+        ),
+        (
+            lambda d: d.update(T_cam_lidar={"rpy_deg": [0, 0], "xyz": [0, 0, 0]}),
+            "T_cam_lidar.rpy_deg",
+            "3 numbers",
+        ),
+        (
+            lambda d: d.update(T_cam_lidar={"rotation": np.eye(3).tolist(), "translation": "0"}),
+            "T_cam_lidar.translation",
+            "expected",
+        ),
         (lambda d: d.update(lidar_axes="flu"), "lidar_axes", "expected one of"),
     ],
 )
@@ -237,15 +273,28 @@ def test_opencv_filestorage_written_by_cv2(tmp_path, ext):
     "edit, field, words",
     [
         (lambda s: s.replace("image_width: 640\n", ""), "image_width/image_height", "missing"),
-        (lambda s: s.replace("rows: 3\n  cols: 3\n  data: [615.5", "rows: 3\n  cols: 2\n  data: [615.5"),
-         "camera_matrix.data", "3x2"),
+        (
+            lambda s: s.replace(
+                "rows: 3\n  cols: 3\n  data: [615.5", "rows: 3\n  cols: 2\n  data: [615.5"
+            ),
+            "camera_matrix.data",
+            "3x2",
+        ),
         (lambda s: s.replace("plumb_bob", "equidistant"), "distortion_model", "unsupported"),
         (lambda s: s.replace("321.25", "nan"), "camera_matrix.data", "NaN"),
-        (lambda s: s.replace("rows: 3\n  cols: 4", "rows: 3\n  cols: 3").replace(
-            "data: [600, 0, 320, 0, 0, 601, 240, 0, 0, 0, 1, 0]", "data: [1, 0, 0, 0, 1, 0, 0, 0, 1]"),
-         "projection_matrix", "3x4"),
-        (lambda s: s.replace("image_width: 640", "image_width: 64"), "camera_matrix",
-         "outside the 64x480 image"),
+        (
+            lambda s: s.replace("rows: 3\n  cols: 4", "rows: 3\n  cols: 3").replace(
+                "data: [600, 0, 320, 0, 0, 601, 240, 0, 0, 0, 1, 0]",
+                "data: [1, 0, 0, 0, 1, 0, 0, 0, 1]",
+            ),
+            "projection_matrix",
+            "3x4",
+        ),
+        (
+            lambda s: s.replace("image_width: 640", "image_width: 64"),
+            "camera_matrix",
+            "outside the 64x480 image",
+        ),
     ],
 )
 def test_opencv_yaml_errors(tmp_path, edit, field, words):
@@ -274,8 +323,9 @@ def test_kitti_reproduces_P2_R0_Tr(shared_data):
     R0 = np.eye(4)
     R0[:3, :3] = d["R0_rect"].reshape(3, 3)
     Tr = np.vstack([d["Tr_velo_to_cam"].reshape(3, 4), [0, 0, 0, 1]])
-    np.testing.assert_allclose(calib.camera.K @ calib.T_cam_lidar[:3], P2 @ R0 @ Tr, rtol=1e-10,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        calib.camera.K @ calib.T_cam_lidar[:3], P2 @ R0 @ Tr, rtol=1e-10, atol=1e-9
+    )
     assert calib.camera.fx == 721.5377 and calib.camera.size == (1242, 375)
     # camera 3 sits 0.53 m right of camera 2: points move 0.53 m to its left (-x)
     cam3 = load_kitti_calibration(path, image_size=(1242, 375), cam=3)
@@ -314,13 +364,22 @@ def test_open3d_json_is_column_major(shared_data):
     assert detect_kind(path) == "json_intrinsics"
     cam = load_intrinsics(path)
     assert cam.size == (640, 480)
-    np.testing.assert_allclose([cam.fx, cam.fy, cam.cx, cam.cy],
-                               [622.43927, 622.43933, 315.74634, 250.80446], atol=1e-4)
+    np.testing.assert_allclose(
+        [cam.fx, cam.fy, cam.cx, cam.cy], [622.43927, 622.43933, 315.74634, 250.80446], atol=1e-4
+    )
 
 
 def test_rs2_json(tmp_path):
-    doc = {"width": 640, "height": 480, "fx": 615.0, "fy": 615.5, "ppx": 320.5, "ppy": 240.5,
-           "coeffs": [0, 0, 0, 0, 0], "model": "Inverse Brown Conrady"}
+    doc = {
+        "width": 640,
+        "height": 480,
+        "fx": 615.0,
+        "fy": 615.5,
+        "ppx": 320.5,
+        "ppy": 240.5,
+        "coeffs": [0, 0, 0, 0, 0],
+        "model": "Inverse Brown Conrady",
+    }
     cam = load_intrinsics(_write(tmp_path, "rs.json", doc))
     assert (cam.fx, cam.cy, cam.has_distortion) == (615.0, 240.5, False)
     doc.update(coeffs=[0.1, 0, 0, 0, 0], model="Brown Conrady")

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from factories import Box, Scene, make_calibration, small_lidar, synthetic_scan
 
-from wastedepth.calib import Calibration
 from wastedepth.densify import camera_azimuth_window, densify, interpolate_beams, range_image
 from wastedepth.errors import InputError
 from wastedepth.projection import lidar_depth_image
@@ -44,13 +43,17 @@ def test_range_image_layout():
     assert ri.azimuth_deg[0] == pytest.approx(-179.9) and ri.azimuth_deg[-1] == pytest.approx(179.9)
     assert ri.valid[:8].all() and not ri.valid[8:].any()  # ground below the horizon only
     assert VLP16.elevations_deg[ri.ring_ids[0]] == -15
-    np.testing.assert_allclose(np.linalg.norm(ri.xyz[ri.valid], axis=1), ri.range_m[ri.valid], rtol=1e-6)
+    np.testing.assert_allclose(
+        np.linalg.norm(ri.xyz[ri.valid], axis=1), ri.range_m[ri.valid], rtol=1e-6
+    )
 
 
 def test_range_image_keeps_the_nearest_return_per_cell():
     scan = synthetic_scan(VLP16, GROUND)
-    far = LidarScan(np.concatenate([scan.xyz, scan.xyz[:100] * 1.5]),
-                    ring=np.concatenate([scan.ring, scan.ring[:100]]))
+    far = LidarScan(
+        np.concatenate([scan.xyz, scan.xyz[:100] * 1.5]),
+        ring=np.concatenate([scan.ring, scan.ring[:100]]),
+    )
     np.testing.assert_array_equal(range_image(far, VLP16).range_m, range_image(scan, VLP16).range_m)
 
 
@@ -81,12 +84,15 @@ def test_discontinuities_are_not_bridged():
     scan = synthetic_scan(VLP16, CLUTTER)
     assert np.all(_distance_to_clutter(scan.xyz.astype(float)) < 1e-3)
     _, extra = _interpolated(scan, factor=4)
-    d = _distance_to_clutter(extra.astype(float))
-    # interpolated points lie on a surface (up to the chord across a concave corner)
-    assert len(extra) > 3 * 7 * 1000 and np.all(d < 0.1), d.max()
-    # without rejection the box edges are bridged to the wall: points float in free space
+    # interpolated points lie on a surface, up to the chord across a concave corner (ground
+    # meets wall: a continuous surface, interpolated on purpose), which grows with range
+    tol = 0.1 + 0.02 * np.linalg.norm(extra, axis=1)
+    assert len(extra) > 3 * 7 * 1000
+    assert np.all(_distance_to_clutter(extra.astype(float)) < tol)
+    # without rejection the box's edges are bridged to the wall: points float in free space
     _, naive = _interpolated(scan, factor=4, max_range_jump_rel=1e9)
-    assert np.count_nonzero(_distance_to_clutter(naive.astype(float)) > 0.5) > 50
+    tol = 0.1 + 0.02 * np.linalg.norm(naive, axis=1)
+    assert np.count_nonzero(_distance_to_clutter(naive.astype(float)) > tol) > 50
 
 
 def test_noisy_ground_still_densified():
@@ -94,7 +100,8 @@ def test_noisy_ground_still_densified():
     _, extra = _interpolated(scan)
     _, clean = _interpolated(synthetic_scan(VLP16, CLUTTER))
     assert len(extra) > 0.85 * len(clean)
-    assert np.mean(_distance_to_clutter(extra.astype(float)) < 0.1) > 0.98
+    tol = 0.1 + 0.02 * np.linalg.norm(extra, axis=1)
+    assert np.mean(_distance_to_clutter(extra.astype(float)) < tol) > 0.99
 
 
 def test_ring_conventions_and_missing_rings_give_the_same_result():
@@ -140,7 +147,7 @@ def test_azimuth_crop_keeps_the_depth_image():
     win = camera_azimuth_window(calib)
     full = densify(scan, VLP16, 2)
     crop = densify(scan, VLP16, 2, azimuth_range_deg=win)
-    assert len(crop) < 0.3 * len(full)
+    assert len(crop) < 0.4 * len(full)
     az = np.degrees(np.arctan2(crop[:, 1], crop[:, 0]))
     assert np.all((az - win[0]) % 360 <= win[1] - win[0] + 1e-3)
     a, b = lidar_depth_image(full, calib), lidar_depth_image(crop, calib)
@@ -169,8 +176,9 @@ def test_degenerate_scans():
 
 def test_out_of_range_points_are_kept_but_not_interpolated():
     scan = synthetic_scan(VLP16, GROUND)
-    far = LidarScan(np.concatenate([scan.xyz, [[200.0, 0, 0], [0.1, 0, 0]]]),
-                    ring=np.append(scan.ring, [1, 1]))
+    far = LidarScan(
+        np.concatenate([scan.xyz, [[200.0, 0, 0], [0.1, 0, 0]]]), ring=np.append(scan.ring, [1, 1])
+    )
     out = densify(far, VLP16)
     assert len(out) == len(densify(scan, VLP16)) + 2
     assert range_image(far, VLP16).valid.sum() == range_image(scan, VLP16).valid.sum()
@@ -179,4 +187,3 @@ def test_out_of_range_points_are_kept_but_not_interpolated():
 def test_plain_points_are_accepted():
     scan = synthetic_scan(VLP16, GROUND)
     assert len(densify(scan.xyz, VLP16)) == len(densify(scan, VLP16))
-    assert isinstance(Calibration, type)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 
 import pytest
-
 from harness import NANODET, NANODET_NAMES, YOLOX, YOLOX_NAMES, Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode
@@ -23,32 +22,71 @@ def test_swap_detector_mid_stream(tmp_path, shared_data):
     try:
         objects = Collector(p.client, keys.objects("sw"), ObjectDepths)
         alive: dict[str, float] = {}
-        p.client.on_alive(keys.alive("sw"), lambda k, up: alive.__setitem__(k, time.monotonic())
-                          if up else alive.pop(k, None))
+        p.client.on_alive(
+            keys.alive("sw"),
+            lambda k, up: alive.__setitem__(k, time.monotonic()) if up else alive.pop(k, None),
+        )
         fusion = p.start("fusion", "sw", "--stale-after", "0.5")
         ingest = p.start("ingest", "sw", "--camera-fps", "10")
-        a = p.start("detector", "sw", "--model", YOLOX, "--names", YOLOX_NAMES,
-                    "--detector-id", "a", "--conf", "0.2", "--threads", "1")
-        first = wait_for(lambda: [m for m in objects.snapshot() if m.detector_id == "a"], 60,
-                         "objects from detector A", p.logs)[0]
+        a = p.start(
+            "detector",
+            "sw",
+            "--model",
+            YOLOX,
+            "--names",
+            YOLOX_NAMES,
+            "--detector-id",
+            "a",
+            "--conf",
+            "0.2",
+            "--threads",
+            "1",
+        )
+        first = wait_for(
+            lambda: [m for m in objects.snapshot() if m.detector_id == "a"],
+            60,
+            "objects from detector A",
+            p.logs,
+        )[0]
         model_a = first.model_id
         assert model_a.startswith("yolox_nano@")
 
         assert a.stop() == 0
         t_stop = time.monotonic()
-        stale = wait_for(lambda: [m for m in objects.since(t_stop) if m.stale], 5,
-                         "stale objects after A stopped", p.logs)[0]
+        stale = wait_for(
+            lambda: [m for m in objects.since(t_stop) if m.stale],
+            5,
+            "stale objects after A stopped",
+            p.logs,
+        )[0]
         assert stale.detector_id == "a" and all(o.stale for o in stale.objects)
         (reply,) = p.client.get(keys.query_objects("sw"))
         assert decode(reply.payload, ObjectDepths).stale
 
-        b = p.start("detector", "sw", "--model", NANODET, "--names", NANODET_NAMES,
-                    "--detector-id", "b", "--conf", "0.2", "--threads", "1")
+        b = p.start(
+            "detector",
+            "sw",
+            "--model",
+            NANODET,
+            "--names",
+            NANODET_NAMES,
+            "--detector-id",
+            "b",
+            "--conf",
+            "0.2",
+            "--threads",
+            "1",
+        )
         key_b = keys.alive("sw", "detector-b")
         t_alive = wait_for(lambda: alive.get(key_b), 60, "detector B's liveliness", p.logs)
-        got = wait_for(lambda: [(t, m) for t, m in list(objects.items)
-                                if m.detector_id == "b" and not m.stale], 10,
-                       "objects from detector B", p.logs)
+        got = wait_for(
+            lambda: [
+                (t, m) for t, m in list(objects.items) if m.detector_id == "b" and not m.stale
+            ],
+            10,
+            "objects from detector B",
+            p.logs,
+        )
         t_first_b, msg_b = got[0]
         assert t_first_b - t_alive <= 2.0, f"B's objects came {t_first_b - t_alive:.2f} s after B"
         assert msg_b.model_id.startswith("nanodet_m_320@") and msg_b.model_id != model_a

@@ -1,4 +1,4 @@
-"""Estimator semantics: the paper's equations exactly, the no-depth states, and the robust methods."""
+"""Estimator semantics: the paper's equations exactly, the no-depth states, the robust methods."""
 
 from __future__ import annotations
 
@@ -58,8 +58,13 @@ def test_paper_methods_against_numpy(values):
     d = np.array([values], np.float32)
     fd = FusedDepth(d)
     nz = d[d > 0].astype(np.float64)
-    res = estimate_methods(fd, [(0, 0, len(values), 1)], small_camera(len(values), 1),
-                           methods=PAPER_METHODS, shrink=0.0)
+    res = estimate_methods(
+        fd,
+        [(0, 0, len(values), 1)],
+        small_camera(len(values), 1),
+        methods=PAPER_METHODS,
+        shrink=0.0,
+    )
     if len(nz) == 0:
         for m in ("average", "median", "nearest"):
             assert res[m].status[0] == Status.NO_DEPTH and math.isnan(res[m].depth_m[0])
@@ -181,8 +186,13 @@ def test_sensor_fractions_follow_the_support():
     src[:, 5:] = SOURCE_LIDAR
     d[:, 9] = 0.0
     src[:, 9] = 0
-    res = estimate_methods(FusedDepth(d, src), [(0, 0, 10, 10)], small_camera(10, 10),
-                           methods=("average", "nearest_cluster"), shrink=0.0)
+    res = estimate_methods(
+        FusedDepth(d, src),
+        [(0, 0, 10, 10)],
+        small_camera(10, 10),
+        methods=("average", "nearest_cluster"),
+        shrink=0.0,
+    )
     a, c = res["average"], res["nearest_cluster"]
     assert a.frac_camera[0] == pytest.approx(50 / 90) and a.frac_lidar[0] == pytest.approx(40 / 90)
     assert c.depth_m[0] == pytest.approx(2.0) and c.frac_camera[0] == 1.0 and c.n_points[0] == 50
@@ -194,7 +204,7 @@ def bottle_in_front_of_wall(rng, bottle_frac_cols=0.3, noise=0.01):
     d = (5.0 + rng.normal(0, noise, (200, 200))).astype(np.float32)
     w = max(1, int(60 * 0.6 * bottle_frac_cols))
     c0 = 100 - w // 2
-    d[40:160, c0:c0 + w] = (2.0 + rng.normal(0, noise / 2, (120, w))).astype(np.float32)
+    d[40:160, c0 : c0 + w] = (2.0 + rng.normal(0, noise / 2, (120, w))).astype(np.float32)
     d[rng.random(d.shape) < 0.05] = 0.0  # sensor holes
     return FusedDepth(d), (70, 40, 130, 160)
 
@@ -208,6 +218,12 @@ def test_robust_methods_return_the_bottle_where_average_returns_the_wall(frac):
     for m in ("nearest_cluster", "histogram_peak"):
         assert res[m].depth_m[0] == pytest.approx(2.0, abs=0.02), m
         assert res[m].spread_m[0] < 0.05
+    # The centre-weighted cluster needs the object to hold the centre of the box: half of the
+    # shrunk box's width here; thinner objects in loose boxes lose to the wall around them.
+    if frac >= 0.5:
+        assert res["centre_cluster"].depth_m[0] == pytest.approx(2.0, abs=0.02)
+    else:
+        assert res["centre_cluster"].depth_m[0] == pytest.approx(5.0, abs=0.05)
 
 
 def test_robust_methods_skip_specks_in_front():
@@ -227,8 +243,13 @@ def test_histogram_peak_resists_a_bridge_of_mixed_pixels():
     wall = 5.0 + rng.normal(0, 0.01, 900)
     bridge = np.linspace(2.05, 4.95, 60)  # mixed pixels at the edges, 5 cm apart: chains a gap rule
     d = np.concatenate([obj, wall, bridge]).astype(np.float32).reshape(1, -1)
-    res = estimate_methods(FusedDepth(d), [(0, 0, d.shape[1], 1)], small_camera(d.shape[1], 1),
-                           methods=("histogram_peak",), shrink=0.0)
+    res = estimate_methods(
+        FusedDepth(d),
+        [(0, 0, d.shape[1], 1)],
+        small_camera(d.shape[1], 1),
+        methods=("histogram_peak",),
+        shrink=0.0,
+    )
     assert res["histogram_peak"].depth_m[0] == pytest.approx(2.0, abs=0.02)
 
 
@@ -236,7 +257,9 @@ def test_histogram_peak_resists_a_bridge_of_mixed_pixels():
 @given(st.floats(0.5, 40.0), st.integers(1, 200))
 def test_every_method_returns_a_constant_depth(z, n):
     d = np.full((1, n), z, np.float32)
-    res = estimate_methods(FusedDepth(d), [(0, 0, n, 1)], small_camera(n, 1), methods=METHODS, shrink=0.0)
+    res = estimate_methods(
+        FusedDepth(d), [(0, 0, n, 1)], small_camera(n, 1), methods=METHODS, shrink=0.0
+    )
     for m, r in res.items():
         assert r.depth_m[0] == pytest.approx(np.float32(z), rel=1e-6), m
         assert r.valid[0]
@@ -244,5 +267,44 @@ def test_every_method_returns_a_constant_depth(z, n):
 
 def test_default_method_is_a_named_method():
     assert DEFAULT_METHOD in METHODS
-    assert estimate_depths(FusedDepth(np.ones((4, 4), np.float32)), [(0, 0, 4, 4)],
-                           small_camera(4, 4)).method == DEFAULT_METHOD
+    assert (
+        estimate_depths(
+            FusedDepth(np.ones((4, 4), np.float32)),
+            [(0, 0, 4, 4)],
+            small_camera(4, 4),
+            method="center_cluster",
+        ).method
+        == "centre_cluster"
+    )
+    assert (
+        estimate_depths(
+            FusedDepth(np.ones((4, 4), np.float32)), [(0, 0, 4, 4)], small_camera(4, 4)
+        ).method
+        == DEFAULT_METHOD
+    )
+
+
+def test_centre_cluster_tells_an_occluder_from_a_thin_object():
+    """An occluder entering the box from a side is a near minority like a thin object in front of
+    a wall; only the centre weighting tells them apart."""
+    rng = np.random.default_rng(11)
+    d = (6.0 + rng.normal(0, 0.02, (100, 100))).astype(np.float32)  # the object fills the box
+    d[:, :30] = (3.0 + rng.normal(0, 0.01, (100, 30))).astype(np.float32)  # occluder from the left
+    res = estimate_methods(
+        FusedDepth(d), [(0, 0, 100, 100)], small_camera(100, 100), methods=METHODS, shrink=0.0
+    )
+    assert res["nearest_cluster"].depth_m[0] == pytest.approx(3.0, abs=0.02)  # takes the occluder
+    assert res["centre_cluster"].depth_m[0] == pytest.approx(6.0, abs=0.02)
+    assert res["centre_cluster"].n_points[0] == 7000
+    assert res["centre_cluster"].frac_camera[0] == 1.0
+
+
+def test_centre_cluster_on_an_off_centre_majority():
+    rng = np.random.default_rng(2)
+    d = (5.0 + rng.normal(0, 0.01, (60, 60))).astype(np.float32)
+    d[18:42, 18:42] = 2.0  # an object at the centre holding 16% of the pixels
+    r = estimate_depths(
+        FusedDepth(d), [(0, 0, 60, 60)], small_camera(60, 60), method="centre_cluster", shrink=0.0
+    )
+    assert r.depth_m[0] == pytest.approx(2.0)
+    assert r.spread_m[0] == pytest.approx(0.0, abs=1e-6)

@@ -64,7 +64,11 @@ def test_group_stats_and_pivot():
         {"m": "b", "s": 0.0, "est_m": math.nan, "true_m": 1.0},
     ]
     rows = metrics.group_stats(recs, ("m", "s"))
-    assert [(r["m"], r["s"], r["n"], r["n_missing"]) for r in rows] == [("a", 0.0, 2, 0), ("a", 0.4, 1, 0), ("b", 0.0, 0, 1)]
+    assert [(r["m"], r["s"], r["n"], r["n_missing"]) for r in rows] == [
+        ("a", 0.0, 2, 0),
+        ("a", 0.4, 1, 0),
+        ("b", 0.0, 0, 1),
+    ]
     assert rows[0]["median_m"] == pytest.approx(0.2)  # median of 0.1 and 0.3
     rk, ck, mat = metrics.pivot(rows, "m", "s", "median_m")
     assert rk == ["a", "b"] and ck == [0.0, 0.4]
@@ -98,15 +102,19 @@ def test_iou_and_greedy_match():
 
 def test_points_in_box_rotated():
     # A 2 m long, 1 m wide, 1.5 m high box at z = 10 m, turned 90 degrees: its length runs along z.
-    obj = kitti.KittiObject("Car", 0.0, 0, (0, 0, 1, 1), (1.5, 1.0, 2.0), (0.0, 1.0, 10.0), math.pi / 2)
-    pts = np.array([
-        [0.0, 0.5, 10.9],   # inside: 0.9 m along the length
-        [0.0, 0.5, 11.1],   # beyond the half-length
-        [0.45, 0.5, 10.0],  # inside across the width
-        [0.6, 0.5, 10.0],   # beyond the half-width
-        [0.0, 0.95, 10.0],  # in the ground margin (lowest 15 cm)
-        [0.0, -0.6, 10.0],  # above the roof (y up is negative)
-    ])  # fmt: skip
+    obj = kitti.KittiObject(
+        "Car", 0.0, 0, (0, 0, 1, 1), (1.5, 1.0, 2.0), (0.0, 1.0, 10.0), math.pi / 2
+    )
+    pts = np.array(
+        [
+            [0.0, 0.5, 10.9],  # inside: 0.9 m along the length
+            [0.0, 0.5, 11.1],  # beyond the half-length
+            [0.45, 0.5, 10.0],  # inside across the width
+            [0.6, 0.5, 10.0],  # beyond the half-width
+            [0.0, 0.95, 10.0],  # in the ground margin (lowest 15 cm)
+            [0.0, -0.6, 10.0],  # above the roof (y up is negative)
+        ]
+    )
     assert kitti.points_in_box(pts, obj).tolist() == [True, False, True, False, False, False]
 
 
@@ -116,7 +124,12 @@ def test_infer_rings_from_point_order():
     rings = []
     for el in (2.0, -5.0, -10.0):
         e = np.radians(el)
-        rings.append(np.stack([np.cos(az) * np.cos(e), np.sin(az) * np.cos(e), np.full_like(az, np.sin(e))], 1) * 20)
+        rings.append(
+            np.stack(
+                [np.cos(az) * np.cos(e), np.sin(az) * np.cos(e), np.full_like(az, np.sin(e))], 1
+            )
+            * 20
+        )
     xyz = np.concatenate(rings)
     r = kitti.infer_rings(xyz)
     assert r.tolist() == [0] * 50 + [1] * 50 + [2] * 50
@@ -163,7 +176,27 @@ def test_centre_cluster_prefers_the_centred_object():
     d[:, :14] = 3.0
     assert centre_cluster(_fused(d), np.array([[0, 0, 40, 40]]), 0.0)[0] == pytest.approx(8.0)
     # No data: NaN, never 0.
-    assert math.isnan(centre_cluster(_fused(np.zeros((10, 10))), np.array([[0, 0, 10, 10]]), 0.4)[0])
+    assert math.isnan(
+        centre_cluster(_fused(np.zeros((10, 10))), np.array([[0, 0, 10, 10]]), 0.4)[0]
+    )
+
+
+def test_library_centre_cluster_agrees_with_the_proposal():
+    from wastedepth.calib import CameraIntrinsics
+    from wastedepth.estimate import METHODS, estimate_depths
+
+    if "centre_cluster" not in METHODS:
+        pytest.skip("the library has no centre_cluster yet")
+    rng = np.random.default_rng(3)
+    d = np.full((60, 80), 20.0) + rng.normal(0, 0.02, (60, 80))
+    d[10:50, 30:50] = 5.0 + rng.normal(0, 0.01, (40, 20))
+    d[30:60, 0:28] = 3.0
+    d[rng.random(d.shape) < 0.1] = 0
+    cam = CameraIntrinsics(np.array([[500.0, 0, 40], [0, 500.0, 30], [0, 0, 1]]), 80, 60)
+    boxes = np.array([[20, 5, 60, 55], [0, 0, 80, 60], [28, 8, 52, 52]], float)
+    for s in (0.0, 0.4):
+        lib = estimate_depths(_fused(d), boxes, cam, method="centre_cluster", shrink=s).depth_m
+        np.testing.assert_allclose(lib, centre_cluster(_fused(d), boxes, s), atol=1e-5)
 
 
 # ------------------------------------------------------------------ plots
@@ -171,12 +204,21 @@ def test_centre_cluster_prefers_the_centred_object():
 
 def test_plots_render(tmp_path):
     s = [plots.Series("a", [0, 10, 20], [0.01, 0.02, math.nan], [0.005, 0.0, 0.0])]
-    img = plots.line_plot(s, title="t", xlabel="x", ylabel="y", hlines=[plots.HLine("mask", 0.015, band=0.002)])
+    img = plots.line_plot(
+        s, title="t", xlabel="x", ylabel="y", hlines=[plots.HLine("mask", 0.015, band=0.002)]
+    )
     assert img.shape == (460, 760, 3) and img.dtype == np.uint8 and (img < 250).any()
-    hm = plots.heatmap_grid([plots.Panel("m", np.array([[0.01, math.nan]]), ["o"], ["0", "10"])],
-                            title="t", xlabel="x", ylabel="y", value_label="mm")  # fmt: skip
+    hm = plots.heatmap_grid(
+        [plots.Panel("m", np.array([[0.01, math.nan]]), ["o"], ["0", "10"])],
+        title="t",
+        xlabel="x",
+        ylabel="y",
+        value_label="mm",
+    )
     assert hm.ndim == 3
-    bar = plots.bar_chart(["a", "b"], [("g", [0.1, math.nan], None)], title="t", ylabel="y", logy=True)
+    bar = plots.bar_chart(
+        ["a", "b"], [("g", [0.1, math.nan], None)], title="t", ylabel="y", logy=True
+    )
     assert plots.save_png(bar, tmp_path / "b.png").stat().st_size > 1000
     assert plots.nice_ticks(0, 0.05).tolist() == pytest.approx([0, 0.01, 0.02, 0.03, 0.04, 0.05])
 
@@ -189,15 +231,35 @@ def test_eval_quick_end_to_end(tmp_path, shared_data):
 
     out = tmp_path / "results"
     page = tmp_path / "docs" / "results.md"
-    rc = main(["eval", "--quick", "--no-progress", "--out", str(out), "--data", str(shared_data),
-               "--report", str(page)])  # fmt: skip
+    rc = main(
+        [
+            "eval",
+            "--quick",
+            "--no-progress",
+            "--out",
+            str(out),
+            "--data",
+            str(shared_data),
+            "--report",
+            str(page),
+        ]
+    )
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     names = [h["name"] for h in summary["summary"]]
     assert any(n.startswith("simulation 0.3-6 m") for n in names)
     assert any(n.startswith("KITTI 16 beams") for n in names)
-    for f in ("table3.csv", "exp1_by_setting.csv", "kitti_by_setting.csv", "litter.csv", "exp1_fig6_gt.png",
-              "exp1_fig7_paper_gt.png", "kitti_shrink_16beams.png", "litter_overlay.png", "sim_fig2_sources.png"):  # fmt: skip
+    for f in (
+        "table3.csv",
+        "exp1_by_setting.csv",
+        "kitti_by_setting.csv",
+        "litter.csv",
+        "exp1_fig6_gt.png",
+        "exp1_fig7_paper_gt.png",
+        "kitti_shrink_16beams.png",
+        "litter_overlay.png",
+        "sim_fig2_sources.png",
+    ):
         assert (out / f).stat().st_size > 0, f
     # The simulated estimates are real numbers close to the truth (a smoke check, not the goal).
     sim = [h for h in summary["summary"] if h["name"].startswith("simulation 0.3-6 m")]

@@ -16,16 +16,16 @@ from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, SOURCE_NONE
 CFG = FusionConfig()
 
 
-def expected_pixel(c: float, l: float, cfg: FusionConfig = CFG) -> tuple[float, int]:
+def expected_pixel(c: float, lid: float, cfg: FusionConfig = CFG) -> tuple[float, int]:
     """The documented rules, written out for one pixel (the oracle)."""
     if cfg.camera_min_m <= c <= cfg.camera_max_m:
         return c, SOURCE_CAMERA
-    if l > 0 and l >= cfg.lidar_min_m:
-        return l, SOURCE_LIDAR
+    if lid > 0 and lid >= cfg.lidar_min_m:
+        return lid, SOURCE_LIDAR
     if cfg.camera_max_m < c <= cfg.camera_fill_max_m:
         return c, SOURCE_CAMERA
-    if l > 0:
-        return l, SOURCE_LIDAR
+    if lid > 0:
+        return lid, SOURCE_LIDAR
     return 0.0, SOURCE_NONE
 
 
@@ -56,13 +56,13 @@ def test_lidar_min_zero_lets_every_return_win_outside_the_camera_band():
 
 @pytest.mark.parametrize(("inputs", "want"), CASES)
 def test_documented_cases(inputs, want):
-    c, l = inputs
+    c, lv = inputs
     raw = np.array([[round(c * 1000)]], np.uint16)
-    lid = np.array([[l]], np.float32)
+    lid = np.array([[lv]], np.float32)
     fd = Fuser(1, 1).fuse(raw, 0.001, lid)
     assert fd.depth_m[0, 0] == pytest.approx(want[0], abs=1e-6)
     assert fd.source[0, 0] == want[1]
-    assert expected_pixel(c, l) == (pytest.approx(want[0]), want[1])
+    assert expected_pixel(c, lv) == (pytest.approx(want[0]), want[1])
 
 
 @settings(max_examples=60, deadline=None)
@@ -145,7 +145,9 @@ def test_no_per_frame_allocation_of_frame_buffers():
     fuser = Fuser(640, 480)
     rng = np.random.default_rng(1)
     raw = rng.integers(0, 6000, (480, 640)).astype(np.uint16)
-    lid = np.where(rng.random((480, 640)) < 0.05, rng.uniform(0.5, 30, (480, 640)), 0).astype(np.float32)
+    lid = np.where(rng.random((480, 640)) < 0.05, rng.uniform(0.5, 30, (480, 640)), 0).astype(
+        np.float32
+    )
     fuser.fuse(raw, 0.001, lid)
     tracemalloc.start()
     for _ in range(20):

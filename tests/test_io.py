@@ -68,14 +68,29 @@ def test_pcd_round_trip(binary):
 def test_pcd_fields_in_any_order_with_extras():
     # binary record: ring U2, pad, rgb F4, z y x F4, normal F4 x3 (COUNT 3), intensity U1
     n = 4
-    dt = np.dtype([("ring", "<u2"), ("_", "u1", (2,)), ("rgb", "<f4"), ("z", "<f4"), ("y", "<f4"),
-                   ("x", "<f4"), ("normal", "<f4", (3,)), ("intensity", "u1")])
+    dt = np.dtype(
+        [
+            ("ring", "<u2"),
+            ("_", "u1", (2,)),
+            ("rgb", "<f4"),
+            ("z", "<f4"),
+            ("y", "<f4"),
+            ("x", "<f4"),
+            ("normal", "<f4", (3,)),
+            ("intensity", "u1"),
+        ]
+    )
     rec = np.zeros(n, dt)
     rec["x"], rec["y"], rec["z"] = [1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12]
     rec["ring"], rec["intensity"] = [3, 2, 1, 0], [10, 20, 30, 40]
-    head = _header(["ring", "_", "rgb", "z", "y", "x", "normal", "intensity"],
-                   [2, 1, 4, 4, 4, 4, 4, 1], ["U", "U", "F", "F", "F", "F", "F", "U"], n, "binary",
-                   [1, 2, 1, 1, 1, 1, 3, 1])
+    head = _header(
+        ["ring", "_", "rgb", "z", "y", "x", "normal", "intensity"],
+        [2, 1, 4, 4, 4, 4, 4, 1],
+        ["U", "U", "F", "F", "F", "F", "F", "U"],
+        n,
+        "binary",
+        [1, 2, 1, 1, 1, 1, 3, 1],
+    )
     scan = read_pcd(io.BytesIO(head + rec.tobytes()))
     np.testing.assert_array_equal(scan.xyz[:, 0], [1, 2, 3, 4])
     np.testing.assert_array_equal(scan.xyz[:, 2], [9, 10, 11, 12])
@@ -119,11 +134,22 @@ def test_lzf_back_references():
     "data, words",
     [
         (_header(["x", "y"], [4, 4], ["F", "F"], 1, "ascii") + b"1 2\n", "no 'z' field"),
-        (_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 3, "binary") + b"\0" * 20,
-         "expected 36"),
-        (_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 2, "ascii") + b"1 2 3\n", "expected 2 x 3"),
-        (_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 1, "ascii") + b"1 2 a\n", "non-number"),
-        (_header(["x", "y", "z"], [4, 4, 2], ["F", "F", "F"], 1, "ascii") + b"1 2 3\n", "TYPE/SIZE"),
+        (
+            _header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 3, "binary") + b"\0" * 20,
+            "expected 36",
+        ),
+        (
+            _header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 2, "ascii") + b"1 2 3\n",
+            "expected 2 x 3",
+        ),
+        (
+            _header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 1, "ascii") + b"1 2 a\n",
+            "non-number",
+        ),
+        (
+            _header(["x", "y", "z"], [4, 4, 2], ["F", "F", "F"], 1, "ascii") + b"1 2 3\n",
+            "TYPE/SIZE",
+        ),
         (_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 1, "zip") + b"", "unknown PCD DATA"),
         (b"VERSION 0.7\nFIELDS x y z\n", "DATA line"),
         (_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], 0, "ascii"), "no points"),
@@ -187,8 +213,9 @@ def test_depth_png_and_npy(tmp_path):
     raw, scale = read_depth(tmp_path / "d.png", 0.001)
     assert raw.dtype == np.uint16 and raw.tolist() == [[0, 300, 1234], [3000, 0, 0]]
     assert scale == 0.001
-    np.testing.assert_allclose(read_depth_m(tmp_path / "d.png", 0.001)[0], [0, 0.3, 1.234],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        read_depth_m(tmp_path / "d.png", 0.001)[0], [0, 0.3, 1.234], rtol=1e-6
+    )
     with pytest.raises(InputError, match="needs depth_scale"):
         read_depth(tmp_path / "d.png")
     np.save(tmp_path / "d.npy", depth_m)

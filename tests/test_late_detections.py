@@ -10,11 +10,9 @@ against the ground truth.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
-
 from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ObjectDepths, ServiceStatus
@@ -35,7 +33,7 @@ def _recompute(sim, pipe, seq: int, lidar_seq, msg: ObjectDepths) -> np.ndarray:
 
 def test_late_detections_fuse_with_their_own_frame(tmp_path, shared_data):
     from wastedepth.pipeline import DepthPipeline
-    from wastedepth.simulate import Simulator, SimRig, load_scenario
+    from wastedepth.simulate import SimRig, Simulator, load_scenario
 
     p = Pipeline(tmp_path)
     try:
@@ -43,10 +41,26 @@ def test_late_detections_fuse_with_their_own_frame(tmp_path, shared_data):
         status = Collector(p.client, keys.status("late", "fusion"), ServiceStatus)
         p.start("fusion", "late")
         p.start("ingest", "late", "--scenario", "paper_exp1", "--camera-fps", "10")
-        p.start("detector", "late", "--model", YOLOX, "--names", YOLOX_NAMES, "--conf", "0.2",
-                "--delay-frames", DELAY, "--threads", "1")
-        wait_for(lambda: len([m for m in objects.snapshot() if m.objects]) >= 15, 90,
-                 "15 fused frames", p.logs)
+        p.start(
+            "detector",
+            "late",
+            "--model",
+            YOLOX,
+            "--names",
+            YOLOX_NAMES,
+            "--conf",
+            "0.2",
+            "--delay-frames",
+            DELAY,
+            "--threads",
+            "1",
+        )
+        wait_for(
+            lambda: len([m for m in objects.snapshot() if m.objects]) >= 15,
+            90,
+            "15 fused frames",
+            p.logs,
+        )
         wait_for(lambda: status.snapshot(), 5, "fusion status")
     finally:
         p.close()
@@ -61,16 +75,25 @@ def test_late_detections_fuse_with_their_own_frame(tmp_path, shared_data):
         assert m.latency.detection_ms >= DELAY * 100 * 0.9, m.latency
         got = np.array([math.nan if o.depth_m is None else o.depth_m for o in m.objects])
         want = _recompute(sim, pipe, m.seq, m.lidar_seq, m)
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, equal_nan=True,
-                                   err_msg=f"frame {m.seq}: depths are not those of its own frame")
+        np.testing.assert_allclose(
+            got,
+            want,
+            rtol=0,
+            atol=1e-9,
+            equal_nan=True,
+            err_msg=f"frame {m.seq}: depths are not those of its own frame",
+        )
         for other in (m.seq - DELAY, m.seq + DELAY):
-            if other >= 0 and not np.allclose(_recompute(sim, pipe, other, m.lidar_seq, m), got,
-                                              rtol=0, atol=1e-9, equal_nan=True):
+            if other >= 0 and not np.allclose(
+                _recompute(sim, pipe, other, m.lidar_seq, m), got, rtol=0, atol=1e-9, equal_nan=True
+            ):
                 discriminating += 1
                 break
         for o in m.objects:
-            t = min(truth.values(), key=lambda t: abs((t.xyxy[0] + t.xyxy[2]) / 2
-                                                      - (o.box[0] + o.box[2]) / 2))
+            t = min(
+                truth.values(),
+                key=lambda t: abs((t.xyxy[0] + t.xyxy[2]) / 2 - (o.box[0] + o.box[2]) / 2),
+            )
             if o.depth_m is not None and abs(o.depth_m - t.depth_m) < 0.5:
                 assert abs(o.depth_m - t.depth_m) <= max(0.05, 0.02 * t.depth_m)
     assert discriminating >= len(msgs) // 2, "the check could not tell neighbouring frames apart"

@@ -13,7 +13,6 @@ import time
 import msgpack
 import numpy as np
 import pytest
-
 from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
@@ -48,16 +47,34 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
     try:
         objects = Collector(p.client, keys.objects(R), ObjectDepths)
         status = Collector(p.client, keys.status(R), ServiceStatus)
-        services = [p.start("fusion", R), p.start("ingest", R, "--camera-fps", "10", "--no-lidar"),
-                    p.start("detector", R, "--model", YOLOX, "--names", YOLOX_NAMES,
-                            "--detector-id", "yx", "--conf", "0.2", "--threads", "1")]
+        services = [
+            p.start("fusion", R),
+            p.start("ingest", R, "--camera-fps", "10", "--no-lidar"),
+            p.start(
+                "detector",
+                R,
+                "--model",
+                YOLOX,
+                "--names",
+                YOLOX_NAMES,
+                "--detector-id",
+                "yx",
+                "--conf",
+                "0.2",
+                "--threads",
+                "1",
+            ),
+        ]
         wait_for(lambda: [m for m in objects.snapshot() if m.objects], 60, "objects", p.logs)
         assert all(not m.lidar and m.camera_depth for m in objects.snapshot())  # camera-only
 
         targets = {  # key -> message type expected there
-            keys.camera_frame(R): "CameraFrame", keys.camera_rgb(R): "CameraFrame",
-            keys.lidar_scan(R): "LidarScan", keys.camera_calibration(R): "CameraCalibration",
-            keys.detections(R, "yx"): "Detections", keys.detections(R, "evil"): "Detections",
+            keys.camera_frame(R): "CameraFrame",
+            keys.camera_rgb(R): "CameraFrame",
+            keys.lidar_scan(R): "LidarScan",
+            keys.camera_calibration(R): "CameraCalibration",
+            keys.detections(R, "yx"): "Detections",
+            keys.detections(R, "evil"): "Detections",
         }
         sent = 0
         for key, mtype in targets.items():
@@ -66,15 +83,25 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
                 sent += 1
         # Well-formed but wrong in content: JPEG bytes that are no JPEG, a frame of another
         # robot, a scan whose arrays disagree (rejected by the schema).
-        junk_jpeg = CameraFrame(robot=R, frame_id="x-1", seq=1, stamp_ns=time.time_ns(),
-                                rgb=Image(encoding="jpeg", width=640, height=480, data=b"junk"),
-                                published_ns=0)
+        junk_jpeg = CameraFrame(
+            robot=R,
+            frame_id="x-1",
+            seq=1,
+            stamp_ns=time.time_ns(),
+            rgb=Image(encoding="jpeg", width=640, height=480, data=b"junk"),
+            published_ns=0,
+        )
         for _ in range(5):  # latest frame wins: a real frame may overwrite one before it is read
             p.client.put(keys.camera_rgb(R), junk_jpeg)
             time.sleep(0.15)
         p.client.put(keys.camera_rgb(R), junk_jpeg.model_copy(update={"robot": "other"}))
-        scan = LidarScan(robot=R, seq=0, stamp_ns=1, points=Array.from_numpy(np.zeros((3, 3), "<f4")),
-                         published_ns=0)
+        scan = LidarScan(
+            robot=R,
+            seq=0,
+            stamp_ns=1,
+            points=Array.from_numpy(np.zeros((3, 3), "<f4")),
+            published_ns=0,
+        )
         raw = msgpack.unpackb(encode(scan))
         raw["ring"] = {"dtype": "<u2", "shape": [5], "data": b"\x00" * 10}
         p.client.put(keys.lidar_scan(R), msgpack.packb(raw))
@@ -98,8 +125,12 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
         assert last["fusion"].last_rejection and last["detector-yx"].last_rejection
 
         t1 = time.monotonic()
-        wait_for(lambda: [m for m in objects.since(t1) if m.objects and not m.stale], 10,
-                 "objects still flowing after the garbage", p.logs)
+        wait_for(
+            lambda: [m for m in objects.since(t1) if m.objects and not m.stale],
+            10,
+            "objects still flowing after the garbage",
+            p.logs,
+        )
         assert all(s.alive() for s in services), p.logs()
         # A bad query parameter is an error reply, not a crash.
         (bad,) = p.client.get(keys.query_objects(R), {"shrink": "lots"})

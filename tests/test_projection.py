@@ -25,7 +25,7 @@ seeds = st.integers(0, 2**32 - 1)
 
 
 def _points_in_view(rng, calib: Calibration, n: int, z_range=(0.5, 40.0)) -> np.ndarray:
-    """LiDAR-frame points whose camera projection is inside the image (built in the camera frame)."""
+    """LiDAR-frame points whose projection is inside the image (built in the camera frame)."""
     cam = calib.camera
     uv = rng.uniform([0, 0], [cam.width - 1, cam.height - 1], (n, 2))
     z = rng.uniform(*z_range, n)
@@ -51,8 +51,13 @@ def test_project_unproject_round_trip(seed):
 def test_round_trip_with_distortion(seed):
     rng = np.random.default_rng(seed)
     calib = random_calibration(rng, distortion=True)
-    xyz = _points_in_view(rng, Calibration(make_camera(calib.camera.width, calib.camera.height,
-                                                       calib.camera.fx), calib.T_cam_lidar), 100)
+    xyz = _points_in_view(
+        rng,
+        Calibration(
+            make_camera(calib.camera.width, calib.camera.height, calib.camera.fx), calib.T_cam_lidar
+        ),
+        100,
+    )
     p = transform_points(calib.T_cam_lidar, xyz)
     xyz = xyz[np.hypot(p[:, 0], p[:, 1]) < 0.6 * p[:, 2]]  # where the inverse model converges
     uv, z = project_points(xyz, calib)
@@ -77,7 +82,9 @@ def test_zbuffer_keeps_the_nearest_point_per_pixel(seed, n):
     np.minimum.at(ref, (row[ok], col[ok]), z[ok])
     ref[np.isinf(ref)] = 0
     # float32 vs float64 can move a point that sits within 1e-4 px of a pixel edge
-    edge = (np.abs((uv[:, 0] + 0.5) % 1 - 0.5) > 0.4999) | (np.abs((uv[:, 1] + 0.5) % 1 - 0.5) > 0.4999)
+    edge = (np.abs((uv[:, 0] + 0.5) % 1 - 0.5) > 0.4999) | (
+        np.abs((uv[:, 1] + 0.5) % 1 - 0.5) > 0.4999
+    )
     if not edge.any():
         np.testing.assert_allclose(depth, ref, rtol=1e-5)
     assert depth.dtype == np.float32 and depth.shape == (24, 32)
@@ -110,8 +117,10 @@ def test_pixel_convention_rounds_to_the_nearest_centre():
 
 def test_points_behind_too_near_or_nan_are_dropped():
     calib = Calibration(make_camera(64, 48, 50.0))
-    xyz = np.array([[0, 0, 2.0], [0, 0, -2.0], [0, 0, 0.01], [np.nan, 0, 2], [0, 0, np.inf],
-                    [0.1, 0.1, 3.0]], np.float32)
+    xyz = np.array(
+        [[0, 0, 2.0], [0, 0, -2.0], [0, 0, 0.01], [np.nan, 0, 2], [0, 0, np.inf], [0.1, 0.1, 3.0]],
+        np.float32,
+    )
     flat, z, idx = project_to_pixels(xyz, calib, min_depth_m=0.05, max_depth_m=100)
     assert idx.tolist() == [0, 5]
     depth = lidar_depth_image(xyz, calib)
@@ -128,8 +137,14 @@ def test_empty_input_gives_an_empty_image_and_out_is_reused():
     assert res is out and out.any()
 
 
-@pytest.mark.parametrize("bad", [np.zeros((48, 64), np.float64), np.zeros((10, 10), np.float32),
-                                 np.zeros((64, 48), np.float32).T])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.zeros((48, 64), np.float64),
+        np.zeros((10, 10), np.float32),
+        np.zeros((64, 48), np.float32).T,
+    ],
+)
 def test_out_buffer_is_checked(bad):
     calib = Calibration(make_camera(64, 48, 50.0))
     with pytest.raises(InputError, match="out: expected"):

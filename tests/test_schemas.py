@@ -7,11 +7,16 @@ import json
 import msgpack
 import numpy as np
 import pytest
-
-from wastedepth.errors import ConfigError, SchemaError
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
-from wastedepth.schemas.codec import RejectedMessage, decode, decode_any, decode_json, encode, encode_json
+from wastedepth.schemas.codec import (
+    RejectedMessage,
+    decode,
+    decode_any,
+    decode_json,
+    encode,
+    encode_json,
+)
 from wastedepth.schemas.convert import (
     calibration_to_msg,
     detections_to_msg,
@@ -34,13 +39,22 @@ from wastedepth.schemas.messages import (
     ServiceStatus,
 )
 
+from wastedepth.errors import ConfigError, SchemaError
+
 
 def _frame(**kw) -> CameraFrame:
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (48, 64, 3), np.uint8)
     depth = rng.integers(0, 6000, (48, 64), np.uint16)
-    base = dict(robot="r1", frame_id="ab-1", seq=1, stamp_ns=10, rgb=Image.rgb(rgb),
-                depth=Image.depth(depth), published_ns=11)
+    base = dict(
+        robot="r1",
+        frame_id="ab-1",
+        seq=1,
+        stamp_ns=10,
+        rgb=Image.rgb(rgb),
+        depth=Image.depth(depth),
+        published_ns=11,
+    )
     return CameraFrame(**{**base, **kw})
 
 
@@ -50,8 +64,13 @@ def _dets(n: int = 2, masks: bool = False):
     xyxy = np.array([[1, 2, 30, 40], [5, 5, 20, 20]][:n], np.float32).reshape(-1, 4)
     m = np.zeros((n, 48, 64), bool)
     m[:, 10:20, 3:13] = True
-    return D(xyxy, np.array([0.9, 0.5][:n], np.float32), np.array([1, 0][:n], np.int32),
-             ("a", "b"), m if masks else None)
+    return D(
+        xyxy,
+        np.array([0.9, 0.5][:n], np.float32),
+        np.array([1, 0][:n], np.int32),
+        ("a", "b"),
+        m if masks else None,
+    )
 
 
 def test_camera_frame_round_trip_decodes_without_copies():
@@ -103,21 +122,24 @@ def test_frame_rejects_depth_in_the_rgb_slot():
 def test_detections_round_trip_with_packed_masks():
     f = _frame()
     d = _dets(masks=True)
-    msg = detections_to_msg(f, d, detector_id="det", model_id="m@1", inference_ms=3.0,
-                            received_ns=12)
+    msg = detections_to_msg(
+        f, d, detector_id="det", model_id="m@1", inference_ms=3.0, received_ns=12
+    )
     assert len(msg.masks.bits) == 2 * 48 * 8
     back = msg_to_detections(decode(encode(msg), Detections))
     np.testing.assert_array_equal(back.xyxy, d.xyxy)
     np.testing.assert_array_equal(back.masks, d.masks)
     assert back.labels == ["b", "a"] and (msg.frame_id, msg.seq, msg.stamp_ns) == ("ab-1", 1, 10)
-    empty = detections_to_msg(f, _dets(0), detector_id="det", model_id="m", inference_ms=1,
-                              received_ns=0)
+    empty = detections_to_msg(
+        f, _dets(0), detector_id="det", model_id="m", inference_ms=1, received_ns=0
+    )
     assert len(msg_to_detections(decode(encode(empty), Detections))) == 0
 
 
 def test_detections_validation():
-    msg = detections_to_msg(_frame(), _dets(), detector_id="d", model_id="m", inference_ms=1,
-                            received_ns=0)
+    msg = detections_to_msg(
+        _frame(), _dets(), detector_id="d", model_id="m", inference_ms=1, received_ns=0
+    )
     raw = msgpack.unpackb(encode(msg))
     raw["class_ids"] = Array.from_numpy(np.array([5, 0], np.int32)).model_dump()
     with pytest.raises(RejectedMessage, match="class_ids") as e:
@@ -126,13 +148,14 @@ def test_detections_validation():
 
 
 def test_scan_and_calibration_round_trip():
-    from wastedepth.calib import CameraIntrinsics, Calibration
+    from wastedepth.calib import Calibration, CameraIntrinsics
     from wastedepth.sensors import VLP16
     from wastedepth.types import LidarScan as S
 
     rng = np.random.default_rng(2)
-    s = S(rng.normal(size=(100, 3)), rng.random(100), rng.integers(0, 16, 100),
-          rng.random(100), 123)
+    s = S(
+        rng.normal(size=(100, 3)), rng.random(100), rng.integers(0, 16, 100), rng.random(100), 123
+    )
     back = msg_to_scan(decode(encode(scan_to_msg("r1", 7, s)), LidarScan))
     np.testing.assert_array_equal(back.xyz, s.xyz)
     np.testing.assert_array_equal(back.ring, s.ring)
@@ -147,15 +170,18 @@ def test_scan_and_calibration_round_trip():
         CameraCalibration(**{**msg.model_dump(), "K": [[1, 2], [3, 4]]})
 
 
-@pytest.mark.parametrize("payload,reason", [
-    (b"", "msgpack"),
-    (b"\xc1", "msgpack"),
-    (msgpack.packb([1, 2]), "not_a_map"),
-    (msgpack.packb({"type": "LidarScan", "schema_version": 1}), "wrong_type"),
-    (msgpack.packb({"type": "CameraFrame", "schema_version": 2}), "version"),
-    (msgpack.packb({"type": "CameraFrame"}), "version"),
-    (msgpack.packb({"type": "CameraFrame", "schema_version": 1, "robot": "r1"}), "invalid"),
-])
+@pytest.mark.parametrize(
+    "payload,reason",
+    [
+        (b"", "msgpack"),
+        (b"\xc1", "msgpack"),
+        (msgpack.packb([1, 2]), "not_a_map"),
+        (msgpack.packb({"type": "LidarScan", "schema_version": 1}), "wrong_type"),
+        (msgpack.packb({"type": "CameraFrame", "schema_version": 2}), "version"),
+        (msgpack.packb({"type": "CameraFrame"}), "version"),
+        (msgpack.packb({"type": "CameraFrame", "schema_version": 1, "robot": "r1"}), "invalid"),
+    ],
+)
 def test_malformed_payloads_raise_schema_error_with_reason(payload, reason):
     with pytest.raises(SchemaError) as e:
         decode(payload, CameraFrame)
@@ -177,17 +203,47 @@ def test_messages_are_frozen():
 
 def test_object_depths_json_round_trip_and_decode_any():
     lat = Latencies(inference_ms=1, detection_ms=2, fusion_ms=3, estimate_ms=0.5, total_ms=9)
-    o = ObjectDepth(id=0, class_id=1, class_name="carton", score=0.9, box=(1, 2, 3, 4),
-                    depth_m=None, method="median", n_points=0, frac_camera=0, frac_lidar=0)
-    msg = ObjectDepths(robot="r1", frame_id="x-1", seq=1, stamp_ns=1, detector_id="d",
-                       model_id="m", method="median", shrink=0.4, objects=[o],
-                       camera_depth=True, lidar=False, latency=lat, published_ns=2)
+    o = ObjectDepth(
+        id=0,
+        class_id=1,
+        class_name="carton",
+        score=0.9,
+        box=(1, 2, 3, 4),
+        depth_m=None,
+        method="median",
+        n_points=0,
+        frac_camera=0,
+        frac_lidar=0,
+    )
+    msg = ObjectDepths(
+        robot="r1",
+        frame_id="x-1",
+        seq=1,
+        stamp_ns=1,
+        detector_id="d",
+        model_id="m",
+        method="median",
+        shrink=0.4,
+        objects=[o],
+        camera_depth=True,
+        lidar=False,
+        latency=lat,
+        published_ns=2,
+    )
     j = encode_json(msg)
     assert json.loads(j)["objects"][0]["depth_m"] is None
     assert decode_json(j, ObjectDepths) == msg
     assert decode_any(encode(msg)) == msg
-    s = ServiceStatus(robot="r1", service="fusion", instance="fusion", host="h", pid=1,
-                      stamp_ns=1, uptime_s=1.0, rejected={"msgpack": 2})
+    s = ServiceStatus(
+        robot="r1",
+        service="fusion",
+        instance="fusion",
+        host="h",
+        pid=1,
+        stamp_ns=1,
+        uptime_s=1.0,
+        rejected={"msgpack": 2},
+    )
     assert decode_any(encode(s)) == s
     with pytest.raises(RejectedMessage, match="unknown"):
         decode_any(msgpack.packb({"type": "Other", "schema_version": 1}))

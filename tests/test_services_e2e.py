@@ -15,7 +15,6 @@ import sys
 import time
 
 import pytest
-
 from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, bundled_model, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode, decode_json
@@ -44,11 +43,24 @@ def pipe(tmp_path_factory, shared_data):
     p.start("fusion", "deg", "--stale-after", "5")
     p.start("detector", "*", *det_args, "--detector-id", "det", "--threads", "1")
     p.start("ingest", "e2e", "--scenario", "paper_exp1")
-    p.start("ingest", "deg", "--scenario", "paper_exp1", "--camera-fps", "5", "--no-depth",
-            "--stop-lidar-after", "8")
+    p.start(
+        "ingest",
+        "deg",
+        "--scenario",
+        "paper_exp1",
+        "--camera-fps",
+        "5",
+        "--no-depth",
+        "--stop-lidar-after",
+        "8",
+    )
     try:
-        wait_for(lambda: [m for m in p.objects.snapshot() if m.robot == "e2e" and m.objects],
-                 60, "objects from robot e2e", p.logs)
+        wait_for(
+            lambda: [m for m in p.objects.snapshot() if m.robot == "e2e" and m.objects],
+            60,
+            "objects from robot e2e",
+            p.logs,
+        )
         yield p
     finally:
         p.close()
@@ -108,38 +120,76 @@ def test_query_parameters_recompute_and_filter(pipe):
 
 
 def test_wildcard_query_across_robots(pipe):
-    wait_for(lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"], 30,
-             "objects from robot deg", pipe.logs)
+    wait_for(
+        lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"],
+        30,
+        "objects from robot deg",
+        pipe.logs,
+    )
     replies = pipe.client.get(keys.query_objects("*"), timeout=3.0)
     assert {r.key for r in replies if r.error is None} >= {
-        keys.query_objects("e2e"), keys.query_objects("deg")}
+        keys.query_objects("e2e"),
+        keys.query_objects("deg"),
+    }
 
 
 def test_streams_that_stop_are_flagged_and_fusion_goes_on(pipe):
     # deg: no camera depth at all (LiDAR-only), then the LiDAR stops too.
-    lidar_only = wait_for(lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"
-                                   and m.lidar and not m.camera_depth], 30, "LiDAR-only objects")
+    lidar_only = wait_for(
+        lambda: [
+            m
+            for m in pipe.objects.snapshot()
+            if m.robot == "deg" and m.lidar and not m.camera_depth
+        ],
+        30,
+        "LiDAR-only objects",
+    )
     far = [o for m in lidar_only for o in m.objects if o.depth_m is not None]
     assert all(o.frac_lidar == 1.0 for o in far)
-    none = wait_for(lambda: [m for m in pipe.objects.snapshot() if m.robot == "deg"
-                             and not m.lidar and not m.camera_depth and not m.stale], 30,
-                    "objects after both depth streams stopped", pipe.logs)
+    none = wait_for(
+        lambda: [
+            m
+            for m in pipe.objects.snapshot()
+            if m.robot == "deg" and not m.lidar and not m.camera_depth and not m.stale
+        ],
+        30,
+        "objects after both depth streams stopped",
+        pipe.logs,
+    )
     assert all(o.depth_m is None and o.xyz_m is None for m in none for o in m.objects)
 
 
 def test_cli_query_and_status(pipe):
     env_cmd = [sys.executable, "-m", "wastedepth"]
-    out = subprocess.run([*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e",
-                          "--json", "--method", "median"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            *env_cmd,
+            "query",
+            "--connect",
+            pipe.endpoint,
+            "--robot",
+            "e2e",
+            "--json",
+            "--method",
+            "median",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepths)
     assert msg.robot == "e2e" and msg.method == "median"
-    out = subprocess.run([*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0 and "depth m" in out.stdout, out.stderr
-    out = subprocess.run([*env_cmd, "status", "--connect", pipe.endpoint],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [*env_cmd, "status", "--connect", pipe.endpoint], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0, out.stderr
     for name in ("e2e/ingest", "e2e/fusion", "_shared/detector-det", "deg/fusion"):
         assert name in out.stdout, out.stdout
@@ -148,9 +198,11 @@ def test_cli_query_and_status(pipe):
 
 def test_status_reports_rates_and_latencies(pipe):
     t0 = time.monotonic()
-    wait_for(lambda: {s.instance for s in pipe.status.since(t0)} >= {"ingest", "fusion",
-                                                                       "detector-det"}, 10,
-             "a status from every service")
+    wait_for(
+        lambda: {s.instance for s in pipe.status.since(t0)} >= {"ingest", "fusion", "detector-det"},
+        10,
+        "a status from every service",
+    )
     last = {(s.robot, s.instance): s for s in pipe.status.since(t0)}
     fusion = last[("e2e", "fusion")]
     assert fusion.rates_hz.get("published", 0) > 1 and fusion.latencies_ms["total"].n > 0

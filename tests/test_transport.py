@@ -9,12 +9,12 @@ import time
 
 import numpy as np
 import pytest
-
 from harness import free_port, wait_for
-from wastedepth.errors import ConfigError, InputError
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode, encode
 from wastedepth.schemas.messages import CameraFrame
+
+from wastedepth.errors import ConfigError, InputError
 from wastedepth.transport import (
     LatestSlot,
     Received,
@@ -29,8 +29,14 @@ from wastedepth.transport import (
 
 
 def _frame(seq: int) -> CameraFrame:
-    return CameraFrame(robot="r1", frame_id=f"t-{seq}", seq=seq, stamp_ns=seq,
-                       depth=Image.depth(np.full((4, 4), seq, np.uint16)), published_ns=0)
+    return CameraFrame(
+        robot="r1",
+        frame_id=f"t-{seq}",
+        seq=seq,
+        stamp_ns=seq,
+        depth=Image.depth(np.full((4, 4), seq, np.uint16)),
+        published_ns=0,
+    )
 
 
 @pytest.fixture()
@@ -50,8 +56,17 @@ def test_config_flags_lay_over_a_json5_file(tmp_path, monkeypatch):
     f.write_text('{ mode: "client", // comment\n connect: { endpoints: ["tcp/10.0.0.1:7447"] } }')
     p = argparse.ArgumentParser()
     add_config_arguments(p)
-    args = p.parse_args(["--config", str(f), "--listen", "tcp/127.0.0.1:0",
-                         "--cfg", "transport/unicast/max_links:2", "--no-multicast-scouting"])
+    args = p.parse_args(
+        [
+            "--config",
+            str(f),
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--cfg",
+            "transport/unicast/max_links:2",
+            "--no-multicast-scouting",
+        ]
+    )
     conf = json.loads(str(config_from_args(args)))
     assert conf["mode"] == "client"
     assert conf["connect"]["endpoints"] == ["tcp/10.0.0.1:7447"]
@@ -87,7 +102,10 @@ def test_deploy_configs_parse():
 
 def test_parse_parameters_accepts_both_separators():
     assert parse_parameters("method=median;shrink=0.3&format=json") == {
-        "method": "median", "shrink": "0.3", "format": "json"}
+        "method": "median",
+        "shrink": "0.3",
+        "format": "json",
+    }
     assert parse_parameters("") == {}
 
 
@@ -145,16 +163,25 @@ def test_queryable_replies_and_wildcard_get(net):
             if "fail" in req.params:
                 raise InputError("bad parameter fail")
             return [(key, json.dumps(req.params).encode(), "application/json")]
+
         return h
 
     a.queryable("wastedepth/r1/query/objects", handler("wastedepth/r1/query/objects"))
     b.queryable("wastedepth/r2/query/objects", handler("wastedepth/r2/query/objects"))
     time.sleep(0.3)
-    replies = wait_for(lambda: (r := a.get("wastedepth/*/query/objects", {"method": "median",
-                                                                          "x": 1})) and
-                       len(r) == 2 and r, 5, "two replies")
-    assert sorted(r.key for r in replies) == ["wastedepth/r1/query/objects",
-                                              "wastedepth/r2/query/objects"]
+    replies = wait_for(
+        lambda: (
+            (r := a.get("wastedepth/*/query/objects", {"method": "median", "x": 1}))
+            and len(r) == 2
+            and r
+        ),
+        5,
+        "two replies",
+    )
+    assert sorted(r.key for r in replies) == [
+        "wastedepth/r1/query/objects",
+        "wastedepth/r2/query/objects",
+    ]
     assert json.loads(replies[0].payload) == {"method": "median", "x": "1"}
     (err,) = b.get("wastedepth/r1/query/objects", {"fail": 1})
     assert err.payload is None and "bad parameter" in err.error

@@ -54,7 +54,7 @@ _LIDAR_AXES = ("rep103", "optical")
 
 
 def _num_array(value: Any, shape: tuple[int, ...], src: str | None, fld: str) -> np.ndarray:
-    """``value`` as a finite float64 array of ``shape`` (a flat list of the right size is accepted)."""
+    """``value`` as a finite float64 array of ``shape`` (a flat list of that size is accepted)."""
     if isinstance(value, bool) or value is None:
         raise CalibrationError(f"expected numbers, got {value!r}", source=src, field=fld)
     try:
@@ -68,7 +68,9 @@ def _num_array(value: Any, shape: tuple[int, ...], src: str | None, fld: str) ->
         else:
             want = "x".join(map(str, shape))
             raise CalibrationError(
-                f"expected {want} numbers (shape {shape}), got shape {a.shape}", source=src, field=fld
+                f"expected {want} numbers (shape {shape}), got shape {a.shape}",
+                source=src,
+                field=fld,
             )
     if not np.all(np.isfinite(a)):
         raise CalibrationError("contains NaN or infinity", source=src, field=fld)
@@ -160,11 +162,15 @@ def dumps_project_calibration(calib: Calibration, *, camera_only: bool = False) 
 
 def _project_camera(cam: Any, src: str | None) -> CameraIntrinsics:
     if not isinstance(cam, dict):
-        raise CalibrationError(f"expected an object, got {type(cam).__name__}", source=src, field="camera")
+        raise CalibrationError(
+            f"expected an object, got {type(cam).__name__}", source=src, field="camera"
+        )
     extra = set(cam) - _CAMERA_KEYS
     if extra:
         raise CalibrationError(
-            f"unknown keys {sorted(extra)}; allowed: {sorted(_CAMERA_KEYS)}", source=src, field="camera"
+            f"unknown keys {sorted(extra)}; allowed: {sorted(_CAMERA_KEYS)}",
+            source=src,
+            field="camera",
         )
     for k in ("width", "height"):
         if k not in cam:
@@ -175,21 +181,35 @@ def _project_camera(cam: Any, src: str | None) -> CameraIntrinsics:
     if "K" in cam:
         if scalar:
             raise CalibrationError(
-                f"give either K or fx/fy/cx/cy, not both (got K and {scalar})", source=src, field="camera"
+                f"give either K or fx/fy/cx/cy, not both (got K and {scalar})",
+                source=src,
+                field="camera",
             )
         K = _num_array(cam["K"], (3, 3), src, "camera.K")
     else:
         missing = [k for k in ("fx", "fy", "cx", "cy") if k not in cam]
         if missing:
             raise CalibrationError(
-                f"missing {missing}: give K (3x3) or all of fx, fy, cx, cy", source=src, field="camera"
+                f"missing {missing}: give K (3x3) or all of fx, fy, cx, cy",
+                source=src,
+                field="camera",
             )
         v = {k: float(_num_array(cam[k], (), src, f"camera.{k}")) for k in ("fx", "fy", "cx", "cy")}
         K = np.array([[v["fx"], 0, v["cx"]], [0, v["fy"], v["cy"]], [0, 0, 1]], dtype=np.float64)
     dist = cam.get("dist", [])
-    dist = np.zeros(0) if dist is None or dist == [] else _num_array(dist, (len(dist),), src, "camera.dist")
+    dist = (
+        np.zeros(0)
+        if dist is None or dist == []
+        else _num_array(dist, (len(dist),), src, "camera.dist")
+    )
     return make_camera(
-        K, w, h, dist, source=src, field="camera.K" if "K" in cam else "camera", dist_field="camera.dist"
+        K,
+        w,
+        h,
+        dist,
+        source=src,
+        field="camera.K" if "K" in cam else "camera",
+        dist_field="camera.dist",
     )
 
 
@@ -287,7 +307,9 @@ def loads_project_calibration(
         )
     axes = doc.get("lidar_axes", "rep103")
     if axes not in _LIDAR_AXES:
-        raise CalibrationError(f"expected one of {_LIDAR_AXES}, got {axes!r}", source=src, field="lidar_axes")
+        raise CalibrationError(
+            f"expected one of {_LIDAR_AXES}, got {axes!r}", source=src, field="lidar_axes"
+        )
     if doc["T_cam_lidar"] is None:
         if require_extrinsics:
             raise CalibrationError(
@@ -377,7 +399,9 @@ def parse_simple_yaml(text: str, *, source: str | None = None) -> dict[str, Any]
             body = s[1:-1].strip()
             return [] if not body else [_yaml_scalar(x) for x in body.split(",") if x.strip()]
         if s.startswith("{"):
-            raise CalibrationError(f"line {lineno}: flow mappings {{...}} are not supported", source=source)
+            raise CalibrationError(
+                f"line {lineno}: flow mappings {{...}} are not supported", source=source
+            )
         return _yaml_scalar(s)
 
     def block(pos: int, indent: int) -> tuple[Any, int]:
@@ -392,7 +416,9 @@ def parse_simple_yaml(text: str, *, source: str | None = None) -> dict[str, Any]
             ind, content, lineno = lines[pos]
             m = re.match(r"""^("[^"]*"|'[^']*'|[^:]+?)\s*:(\s+(.*))?$""", content)
             if not m:
-                raise CalibrationError(f"line {lineno}: expected 'key: value', got {content!r}", source=source)
+                raise CalibrationError(
+                    f"line {lineno}: expected 'key: value', got {content!r}", source=source
+                )
             key = m.group(1).strip("\"'")
             rest = (m.group(3) or "").strip()
             pos += 1
@@ -413,7 +439,9 @@ def parse_simple_yaml(text: str, *, source: str | None = None) -> dict[str, Any]
         raise CalibrationError("empty file", source=source)
     doc, pos = block(0, lines[0][0])
     if pos != len(lines) or not isinstance(doc, dict):
-        raise CalibrationError(f"line {lines[min(pos, len(lines) - 1)][2]}: cannot parse", source=source)
+        raise CalibrationError(
+            f"line {lines[min(pos, len(lines) - 1)][2]}: cannot parse", source=source
+        )
     return doc
 
 
@@ -435,7 +463,9 @@ def _first_key(doc: dict, names: tuple[str, ...]) -> str | None:
     return next((n for n in names if n in doc), None)
 
 
-def intrinsics_from_opencv_dict(doc: dict, *, source: str | None = None, rectified: bool = False) -> CameraIntrinsics:
+def intrinsics_from_opencv_dict(
+    doc: dict, *, source: str | None = None, rectified: bool = False
+) -> CameraIntrinsics:
     """Intrinsics from a parsed OpenCV ``FileStorage`` or ROS ``camera_info`` document.
 
     ``rectified=True`` uses the ROS ``projection_matrix`` (P[:, :3], no distortion), i.e. the
@@ -467,16 +497,24 @@ def intrinsics_from_opencv_dict(doc: dict, *, source: str | None = None, rectifi
         dist = _matrix_node(doc[kd], src, kd).reshape(-1)
     if rectified:
         if "projection_matrix" not in doc:
-            raise CalibrationError("missing (needed for rectified=True)", source=src, field="projection_matrix")
+            raise CalibrationError(
+                "missing (needed for rectified=True)", source=src, field="projection_matrix"
+            )
         P = _matrix_node(doc["projection_matrix"], src, "projection_matrix")
         if P.shape != (3, 4):
-            raise CalibrationError(f"expected 3x4, got {P.shape}", source=src, field="projection_matrix")
+            raise CalibrationError(
+                f"expected 3x4, got {P.shape}", source=src, field="projection_matrix"
+            )
         return make_camera(P[:, :3], w, h, (), source=src, field="projection_matrix")
     if "projection_matrix" in doc:
         P = _matrix_node(doc["projection_matrix"], src, "projection_matrix")
         if P.shape != (3, 4):
-            raise CalibrationError(f"expected 3x4, got {P.shape}", source=src, field="projection_matrix")
-    return make_camera(K, w, h, dist, source=src, field=kk, dist_field=kd or "distortion_coefficients")
+            raise CalibrationError(
+                f"expected 3x4, got {P.shape}", source=src, field="projection_matrix"
+            )
+    return make_camera(
+        K, w, h, dist, source=src, field=kk, dist_field=kd or "distortion_coefficients"
+    )
 
 
 def _read_opencv_xml(path: Path) -> dict:
@@ -496,8 +534,11 @@ def _read_opencv_xml(path: Path) -> dict:
             else:
                 m = node.mat()
                 if m is not None:
-                    doc[name] = {"rows": m.shape[0], "cols": m.shape[1] if m.ndim > 1 else 1,
-                                 "data": np.asarray(m, np.float64).reshape(-1).tolist()}
+                    doc[name] = {
+                        "rows": m.shape[0],
+                        "cols": m.shape[1] if m.ndim > 1 else 1,
+                        "data": np.asarray(m, np.float64).reshape(-1).tolist(),
+                    }
         return doc
     finally:
         fs.release()
@@ -526,11 +567,15 @@ def parse_kitti_calib(text: str, *, source: str | None = None) -> dict[str, np.n
             continue
         key, sep, rest = line.partition(":")
         if not sep:
-            raise CalibrationError(f"line {lineno}: expected 'KEY: numbers', got {line[:40]!r}", source=source)
+            raise CalibrationError(
+                f"line {lineno}: expected 'KEY: numbers', got {line[:40]!r}", source=source
+            )
         try:
             vals = np.array([float(x) for x in rest.split()], dtype=np.float64)
         except ValueError:
-            raise CalibrationError(f"line {lineno}: not numbers", source=source, field=key.strip()) from None
+            raise CalibrationError(
+                f"line {lineno}: not numbers", source=source, field=key.strip()
+            ) from None
         out[key.strip()] = vals
     return out
 
@@ -600,16 +645,25 @@ def intrinsics_from_json_dict(doc: Any, *, source: str | None = None) -> CameraI
     keys = set(doc)
     if "intrinsic_matrix" in keys:
         if keys - _O3D_KEYS:
-            raise CalibrationError(f"unknown keys {sorted(keys - _O3D_KEYS)} in Open3D intrinsics", source=src)
+            raise CalibrationError(
+                f"unknown keys {sorted(keys - _O3D_KEYS)} in Open3D intrinsics", source=src
+            )
         for k in ("width", "height"):
             if k not in doc:
                 raise CalibrationError("missing", source=src, field=k)
         K = _num_array(doc["intrinsic_matrix"], (9,), src, "intrinsic_matrix").reshape(3, 3).T
-        return make_camera(K, _int(doc["width"], src, "width"), _int(doc["height"], src, "height"),
-                           source=src, field="intrinsic_matrix")
+        return make_camera(
+            K,
+            _int(doc["width"], src, "width"),
+            _int(doc["height"], src, "height"),
+            source=src,
+            field="intrinsic_matrix",
+        )
     if {"fx", "ppx"} & keys:
         if keys - _RS2_KEYS:
-            raise CalibrationError(f"unknown keys {sorted(keys - _RS2_KEYS)} in rs2 intrinsics", source=src)
+            raise CalibrationError(
+                f"unknown keys {sorted(keys - _RS2_KEYS)} in rs2 intrinsics", source=src
+            )
         missing = sorted({"width", "height", "fx", "fy", "ppx", "ppy"} - keys)
         if missing:
             raise CalibrationError(f"missing {missing}", source=src)
@@ -620,15 +674,22 @@ def intrinsics_from_json_dict(doc: Any, *, source: str | None = None) -> CameraI
         model = str(doc.get("model", "none")).lower().replace(" ", "_").replace("distortion.", "")
         if np.any(dist) and model not in _RS2_FORWARD_MODELS:
             raise CalibrationError(
-                f"distortion model {doc.get('model')!r} with non-zero coefficients is not supported "
+                f"distortion model {doc.get('model')!r} with non-zero coefficients is not "
+                "supported "
                 f"(expected one of {_RS2_FORWARD_MODELS})",
                 source=src,
                 field="model",
             )
         if not np.any(dist):
             dist = np.zeros(0)
-        return make_camera(K, _int(doc["width"], src, "width"), _int(doc["height"], src, "height"),
-                           dist, source=src, field="fx/fy/ppx/ppy")
+        return make_camera(
+            K,
+            _int(doc["width"], src, "width"),
+            _int(doc["height"], src, "height"),
+            dist,
+            source=src,
+            field="fx/fy/ppx/ppy",
+        )
     raise CalibrationError(
         "not a known intrinsics JSON: expected Open3D (width, height, intrinsic_matrix) "
         "or rs2 (width, height, fx, fy, ppx, ppy, coeffs, model)",
@@ -693,7 +754,9 @@ def load_calibration(
     path = Path(path)
     src = str(path)
     if kind not in KINDS:
-        raise CalibrationError(f"unknown kind {kind!r}, expected one of {KINDS}", source=src, field="kind")
+        raise CalibrationError(
+            f"unknown kind {kind!r}, expected one of {KINDS}", source=src, field="kind"
+        )
     text = None if path.suffix.lower() == ".xml" else _read_text(path)
     if kind == "auto":
         kind = detect_kind(path, text)
@@ -747,7 +810,9 @@ def load_intrinsics(
     elif kind == "kitti":
         cam = load_kitti_calibration(path, image_size=image_size).camera
     else:
-        raise CalibrationError(f"unknown kind {kind!r}, expected one of {KINDS}", source=src, field="kind")
+        raise CalibrationError(
+            f"unknown kind {kind!r}, expected one of {KINDS}", source=src, field="kind"
+        )
     _check_size(cam, image_size, src)
     return cam
 
@@ -759,6 +824,10 @@ def load_project_calibration(path: str | Path, *, require_extrinsics: bool = Tru
     )
 
 
-def save_project_calibration(path: str | Path, calib: Calibration, *, camera_only: bool = False) -> None:
+def save_project_calibration(
+    path: str | Path, calib: Calibration, *, camera_only: bool = False
+) -> None:
     """Write ``calib`` to ``path`` in the project format."""
-    Path(path).write_text(dumps_project_calibration(calib, camera_only=camera_only), encoding="utf-8")
+    Path(path).write_text(
+        dumps_project_calibration(calib, camera_only=camera_only), encoding="utf-8"
+    )

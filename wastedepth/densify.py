@@ -19,7 +19,8 @@ fraction ``f = k / factor``:
 Discontinuities: the authors' node blanks a beam-to-beam block whose range variance exceeds a
 threshold. Here a pair ``(a, b)`` is interpolated only if both are valid and either
 
-- the range jump is small: ``|r_a - r_b| <= max_range_jump_m + max_range_jump_rel * min(r_a, r_b)``, or
+- the range jump is small:
+  ``|r_a - r_b| <= max_range_jump_m + max_range_jump_rel * min(r_a, r_b)``, or
 - the pair continues a plane: the line through the returns of the two beams below ``b``
   (``a`` and the one under it) meets ``b``'s ray within ``plane_tol_rel * r_b`` of ``r_b``, or
   the line through ``b`` and the beam above it meets ``a``'s ray within ``plane_tol_rel * r_a``.
@@ -78,10 +79,17 @@ def camera_azimuth_window(
     cam = calib.camera
     t = np.linspace(0.0, 1.0, 17)
     w, h = cam.width, cam.height
-    uv = np.concatenate([
-        np.stack([t * w, np.zeros_like(t)], 1), np.stack([t * w, np.full_like(t, h)], 1),
-        np.stack([np.zeros_like(t), t * h], 1), np.stack([np.full_like(t, w), t * h], 1),
-    ]) - 0.5
+    uv = (
+        np.concatenate(
+            [
+                np.stack([t * w, np.zeros_like(t)], 1),
+                np.stack([t * w, np.full_like(t, h)], 1),
+                np.stack([np.zeros_like(t), t * h], 1),
+                np.stack([np.full_like(t, w), t * h], 1),
+            ]
+        )
+        - 0.5
+    )
     from wastedepth.projection import unproject
 
     rays_cam = unproject(uv, np.ones(len(uv)), cam.K, cam.dist)
@@ -127,7 +135,7 @@ def _ring_rows(ring: np.ndarray | None, sin_el: np.ndarray, model: LidarModel) -
         return np.searchsorted(mids, sin_el).astype(np.intp)
     ring = ring.astype(np.intp, copy=False)
     n_ids = int(ring.max()) + 1
-    step = max(1, len(ring) // 4096)  # a subsample is plenty for a per-ring mean
+    step = max(1, len(ring) // 2048)  # a subsample is plenty for a per-ring mean
     sub_r, sub_s = ring[::step], sin_el[::step]
     counts = np.bincount(sub_r, minlength=n_ids)
     sums = np.bincount(sub_r, weights=sub_s, minlength=n_ids)
@@ -141,13 +149,21 @@ def _ring_rows(ring: np.ndarray | None, sin_el: np.ndarray, model: LidarModel) -
     return rows
 
 
-def _check_window(azimuth_range_deg) -> tuple[float, float]:
+def _check_window(azimuth_range_deg, step: float) -> tuple[float, float]:
+    """The window, widened to the model's column grid (columns start at -180 + k * step), so a
+    cropped range image has exactly the columns of the full one."""
     if azimuth_range_deg is None:
         return -180.0, 180.0
     lo, hi = (float(v) for v in azimuth_range_deg)
     if not hi > lo:
         raise InputError(f"azimuth_range_deg: expected (lo, hi), lo < hi; got {azimuth_range_deg}")
-    return lo, min(hi, lo + 360.0)
+    if hi - lo >= 360.0:
+        return -180.0, 180.0
+    width = hi - lo
+    lo = (lo + 180.0) % 360.0 - 180.0  # in [-180, 180): az - lo then needs one wrap at most
+    hi = -180.0 + np.ceil((lo + width + 180.0) / step - 1e-9) * step
+    lo = -180.0 + np.floor((lo + 180.0) / step + 1e-9) * step
+    return float(lo), float(min(hi, lo + 360.0))
 
 
 def _select(scan: LidarScan, model: LidarModel, lo: float, hi: float, keep_all_finite: bool):
@@ -195,7 +211,7 @@ def range_image(
     """
     if not isinstance(scan, LidarScan):
         scan = LidarScan(xyz=scan)
-    lo, hi = _check_window(azimuth_range_deg)
+    lo, hi = _check_window(azimuth_range_deg, model.azimuth_step_deg)
     xt, r, ring = _select(scan, model, lo, hi, keep_all_finite=False)
     rng, cell_point = _grid(xt, r, ring, model, lo, hi)
     n_rows, n_cols = rng.shape
@@ -379,7 +395,7 @@ def densify(
     _check_args(factor, interpolation)
     if not isinstance(scan, LidarScan):
         scan = LidarScan(xyz=scan)
-    lo, hi = _check_window(azimuth_range_deg)
+    lo, hi = _check_window(azimuth_range_deg, model.azimuth_step_deg)
     xt, r, ring = _select(scan, model, lo, hi, keep_all_finite=True)
     n0 = xt.shape[1]
     if factor == 1 or n0 == 0:

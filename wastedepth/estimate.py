@@ -21,6 +21,13 @@ Pixels with depth 0 carry no data and are ignored by every method. The paper's m
 Robust methods of this project, for what breaks those on real data (background or ground inside
 the box, thin objects, a few occluding or flying pixels):
 
+- ``centre_cluster`` (the default): the clusters of ``nearest_cluster`` (below), each pixel
+  weighted by ``exp(-r^2 / (2 centre_sigma^2))`` with ``r`` its distance from the box centre in
+  box half-sizes; the median of the cluster with the largest total weight. The detector centres
+  its box on the object, while background surrounds it and occluders enter from a side, so this
+  tells "thin object before a far background" (a near minority that is the object) from "an
+  occluder before the object" (a near minority that is not), which depth values alone cannot.
+  Proposed and measured by the evaluation (``wastedepth/eval/proposed.py``, docs/results.md).
 - ``nearest_cluster``: sort the values and split them where two neighbours differ by more than
   ``max(gap_abs_m, gap_rel * depth)``; take the nearest cluster holding at least
   ``min_support_frac`` of the values (and ``min_support_points``), and report its median. A thin
@@ -29,8 +36,9 @@ the box, thin objects, a few occluding or flying pixels):
 - ``histogram_peak``: a histogram of log-depth (bins ``hist_bin_rel`` wide, i.e. relative to
   depth, so the noise that grows with range fits in a bin), lightly smoothed; the nearest local
   peak whose +-2-bin window holds at least ``min_support_frac`` of the values (and
-  ``min_support_points``), else the heaviest; the median of the values in that window. Density based, so a spray of mixed pixels between object and
-  background cannot chain them together the way a gap rule can.
+  ``min_support_points``), else the heaviest; the median of the values in that window. Density
+  based, so a spray of mixed pixels between object and background cannot chain them together
+  the way a gap rule can.
 - ``trimmed``: the mean between the ``trim_lo`` and ``trim_hi`` quantiles (10-90% by default):
   robust to a *minority* of outliers on either side, not to a background majority.
 
@@ -57,13 +65,20 @@ from wastedepth.errors import InputError
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, Detections, FusedDepth
 
 PAPER_METHODS = ("average", "median", "nearest", "centre")
-ROBUST_METHODS = ("nearest_cluster", "histogram_peak", "trimmed")
+ROBUST_METHODS = ("centre_cluster", "nearest_cluster", "histogram_peak", "trimmed")
 METHODS = PAPER_METHODS + ROBUST_METHODS
-# Provisional: the nearest dense cluster equals the median on a clean region and ignores the
-# background behind and the specks in front; the evaluation (issue 5) measures all methods.
-DEFAULT_METHOD = "nearest_cluster"
+# Measured by the evaluation (docs/results.md: simulation and KITTI thinned to 16 beams): the
+# centre-weighted cluster keeps nearest_cluster's immunity to background behind a thin object
+# and median's to an occluder in front; rerun ``wastedepth eval`` before changing it.
+DEFAULT_METHOD = "centre_cluster"
 DEFAULT_SHRINK = 0.4
-_ALIASES = {"center": "centre", "mean": "average", "closest": "nearest", "min": "nearest"}
+_ALIASES = {
+    "center": "centre",
+    "mean": "average",
+    "closest": "nearest",
+    "min": "nearest",
+    "center_cluster": "centre_cluster",
+}
 _RANGE_METHODS = frozenset(ROBUST_METHODS)
 
 
@@ -99,18 +114,21 @@ class RobustParams:
     hist_bin_rel: float = 0.02
     trim_lo: float = 0.10
     trim_hi: float = 0.90
+    centre_sigma: float = 0.35
 
     def __post_init__(self) -> None:
         if not (self.gap_abs_m >= 0 and self.gap_rel >= 0 and self.hist_bin_rel > 0):
             raise InputError(f"RobustParams: gaps and bin width must be >= 0 / > 0, got {self}")
         if not 0 <= self.min_support_frac <= 1:
             raise InputError(f"RobustParams: fractions must lie in [0, 1], got {self}")
+        if not self.centre_sigma > 0:
+            raise InputError(f"RobustParams: centre_sigma must be > 0, got {self.centre_sigma}")
         if not 0 <= self.trim_lo < self.trim_hi <= 1:
             raise InputError(f"RobustParams: need 0 <= trim_lo < trim_hi <= 1, got {self}")
 
 
 def canonical_method(method: str) -> str:
-    """The canonical name of ``method`` (accepts ``center``, ``mean``, ``closest``); InputError if unknown."""
+    """The canonical name of ``method`` (aliases such as ``center`` accepted); else InputError."""
     m = _ALIASES.get(method, method)
     if m not in METHODS:
         raise InputError(f"unknown depth method {method!r}: expected one of {', '.join(METHODS)}")
@@ -129,7 +147,8 @@ class ObjectDepths:
         spread_m: (N,) float64 standard deviation of the support's depths (NaN if none).
         frac_camera, frac_lidar: (N,) float64 fraction of the support from each sensor.
         region_xyxy: (N, 4) int32 the pixel region used (shrunk and clipped box; exclusive ends).
-        method: the method name; shrink: the box shrink used (0 for masks); used_mask: masks or boxes.
+        method: the method name; shrink: the box shrink used (0 for masks).
+        used_mask: whether masks (rather than boxes) defined the regions.
     """
 
     depth_m: np.ndarray
@@ -148,7 +167,10 @@ class ObjectDepths:
         n = len(self.depth_m)
         for name in ("status", "n_points", "spread_m", "frac_camera", "frac_lidar"):
             if np.shape(getattr(self, name)) != (n,):
-                raise InputError(f"ObjectDepths.{name}: expected shape ({n},), got {np.shape(getattr(self, name))}")
+                raise InputError(
+                    f"ObjectDepths.{name}: expected shape ({n},), "
+                    f"got {np.shape(getattr(self, name))}"
+                )
         if np.shape(self.xyz_m) != (n, 3) or np.shape(self.region_xyxy) != (n, 4):
             raise InputError("ObjectDepths: xyz_m must be (N, 3) and region_xyxy (N, 4)")
 
@@ -226,7 +248,7 @@ def shrink_boxes(xyxy: np.ndarray, shrink: float, width: int, height: int) -> np
 
 
 def _median_sorted(v: np.ndarray) -> float:
-    """Eq. 4 on an ascending array: the middle value (odd n) or the mean of the two middle (even n)."""
+    """Eq. 4 on ascending values: the middle one (odd n) or the mean of the two middle (even n)."""
     n = len(v)
     h = n // 2
     if n % 2:
@@ -291,7 +313,44 @@ def _trimmed(v: np.ndarray, p: RobustParams) -> tuple[int, int]:
     return i0, i1
 
 
-_RANGE_FUNCS = {"nearest_cluster": _nearest_cluster, "histogram_peak": _histogram_peak, "trimmed": _trimmed}
+def _clusters(v: np.ndarray, p: RobustParams) -> np.ndarray:
+    """Start indices (K,) of the gap clusters of ascending ``v`` (the nearest_cluster rule)."""
+    tol = np.maximum(np.float32(p.gap_abs_m), np.float32(p.gap_rel) * v[:-1])
+    return np.concatenate(([0], np.flatnonzero(np.diff(v) > tol) + 1))
+
+
+def _centre_cluster(
+    v: np.ndarray, vals: np.ndarray, w: np.ndarray, p: RobustParams
+) -> tuple[int, int]:
+    """The cluster of ascending ``v`` with the largest total centre weight; ``vals``/``w`` (n,)
+    are the same values unsorted with each pixel's weight."""
+    n = len(v)
+    starts = _clusters(v, p) if n > 1 else np.zeros(1, np.intp)
+    if len(starts) == 1:
+        return 0, n
+    ids = np.searchsorted(v[starts], vals, side="right") - 1
+    score = np.bincount(ids, weights=w, minlength=len(starts))
+    k = int(np.argmax(score))
+    return int(starts[k]), int(starts[k + 1]) if k + 1 < len(starts) else n
+
+
+def _centre_weights(box: np.ndarray, region, sigma: float) -> np.ndarray:
+    """(h, w) weights of the region's pixels: a Gaussian of the distance from the box centre in
+    units of the box half-size, separable in x and y."""
+    x0, y0, x1, y1 = region
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    hw, hh = max((box[2] - box[0]) / 2, 0.5), max((box[3] - box[1]) / 2, 0.5)
+    k = -1.0 / (2.0 * sigma * sigma)
+    wx = np.exp(k * ((np.arange(x0, x1) + 0.5 - cx) / hw) ** 2)
+    wy = np.exp(k * ((np.arange(y0, y1) + 0.5 - cy) / hh) ** 2)
+    return np.outer(wy, wx)
+
+
+_RANGE_FUNCS = {
+    "nearest_cluster": _nearest_cluster,
+    "histogram_peak": _histogram_peak,
+    "trimmed": _trimmed,
+}
 
 
 def _as_boxes(boxes, masks) -> tuple[np.ndarray, np.ndarray | None]:
@@ -335,7 +394,7 @@ def _as_boxes(boxes, masks) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def _back_project(uv: np.ndarray, z: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
-    """(N, 2) pixel coordinates (pixel centres at integers) at depths (N,) -> (N, 3) camera-frame points."""
+    """(N, 2) pixels (centres at integers) at depths (N,) -> (N, 3) camera-frame points."""
     if camera.has_distortion and len(uv):
         import cv2
 
@@ -379,7 +438,9 @@ def estimate_methods(
     depth, source = fused.depth_m, fused.source
     H, W = depth.shape
     if m is not None and m.shape[1:] != (H, W):
-        raise InputError(f"masks: expected masks of {W}x{H} (the depth image), got {m.shape[2]}x{m.shape[1]}")
+        raise InputError(
+            f"masks: expected masks of {W}x{H} (the depth image), got {m.shape[2]}x{m.shape[1]}"
+        )
     n = len(xyxy)
     use_shrink = 0.0 if m is not None else float(shrink)
     regions = shrink_boxes(xyxy, use_shrink, W, H)
@@ -387,7 +448,9 @@ def estimate_methods(
     cu = np.floor((xyxy[:, 0] + xyxy[:, 2]) / 2).astype(np.int64)
     cv = np.floor((xyxy[:, 1] + xyxy[:, 3]) / 2).astype(np.int64)
     # Where each object's 3D position is taken: box centre in pixel-centre coordinates.
-    uv = np.stack([(xyxy[:, 0] + xyxy[:, 2]) / 2 - 0.5, (xyxy[:, 1] + xyxy[:, 3]) / 2 - 0.5], axis=1)
+    uv = np.stack(
+        [(xyxy[:, 0] + xyxy[:, 2]) / 2 - 0.5, (xyxy[:, 1] + xyxy[:, 3]) / 2 - 0.5], axis=1
+    )
 
     k = len(names)
     d_out = np.full((k, n), np.nan)
@@ -438,14 +501,22 @@ def estimate_methods(
                 st_out[j, i] = Status.NO_DEPTH
                 continue
             if nm in _RANGE_METHODS:
-                a, b = _RANGE_FUNCS[nm](vs, p)
+                if nm == "centre_cluster":
+                    wts = _centre_weights(xyxy[i], (x0, y0, x1, y1), p.centre_sigma)[sel]
+                    a, b = _centre_cluster(vs, vals, wts, p)
+                else:
+                    a, b = _RANGE_FUNCS[nm](vs, p)
                 # The support is every value in [vs[a], vs[b - 1]] (ties included).
                 lo, hi = vs[a], vs[b - 1]
                 a = int(np.searchsorted(vs, lo, side="left"))
                 b = int(np.searchsorted(vs, hi, side="right"))
                 sup = vs[a:b]
                 cnt = b - a
-                z = np.add.reduce(sup, dtype=np.float64) / cnt if nm == "trimmed" else _median_sorted(sup)
+                z = (
+                    np.add.reduce(sup, dtype=np.float64) / cnt
+                    if nm == "trimmed"
+                    else _median_sorted(sup)
+                )
                 inr = (vals >= lo) & (vals <= hi)
                 ssup = srcs[inr]
                 d_out[j, i], np_out[j, i] = float(z), cnt
@@ -455,8 +526,12 @@ def estimate_methods(
                 continue
             if full is None:
                 mean = np.add.reduce(vals, dtype=np.float64) / nv
-                full = (mean, _std(vals, mean), np.count_nonzero(srcs == SOURCE_CAMERA) / nv,
-                        np.count_nonzero(srcs == SOURCE_LIDAR) / nv)
+                full = (
+                    mean,
+                    _std(vals, mean),
+                    np.count_nonzero(srcs == SOURCE_CAMERA) / nv,
+                    np.count_nonzero(srcs == SOURCE_LIDAR) / nv,
+                )
             if nm == "average":
                 z = full[0]
             elif nm == "nearest":
@@ -472,9 +547,17 @@ def estimate_methods(
         if ok.any():
             xyz[ok] = _back_project(uv[ok], d_out[j, ok], camera)
         out[nm] = ObjectDepths(
-            depth_m=d_out[j], status=st_out[j], xyz_m=xyz, n_points=np_out[j], spread_m=sp_out[j],
-            frac_camera=fc_out[j], frac_lidar=fl_out[j], region_xyxy=regions.copy(), method=nm,
-            shrink=use_shrink, used_mask=m is not None,
+            depth_m=d_out[j],
+            status=st_out[j],
+            xyz_m=xyz,
+            n_points=np_out[j],
+            spread_m=sp_out[j],
+            frac_camera=fc_out[j],
+            frac_lidar=fl_out[j],
+            region_xyxy=regions.copy(),
+            method=nm,
+            shrink=use_shrink,
+            used_mask=m is not None,
         )
     return out
 

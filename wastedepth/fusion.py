@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wastedepth.errors import ConfigError, InputError
-from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, SOURCE_NONE, FusedDepth
+from wastedepth.types import SOURCE_LIDAR, SOURCE_NONE, FusedDepth
 
 
 @dataclass(frozen=True)
@@ -67,8 +67,14 @@ class FusionConfig:
     crop_to_camera: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("camera_min_m", "camera_max_m", "camera_fill_max_m", "lidar_min_m",
-                     "lidar_min_depth_m", "max_range_jump_m"):
+        for name in (
+            "camera_min_m",
+            "camera_max_m",
+            "camera_fill_max_m",
+            "lidar_min_m",
+            "lidar_min_depth_m",
+            "max_range_jump_m",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"FusionConfig.{name}: expected a finite number >= 0, got {v!r}")
@@ -79,7 +85,8 @@ class FusionConfig:
             )
         if not (isinstance(self.densify_factor, int) and self.densify_factor >= 1):
             raise ConfigError(
-                f"FusionConfig.densify_factor: expected an integer >= 1, got {self.densify_factor!r}"
+                "FusionConfig.densify_factor: expected an integer >= 1, "
+                f"got {self.densify_factor!r}"
             )
 
 
@@ -114,12 +121,13 @@ class Fuser:
     def _check(self, a: np.ndarray, name: str) -> None:
         if a.shape != (self.height, self.width):
             raise InputError(
-                f"{name}: expected an image of {self.width}x{self.height} (the calibration's size), "
+                f"{name}: expected an image of {self.width}x{self.height} (the calibration's "
+                "size), "
                 f"got {a.shape[1] if a.ndim > 1 else '?'}x{a.shape[0]} (shape {a.shape})"
             )
 
     def camera_metres(self, depth: np.ndarray, depth_scale: float) -> np.ndarray:
-        """The camera depth in metres in the internal buffer: z16 x ``depth_scale``, or float metres as is."""
+        """Camera depth in metres, in the internal buffer: z16 x ``depth_scale`` or float metres."""
         self._check(depth, "camera depth")
         if depth.dtype == np.uint16:
             if not (math.isfinite(depth_scale) and depth_scale > 0):
@@ -132,7 +140,9 @@ class Fuser:
             np.logical_not(self._bad, out=self._bad)
             self._cam[self._bad] = 0.0
         else:
-            raise InputError(f"camera depth: expected uint16 (z16) or float metres, got {depth.dtype}")
+            raise InputError(
+                f"camera depth: expected uint16 (z16) or float metres, got {depth.dtype}"
+            )
         return self._cam
 
     def fuse(
@@ -219,7 +229,6 @@ class Fuser:
         np.bitwise_or(s, u8(cam_sel), out=s)
         return self._out
 
-
     def _fuse_sparse(self, c: np.ndarray, lid: np.ndarray, flat: np.ndarray) -> FusedDepth:
         """The rules with the camera dense and the LiDAR only at its pixels ``flat``."""
         import cv2
@@ -236,13 +245,17 @@ class Fuser:
         np.copyto(s.view(bool), keep)
         if len(flat) == 0:
             return self._out
-        if (flat.min() < 0 or flat.max() >= d.size):
-            raise InputError(f"lidar_flat: indices must lie in [0, {d.size}), got {flat.min()}..{flat.max()}")
+        if flat.min() < 0 or flat.max() >= d.size:
+            raise InputError(
+                f"lidar_flat: indices must lie in [0, {d.size}), got {flat.min()}..{flat.max()}"
+            )
         c_at = c.reshape(-1)[flat]
         l_at = lid.reshape(-1)[flat]
         band = (c_at >= cmin) & (c_at <= cmax)
         fill = (c_at > cmax) & (c_at <= np.float32(cfg.camera_fill_max_m))
-        l_trusted = l_at >= np.float32(cfg.lidar_min_m) if np.float32(cfg.lidar_min_m) > 0 else l_at > 0
+        l_trusted = (
+            l_at >= np.float32(cfg.lidar_min_m) if np.float32(cfg.lidar_min_m) > 0 else l_at > 0
+        )
         win = (l_at > 0) & ~band & (l_trusted | ~fill)
         idx = flat[win]
         d.reshape(-1)[idx] = l_at[win]

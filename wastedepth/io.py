@@ -23,9 +23,16 @@ from wastedepth.types import LidarScan
 
 # PCD TYPE+SIZE -> numpy dtype
 _PCD_DTYPES = {
-    ("F", 4): np.float32, ("F", 8): np.float64,
-    ("U", 1): np.uint8, ("U", 2): np.uint16, ("U", 4): np.uint32, ("U", 8): np.uint64,
-    ("I", 1): np.int8, ("I", 2): np.int16, ("I", 4): np.int32, ("I", 8): np.int64,
+    ("F", 4): np.float32,
+    ("F", 8): np.float64,
+    ("U", 1): np.uint8,
+    ("U", 2): np.uint16,
+    ("U", 4): np.uint32,
+    ("U", 8): np.uint64,
+    ("I", 1): np.int8,
+    ("I", 2): np.int16,
+    ("I", 4): np.int32,
+    ("I", 8): np.int64,
 }
 # PCD field names accepted for the optional channels (first match wins).
 _INTENSITY_NAMES = ("intensity", "reflectivity", "i")
@@ -133,10 +140,12 @@ def read_pcd(source: str | Path | BinaryIO, *, allow_empty: bool = False) -> Lid
         if k not in fields:
             raise InputError(f"{src}: PCD has no '{k}' field (FIELDS {' '.join(fields)})")
     try:
-        dt = np.dtype([
-            (name if name != "_" else f"_pad{i}", _PCD_DTYPES[(t, s)], (c,) if c > 1 else ())
-            for i, (name, s, t, c) in enumerate(zip(fields, sizes, types, counts, strict=True))
-        ])
+        dt = np.dtype(
+            [
+                (name if name != "_" else f"_pad{i}", _PCD_DTYPES[(t, s)], (c,) if c > 1 else ())
+                for i, (name, s, t, c) in enumerate(zip(fields, sizes, types, counts, strict=True))
+            ]
+        )
     except KeyError as e:
         raise InputError(f"{src}: unsupported PCD TYPE/SIZE {e}") from None
     if data == "ascii":
@@ -147,7 +156,9 @@ def read_pcd(source: str | Path | BinaryIO, *, allow_empty: bool = False) -> Lid
         except ValueError:
             raise InputError(f"{src}: PCD ascii data holds a non-number") from None
         if flat.size != n * ncols:
-            raise InputError(f"{src}: PCD ascii data has {flat.size} values, expected {n} x {ncols}")
+            raise InputError(
+                f"{src}: PCD ascii data has {flat.size} values, expected {n} x {ncols}"
+            )
         table = flat.reshape(n, ncols)
         cols: dict[str, np.ndarray] = {}
         j = 0
@@ -158,7 +169,9 @@ def read_pcd(source: str | Path | BinaryIO, *, allow_empty: bool = False) -> Lid
         if data == "binary":
             raw = f.read(n * dt.itemsize)
             if len(raw) != n * dt.itemsize:
-                raise InputError(f"{src}: PCD binary data is {len(raw)} bytes, expected {n * dt.itemsize}")
+                raise InputError(
+                    f"{src}: PCD binary data is {len(raw)} bytes, expected {n * dt.itemsize}"
+                )
             rec = np.frombuffer(raw, dtype=dt, count=n)
             cols = {name: rec[dt.names[i]] for i, name in enumerate(fields)}
         else:
@@ -167,16 +180,23 @@ def read_pcd(source: str | Path | BinaryIO, *, allow_empty: bool = False) -> Lid
                 raise InputError(f"{src}: PCD binary_compressed data is truncated")
             comp, raw_size = int(sizes_hdr[0]), int(sizes_hdr[1])
             if raw_size != n * dt.itemsize:
-                raise InputError(f"{src}: PCD binary_compressed holds {raw_size} bytes, expected {n * dt.itemsize}")
+                raise InputError(
+                    f"{src}: PCD binary_compressed holds {raw_size} bytes, "
+                    f"expected {n * dt.itemsize}"
+                )
             raw = _lzf_decompress(f.read(comp), raw_size) if raw_size else b""
             # column-major: all of field 0, then all of field 1, ...
             cols, off = {}, 0
             for i, name in enumerate(fields):
                 fdt = dt.fields[dt.names[i]][0]
-                cols[name] = np.frombuffer(raw, dtype=fdt.base, count=n * max(1, counts[i]), offset=off)
+                cols[name] = np.frombuffer(
+                    raw, dtype=fdt.base, count=n * max(1, counts[i]), offset=off
+                )
                 off += fdt.itemsize * n
     else:
-        raise InputError(f"{src}: unknown PCD DATA {data!r} (expected ascii, binary, binary_compressed)")
+        raise InputError(
+            f"{src}: unknown PCD DATA {data!r} (expected ascii, binary, binary_compressed)"
+        )
 
     def pick(names):
         return next((cols[k] for k in names if k in cols), None)
@@ -246,7 +266,9 @@ def read_kitti_bin(path: str | Path, *, allow_empty: bool = False) -> LidarScan:
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     if raw.size % 4:
-        raise InputError(f"{path}: {raw.size * 4} bytes is not a whole number of 16-byte x,y,z,r points")
+        raise InputError(
+            f"{path}: {raw.size * 4} bytes is not a whole number of 16-byte x,y,z,r points"
+        )
     pts = raw.reshape(-1, 4)
     return _check_empty(LidarScan(xyz=pts[:, :3], intensity=pts[:, 3]), str(path), allow_empty)
 
@@ -265,8 +287,12 @@ def read_npy_points(path: str | Path, *, allow_empty: bool = False) -> LidarScan
         if missing:
             raise InputError(f"{path}: structured array lacks fields {missing}")
         get = lambda names: next((a[k] for k in names if k in a.dtype.names), None)  # noqa: E731
-        scan = LidarScan(np.stack([a["x"], a["y"], a["z"]], 1), get(_INTENSITY_NAMES),
-                         get(_RING_NAMES), get(("time",)))
+        scan = LidarScan(
+            np.stack([a["x"], a["y"], a["z"]], 1),
+            get(_INTENSITY_NAMES),
+            get(_RING_NAMES),
+            get(("time",)),
+        )
     elif a.ndim == 2 and a.shape[1] >= 3:
         scan = LidarScan(a[:, :3], a[:, 3] if a.shape[1] >= 4 else None)
     else:
@@ -279,7 +305,9 @@ def read_lidar(path: str | Path, *, allow_empty: bool = False) -> LidarScan:
     ext = Path(path).suffix.lower()
     readers = {".bin": read_kitti_bin, ".pcd": read_pcd, ".npy": read_npy_points}
     if ext not in readers:
-        raise InputError(f"{path}: unknown LiDAR file type {ext!r}, expected one of {sorted(readers)}")
+        raise InputError(
+            f"{path}: unknown LiDAR file type {ext!r}, expected one of {sorted(readers)}"
+        )
     return readers[ext](path, allow_empty=allow_empty)
 
 
@@ -364,7 +392,9 @@ def read_depth(path: str | Path, depth_scale: float | None = None) -> tuple[np.n
     else:
         raise InputError(f"{path}: unknown depth file type {ext!r}, expected .png or .npy")
     if depth_scale is None:
-        raise InputError(f"{path}: raw 16-bit depth needs depth_scale (metres per unit, e.g. 0.001)")
+        raise InputError(
+            f"{path}: raw 16-bit depth needs depth_scale (metres per unit, e.g. 0.001)"
+        )
     if not depth_scale > 0:
         raise InputError(f"depth_scale must be positive, got {depth_scale}")
     return raw, float(depth_scale)
@@ -377,7 +407,7 @@ def read_depth_m(path: str | Path, depth_scale: float | None = None) -> np.ndarr
 
 
 def write_depth_png(path: str | Path, depth: np.ndarray, depth_scale: float = 0.001) -> None:
-    """Write a 16-bit depth PNG from uint16 raw units, or from float metres (scaled by ``depth_scale``)."""
+    """Write a 16-bit depth PNG from uint16 raw units, or float metres (``depth_scale`` m/unit)."""
     import cv2
 
     d = np.asarray(depth)

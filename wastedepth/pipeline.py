@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wastedepth.calib import Calibration
+from wastedepth.densify import camera_azimuth_window, densify
 from wastedepth.errors import InputError
 from wastedepth.estimate import (
     DEFAULT_METHOD,
@@ -23,7 +24,6 @@ from wastedepth.estimate import (
     canonical_method,
     estimate_methods,
 )
-from wastedepth.densify import camera_azimuth_window, densify
 from wastedepth.fusion import Fuser, FusionConfig
 from wastedepth.projection import project_to_pixels, zbuffer
 from wastedepth.sensors import VLP16, LidarModel
@@ -114,7 +114,7 @@ class DepthPipeline:
         return self._project(scan)[0]
 
     def _project(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
-        """The z-buffered LiDAR depth image (reused buffer) and the flat pixel index of every hit."""
+        """The z-buffered LiDAR depth image (reused buffer) and the flat pixel index of each hit."""
         pts = self.lidar_points(scan)
         self.stats.points_projected += len(pts)
         flat, z, _ = project_to_pixels(pts, self.calib, min_depth_m=self.config.lidar_min_depth_m)
@@ -142,7 +142,11 @@ class DepthPipeline:
         if depth_raw is not None:
             depth_raw = np.asarray(depth_raw)
             if depth_raw.shape != (h, w):
-                got = f"{depth_raw.shape[1]}x{depth_raw.shape[0]}" if depth_raw.ndim == 2 else str(depth_raw.shape)
+                got = (
+                    f"{depth_raw.shape[1]}x{depth_raw.shape[0]}"
+                    if depth_raw.ndim == 2
+                    else str(depth_raw.shape)
+                )
                 raise InputError(
                     f"camera depth image is {got} but the calibration is for {w}x{h}: "
                     "align the depth to the colour stream or load the matching calibration"
@@ -204,7 +208,13 @@ class DepthPipeline:
                 raise InputError("masks=True needs Detections that carry masks")
             masks = boxes.masks
         return estimate_methods(
-            fused, boxes, self.calib.camera, methods=methods, masks=masks, shrink=shrink, params=params
+            fused,
+            boxes,
+            self.calib.camera,
+            methods=methods,
+            masks=masks,
+            shrink=shrink,
+            params=params,
         )
 
 
@@ -223,7 +233,9 @@ def lidar_model_from_scan(
     r_h = np.hypot(xyz[:, 0], xyz[:, 1])
     far = r_h > 2.0  # near points carry the beams' vertical offsets in the housing
     if np.count_nonzero(far) < 100:
-        raise InputError(f"cannot infer LiDAR rings from a scan of {len(xyz)} points: too few returns")
+        raise InputError(
+            f"cannot infer LiDAR rings from a scan of {len(xyz)} points: too few returns"
+        )
     el = np.degrees(np.arctan2(xyz[far, 2], r_h[far]))
     lo, hi = float(el.min()) - 0.1, float(el.max()) + 0.1
     bins = np.arange(lo, hi + resolution_deg, resolution_deg)

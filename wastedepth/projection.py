@@ -36,8 +36,10 @@ def transform_points(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     return xyz @ T[:3, :3].T + T[:3, 3]
 
 
-def distort_normalized(x: np.ndarray, y: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Apply OpenCV's lens model to normalized coordinates ``x = X/Z``, ``y = Y/Z`` (arrays, same shape).
+def distort_normalized(
+    x: np.ndarray, y: np.ndarray, dist: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Apply OpenCV's lens model to normalized coordinates ``x = X/Z``, ``y = Y/Z`` (same shape).
 
     ``dist`` = (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tau_x, tau_y]]]]), the
     rational radial, tangential, thin-prism and tilted-sensor terms exactly as
@@ -62,7 +64,10 @@ def distort_normalized(x: np.ndarray, y: np.ndarray, dist: np.ndarray) -> tuple[
         proj_z = np.array([[rxy[2, 2], 0, -rxy[0, 2]], [0, rxy[2, 2], -rxy[1, 2]], [0, 0, 1]])
         m = proj_z @ rxy
         w = m[2, 0] * xd + m[2, 1] * yd + m[2, 2]
-        xd, yd = (m[0, 0] * xd + m[0, 1] * yd + m[0, 2]) / w, (m[1, 0] * xd + m[1, 1] * yd + m[1, 2]) / w
+        xd, yd = (
+            (m[0, 0] * xd + m[0, 1] * yd + m[0, 2]) / w,
+            (m[1, 0] * xd + m[1, 1] * yd + m[1, 2]) / w,
+        )
     return xd.astype(x.dtype, copy=False), yd.astype(x.dtype, copy=False)
 
 
@@ -99,7 +104,9 @@ def project_points(xyz: np.ndarray, calib: Calibration) -> tuple[np.ndarray, np.
     return uv, z
 
 
-def unproject(uv: np.ndarray, z: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
+def unproject(
+    uv: np.ndarray, z: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None
+) -> np.ndarray:
     """Camera-frame points (N, 3) from pixel coordinates ``uv`` (N, 2) and depths ``z`` (N,).
 
     The inverse of :func:`project_points` in the camera frame. With ``dist`` the pixels are
@@ -125,7 +132,9 @@ def unproject(uv: np.ndarray, z: np.ndarray, K: np.ndarray, dist: np.ndarray | N
     return np.stack([x * z, y * z, z], axis=1)
 
 
-def normalized_bounds(camera: CameraIntrinsics, margin: float = 0.05) -> tuple[float, float, float, float]:
+def normalized_bounds(
+    camera: CameraIntrinsics, margin: float = 0.05
+) -> tuple[float, float, float, float]:
     """(x_min, x_max, y_min, y_max) of the image in undistorted normalized coordinates (X/Z, Y/Z).
 
     Points outside this window cannot land in the image; testing it first stops the
@@ -134,10 +143,17 @@ def normalized_bounds(camera: CameraIntrinsics, margin: float = 0.05) -> tuple[f
     """
     w, h = camera.width, camera.height
     t = np.linspace(0.0, 1.0, 33)
-    border = np.concatenate([
-        np.stack([t * w, np.zeros_like(t)], 1), np.stack([t * w, np.full_like(t, h)], 1),
-        np.stack([np.zeros_like(t), t * h], 1), np.stack([np.full_like(t, w), t * h], 1),
-    ]) - 0.5
+    border = (
+        np.concatenate(
+            [
+                np.stack([t * w, np.zeros_like(t)], 1),
+                np.stack([t * w, np.full_like(t, h)], 1),
+                np.stack([np.zeros_like(t), t * h], 1),
+                np.stack([np.full_like(t, w), t * h], 1),
+            ]
+        )
+        - 0.5
+    )
     n = unproject(border, np.ones(len(border)), camera.K, camera.dist)
     x0, x1, y0, y1 = n[:, 0].min(), n[:, 0].max(), n[:, 1].min(), n[:, 1].max()
     mx, my = margin * (x1 - x0), margin * (y1 - y0)

@@ -47,17 +47,38 @@ def add_config_arguments(parser: argparse.ArgumentParser, mode_choices=("peer", 
     """The Zenoh flags every wastedepth process takes (zenoh-python's common example flags)."""
     g = parser.add_argument_group("zenoh")
     g.add_argument("--mode", "-m", choices=mode_choices, help="the zenoh session mode")
-    g.add_argument("--connect", "-e", metavar="ENDPOINT", action="append",
-                   help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
-    g.add_argument("--listen", "-l", metavar="ENDPOINT", action="append",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)")
-    g.add_argument("--config", "-c", metavar="FILE",
-                   help=f"a zenoh JSON5 configuration file (default: ${CONFIG_ENV})")
-    g.add_argument("--cfg", metavar="KEY:VALUE", action="append",
-                   help="a config change, KEY a config path, VALUE JSON5, "
-                        "e.g. --cfg='transport/unicast/max_links:2' (repeatable)")
-    g.add_argument("--no-multicast-scouting", action="store_true",
-                   help="disable multicast scouting (find peers only through --connect)")
+    g.add_argument(
+        "--connect",
+        "-e",
+        metavar="ENDPOINT",
+        action="append",
+        help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        "-l",
+        metavar="ENDPOINT",
+        action="append",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)",
+    )
+    g.add_argument(
+        "--config",
+        "-c",
+        metavar="FILE",
+        help=f"a zenoh JSON5 configuration file (default: ${CONFIG_ENV})",
+    )
+    g.add_argument(
+        "--cfg",
+        metavar="KEY:VALUE",
+        action="append",
+        help="a config change, KEY a config path, VALUE JSON5, "
+        "e.g. --cfg='transport/unicast/max_links:2' (repeatable)",
+    )
+    g.add_argument(
+        "--no-multicast-scouting",
+        action="store_true",
+        help="disable multicast scouting (find peers only through --connect)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
@@ -128,7 +149,7 @@ def load_json5_file(path: str | os.PathLike) -> zenoh.Config:
 
 @dataclass(frozen=True)
 class Received:
-    """One sample: its key, its decoded message (or raw payload bytes) and local arrival time (ns)."""
+    """One sample: its key, decoded message (or raw payload bytes) and arrival time (ns)."""
 
     key: str
     value: object
@@ -303,8 +324,9 @@ class Transport:
         self.session.put(key, bytes(payload), encoding=zenoh.Encoding(MSGPACK))
 
     # subscribe -----------------------------------------------------------------------------
-    def subscribe(self, key: str, model: type[M], callback: Callable[[str, M], None],
-                  rejects: Rejects) -> None:
+    def subscribe(
+        self, key: str, model: type[M], callback: Callable[[str, M], None], rejects: Rejects
+    ) -> None:
         """Call ``callback(key, message)`` in zenoh's thread for every valid message on ``key``.
 
         For small, low-rate messages (calibration, scans, detections, status); big streams go
@@ -323,8 +345,13 @@ class Transport:
 
         self._keep(self.session.declare_subscriber(key, on_sample))
 
-    def subscribe_latest(self, key: str, model: type[Message] | None, rejects: Rejects | None,
-                         slot: LatestSlot | None = None) -> LatestSlot:
+    def subscribe_latest(
+        self,
+        key: str,
+        model: type[Message] | None,
+        rejects: Rejects | None,
+        slot: LatestSlot | None = None,
+    ) -> LatestSlot:
         """Deliver samples of ``key`` into a :class:`LatestSlot` (latest wins per key).
 
         With ``model``, each payload is decoded and validated in the callback (msgpack and
@@ -349,12 +376,17 @@ class Transport:
 
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]) -> None:
         """``callback(key, payload)`` for every sample on ``key`` (monitoring tools)."""
-        self._keep(self.session.declare_subscriber(
-            key, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
+        self._keep(
+            self.session.declare_subscriber(
+                key, lambda s: callback(str(s.key_expr), s.payload.to_bytes())
+            )
+        )
 
     # query ---------------------------------------------------------------------------------
-    def queryable(self, key: str, handler: Callable[[Request], list[tuple[str, bytes, str]]]) -> None:
-        """Serve queries on ``key``: ``handler(request)`` returns ``[(reply_key, payload, encoding)]``.
+    def queryable(
+        self, key: str, handler: Callable[[Request], list[tuple[str, bytes, str]]]
+    ) -> None:
+        """Serve queries on ``key``: ``handler(request)`` returns ``[(key, payload, encoding)]``.
 
         A handler that raises a WastedepthError (bad parameter) answers with a reply error
         carrying the message; other exceptions are logged and answered with an error too.
@@ -362,8 +394,9 @@ class Transport:
         from wastedepth.errors import WastedepthError
 
         def on_query(query: zenoh.Query) -> None:
-            req = Request(str(query.key_expr), parse_parameters(str(query.parameters)),
-                          str(query.selector))
+            req = Request(
+                str(query.key_expr), parse_parameters(str(query.parameters)), str(query.selector)
+            )
             try:
                 replies = handler(req)
             except WastedepthError as e:
@@ -378,18 +411,24 @@ class Transport:
 
         self._keep(self.session.declare_queryable(key, on_query))
 
-    def get(self, key: str, params: dict[str, object] | None = None,
-            timeout: float = 2.0) -> list[Reply]:
+    def get(
+        self, key: str, params: dict[str, object] | None = None, timeout: float = 2.0
+    ) -> list[Reply]:
         """Query ``key`` (wildcards allowed) with ``params``; every reply from every queryable."""
         selector = key
         if params:
             selector += "?" + ";".join(f"{k}={v}" for k, v in params.items() if v is not None)
         out = []
-        for r in self.session.get(selector, target=zenoh.QueryTarget.ALL,
-                                  consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout):
+        for r in self.session.get(
+            selector,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=timeout,
+        ):
             if r.ok is not None:
-                out.append(Reply(str(r.ok.key_expr), r.ok.payload.to_bytes(),
-                                 encoding=str(r.ok.encoding)))
+                out.append(
+                    Reply(str(r.ok.key_expr), r.ok.payload.to_bytes(), encoding=str(r.ok.encoding))
+                )
             else:
                 out.append(Reply(key, None, r.err.payload.to_string()))
         return out
@@ -401,8 +440,11 @@ class Transport:
 
     def alive_keys(self, key: str, timeout: float = 1.0) -> list[str]:
         """The keys of the liveliness tokens alive now that match ``key``."""
-        return sorted(str(r.ok.key_expr) for r in self.session.liveliness().get(key, timeout=timeout)
-                      if r.ok is not None)
+        return sorted(
+            str(r.ok.key_expr)
+            for r in self.session.liveliness().get(key, timeout=timeout)
+            if r.ok is not None
+        )
 
     def on_alive(self, key: str, callback: Callable[[str, bool], None]) -> None:
         """``callback(key, alive)`` when a matching token appears (True) or disappears (False)."""
@@ -430,9 +472,18 @@ class Publisher:
         self._pub.put(encode_json(msg), encoding=zenoh.Encoding(JSON))
 
 
-def open_router(listen: Iterable[str] = (DEFAULT_ROUTER,), config_file: str | None = None,
-                cfg: Iterable[str] = (), multicast_scouting: bool = False) -> Transport:
+def open_router(
+    listen: Iterable[str] = (DEFAULT_ROUTER,),
+    config_file: str | None = None,
+    cfg: Iterable[str] = (),
+    multicast_scouting: bool = False,
+) -> Transport:
     """A zenoh-python session in router mode listening on ``listen`` (no external zenohd)."""
-    conf = make_config(mode="router", listen=listen, config_file=config_file, cfg=cfg,
-                       multicast_scouting=multicast_scouting)
+    conf = make_config(
+        mode="router",
+        listen=listen,
+        config_file=config_file,
+        cfg=cfg,
+        multicast_scouting=multicast_scouting,
+    )
     return Transport.open(conf)

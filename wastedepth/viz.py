@@ -25,7 +25,9 @@ def _turbo_lut() -> np.ndarray:
     return cv2.applyColorMap(ramp, cv2.COLORMAP_TURBO)[:, 0, ::-1].copy()
 
 
-def depth_range(*depths: np.ndarray, default: tuple[float, float] = (0.3, 10.0)) -> tuple[float, float]:
+def depth_range(
+    *depths: np.ndarray, default: tuple[float, float] = (0.3, 10.0)
+) -> tuple[float, float]:
     """A colour range (metres) covering the 2nd-98th percentile of the non-zero depths given."""
     vals = [d[d > 0] for d in depths if d is not None]
     vals = [v for v in vals if v.size]
@@ -99,9 +101,14 @@ def draw_sources(
     out[have] = colorize(dots, vmin, vmax)[have]
     if legend:
         n_cam, n_lid = int(cam.sum()), int((s == SOURCE_LIDAR).sum())
-        out = draw_legend(out, [(f"camera  {n_cam} px (grey, bright = near)", (200, 200, 200)),
-                                (f"LiDAR  {n_lid} px", (255, 120, 40)),
-                                ("no data", (0, 0, 0))])
+        out = draw_legend(
+            out,
+            [
+                (f"camera  {n_cam} px (grey, bright = near)", (200, 200, 200)),
+                (f"LiDAR  {n_lid} px", (255, 120, 40)),
+                ("no data", (0, 0, 0)),
+            ],
+        )
         out = draw_colorbar(out, vmin, vmax)
     return out
 
@@ -168,7 +175,12 @@ def _dashed_rect(img: np.ndarray, region, color, dash: int = 6) -> None:
     if x1 <= x0 or y1 <= y0:
         return
     x1, y1 = x1 - 1, y1 - 1
-    for a, b2, fixed, horiz in ((x0, x1, y0, True), (x0, x1, y1, True), (y0, y1, x0, False), (y0, y1, x1, False)):
+    for a, b2, fixed, horiz in (
+        (x0, x1, y0, True),
+        (x0, x1, y1, True),
+        (y0, y1, x0, False),
+        (y0, y1, x1, False),
+    ):
         for s in range(a, b2 + 1, 2 * dash):
             e = min(s + dash, b2)
             p, q = ((s, fixed), (e, fixed)) if horiz else ((fixed, s), (fixed, e))
@@ -191,19 +203,27 @@ def draw_colorbar(
     x0, y0 = w - panel_w - 6, (h - bar_h) // 2 + tht // 2
     if x0 < 0 or bar_h < 20:
         return out
-    pan = out[max(y0 - 2 * tht - 16, 0):y0 + bar_h + 8, x0:x0 + panel_w]
+    pan = out[max(y0 - 2 * tht - 16, 0) : y0 + bar_h + 8, x0 : x0 + panel_w]
     pan[:] = (pan.astype(np.float32) * 0.35).astype(np.uint8)
     lut = _turbo_lut()
     rows = lut[np.linspace(0, 255, bar_h).astype(int)]
-    out[y0:y0 + bar_h, x0 + 6:x0 + 6 + bar_w] = rows[:, None, :]
+    out[y0 : y0 + bar_h, x0 + 6 : x0 + 6 + bar_w] = rows[:, None, :]
     cv2.putText(out, title, (x0 + 4, y0 - tht - 6), _FONT, scale, (255, 255, 255), th, cv2.LINE_AA)
     for k in range(ticks):
         f = k / (ticks - 1)
         y = y0 + int(f * (bar_h - 1))
         val = vmin + f * (vmax - vmin)
         cv2.line(out, (x0 + 6 + bar_w, y), (x0 + 9 + bar_w, y), (255, 255, 255), 1)
-        cv2.putText(out, f"{val:.1f}", (x0 + 12 + bar_w, y + tht // 2), _FONT, scale,
-                    (255, 255, 255), th, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            f"{val:.1f}",
+            (x0 + 12 + bar_w, y + tht // 2),
+            _FONT,
+            scale,
+            (255, 255, 255),
+            th,
+            cv2.LINE_AA,
+        )
     return out
 
 
@@ -218,13 +238,15 @@ def draw_legend(img: np.ndarray, items: list[tuple[str, tuple[int, int, int]]]) 
     ph = lh * len(items) + 8
     if pw >= out.shape[1] or ph >= out.shape[0]:
         return out
-    pan = out[4:4 + ph, 4:4 + pw]
+    pan = out[4 : 4 + ph, 4 : 4 + pw]
     pan[:] = (pan.astype(np.float32) * 0.35 + 40).astype(np.uint8)
     for k, (text, color) in enumerate(items):
         y = 8 + k * lh
         cv2.rectangle(out, (10, y + 2), (10 + lh - 8, y + lh - 6), color, -1)
         cv2.rectangle(out, (10, y + 2), (10 + lh - 8, y + lh - 6), (255, 255, 255), 1)
-        cv2.putText(out, text, (10 + lh, y + lh - 8), _FONT, scale, (255, 255, 255), th, cv2.LINE_AA)
+        cv2.putText(
+            out, text, (10 + lh, y + lh - 8), _FONT, scale, (255, 255, 255), th, cv2.LINE_AA
+        )
     return out
 
 
@@ -243,13 +265,17 @@ def overlay(
     faintly), each box labelled with its depth, and a colour bar."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"rgb: expected (H, W, 3), got {rgb.shape}")
-    vr = vrange or depth_range(*(a for a in (lidar_depth_m, None if fused is None else fused.depth_m)))
+    vr = vrange or depth_range(
+        *(a for a in (lidar_depth_m, None if fused is None else fused.depth_m))
+    )
     if lidar_depth_m is not None and np.any(lidar_depth_m > 0):
         out = draw_depth_points(rgb, lidar_depth_m, vrange=vr, radius=max(1, rgb.shape[1] // 640))
     elif fused is not None:
         col = colorize(fused.depth_m, *vr)
         have = (fused.depth_m > 0)[..., None]
-        out = np.where(have, (0.45 * rgb + 0.55 * col).astype(np.uint8), (rgb * 0.6).astype(np.uint8))
+        out = np.where(
+            have, (0.45 * rgb + 0.55 * col).astype(np.uint8), (rgb * 0.6).astype(np.uint8)
+        )
     else:
         out = rgb.copy()
     if xyxy is not None and len(xyxy):

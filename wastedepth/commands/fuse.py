@@ -26,28 +26,74 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--image", required=True, help="RGB image (PNG/JPEG); gives the image size")
-    parser.add_argument("--depth", help="camera depth aligned to the image: 16-bit PNG (see --depth-scale) or .npy metres")
-    parser.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001: mm)")
-    parser.add_argument("--lidar", help="LiDAR scan: KITTI .bin (float32 Nx4), .pcd (ASCII/binary) or .npy (Nx3+)")
-    parser.add_argument("--calib", required=True,
-                        help="calibration: project JSON, OpenCV/ROS YAML, KITTI calib txt, RealSense/Open3D JSON")
-    parser.add_argument("--boxes", default="[]",
-                        help='JSON list of {"xyxy": [x1, y1, x2, y2], "label": "..."}, a file holding it, or - (stdin)')
-    parser.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS + ("center", "mean", "closest"),
-                        help=f"depth estimator (default {DEFAULT_METHOD})")
-    parser.add_argument("--shrink", type=float, default=DEFAULT_SHRINK,
-                        help=f"fraction removed from each box side about its centre (default {DEFAULT_SHRINK})")
-    parser.add_argument("--densify", type=int, default=2, metavar="FACTOR",
-                        help="LiDAR densification factor between beams (1 = none; default 2)")
-    parser.add_argument("--lidar-model", default="vlp16",
-                        help="beam elevations for densification: vlp16 (default), auto (from the scan), "
-                             "a ring count (evenly spread over the scan's elevations) or a comma list of degrees")
-    parser.add_argument("--camera-range", type=float, nargs=2, default=(0.3, 3.0), metavar=("MIN", "MAX"),
-                        help="metres where the camera depth is trusted (default 0.3 3.0)")
-    parser.add_argument("--lidar-min", type=float, default=3.0, help="metres from which the LiDAR is trusted (default 3.0)")
-    parser.add_argument("--json", action="store_true", help="print a JSON array: one object per input box, in order")
-    parser.add_argument("--overlay", metavar="PNG", help="write the image with projected depth and labelled boxes")
-    parser.add_argument("--sources", metavar="PNG", help="write the fused depth coloured by sensor (camera / LiDAR)")
+    parser.add_argument(
+        "--depth",
+        help="camera depth aligned to the image: 16-bit PNG (see --depth-scale) or .npy metres",
+    )
+    parser.add_argument(
+        "--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001: mm)"
+    )
+    parser.add_argument(
+        "--lidar", help="LiDAR scan: KITTI .bin (float32 Nx4), .pcd (ASCII/binary) or .npy (Nx3+)"
+    )
+    parser.add_argument(
+        "--calib",
+        required=True,
+        help="calibration: project JSON, OpenCV/ROS YAML, KITTI calib txt, RealSense/Open3D JSON",
+    )
+    parser.add_argument(
+        "--boxes",
+        default="[]",
+        help='JSON list of {"xyxy": [x1, y1, x2, y2], "label": "..."}, a file of it, or - (stdin)',
+    )
+    parser.add_argument(
+        "--method",
+        default=DEFAULT_METHOD,
+        choices=METHODS + ("center", "mean", "closest"),
+        help=f"depth estimator (default {DEFAULT_METHOD})",
+    )
+    parser.add_argument(
+        "--shrink",
+        type=float,
+        default=DEFAULT_SHRINK,
+        help=f"fraction removed from each box side about its centre (default {DEFAULT_SHRINK})",
+    )
+    parser.add_argument(
+        "--densify",
+        type=int,
+        default=2,
+        metavar="FACTOR",
+        help="LiDAR densification factor between beams (1 = none; default 2)",
+    )
+    parser.add_argument(
+        "--lidar-model",
+        default="vlp16",
+        help="beam elevations for densification: vlp16 (default), auto (from the scan), "
+        "a ring count (evenly spread over the scan's elevations) or a comma list of degrees",
+    )
+    parser.add_argument(
+        "--camera-range",
+        type=float,
+        nargs=2,
+        default=(0.3, 3.0),
+        metavar=("MIN", "MAX"),
+        help="metres where the camera depth is trusted (default 0.3 3.0)",
+    )
+    parser.add_argument(
+        "--lidar-min",
+        type=float,
+        default=3.0,
+        help="metres from which the LiDAR is trusted (default 3.0)",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print a JSON array: one object per input box, in order"
+    )
+    parser.add_argument(
+        "--overlay", metavar="PNG", help="write the image with projected depth and labelled boxes"
+    )
+    parser.add_argument(
+        "--sources", metavar="PNG", help="write the fused depth coloured by sensor (camera / LiDAR)"
+    )
 
 
 def parse_boxes(text: str) -> tuple[list[list[float]], list[str]]:
@@ -74,7 +120,10 @@ def parse_boxes(text: str) -> tuple[list[list[float]], list[str]]:
             except (TypeError, ValueError):
                 ok = False
         if not ok:
-            raise InputError(f'--boxes: entry {i}: expected {{"xyxy": [x1, y1, x2, y2], "label": ...}}, got {item!r}')
+            raise InputError(
+                f'--boxes: entry {i}: expected {{"xyxy": [x1, y1, x2, y2], "label": ...}}, '
+                f"got {item!r}"
+            )
         boxes.append(xyxy)
         label = item.get("label", item.get("class", "")) if isinstance(item, dict) else ""
         labels.append(str(label) if label is not None else "")
@@ -111,7 +160,10 @@ def lidar_model_from_arg(spec: str, scan):
     try:
         values = [float(v) for v in s.split(",") if v.strip()]
     except ValueError:
-        raise InputError(f"--lidar-model: expected vlp16, auto, a ring count or a comma list of degrees, got {spec!r}") from None
+        raise InputError(
+            "--lidar-model: expected vlp16, auto, a ring count or a comma list of degrees, "
+            f"got {spec!r}"
+        ) from None
     if len(values) == 1 and values[0].is_integer() and "," not in s:
         n = int(values[0])
         if n < 2:
@@ -120,8 +172,11 @@ def lidar_model_from_arg(spec: str, scan):
         lo, hi = min(inferred.elevations_deg), max(inferred.elevations_deg)
         import numpy as np
 
-        return LidarModel(name=f"{n}-ring", elevations_deg=tuple(np.linspace(lo, hi, n).tolist()),
-                          azimuth_step_deg=inferred.azimuth_step_deg)
+        return LidarModel(
+            name=f"{n}-ring",
+            elevations_deg=tuple(np.linspace(lo, hi, n).tolist()),
+            azimuth_step_deg=inferred.azimuth_step_deg,
+        )
     if len(values) < 2:
         raise InputError(f"--lidar-model: an elevation list needs at least 2 values, got {spec!r}")
     return LidarModel(name="custom", elevations_deg=tuple(values))
@@ -140,7 +195,9 @@ def run(args: argparse.Namespace) -> int:
 
     rgb = io.read_image_rgb(args.image)
     h, w = rgb.shape[:2]
-    calib = load_calibration(args.calib, image_size=(w, h), require_extrinsics=args.lidar is not None)
+    calib = load_calibration(
+        args.calib, image_size=(w, h), require_extrinsics=args.lidar is not None
+    )
     depth_raw, scale = (None, args.depth_scale)
     if args.depth:
         depth_raw, scale = io.read_depth(args.depth, args.depth_scale)
@@ -160,22 +217,35 @@ def run(args: argparse.Namespace) -> int:
             seen = lidar_model_from_scan(scan)
             if abs(seen.n_rings - model.n_rings) > 0.25 * model.n_rings:
                 print(
-                    f"wastedepth fuse: note: {args.lidar} has no ring field and its elevations show "
-                    f"about {seen.n_rings} beams, not the {model.n_rings} of {model.name}; densifying "
+                    f"wastedepth fuse: note: {args.lidar} has no ring field and its elevations "
+                    f"show about {seen.n_rings} beams, not the {model.n_rings} of {model.name}; "
+                    "densifying "
                     "with the beams inferred from the scan (--lidar-model auto)",
                     file=sys.stderr,
                 )
                 model = seen
     cmin, cmax = args.camera_range
-    cfg = FusionConfig(camera_min_m=cmin, camera_max_m=cmax, camera_fill_max_m=max(10.0, cmax),
-                       lidar_min_m=args.lidar_min, densify_factor=args.densify)
+    cfg = FusionConfig(
+        camera_min_m=cmin,
+        camera_max_m=cmax,
+        camera_fill_max_m=max(10.0, cmax),
+        lidar_min_m=args.lidar_min,
+        densify_factor=args.densify,
+    )
     pipe = DepthPipeline(calib, model, cfg)
     if depth_raw is None and scan is None:
-        print("wastedepth fuse: note: neither --depth nor --lidar given: no depth data", file=sys.stderr)
+        print(
+            "wastedepth fuse: note: neither --depth nor --lidar given: no depth data",
+            file=sys.stderr,
+        )
     fused = pipe.fuse(depth_raw, scale, scan)
     boxes, labels = parse_boxes(_read_boxes_arg(args.boxes))
-    objs = pipe.estimate(fused, np.asarray(boxes, dtype=np.float64).reshape(-1, 4),
-                         method=args.method, shrink=args.shrink)
+    objs = pipe.estimate(
+        fused,
+        np.asarray(boxes, dtype=np.float64).reshape(-1, 4),
+        method=args.method,
+        shrink=args.shrink,
+    )
     recs = objs.to_dicts(labels)
     for rec, box in zip(recs, boxes, strict=True):
         rec["xyxy"] = box
@@ -183,23 +253,43 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(recs))
     else:
         st = pipe.stats
-        print(f"{args.image} {w}x{h}: camera depth {'yes' if depth_raw is not None else 'no'}, "
-              f"LiDAR {'%d points' % st.points_in if scan is not None else 'no'}"
-              + (f" ({st.nonfinite_points} non-finite dropped)" if st.nonfinite_points else "")
-              + (f", {st.points_projected} after x{args.densify} densification"
-                 if scan is not None and model is not None else ""))
+        print(
+            f"{args.image} {w}x{h}: camera depth {'yes' if depth_raw is not None else 'no'}, "
+            f"LiDAR {f'{st.points_in} points' if scan is not None else 'no'}"
+            + (f" ({st.nonfinite_points} non-finite dropped)" if st.nonfinite_points else "")
+            + (
+                f", {st.points_projected} after x{args.densify} densification"
+                if scan is not None and model is not None
+                else ""
+            )
+        )
         print(f"method {objs.method}, shrink {objs.shrink:g}")
-        print(f"{'#':>3}  {'label':<14} {'depth':>9} {'x':>7} {'y':>7} {'n':>6} {'spread':>7} {'cam':>5} {'lidar':>5}")
+        print(
+            f"{'#':>3}  {'label':<14} {'depth':>9} {'x':>7} {'y':>7} {'n':>6} {'spread':>7} "
+            f"{'cam':>5} {'lidar':>5}"
+        )
         for i, r in enumerate(recs):
             if r["valid"]:
                 x, y, _ = r["xyz_m"]
-                print(f"{i:>3}  {r['label']:<14} {r['depth_m']:>7.3f} m {x:>7.2f} {y:>7.2f} {r['n_points']:>6} "
-                      f"{r['spread_m']:>7.3f} {r['frac_camera']:>5.2f} {r['frac_lidar']:>5.2f}")
+                print(
+                    f"{i:>3}  {r['label']:<14} {r['depth_m']:>7.3f} m {x:>7.2f} {y:>7.2f} "
+                    f"{r['n_points']:>6} "
+                    f"{r['spread_m']:>7.3f} {r['frac_camera']:>5.2f} {r['frac_lidar']:>5.2f}"
+                )
             else:
-                print(f"{i:>3}  {r['label']:<14} {'-':>9} {'':>7} {'':>7} {r['n_points']:>6}  {r['reason']}")
+                print(
+                    f"{i:>3}  {r['label']:<14} {'-':>9} {'':>7} {'':>7} {r['n_points']:>6}  "
+                    f"{r['reason']}"
+                )
     if args.overlay:
-        img = viz.overlay(rgb, pipe.last_lidar_depth if scan is not None else None,
-                          np.asarray(boxes).reshape(-1, 4), labels, objs, fused=fused)
+        img = viz.overlay(
+            rgb,
+            pipe.last_lidar_depth if scan is not None else None,
+            np.asarray(boxes).reshape(-1, 4),
+            labels,
+            objs,
+            fused=fused,
+        )
         io.write_image_rgb(args.overlay, img)
     if args.sources:
         io.write_image_rgb(args.sources, viz.draw_sources(fused))

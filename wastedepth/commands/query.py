@@ -26,15 +26,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-score", type=float, help="only objects scoring at least this")
     parser.add_argument("--max-age", type=float, metavar="S", help="only frames younger than S s")
     parser.add_argument("--json", action="store_true", help="JSON lines instead of tables")
-    parser.add_argument("--watch", type=float, nargs="?", const=1.0, metavar="PERIOD",
-                        help="repeat every PERIOD s (default 1) until Ctrl-C")
+    parser.add_argument(
+        "--watch",
+        type=float,
+        nargs="?",
+        const=1.0,
+        metavar="PERIOD",
+        help="repeat every PERIOD s (default 1) until Ctrl-C",
+    )
     parser.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for replies")
 
 
 def default_connect(args: argparse.Namespace) -> None:
     """Clients with no endpoint and no config connect to the local ``wastedepth up`` router."""
-    from wastedepth.transport import CONFIG_ENV, DEFAULT_ROUTER
     import os
+
+    from wastedepth.transport import CONFIG_ENV, DEFAULT_ROUTER
 
     if not args.connect and not args.config and not os.environ.get(CONFIG_ENV):
         args.connect = [DEFAULT_ROUTER]
@@ -44,19 +51,30 @@ def format_table(msg, now_ns: int | None = None) -> str:
     """A text table of one ObjectDepths."""
     now_ns = now_ns or time.time_ns()
     age = (now_ns - msg.stamp_ns) / 1e6
-    flags = [f for f, on in (("stale", msg.stale), ("no-camera-depth", not msg.camera_depth),
-                             ("no-lidar", not msg.lidar)) if on]
-    lines = [f"robot {msg.robot}  frame {msg.seq}  detector {msg.detector_id} ({msg.model_id})  "
-             f"method {msg.method} shrink {msg.shrink:g}  age {age:.0f} ms  "
-             f"latency {msg.latency.total_ms:.1f} ms" + (f"  [{', '.join(flags)}]" if flags else ""),
-             f"{'id':>3} {'class':<12} {'score':>5} {'depth m':>8} {'x m':>7} {'y m':>7} "
-             f"{'points':>7} {'cam%':>5} {'lid%':>5}"]
+    flags = [
+        f
+        for f, on in (
+            ("stale", msg.stale),
+            ("no-camera-depth", not msg.camera_depth),
+            ("no-lidar", not msg.lidar),
+        )
+        if on
+    ]
+    lines = [
+        f"robot {msg.robot}  frame {msg.seq}  detector {msg.detector_id} ({msg.model_id})  "
+        f"method {msg.method} shrink {msg.shrink:g}  age {age:.0f} ms  "
+        f"latency {msg.latency.total_ms:.1f} ms" + (f"  [{', '.join(flags)}]" if flags else ""),
+        f"{'id':>3} {'class':<12} {'score':>5} {'depth m':>8} {'x m':>7} {'y m':>7} "
+        f"{'points':>7} {'cam%':>5} {'lid%':>5}",
+    ]
     for o in msg.objects:
         d = "none" if o.depth_m is None else f"{o.depth_m:.3f}"
         x, y = ("", "") if o.xyz_m is None else (f"{o.xyz_m[0]:.2f}", f"{o.xyz_m[1]:.2f}")
-        lines.append(f"{o.id:>3} {o.class_name:<12.12} {o.score:>5.2f} {d:>8} {x:>7} {y:>7} "
-                     f"{o.n_points:>7} {o.frac_camera * 100:>5.0f} {o.frac_lidar * 100:>5.0f}"
-                     + ("  stale" if o.stale else ""))
+        lines.append(
+            f"{o.id:>3} {o.class_name:<12.12} {o.score:>5.2f} {d:>8} {x:>7} {y:>7} "
+            f"{o.n_points:>7} {o.frac_camera * 100:>5.0f} {o.frac_lidar * 100:>5.0f}"
+            + ("  stale" if o.stale else "")
+        )
     if not msg.objects:
         lines.append("    (no objects)")
     return "\n".join(lines)
@@ -79,15 +97,22 @@ def run(args: argparse.Namespace) -> int:
     from wastedepth.transport import Transport, config_from_args
 
     default_connect(args)
-    params = {"method": args.method, "shrink": args.shrink, "min_score": args.min_score,
-              "max_age": args.max_age, "format": "json"}
+    params = {
+        "method": args.method,
+        "shrink": args.shrink,
+        "min_score": args.min_score,
+        "max_age": args.max_age,
+        "format": "json",
+    }
     status = 0
     with Transport.open(config_from_args(args)) as t:
         while True:
             replies = ask(t, keys.query_objects(args.robot), params, args.timeout)
             if not replies:
-                print(f"no reply from {keys.query_objects(args.robot)} (is fusion running?)",
-                      file=sys.stderr)
+                print(
+                    f"no reply from {keys.query_objects(args.robot)} (is fusion running?)",
+                    file=sys.stderr,
+                )
                 status = 1
             for r in sorted(replies, key=lambda r: r.key):
                 if r.error is not None:

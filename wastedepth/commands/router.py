@@ -37,7 +37,9 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with Transport.open(conf) as t:
-        print(f"wastedepth router {t.zid} listening on {args.listen or 'the config endpoints'}",
-              flush=True)
+        print(
+            f"wastedepth router {t.zid} listening on {args.listen or 'the config endpoints'}",
+            flush=True,
+        )
         stop.wait()
     return 0

@@ -19,8 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="service", metavar="SERVICE", required=True)
     for name in SERVICES:
         mod = importlib.import_module(f"wastedepth.services.{name}")
-        p = sub.add_parser(name, help=mod.__doc__.splitlines()[0],
-                           description=mod.__doc__.splitlines()[0])
+        p = sub.add_parser(
+            name, help=mod.__doc__.splitlines()[0], description=mod.__doc__.splitlines()[0]
+        )
         mod.add_arguments(p)
 
 

@@ -26,14 +26,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def format_status(s, alive: bool) -> str:
     rates = " ".join(f"{k}={v:.1f}/s" for k, v in sorted(s.rates_hz.items()))
-    lat = " ".join(f"{k}={v.median_ms:.1f}/{v.p99_ms:.1f}ms" for k, v in sorted(s.latencies_ms.items()))
+    lat = " ".join(
+        f"{k}={v.median_ms:.1f}/{v.p99_ms:.1f}ms" for k, v in sorted(s.latencies_ms.items())
+    )
     drops = " ".join(f"{k}={v}" for k, v in sorted(s.dropped.items()) if v) or "-"
     rej = " ".join(f"{k}={v}" for k, v in sorted(s.rejected.items())) or "-"
-    return (f"{s.robot}/{s.instance}  {s.service}  {'alive' if alive else 'GONE'}  {s.state}  "
-            f"pid {s.pid}@{s.host}  up {s.uptime_s:.0f}s"
-            + (f"  model {s.model_id}" if s.model_id else "")
-            + f"\n    rates: {rates or '-'}\n    latency median/p99: {lat or '-'}"
-            f"\n    dropped: {drops}\n    rejected: {rej}")
+    return (
+        f"{s.robot}/{s.instance}  {s.service}  {'alive' if alive else 'GONE'}  {s.state}  "
+        f"pid {s.pid}@{s.host}  up {s.uptime_s:.0f}s"
+        + (f"  model {s.model_id}" if s.model_id else "")
+        + f"\n    rates: {rates or '-'}\n    latency median/p99: {lat or '-'}"
+        f"\n    dropped: {drops}\n    rejected: {rej}"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +60,9 @@ def run(args: argparse.Namespace) -> int:
         robots = (args.robot, "_shared") if args.robot != "*" else ("*",)
         alive = set()
         for r in robots:
-            alive |= {k.split("/", 1)[1].replace("/alive/", "/") for k in t.alive_keys(keys.alive(r))}
+            alive |= {
+                k.split("/", 1)[1].replace("/alive/", "/") for k in t.alive_keys(keys.alive(r))
+            }
     with lock:
         names = sorted(set(statuses) | alive)
     if not names:

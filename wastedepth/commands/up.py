@@ -12,7 +12,6 @@ refreshed in place on a terminal and as log lines otherwise (``--no-tty``). Ctrl
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import signal
 import subprocess
@@ -38,12 +37,20 @@ class ServiceSpec:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
-                        help="router endpoint(s) (default tcp/127.0.0.1:7447)")
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="router endpoint(s) (default tcp/127.0.0.1:7447)",
+    )
     parser.add_argument("--robot", default="r1", help="robot name (default r1)")
     src = parser.add_mutually_exclusive_group()
-    src.add_argument("--scenario", default="paper_exp1", help="simulator scenario (default paper_exp1)")
-    src.add_argument("--recording", metavar="DIR", help="replay a folder written by wastedepth simulate")
+    src.add_argument(
+        "--scenario", default="paper_exp1", help="simulator scenario (default paper_exp1)"
+    )
+    src.add_argument(
+        "--recording", metavar="DIR", help="replay a folder written by wastedepth simulate"
+    )
     parser.add_argument("--model", help="detector ONNX model (default: the bundled wastedet.onnx)")
     parser.add_argument("--names", help="class names for --model (file or comma list)")
     parser.add_argument("--method", help="depth method (default: fusion's)")
@@ -98,9 +105,13 @@ class Processes:
         log = self.log_dir / f"{spec.name}.log"
         cmd = [sys.executable, "-m", f"wastedepth.services.{spec.name}", *common, *spec.args]
         with open(log, "wb") as f:
-            self.procs[spec.name] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
-                                                     stdin=subprocess.DEVNULL,
-                                                     start_new_session=True)
+            self.procs[spec.name] = subprocess.Popen(
+                cmd,
+                stdout=f,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+            )
         self.logs[spec.name] = log
 
     def dead(self) -> list[str]:
@@ -177,8 +188,14 @@ def match_truth(msg, truth, min_iou: float = 0.3):
     """Pairs (object, truth object or None): greedy by box IoU against the frame's ground truth."""
     if truth is None:
         return [(o, None) for o in msg.objects]
-    pairs = sorted(((_iou(o.box, t.box), i, j) for i, o in enumerate(msg.objects)
-                    for j, t in enumerate(truth.objects)), reverse=True)
+    pairs = sorted(
+        (
+            (_iou(o.box, t.box), i, j)
+            for i, o in enumerate(msg.objects)
+            for j, t in enumerate(truth.objects)
+        ),
+        reverse=True,
+    )
     got: dict[int, object] = {}
     used = set()
     for iou, i, j in pairs:
@@ -205,34 +222,45 @@ def render(view: View, robot: str) -> str:
         rates = " ".join(f"{k} {v:.1f}/s" for k, v in sorted(s.rates_hz.items()))
         bad = sum(s.rejected.values())
         drops = sum(s.dropped.values())
-        lines.append(f"  {name:<22} {'alive' if name in alive else 'GONE ':<5} {rates}"
-                     f"  drops {drops}  rejected {bad}")
+        lines.append(
+            f"  {name:<22} {'alive' if name in alive else 'GONE ':<5} {rates}"
+            f"  drops {drops}  rejected {bad}"
+        )
     if msg is None:
         return "\n".join([f"wastedepth up: robot {robot}: waiting for objects...", *lines])
     age_ms = (time.time_ns() - msg.stamp_ns) / 1e6
-    head = (f"wastedepth up  robot {msg.robot}  frame {msg.seq}  detector {msg.detector_id} "
-            f"({msg.model_id})  method {msg.method} shrink {msg.shrink:g}\n"
-            f"latency capture->objects {msg.latency.total_ms:.1f} ms (inference "
-            f"{msg.latency.inference_ms:.1f}, fusion {msg.latency.fusion_ms:.1f}, estimate "
-            f"{msg.latency.estimate_ms:.1f})  age {age_ms:.0f} ms"
-            + ("  STALE" if msg.stale else "")
-            + ("" if msg.camera_depth else "  [no camera depth]")
-            + ("" if msg.lidar else "  [no LiDAR]"))
-    rows = [f"{'id':>3} {'class':<10} {'score':>5} {'depth m':>8} {'truth m':>8} "
-            f"{'error m':>8} {'cam%':>5} {'lid%':>5} {'points':>7} stale"]
+    head = (
+        f"wastedepth up  robot {msg.robot}  frame {msg.seq}  detector {msg.detector_id} "
+        f"({msg.model_id})  method {msg.method} shrink {msg.shrink:g}\n"
+        f"latency capture->objects {msg.latency.total_ms:.1f} ms (inference "
+        f"{msg.latency.inference_ms:.1f}, fusion {msg.latency.fusion_ms:.1f}, estimate "
+        f"{msg.latency.estimate_ms:.1f})  age {age_ms:.0f} ms"
+        + ("  STALE" if msg.stale else "")
+        + ("" if msg.camera_depth else "  [no camera depth]")
+        + ("" if msg.lidar else "  [no LiDAR]")
+    )
+    rows = [
+        f"{'id':>3} {'class':<10} {'score':>5} {'depth m':>8} {'truth m':>8} "
+        f"{'error m':>8} {'cam%':>5} {'lid%':>5} {'points':>7} stale"
+    ]
     for o, t in match_truth(msg, truth):
         d = "none" if o.depth_m is None else f"{o.depth_m:.3f}"
         tt = "" if t is None else f"{t.depth_m:.3f}"
         e = "" if (t is None or o.depth_m is None) else f"{o.depth_m - t.depth_m:+.3f}"
-        rows.append(f"{o.id:>3} {o.class_name:<10.10} {o.score:>5.2f} {d:>8} {tt:>8} {e:>8} "
-                    f"{o.frac_camera * 100:>5.0f} {o.frac_lidar * 100:>5.0f} {o.n_points:>7} "
-                    f"{'yes' if o.stale else ''}")
+        rows.append(
+            f"{o.id:>3} {o.class_name:<10.10} {o.score:>5.2f} {d:>8} {tt:>8} {e:>8} "
+            f"{o.frac_camera * 100:>5.0f} {o.frac_lidar * 100:>5.0f} {o.n_points:>7} "
+            f"{'yes' if o.stale else ''}"
+        )
     if truth is not None:
-        rows.append(f"ground truth: {len(truth.objects)} objects in this frame, "
-                    f"{len(msg.objects)} detected")
+        rows.append(
+            f"ground truth: {len(truth.objects)} objects in this frame, {len(msg.objects)} detected"
+        )
     if errs is not None and errs.size:
-        rows.append(f"|error| over {frames} frames: median {np.median(errs):.3f} m, "
-                    f"p90 {np.percentile(errs, 90):.3f} m")
+        rows.append(
+            f"|error| over {frames} frames: median {np.median(errs):.3f} m, "
+            f"p90 {np.percentile(errs, 90):.3f} m"
+        )
     return "\n".join([head, *rows, "services:", *lines])
 
 
@@ -274,14 +302,18 @@ def run(args: argparse.Namespace) -> int:
             dead = procs.dead()
             if dead:
                 for name in dead:
-                    print(f"\nwastedepth up: service {name} exited "
-                          f"({procs.procs[name].returncode}); last log lines:\n{procs.tail(name)}",
-                          file=sys.stderr)
+                    print(
+                        f"\nwastedepth up: service {name} exited "
+                        f"({procs.procs[name].returncode}); last log lines:\n{procs.tail(name)}",
+                        file=sys.stderr,
+                    )
                 code = 1
                 break
             text = render(view, args.robot)
             if tty:
-                sys.stdout.write((f"\x1b[{last_lines}F" if last_lines else "") + "\x1b[J" + text + "\n")
+                sys.stdout.write(
+                    (f"\x1b[{last_lines}F" if last_lines else "") + "\x1b[J" + text + "\n"
+                )
                 last_lines = text.count("\n") + 1
             else:
                 sys.stdout.write(text + "\n\n")
@@ -299,5 +331,3 @@ def run(args: argparse.Namespace) -> int:
         code = 1
     print(f"wastedepth up: stopped ({', '.join(f'{n} {c}' for n, c in codes.items())})")
     return code
-
-

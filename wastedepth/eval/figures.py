@@ -21,7 +21,9 @@ from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def colorize_depth(depth_m: np.ndarray, max_m: float, min_m: float = 0.0, cmap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+def colorize_depth(
+    depth_m: np.ndarray, max_m: float, min_m: float = 0.0, cmap: int = cv2.COLORMAP_TURBO
+) -> np.ndarray:
     """(H, W, 3) BGR: depth through a colour map (near = blue end), black where depth is 0."""
     d = np.asarray(depth_m, np.float32)
     t = np.clip((d - min_m) / max(max_m - min_m, 1e-6), 0, 1)
@@ -46,7 +48,16 @@ def _label(img: np.ndarray, text: str, x: int, y: int, color, scale: float = 0.4
     y = int(np.clip(y, h + 4, H - 1))
     cv2.rectangle(img, (x, y - h - 4), (x + w + 4, y + base - 2), color, -1)
     lum = 0.114 * color[0] + 0.587 * color[1] + 0.299 * color[2]
-    cv2.putText(img, text, (x + 2, y - 2), FONT, scale, (0, 0, 0) if lum > 140 else (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        text,
+        (x + 2, y - 2),
+        FONT,
+        scale,
+        (0, 0, 0) if lum > 140 else (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
 
 
 def annotate(
@@ -82,7 +93,13 @@ def annotate(
             if t is not None and np.isfinite(t):
                 err = e - t
                 text += f" err {err * 1000:+.0f} mm" if abs(err) < 1 else f" err {err:+.2f} m"
-                color = (60, 200, 60) if abs(err) <= 0.05 else (0, 165, 255) if abs(err) <= 0.2 else (40, 40, 230)
+                color = (
+                    (60, 200, 60)
+                    if abs(err) <= 0.05
+                    else (0, 165, 255)
+                    if abs(err) <= 0.2
+                    else (40, 40, 230)
+                )
         x1, y1, x2, y2 = (int(round(v)) for v in b)
         cv2.rectangle(img, (x1, y1), (x2 - 1, y2 - 1), color, 2)
         if regions is not None:
@@ -94,7 +111,9 @@ def annotate(
     return img
 
 
-def overlay_depth(rgb: np.ndarray, depth_m: np.ndarray, max_m: float, *, radius: int = 1, dim: float = 0.6) -> np.ndarray:
+def overlay_depth(
+    rgb: np.ndarray, depth_m: np.ndarray, max_m: float, *, radius: int = 1, dim: float = 0.6
+) -> np.ndarray:
     """The (dimmed) image with every non-zero depth pixel drawn in its depth colour (BGR)."""
     img = (cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR) * dim).astype(np.uint8)
     col = colorize_depth(depth_m, max_m)
@@ -131,14 +150,22 @@ def sources_panel(
     cam = fused.source == SOURCE_CAMERA
     lid = fused.source == SOURCE_LIDAR
     ramp = (110 + 145 * t).astype(np.uint8)
-    c[cam] = np.stack([ramp[cam], (ramp[cam] * 0.6).astype(np.uint8), np.zeros(cam.sum(), np.uint8)], -1)
+    c[cam] = np.stack(
+        [ramp[cam], (ramp[cam] * 0.6).astype(np.uint8), np.zeros(cam.sum(), np.uint8)], -1
+    )
     # LiDAR pixels are thin beam lines: drawn 3 px wide (over camera pixels) to be visible.
     grown = spread_points(np.where(lid, fused.depth_m, 0), 3) > 0
     tl = np.clip(1 - spread_points(np.where(lid, fused.depth_m, 0), 3) / max_m, 0, 1)
     rl = (150 + 105 * tl).astype(np.uint8)
-    c[grown] = np.stack([np.zeros(grown.sum(), np.uint8), (rl[grown] * 0.45).astype(np.uint8), rl[grown]], -1)
+    c[grown] = np.stack(
+        [np.zeros(grown.sum(), np.uint8), (rl[grown] * 0.45).astype(np.uint8), rl[grown]], -1
+    )
     tiles = []
-    for img, name in ((a, "(a) camera depth"), (b, "(b) LiDAR depth"), (c, "(c) fused source: blue=camera, red=LiDAR")):
+    for img, name in (
+        (a, "(a) camera depth"),
+        (b, "(b) LiDAR depth"),
+        (c, "(c) fused source: blue=camera, red=LiDAR"),
+    ):
         h = int(round(H * width / W))
         t_img = cv2.resize(img, (width, h), interpolation=cv2.INTER_NEAREST)
         _label(t_img, name, 3, 18, (255, 255, 255), 0.45)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wastedepth.calib import CameraIntrinsics, Calibration
+from wastedepth.calib import Calibration, CameraIntrinsics
 from wastedepth.sensors import LidarModel
 from wastedepth.types import Detections, LidarScan
 
@@ -97,7 +97,9 @@ def read_labels(path: str | Path) -> list[KittiObject]:
             raise ValueError(f"{path}:{n}: expected 15 fields, got {len(f)}")
         v = [float(x) for x in f[1:15]]
         out.append(
-            KittiObject(f[0], v[0], int(v[1]), tuple(v[3:7]), tuple(v[7:10]), tuple(v[10:13]), v[13])
+            KittiObject(
+                f[0], v[0], int(v[1]), tuple(v[3:7]), tuple(v[7:10]), tuple(v[10:13]), v[13]
+            )
         )
     return out
 
@@ -179,15 +181,23 @@ def lidar_model_from_scan(scan: LidarScan, name: str) -> LidarModel:
         ok = ~np.isnan(elev)
         elev[~ok] = np.interp(idx[~ok], idx[ok], elev[ok])
     step = float(np.median(steps)) if steps else 0.17
-    return LidarModel(name=name, elevations_deg=tuple(elev.tolist()), azimuth_step_deg=step,
-                      min_range_m=1.0, max_range_m=120.0, range_noise_m=0.02)  # fmt: skip
+    return LidarModel(
+        name=name,
+        elevations_deg=tuple(elev.tolist()),
+        azimuth_step_deg=step,
+        min_range_m=1.0,
+        max_range_m=120.0,
+        range_noise_m=0.02,
+    )
 
 
 def thin_rings(scan: LidarScan, every: int = 4) -> LidarScan:
     """Keep rings 0, every, 2*every, ... renumbered 0, 1, 2, ... (64 beams -> 16 for every=4)."""
     keep = scan.ring % every == 0
     out = scan.select(keep)
-    return LidarScan(out.xyz, out.intensity, (out.ring // every).astype(np.uint16), out.time_s, out.stamp_ns)
+    return LidarScan(
+        out.xyz, out.intensity, (out.ring // every).astype(np.uint16), out.time_s, out.stamp_ns
+    )
 
 
 def _scan_from_bin(path: Path) -> LidarScan:
@@ -211,7 +221,9 @@ def _image_size(path: Path) -> tuple[int, int]:
     return img.shape[1], img.shape[0]
 
 
-def _frame(name, image, scan_path, P2, T_rect, objects, reduced, notes=(), calib_txt=None) -> KittiFrame:
+def _frame(
+    name, image, scan_path, P2, T_rect, objects, reduced, notes=(), calib_txt=None
+) -> KittiFrame:
     w, h = _image_size(image)
     scan = _scan_from_bin(scan_path)
     model = lidar_model_from_scan(scan, "HDL-64E (rings inferred)")
@@ -224,7 +236,9 @@ def _frame(name, image, scan_path, P2, T_rect, objects, reduced, notes=(), calib
     return KittiFrame(name, image, scan, model, calib, T_rect, objects, reduced, list(notes))
 
 
-def load_frames(root: str | Path, *, limit: int | None = None) -> tuple[list[KittiFrame], list[str]]:
+def load_frames(
+    root: str | Path, *, limit: int | None = None
+) -> tuple[list[KittiFrame], list[str]]:
     """The KITTI sample frames under ``root`` (``kitti_object_samples/``) and notes on skipped ones.
 
     Frames: ``training/000000``-``000005``, ``pointpillars_demo_000134`` and
@@ -239,17 +253,31 @@ def load_frames(root: str | Path, *, limit: int | None = None) -> tuple[list[Kit
         sid = calib_path.stem
         mats = read_matrices(calib_path)
         frames.append(
-            _frame(f"training/{sid}", tr / "image_2" / f"{sid}.png", tr / "velodyne" / f"{sid}.bin",
-                   mats["P2"], rect_from_matrices(mats), read_labels(tr / "label_2" / f"{sid}.txt"),
-                   reduced=False, calib_txt=calib_path)  # fmt: skip
+            _frame(
+                f"training/{sid}",
+                tr / "image_2" / f"{sid}.png",
+                tr / "velodyne" / f"{sid}.bin",
+                mats["P2"],
+                rect_from_matrices(mats),
+                read_labels(tr / "label_2" / f"{sid}.txt"),
+                reduced=False,
+                calib_txt=calib_path,
+            )
         )
     pp = root / "pointpillars_demo_000134"
     if (pp / "000134.bin").exists():
         mats = read_matrices(pp / "000134.txt")
         frames.append(
-            _frame("pointpillars/000134", pp / "000134.png", pp / "000134.bin", mats["P2"],
-                   rect_from_matrices(mats), read_labels(pp / "000134_gt.txt"), reduced=True,
-                   calib_txt=pp / "000134.txt")  # fmt: skip
+            _frame(
+                "pointpillars/000134",
+                pp / "000134.png",
+                pp / "000134.bin",
+                mats["P2"],
+                rect_from_matrices(mats),
+                read_labels(pp / "000134_gt.txt"),
+                reduced=True,
+                calib_txt=pp / "000134.txt",
+            )
         )
     mm = root / "mmdet3d_demo_000008"
     if (mm / "000008.pkl").exists():
@@ -273,13 +301,32 @@ def _mmdet3d_frame(folder: Path) -> KittiFrame:
         x, y, z, length, h, w, ry = (float(v) for v in inst["bbox_3d"])
         label = int(inst["bbox_label"])
         kind = "DontCare" if label < 0 else ("Pedestrian", "Cyclist", "Car")[label]
-        objects.append(KittiObject(kind, float(inst.get("truncated", 0.0)), int(inst.get("occluded", 0)),
-                                   tuple(float(v) for v in inst["bbox"]), (h, w, length), (x, y, z), ry))  # fmt: skip
-    return _frame("mmdet3d/000008", folder / "000008.png", folder / "000008.bin", P2, T_rect, objects,
-                  reduced=True, notes=["labels and calibration from the mmdet3d info pickle"])  # fmt: skip
+        objects.append(
+            KittiObject(
+                kind,
+                float(inst.get("truncated", 0.0)),
+                int(inst.get("occluded", 0)),
+                tuple(float(v) for v in inst["bbox"]),
+                (h, w, length),
+                (x, y, z),
+                ry,
+            )
+        )
+    return _frame(
+        "mmdet3d/000008",
+        folder / "000008.png",
+        folder / "000008.bin",
+        P2,
+        T_rect,
+        objects,
+        reduced=True,
+        notes=["labels and calibration from the mmdet3d info pickle"],
+    )
 
 
-def points_in_box(xyz_rect: np.ndarray, obj: KittiObject, *, ground_margin_m: float = GROUND_MARGIN_M) -> np.ndarray:
+def points_in_box(
+    xyz_rect: np.ndarray, obj: KittiObject, *, ground_margin_m: float = GROUND_MARGIN_M
+) -> np.ndarray:
     """(N,) bool: which rectified-camera points lie inside the object's 3D box.
 
     The box frame: origin at the bottom centre, x along the length (yaw ``rotation_y`` about
@@ -324,7 +371,9 @@ def ground_truth(frame: KittiFrame) -> tuple[list[GroundTruth], list[str]]:
         inside = points_in_box(rect, obj)
         n = int(inside.sum())
         if n < MIN_GT_POINTS:
-            skipped.append(f"{frame.name} #{i} {obj.kind} at z={obj.loc_m[2]:.1f} m: {n} LiDAR points in its box")
+            skipped.append(
+                f"{frame.name} #{i} {obj.kind} at z={obj.loc_m[2]:.1f} m: {n} LiDAR points in its box"
+            )
             continue
         out.append(GroundTruth(i, obj, float(np.median(zcam[inside])), n))
     return out, skipped
@@ -338,7 +387,9 @@ def detections_of(gts: list[GroundTruth], width: int, height: int) -> Detections
     xyxy = np.array([g.obj.xyxy for g in gts], np.float32)
     xyxy[:, [0, 2]] = np.clip(xyxy[:, [0, 2]], 0, width)
     xyxy[:, [1, 3]] = np.clip(xyxy[:, [1, 3]], 0, height)
-    return Detections(xyxy, np.ones(len(gts), np.float32), np.array([names.index(g.obj.kind) for g in gts]), names)
+    return Detections(
+        xyxy, np.ones(len(gts), np.float32), np.array([names.index(g.obj.kind) for g in gts]), names
+    )
 
 
 SHRINKS = tuple(round(0.1 * i, 1) for i in range(10))
@@ -372,22 +423,45 @@ def evaluate(
             for nb in beams:
                 every = max(1, round(64 / nb))
                 scan = fr.scan if every == 1 else thin_rings(fr.scan, every)
-                model = fr.lidar_model if every == 1 else lidar_model_from_scan(scan, f"HDL-64E/{every}")
+                model = (
+                    fr.lidar_model
+                    if every == 1
+                    else lidar_model_from_scan(scan, f"HDL-64E/{every}")
+                )
                 for f in densify:
                     bar.update()
                     if not gts:
                         continue
-                    fused = fuse(Modality("lidar", camera=False, densify=f), fr.calib, scan=scan, lidar_model=model)
-                    sweep = estimate_sweep(fused, fr.calib, dets.xyxy, methods=methods, shrinks=shrinks)
+                    fused = fuse(
+                        Modality("lidar", camera=False, densify=f),
+                        fr.calib,
+                        scan=scan,
+                        lidar_model=model,
+                    )
+                    sweep = estimate_sweep(
+                        fused, fr.calib, dets.xyxy, methods=methods, shrinks=shrinks
+                    )
                     for (m, s), est in sweep.items():
                         for g, e in zip(gts, est, strict=True):
                             x1, y1, x2, y2 = g.obj.xyxy
-                            records.append({
-                                "dataset": "kitti", "frame": fr.name, "object": g.index,
-                                "class": g.obj.kind, "occluded": g.obj.occluded,
-                                "truncated": g.obj.truncated, "box_h_px": round(y2 - y1, 1),
-                                "box_w_px": round(x2 - x1, 1), "label_z_m": g.obj.loc_m[2],
-                                "true_m": g.depth_m, "n_gt_points": g.n_points, "beams": nb,
-                                "densify": f, "method": m, "shrink": s, "est_m": float(e),
-                            })  # fmt: skip
+                            records.append(
+                                {
+                                    "dataset": "kitti",
+                                    "frame": fr.name,
+                                    "object": g.index,
+                                    "class": g.obj.kind,
+                                    "occluded": g.obj.occluded,
+                                    "truncated": g.obj.truncated,
+                                    "box_h_px": round(y2 - y1, 1),
+                                    "box_w_px": round(x2 - x1, 1),
+                                    "label_z_m": g.obj.loc_m[2],
+                                    "true_m": g.depth_m,
+                                    "n_gt_points": g.n_points,
+                                    "beams": nb,
+                                    "densify": f,
+                                    "method": m,
+                                    "shrink": s,
+                                    "est_m": float(e),
+                                }
+                            )
     return records, skipped

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wastedepth.calib import R_OPTICAL_FROM_LIDAR, CameraIntrinsics, Calibration
+from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
 
 # Boxes placed by hand on frame0.jpg (1280x720; xyxy pixels, exclusive right/bottom), looked at
 # in 4x crops: the items' visible extent, shadows left out.
@@ -35,7 +35,11 @@ LITTER_BOXES: tuple[dict, ...] = (
 )
 _K = np.array([[893.509583, 0.0, 632.748104], [0.0, 910.772888, 393.341688], [0.0, 0.0, 1.0]])
 _R = np.array(
-    [[0.999478, 0.0301283, 0.0116781], [-0.0240397, 0.9348230, -0.3542980], [-0.0215914, 0.3538320, 0.9350600]]
+    [
+        [0.999478, 0.0301283, 0.0116781],
+        [-0.0240397, 0.9348230, -0.3542980],
+        [-0.0215914, 0.3538320, 0.9350600],
+    ]
 )
 _T = np.array([0.0103788, -0.00362065, -0.0790913])
 
@@ -56,7 +60,9 @@ def _orthonormal(R: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def fit_ground_plane(xyz_cam: np.ndarray, *, seed: int = 0, iters: int = 300, tol_m: float = 0.04) -> np.ndarray:
+def fit_ground_plane(
+    xyz_cam: np.ndarray, *, seed: int = 0, iters: int = 300, tol_m: float = 0.04
+) -> np.ndarray:
     """(4,) plane ``n . p + d = 0`` (unit n pointing up, i.e. -y in the camera frame) by RANSAC.
 
     Candidates are the points in the lower part of the view within 25 m; the plane with most
@@ -95,7 +101,9 @@ def ray_plane_depth(u: float, v: float, K: np.ndarray, plane: np.ndarray) -> flo
     return float(t) if t > 0 else float("nan")
 
 
-def evaluate(folder: str | Path, *, methods: tuple[str, ...], shrinks=(0.0, 0.4), densify=(1, 2, 4)):
+def evaluate(
+    folder: str | Path, *, methods: tuple[str, ...], shrinks=(0.0, 0.4), densify=(1, 2, 4)
+):
     """Estimates for the hand-placed boxes: records, the fused depth per densify factor, and the frame.
 
     Returns (records, {densify: FusedDepth}, rgb, calib).
@@ -112,15 +120,28 @@ def evaluate(folder: str | Path, *, methods: tuple[str, ...], shrinks=(0.0, 0.4)
     model = lidar_model_from_scan(scan, "VLP-16 (rings by elevation)")
     plane = fit_ground_plane(transform_points(calib.T_cam_lidar, scan.xyz))
     boxes = np.array([b["xyxy"] for b in LITTER_BOXES], float)
-    ref = [ray_plane_depth((b[0] + b[2]) / 2 - 0.5, b[3] - 1.5, calib.camera.K, plane) for b in boxes]
+    ref = [
+        ray_plane_depth((b[0] + b[2]) / 2 - 0.5, b[3] - 1.5, calib.camera.K, plane) for b in boxes
+    ]
     records, fused_by = [], {}
     for f in densify:
-        fused = fuse(Modality("lidar", camera=False, densify=f), calib, scan=scan, lidar_model=model)
+        fused = fuse(
+            Modality("lidar", camera=False, densify=f), calib, scan=scan, lidar_model=model
+        )
         fused_by[f] = fused
         sweep = estimate_sweep(fused, calib, boxes, methods=methods, shrinks=shrinks)
         for (m, s), est in sweep.items():
             for i, b in enumerate(LITTER_BOXES):
-                records.append({"dataset": "litter", "object": i, "label": b["label"], "densify": f,
-                                "method": m, "shrink": s, "est_m": float(est[i]),
-                                "ground_ref_m": ref[i]})  # fmt: skip
+                records.append(
+                    {
+                        "dataset": "litter",
+                        "object": i,
+                        "label": b["label"],
+                        "densify": f,
+                        "method": m,
+                        "shrink": s,
+                        "est_m": float(est[i]),
+                        "ground_ref_m": ref[i],
+                    }
+                )
     return records, fused_by, rgb, calib

@@ -80,7 +80,9 @@ class ErrorStats:
         return f"{self.median_m:.{digits}f} ± {self.std_m:.{digits}f}"
 
 
-def error_stats(est_m: Sequence[float] | np.ndarray, true_m: Sequence[float] | np.ndarray) -> ErrorStats:
+def error_stats(
+    est_m: Sequence[float] | np.ndarray, true_m: Sequence[float] | np.ndarray
+) -> ErrorStats:
     """Statistics of ``|est_m - true_m|`` over the pairs whose estimate is finite.
 
     Args:
@@ -94,7 +96,9 @@ def error_stats(est_m: Sequence[float] | np.ndarray, true_m: Sequence[float] | n
     est = np.asarray(est_m, dtype=np.float64).reshape(-1)
     true = np.asarray(true_m, dtype=np.float64).reshape(-1)
     if est.shape != true.shape:
-        raise ValueError(f"est_m and true_m must have the same length, got {est.size} and {true.size}")
+        raise ValueError(
+            f"est_m and true_m must have the same length, got {est.size} and {true.size}"
+        )
     if not np.all(np.isfinite(true)):
         raise ValueError("true_m contains NaN or infinity")
     ok = np.isfinite(est)
@@ -165,7 +169,9 @@ def group_stats(
     return out
 
 
-def pivot(rows: Iterable[dict], index: str, columns: str, value: str) -> tuple[list, list, np.ndarray]:
+def pivot(
+    rows: Iterable[dict], index: str, columns: str, value: str
+) -> tuple[list, list, np.ndarray]:
     """A (len(index values), len(column values)) matrix of ``value`` from long-format rows.
 
     Returns (row keys, column keys, matrix) with keys in first-seen order; missing cells are NaN.

@@ -22,7 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wastedepth.eval.metrics import PAPER_RANGE_M, group_stats, pivot, range_bin
-from wastedepth.eval.runner import CAMERA_ONLY, FUSED, FUSED_RAW, LIDAR_ONLY, Modality, methods_available
+from wastedepth.eval.runner import (
+    CAMERA_ONLY,
+    FUSED,
+    FUSED_RAW,
+    LIDAR_ONLY,
+    Modality,
+    methods_available,
+)
 from wastedepth.eval.sim import OperatingPoint, run_detector, score_frame
 
 SHRINKS = tuple(round(0.1 * i, 1) for i in range(10))
@@ -52,18 +59,29 @@ class SimPlan:
 
     @classmethod
     def quick(cls) -> SimPlan:
-        return cls(frames_per_scenario=1, random_scenes=1, frames_per_random=1, shrinks=(0.0, 0.4, 0.8),
-                   overall_scenarios=("paper_exp1",))
+        return cls(
+            frames_per_scenario=1,
+            random_scenes=1,
+            frames_per_random=1,
+            shrinks=(0.0, 0.4, 0.8),
+            overall_scenarios=("paper_exp1",),
+        )
 
 
-def load_detector(conf: float = 0.05):
-    """The bundled detector (low threshold: each operating point filters), or (None, reason)."""
+def load_detector(path=None, conf: float = 0.05):
+    """The detector at ``path`` (default: the bundled one) with a low threshold (each operating
+    point filters its own), or (None, reason)."""
     try:
         from wastedepth.detect import Detector, default_model_path
 
-        return Detector.load(default_model_path(), conf_threshold=conf, intra_op_threads=1), ""
+        return Detector.load(
+            path or default_model_path(), conf_threshold=conf, intra_op_threads=1
+        ), ""
     except Exception as e:  # noqa: BLE001 - any failure means "evaluate without the detector"
-        return None, f"bundled detector unavailable ({type(e).__name__}: {e}); ground-truth boxes only"
+        return (
+            None,
+            f"bundled detector unavailable ({type(e).__name__}: {e}); ground-truth boxes only",
+        )
 
 
 def _sim():
@@ -102,10 +120,18 @@ def experiment1(plan: SimPlan, bar=None) -> dict:
     scene = _sim().load_scenario("paper_exp1")
     for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
         dets = _dets(plan, fr.rgb)
-        keep = (lambda n, f: pictures.setdefault(n, (fr, f))) if i == 0 else None
-        r, d = score_frame(fr, model, meta={"experiment": "exp1", "scene": scene.name, "frame": i},
-                           modalities=[FUSED], methods=methods, shrinks=plan.shrinks, masks=True,
-                           detections=dets, keep_fused=keep)  # fmt: skip
+        keep = (lambda n, f, fr=fr: pictures.setdefault(n, (fr, f))) if i == 0 else None
+        r, d = score_frame(
+            fr,
+            model,
+            meta={"experiment": "exp1", "scene": scene.name, "frame": i},
+            modalities=[FUSED],
+            methods=methods,
+            shrinks=plan.shrinks,
+            masks=True,
+            detections=dets,
+            keep_fused=keep,
+        )
         recs += r
         det_rows += d
         if bar:
@@ -118,31 +144,59 @@ def experiment1(plan: SimPlan, bar=None) -> dict:
         per_obj = group_stats(box_recs, ("method", "object", "class", "shrink"))
         panels = []
         for m in methods:
-            rows = [dict(x, label=f"{x['object']} {x['class']}") for x in per_obj if x["method"] == m]
+            rows = [
+                dict(x, label=f"{x['object']} {x['class']}") for x in per_obj if x["method"] == m
+            ]
             rk, ck, mat = pivot(rows, "label", "shrink", "mean_m")
             panels.append(plots.Panel(m, mat, rk, [f"{int(round(c * 100))}" for c in ck]))
         tag = "gt" if boxes == "gt" else "det"
         figs[f"exp1_fig6_{tag}"] = plots.heatmap_grid(
-            panels, title=f"Exp. 1: mean |error| per object and box shrink ({_boxes_words(boxes)})",
-            xlabel="box shrink (%)", ylabel="object", value_label="mm", cols=4,
-        )  # fmt: skip
+            panels,
+            title=f"Exp. 1: mean |error| per object and box shrink ({_boxes_words(boxes)})",
+            xlabel="box shrink (%)",
+            ylabel="object",
+            value_label="mm",
+            cols=4,
+        )
         by = group_stats(box_recs, ("method", "shrink"))
-        mask = {x["method"]: x for x in group_stats(
-            [r for r in recs if r["boxes"] == "gt" and r["region"] == "mask"], ("method",))}  # fmt: skip
+        mask = {
+            x["method"]: x
+            for x in group_stats(
+                [r for r in recs if r["boxes"] == "gt" and r["region"] == "mask"], ("method",)
+            )
+        }
         for name, ms in (("paper", paper_m), ("robust", (*robust_m, "average"))):
             series = []
             for k, m in enumerate(x for x in ms if x in methods):
                 rows = [x for x in by if x["method"] == m]
                 off = (k - len(ms) / 2) * 0.6  # small x offsets keep error bars apart
-                series.append(plots.Series(m, [100 * x["shrink"] + off for x in rows],
-                                           [x["mean_m"] for x in rows], [x["std_m"] for x in rows]))  # fmt: skip
-            hl = [plots.HLine("mask, average (+- std)", mask["average"]["mean_m"], band=mask["average"]["std_m"])] \
-                if "average" in mask else []  # fmt: skip
+                series.append(
+                    plots.Series(
+                        m,
+                        [100 * x["shrink"] + off for x in rows],
+                        [x["mean_m"] for x in rows],
+                        [x["std_m"] for x in rows],
+                    )
+                )
+            hl = (
+                [
+                    plots.HLine(
+                        "mask, average (+- std)",
+                        mask["average"]["mean_m"],
+                        band=mask["average"]["std_m"],
+                    )
+                ]
+                if "average" in mask
+                else []
+            )
             figs[f"exp1_fig7_{name}_{tag}"] = plots.line_plot(
-                series, title=f"Exp. 1: mean |error| +- std vs box shrink ({_boxes_words(boxes)})",
-                xlabel="box shrink (%)", ylabel="mean |error| (m)", hlines=hl,
+                series,
+                title=f"Exp. 1: mean |error| +- std vs box shrink ({_boxes_words(boxes)})",
+                xlabel="box shrink (%)",
+                ylabel="mean |error| (m)",
+                hlines=hl,
                 ylim=None,
-            )  # fmt: skip
+            )
     return {"records": recs, "detections": det_rows, "figures": figs, "pictures": pictures}
 
 
@@ -159,16 +213,27 @@ def experiment2(plan: SimPlan, bar=None) -> dict:
     scene = _sim().load_scenario("paper_exp2")
     for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
         dets = _dets(plan, fr.rgb)
-        keep = (lambda n, f: pictures.setdefault(n, (fr, f))) if i == 0 else None
-        r, d = score_frame(fr, model, meta={"experiment": "exp2", "scene": scene.name, "frame": i},
-                           modalities=[FUSED], methods=methods, shrinks=(0.4,), masks=True,
-                           detections=dets, keep_fused=keep)  # fmt: skip
+        keep = (lambda n, f, fr=fr: pictures.setdefault(n, (fr, f))) if i == 0 else None
+        r, d = score_frame(
+            fr,
+            model,
+            meta={"experiment": "exp2", "scene": scene.name, "frame": i},
+            modalities=[FUSED],
+            methods=methods,
+            shrinks=(0.4,),
+            masks=True,
+            detections=dets,
+            keep_fused=keep,
+        )
         recs += r
         det_rows += d
         if bar:
             bar.update()
     _, _, default = methods_available()
-    variants = [("mask (GT), average", "gt", "mask", "average"), ("GT box 40%, average", "gt", "box", "average")]
+    variants = [
+        ("mask (GT), average", "gt", "mask", "average"),
+        ("GT box 40%, average", "gt", "box", "average"),
+    ]
     if plan.detector is not None:
         variants.append(("detector box 40%, average", "conf 0.25", "box", "average"))
         variants.append((f"detector box 40%, {default}", "conf 0.25", "box", default))
@@ -177,17 +242,33 @@ def experiment2(plan: SimPlan, bar=None) -> dict:
     objs = sorted({(r["object"], r["class"], round(r["true_m"], 2)) for r in recs})
     groups, rows = [], []
     for label, boxes, region, m in variants:
-        sel = [r for r in recs if r["boxes"] == boxes and r["region"] == region and r["method"] == m]
+        sel = [
+            r for r in recs if r["boxes"] == boxes and r["region"] == region and r["method"] == m
+        ]
         per = {x["object"]: x for x in group_stats(sel, ("object",))}
-        groups.append((label, [per.get(o[0], {}).get("mean_m", np.nan) for o in objs],
-                       [per.get(o[0], {}).get("std_m", np.nan) for o in objs]))  # fmt: skip
+        groups.append(
+            (
+                label,
+                [per.get(o[0], {}).get("mean_m", np.nan) for o in objs],
+                [per.get(o[0], {}).get("std_m", np.nan) for o in objs],
+            )
+        )
         for x in group_stats(sel, ("experiment",)):
             rows.append({"variant": label, **x})
-    fig = plots.bar_chart([f"{o[0]} {o[1]} {o[2]:.1f}m" for o in objs], groups,
-                          title="Exp. 2: mean |error| per object, mask vs 40%-shrunk box",
-                          ylabel="mean |error| (m)", size=(860, 420))  # fmt: skip
-    return {"records": recs, "detections": det_rows, "figures": {"exp2_fig9": fig}, "table": rows,
-            "pictures": pictures}
+    fig = plots.bar_chart(
+        [f"{o[0]} {o[1]} {o[2]:.1f}m" for o in objs],
+        groups,
+        title="Exp. 2: mean |error| per object, mask vs 40%-shrunk box",
+        ylabel="mean |error| (m)",
+        size=(860, 420),
+    )
+    return {
+        "records": recs,
+        "detections": det_rows,
+        "figures": {"exp2_fig9": fig},
+        "table": rows,
+        "pictures": pictures,
+    }
 
 
 def experiment3(plan: SimPlan, bar=None) -> dict:
@@ -200,10 +281,22 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
     methods = tuple(dict.fromkeys(("average", default)))
     for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
         dets = _dets(plan, fr.rgb, OPERATING_POINTS)
-        keep = (lambda n, f: pictures.setdefault(n, (fr, f, dets))) if i == 0 else None
-        r, d = score_frame(fr, model, meta={"experiment": "exp3", "scene": scene.name, "frame": i},
-                           modalities=[FUSED], methods=methods, shrinks=(0.4,), masks=False,
-                           detections=dets, keep_fused=keep)  # fmt: skip
+        keep = (
+            (lambda n, f, fr=fr, dets=dets: pictures.setdefault(n, (fr, f, dets)))
+            if i == 0
+            else None
+        )
+        r, d = score_frame(
+            fr,
+            model,
+            meta={"experiment": "exp3", "scene": scene.name, "frame": i},
+            modalities=[FUSED],
+            methods=methods,
+            shrinks=(0.4,),
+            masks=False,
+            detections=dets,
+            keep_fused=keep,
+        )
         recs += r
         det_rows += d
         if bar:
@@ -217,9 +310,15 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
             st = group_stats(sel, ("boxes",))
             if not st:
                 continue
-            row = {"operating_point": op, "method": m, **{k: v for k, v in st[0].items() if k != "boxes"}}
+            row = {
+                "operating_point": op,
+                "method": m,
+                **{k: v for k, v in st[0].items() if k != "boxes"},
+            }
             if dr:
-                row["recall"] = sum(d["n_matched"] for d in dr) / max(sum(d["n_truth"] for d in dr), 1)
+                row["recall"] = sum(d["n_matched"] for d in dr) / max(
+                    sum(d["n_truth"] for d in dr), 1
+                )
                 row["false_pos_per_frame"] = sum(d["n_false_pos"] for d in dr) / len(dr)
             else:
                 row["recall"], row["false_pos_per_frame"] = 1.0, 0.0
@@ -230,11 +329,20 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
         sel = [r for r in recs if r["boxes"] == op and r["method"] == "average"]
         per = {x["object"]: x for x in group_stats(sel, ("object",))}
         groups.append((op, [per.get(o[0], {}).get("mean_m", np.nan) for o in objs], None))
-    fig = plots.bar_chart([f"{o[0]} {o[2]:.1f}m" for o in objs], groups,
-                          title="Exp. 3: mean |error| per object (average, 40% box); no bar = never detected",
-                          ylabel="mean |error| (m)", size=(860, 420))  # fmt: skip
-    return {"records": recs, "detections": det_rows, "figures": {"exp3_fig11": fig}, "table": rows,
-            "pictures": pictures}
+    fig = plots.bar_chart(
+        [f"{o[0]} {o[2]:.1f}m" for o in objs],
+        groups,
+        title="Exp. 3: mean |error| per object (average, 40% box); no bar = never detected",
+        ylabel="mean |error| (m)",
+        size=(860, 420),
+    )
+    return {
+        "records": recs,
+        "detections": det_rows,
+        "figures": {"exp3_fig11": fig},
+        "table": rows,
+        "pictures": pictures,
+    }
 
 
 OVERALL_MODALITIES: tuple[Modality, ...] = (FUSED, FUSED_RAW, CAMERA_ONLY, LIDAR_ONLY)
@@ -244,15 +352,25 @@ def overall(plan: SimPlan, bar=None) -> dict:
     """Table 3 in simulation: the paper's scenarios and random scenes, all modalities and methods."""
     sim_mod = _sim()
     scenes = [(sim_mod.load_scenario(n), plan.frames_per_scenario) for n in plan.overall_scenarios]
-    scenes += [(sim_mod.random_scene(plan.first_random_seed + k), plan.frames_per_random)
-               for k in range(plan.random_scenes)]  # fmt: skip
+    scenes += [
+        (sim_mod.random_scene(plan.first_random_seed + k), plan.frames_per_random)
+        for k in range(plan.random_scenes)
+    ]
     recs, det_rows = [], []
     for scene, n in scenes:
         for i, (fr, model) in enumerate(_frames(plan, scene, n)):
             dets = _dets(plan, fr.rgb)
-            r, d = score_frame(fr, model, meta={"experiment": "overall", "scene": scene.name, "frame": i},
-                               modalities=OVERALL_MODALITIES, methods=plan.methods, shrinks=OVERALL_SHRINKS,
-                               masks=True, detections=dets, det_shrinks=(0.4,))  # fmt: skip
+            r, d = score_frame(
+                fr,
+                model,
+                meta={"experiment": "overall", "scene": scene.name, "frame": i},
+                modalities=OVERALL_MODALITIES,
+                methods=plan.methods,
+                shrinks=OVERALL_SHRINKS,
+                masks=True,
+                detections=dets,
+                det_shrinks=(0.4,),
+            )
             recs += r
             det_rows += d
             if bar:
@@ -267,5 +385,9 @@ def overall(plan: SimPlan, bar=None) -> dict:
 def n_frames(plan: SimPlan) -> dict[str, int]:
     """Frames each part renders (for progress bars)."""
     s = plan.frames_per_scenario
-    return {"exp1": s, "exp2": s, "exp3": s,
-            "overall": len(plan.overall_scenarios) * s + plan.random_scenes * plan.frames_per_random}
+    return {
+        "exp1": s,
+        "exp2": s,
+        "exp3": s,
+        "overall": len(plan.overall_scenarios) * s + plan.random_scenes * plan.frames_per_random,
+    }

@@ -22,14 +22,32 @@ GRID = (225, 225, 225)
 AXIS = (60, 60, 60)
 # Tableau-10 in BGR: distinguishable, colour-blind friendlier than pure RGB.
 PALETTE = [
-    (180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148),
-    (75, 86, 140), (194, 119, 227), (127, 127, 127), (34, 189, 188), (207, 190, 23),
-]  # fmt: skip
+    (180, 119, 31),
+    (14, 127, 255),
+    (44, 160, 44),
+    (40, 39, 214),
+    (189, 103, 148),
+    (75, 86, 140),
+    (194, 119, 227),
+    (127, 127, 127),
+    (34, 189, 188),
+    (207, 190, 23),
+]
 # "Blues" end points (BGR): light = worse, dark = better, as the paper's Fig. 6.
 _BLUES = np.array(
-    [[255, 251, 247], [247, 235, 222], [225, 219, 198], [225, 202, 158], [214, 174, 107],
-     [198, 146, 66], [181, 113, 33], [156, 81, 8], [107, 48, 8]], dtype=np.float64,
-)  # fmt: skip
+    [
+        [255, 251, 247],
+        [247, 235, 222],
+        [225, 219, 198],
+        [225, 202, 158],
+        [214, 174, 107],
+        [198, 146, 66],
+        [181, 113, 33],
+        [156, 81, 8],
+        [107, 48, 8],
+    ],
+    dtype=np.float64,
+)
 
 
 def save_png(img: np.ndarray, path: str | Path) -> Path:
@@ -253,8 +271,13 @@ def line_plot(
     for hl in hlines:
         if hl.band:
             over = img.copy()
-            cv2.rectangle(over, (fr.x0, fr.py(hl.y + hl.band)), (fr.x1, fr.py(max(hl.y - hl.band, ylim[0]))),
-                          hl.color, -1)  # fmt: skip
+            cv2.rectangle(
+                over,
+                (fr.x0, fr.py(hl.y + hl.band)),
+                (fr.x1, fr.py(max(hl.y - hl.band, ylim[0]))),
+                hl.color,
+                -1,
+            )
             img[:] = cv2.addWeighted(over, 0.12, img, 0.88, 0)
         _line(img, (fr.x0, fr.py(hl.y)), (fr.x1, fr.py(hl.y)), hl.color, 2, dashed=True)
         items.append((hl.label, hl.color, True))
@@ -270,8 +293,10 @@ def line_plot(
                     cv2.line(img, (cx, top), (cx, bot), color, 1, cv2.LINE_AA)
                     cv2.line(img, (cx - 4, top), (cx + 4, top), color, 1, cv2.LINE_AA)
                     cv2.line(img, (cx - 4, bot), (cx + 4, bot), color, 1, cv2.LINE_AA)
-        pts = [(fr.px(a), fr.py(min(max(b, ylim[0]), ylim[1]))) if np.isfinite(b) else None
-               for a, b in zip(x, y, strict=True)]  # fmt: skip
+        pts = [
+            (fr.px(a), fr.py(min(max(b, ylim[0]), ylim[1]))) if np.isfinite(b) else None
+            for a, b in zip(x, y, strict=True)
+        ]
         for p, q in zip(pts, pts[1:], strict=False):
             if p is not None and q is not None:
                 _line(img, p, q, color, 2, s.dashed)
@@ -354,8 +379,14 @@ def heatmap_grid(
                     color = tuple(int(c) for c in blues(np.array(val / vmax)))
                     cv2.rectangle(img, (x, y), (x + cw - 1, y + ch - 1), color, -1)
                     dark = val / vmax < 0.55
-                    _text(img, fmt.format(val * scale), (x + cw // 2, y + ch // 2), scale=0.36,
-                          color=WHITE if dark else BLACK, anchor="cm")  # fmt: skip
+                    _text(
+                        img,
+                        fmt.format(val * scale),
+                        (x + cw // 2, y + ch // 2),
+                        scale=0.36,
+                        color=WHITE if dark else BLACK,
+                        anchor="cm",
+                    )
                 else:
                     cv2.rectangle(img, (x, y), (x + cw - 1, y + ch - 1), (200, 200, 200), -1)
                     _text(img, "-", (x + cw // 2, y + ch // 2), scale=0.36, anchor="cm")
@@ -401,9 +432,13 @@ def bar_chart(
     img = np.full((h, w, 3), 255, np.uint8)
     vals = np.array([v for _, vs, es in groups for v in vs], float)
     tops = np.array(
-        [v + (e if es is not None and np.isfinite(e) else 0) for _, vs, es in groups
-         for v, e in zip(vs, es if es is not None else [0] * len(vs), strict=True)], float,
-    )  # fmt: skip
+        [
+            v + (e if es is not None and np.isfinite(e) else 0)
+            for _, vs, es in groups
+            for v, e in zip(vs, es if es is not None else [0] * len(vs), strict=True)
+        ],
+        float,
+    )
     fin = tops[np.isfinite(tops)]
     if ylim is None:
         if logy:

@@ -24,7 +24,9 @@ class Progress:
         enabled: False = print nothing at all.
     """
 
-    def __init__(self, total: int, desc: str, *, stream: TextIO | None = None, enabled: bool = True):
+    def __init__(
+        self, total: int, desc: str, *, stream: TextIO | None = None, enabled: bool = True
+    ):
         self.total, self.desc, self.n = int(total), desc, 0
         self.stream = stream or sys.stderr
         self.enabled = enabled
@@ -61,11 +63,16 @@ class Progress:
         if self.tty:
             self._draw("\n")
         else:
-            print(f"{self.desc}: done, {self.n} steps in {time.monotonic() - self.t0:.1f} s",
-                  file=self.stream, flush=True)  # fmt: skip
+            print(
+                f"{self.desc}: done, {self.n} steps in {time.monotonic() - self.t0:.1f} s",
+                file=self.stream,
+                flush=True,
+            )
 
 
-def track(items: Iterable[T], desc: str, *, total: int | None = None, enabled: bool = True) -> Iterator[T]:
+def track(
+    items: Iterable[T], desc: str, *, total: int | None = None, enabled: bool = True
+) -> Iterator[T]:
     """Iterate ``items`` with a progress bar."""
     seq = items if total is not None or not hasattr(items, "__len__") else items
     n = total if total is not None else (len(items) if hasattr(items, "__len__") else 0)  # type: ignore[arg-type]

@@ -46,7 +46,9 @@ def pipeline(modality: Modality, calib: Calibration, lidar_model: LidarModel | N
     from wastedepth.fusion import FusionConfig
     from wastedepth.pipeline import DepthPipeline
 
-    return DepthPipeline(calib, lidar_model, FusionConfig(densify_factor=max(int(modality.densify), 1)))
+    return DepthPipeline(
+        calib, lidar_model, FusionConfig(densify_factor=max(int(modality.densify), 1))
+    )
 
 
 def fuse(
@@ -91,22 +93,34 @@ def estimate_sweep(
     Returns ``{(method, shrink): depth_m}``, NaN where an object got no depth; the key
     ``(method, None)`` holds the mask-region estimates when ``masks`` is given.
     """
-    from wastedepth.estimate import estimate_methods
-    from wastedepth.eval.proposed import PROPOSED_METHODS, centre_cluster
+    from wastedepth.estimate import METHODS, estimate_methods
+    from wastedepth.eval.proposed import PROPOSED_METHODS as _OWN
+    from wastedepth.eval.proposed import centre_cluster
 
+    # The evaluation's own candidates are used only where the library lacks them, so what is
+    # measured is the shipped estimator wherever there is one.
+    PROPOSED_METHODS = tuple(m for m in _OWN if m not in METHODS)  # noqa: N806
     out: dict[tuple[str, float | None], np.ndarray] = {}
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     lib = tuple(m for m in methods if m not in PROPOSED_METHODS)
     for s in shrinks:
-        res = estimate_methods(fused, boxes, calib.camera, methods=lib, shrink=float(s)) if lib else {}
+        res = (
+            estimate_methods(fused, boxes, calib.camera, methods=lib, shrink=float(s))
+            if lib
+            else {}
+        )
         for m in methods:
-            out[(m, float(s))] = centre_cluster(fused, boxes, float(s)) if m in PROPOSED_METHODS else _depths(res, m)
+            out[(m, float(s))] = (
+                centre_cluster(fused, boxes, float(s)) if m in PROPOSED_METHODS else _depths(res, m)
+            )
     if masks is not None and len(boxes):
         res = estimate_methods(fused, boxes, calib.camera, methods=lib, masks=masks) if lib else {}
         for m in methods:
             if m in PROPOSED_METHODS:  # a mask has no centre prior to add: its median cluster
-                out[(m, None)] = _depths(estimate_methods(fused, boxes, calib.camera, methods=("median",),
-                                                          masks=masks), "median")  # fmt: skip
+                out[(m, None)] = _depths(
+                    estimate_methods(fused, boxes, calib.camera, methods=("median",), masks=masks),
+                    "median",
+                )
             else:
                 out[(m, None)] = _depths(res, m)
     return out

@@ -56,7 +56,9 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
-def match(gt_xyxy: np.ndarray, det_xyxy: np.ndarray, det_score: np.ndarray, min_iou: float = MATCH_IOU) -> np.ndarray:
+def match(
+    gt_xyxy: np.ndarray, det_xyxy: np.ndarray, det_score: np.ndarray, min_iou: float = MATCH_IOU
+) -> np.ndarray:
     """(N_gt,) index of the detection matched to each ground-truth box, -1 where none.
 
     Greedy: detections in order of decreasing score each take the free ground truth they
@@ -112,30 +114,60 @@ def score_frame(
     gt_xyxy = np.array([t.xyxy for t in truth], float)
     gt_masks = np.stack([t.mask for t in truth]) if masks else None
     base = [
-        {**meta, "object": i, "class": t.class_name, "true_m": float(t.depth_m),
-         "visible": float(getattr(t, "visible_fraction", 1.0))}
+        {
+            **meta,
+            "object": i,
+            "class": t.class_name,
+            "true_m": float(t.depth_m),
+            "visible": float(getattr(t, "visible_fraction", 1.0)),
+        }
         for i, t in enumerate(truth)
-    ]  # fmt: skip
+    ]
     fused_cache = {}
     for mod in modalities:
-        fused = fuse(mod, frame.calib, depth_raw=frame.depth_raw, depth_scale=frame.depth_scale,
-                     scan=frame.scan, lidar_model=lidar_model)  # fmt: skip
+        fused = fuse(
+            mod,
+            frame.calib,
+            depth_raw=frame.depth_raw,
+            depth_scale=frame.depth_scale,
+            scan=frame.scan,
+            lidar_model=lidar_model,
+        )
         fused_cache[mod.name] = fused
         if keep_fused is not None:
             keep_fused(mod.name, fused)
-        sweep = estimate_sweep(fused, frame.calib, gt_xyxy, methods=methods, shrinks=shrinks, masks=gt_masks)
-        recs += _records(base, sweep, {"modality": mod.name, "boxes": "gt", "detected": True, "iou": 1.0})
+        sweep = estimate_sweep(
+            fused, frame.calib, gt_xyxy, methods=methods, shrinks=shrinks, masks=gt_masks
+        )
+        recs += _records(
+            base, sweep, {"modality": mod.name, "boxes": "gt", "detected": True, "iou": 1.0}
+        )
     if detections:
         mod = modalities[0]
         fused = fused_cache[mod.name]
         for op_name, dets in detections.items():
             idx = match(gt_xyxy, dets.xyxy, dets.score)
             hit = idx >= 0
-            det_rows.append({**meta, "boxes": op_name, "n_truth": len(truth), "n_matched": int(hit.sum()),
-                             "n_detections": len(dets), "n_false_pos": int(len(dets) - hit.sum())})  # fmt: skip
-            boxes = np.where(hit[:, None], dets.xyxy[np.clip(idx, 0, None)] if len(dets) else gt_xyxy, gt_xyxy)
-            sweep = estimate_sweep(fused, frame.calib, boxes, methods=det_methods or methods,
-                                   shrinks=det_shrinks or shrinks)  # fmt: skip
+            det_rows.append(
+                {
+                    **meta,
+                    "boxes": op_name,
+                    "n_truth": len(truth),
+                    "n_matched": int(hit.sum()),
+                    "n_detections": len(dets),
+                    "n_false_pos": int(len(dets) - hit.sum()),
+                }
+            )
+            boxes = np.where(
+                hit[:, None], dets.xyxy[np.clip(idx, 0, None)] if len(dets) else gt_xyxy, gt_xyxy
+            )
+            sweep = estimate_sweep(
+                fused,
+                frame.calib,
+                boxes,
+                methods=det_methods or methods,
+                shrinks=det_shrinks or shrinks,
+            )
             ious = iou_matrix(gt_xyxy, dets.xyxy) if len(dets) else np.zeros((len(truth), 0))
             for key in sweep:
                 sweep[key] = np.where(hit, sweep[key], np.nan)
@@ -155,7 +187,9 @@ def _records(base: list[dict], sweep: dict, extra: dict) -> list[dict]:
     for (m, s), est in sweep.items():
         region = "mask" if s is None else "box"
         for b, e in zip(base, est, strict=True):
-            out.append({**b, **extra, "method": m, "region": region, "shrink": s, "est_m": float(e)})
+            out.append(
+                {**b, **extra, "method": m, "region": region, "shrink": s, "est_m": float(e)}
+            )
     return out
 
 
@@ -168,8 +202,11 @@ def run_detector(detector, rgb: np.ndarray, op: OperatingPoint):
     img = rgb
     if op.input_scale != 1.0:
         h, w = rgb.shape[:2]
-        img = cv2.resize(rgb, (max(1, int(round(w * op.input_scale))), max(1, int(round(h * op.input_scale)))),
-                         interpolation=cv2.INTER_AREA)  # fmt: skip
+        img = cv2.resize(
+            rgb,
+            (max(1, int(round(w * op.input_scale))), max(1, int(round(h * op.input_scale)))),
+            interpolation=cv2.INTER_AREA,
+        )
     dets = detector.detect(img)
     keep = dets.score >= op.conf
     dets = dets[keep]

@@ -1,0 +1,287 @@
+"""Benchmark of the services over Zenoh, all as separate processes. Prints numbers; asserts nothing.
+
+1. Pipeline: sensor stamp -> objects published (fusion's ``latency.total_ms``) and -> objects
+   received by a client, median / p99, at the camera's 15 FPS and the LiDAR's 10 Hz with the
+   bundled model (or ``--model``); backlog check: the latency of the last third of the run
+   against the first third, and the frames the detector skipped (latest frame wins).
+2. One hop: a 640x480 RGB + z16 depth frame through the services' transport (message built from
+   the arrays, msgpack, validation on receipt, numpy views) against a bare zenoh-python
+   publisher / subscriber moving the same payload bytes, interleaved in the same run.
+3. Query endpoint: queries/s and latency p99 from ``--query-threads`` client threads while the
+   pipeline streams.
+
+    python benchmarks/bench_services.py --minutes 5
+    python benchmarks/bench_services.py --seconds 30      # a short run
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from wastedepth.schemas import keys
+from wastedepth.schemas.array import Image
+from wastedepth.schemas.codec import decode
+from wastedepth.schemas.messages import CameraFrame, ObjectDepths
+
+from wastedepth.transport import Rejects, Transport, make_config, open_router
+
+
+def stats(name: str, v, unit: str = "ms") -> str:
+    v = np.asarray(v, float)
+    if v.size == 0:
+        return f"{name}: no samples"
+    return (
+        f"{name}: n={v.size} min {v.min():.2f} median {np.median(v):.2f} "
+        f"p99 {np.percentile(v, 99):.2f} max {v.max():.2f} {unit}"
+    )
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subprocess.Popen]:
+    common = ["--connect", endpoint, "--no-multicast-scouting", "--robot", robot]
+    det = ["--model", args.model] if args.model else []
+    if args.names:
+        det += ["--names", args.names]
+    procs = []
+    for name, extra in (
+        ("fusion", []),
+        ("detector", det),
+        ("ingest", ["--scenario", args.scenario]),
+    ):
+        log = open(log_dir / f"{name}.log", "wb")
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", f"wastedepth.services.{name}", *common, *extra],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+        )
+    return procs
+
+
+def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> tuple[list, list, list, list]:
+    """Per-hop latency (ms) of one 640x480 RGB + depth frame: services' transport vs bare zenoh.
+
+    Both start from the numpy arrays and end with numpy views at the receiver: the bare variant
+    puts ``rgb.tobytes() + depth.tobytes()`` and views ``to_bytes()``; a third variant puts
+    prebuilt bytes (the floor: no serialisation at all).
+    """
+    import zenoh
+
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (480, 640, 3), np.uint8)
+    depth = rng.integers(0, 6000, (480, 640), np.uint16)
+    bare_payload = rgb.tobytes() + depth.tobytes()
+    tx = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+    rx = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+    done = threading.Event()
+    t_sent = [0]
+    ours, ours_wire, bare, floor = [], [], [], []
+    sink = {"bare": bare, "floor": floor}
+    current = ["bare"]
+
+    def on_msg(key, msg: CameraFrame) -> None:
+        msg.rgb.to_numpy()
+        msg.depth.to_numpy()
+        ours.append((time.perf_counter_ns() - t_sent[0]) / 1e6)
+        ours_wire.append((time.time_ns() - msg.published_ns) / 1e6)
+        done.set()
+
+    def on_bare(sample) -> None:
+        b = sample.payload.to_bytes()
+        np.frombuffer(b, np.uint8, rgb.nbytes).reshape(rgb.shape)
+        np.frombuffer(b, np.uint16, offset=rgb.nbytes).reshape(depth.shape)
+        sink[current[0]].append((time.perf_counter_ns() - t_sent[0]) / 1e6)
+        done.set()
+
+    rx.subscribe("bench/hop/ours", CameraFrame, on_msg, Rejects())
+    rx.session.declare_subscriber("bench/hop/bare", on_bare)
+    pub = tx.publisher("bench/hop/ours")
+    bare_pub = tx.session.declare_publisher(
+        "bench/hop/bare", congestion_control=zenoh.CongestionControl.DROP, express=True
+    )
+    time.sleep(1.0)
+    for i in range(n + 10):
+        for variant in ("ours", "bare", "floor"):
+            current[0] = variant
+            done.clear()
+            t_sent[0] = time.perf_counter_ns()
+            if variant == "ours":
+                pub.put(
+                    CameraFrame(
+                        robot="bench",
+                        frame_id=f"b-{i}",
+                        seq=i,
+                        stamp_ns=time.time_ns(),
+                        rgb=Image.rgb(rgb),
+                        depth=Image.depth(depth),
+                        published_ns=time.time_ns(),
+                    )
+                )
+            elif variant == "bare":
+                bare_pub.put(rgb.tobytes() + depth.tobytes())
+            else:
+                bare_pub.put(bare_payload)
+            done.wait(1.0)
+            time.sleep(1.0 / rate_hz)
+    tx.close()
+    rx.close()
+    return ours[10:], ours_wire[10:], bare[10:], floor[10:]
+
+
+def query_benchmark(endpoint: str, robot: str, seconds: float, threads: int) -> tuple[list, int]:
+    client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+    key = keys.query_objects(robot)
+    lat: list[float] = []
+    errors = [0]
+    stop = time.monotonic() + seconds
+    lock = threading.Lock()
+
+    def worker():
+        mine = []
+        while time.monotonic() < stop:
+            t0 = time.perf_counter_ns()
+            replies = client.get(key, timeout=1.0)
+            dt = (time.perf_counter_ns() - t0) / 1e6
+            if len(replies) == 1 and replies[0].payload is not None:
+                mine.append(dt)
+            else:
+                with lock:
+                    errors[0] += 1
+        with lock:
+            lat.extend(mine)
+
+    ts = [threading.Thread(target=worker) for _ in range(threads)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    client.close()
+    return lat, errors[0]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--minutes", type=float, default=None, help="pipeline run length (default 5)")
+    p.add_argument("--seconds", type=float, default=None, help="pipeline run length in seconds")
+    p.add_argument("--model", help="detector model (default: the bundled wastedet.onnx)")
+    p.add_argument("--names", help="class names for --model")
+    p.add_argument("--scenario", default="paper_exp1")
+    p.add_argument("--hop-frames", type=int, default=200)
+    p.add_argument("--query-seconds", type=float, default=5.0)
+    p.add_argument("--query-threads", type=int, default=4)
+    args = p.parse_args()
+    run_s = args.seconds if args.seconds is not None else 60 * (args.minutes or 5)
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([endpoint])
+    log_dir = Path(tempfile.mkdtemp(prefix="bench-services-"))
+    robot = "bench"
+    print(f"router {endpoint}; logs in {log_dir}; {os.cpu_count()} CPUs", flush=True)
+    procs = start_services(endpoint, robot, args, log_dir)
+    client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+    got: list[tuple[float, float, float]] = []  # (mono, total_ms, received_ms)
+
+    def on_objects(key, msg: ObjectDepths) -> None:
+        if not msg.stale:
+            got.append(
+                (time.monotonic(), msg.latency.total_ms, (time.time_ns() - msg.stamp_ns) / 1e6)
+            )
+
+    client.subscribe(keys.objects(robot), ObjectDepths, on_objects, Rejects())
+    try:
+        t0 = time.monotonic()
+        while not got and time.monotonic() - t0 < 120:
+            time.sleep(0.2)
+        if not got:
+            print("no objects within 120 s; see the logs", file=sys.stderr)
+            return 1
+        got.clear()
+        print(f"pipeline streaming; measuring for {run_s:.0f} s", flush=True)
+        start = time.monotonic()
+        # Half-way through, the query endpoint is hammered while the pipeline streams.
+        time.sleep(max(0.0, run_s / 2 - args.query_seconds / 2))
+        q_lat, q_err = query_benchmark(endpoint, robot, args.query_seconds, args.query_threads)
+        time.sleep(max(0.0, start + run_s - time.monotonic()))
+        samples = list(got)
+        status_raw: dict = {}
+        client.subscribe_raw(keys.status(robot), lambda k, pl: status_raw.__setitem__(k, pl))
+        time.sleep(1.5)
+        hop_ours, hop_wire, hop_bare, hop_floor = hop_benchmark(endpoint, args.hop_frames, 30.0)
+    finally:
+        client.close()
+        for pr in procs:
+            pr.send_signal(signal.SIGINT)
+        for pr in procs:
+            try:
+                pr.wait(10)
+            except subprocess.TimeoutExpired:
+                pr.kill()
+        router.close()
+
+    total = [s[1] for s in samples]
+    recv = [s[2] for s in samples]
+    t_end = samples[-1][0] if samples else 0
+    third = (t_end - start) / 3
+    first = [s[1] for s in samples if s[0] - start < third]
+    last = [s[1] for s in samples if s[0] - start >= 2 * third]
+    print("\n== 1. pipeline (all services separate processes; camera 15 FPS, LiDAR 10 Hz)")
+    print(f"objects published: {len(samples)} in {run_s:.0f} s = {len(samples) / run_s:.1f}/s")
+    print(stats("sensor stamp -> objects published", total) + "   (target median <= 40, p99 <= 80)")
+    print(stats("sensor stamp -> objects at a client", recv))
+    if first and last:
+        print(
+            f"backlog: median first third {np.median(first):.2f} ms, last third "
+            f"{np.median(last):.2f} ms (growth {np.median(last) - np.median(first):+.2f} ms)"
+        )
+    from wastedepth.schemas.messages import ServiceStatus
+
+    for _key, pl in sorted(status_raw.items()):
+        s = decode(pl, ServiceStatus)
+        lat = ", ".join(f"{n} {v.median_ms:.1f}/{v.p99_ms:.1f}" for n, v in s.latencies_ms.items())
+        print(
+            f"  {s.instance}: dropped {dict(s.dropped) or '{}'} rejected {dict(s.rejected) or '{}'}"
+            f"  latency median/p99 ms: {lat}"
+        )
+    print("\n== 2. one hop, 640x480 RGB + z16 depth (1.5 MB), through the router, interleaved")
+    print(stats("services' transport (arrays -> message -> msgpack -> validated views)", hop_ours))
+    print(stats("   of which publish -> receive (published_ns stamp)", hop_wire))
+    print(stats("bare zenoh-python: put(rgb.tobytes() + depth.tobytes()) -> views", hop_bare))
+    print(stats("bare zenoh-python, prebuilt bytes (floor)", hop_floor))
+    if hop_ours and hop_bare:
+        print(
+            f"latency ratio vs bare (median) {np.median(hop_ours) / np.median(hop_bare):.2f}  "
+            f"(p99) {np.percentile(hop_ours, 99) / np.percentile(hop_bare, 99):.2f}"
+            "   (target <= 1.5)"
+        )
+        print(f"latency ratio vs floor (median) {np.median(hop_ours) / np.median(hop_floor):.2f}")
+    print(
+        f"\n== 3. query endpoint while streaming ({args.query_threads} client threads, "
+        f"{args.query_seconds:.0f} s)"
+    )
+    print(
+        f"throughput {len(q_lat) / args.query_seconds:.0f} queries/s, failed {q_err}"
+        "   (target >= 1000)"
+    )
+    print(stats("query latency", q_lat) + "   (target p99 <= 10)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,160 @@
+"""`wastedepth fuse` as a subprocess on real frames: KITTI (image + 64-beam scan + calib) and a
+RealSense RGB-D frame (camera only)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+
+def fuse(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "wastedepth", "fuse", *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def kitti_cars(root, frame: str) -> list[tuple[list[float], float]]:
+    """(box xyxy, label depth z) of the labelled Cars of a KITTI frame."""
+    out = []
+    for line in (root / "label_2" / f"{frame}.txt").read_text().splitlines():
+        f = line.split()
+        if f[0] == "Car":
+            out.append(([float(v) for v in f[4:8]], float(f[13])))
+    return out
+
+
+@pytest.fixture(scope="module")
+def kitti(shared_data):
+    root = shared_data / "kitti_object_samples" / "training"
+    frame = "000004"
+    cars = kitti_cars(root, frame)
+    assert len(cars) == 2
+    return root, frame, cars
+
+
+def test_kitti_json_in_order_with_null_for_no_data(kitti, tmp_path):
+    root, frame, cars = kitti
+    boxes = [
+        {"xyxy": cars[0][0], "label": "car A"},
+        {"xyxy": [0, 0, 40, 30], "label": "sky"},
+        {"xyxy": cars[1][0], "label": "car B"},
+    ]
+    overlay = tmp_path / "overlay.png"
+    sources = tmp_path / "sources.png"
+    p = fuse(
+        "--image",
+        str(root / "image_2" / f"{frame}.png"),
+        "--lidar",
+        str(root / "velodyne" / f"{frame}.bin"),
+        "--calib",
+        str(root / "calib" / f"{frame}.txt"),
+        "--boxes",
+        json.dumps(boxes),
+        "--json",
+        "--overlay",
+        str(overlay),
+        "--sources",
+        str(sources),
+    )
+    assert p.returncode == 0, p.stderr
+    recs = json.loads(p.stdout)
+    assert [r["label"] for r in recs] == ["car A", "sky", "car B"]
+    assert recs[1]["depth_m"] is None and recs[1]["valid"] is False and recs[1]["xyz_m"] is None
+    assert recs[1]["reason"] == "no depth data in the region"
+    for rec, (_, z_label) in zip((recs[0], recs[2]), cars, strict=True):
+        # The label's z is the 3D box centre; the visible surface lies up to a half car in front.
+        assert z_label - 2.5 < rec["depth_m"] < z_label + 0.3
+        assert rec["frac_lidar"] == 1.0 and rec["frac_camera"] == 0.0
+        assert rec["n_points"] >= 5 and rec["method"] == "centre_cluster"
+        assert len(rec["xyz_m"]) == 3 and rec["xyz_m"][2] == pytest.approx(rec["depth_m"])
+    # KITTI's scan has no ring field: the beams were inferred, and the user was told.
+    assert "no ring field" in p.stderr
+    img = cv2.imread(str(overlay))
+    assert img is not None and img.shape == (375, 1242, 3)
+    assert cv2.imread(str(sources)).shape == (375, 1242, 3)
+
+
+def test_kitti_methods_boxes_from_stdin_and_file(kitti, tmp_path):
+    root, frame, cars = kitti
+    boxes = json.dumps([{"xyxy": b, "label": "car"} for b, _ in cars])
+    args = [
+        "--image",
+        str(root / "image_2" / f"{frame}.png"),
+        "--lidar",
+        str(root / "velodyne" / f"{frame}.bin"),
+        "--calib",
+        str(root / "calib" / f"{frame}.txt"),
+        "--lidar-model",
+        "auto",
+    ]
+    a = fuse(*args, "--json", "--boxes", "-", "--method", "median", "--densify", "1", stdin=boxes)
+    f = tmp_path / "boxes.json"
+    f.write_text(boxes)
+    b = fuse(*args, "--json", "--boxes", str(f), "--method", "median", "--densify", "1")
+    assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
+    assert json.loads(a.stdout) == json.loads(b.stdout)
+    assert all(r["method"] == "median" for r in json.loads(a.stdout))
+    # the table form names every box
+    t = fuse(*args, "--boxes", boxes)
+    assert t.returncode == 0 and t.stdout.count(" car ") == 2
+
+
+def test_realsense_camera_only(shared_data, tmp_path):
+    d = shared_data / "rgbd_realsense_6dposeannotator"
+    boxes = [
+        {"xyxy": [290, 240, 600, 425], "label": "carton"},
+        {"xyxy": [338, 368, 478, 455], "label": "mallet"},
+    ]
+    overlay = tmp_path / "rs.png"
+    p = fuse(
+        "--image",
+        str(d / "rgb.png"),
+        "--depth",
+        str(d / "depth.png"),
+        "--depth-scale",
+        "0.001",
+        "--calib",
+        str(d / "realsense_intrinsic.json"),
+        "--boxes",
+        json.dumps(boxes),
+        "--json",
+        "--overlay",
+        str(overlay),
+    )
+    assert p.returncode == 0, p.stderr
+    recs = json.loads(p.stdout)
+    raw = cv2.imread(str(d / "depth.png"), cv2.IMREAD_UNCHANGED)
+    for rec, box in zip(recs, boxes, strict=True):
+        x0, y0, x1, y1 = box["xyxy"]
+        crop = raw[y0:y1, x0:x1].astype(float) * 0.001
+        lo, hi = np.percentile(crop[crop > 0], [1, 99])
+        assert lo <= rec["depth_m"] <= hi and 0.3 < rec["depth_m"] < 1.6
+        assert rec["frac_camera"] == 1.0 and rec["frac_lidar"] == 0.0
+    assert (
+        recs[1]["depth_m"] > recs[0]["depth_m"] - 0.05
+    )  # the mallet head lies in front of the carton's foot
+    assert cv2.imread(str(overlay)).shape == (480, 640, 3)
+
+
+def test_errors_are_clear(shared_data, tmp_path):
+    d = shared_data / "rgbd_realsense_6dposeannotator"
+    base = ["--image", str(d / "rgb.png"), "--calib", str(d / "realsense_intrinsic.json")]
+    p = fuse(*base, "--boxes", '[{"xyxy": [1, 2, 3]}]')
+    assert p.returncode == 2 and "entry 0" in p.stderr
+    p = fuse(*base, "--boxes", "not json")
+    assert p.returncode == 2 and "neither JSON nor a readable file" in p.stderr
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((240, 320), np.uint16))
+    p = fuse(*base, "--depth", str(small), "--boxes", "[]")
+    assert p.returncode == 2 and "320x240" in p.stderr and "640x480" in p.stderr
+    p = fuse(*base, "--boxes", '[{"xyxy": [NaN, 0, 10, 10]}]')
+    assert p.returncode == 2 and "non-finite" in p.stderr
