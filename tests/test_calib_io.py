@@ -396,3 +396,12 @@ def test_rs2_json(tmp_path):
 def test_unknown_json_intrinsics(tmp_path):
     with pytest.raises(CalibrationError, match="not a known intrinsics JSON"):
         load_intrinsics(_write(tmp_path, "x.json", {"w": 1}))
+
+
+def test_ros_rectified_stream_with_empty_distortion(tmp_path):
+    text = ROS_YAML.replace(
+        "  rows: 1\n  cols: 5\n  data: [0.1, -0.25, 0.001, -0.002, 0.05]",
+        "  rows: 1\n  cols: 0\n  data: []",
+    )
+    cam = load_intrinsics(_write(tmp_path, "cam.yaml", text))
+    assert not cam.has_distortion and cam.fx == 615.5

@@ -168,6 +168,8 @@ def test_masks_select_pixels_and_centroid_gives_xyz():
     assert r.xyz_m[0] == pytest.approx([-0.01, -0.11, 2.0])
     empty = estimate_depths(FusedDepth(d), [(0, 0, 40, 40)], cam, masks=np.zeros((1, 40, 40), bool))
     assert empty.status[0] == Status.EMPTY_MASK
+    no_box = estimate_depths(FusedDepth(d), None, cam, masks=np.zeros((1, 40, 40), bool))
+    assert no_box.status[0] == Status.EMPTY_MASK and no_box.reasons == ["empty mask"]
     with pytest.raises(InputError, match="masks"):
         estimate_depths(FusedDepth(d), [(0, 0, 4, 4)], cam, masks=np.zeros((1, 30, 40), bool))
 

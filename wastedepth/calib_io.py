@@ -493,8 +493,10 @@ def intrinsics_from_opencv_dict(
         )
     kd = _first_key(doc, ("distortion_coefficients", "D"))
     dist = np.zeros(0)
-    if kd is not None and doc[kd] is not None:
-        dist = _matrix_node(doc[kd], src, kd).reshape(-1)
+    node = doc.get(kd) if kd is not None else None
+    empty = node in (None, []) or (isinstance(node, dict) and node.get("data") == [])
+    if not empty:  # ROS writes "data: []" (cols 0) for rectified streams
+        dist = _matrix_node(node, src, kd).reshape(-1)
     if rectified:
         if "projection_matrix" not in doc:
             raise CalibrationError(

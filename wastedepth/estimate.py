@@ -463,7 +463,8 @@ def estimate_methods(
     for i in range(n):
         x0, y0, x1, y1 = regions[i].tolist()
         if empty_box[i]:
-            st_out[:, i] = Status.EMPTY_BOX
+            empty_mask = m is not None and not m[i].any()
+            st_out[:, i] = Status.EMPTY_MASK if empty_mask else Status.EMPTY_BOX
             continue
         if x1 <= x0 or y1 <= y0:
             st_out[:, i] = Status.OUTSIDE_IMAGE

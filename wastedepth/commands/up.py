@@ -270,6 +270,10 @@ def run(args: argparse.Namespace) -> int:
     from wastedepth.transport import DEFAULT_ROUTER, Rejects, Transport, make_config, open_router
 
     keys.check_name(args.robot, "robot")
+    if not args.model:
+        from wastedepth.detect import default_model_path
+
+        default_model_path()  # fail fast, with how to get one, when the bundled model is missing
     listen = args.listen or [DEFAULT_ROUTER]
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="wastedepth-up-"))
     log_dir.mkdir(parents=True, exist_ok=True)
