@@ -17,15 +17,18 @@ CFG = FusionConfig()
 
 
 def expected_pixel(c: float, lid: float, cfg: FusionConfig = CFG) -> tuple[float, int]:
-    """The documented rules, written out for one pixel (the oracle)."""
-    if cfg.camera_min_m <= c <= cfg.camera_max_m:
-        return c, SOURCE_CAMERA
-    if lid > 0 and lid >= cfg.lidar_min_m:
-        return lid, SOURCE_LIDAR
-    if cfg.camera_max_m < c <= cfg.camera_fill_max_m:
-        return c, SOURCE_CAMERA
+    """The documented rules, written out for one pixel (the oracle; float32 thresholds, as the
+    images are float32)."""
+    f = np.float32
+    c, lid = f(c), f(lid)
+    if f(cfg.camera_min_m) <= c <= f(cfg.camera_max_m):
+        return float(c), SOURCE_CAMERA
+    if lid > 0 and lid >= f(cfg.lidar_min_m):
+        return float(lid), SOURCE_LIDAR
+    if f(cfg.camera_max_m) < c <= f(cfg.camera_fill_max_m):
+        return float(c), SOURCE_CAMERA
     if lid > 0:
-        return lid, SOURCE_LIDAR
+        return float(lid), SOURCE_LIDAR
     return 0.0, SOURCE_NONE
 
 

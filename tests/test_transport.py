@@ -194,7 +194,8 @@ def test_liveliness_tokens_appear_and_vanish(net, tmp_path):
     c = Transport.open(make_config(connect=[ep], multicast_scouting=False))
     c.alive_token("wastedepth/r1/alive/fusion")
     wait_for(lambda: ("wastedepth/r1/alive/fusion", True) in events, 5, "token")
-    assert a.alive_keys("wastedepth/*/alive/*") == ["wastedepth/r1/alive/fusion"]
+    wait_for(lambda: a.alive_keys("wastedepth/*/alive/*") == ["wastedepth/r1/alive/fusion"], 5,
+             "the token in a liveliness query")
     c.close()
     wait_for(lambda: ("wastedepth/r1/alive/fusion", False) in events, 5, "token gone")
 

@@ -6,7 +6,7 @@ or (``--json``) a JSON array with one object per input box, in input order. The 
 JSON list of ``{"xyxy": [x1, y1, x2, y2], "label": "..."}`` (what ``wastedepth detect --json``
 prints), given inline, as a file, or ``-`` for stdin.
 
-    wastedepth fuse --image 000001.png --lidar 000001.bin --calib 000001.txt \\
+    wastedepth fuse --image 000003.png --lidar 000003.bin --calib 000003.txt \\
         --boxes '[{"xyxy": [614, 181, 727, 284], "label": "car"}]' --json --overlay out.png
 """
 

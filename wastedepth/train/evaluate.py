@@ -162,8 +162,10 @@ def evaluate(model: Path, frames, conf: float = 0.25, min_px: float = 12.0, thre
 
     by_h = {f"{lo}-{hi}px": recall((rows[:, 0] >= lo) & (rows[:, 0] < hi)) for lo, hi in HEIGHT_BINS}
     by_d = {f"{lo}-{hi}m": recall((rows[:, 1] >= lo) & (rows[:, 1] < hi)) for lo, hi in DEPTH_BINS}
-    valid = [v for v in ap.values() if not np.isnan(v)]
-    valid_all = [v for v in ap_all.values() if not np.isnan(v)]
+    ap = {k: None if np.isnan(v) else v for k, v in ap.items()}  # None: no object of the class
+    ap_all = {k: None if np.isnan(v) else v for k, v in ap_all.items()}
+    valid = [v for v in ap.values() if v is not None]
+    valid_all = [v for v in ap_all.values() if v is not None]
     return {
         "model": str(model),
         "model_id": det.model_id,
@@ -186,18 +188,21 @@ def evaluate(model: Path, frames, conf: float = 0.25, min_px: float = 12.0, thre
     }
 
 
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.4f}"
+
+
 def print_table(r: dict) -> None:
     """The metrics as a plain-text table."""
     print(f"model {r['model_id']}  frames {r['frames']}  objects >= {r['min_px']:g} px: {r['objects_counted']}")
-    print(f"mAP@0.5 ({r['ap_method']}): {r['mAP50']:.4f}   (every visible object counted: {r['mAP50_all']:.4f})")
+    print(f"mAP@0.5 ({r['ap_method']}): {_f(r['mAP50'])}   (every visible object counted: {_f(r['mAP50_all'])})")
     print("class      AP50    AP50(all)")
     for name, v in r["AP50"].items():
-        print(f"{name:<10} {v:.4f}  {r['AP50_all'][name]:.4f}")
-    print(f"at conf {r['conf']}: recall (>= {r['min_px']:g} px) {r['recall']:.4f}  precision {r['precision']:.4f}")
+        print(f"{name:<10} {_f(v)}  {_f(r['AP50_all'][name])}")
+    print(f"at conf {r['conf']}: recall (>= {r['min_px']:g} px) {_f(r['recall'])}  precision {_f(r['precision'])}")
     for title, key in (("height", "recall_by_height"), ("depth", "recall_by_depth")):
         for b, v in r[key].items():
-            rec = "-" if v["recall"] is None else f"{v['recall']:.4f}"
-            print(f"  recall {title} {b:<10} n={v['n']:<5} {rec}")
+            print(f"  recall {title} {b:<10} n={v['n']:<5} {_f(v['recall'])}")
     print(f"detect() per frame: median {r['ms_median']:.2f} ms, p90 {r['ms_p90']:.2f} ms ({r['threads']} threads)")
 
 
