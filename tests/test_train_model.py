@@ -163,3 +163,14 @@ def test_export_loads_through_the_runtime(tmp_path):
     assert det.family == "yolov8" and det.names == NAMES and det.input_size == (480, 640)
     out = det.detect(np.zeros((480, 640, 3), np.uint8))
     assert out.xyxy.shape[1] == 4
+
+
+def test_score_power_recalibrates_without_changing_the_ranking():
+    m = WasteDet().eval()
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        raw = ExportWrapper(m, (64, 96))(x)
+        cal = ExportWrapper(m, (64, 96), score_power=0.5)(x)
+    assert torch.equal(raw[:, :4], cal[:, :4])
+    torch.testing.assert_close(cal[:, 4:], raw[:, 4:].sqrt())
+    assert torch.equal(raw[0, 4:].flatten().argsort(), cal[0, 4:].flatten().argsort())

@@ -5,7 +5,8 @@ Cache layout (one folder, filled by ``render_cache``; safe to read while it is b
 with ``{"seed", "frame", "boxes": [[x1, y1, x2, y2], ...] (pixels, exclusive right/bottom),
 "labels": [class id, ...], "visible": [visible fraction, ...]}``.
 
-Seeds: training scenes use ``TRAIN_SEED0 + i``; held-out evaluation scenes ``EVAL_SEED0 + i``;
+Seeds: training scenes use ``TRAIN_SEED0 + i`` (and ``EXTRA_SEED0 + i`` for :func:`extra_scene`);
+validation scenes ``VAL_SEED0 + i``; held-out evaluation scenes ``EVAL_SEED0 + i``;
 the bundled-model test uses ``TEST_SEED0 + i``. The ranges never overlap for the sizes used.
 
     python -m wastedepth.train.data --out /work/cache/simdata --n 3000
@@ -24,6 +25,7 @@ import numpy as np
 
 TRAIN_SEED0 = 100_000
 EXTRA_SEED0 = 500_000  # scenes of extra_scene(), also training-only
+VAL_SEED0 = 800_000  # validation scenes: choose the exported score calibration, never trained on
 EVAL_SEED0 = 900_000
 TEST_SEED0 = 990_000
 

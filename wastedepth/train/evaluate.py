@@ -82,15 +82,15 @@ def average_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
     return float(np.mean([prec[i] if i < len(prec) else 0.0 for i in idx]))
 
 
-def load_frames(n: int, seed: int, cache: Path | None):
-    """(rgb, boxes, labels, depth_m) of held-out scenes, rendered or read from ``cache``."""
+def load_frames(n: int, seed: int, cache: Path | None, seed0: int = EVAL_SEED0):
+    """(rgb, boxes, labels, depth_m) of scenes ``seed0 + seed + i``, rendered or read from ``cache``."""
     import cv2
 
     from wastedepth.simulate import SimRig, Simulator, random_scene
 
     frames = []
     for i in range(n):
-        s = EVAL_SEED0 + seed + i
+        s = seed0 + seed + i
         f = cache / f"{s}.npz" if cache else None
         if f is not None and f.exists():
             z = np.load(f)
@@ -190,6 +190,33 @@ def evaluate(model: Path, frames, conf: float = 0.25, min_px: float = 12.0, thre
 
 def _f(v) -> str:
     return "-" if v is None else f"{v:.4f}"
+
+
+def best_threshold(model: Path, frames, min_px: float = 12.0, threads: int = 2) -> tuple[float, float]:
+    """The score threshold of highest F1 (objects >= ``min_px`` tall, IoU 0.5, right class) on
+    ``frames``; returns (threshold, F1). Used on *validation* scenes to calibrate the export."""
+    from wastedepth.detect import Detector
+
+    det = Detector.load(model, conf_threshold=0.001, iou_threshold=0.6, max_det=100,
+                        intra_op_threads=threads)
+    scores, tps, n_gt = [], [], 0
+    for rgb, boxes, labels, _ in frames:
+        d = det.detect(rgb)
+        ignore = (boxes[:, 3] - boxes[:, 1]) < min_px
+        for c in range(len(det.names)):
+            dm, gm = d.class_id == c, labels == c
+            state, _ = match(d.xyxy[dm], d.score[dm], boxes[gm], ignore[gm])
+            scores.extend(d.score[dm][state >= 0].tolist())
+            tps.extend((state[state >= 0] == 1).tolist())
+            n_gt += int((~ignore[gm]).sum())
+    o = np.argsort(-np.array(scores))
+    sc, tp = np.array(scores)[o], np.array(tps, bool)[o]
+    ctp = np.cumsum(tp)
+    prec = ctp / np.arange(1, len(tp) + 1)
+    rec = ctp / max(n_gt, 1)
+    f1 = 2 * prec * rec / np.maximum(prec + rec, 1e-9)
+    i = int(np.argmax(f1))
+    return float(sc[i]), float(f1[i])
 
 
 def print_table(r: dict) -> None:

@@ -36,13 +36,14 @@ def export_onnx(
     imgsz: tuple[int, int] = (480, 640),
     description: str = "WasteDet: tiny anchor-free waste detector trained on wastedepth simulator scenes",
     extra_meta: dict[str, str] | None = None,
+    score_power: float = 1.0,
 ) -> Path:
     """Write ``model`` as an opset-17 ONNX graph at ``out`` and check it (onnx.checker, onnxruntime).
 
     Returns ``out``. Raises AssertionError if onnxruntime's output differs from torch's.
     """
     model = model.eval()
-    wrapper = ExportWrapper(model, imgsz).eval()
+    wrapper = ExportWrapper(model, imgsz, score_power).eval()
     x = torch.rand(1, 3, *imgsz, generator=torch.Generator().manual_seed(0))
     buf = io.BytesIO()
     torch.onnx.export(
@@ -65,6 +66,7 @@ def export_onnx(
         "license": LICENSE,
         "author": AUTHOR,
         "batch": "1",
+        "score_power": f"{score_power:.4f}",
     }
     meta.update(extra_meta or {})
     del proto.metadata_props[:]
@@ -107,9 +109,25 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path("wastedepth/models/wastedet.onnx"))
     p.add_argument("--imgsz", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    p.add_argument("--calibrate", type=int, default=0, metavar="N",
+                   help="choose score_power on N validation scenes (VAL_SEED0 + i) so that the "
+                        "best-F1 threshold lands on 0.25")
+    p.add_argument("--val-cache", type=Path, default=None, help="keep rendered validation frames here")
+    p.add_argument("--threads", type=int, default=2)
     a = p.parse_args(argv)
     model, ckpt = load_checkpoint(a.checkpoint)
-    out = export_onnx(model, tuple(ckpt["names"]), a.out, tuple(a.imgsz))
+    names = tuple(ckpt["names"])
+    meta = {"train_images": str(ckpt.get("images", "")), "train_steps": str(ckpt.get("steps", ""))}
+    out = export_onnx(model, names, a.out, tuple(a.imgsz), extra_meta=meta)
+    if a.calibrate:
+        from wastedepth.train.data import VAL_SEED0
+        from wastedepth.train.evaluate import best_threshold, load_frames
+
+        frames = load_frames(a.calibrate, 0, a.val_cache, seed0=VAL_SEED0)
+        t, f1 = best_threshold(out, frames, threads=a.threads)
+        gamma = float(np.log(0.25) / np.log(min(max(t, 1e-3), 0.999)))
+        print(f"validation: best F1 {f1:.4f} at raw score {t:.4f} -> score_power {gamma:.4f}")
+        out = export_onnx(model, names, a.out, tuple(a.imgsz), extra_meta=meta, score_power=gamma)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
 
 

@@ -148,11 +148,15 @@ class ExportWrapper(nn.Module):
     """Model + in-graph decoding to the YOLOv8 layout: (B, 4 + C, A) = cx, cy, w, h, sigmoid scores.
 
     The anchor grid is fixed for ``imgsz`` (h, w) at export, so it is stored as constants.
+    ``score_power`` (gamma) exports ``score ** gamma``: a monotonic recalibration that changes no
+    ranking (so no AP and no NMS result) but puts the best operating point at the runtime's
+    default threshold of 0.25 (the task-aligned soft targets make raw scores run low).
     """
 
-    def __init__(self, model: WasteDet, imgsz: tuple[int, int]):
+    def __init__(self, model: WasteDet, imgsz: tuple[int, int], score_power: float = 1.0):
         super().__init__()
         self.model = model
+        self.score_power = float(score_power)
         shapes = [(imgsz[0] // s, imgsz[1] // s) for s in model.strides]
         points, stride = make_anchors(shapes, model.strides)
         self.register_buffer("points", points, persistent=False)
@@ -164,7 +168,10 @@ class ExportWrapper(nn.Module):
         x1y1 = self.points - d[..., :2]
         x2y2 = self.points + d[..., 2:]
         cxcywh = torch.cat([(x1y1 + x2y2) * 0.5, x2y2 - x1y1], -1)
-        return torch.cat([cxcywh, cls.sigmoid()], -1).transpose(1, 2)
+        scores = cls.sigmoid()
+        if self.score_power != 1.0:
+            scores = scores.pow(self.score_power)
+        return torch.cat([cxcywh, scores], -1).transpose(1, 2)
 
 
 def count_macs(model: nn.Module, imgsz: tuple[int, int]) -> int:
