@@ -145,6 +145,21 @@ def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> tuple[list, list, li
     return ours[10:], ours_wire[10:], bare[10:], floor[10:]
 
 
+def print_hop(hop_ours, hop_wire, hop_bare, hop_floor) -> None:
+    print("\n== 2. one hop, 640x480 RGB + z16 depth (1.5 MB), through the router, interleaved")
+    print(stats("services' transport (arrays -> message -> msgpack -> validated views)", hop_ours))
+    print(stats("   of which publish -> receive (published_ns stamp)", hop_wire))
+    print(stats("bare zenoh-python: put(rgb.tobytes() + depth.tobytes()) -> views", hop_bare))
+    print(stats("bare zenoh-python, prebuilt bytes (floor)", hop_floor))
+    if hop_ours and hop_bare:
+        print(
+            f"latency ratio vs bare (median) {np.median(hop_ours) / np.median(hop_bare):.2f}  "
+            f"(p99) {np.percentile(hop_ours, 99) / np.percentile(hop_bare, 99):.2f}"
+            "   (target <= 1.5)"
+        )
+        print(f"latency ratio vs floor (median) {np.median(hop_ours) / np.median(hop_floor):.2f}")
+
+
 def query_benchmark(endpoint: str, robot: str, seconds: float, threads: int) -> tuple[list, int]:
     client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     key = keys.query_objects(robot)
@@ -186,7 +201,18 @@ def main() -> int:
     p.add_argument("--hop-frames", type=int, default=200)
     p.add_argument("--query-seconds", type=float, default=5.0)
     p.add_argument("--query-threads", type=int, default=4)
+    p.add_argument(
+        "--hop-only", action="store_true", help="only the one-hop benchmark (no model needed)"
+    )
     args = p.parse_args()
+    if args.hop_only:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        router = open_router([endpoint])
+        try:
+            print_hop(*hop_benchmark(endpoint, args.hop_frames, 30.0))
+        finally:
+            router.close()
+        return 0
     run_s = args.seconds if args.seconds is not None else 60 * (args.minutes or 5)
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -259,18 +285,7 @@ def main() -> int:
             f"  {s.instance}: dropped {dict(s.dropped) or '{}'} rejected {dict(s.rejected) or '{}'}"
             f"  latency median/p99 ms: {lat}"
         )
-    print("\n== 2. one hop, 640x480 RGB + z16 depth (1.5 MB), through the router, interleaved")
-    print(stats("services' transport (arrays -> message -> msgpack -> validated views)", hop_ours))
-    print(stats("   of which publish -> receive (published_ns stamp)", hop_wire))
-    print(stats("bare zenoh-python: put(rgb.tobytes() + depth.tobytes()) -> views", hop_bare))
-    print(stats("bare zenoh-python, prebuilt bytes (floor)", hop_floor))
-    if hop_ours and hop_bare:
-        print(
-            f"latency ratio vs bare (median) {np.median(hop_ours) / np.median(hop_bare):.2f}  "
-            f"(p99) {np.percentile(hop_ours, 99) / np.percentile(hop_bare, 99):.2f}"
-            "   (target <= 1.5)"
-        )
-        print(f"latency ratio vs floor (median) {np.median(hop_ours) / np.median(hop_floor):.2f}")
+    print_hop(hop_ours, hop_wire, hop_bare, hop_floor)
     print(
         f"\n== 3. query endpoint while streaming ({args.query_threads} client threads, "
         f"{args.query_seconds:.0f} s)"

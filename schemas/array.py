@@ -5,15 +5,28 @@ little-endian numpy type string (``"<f4"``), the shape a list of sizes, and ``da
 bytes (a msgpack ``bin``). ``to_numpy()`` is ``np.frombuffer`` over those bytes: a read-only view,
 no copy. An :class:`Image` is a camera image, raw (``rgb8``, ``z16``) or compressed (``jpeg``,
 ``png``); the compression helpers import OpenCV only when called.
+
+Byte fields are :data:`Blob`: ``bytes`` on the wire and in the JSON Schema, but a received message
+holds a read-only ``memoryview`` of the payload there (no copy), and a message built with
+``from_numpy`` / ``Image.rgb`` / ``Image.depth`` holds a view of the caller's array until it is
+encoded (one copy, straight into the payload): do not modify the array meanwhile.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializationInfo,
+    WrapSerializer,
+    WrapValidator,
+    model_validator,
+)
 
 # The dtypes a message may carry; all explicit little-endian (or byte-sized) so that a client
 # in any language knows the byte order without asking.
@@ -24,6 +37,33 @@ WIRE_CONFIG = ConfigDict(
 )
 
 
+
+def _keep_view(value, handler):
+    """A memoryview stays a (1-D, byte-format, read-only) view; anything else is pydantic's bytes."""
+    if isinstance(value, memoryview):
+        try:
+            return value.cast("B").toreadonly() if value.format != "B" else value.toreadonly()
+        except TypeError as e:  # not C-contiguous
+            raise ValueError(f"a byte view must be C-contiguous ({e})") from None
+    return handler(value)
+
+
+def _dump_view(value, handler, info: SerializationInfo):
+    """Python dumps keep views (the encoder copies them once); JSON dumps base64 them."""
+    if isinstance(value, memoryview):
+        return handler(value.tobytes()) if info.mode_is_json() else value
+    return handler(value)
+
+
+# bytes, or a zero-copy view of a payload or of an array (see the module docstring).
+Blob = Annotated[bytes, WrapValidator(_keep_view), WrapSerializer(_dump_view)]
+
+
+def _view(a: np.ndarray) -> memoryview:
+    """A read-only byte view of the C-contiguous array ``a``."""
+    return memoryview(a.reshape(-1).view(np.uint8)).toreadonly()
+
+
 class Array(BaseModel):
     """An n-dimensional array: ``dtype`` (one of :data:`DTYPES`), ``shape``, C-order ``data``."""
 
@@ -31,7 +71,7 @@ class Array(BaseModel):
 
     dtype: Literal[DTYPES]  # type: ignore[valid-type]
     shape: tuple[int, ...] = Field(max_length=8)
-    data: bytes
+    data: Blob
 
     @model_validator(mode="after")
     def _check_size(self) -> Array:
@@ -53,7 +93,10 @@ class Array(BaseModel):
         a = np.ascontiguousarray(a, dtype=dt)
         if a.dtype.str not in DTYPES:
             raise ValueError(f"dtype {a.dtype.str} cannot go on the wire; allowed: {DTYPES}")
-        return cls(dtype=a.dtype.str, shape=a.shape, data=a.tobytes())
+        if len(a.shape) > 8:
+            raise ValueError(f"at most 8 dimensions, got {a.ndim}")
+        # dtype, shape and size come from the array itself: nothing left to validate.
+        return cls.model_construct(dtype=a.dtype.str, shape=tuple(a.shape), data=_view(a))
 
     def to_numpy(self) -> np.ndarray:
         """A read-only numpy view of ``data`` (no copy)."""
@@ -76,7 +119,7 @@ class Image(BaseModel):
     encoding: Literal["rgb8", "z16", "jpeg", "png"]
     width: int = Field(gt=0, le=16384)
     height: int = Field(gt=0, le=16384)
-    data: bytes
+    data: Blob
 
     @model_validator(mode="after")
     def _check_size(self) -> Image:
@@ -98,7 +141,7 @@ class Image(BaseModel):
             raise ValueError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
         h, w = rgb.shape[:2]
         if jpeg_quality is None:
-            return cls(encoding="rgb8", width=w, height=h, data=rgb.tobytes())
+            return cls._raw("rgb8", rgb)
         import cv2
 
         ok, buf = cv2.imencode(
@@ -116,13 +159,21 @@ class Image(BaseModel):
             raise ValueError(f"depth: expected shape (H, W), got {d.shape}")
         h, w = d.shape
         if not png:
-            return cls(encoding="z16", width=w, height=h, data=d.tobytes())
+            return cls._raw("z16", d)
         import cv2
 
         ok, buf = cv2.imencode(".png", d.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1])
         if not ok:
             raise ValueError("PNG encoding failed")
         return cls(encoding="png", width=w, height=h, data=buf.tobytes())
+
+    @classmethod
+    def _raw(cls, encoding: str, a: np.ndarray) -> Image:
+        h, w = a.shape[:2]
+        if not (0 < h <= 16384 and 0 < w <= 16384):
+            raise ValueError(f"{encoding}: image size {w}x{h} out of range 1-16384")
+        # Encoding, size and byte count come from the array itself: nothing left to validate.
+        return cls.model_construct(encoding=encoding, width=w, height=h, data=_view(a))
 
     def to_numpy(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB for rgb8/jpeg, (H, W) uint16 for z16/png.

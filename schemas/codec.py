@@ -5,7 +5,12 @@
 that the payload is msgpack, a map, of the expected ``type``, of a compatible
 ``schema_version``, and valid for the model; each failure raises :class:`RejectedMessage`
 (a :class:`~wastedepth.errors.SchemaError`) whose ``reason`` is one short word a service counts.
-``bin`` fields come back as ``bytes`` that arrays view with ``np.frombuffer``: no further copy.
+
+No copies beyond the one into the payload: ``encode`` copies each large byte string once, from
+the array it views into the payload; ``decode`` of a large payload (>= :data:`VIEWS_FROM` bytes)
+leaves every large ``bin`` as a read-only view of the payload (see :mod:`.views`), which
+``Array.to_numpy`` / ``Image.to_numpy`` view in turn. Small payloads (status, detections) go
+through msgpack's C unpacker, where copying a few bytes is cheaper than walking them in Python.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import TypeVar
 import msgpack
 from pydantic import ValidationError
 from wastedepth.schemas.messages import MESSAGES, SCHEMA_VERSION, Message
+from wastedepth.schemas.views import MsgpackError, pack, unpack_views
 
 from wastedepth.errors import SchemaError
 
@@ -30,6 +36,8 @@ REASONS = ("msgpack", "not_a_map", "wrong_type", "version", "invalid")
 BY_TYPE: dict[str, type[Message]] = {m.__name__: m for m in MESSAGES}
 
 MAX_PAYLOAD = 64 * 1024 * 1024
+# Payloads at least this big are decoded with zero-copy views of their byte strings.
+VIEWS_FROM = 32 * 1024
 
 
 class RejectedMessage(SchemaError):
@@ -42,8 +50,8 @@ class RejectedMessage(SchemaError):
 
 
 def encode(msg: Message) -> bytes:
-    """The msgpack payload of ``msg``."""
-    return msgpack.packb(msg.model_dump(mode="python"), use_bin_type=True)
+    """The msgpack payload of ``msg`` (the same bytes as ``msgpack.packb`` of its python dump)."""
+    return pack(msg.model_dump(mode="python"))
 
 
 def encode_json(msg: Message) -> bytes:
@@ -55,8 +63,18 @@ def _unpack(payload: bytes | bytearray | memoryview) -> dict:
     if len(payload) > MAX_PAYLOAD:
         raise RejectedMessage("msgpack", f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
     try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, TypeError) as e:
+        if len(payload) >= VIEWS_FROM:
+            obj = unpack_views(payload)
+        else:
+            obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except (
+        MsgpackError,
+        ValueError,
+        msgpack.ExtraData,
+        msgpack.FormatError,
+        msgpack.StackError,
+        TypeError,
+    ) as e:
         raise RejectedMessage(
             "msgpack", f"not a msgpack payload ({type(e).__name__}: {e})"
         ) from None

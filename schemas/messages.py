@@ -14,7 +14,7 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, field_validator, model_validator
-from wastedepth.schemas.array import WIRE_CONFIG, Array, Image
+from wastedepth.schemas.array import WIRE_CONFIG, Array, Blob, Image
 
 SCHEMA_VERSION = 1
 
@@ -142,7 +142,7 @@ class MaskBits(BaseModel):
     count: int = Field(ge=0)
     height: int = Field(gt=0)
     width: int = Field(gt=0)
-    bits: bytes
+    bits: Blob
 
     @model_validator(mode="after")
     def _check_size(self) -> MaskBits:

@@ -1,4 +1,4 @@
-"""Shared fixtures: where the real test data lives, and skips with a clear reason when it is absent."""
+"""Shared fixtures: where the real test data lives, and skips with a reason when it is absent."""
 
 from __future__ import annotations
 

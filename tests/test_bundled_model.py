@@ -49,8 +49,11 @@ def test_bundled_model_finds_held_out_simulated_objects():
     found = total = 0
     for i in range(6):
         f = Simulator(random_scene(TEST_SEED0 + i), SimRig.default()).frame(0)
-        truth = [t for t in f.truth if t.xyxy is not None and t.visible_fraction > 0
-                 and t.xyxy[3] - t.xyxy[1] >= 12]
+        truth = [
+            t
+            for t in f.truth
+            if t.xyxy is not None and t.visible_fraction > 0 and t.xyxy[3] - t.xyxy[1] >= 12
+        ]
         d = det.detect(f.rgb)
         for t in truth:
             same = d.class_id == t.class_id

@@ -32,6 +32,18 @@ def kitti_cars(root, frame: str) -> list[tuple[list[float], float]]:
     return out
 
 
+def _kitti_inputs(root, frame: str) -> list[str]:
+    """``--image --lidar --calib`` of one KITTI object frame."""
+    return [
+        "--image",
+        str(root / "image_2" / f"{frame}.png"),
+        "--lidar",
+        str(root / "velodyne" / f"{frame}.bin"),
+        "--calib",
+        str(root / "calib" / f"{frame}.txt"),
+    ]
+
+
 @pytest.fixture(scope="module")
 def kitti(shared_data):
     root = shared_data / "kitti_object_samples" / "training"
@@ -51,12 +63,7 @@ def test_kitti_json_in_order_with_null_for_no_data(kitti, tmp_path):
     overlay = tmp_path / "overlay.png"
     sources = tmp_path / "sources.png"
     p = fuse(
-        "--image",
-        str(root / "image_2" / f"{frame}.png"),
-        "--lidar",
-        str(root / "velodyne" / f"{frame}.bin"),
-        "--calib",
-        str(root / "calib" / f"{frame}.txt"),
+        *_kitti_inputs(root, frame),
         "--boxes",
         json.dumps(boxes),
         "--json",
@@ -86,16 +93,7 @@ def test_kitti_json_in_order_with_null_for_no_data(kitti, tmp_path):
 def test_kitti_methods_boxes_from_stdin_and_file(kitti, tmp_path):
     root, frame, cars = kitti
     boxes = json.dumps([{"xyxy": b, "label": "car"} for b, _ in cars])
-    args = [
-        "--image",
-        str(root / "image_2" / f"{frame}.png"),
-        "--lidar",
-        str(root / "velodyne" / f"{frame}.bin"),
-        "--calib",
-        str(root / "calib" / f"{frame}.txt"),
-        "--lidar-model",
-        "auto",
-    ]
+    args = [*_kitti_inputs(root, frame), "--lidar-model", "auto"]
     a = fuse(*args, "--json", "--boxes", "-", "--method", "median", "--densify", "1", stdin=boxes)
     f = tmp_path / "boxes.json"
     f.write_text(boxes)

@@ -301,6 +301,30 @@ def test_centre_cluster_tells_an_occluder_from_a_thin_object():
     assert res["centre_cluster"].frac_camera[0] == 1.0
 
 
+def test_centre_cluster_prefers_the_centred_object():
+    cam = small_camera(40, 40)
+    # A person at 5 m filling the middle 40 % of a box whose sides show a wall at 20 m: the
+    # centre wins over the majority.
+    d = np.full((40, 40), 20.0, np.float32)
+    d[:, 12:28] = 5.0
+    r = estimate_depths(FusedDepth(d), [(0, 0, 40, 40)], cam, method="centre_cluster", shrink=0.0)
+    assert r.depth_m[0] == pytest.approx(5.0)
+    # An occluder at 3 m entering from the left third, object at 8 m: the object wins.
+    d = np.full((40, 40), 8.0, np.float32)
+    d[:, :14] = 3.0
+    r = estimate_depths(FusedDepth(d), [(0, 0, 40, 40)], cam, method="centre_cluster", shrink=0.0)
+    assert r.depth_m[0] == pytest.approx(8.0)
+    # No data: NaN and not valid, never 0.
+    r = estimate_depths(
+        FusedDepth(np.zeros((40, 40), np.float32)),
+        [(0, 0, 40, 40)],
+        cam,
+        method="centre_cluster",
+        shrink=0.4,
+    )
+    assert math.isnan(r.depth_m[0]) and not r.valid[0]
+
+
 def test_centre_cluster_on_an_off_centre_majority():
     rng = np.random.default_rng(2)
     d = (5.0 + rng.normal(0, 0.01, (60, 60))).astype(np.float32)

@@ -1,4 +1,4 @@
-"""The evaluation: metrics on hand-computed cases, KITTI geometry, plots, and `wastedepth eval --quick`."""
+"""Evaluation: metrics on hand-computed cases, KITTI geometry, plots, `wastedepth eval --quick`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from wastedepth.eval import kitti, metrics, plots
-from wastedepth.eval.proposed import centre_cluster
 from wastedepth.eval.sim import iou_matrix, match
 from wastedepth.types import FusedDepth
 
@@ -91,7 +90,8 @@ def test_iou_and_greedy_match():
     iou = iou_matrix(gt, det)
     assert iou[0, 0] == pytest.approx(90 / 110)
     assert iou[1, 1] == pytest.approx(1.0)
-    # The highest-scoring detection takes its best ground truth first; the weaker duplicate gets none.
+    # The highest-scoring detection takes its best ground truth first; the weaker duplicate gets
+    # none.
     assert match(gt, det, np.array([0.9, 0.8, 0.5])).tolist() == [0, 1, -1]
     assert match(gt, det, np.array([0.5, 0.8, 0.9])).tolist() == [2, 1, -1]
     assert match(gt, np.zeros((0, 4)), np.zeros(0)).tolist() == [-1, -1, -1]
@@ -158,45 +158,50 @@ def test_kitti_ground_truth_is_the_visible_surface(shared_data):
     assert int(thin.ring.max()) + 1 == math.ceil((int(frames[0].scan.ring.max()) + 1) / 4)
 
 
-# ------------------------------------------------------------------ proposed estimator
+# ------------------------------------------------------------------ estimator sweep
 
 
 def _fused(depth: np.ndarray) -> FusedDepth:
     return FusedDepth(depth.astype(np.float32))
 
 
-def test_centre_cluster_prefers_the_centred_object():
-    # A person at 5 m filling the middle 40 % of a box whose sides show a wall at 20 m: the centre wins
-    # over the majority.
-    d = np.full((40, 40), 20.0)
-    d[:, 12:28] = 5.0
-    assert centre_cluster(_fused(d), np.array([[0, 0, 40, 40]]), 0.0)[0] == pytest.approx(5.0)
-    # An occluder at 3 m entering from the left third, object at 8 m: the object wins.
-    d = np.full((40, 40), 8.0)
-    d[:, :14] = 3.0
-    assert centre_cluster(_fused(d), np.array([[0, 0, 40, 40]]), 0.0)[0] == pytest.approx(8.0)
-    # No data: NaN, never 0.
-    assert math.isnan(
-        centre_cluster(_fused(np.zeros((10, 10))), np.array([[0, 0, 10, 10]]), 0.4)[0]
-    )
+def test_sweep_measures_the_library_estimators():
+    """What the evaluation measures is the shipped estimator, for boxes and for masks."""
+    from wastedepth.calib import Calibration, CameraIntrinsics
+    from wastedepth.estimate import estimate_depths
+    from wastedepth.eval.runner import estimate_sweep
 
-
-def test_library_centre_cluster_agrees_with_the_proposal():
-    from wastedepth.calib import CameraIntrinsics
-    from wastedepth.estimate import METHODS, estimate_depths
-
-    if "centre_cluster" not in METHODS:
-        pytest.skip("the library has no centre_cluster yet")
     rng = np.random.default_rng(3)
     d = np.full((60, 80), 20.0) + rng.normal(0, 0.02, (60, 80))
-    d[10:50, 30:50] = 5.0 + rng.normal(0, 0.01, (40, 20))
-    d[30:60, 0:28] = 3.0
+    d[10:50, 30:50] = 5.0 + rng.normal(0, 0.01, (40, 20))  # the object, centred in every box
+    d[30:60, 0:28] = 3.0  # an occluder entering from the left
     d[rng.random(d.shape) < 0.1] = 0
     cam = CameraIntrinsics(np.array([[500.0, 0, 40], [0, 500.0, 30], [0, 0, 1]]), 80, 60)
     boxes = np.array([[20, 5, 60, 55], [0, 0, 80, 60], [28, 8, 52, 52]], float)
+    masks = np.zeros((3, 60, 80), bool)
+    masks[:, 10:50, 30:50] = True
+    out = estimate_sweep(
+        _fused(d),
+        Calibration(cam, np.eye(4)),
+        boxes,
+        methods=("centre_cluster", "median"),
+        shrinks=(0.0, 0.4),
+        masks=masks,
+    )
     for s in (0.0, 0.4):
+        got = out[("centre_cluster", s)]
+        np.testing.assert_allclose(got, 5.0, atol=0.01)  # neither the wall nor the occluder
         lib = estimate_depths(_fused(d), boxes, cam, method="centre_cluster", shrink=s).depth_m
-        np.testing.assert_allclose(lib, centre_cluster(_fused(d), boxes, s), atol=1e-5)
+        np.testing.assert_array_equal(got, lib)
+    np.testing.assert_allclose(out[("centre_cluster", None)], 5.0, atol=0.01)
+    empty = estimate_sweep(
+        _fused(np.zeros((60, 80))),
+        Calibration(cam, np.eye(4)),
+        boxes[:1],
+        methods=("centre_cluster",),
+        shrinks=(0.4,),
+    )
+    assert math.isnan(empty[("centre_cluster", 0.4)][0])  # no data: NaN, never 0
 
 
 # ------------------------------------------------------------------ plots

@@ -87,9 +87,15 @@ def test_assign_gives_a_tiny_object_cells_and_a_soft_target():
 
 def test_assign_with_no_objects():
     points, stride = make_anchors([(2, 2)], (8,))
-    fg, _, ts = assign(torch.rand(1, 4, 4), torch.rand(1, 4, 4), points, stride,
-                       torch.zeros(1, 0, 4), torch.zeros(1, 0, dtype=torch.long),
-                       torch.zeros(1, 0, dtype=torch.bool))
+    fg, _, ts = assign(
+        torch.rand(1, 4, 4),
+        torch.rand(1, 4, 4),
+        points,
+        stride,
+        torch.zeros(1, 0, 4),
+        torch.zeros(1, 0, dtype=torch.long),
+        torch.zeros(1, 0, dtype=torch.bool),
+    )
     assert not fg.any() and (ts == 0).all()
 
 

@@ -56,7 +56,9 @@ class CameraIntrinsics:
                 f"focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}", field="K"
             )
         if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
-            raise CalibrationError(f"not an upper-triangular camera matrix: {K.tolist()}", field="K")
+            raise CalibrationError(
+                f"not an upper-triangular camera matrix: {K.tolist()}", field="K"
+            )
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise CalibrationError(
                 f"image size must be positive, got {self.width}x{self.height}", field="width/height"
@@ -129,7 +131,9 @@ def _check_rigid(T: np.ndarray, name: str) -> np.ndarray:
     R = T[:3, :3]
     err = np.abs(R @ R.T - np.eye(3)).max()
     if err > 1e-3:
-        raise CalibrationError(f"rotation part is not orthonormal (|R R^T - I| = {err:.3g})", field=name)
+        raise CalibrationError(
+            f"rotation part is not orthonormal (|R R^T - I| = {err:.3g})", field=name
+        )
     if np.linalg.det(R) < 0:
         raise CalibrationError("rotation part is a reflection (det < 0)", field=name)
     return T
@@ -152,7 +156,9 @@ class Calibration:
             raise CalibrationError(
                 f"expected CameraIntrinsics, got {type(self.camera).__name__}", field="camera"
             )
-        object.__setattr__(self, "T_cam_lidar", _readonly(_check_rigid(self.T_cam_lidar, "T_cam_lidar")))
+        object.__setattr__(
+            self, "T_cam_lidar", _readonly(_check_rigid(self.T_cam_lidar, "T_cam_lidar"))
+        )
 
     @property
     def T_lidar_cam(self) -> np.ndarray:
@@ -167,8 +173,10 @@ class Calibration:
         return f"Calibration({self.camera!r}, T_cam_lidar={np.round(self.T_cam_lidar, 6).tolist()})"
 
 
-def rpy_xyz_to_T(roll: float, pitch: float, yaw: float, xyz: tuple[float, float, float]) -> np.ndarray:
-    """(4, 4) transform from roll-pitch-yaw (radians, ``R = Rz(yaw) Ry(pitch) Rx(roll)``) and xyz."""
+def rpy_xyz_to_T(
+    roll: float, pitch: float, yaw: float, xyz: tuple[float, float, float]
+) -> np.ndarray:
+    """(4, 4) transform from roll-pitch-yaw (radians; ``R = Rz(yaw) Ry(pitch) Rx(roll)``), xyz."""
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)

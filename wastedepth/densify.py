@@ -76,22 +76,10 @@ def camera_azimuth_window(
     The image border rays are taken to the LiDAR frame; their azimuth span is widened by
     ``margin_deg`` plus the parallax of the camera-LiDAR offset for points ``near_m`` away.
     """
-    cam = calib.camera
-    t = np.linspace(0.0, 1.0, 17)
-    w, h = cam.width, cam.height
-    uv = (
-        np.concatenate(
-            [
-                np.stack([t * w, np.zeros_like(t)], 1),
-                np.stack([t * w, np.full_like(t, h)], 1),
-                np.stack([np.zeros_like(t), t * h], 1),
-                np.stack([np.full_like(t, w), t * h], 1),
-            ]
-        )
-        - 0.5
-    )
-    from wastedepth.projection import unproject
+    from wastedepth.projection import image_border, unproject
 
+    cam = calib.camera
+    uv = image_border(cam, 17)
     rays_cam = unproject(uv, np.ones(len(uv)), cam.K, cam.dist)
     R = calib.T_cam_lidar[:3, :3]
     rays = rays_cam @ R  # = (R.T @ ray)^T: camera rays in the LiDAR frame

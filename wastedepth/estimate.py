@@ -27,7 +27,7 @@ the box, thin objects, a few occluding or flying pixels):
   its box on the object, while background surrounds it and occluders enter from a side, so this
   tells "thin object before a far background" (a near minority that is the object) from "an
   occluder before the object" (a near minority that is not), which depth values alone cannot.
-  Proposed and measured by the evaluation (``wastedepth/eval/proposed.py``, docs/results.md).
+  Proposed and measured by the evaluation (docs/results.md).
 - ``nearest_cluster``: sort the values and split them where two neighbours differ by more than
   ``max(gap_abs_m, gap_rel * depth)``; take the nearest cluster holding at least
   ``min_support_frac`` of the values (and ``min_support_points``), and report its median. A thin

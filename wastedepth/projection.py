@@ -132,6 +132,28 @@ def unproject(
     return np.stack([x * z, y * z, z], axis=1)
 
 
+def image_border(camera: CameraIntrinsics, n: int) -> np.ndarray:
+    """(4n, 2) pixel coordinates (u, v) along the image's outer edges, ``n`` per side.
+
+    The edges are those of the pixel area (``-0.5`` to ``width - 0.5`` with pixel centres at
+    integers), so rays through them bound everything the camera can see.
+    """
+    w, h = camera.width, camera.height
+    t = np.linspace(0.0, 1.0, n)
+    zero, one = np.zeros_like(t), np.ones_like(t)
+    return (
+        np.concatenate(
+            [
+                np.stack([t * w, zero], 1),
+                np.stack([t * w, one * h], 1),
+                np.stack([zero, t * h], 1),
+                np.stack([one * w, t * h], 1),
+            ]
+        )
+        - 0.5
+    )
+
+
 def normalized_bounds(
     camera: CameraIntrinsics, margin: float = 0.05
 ) -> tuple[float, float, float, float]:
@@ -141,19 +163,7 @@ def normalized_bounds(
     distortion polynomial from folding far off-axis points back into the picture. The
     window is widened by ``margin`` (fraction of its size) on each side.
     """
-    w, h = camera.width, camera.height
-    t = np.linspace(0.0, 1.0, 33)
-    border = (
-        np.concatenate(
-            [
-                np.stack([t * w, np.zeros_like(t)], 1),
-                np.stack([t * w, np.full_like(t, h)], 1),
-                np.stack([np.zeros_like(t), t * h], 1),
-                np.stack([np.full_like(t, w), t * h], 1),
-            ]
-        )
-        - 0.5
-    )
+    border = image_border(camera, 33)
     n = unproject(border, np.ones(len(border)), camera.K, camera.dist)
     x0, x1, y0, y1 = n[:, 0].min(), n[:, 0].max(), n[:, 1].min(), n[:, 1].max()
     mx, my = margin * (x1 - x0), margin * (y1 - y0)

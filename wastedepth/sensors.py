@@ -38,7 +38,9 @@ class LidarModel:
         if len(self.elevations_deg) < 1:
             raise InputError(f"{self.name}: a LiDAR needs at least one ring")
         if not 0 < self.azimuth_step_deg <= 10:
-            raise InputError(f"{self.name}: azimuth_step_deg must be in (0, 10], got {self.azimuth_step_deg}")
+            raise InputError(
+                f"{self.name}: azimuth_step_deg must be in (0, 10], got {self.azimuth_step_deg}"
+            )
         if self.rate_hz <= 0:
             raise InputError(f"{self.name}: rate_hz must be positive, got {self.rate_hz}")
 
@@ -57,10 +59,15 @@ class LidarModel:
         return np.argsort(np.asarray(self.elevations_deg), kind="stable")
 
     def with_rate(self, rate_hz: float) -> LidarModel:
-        """The same sensor spun at another rate: the azimuth step scales with it (VLP-16: 0.2 deg at 10 Hz)."""
+        """The same sensor spun at another rate; the azimuth step scales with it.
+
+        (VLP-16: 0.2 deg at 10 Hz.)
+        """
         from dataclasses import replace
 
-        return replace(self, rate_hz=rate_hz, azimuth_step_deg=self.azimuth_step_deg * rate_hz / self.rate_hz)
+        return replace(
+            self, rate_hz=rate_hz, azimuth_step_deg=self.azimuth_step_deg * rate_hz / self.rate_hz
+        )
 
 
 def _vlp16_elevations() -> tuple[float, ...]:

@@ -22,7 +22,9 @@ SOURCE_LIDAR = 2
 def _as(a, dtype, name: str, shape: tuple) -> np.ndarray:
     """Convert ``a`` to ``dtype`` and check its shape; ``-1`` in ``shape`` matches any size."""
     arr = np.asarray(a)
-    if arr.ndim != len(shape) or any(s != -1 and s != d for s, d in zip(shape, arr.shape, strict=False)):
+    if arr.ndim != len(shape) or any(
+        s != -1 and s != d for s, d in zip(shape, arr.shape, strict=False)
+    ):
         want = "x".join("N" if s == -1 else str(s) for s in shape)
         raise InputError(f"{name}: expected shape ({want}), got {arr.shape}")
     return arr.astype(dtype, copy=False)
@@ -59,9 +61,11 @@ class LidarScan:
         return len(self.xyz)
 
     def select(self, keep: np.ndarray) -> LidarScan:
-        """A scan holding only the points where boolean ``keep`` (N,) is true (or at indices ``keep``)."""
+        """A scan of the points where boolean ``keep`` (N,) is true (or at indices ``keep``)."""
         pick = lambda v: None if v is None else v[keep]  # noqa: E731
-        return LidarScan(pick(self.xyz), pick(self.intensity), pick(self.ring), pick(self.time_s), self.stamp_ns)
+        return LidarScan(
+            pick(self.xyz), pick(self.intensity), pick(self.ring), pick(self.time_s), self.stamp_ns
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,7 +73,8 @@ class Detections:
     """Detections on one image as a struct of arrays (the supervision layout).
 
     Attributes:
-        xyxy: (N, 4) float32 boxes, original-image pixels, x1 < x2, y1 < y2 (exclusive right/bottom edge).
+        xyxy: (N, 4) float32 boxes, original-image pixels, x1 < x2, y1 < y2 (exclusive right and
+            bottom edges).
         score: (N,) float32 confidence in [0, 1].
         class_id: (N,) int32 index into ``names``.
         names: class names of the model (index = class id).
@@ -96,12 +101,15 @@ class Detections:
             object.__setattr__(self, "masks", m.astype(bool, copy=False))
         if n and self.names and (self.class_id.min() < 0 or self.class_id.max() >= len(self.names)):
             raise InputError(
-                f"class_id: values must be in [0, {len(self.names)}), got {self.class_id.min()}..{self.class_id.max()}"
+                f"class_id: values must be in [0, {len(self.names)}), "
+                f"got {self.class_id.min()}..{self.class_id.max()}"
             )
 
     @classmethod
     def empty(cls, names: tuple[str, ...] = ()) -> Detections:
-        return cls(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32), names)
+        return cls(
+            np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32), names
+        )
 
     def __len__(self) -> int:
         return len(self.xyxy)
@@ -142,7 +150,9 @@ class FusedDepth:
             raise InputError(f"depth_m: expected shape (H, W), got {d.shape}")
         object.__setattr__(self, "depth_m", d.astype(np.float32, copy=False))
         if self.source is None:
-            object.__setattr__(self, "source", np.where(d > 0, SOURCE_CAMERA, SOURCE_NONE).astype(np.uint8))
+            object.__setattr__(
+                self, "source", np.where(d > 0, SOURCE_CAMERA, SOURCE_NONE).astype(np.uint8)
+            )
         else:
             object.__setattr__(self, "source", _as(self.source, np.uint8, "source", d.shape))
 

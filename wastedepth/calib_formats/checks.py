@@ -36,6 +36,7 @@ def num_array(value: Any, shape: tuple[int, ...], src: str | None, fld: str) -> 
 
 
 def positive_int(value: Any, src: str | None, fld: str) -> int:
+    """``value`` as a positive int (a whole float such as ``640.0`` is accepted; bools are not)."""
     if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
         raise CalibrationError(f"expected a whole number, got {value!r}", source=src, field=fld)
     if value <= 0:
@@ -76,11 +77,11 @@ def make_camera(
 
 
 def with_source(cam: CameraIntrinsics, T: np.ndarray, src: str | None, fld: str) -> Calibration:
+    """``Calibration(cam, T)``, a rejected ``T`` re-raised naming ``src`` and ``fld``."""
     try:
         return Calibration(camera=cam, T_cam_lidar=T)
     except CalibrationError as e:
         raise CalibrationError(e.problem, source=src, field=fld) from None
-
 
 
 def check_rigid(T: np.ndarray, src: str | None, fld: str) -> None:

@@ -33,7 +33,7 @@ def colorize_depth(
 
 
 def spread_points(depth_m: np.ndarray, size: int) -> np.ndarray:
-    """Each non-zero pixel grown to a ``size`` x ``size`` square; where squares meet the nearest wins."""
+    """Non-zero pixels grown to ``size`` x ``size`` squares; the nearest wins where they meet."""
     d = np.where(np.asarray(depth_m) > 0, depth_m, np.inf).astype(np.float32)
     d = cv2.erode(d, np.ones((size, size), np.uint8))  # a minimum filter
     d[~np.isfinite(d)] = 0.0
@@ -41,7 +41,7 @@ def spread_points(depth_m: np.ndarray, size: int) -> np.ndarray:
 
 
 def _label(img: np.ndarray, text: str, x: int, y: int, color, scale: float = 0.45) -> None:
-    """A filled label box with ``text`` whose bottom-left corner is at (x, y), kept inside the image."""
+    """A filled label box with ``text``, bottom-left corner at (x, y), kept inside the image."""
     (w, h), base = cv2.getTextSize(text, FONT, scale, 1)
     H, W = img.shape[:2]
     x = int(np.clip(x, 0, max(W - w - 4, 0)))

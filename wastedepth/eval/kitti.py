@@ -105,18 +105,13 @@ def read_labels(path: str | Path) -> list[KittiObject]:
 
 
 def read_matrices(path: str | Path) -> dict[str, np.ndarray]:
-    """The raw matrices of a KITTI calib txt (``P2`` (3,4), ``R0_rect`` (3,3), ``Tr_velo_to_cam`` (3,4))."""
-    mats = {}
-    for line in Path(path).read_text().splitlines():
-        if ":" not in line:
-            continue
-        key, vals = line.split(":", 1)
-        nums = np.array([float(x) for x in vals.split()])
-        if nums.size == 12:
-            mats[key.strip()] = nums.reshape(3, 4)
-        elif nums.size == 9:
-            mats[key.strip()] = nums.reshape(3, 3)
-    return mats
+    """The raw matrices of a KITTI calib txt: ``P2`` (3,4), ``R0_rect`` (3,3), ``Tr_velo_to_cam``
+    (3,4)."""
+    from wastedepth.calib_io import parse_kitti_calib
+
+    shapes = {12: (3, 4), 9: (3, 3)}
+    flat = parse_kitti_calib(Path(path).read_text(), source=str(path))
+    return {k: v.reshape(shapes[v.size]) for k, v in flat.items() if v.size in shapes}
 
 
 def rect_from_matrices(mats: dict[str, np.ndarray]) -> np.ndarray:
@@ -372,7 +367,8 @@ def ground_truth(frame: KittiFrame) -> tuple[list[GroundTruth], list[str]]:
         n = int(inside.sum())
         if n < MIN_GT_POINTS:
             skipped.append(
-                f"{frame.name} #{i} {obj.kind} at z={obj.loc_m[2]:.1f} m: {n} LiDAR points in its box"
+                f"{frame.name} #{i} {obj.kind} at z={obj.loc_m[2]:.1f} m: "
+                f"{n} LiDAR points in its box"
             )
             continue
         out.append(GroundTruth(i, obj, float(np.median(zcam[inside])), n))
@@ -404,7 +400,7 @@ def evaluate(
     densify: tuple[int, ...] = (1, 2),
     progress: bool = True,
 ) -> tuple[list[dict], list[str]]:
-    """Every method x shrink on every labelled object, LiDAR only, for each beam count and densify factor.
+    """Every method x shrink on every labelled object, LiDAR only, per beam count and densify.
 
     Returns (records, skipped): one record per (object, beams, densify, method, shrink) with the
     estimate ``est_m`` (NaN = no depth) and the ground truth ``true_m``; and a note per object

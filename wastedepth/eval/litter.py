@@ -1,4 +1,4 @@
-"""The real litter frame (EPVelasco, VLP-16 + RGB camera, the paper's own robot): a qualitative check.
+"""The real litter frame (EPVelasco, VLP-16 + RGB camera, the paper's robot): a qualitative check.
 
 The frame has no depth camera and no measured ground truth. We place boxes by hand on the four
 litter items visible in ``frame0.jpg`` (:data:`LITTER_BOXES`), estimate their depth from the
@@ -104,7 +104,7 @@ def ray_plane_depth(u: float, v: float, K: np.ndarray, plane: np.ndarray) -> flo
 def evaluate(
     folder: str | Path, *, methods: tuple[str, ...], shrinks=(0.0, 0.4), densify=(1, 2, 4)
 ):
-    """Estimates for the hand-placed boxes: records, the fused depth per densify factor, and the frame.
+    """Estimates for the hand-placed boxes: records, fused depth per densify factor, and the frame.
 
     Returns (records, {densify: FusedDepth}, rgb, calib).
     """

@@ -107,8 +107,54 @@ def _dets(plan: SimPlan, rgb, ops=OPERATING_POINTS[:1]) -> dict:
     return {op.name: run_detector(plan.detector, rgb, op) for op in ops}
 
 
-def _obj_label(r: dict) -> str:
-    return f"{r['object']} {r['class']} {r['true_m']:.1f}m"
+def _run_scenario(
+    plan: SimPlan,
+    scenario: str,
+    experiment: str,
+    bar,
+    *,
+    methods: tuple[str, ...],
+    shrinks: tuple[float, ...],
+    masks: bool,
+    ops: tuple[OperatingPoint, ...] = OPERATING_POINTS[:1],
+    picture_dets: bool = False,
+) -> tuple[list[dict], list[dict], dict]:
+    """Score every frame of ``scenario`` on fused depth: (records, detection rows, pictures).
+
+    ``pictures`` keeps frame 0's fused result per name (with its detections when
+    ``picture_dets``) for the results page.
+    """
+    recs, det_rows, pictures = [], [], {}
+    scene = _sim().load_scenario(scenario)
+    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
+        dets = _dets(plan, fr.rgb, ops)
+        extra = (dets,) if picture_dets else ()
+
+        def keep(name, fused, fr=fr, extra=extra):
+            pictures.setdefault(name, (fr, fused, *extra))
+
+        r, d = score_frame(
+            fr,
+            model,
+            meta={"experiment": experiment, "scene": scene.name, "frame": i},
+            modalities=[FUSED],
+            methods=methods,
+            shrinks=shrinks,
+            masks=masks,
+            detections=dets,
+            keep_fused=keep if i == 0 else None,
+        )
+        recs += r
+        det_rows += d
+        if bar:
+            bar.update()
+    return recs, det_rows, pictures
+
+
+def _per_object(sel: list[dict], objs: list[tuple], key: str) -> list[float]:
+    """``key`` of each object in ``objs`` over the records ``sel`` (NaN where it has none)."""
+    per = {x["object"]: x for x in group_stats(sel, ("object",))}
+    return [per.get(o[0], {}).get(key, np.nan) for o in objs]
 
 
 def experiment1(plan: SimPlan, bar=None) -> dict:
@@ -116,26 +162,9 @@ def experiment1(plan: SimPlan, bar=None) -> dict:
     from wastedepth.eval import plots
 
     methods = plan.methods
-    recs, det_rows, pictures = [], [], {}
-    scene = _sim().load_scenario("paper_exp1")
-    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
-        dets = _dets(plan, fr.rgb)
-        keep = (lambda n, f, fr=fr: pictures.setdefault(n, (fr, f))) if i == 0 else None
-        r, d = score_frame(
-            fr,
-            model,
-            meta={"experiment": "exp1", "scene": scene.name, "frame": i},
-            modalities=[FUSED],
-            methods=methods,
-            shrinks=plan.shrinks,
-            masks=True,
-            detections=dets,
-            keep_fused=keep,
-        )
-        recs += r
-        det_rows += d
-        if bar:
-            bar.update()
+    recs, det_rows, pictures = _run_scenario(
+        plan, "paper_exp1", "exp1", bar, methods=methods, shrinks=plan.shrinks, masks=True
+    )
     src = "conf 0.25" if plan.detector is not None else "gt"
     figs = {}
     paper_m, robust_m, _ = methods_available()
@@ -208,27 +237,9 @@ def experiment2(plan: SimPlan, bar=None) -> dict:
     """Masks against the 40 %-box average on experiment 2's six objects."""
     from wastedepth.eval import plots
 
-    methods = plan.methods
-    recs, det_rows, pictures = [], [], {}
-    scene = _sim().load_scenario("paper_exp2")
-    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
-        dets = _dets(plan, fr.rgb)
-        keep = (lambda n, f, fr=fr: pictures.setdefault(n, (fr, f))) if i == 0 else None
-        r, d = score_frame(
-            fr,
-            model,
-            meta={"experiment": "exp2", "scene": scene.name, "frame": i},
-            modalities=[FUSED],
-            methods=methods,
-            shrinks=(0.4,),
-            masks=True,
-            detections=dets,
-            keep_fused=keep,
-        )
-        recs += r
-        det_rows += d
-        if bar:
-            bar.update()
+    recs, det_rows, pictures = _run_scenario(
+        plan, "paper_exp2", "exp2", bar, methods=plan.methods, shrinks=(0.4,), masks=True
+    )
     _, _, default = methods_available()
     variants = [
         ("mask (GT), average", "gt", "mask", "average"),
@@ -245,14 +256,7 @@ def experiment2(plan: SimPlan, bar=None) -> dict:
         sel = [
             r for r in recs if r["boxes"] == boxes and r["region"] == region and r["method"] == m
         ]
-        per = {x["object"]: x for x in group_stats(sel, ("object",))}
-        groups.append(
-            (
-                label,
-                [per.get(o[0], {}).get("mean_m", np.nan) for o in objs],
-                [per.get(o[0], {}).get("std_m", np.nan) for o in objs],
-            )
-        )
+        groups.append((label, _per_object(sel, objs, "mean_m"), _per_object(sel, objs, "std_m")))
         for x in group_stats(sel, ("experiment",)):
             rows.append({"variant": label, **x})
     fig = plots.bar_chart(
@@ -275,32 +279,19 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
     """Two (three) detector operating points on experiment 3: accuracy against missed detections."""
     from wastedepth.eval import plots
 
-    recs, det_rows, pictures = [], [], {}
-    scene = _sim().load_scenario("paper_exp3")
     _, _, default = methods_available()
     methods = tuple(dict.fromkeys(("average", default)))
-    for i, (fr, model) in enumerate(_frames(plan, scene, plan.frames_per_scenario)):
-        dets = _dets(plan, fr.rgb, OPERATING_POINTS)
-        keep = (
-            (lambda n, f, fr=fr, dets=dets: pictures.setdefault(n, (fr, f, dets)))
-            if i == 0
-            else None
-        )
-        r, d = score_frame(
-            fr,
-            model,
-            meta={"experiment": "exp3", "scene": scene.name, "frame": i},
-            modalities=[FUSED],
-            methods=methods,
-            shrinks=(0.4,),
-            masks=False,
-            detections=dets,
-            keep_fused=keep,
-        )
-        recs += r
-        det_rows += d
-        if bar:
-            bar.update()
+    recs, det_rows, pictures = _run_scenario(
+        plan,
+        "paper_exp3",
+        "exp3",
+        bar,
+        methods=methods,
+        shrinks=(0.4,),
+        masks=False,
+        ops=OPERATING_POINTS,
+        picture_dets=True,
+    )
     rows = []
     ops = ["gt"] + ([op.name for op in OPERATING_POINTS] if plan.detector is not None else [])
     for op in ops:
@@ -327,8 +318,7 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
     groups = []
     for op in ops:
         sel = [r for r in recs if r["boxes"] == op and r["method"] == "average"]
-        per = {x["object"]: x for x in group_stats(sel, ("object",))}
-        groups.append((op, [per.get(o[0], {}).get("mean_m", np.nan) for o in objs], None))
+        groups.append((op, _per_object(sel, objs, "mean_m"), None))
     fig = plots.bar_chart(
         [f"{o[0]} {o[2]:.1f}m" for o in objs],
         groups,
@@ -349,7 +339,7 @@ OVERALL_MODALITIES: tuple[Modality, ...] = (FUSED, FUSED_RAW, CAMERA_ONLY, LIDAR
 
 
 def overall(plan: SimPlan, bar=None) -> dict:
-    """Table 3 in simulation: the paper's scenarios and random scenes, all modalities and methods."""
+    """Table 3 in simulation: paper scenarios and random scenes, all modalities and methods."""
     sim_mod = _sim()
     scenes = [(sim_mod.load_scenario(n), plan.frames_per_scenario) for n in plan.overall_scenarios]
     scenes += [

@@ -128,6 +128,35 @@ class HLine:
     band: float | None = None  # half-height of a shaded band (e.g. +- std), or None
 
 
+def _y_axis(
+    ylim: tuple[float, float] | None,
+    logy: bool,
+    pos: np.ndarray,
+    top: np.ndarray,
+    *,
+    headroom: float,
+) -> tuple[tuple[float, float], np.ndarray]:
+    """(ylim, y ticks) of a plot: ``ylim`` if given, else fitted to the data.
+
+    A log axis spans whole decades from the smallest positive value ``pos`` to the largest
+    ``top``; a linear one runs from 0 to ``top.max() * headroom`` and is then widened to its
+    nice ticks.
+    """
+    if ylim is None:
+        if logy:
+            lo = 10 ** math.floor(math.log10(pos.min())) if pos.size else 1e-3
+            hi = 10 ** math.ceil(math.log10(top.max())) if top.size else 1.0
+            ylim = (lo, hi if hi > lo else lo * 10)
+        else:
+            ylim = (0.0, float(top.max()) * headroom if top.size and top.max() > 0 else 1.0)
+    if logy:
+        yt = 10.0 ** np.arange(round(math.log10(ylim[0])), round(math.log10(ylim[1])) + 1)
+    else:
+        yt = nice_ticks(*ylim)
+        ylim = (float(yt[0]), float(yt[-1]))
+    return ylim, yt
+
+
 @dataclass
 class _Frame:
     """Pixel box of the plotting area and the data limits it shows."""
@@ -245,19 +274,8 @@ def line_plot(
         lo_hi += [np.array([hl.y - b, hl.y + b])]
     vals = np.concatenate(lo_hi) if lo_hi else np.array([0.0, 1.0])
     vals = vals[np.isfinite(vals)]
-    if ylim is None:
-        if logy:
-            pos = vals[vals > 0]
-            lo = 10 ** math.floor(math.log10(pos.min())) if pos.size else 1e-3
-            hi = 10 ** math.ceil(math.log10(pos.max())) if pos.size else 1.0
-            ylim = (lo, hi if hi > lo else lo * 10)
-        else:
-            ylim = (0.0, float(vals.max()) * 1.08 if vals.size and vals.max() > 0 else 1.0)
-    if logy:
-        yt = 10.0 ** np.arange(round(math.log10(ylim[0])), round(math.log10(ylim[1])) + 1)
-    else:
-        yt = nice_ticks(*ylim)
-        ylim = (float(yt[0]), float(yt[-1]))
+    pos = vals[vals > 0]
+    ylim, yt = _y_axis(ylim, logy, pos, pos if logy else vals, headroom=1.08)
     xfin = xs[np.isfinite(xs)]
     xt = nice_ticks(float(xfin.min()), float(xfin.max()), 8) if xfin.size else np.array([0.0, 1.0])
     xlim = (float(xt[0]), float(xt[-1]))
@@ -313,7 +331,7 @@ def line_plot(
 
 
 def blues(t: np.ndarray) -> np.ndarray:
-    """Map t in [0, 1] (0 = best) to BGR: dark blue for 0, near white for 1. Shape (..., 3) uint8."""
+    """Map t in [0, 1] (0 = best) to BGR (..., 3) uint8: dark blue for 0, near white for 1."""
     t = np.clip(np.asarray(t, float), 0.0, 1.0)
     pos = (1.0 - t) * (len(_BLUES) - 1)
     i = np.clip(np.floor(pos).astype(int), 0, len(_BLUES) - 2)
@@ -440,19 +458,8 @@ def bar_chart(
         float,
     )
     fin = tops[np.isfinite(tops)]
-    if ylim is None:
-        if logy:
-            pos = vals[np.isfinite(vals) & (vals > 0)]
-            lo = 10 ** math.floor(math.log10(pos.min())) if pos.size else 1e-3
-            hi = 10 ** math.ceil(math.log10(fin.max())) if fin.size else 1.0
-            ylim = (lo, hi if hi > lo else lo * 10)
-        else:
-            ylim = (0.0, float(fin.max()) * 1.12 if fin.size and fin.max() > 0 else 1.0)
-    if logy:
-        yt = 10.0 ** np.arange(round(math.log10(ylim[0])), round(math.log10(ylim[1])) + 1)
-    else:
-        yt = nice_ticks(*ylim)
-        ylim = (float(yt[0]), float(yt[-1]))
+    pos = vals[np.isfinite(vals) & (vals > 0)]
+    ylim, yt = _y_axis(ylim, logy, pos, fin, headroom=1.12)
     n = len(categories)
     fr = _Frame(78, 40, w - 18, h - 56, (-0.5, n - 0.5), ylim, logy, np.zeros(0), yt)
     _axes(img, fr, title, xlabel, ylabel, [(i, c) for i, c in enumerate(categories)])

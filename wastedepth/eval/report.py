@@ -244,7 +244,7 @@ def render(res: Results, copied: dict) -> str:
         + (
             f" ({'the current default' if best == default else 'not the current default'})."
             if in_lib
-            else " (evaluation candidate in `wastedepth/eval/proposed.py`, to be moved into `estimate.py`); among the "
+            else " (not a method of `wastedepth.estimate`); among the "
             f"methods the library has today the best is `{lib[0]['method']}`."
             if lib
             else "."

@@ -93,36 +93,27 @@ def estimate_sweep(
     Returns ``{(method, shrink): depth_m}``, NaN where an object got no depth; the key
     ``(method, None)`` holds the mask-region estimates when ``masks`` is given.
     """
-    from wastedepth.estimate import METHODS, estimate_methods
-    from wastedepth.eval.proposed import PROPOSED_METHODS as _OWN
-    from wastedepth.eval.proposed import centre_cluster
+    from wastedepth.estimate import estimate_methods
 
-    # The evaluation's own candidates are used only where the library lacks them, so what is
-    # measured is the shipped estimator wherever there is one.
-    PROPOSED_METHODS = tuple(m for m in _OWN if m not in METHODS)  # noqa: N806
     out: dict[tuple[str, float | None], np.ndarray] = {}
     boxes = np.asarray(boxes, float).reshape(-1, 4)
-    lib = tuple(m for m in methods if m not in PROPOSED_METHODS)
+    methods = tuple(methods)
     for s in shrinks:
         res = (
-            estimate_methods(fused, boxes, calib.camera, methods=lib, shrink=float(s))
-            if lib
+            estimate_methods(fused, boxes, calib.camera, methods=methods, shrink=float(s))
+            if methods
             else {}
         )
         for m in methods:
-            out[(m, float(s))] = (
-                centre_cluster(fused, boxes, float(s)) if m in PROPOSED_METHODS else _depths(res, m)
-            )
+            out[(m, float(s))] = _depths(res, m)
     if masks is not None and len(boxes):
-        res = estimate_methods(fused, boxes, calib.camera, methods=lib, masks=masks) if lib else {}
+        res = (
+            estimate_methods(fused, boxes, calib.camera, methods=methods, masks=masks)
+            if methods
+            else {}
+        )
         for m in methods:
-            if m in PROPOSED_METHODS:  # a mask has no centre prior to add: its median cluster
-                out[(m, None)] = _depths(
-                    estimate_methods(fused, boxes, calib.camera, methods=("median",), masks=masks),
-                    "median",
-                )
-            else:
-                out[(m, None)] = _depths(res, m)
+            out[(m, None)] = _depths(res, m)
     return out
 
 
@@ -134,13 +125,7 @@ def _depths(res: dict, method: str) -> np.ndarray:
 
 
 def methods_available() -> tuple[tuple[str, ...], tuple[str, ...], str]:
-    """(paper methods, robust methods, default method) as the estimator module declares them.
-
-    The robust methods include the evaluation's own candidates (:mod:`wastedepth.eval.proposed`)
-    that the library does not (yet) have.
-    """
+    """(paper methods, robust methods, default method) as the estimator module declares them."""
     from wastedepth import estimate as est
-    from wastedepth.eval.proposed import PROPOSED_METHODS
 
-    robust = tuple(est.ROBUST_METHODS) + tuple(m for m in PROPOSED_METHODS if m not in est.METHODS)
-    return tuple(est.PAPER_METHODS), robust, est.DEFAULT_METHOD
+    return tuple(est.PAPER_METHODS), tuple(est.ROBUST_METHODS), est.DEFAULT_METHOD

@@ -40,7 +40,8 @@ class OperatingPoint:
 def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) IoU of xyxy boxes (exclusive right/bottom edges).
 
-    >>> iou_matrix(np.array([[0, 0, 10, 10]]), np.array([[5, 0, 15, 10], [20, 20, 30, 30]])).round(3).tolist()
+    >>> a = np.array([[0, 0, 10, 10]])
+    >>> iou_matrix(a, np.array([[5, 0, 15, 10], [20, 20, 30, 30]])).round(3).tolist()
     [[0.333, 0.0]]
     """
     a = np.asarray(a, float).reshape(-1, 4)

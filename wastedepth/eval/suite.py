@@ -410,7 +410,10 @@ def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None
         plots.bar_chart(
             bins,
             groups,
-            title=f"Simulation: median |error| per range bin (fused, 40% box, {_words(headline_boxes)})",
+            title=(
+                "Simulation: median |error| per range bin "
+                f"(fused, 40% box, {_words(headline_boxes)})"
+            ),
             xlabel="ground-truth depth (m)",
             ylabel="median |error| (m, log)",
             logy=True,

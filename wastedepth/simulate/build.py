@@ -103,6 +103,8 @@ class ObjectInfo:
 
 @dataclass
 class World:
+    """A built scene: its primitives, the waste objects among them, and the ground (level frame)."""
+
     prims: list[Prim]
     objects: list[ObjectInfo]
     ground: str

@@ -156,6 +156,18 @@ def _choice(d: dict, key: str, where: str, src: str | None, options, default):
     return v
 
 
+def _required_choice(d: dict, key: str, where: str, src: str | None, options) -> None:
+    """Raise unless ``d[key]`` is present and one of ``options``."""
+    if key not in d:
+        raise ScenarioError("missing required field", source=src, field=f"{where}{key}")
+    if d[key] not in options:
+        raise ScenarioError(
+            f"unknown {key} {d[key]!r}, expected one of {', '.join(options)}",
+            source=src,
+            field=f"{where}{key}",
+        )
+
+
 def _vec(d: dict, key: str, where: str, src: str | None, n: int, lo: float, hi: float):
     if d.get(key) is None:
         return None
@@ -288,14 +300,7 @@ _OBJ_FIELDS = {
 def _object(o: dict, i: int, src: str | None) -> SceneObject:
     w = f"objects[{i}]."
     _unknown(o, _OBJ_FIELDS, w, src)
-    if "class" not in o:
-        raise ScenarioError("missing required field", source=src, field=f"{w}class")
-    if o["class"] not in CLASSES:
-        raise ScenarioError(
-            f"unknown class {o['class']!r}, expected one of {', '.join(CLASSES)}",
-            source=src,
-            field=f"{w}class",
-        )
+    _required_choice(o, "class", w, src, CLASSES)
     lift = _num(o, "lift_m", w, src, 0.0)
     if lift < 0:
         raise ScenarioError(
@@ -334,14 +339,7 @@ _CLUTTER_FIELDS = {
 def _clutter(o: dict, i: int, src: str | None) -> Clutter:
     w = f"clutter[{i}]."
     _unknown(o, _CLUTTER_FIELDS, w, src)
-    if "kind" not in o:
-        raise ScenarioError("missing required field", source=src, field=f"{w}kind")
-    if o["kind"] not in CLUTTER_KINDS:
-        raise ScenarioError(
-            f"unknown kind {o['kind']!r}, expected one of {', '.join(CLUTTER_KINDS)}",
-            source=src,
-            field=f"{w}kind",
-        )
+    _required_choice(o, "kind", w, src, CLUTTER_KINDS)
     return Clutter(
         kind=o["kind"],
         x_m=_num(o, "x", w, src, ..., -200.0, 200.0),

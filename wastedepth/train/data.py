@@ -45,31 +45,59 @@ def scene_truth(frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def extra_scene(seed: int):
     """A random scene of this module's own, to widen the training distribution beyond
     ``random_scene``: any camera pitch 0-35 degrees (so objects at 0.3-1 m come into view), objects
-    anywhere in the field of view at 0.3-6.5 m, every pose, variant, ground, sky and clutter kind."""
+    anywhere in the field of view at 0.3-6.5 m, every pose, variant, ground, sky and clutter
+    kind."""
     from wastedepth.simulate import CLASSES, CameraPose, Clutter, Lighting, Scene, SceneObject
     from wastedepth.simulate.scene import CLUTTER_KINDS, GROUNDS, POSES, SKIES
 
     r = np.random.default_rng(seed)
-    cam = CameraPose(height_m=float(r.uniform(0.4, 1.0)), pitch_deg=float(r.uniform(0, 35)),
-                     roll_deg=float(r.uniform(-3, 3)))
-    light = Lighting(sun_elevation_deg=float(r.uniform(15, 80)), sun_azimuth_deg=float(r.uniform(-180, 180)),
-                     sun_intensity=float(r.uniform(0.5, 1.3)), ambient=float(r.uniform(0.2, 0.55)),
-                     sky=str(r.choice(SKIES)))
+    cam = CameraPose(
+        height_m=float(r.uniform(0.4, 1.0)),
+        pitch_deg=float(r.uniform(0, 35)),
+        roll_deg=float(r.uniform(-3, 3)),
+    )
+    light = Lighting(
+        sun_elevation_deg=float(r.uniform(15, 80)),
+        sun_azimuth_deg=float(r.uniform(-180, 180)),
+        sun_intensity=float(r.uniform(0.5, 1.3)),
+        ambient=float(r.uniform(0.2, 0.55)),
+        sky=str(r.choice(SKIES)),
+    )
     # nearest ground point in view: bottom ray at pitch + half vertical FOV (21.3 deg)
     z_min = max(0.3, cam.height_m / np.tan(np.radians(min(cam.pitch_deg + 21.0, 80))))
     objs = []
     for _ in range(int(r.integers(1, 13))):
         z = float(np.exp(r.uniform(np.log(z_min), np.log(6.5))))
         x = float(z * np.tan(np.radians(r.uniform(-26, 26))))
-        objs.append(SceneObject(class_name=str(r.choice(CLASSES)), x_m=x, z_m=z,
-                                yaw_deg=float(r.uniform(-180, 180)), pose=str(r.choice(POSES))))
+        objs.append(
+            SceneObject(
+                class_name=str(r.choice(CLASSES)),
+                x_m=x,
+                z_m=z,
+                yaw_deg=float(r.uniform(-180, 180)),
+                pose=str(r.choice(POSES)),
+            )
+        )
     clutter = []
     for _ in range(int(r.integers(0, 7))):
         z = float(r.uniform(2.0, 14.0))
-        clutter.append(Clutter(kind=str(r.choice(CLUTTER_KINDS)), x_m=float(r.uniform(-1, 1) * z * 0.7), z_m=z,
-                               yaw_deg=float(r.uniform(-90, 90))))
-    return Scene(name=f"train-extra-{seed}", seed=seed, ground=str(r.choice(GROUNDS)), camera=cam,
-                 lighting=light, objects=tuple(objs), clutter=tuple(clutter))
+        clutter.append(
+            Clutter(
+                kind=str(r.choice(CLUTTER_KINDS)),
+                x_m=float(r.uniform(-1, 1) * z * 0.7),
+                z_m=z,
+                yaw_deg=float(r.uniform(-90, 90)),
+            )
+        )
+    return Scene(
+        name=f"train-extra-{seed}",
+        seed=seed,
+        ground=str(r.choice(GROUNDS)),
+        camera=cam,
+        lighting=light,
+        objects=tuple(objs),
+        clutter=tuple(clutter),
+    )
 
 
 def render_frames(seed: int, frames: int = 1, generator: str = "random_scene"):
@@ -85,9 +113,10 @@ def render_frames(seed: int, frames: int = 1, generator: str = "random_scene"):
         yield i, f.rgb, boxes, labels, vis
 
 
-def render_cache(out: Path, seeds: range, frames: int = 1, log_every: int = 50,
-                 generator: str = "random_scene") -> int:
-    """Render scenes ``seeds`` into ``out`` (skipping those already there); returns frames written."""
+def render_cache(
+    out: Path, seeds: range, frames: int = 1, log_every: int = 50, generator: str = "random_scene"
+) -> int:
+    """Render scenes ``seeds`` into ``out``, skipping those already there; returns the count."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     n, t0 = 0, time.time()
@@ -97,8 +126,13 @@ def render_cache(out: Path, seeds: range, frames: int = 1, log_every: int = 50,
         for i, rgb, boxes, labels, vis in render_frames(seed, frames, generator):
             stem = out / f"{seed}_{i}"
             cv2.imwrite(str(stem) + ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            rec = {"seed": seed, "frame": i, "boxes": boxes.tolist(), "labels": labels.tolist(),
-                   "visible": vis.tolist()}
+            rec = {
+                "seed": seed,
+                "frame": i,
+                "boxes": boxes.tolist(),
+                "labels": labels.tolist(),
+                "visible": vis.tolist(),
+            }
             tmp = Path(str(stem) + ".json.tmp")
             tmp.write_text(json.dumps(rec))
             os.replace(tmp, str(stem) + ".json")
@@ -150,8 +184,9 @@ class CachedSet:
         return len(self.images)
 
 
-def hsv_jitter(img: np.ndarray, rng: np.random.Generator, h: float = 0.015, s: float = 0.5,
-               v: float = 0.35) -> np.ndarray:
+def hsv_jitter(
+    img: np.ndarray, rng: np.random.Generator, h: float = 0.015, s: float = 0.5, v: float = 0.35
+) -> np.ndarray:
     """Random hue / saturation / value gains (as in YOLO training), RGB uint8 in and out."""
     r = rng.uniform(-1, 1, 3) * (h, s, v) + 1
     hue, sat, val = cv2.split(cv2.cvtColor(img, cv2.COLOR_RGB2HSV))
@@ -195,8 +230,10 @@ def augment(
     bc[:, [0, 2]] = bc[:, [0, 2]].clip(max(0, -x0), min(cw, nw - x0))
     bc[:, [1, 3]] = bc[:, [1, 3]].clip(max(0, -y0), min(ch, nh - y0))
     area1 = (bc[:, 2] - bc[:, 0]).clip(0) * (bc[:, 3] - bc[:, 1]).clip(0)
-    keep = (area1 >= 0.4 * area0) & ((bc[:, 2] - bc[:, 0]) >= MIN_TRAIN_BOX_PX) & (
-        (bc[:, 3] - bc[:, 1]) >= MIN_TRAIN_BOX_PX
+    keep = (
+        (area1 >= 0.4 * area0)
+        & ((bc[:, 2] - bc[:, 0]) >= MIN_TRAIN_BOX_PX)
+        & ((bc[:, 3] - bc[:, 1]) >= MIN_TRAIN_BOX_PX)
     )
     bc, lab = bc[keep], labels[keep]
     if rng.random() < 0.5:

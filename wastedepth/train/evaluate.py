@@ -67,7 +67,7 @@ def match(det_xyxy, det_score, gt_xyxy, gt_ignore, iou_thr: float = 0.5):
 
 
 def average_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
-    """COCO 101-point interpolated AP from detection scores, true-positive flags and object count."""
+    """COCO 101-point interpolated AP from scores, true-positive flags and the object count."""
     if n_gt == 0:
         return float("nan")
     if len(scores) == 0:
@@ -83,7 +83,7 @@ def average_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
 
 
 def load_frames(n: int, seed: int, cache: Path | None, seed0: int = EVAL_SEED0):
-    """(rgb, boxes, labels, depth_m) of scenes ``seed0 + seed + i``, rendered or read from ``cache``."""
+    """(rgb, boxes, labels, depth_m) of scenes ``seed0 + seed + i``, rendered or from ``cache``."""
     import cv2
 
     from wastedepth.simulate import SimRig, Simulator, random_scene
@@ -94,8 +94,14 @@ def load_frames(n: int, seed: int, cache: Path | None, seed0: int = EVAL_SEED0):
         f = cache / f"{s}.npz" if cache else None
         if f is not None and f.exists():
             z = np.load(f)
-            frames.append((cv2.imdecode(z["png"], cv2.IMREAD_COLOR)[..., ::-1].copy(), z["boxes"],
-                           z["labels"], z["depth"]))
+            frames.append(
+                (
+                    cv2.imdecode(z["png"], cv2.IMREAD_COLOR)[..., ::-1].copy(),
+                    z["boxes"],
+                    z["labels"],
+                    z["depth"],
+                )
+            )
             continue
         fr = Simulator(random_scene(s), SimRig.default()).frame(0)
         objs = [t for t in fr.truth if t.xyxy is not None and t.visible_fraction > 0]
@@ -110,16 +116,21 @@ def load_frames(n: int, seed: int, cache: Path | None, seed0: int = EVAL_SEED0):
     return frames
 
 
-def evaluate(model: Path, frames, conf: float = 0.25, min_px: float = 12.0, threads: int = 2) -> dict:
-    """All metrics of ``model`` on ``frames`` (see the module docstring); returns a JSON-able dict."""
+def evaluate(
+    model: Path, frames, conf: float = 0.25, min_px: float = 12.0, threads: int = 2
+) -> dict:
+    """All metrics of ``model`` on ``frames`` (see the module docstring), as a JSON-able dict."""
     from wastedepth.detect import Detector
 
-    det = Detector.load(model, conf_threshold=0.001, iou_threshold=0.6, max_det=100,
-                        intra_op_threads=threads)
+    det = Detector.load(
+        model, conf_threshold=0.001, iou_threshold=0.6, max_det=100, intra_op_threads=threads
+    )
     names = det.names
     det.warmup(3)
-    per_class = {c: {"scores": [], "tp": [], "n_gt": 0, "scores_all": [], "tp_all": [], "n_all": 0}
-                 for c in range(len(names))}
+    per_class = {
+        c: {"scores": [], "tp": [], "n_gt": 0, "scores_all": [], "tp_all": [], "n_all": 0}
+        for c in range(len(names))
+    }
     n_det_op = n_tp_op = 0
     rec_rows = []  # (height, depth, hit at conf) for counted objects
     times = []
@@ -152,15 +163,18 @@ def evaluate(model: Path, frames, conf: float = 0.25, min_px: float = 12.0, thre
     for c, name in enumerate(names):
         pc = per_class[c]
         ap[name] = average_precision(np.array(pc["scores"]), np.array(pc["tp"], bool), pc["n_gt"])
-        ap_all[name] = average_precision(np.array(pc["scores_all"]), np.array(pc["tp_all"], bool),
-                                         pc["n_all"])
+        ap_all[name] = average_precision(
+            np.array(pc["scores_all"]), np.array(pc["tp_all"], bool), pc["n_all"]
+        )
     rows = np.array(rec_rows, np.float64).reshape(-1, 3)
 
     def recall(sel) -> dict:
         n = int(sel.sum())
         return {"n": n, "recall": float(rows[sel, 2].mean()) if n else None}
 
-    by_h = {f"{lo}-{hi}px": recall((rows[:, 0] >= lo) & (rows[:, 0] < hi)) for lo, hi in HEIGHT_BINS}
+    by_h = {
+        f"{lo}-{hi}px": recall((rows[:, 0] >= lo) & (rows[:, 0] < hi)) for lo, hi in HEIGHT_BINS
+    }
     by_d = {f"{lo}-{hi}m": recall((rows[:, 1] >= lo) & (rows[:, 1] < hi)) for lo, hi in DEPTH_BINS}
     ap = {k: None if np.isnan(v) else v for k, v in ap.items()}  # None: no object of the class
     ap_all = {k: None if np.isnan(v) else v for k, v in ap_all.items()}
@@ -192,13 +206,16 @@ def _f(v) -> str:
     return "-" if v is None else f"{v:.4f}"
 
 
-def best_threshold(model: Path, frames, min_px: float = 12.0, threads: int = 2) -> tuple[float, float]:
+def best_threshold(
+    model: Path, frames, min_px: float = 12.0, threads: int = 2
+) -> tuple[float, float]:
     """The score threshold of highest F1 (objects >= ``min_px`` tall, IoU 0.5, right class) on
     ``frames``; returns (threshold, F1). Used on *validation* scenes to calibrate the export."""
     from wastedepth.detect import Detector
 
-    det = Detector.load(model, conf_threshold=0.001, iou_threshold=0.6, max_det=100,
-                        intra_op_threads=threads)
+    det = Detector.load(
+        model, conf_threshold=0.001, iou_threshold=0.6, max_det=100, intra_op_threads=threads
+    )
     scores, tps, n_gt = [], [], 0
     for rgb, boxes, labels, _ in frames:
         d = det.detect(rgb)
@@ -221,20 +238,34 @@ def best_threshold(model: Path, frames, min_px: float = 12.0, threads: int = 2) 
 
 def print_table(r: dict) -> None:
     """The metrics as a plain-text table."""
-    print(f"model {r['model_id']}  frames {r['frames']}  objects >= {r['min_px']:g} px: {r['objects_counted']}")
-    print(f"mAP@0.5 ({r['ap_method']}): {_f(r['mAP50'])}   (every visible object counted: {_f(r['mAP50_all'])})")
+    print(
+        f"model {r['model_id']}  frames {r['frames']}  "
+        f"objects >= {r['min_px']:g} px: {r['objects_counted']}"
+    )
+    print(
+        f"mAP@0.5 ({r['ap_method']}): {_f(r['mAP50'])}   "
+        f"(every visible object counted: {_f(r['mAP50_all'])})"
+    )
     print("class      AP50    AP50(all)")
     for name, v in r["AP50"].items():
         print(f"{name:<10} {_f(v)}  {_f(r['AP50_all'][name])}")
-    print(f"at conf {r['conf']}: recall (>= {r['min_px']:g} px) {_f(r['recall'])}  precision {_f(r['precision'])}")
+    print(
+        f"at conf {r['conf']}: recall (>= {r['min_px']:g} px) {_f(r['recall'])}  "
+        f"precision {_f(r['precision'])}"
+    )
     for title, key in (("height", "recall_by_height"), ("depth", "recall_by_depth")):
         for b, v in r[key].items():
             print(f"  recall {title} {b:<10} n={v['n']:<5} {_f(v['recall'])}")
-    print(f"detect() per frame: median {r['ms_median']:.2f} ms, p90 {r['ms_p90']:.2f} ms ({r['threads']} threads)")
+    print(
+        f"detect() per frame: median {r['ms_median']:.2f} ms, p90 {r['ms_p90']:.2f} ms "
+        f"({r['threads']} threads)"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--model", type=Path, default=Path("wastedepth/models/wastedet.onnx"))
     p.add_argument("--n", type=int, default=300, help="held-out scenes")
     p.add_argument("--seed", type=int, default=0, help="offset of the held-out scene seeds")

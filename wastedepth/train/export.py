@@ -1,11 +1,14 @@
 """Export a trained WasteDet to ONNX in the Ultralytics YOLOv8 layout, with its metadata.
 
-The graph takes ``images`` float32 (1, 3, H, W) (a fixed batch of 1, as Ultralytics exports by default), RGB in [0, 1] (the runtime letterboxes with pad
-114 and divides by 255, as for any YOLOv8 export) and gives ``output0`` float32 (1, 4 + C, N):
-cx, cy, w, h in input pixels, then C sigmoid class scores. Metadata as Ultralytics writes it
+The graph takes ``images`` float32 (1, 3, H, W) (a fixed batch of 1, as Ultralytics exports by
+default), RGB in [0, 1] (the runtime letterboxes with pad 114 and divides by 255, as for any
+YOLOv8 export) and gives ``output0`` float32 (1, 4 + C, N): cx, cy, w, h in input pixels, then C
+sigmoid class scores (optionally recalibrated, see ``ExportWrapper``). Metadata as Ultralytics
+writes it
 (``names``, ``imgsz``, ``stride``, ``task``) so the runtime needs nothing else.
 
-    python -m wastedepth.train.export --checkpoint runs/wastedet/best.pt --out wastedepth/models/wastedet.onnx
+    python -m wastedepth.train.export --checkpoint runs/wastedet/last.pt \
+        --out wastedepth/models/wastedet.onnx --calibrate 40
 """
 
 from __future__ import annotations
@@ -34,11 +37,11 @@ def export_onnx(
     names: tuple[str, ...],
     out: Path,
     imgsz: tuple[int, int] = (480, 640),
-    description: str = "WasteDet: tiny anchor-free waste detector trained on wastedepth simulator scenes",
+    description: str = "WasteDet: tiny anchor-free waste detector trained on simulator scenes",
     extra_meta: dict[str, str] | None = None,
     score_power: float = 1.0,
 ) -> Path:
-    """Write ``model`` as an opset-17 ONNX graph at ``out`` and check it (onnx.checker, onnxruntime).
+    """Write ``model`` as an opset-17 ONNX graph at ``out``; check it (onnx.checker, onnxruntime).
 
     Returns ``out``. Raises AssertionError if onnxruntime's output differs from torch's.
     """
@@ -81,8 +84,10 @@ def export_onnx(
     return out
 
 
-def check_against_torch(wrapper: torch.nn.Module, path: Path, x: torch.Tensor, atol: float = 1e-3) -> float:
-    """Run ``path`` in onnxruntime on ``x`` and compare with ``wrapper(x)``; returns the max abs diff."""
+def check_against_torch(
+    wrapper: torch.nn.Module, path: Path, x: torch.Tensor, atol: float = 1e-3
+) -> float:
+    """Run ``path`` in onnxruntime on ``x``, compare with ``wrapper(x)``; returns the max diff."""
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
@@ -105,14 +110,23 @@ def load_checkpoint(path: Path) -> tuple[WasteDet, dict]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path("wastedepth/models/wastedet.onnx"))
     p.add_argument("--imgsz", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
-    p.add_argument("--calibrate", type=int, default=0, metavar="N",
-                   help="choose score_power on N validation scenes (VAL_SEED0 + i) so that the "
-                        "best-F1 threshold lands on 0.25")
-    p.add_argument("--val-cache", type=Path, default=None, help="keep rendered validation frames here")
+    p.add_argument(
+        "--calibrate",
+        type=int,
+        default=0,
+        metavar="N",
+        help="choose score_power on N validation scenes (VAL_SEED0 + i) so that the "
+        "best-F1 threshold lands on 0.25",
+    )
+    p.add_argument(
+        "--val-cache", type=Path, default=None, help="keep rendered validation frames here"
+    )
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args(argv)
     model, ckpt = load_checkpoint(a.checkpoint)

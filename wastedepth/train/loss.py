@@ -32,11 +32,19 @@ def box_iou_pairwise(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-7) -> tor
 
 def giou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-7) -> torch.Tensor:
     """Generalised IoU of xyxy boxes (N, 4) and (N, 4); returns (N,) in [-1, 1]."""
-    inter = (torch.minimum(a[..., 2:], b[..., 2:]) - torch.maximum(a[..., :2], b[..., :2])).clamp(min=0).prod(-1)
+    inter = (
+        (torch.minimum(a[..., 2:], b[..., 2:]) - torch.maximum(a[..., :2], b[..., :2]))
+        .clamp(min=0)
+        .prod(-1)
+    )
     area_a = (a[..., 2:] - a[..., :2]).clamp(min=0).prod(-1)
     area_b = (b[..., 2:] - b[..., :2]).clamp(min=0).prod(-1)
     union = area_a + area_b - inter + eps
-    hull = (torch.maximum(a[..., 2:], b[..., 2:]) - torch.minimum(a[..., :2], b[..., :2])).clamp(min=0).prod(-1)
+    hull = (
+        (torch.maximum(a[..., 2:], b[..., 2:]) - torch.minimum(a[..., :2], b[..., :2]))
+        .clamp(min=0)
+        .prod(-1)
+    )
     return inter / union - (hull - union) / (hull + eps)
 
 
@@ -142,8 +150,14 @@ class DetectionLoss:
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """cls_logits (B, A, C), boxes (B, A, 4) decoded xyxy pixels; returns (loss, parts)."""
         fg, t_boxes, t_scores = assign(
-            cls_logits.detach().sigmoid(), boxes.detach(), points, stride,
-            gt_boxes, gt_labels, gt_valid, topk=self.topk,
+            cls_logits.detach().sigmoid(),
+            boxes.detach(),
+            points,
+            stride,
+            gt_boxes,
+            gt_labels,
+            gt_valid,
+            topk=self.topk,
         )
         norm = t_scores.sum().clamp(min=1.0)
         l_cls = F.binary_cross_entropy_with_logits(cls_logits, t_scores, reduction="sum") / norm
@@ -153,4 +167,8 @@ class DetectionLoss:
         else:
             l_box = boxes.sum() * 0.0
         loss = self.w_cls * l_cls + self.w_box * l_box
-        return loss, {"cls": float(l_cls.detach()), "box": float(l_box.detach()), "pos": int(fg.sum())}
+        return loss, {
+            "cls": float(l_cls.detach()),
+            "box": float(l_box.detach()),
+            "pos": int(fg.sum()),
+        }

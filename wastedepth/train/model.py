@@ -28,7 +28,9 @@ STRIDES = (8, 16, 32)
 class ConvBN(nn.Sequential):
     """k x k convolution (optionally grouped) + BatchNorm + optional ReLU."""
 
-    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1, groups: int = 1, act: bool = True):
+    def __init__(
+        self, c_in: int, c_out: int, k: int = 3, s: int = 1, groups: int = 1, act: bool = True
+    ):
         super().__init__(
             nn.Conv2d(c_in, c_out, k, s, k // 2, groups=groups, bias=False),
             nn.BatchNorm2d(c_out),
@@ -103,7 +105,9 @@ class WasteDet(nn.Module):
         self.heads = nn.ModuleList(Head(n, num_classes) for n in neck)
 
     def forward(self, x: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """x: (B, 3, H, W) RGB in [0, 1]. Returns per level (cls logits (B,C,h,w), ltrb raw (B,4,h,w))."""
+        """x: (B, 3, H, W) RGB in [0, 1].
+
+        Returns per level: class logits (B, C, h, w) and raw ltrb distances (B, 4, h, w)."""
         c3 = self.s8(self.stem(x))
         c4 = self.s16(c3)
         c5 = self.s32(c4)
@@ -114,7 +118,9 @@ class WasteDet(nn.Module):
         return [h(f) for h, f in zip(self.heads, feats, strict=True)]
 
 
-def make_anchors(shapes: list[tuple[int, int]], strides=STRIDES, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+def make_anchors(
+    shapes: list[tuple[int, int]], strides=STRIDES, device=None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Cell centres of every level, in input pixels.
 
     Returns: points (A, 2) float32 (x, y), stride (A,) float32; levels in order, row-major.
@@ -131,7 +137,9 @@ def make_anchors(shapes: list[tuple[int, int]], strides=STRIDES, device=None) ->
     return torch.cat(pts), torch.cat(st)
 
 
-def flatten(outputs: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor, list]:
+def flatten(
+    outputs: list[tuple[torch.Tensor, torch.Tensor]],
+) -> tuple[torch.Tensor, torch.Tensor, list]:
     """Concatenate levels: cls logits (B, A, C), ltrb raw (B, A, 4), and the level shapes."""
     cls = torch.cat([c.flatten(2) for c, _ in outputs], 2).transpose(1, 2)
     box = torch.cat([b.flatten(2) for _, b in outputs], 2).transpose(1, 2)

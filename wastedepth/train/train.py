@@ -53,7 +53,7 @@ class EMA:
 
 
 def lr_at(progress: float, base: float, warmup: float = 0.03, final: float = 0.05) -> float:
-    """Linear warm-up over the first ``warmup`` of training, then cosine decay to ``final * base``."""
+    """Linear warm-up over the first ``warmup`` of training, then cosine decay to ``final``*base."""
     if progress < warmup:
         return base * (0.1 + 0.9 * progress / warmup)
     p = min(1.0, (progress - warmup) / (1 - warmup))
@@ -70,19 +70,24 @@ def train(args: argparse.Namespace) -> Path:
     if args.render:
         render_cache(args.data, range(TRAIN_SEED0, TRAIN_SEED0 + args.render))
     # only training seeds, even if someone renders held-out scenes into the same folder
-    data = CachedSet(args.data, max_images=args.max_images, seed_range=range(TRAIN_SEED0, EVAL_SEED0))
+    data = CachedSet(
+        args.data, max_images=args.max_images, seed_range=range(TRAIN_SEED0, EVAL_SEED0)
+    )
     if len(data) == 0:
-        raise SystemExit(f"no frames in {args.data}: render some with python -m wastedepth.train.data")
+        raise SystemExit(
+            f"no frames in {args.data}: render some with python -m wastedepth.train.data"
+        )
     model = WasteDet(len(CLASSES), tuple(args.widths), tuple(args.neck))
     if args.init:
         model.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=False)["ema"])
     ema = EMA(model)
     decay, no_decay = [], []
-    for n_, p in model.named_parameters():
+    for p in model.parameters():
         (no_decay if p.ndim <= 1 else decay).append(p)
     opt = torch.optim.AdamW(
         [{"params": decay, "weight_decay": args.wd}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=args.lr, betas=(0.9, 0.99),
+        lr=args.lr,
+        betas=(0.9, 0.99),
     )
     crit = DetectionLoss(w_cls=1.0, w_box=args.w_box)
     crop = tuple(args.crop)
@@ -93,7 +98,9 @@ def train(args: argparse.Namespace) -> Path:
     log = open(out / "log.jsonl", "a")
     t0 = time.time()
     budget_s = args.time_budget_min * 60 if args.time_budget_min else None
-    steps_per_epoch = max(1, len(data) // args.batch) if not args.steps_per_epoch else args.steps_per_epoch
+    steps_per_epoch = (
+        max(1, len(data) // args.batch) if not args.steps_per_epoch else args.steps_per_epoch
+    )
     total_steps = steps_per_epoch * args.epochs
     step, epoch, done = 0, 0, False
     ckpt_path = out / "last.pt"
@@ -123,21 +130,43 @@ def train(args: argparse.Namespace) -> Path:
             step += 1
             ep_loss.append(float(loss))
             if step % args.log_every == 0:
-                rec = {"step": step, "epoch": epoch, "t_s": round(time.time() - t0, 1),
-                       "lr": opt.param_groups[0]["lr"], "loss": float(loss), **parts}
+                rec = {
+                    "step": step,
+                    "epoch": epoch,
+                    "t_s": round(time.time() - t0, 1),
+                    "lr": opt.param_groups[0]["lr"],
+                    "loss": float(loss),
+                    **parts,
+                }
                 print(json.dumps(rec), flush=True)
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
         epoch += 1
-        summary = {"epoch": epoch, "images": len(data), "added": added, "steps": step,
-                   "mean_loss": float(np.mean(ep_loss)) if ep_loss else None,
-                   "epoch_s": round(time.time() - ep_t, 1), "t_s": round(time.time() - t0, 1)}
+        summary = {
+            "epoch": epoch,
+            "images": len(data),
+            "added": added,
+            "steps": step,
+            "mean_loss": float(np.mean(ep_loss)) if ep_loss else None,
+            "epoch_s": round(time.time() - ep_t, 1),
+            "t_s": round(time.time() - t0, 1),
+        }
         print(json.dumps(summary), flush=True)
         log.write(json.dumps(summary) + "\n")
         log.flush()
-        torch.save({"model": model.state_dict(), "ema": ema.model.state_dict(), "names": CLASSES,
-                    "config": config, "epoch": epoch, "steps": step, "images": len(data),
-                    "train_s": time.time() - t0}, ckpt_path)
+        torch.save(
+            {
+                "model": model.state_dict(),
+                "ema": ema.model.state_dict(),
+                "names": CLASSES,
+                "config": config,
+                "epoch": epoch,
+                "steps": step,
+                "images": len(data),
+                "train_s": time.time() - t0,
+            },
+            ckpt_path,
+        )
         if not budget_s and step >= total_steps:
             done = True
     log.close()
@@ -145,26 +174,46 @@ def train(args: argparse.Namespace) -> Path:
         from wastedepth.train.export import export_onnx
 
         ema.model.eval()
-        export_onnx(ema.model, CLASSES, Path(args.export), tuple(args.imgsz),
-                    extra_meta={"train_images": str(len(data)), "train_steps": str(step)})
+        export_onnx(
+            ema.model,
+            CLASSES,
+            Path(args.export),
+            tuple(args.imgsz),
+            extra_meta={"train_images": str(len(data)), "train_steps": str(step)},
+        )
         print(f"exported {args.export}")
     return ckpt_path
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m wastedepth.train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, default=Path("/tmp/wastedepth-simdata"), help="cache folder")
+    p = argparse.ArgumentParser(
+        prog="python -m wastedepth.train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--data", type=Path, default=Path("/tmp/wastedepth-simdata"), help="cache folder"
+    )
     p.add_argument("--render", type=int, default=0, help="render this many training scenes first")
     p.add_argument("--max-images", type=int, default=None, help="use at most this many frames")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--steps-per-epoch", type=int, default=0, help="0: frames // batch")
-    p.add_argument("--time-budget-min", type=float, default=0.0,
-                   help="schedule by wall-clock and stop after this many minutes (0: by epochs)")
+    p.add_argument(
+        "--time-budget-min",
+        type=float,
+        default=0.0,
+        help="schedule by wall-clock and stop after this many minutes (0: by epochs)",
+    )
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--crop", type=int, nargs=2, default=(320, 416), metavar=("H", "W"))
-    p.add_argument("--imgsz", type=int, nargs=2, default=(480, 640), metavar=("H", "W"),
-                   help="export input size")
+    p.add_argument(
+        "--imgsz",
+        type=int,
+        nargs=2,
+        default=(480, 640),
+        metavar=("H", "W"),
+        help="export input size",
+    )
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--wd", type=float, default=5e-4)
     p.add_argument("--w-box", type=float, default=5.0)
@@ -172,7 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--neck", type=int, nargs=3, default=(48, 64, 64))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--init", type=Path, default=None, help="start from this checkpoint's EMA weights")
+    p.add_argument(
+        "--init", type=Path, default=None, help="start from this checkpoint's EMA weights"
+    )
     p.add_argument("--out", type=Path, default=Path("runs/wastedet"))
     p.add_argument("--export", type=Path, default=None, help="write the ONNX model here at the end")
     p.add_argument("--log-every", type=int, default=20)
