@@ -37,9 +37,8 @@ WIRE_CONFIG = ConfigDict(
 )
 
 
-
 def _keep_view(value, handler):
-    """A memoryview stays a (1-D, byte-format, read-only) view; anything else is pydantic's bytes."""
+    """A memoryview stays a 1-D read-only byte view; anything else goes to pydantic's bytes."""
     if isinstance(value, memoryview):
         try:
             return value.cast("B").toreadonly() if value.format != "B" else value.toreadonly()

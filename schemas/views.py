@@ -1,4 +1,4 @@
-"""msgpack with zero-copy byte strings: pack large ``bin`` values by reference, unpack them as views.
+"""msgpack with zero-copy byte strings: large ``bin`` values packed by reference, unpacked as views.
 
 :func:`pack` produces exactly what ``msgpack.packb(obj, use_bin_type=True)`` produces, but a
 large byte string (an image, a point array) is copied once, straight from its buffer into the

@@ -66,34 +66,65 @@ class SimSource:
 
 
 class RecordingSource:
-    """A folder written by ``wastedepth simulate --out`` (read with ``simulate.read_recording``)."""
+    """A folder written by ``wastedepth simulate --out`` (read with ``simulate.read_recording``),
+    replayed in a loop at the rates in its ``rig.json`` (camera 15 FPS, LiDAR 10 Hz by default).
 
-    def __init__(self, folder: str | Path, camera_fps: float = 15.0, lidar_hz: float = 10.0):
+    Capture ``i`` is recorded frame ``i mod N`` with its ground truth; scan ``j`` is the scan
+    recorded with the frame current at ``j / lidar_hz`` s (frame ``round(j * fps / hz) mod N``),
+    so that with equal rates scan ``j`` is the one recorded with frame ``j``. All frames are
+    loaded at start-up: a recording for replay is short.
+    """
+
+    def __init__(self, folder: str | Path):
+        import json
+
         from wastedepth import simulate
+        from wastedepth.errors import InputError
 
-        self.rec = simulate.read_recording(Path(folder))
-        self.name = f"recording:{folder}"
-        self.camera_fps, self.lidar_hz = camera_fps, lidar_hz
-        self.frames = list(self.rec.frames) if hasattr(self.rec, "frames") else list(self.rec)
-        if not self.frames:
-            from wastedepth.errors import InputError
-
+        folder = Path(folder)
+        rec = simulate.read_recording(folder)
+        if len(rec) == 0:
             raise InputError(f"{folder}: the recording holds no frames")
+        self.name = f"recording:{folder}"
+        self.frames = list(rec)
+        self._calib = rec.calib
+        rig_file = folder / "rig.json"
+        rig = json.loads(rig_file.read_text()) if rig_file.is_file() else {}
+        self.camera_fps = float(rig.get("camera_fps", 15.0))
+        self.lidar_hz = float(rig.get("lidar_rate_hz", 10.0))
+        self._lidar = _lidar_model(rig.get("lidar", {}), self.lidar_hz)
 
     @property
     def calibration(self) -> Calibration:
-        return getattr(self.rec, "calib", None) or self.frames[0].calib
+        return self._calib
 
     @property
     def lidar_model(self) -> LidarModel:
-        from wastedepth.sensors import VLP16
-
-        return getattr(self.rec, "lidar", None) or VLP16
+        return self._lidar
 
     def capture(self, i: int) -> Capture:
         f = self.frames[i % len(self.frames)]
-        return Capture(f.rgb, f.depth_raw, float(f.depth_scale), tuple(getattr(f, "truth", ())))
+        return Capture(f.rgb, f.depth_raw, float(f.depth_scale), tuple(f.truth))
 
     def scan(self, j: int) -> LidarScan:
-        f = self.frames[int(round(j * self.camera_fps / self.lidar_hz)) % len(self.frames)]
-        return f.scan
+        k = int(round(j * self.camera_fps / self.lidar_hz))
+        return self.frames[k % len(self.frames)].scan
+
+
+def _lidar_model(spec: dict, rate_hz: float) -> LidarModel:
+    """The LiDAR of a recording's ``rig.json`` (the VLP-16 when it does not say)."""
+    from dataclasses import replace
+
+    from wastedepth.sensors import VLP16
+
+    if not spec:
+        return VLP16.with_rate(rate_hz) if abs(VLP16.rate_hz - rate_hz) > 1e-9 else VLP16
+    # rig.json holds the azimuth step at the recorded rate already.
+    return replace(
+        VLP16,
+        rate_hz=rate_hz,
+        name=spec.get("name", VLP16.name),
+        elevations_deg=tuple(spec.get("elevations_deg", VLP16.elevations_deg)),
+        azimuth_step_deg=float(spec.get("azimuth_step_deg", VLP16.azimuth_step_deg)),
+        range_noise_m=float(spec.get("range_noise_m", VLP16.range_noise_m)),
+    )

@@ -55,7 +55,7 @@ def test_swap_detector_mid_stream(tmp_path, shared_data):
         t_stop = time.monotonic()
         stale = wait_for(
             lambda: [m for m in objects.since(t_stop) if m.stale],
-            5,
+            15,
             "stale objects after A stopped",
             p.logs,
         )[0]

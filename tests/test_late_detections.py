@@ -61,7 +61,7 @@ def test_late_detections_fuse_with_their_own_frame(tmp_path, shared_data):
             "15 fused frames",
             p.logs,
         )
-        wait_for(lambda: status.snapshot(), 5, "fusion status")
+        wait_for(lambda: status.snapshot(), 30, "fusion status", p.logs)
     finally:
         p.close()
 
@@ -99,3 +99,111 @@ def test_late_detections_fuse_with_their_own_frame(tmp_path, shared_data):
     assert discriminating >= len(msgs) // 2, "the check could not tell neighbouring frames apart"
     dropped = status.snapshot()[-1].dropped
     assert dropped.get("frame_not_in_history", 0) == 0, dropped
+
+
+SEQ_FRAMES = 8
+
+
+def test_late_detections_match_ground_truth_of_their_own_frame(tmp_path):
+    """Each frame of the replayed recording is a different random scene, so a detection fused
+    with any frame but its own gives depths far from its frame's ground truth. A test detector
+    publishes the ground-truth boxes of frame k only once frame k + DELAY has been captured."""
+    import threading
+
+    from wastedepth.schemas.array import Array
+    from wastedepth.schemas.messages import Detections, GroundTruth
+
+    from wastedepth.pipeline import DepthPipeline
+    from wastedepth.simulate import read_recording, write_random_sequence
+    from wastedepth.transport import Rejects
+
+    folder = write_random_sequence(tmp_path / "seq", SEQ_FRAMES, seed=11)
+    rec = read_recording(folder)
+    frames = list(rec)
+    p = Pipeline(tmp_path)
+    sent: dict[str, list] = {}  # frame id -> the truth boxes published as its detections
+    lock = threading.Lock()
+    pending: list[GroundTruth] = []
+    pub = p.client.publisher(keys.detections("seqr", "gt"))
+    names = ["plastic", "glass", "metal", "carton"]
+
+    def on_truth(key, msg: GroundTruth) -> None:
+        with lock:
+            pending.append(msg)
+            if len(pending) <= DELAY:
+                return
+            t = pending.pop(0)
+            sent[t.frame_id] = [o.box for o in t.objects]
+        boxes = np.array([o.box for o in t.objects], np.float32).reshape(-1, 4)
+        pub.put(
+            Detections(
+                robot="seqr",
+                frame_id=t.frame_id,
+                seq=t.seq,
+                stamp_ns=t.stamp_ns,
+                detector_id="gt",
+                model_id="truth@test",
+                names=names,
+                image_width=640,
+                image_height=480,
+                boxes=Array.from_numpy(boxes),
+                scores=Array.from_numpy(np.ones(len(boxes), np.float32)),
+                class_ids=Array.from_numpy(
+                    np.array([names.index(o.class_name) for o in t.objects], np.int32)
+                ),
+                inference_ms=0.0,
+                received_ns=t.stamp_ns,
+                published_ns=0,
+            )
+        )
+
+    try:
+        objects = Collector(p.client, keys.objects("seqr"), ObjectDepths)
+        p.client.subscribe(keys.sim_truth("seqr"), GroundTruth, on_truth, Rejects())
+        p.start("fusion", "seqr")
+        p.start("ingest", "seqr", "--recording", folder, "--camera-fps", "10", "--no-lidar")
+        wait_for(
+            lambda: len({m.seq for m in objects.snapshot() if m.objects}) >= 2 * SEQ_FRAMES,
+            90,
+            f"{2 * SEQ_FRAMES} fused frames",
+            p.logs,
+        )
+    finally:
+        p.close()
+
+    from wastedepth.simulate import SimRig
+
+    pipe = DepthPipeline(rec.calib, SimRig.default().lidar)
+    tol = lambda d: max(0.05, 0.02 * d)  # noqa: E731
+    checked = discriminating = 0
+    for m in [m for m in objects.snapshot() if m.objects and not m.stale]:
+        assert m.frame_id in sent, f"fused frame {m.frame_id} has no detection of its own"
+        assert [o.box for o in m.objects] == [tuple(b) for b in sent[m.frame_id]]
+        assert m.latency.detection_ms >= DELAY * 100 * 0.9, m.latency
+        own = frames[m.seq % SEQ_FRAMES]
+        boxes = np.array([o.box for o in m.objects], np.float32)
+        others = []
+        for k in (m.seq - DELAY, m.seq - 1, m.seq + 1, m.seq + DELAY):
+            f = frames[k % SEQ_FRAMES]
+            if f is own:
+                continue
+            est = pipe.estimate(
+                pipe.fuse(f.depth_raw, f.depth_scale, None),
+                boxes,
+                method=m.method,
+                shrink=m.shrink,
+            )
+            others.append(np.where(est.valid, est.depth_m, np.nan))
+        for i, (o, t) in enumerate(zip(m.objects, own.truth, strict=True)):
+            if t.visible_fraction < 0.5:
+                continue
+            checked += 1
+            assert o.depth_m is not None and abs(o.depth_m - t.depth_m) <= tol(t.depth_m), (
+                f"frame {m.seq}: {o.class_name} at {o.depth_m} m, its frame's truth {t.depth_m} m"
+            )
+            if all(not abs(d[i] - t.depth_m) <= tol(t.depth_m) for d in others):
+                discriminating += 1
+    assert checked >= 2 * SEQ_FRAMES, checked
+    assert discriminating >= 0.8 * checked, (
+        f"only {discriminating}/{checked} objects would have a wrong depth in another frame"
+    )

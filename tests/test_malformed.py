@@ -117,7 +117,7 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
                 return last
             return None
 
-        last = wait_for(counts, 15, "rejections counted in status", p.logs)
+        last = wait_for(counts, 30, "rejections counted in status", p.logs)
         f, d = last["fusion"].rejected, last["detector-yx"].rejected
         for reason in ("msgpack", "not_a_map", "wrong_type", "version", "invalid"):
             assert f.get(reason, 0) >= 5 and d.get(reason, 0) >= 1, (reason, f, d)

@@ -7,6 +7,8 @@ import json
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
 from wastedepth.schemas.codec import (
@@ -274,3 +276,93 @@ def test_keys_are_built_in_one_place():
     for bad in ("", "a/b", "a*", "x?y", "$z"):
         with pytest.raises(ConfigError):
             keys.objects(bad)
+
+
+def _big_frame() -> CameraFrame:
+    rng = np.random.default_rng(3)
+    return CameraFrame(
+        robot="r1",
+        frame_id="big-1",
+        seq=1,
+        stamp_ns=10,
+        rgb=Image.rgb(rng.integers(0, 255, (480, 640, 3), np.uint8)),
+        depth=Image.depth(rng.integers(0, 6000, (480, 640), np.uint16)),
+        published_ns=11,
+    )
+
+
+def test_large_frame_encodes_like_msgpack_and_decodes_as_views_of_the_payload():
+    f = _big_frame()
+    payload = encode(f)
+    assert payload == msgpack.packb(
+        {k: (v.tobytes() if isinstance(v, memoryview) else v) for k, v in _plain(f).items()},
+        use_bin_type=True,
+    )
+    g = decode(payload, CameraFrame)
+    assert g == f
+    depth = g.depth.to_numpy()
+    assert np.shares_memory(depth, np.frombuffer(payload, np.uint8))  # a view, no copy
+    assert not depth.flags.writeable
+    np.testing.assert_array_equal(depth, f.depth.to_numpy())
+    assert decode_json(encode_json(g), CameraFrame) == f  # views base64 like bytes
+
+
+def _plain(msg) -> dict:
+    def conv(v):
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        return v.tobytes() if isinstance(v, memoryview) else v
+
+    return conv(msg.model_dump(mode="python"))
+
+
+def test_large_malformed_payloads_are_rejected_with_a_reason():
+    payload = encode(_big_frame())
+    cases = {
+        payload[:-1]: "msgpack",  # truncated inside the depth bytes
+        payload[: len(payload) // 2]: "msgpack",
+        payload + b"\x00": "msgpack",  # extra data
+        b"\xc1" + payload[1:]: "msgpack",
+        msgpack.packb([b"\0" * 40000]): "not_a_map",
+        msgpack.packb({"type": "CameraFrame", "schema_version": 1, "x": b"\0" * 40000}): "invalid",
+        msgpack.packb({1: b"\0" * 40000}, strict_types=False): "msgpack",
+    }
+    raw = msgpack.unpackb(payload)
+    raw["depth"]["data"] = raw["depth"]["data"][:-2]
+    cases[msgpack.packb(raw)] = "invalid"  # size does not match width x height
+    for bad, reason in cases.items():
+        with pytest.raises(RejectedMessage) as e:
+            decode(bad, CameraFrame)
+        assert e.value.reason == reason, (reason, e.value)
+
+
+_msgpack_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=40)
+    | st.binary(max_size=3000),
+    lambda kids: (
+        st.lists(kids, max_size=5) | st.dictionaries(st.text(max_size=8), kids, max_size=5)
+    ),
+    max_leaves=30,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_msgpack_values)
+def test_view_codec_agrees_with_msgpack(obj):
+    from wastedepth.schemas.views import pack, unpack_views
+
+    packed = msgpack.packb(obj, use_bin_type=True)
+    assert pack(obj) == packed
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [plain(x) for x in v]
+        return v.tobytes() if isinstance(v, memoryview) else v
+
+    assert plain(unpack_views(packed)) == msgpack.unpackb(packed, raw=False)

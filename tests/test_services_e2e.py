@@ -12,7 +12,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, bundled_model, wait_for
@@ -197,17 +196,29 @@ def test_cli_query_and_status(pipe):
 
 
 def test_status_reports_rates_and_latencies(pipe):
-    t0 = time.monotonic()
-    wait_for(
-        lambda: {s.instance for s in pipe.status.since(t0)} >= {"ingest", "fusion", "detector-det"},
-        10,
-        "a status from every service",
+    # Wait for a status of every expected (robot, instance) that already shows the rates: a
+    # service's first statuses come before its streams do, and a loaded machine delays them.
+    def ready():
+        last = {(s.robot, s.instance): s for s in pipe.status.snapshot()}
+        fusion, ingest = last.get(("e2e", "fusion")), last.get(("e2e", "ingest"))
+        detector = last.get(("_shared", "detector-det"))
+        if fusion is None or ingest is None or detector is None:
+            return None
+        if fusion.rates_hz.get("published", 0) <= 1 or "total" not in fusion.latencies_ms:
+            return None
+        if ingest.rates_hz.get("frames", 0) <= 5:
+            return None
+        return fusion, ingest, detector
+
+    fusion, ingest, detector = wait_for(
+        ready,
+        60,
+        "a running status from e2e/fusion, e2e/ingest and _shared/detector-det",
+        pipe.logs,
     )
-    last = {(s.robot, s.instance): s for s in pipe.status.since(t0)}
-    fusion = last[("e2e", "fusion")]
-    assert fusion.rates_hz.get("published", 0) > 1 and fusion.latencies_ms["total"].n > 0
-    assert last[("e2e", "ingest")].rates_hz["frames"] > 5
-    assert last[("_shared", "detector-det")].model_id
+    assert fusion.latencies_ms["total"].n > 0 and fusion.state == "running"
+    assert ingest.rates_hz["frames"] > 5
+    assert detector.model_id
 
 
 def test_services_stop_cleanly_on_sigint_and_sigterm(pipe):

@@ -179,4 +179,5 @@ def test_score_power_recalibrates_without_changing_the_ranking():
         cal = ExportWrapper(m, (64, 96), score_power=0.5)(x)
     assert torch.equal(raw[:, :4], cal[:, :4])
     torch.testing.assert_close(cal[:, 4:], raw[:, 4:].sqrt())
-    assert torch.equal(raw[0, 4:].flatten().argsort(), cal[0, 4:].flatten().argsort())
+    order = raw[0, 4:].flatten().argsort()
+    assert (cal[0, 4:].flatten()[order].diff() >= 0).all()  # same ranking

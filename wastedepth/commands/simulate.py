@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 
 NAME = "simulate"
 HELP = "render a simulated scenario (RGB, depth, LiDAR, calibration, ground truth) to a folder"
@@ -26,6 +27,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="shipped scenario name or .toml/.json file (default: paper_exp1)",
     )
     src.add_argument("--random", type=int, metavar="SEED", help="a random scene from this seed")
+    src.add_argument(
+        "--random-sequence",
+        type=int,
+        metavar="N",
+        help="N frames, each from a different random scene (seeds --seed .. --seed + N - 1), "
+        "so that objects, classes and depths change every frame",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="with --random-sequence: the first seed (default 0)"
+    )
     parser.add_argument(
         "--objects", type=int, metavar="N", help="with --random: number of objects (1-12)"
     )
@@ -46,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.random_sequence is not None:
+        return _run_sequence(args)
     if args.random is not None:
         scene = random_scene(args.random, n_objects=args.objects)
     else:
@@ -68,4 +81,28 @@ def run(args: argparse.Namespace) -> int:
             f"  box [{x1}, {y1}, {x2}, {y2}]"
             f"  visible {t.visible_fraction:4.0%}"
         )
+    return 0
+
+
+def _run_sequence(args: argparse.Namespace) -> int:
+    import time
+
+    from wastedepth.errors import InputError
+    from wastedepth.simulate import read_recording, write_random_sequence
+
+    if args.random_sequence < 1:
+        raise InputError(f"--random-sequence must be at least 1, got {args.random_sequence}")
+    t0 = time.perf_counter()
+    folder = write_random_sequence(
+        args.out, args.random_sequence, seed=args.seed, n_objects=args.objects
+    )
+    rec = read_recording(folder)
+    print(
+        f"random sequence: {len(rec)} frames (seeds {args.seed}..{args.seed + len(rec) - 1}) "
+        f"written to {folder} in {time.perf_counter() - t0:.2f} s"
+    )
+    for e in rec.entries:
+        doc = json.loads((folder / e["truth"]).read_text())
+        objs = ", ".join(f"{o['class']} {o['depth_m']:.2f} m" for o in doc["objects"])
+        print(f"  frame {e['index']}: {len(doc['objects'])} objects: {objs}")
     return 0

@@ -54,15 +54,23 @@ def run(args: argparse.Namespace) -> int:
         with lock:
             statuses[key.split("/", 1)[1].replace("/status/", "/")] = msg
 
+    alive: set[str] = set()
+    short = lambda key: key.split("/", 1)[1].replace("/alive/", "/")  # noqa: E731
+
+    def on_alive(key: str, up: bool) -> None:
+        with lock:
+            (alive.add if up else alive.discard)(short(key))
+
+    robots = (args.robot, "_shared") if args.robot != "*" else ("*",)
     with Transport.open(config_from_args(args)) as t:
         t.subscribe(keys.status(args.robot), ServiceStatus, on_status, Rejects())
+        for r in robots:  # tokens alive now arrive as history, later ones as they appear
+            t.on_alive(keys.alive(r), on_alive)
         time.sleep(args.wait)  # statuses come about once a second; routes settle meanwhile
-        robots = (args.robot, "_shared") if args.robot != "*" else ("*",)
-        alive = set()
         for r in robots:
-            alive |= {
-                k.split("/", 1)[1].replace("/alive/", "/") for k in t.alive_keys(keys.alive(r))
-            }
+            found = {short(k) for k in t.alive_keys(keys.alive(r), timeout=max(1.0, args.wait))}
+            with lock:
+                alive |= found
     with lock:
         names = sorted(set(statuses) | alive)
     if not names:

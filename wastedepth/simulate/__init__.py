@@ -8,7 +8,12 @@ in ``docs/recording.md``.
 """
 
 from wastedepth.simulate.randomize import random_scene
-from wastedepth.simulate.recording import read_recording, write_recording
+from wastedepth.simulate.recording import (
+    read_recording,
+    write_random_sequence,
+    write_recording,
+    write_sequence,
+)
 from wastedepth.simulate.scene import (
     CLASSES,
     SCENARIO_NAMES,
@@ -42,5 +47,7 @@ __all__ = [
     "read_recording",
     "scene_from_dict",
     "scene_to_dict",
+    "write_random_sequence",
     "write_recording",
+    "write_sequence",
 ]

@@ -93,12 +93,10 @@ def write_frame(folder: Path, f: SimFrame) -> dict:
     }
 
 
-def write_recording(folder: str | Path, sim: Simulator, n_frames: int, start: int = 0) -> Path:
-    """Write frames ``start .. start + n_frames - 1`` of ``sim`` (and the calibration, the scene,
-    the rig and the index) into ``folder``, created if needed. Returns the folder."""
+def _write_header(folder: Path, sim: Simulator) -> None:
+    """calibration.json, scene.json and rig.json of ``sim``."""
     from wastedepth.calib_io import dumps_project_calibration
 
-    folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.json").write_text(dumps_project_calibration(sim.rig.calib))
     (folder / "scene.json").write_text(json.dumps(scene_to_dict(sim.scene), indent=1))
@@ -127,9 +125,57 @@ def write_recording(folder: str | Path, sim: Simulator, n_frames: int, start: in
             indent=1,
         )
     )
-    lines = [json.dumps(write_frame(folder, sim.frame(i))) for i in range(start, start + n_frames)]
-    (folder / "frames.jsonl").write_text("".join(line + "\n" for line in lines))
+
+
+def _write_index(folder: Path, entries: list[dict]) -> None:
+    (folder / "frames.jsonl").write_text("".join(json.dumps(e) + "\n" for e in entries))
+
+
+def write_recording(folder: str | Path, sim: Simulator, n_frames: int, start: int = 0) -> Path:
+    """Write frames ``start .. start + n_frames - 1`` of ``sim`` (and the calibration, the scene,
+    the rig and the index) into ``folder``, created if needed. Returns the folder."""
+    folder = Path(folder)
+    _write_header(folder, sim)
+    _write_index(
+        folder, [write_frame(folder, sim.frame(i)) for i in range(start, start + n_frames)]
+    )
     return folder
+
+
+def write_sequence(folder: str | Path, sims: Sequence[Simulator]) -> Path:
+    """Write frame ``k`` of ``sims[k]`` as frame ``k``: a recording whose scene, objects, classes
+    and ground truth change from one frame to the next (for checking that a frame is fused with
+    its own detections). All simulators must share one rig; ``scene.json`` is the first scene
+    and each entry of ``frames.jsonl`` names its own (``NNNNNN.scene.json``). Returns the folder.
+    """
+    if not sims:
+        raise InputError("write_sequence: no simulators given")
+    rig = sims[0].rig
+    for s in sims[1:]:
+        if s.rig is not rig:
+            raise InputError("write_sequence: every frame must come from the same rig")
+    folder = Path(folder)
+    _write_header(folder, sims[0])
+    entries = []
+    for k, sim in enumerate(sims):
+        entry = write_frame(folder, sim.frame(k))
+        entry["scene"] = f"{k:06d}.scene.json"
+        (folder / entry["scene"]).write_text(json.dumps(scene_to_dict(sim.scene), indent=1))
+        entries.append(entry)
+    _write_index(folder, entries)
+    return folder
+
+
+def write_random_sequence(
+    folder: str | Path, n_frames: int, seed: int = 0, n_objects: int | None = None
+) -> Path:
+    """:func:`write_sequence` of ``n_frames`` random scenes, seeds ``seed .. seed + n - 1``."""
+    from wastedepth.simulate.randomize import random_scene
+    from wastedepth.simulate.simulator import SimRig
+
+    rig = SimRig.default()
+    sims = [Simulator(random_scene(seed + k, n_objects=n_objects), rig) for k in range(n_frames)]
+    return write_sequence(folder, sims)
 
 
 @dataclass(frozen=True, eq=False)
