@@ -240,21 +240,31 @@ def render(view: View, robot: str) -> str:
         + ("" if msg.lidar else "  [no LiDAR]")
     )
     rows = [
-        f"{'id':>3} {'class':<10} {'score':>5} {'depth m':>8} {'truth m':>8} "
+        f"{'id':>3} {'class':<10} {'score':>5} {'depth m':>8} {'truth':<10} {'truth m':>8} "
         f"{'error m':>8} {'cam%':>5} {'lid%':>5} {'points':>7} stale"
     ]
-    for o, t in match_truth(msg, truth):
+    pairs = match_truth(msg, truth)
+    for o, t in pairs:
         d = "none" if o.depth_m is None else f"{o.depth_m:.3f}"
+        tc = "-" if t is None else t.class_name + ("" if t.class_name == o.class_name else "!")
         tt = "" if t is None else f"{t.depth_m:.3f}"
         e = "" if (t is None or o.depth_m is None) else f"{o.depth_m - t.depth_m:+.3f}"
         rows.append(
-            f"{o.id:>3} {o.class_name:<10.10} {o.score:>5.2f} {d:>8} {tt:>8} {e:>8} "
+            f"{o.id:>3} {o.class_name:<10.10} {o.score:>5.2f} {d:>8} {tc:<10.10} {tt:>8} {e:>8} "
             f"{o.frac_camera * 100:>5.0f} {o.frac_lidar * 100:>5.0f} {o.n_points:>7} "
             f"{'yes' if o.stale else ''}"
         )
     if truth is not None:
+        found = {id(t) for _, t in pairs if t is not None}
+        missed = [t for t in truth.objects if id(t) not in found]
+        for t in missed:
+            rows.append(
+                f"{'-':>3} {'(missed)':<10} {'':>5} {'':>8} {t.class_name:<10.10} "
+                f"{t.depth_m:>8.3f}"
+            )
         rows.append(
-            f"ground truth: {len(truth.objects)} objects in this frame, {len(msg.objects)} detected"
+            f"ground truth: {len(truth.objects)} objects in this frame, "
+            f"{len(truth.objects) - len(missed)} detected ('!' marks a wrong class)"
         )
     if errs is not None and errs.size:
         rows.append(
