@@ -84,7 +84,7 @@ def test_errors_name_the_problem(tmp_path, tum, capsys):
     assert main(["detect", "--model", str(junk), "--image", tum]) == 2
     assert "not an ONNX model" in capsys.readouterr().err
     assert main(["detect", "--model", str(junk), "--image", str(tmp_path / "none.png")]) == 2
-    assert "cannot read the image" in capsys.readouterr().err
+    assert "none.png: file not found" in capsys.readouterr().err
 
 
 def test_default_model_is_the_bundled_one(tum):

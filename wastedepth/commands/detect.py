@@ -57,13 +57,9 @@ def run(args: argparse.Namespace) -> int:
 
     from wastedepth.detect import Detector, default_model_path
     from wastedepth.errors import InputError
+    from wastedepth.io import read_image_rgb
 
-    bgr = cv2.imread(args.image, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise InputError(
-            f"{args.image}: cannot read the image (missing, or not an image format OpenCV reads)"
-        )
-    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    rgb = read_image_rgb(args.image)
     det = Detector.load(
         args.model or default_model_path(),
         family=args.family,
@@ -106,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             x1, y1, x2, y2 = box.tolist()
             print(f"{i:>3}  {lab:<16} {s:>6.3f}  {x1:>7.1f} {y1:>7.1f} {x2:>7.1f} {y2:>7.1f}")
     if args.overlay:
-        out = draw_detections(bgr, dets)
+        out = draw_detections(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), dets)
         if not cv2.imwrite(args.overlay, out):
             raise InputError(f"{args.overlay}: cannot write the overlay image")
         if not args.json:
