@@ -131,7 +131,10 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     model, ckpt = load_checkpoint(a.checkpoint)
     names = tuple(ckpt["names"])
-    meta = {"train_images": str(ckpt.get("images", "")), "train_steps": str(ckpt.get("steps", ""))}
+    meta = {
+        "train_images": str(ckpt.get("images", "")),
+        "train_steps": str(ckpt.get("total_steps", ckpt.get("steps", ""))),
+    }
     out = export_onnx(model, names, a.out, tuple(a.imgsz), extra_meta=meta)
     if a.calibrate:
         from wastedepth.train.data import VAL_SEED0

@@ -78,8 +78,11 @@ def train(args: argparse.Namespace) -> Path:
             f"no frames in {args.data}: render some with python -m wastedepth.train.data"
         )
     model = WasteDet(len(CLASSES), tuple(args.widths), tuple(args.neck))
+    steps_before = 0  # steps of the run we continue from (recorded as a total)
     if args.init:
-        model.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=False)["ema"])
+        init = torch.load(args.init, map_location="cpu", weights_only=False)
+        model.load_state_dict(init["ema"])
+        steps_before = int(init.get("total_steps", init.get("steps", 0)))
     ema = EMA(model)
     decay, no_decay = [], []
     for p in model.parameters():
@@ -147,6 +150,7 @@ def train(args: argparse.Namespace) -> Path:
             "images": len(data),
             "added": added,
             "steps": step,
+            "total_steps": steps_before + step,
             "mean_loss": float(np.mean(ep_loss)) if ep_loss else None,
             "epoch_s": round(time.time() - ep_t, 1),
             "t_s": round(time.time() - t0, 1),
@@ -162,6 +166,7 @@ def train(args: argparse.Namespace) -> Path:
                 "config": config,
                 "epoch": epoch,
                 "steps": step,
+                "total_steps": steps_before + step,
                 "images": len(data),
                 "train_s": time.time() - t0,
             },
@@ -179,7 +184,7 @@ def train(args: argparse.Namespace) -> Path:
             CLASSES,
             Path(args.export),
             tuple(args.imgsz),
-            extra_meta={"train_images": str(len(data)), "train_steps": str(step)},
+            extra_meta={"train_images": str(len(data)), "train_steps": str(steps_before + step)},
         )
         print(f"exported {args.export}")
     return ckpt_path
