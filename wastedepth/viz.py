@@ -278,6 +278,7 @@ def overlay(
         )
     else:
         out = rgb.copy()
+    out = draw_colorbar(out, *vr)  # first, so that no label hides under it
     if xyxy is not None and len(xyxy):
         out = draw_boxes(out, xyxy, labels, objects)
-    return draw_colorbar(out, *vr)
+    return out

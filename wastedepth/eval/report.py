@@ -31,6 +31,7 @@ PAGE_FIGURES = (
     ("overall_by_modality", 900),
     ("sim_fig2_sources", 900),
     ("sim_exp1_frame", 480),
+    ("sim_exp1_detector", 640),
     ("kitti_fig6_16beams", 900),
     ("kitti_shrink_16beams", 760),
     ("kitti_shrink_64beams", 760),

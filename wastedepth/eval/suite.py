@@ -518,14 +518,14 @@ def _sim_pictures(res: Results, out: dict, default, plan) -> None:
         for g, d in enumerate(idx):
             if d >= 0:
                 true_d[d] = truth[g]
-        tiles.append(
-            figures.annotate(
-                fr.rgb,
-                dets.xyxy,
-                dets.labels,
-                est,
-                true_d,
-                title=f"Exp. 1, detector boxes, {default}, 40% box",
-            )
+        tile = figures.annotate(
+            fr.rgb,
+            dets.xyxy,
+            dets.labels,
+            est,
+            true_d,
+            title=f"Exp. 1, bundled detector, {default}, 40% box",
         )
+        tiles.append(tile)
+        res.figure("sim_exp1_detector", tile)
     res.figure("sim_exp1_frame", figures.stack(tiles, width=640))
