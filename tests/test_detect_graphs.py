@@ -147,6 +147,21 @@ def test_yolov8_boxes_come_back_in_original_pixels(tmp_path):
     assert d.masks is None
 
 
+def test_yolov8_with_symbolic_output_dims_is_told_by_the_grid_and_names(tmp_path):
+    # Exporters with dynamic axes leave [batch, 4+C, N] partly symbolic: ORT then reports
+    # [?, ?, N]. The grid size says YOLOv8 (not YOLOv5) and the names give the class count.
+    out = v8_output([(A, 0, 0.9), (C, 2, 0.6)])
+    path = build_model(tmp_path / "v8.onnx", {"output0": out}, meta=META, batch="batch")
+    m = onnx.load(path)
+    dims = m.graph.output[0].type.tensor_type.shape.dim
+    dims[1].ClearField("dim_value")
+    dims[1].dim_param = "rows"
+    onnx.save(m, path)
+    det = load(path)
+    assert det.family == "yolov8" and det.names == NAMES
+    np.testing.assert_allclose(det.detect(image()).xyxy, [A, C], atol=1e-3)
+
+
 def test_yolov8_nms_is_class_aware_and_max_det_keeps_the_best(tmp_path):
     out = v8_output([(A, 0, 0.9), (B, 0, 0.8), (B, 1, 0.7), (C, 0, 0.5), (C, 1, 0.2)])
     path = build_model(tmp_path / "v8.onnx", {"output0": out}, meta=META)

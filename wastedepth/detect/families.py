@@ -135,12 +135,33 @@ def is_ultralytics(metadata: Mapping[str, str]) -> bool:
     )
 
 
-def _guess_family(outs, input_hw, metadata) -> str:
-    """Family from output shapes (and metadata to break ties); raises when nothing fits."""
+def _guess_by_names(outs, metadata, num_names: int | None) -> str | None:
+    """The single-output family whose class count matches the names, where exactly one does.
+
+    This settles exports whose grid size does not tell (a dynamic or unusual input size): an
+    ``[B, 4+C, N]`` output is YOLOv8, an ``[B, N, 5+C]`` one YOLOv5 (Ultralytics) or YOLOX."""
+    if num_names is None or len(outs) != 1 or len(outs[0]) != 3:
+        return None
+    _, a, b = outs[0]
+    v8 = a is not None and a == 4 + num_names
+    v5 = b is not None and b == 5 + num_names
+    if v8 == v5:
+        return None
+    if v8:
+        return "yolov8"
+    return "yolov5" if is_ultralytics(metadata) else "yolox"
+
+
+def _guess_family(outs, input_hw, metadata, num_names: int | None = None) -> str:
+    """Family from output shapes (and metadata and the names count to break ties); raises when
+    nothing fits."""
     g = decode.n_cells(input_hw)
     task = metadata.get("task", "")
     three_d = [s for s in outs if len(s) == 3]
     four_d = [s for s in outs if len(s) == 4]
+    by_names = _guess_by_names(outs, metadata, num_names) if task != "segment" else None
+    if by_names is not None and not (len(outs) == 1 and outs[0][2] == 6):
+        return by_names
     if len(outs) == 2 and len(three_d) == 1 and len(four_d) == 1:
         _, a, b = three_d[0]
         if b == g or (b is None and a is not None):
@@ -169,6 +190,8 @@ def _guess_family(outs, input_hw, metadata) -> str:
         if b == 6 and a is not None and a not in (g, 3 * g):
             return "yolo-end2end"  # YOLOv10 / YOLO26 NMS-free exports
         if a is None and b is not None:
+            if b == g:  # [B, ?, cells]: boxes and scores along dim 1, as YOLOv8 lays them out
+                return "yolov8"
             return "yolov5" if is_ultralytics(metadata) else "yolox"
         if b is None and a is not None:
             return "yolov8"
@@ -214,7 +237,7 @@ def resolve_layout(
     input_hw = _input_hw(input_shape, metadata, input_size)
     outs = [tuple(s) for s in output_shapes]
     if family == "auto":
-        family = _guess_family(outs, input_hw, metadata)
+        family = _guess_family(outs, input_hw, metadata, num_names)
     elif family not in FAMILIES:
         raise ModelError(f"family: expected one of {FAMILIES} or 'auto', got {family!r}")
     listed = ", ".join(f"{n!r} {_shape(s)}" for n, s in zip(output_names, outs, strict=True))
@@ -241,6 +264,8 @@ def resolve_layout(
 
     if family in ("yolov8", "yolov8-seg"):
         a = outs[det][1]
+        if a is None and num_names is not None:  # a symbolic dim: the names give the count
+            a = 4 + nm + num_names
         if a is None or a - 4 - nm < 1:
             raise fail()
         nc = a - 4 - nm
@@ -255,6 +280,8 @@ def resolve_layout(
         return Layout(family, num_names, input_hw, pre, det_output=0, nms=False)
     elif family in ("yolov5", "yolov5-seg", "yolox"):
         b = outs[det][2]
+        if b is None and num_names is not None:
+            b = 5 + nm + num_names
         if b is None or b - 5 - nm < 1:
             raise fail()
         nc = b - 5 - nm
