@@ -53,7 +53,7 @@ def net():
 
 def test_config_flags_lay_over_a_json5_file(tmp_path, monkeypatch):
     f = tmp_path / "z.json5"
-    f.write_text('{ mode: "client", // comment\n connect: { endpoints: ["tcp/10.0.0.1:7447"] } }')
+    f.write_text('{ mode: "client", // comment\n connect: { endpoints: ["tcp/127.0.0.9:7447"] } }')
     p = argparse.ArgumentParser()
     add_config_arguments(p)
     args = p.parse_args(
@@ -69,7 +69,7 @@ def test_config_flags_lay_over_a_json5_file(tmp_path, monkeypatch):
     )
     conf = json.loads(str(config_from_args(args)))
     assert conf["mode"] == "client"
-    assert conf["connect"]["endpoints"] == ["tcp/10.0.0.1:7447"]
+    assert conf["connect"]["endpoints"] == ["tcp/127.0.0.9:7447"]
     assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:0"]
     assert conf["transport"]["unicast"]["max_links"] == 2
     assert conf["scouting"]["multicast"]["enabled"] is False
