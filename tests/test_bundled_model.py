@@ -61,7 +61,7 @@ def test_bundled_model_finds_held_out_simulated_objects():
             total += 1
             found += bool(same.any() and iou_matrix(d.xyxy[same], gt).max() >= 0.5)
     assert total >= 30
-    # Measured 50 / 74 = 0.68 with the committed model at the runtime's default threshold 0.25
-    # (held-out 300-scene recall 0.67, see MODEL_CARD.md); the floor leaves room for onnxruntime
+    # Measured 57 / 74 = 0.77 with the committed model at the runtime's default threshold 0.25
+    # (held-out 300-scene recall 0.77, see MODEL_CARD.md); the floor leaves room for onnxruntime
     # versions. The goal is 0.9: raise this floor when a better model is committed.
-    assert found / total >= 0.6, f"recall {found}/{total} at IoU 0.5 on objects >= 12 px tall"
+    assert found / total >= 0.7, f"recall {found}/{total} at IoU 0.5 on objects >= 12 px tall"

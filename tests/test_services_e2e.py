@@ -1,6 +1,8 @@
 """End to end on loopback: router + ingest + detector + fusion as real processes over real Zenoh.
 
-Robot ``e2e`` runs the full pipeline on the simulator's ``paper_exp1``; robot ``deg`` has no camera
+Robot ``e2e`` runs the full pipeline on ``tests/data/e2e_scene.toml`` (six unoccluded objects the
+bundled detector finds in every frame, so that a miss here is the pipeline's fault, not the
+detector's recall); robot ``deg`` runs ``paper_exp1`` with no camera
 depth and loses its LiDAR after a few seconds (degraded streams). One detector serves both robots
 (``--robot '*'``). The query endpoint must return every visible object with a depth within the
 simulator accuracy, honour its parameters, and answer wildcard queries across robots.
@@ -12,6 +14,7 @@ import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, bundled_model, wait_for
@@ -20,6 +23,7 @@ from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
 
 pytestmark = pytest.mark.timeout(180)
+E2E_SCENE = Path(__file__).parent / "data" / "e2e_scene.toml"
 
 
 def _iou(a, b) -> float:
@@ -41,7 +45,7 @@ def pipe(tmp_path_factory, shared_data):
     p.start("fusion", "e2e")
     p.start("fusion", "deg", "--stale-after", "5")
     p.start("detector", "*", *det_args, "--detector-id", "det", "--threads", "1")
-    p.start("ingest", "e2e", "--scenario", "paper_exp1")
+    p.start("ingest", "e2e", "--scenario", str(E2E_SCENE))
     p.start(
         "ingest",
         "deg",
@@ -89,8 +93,7 @@ def test_query_returns_every_visible_object_with_depth(pipe):
         assert o.xyz_m is not None and abs(o.xyz_m[2] - o.depth_m) < 1e-6
         assert 0.0 <= o.frac_camera <= 1.0 and o.n_points > 0
     if pipe.bundled:
-        visible = [t for t in truth.objects if t.visible_fraction >= 0.5]
-        assert len(matched) >= len(visible), (msg.objects, truth.objects)
+        assert len(matched) == len(truth.objects) == 6, (msg.objects, truth.objects)
         assert all(o.class_name == t.class_name for o, t in matched)
     else:  # COCO stand-in until the bundled model exists: it sees only a few of the objects
         assert len(matched) >= 2, (msg.objects, truth.objects)
