@@ -118,10 +118,46 @@ def _text_scale(img: np.ndarray) -> tuple[float, int]:
     return s, max(1, int(round(2 * s)))
 
 
-def _label(img: np.ndarray, text: str, org: tuple[int, int], color: tuple[int, int, int]) -> None:
-    """Text on a filled box of ``color`` at ``org`` (bottom-left corner), kept inside the image."""
+def label_origin(
+    placed: list[tuple[int, int, int, int]],
+    size: tuple[int, int],
+    box: tuple[float, float, float, float],
+    shape: tuple[int, ...],
+) -> tuple[int, int]:
+    """Bottom-left corner for a ``size`` = (w, h) label of ``box`` that overlaps no label already
+    in ``placed`` (its rectangle is appended): just above the box, else just below it, else
+    stepping further up and down; inside the image."""
+    H, W = shape[:2]
+    w, h = size
+    x = int(min(max(box[0], 0), max(W - w, 0)))
+    above, below = int(box[1]) - 2, int(box[3]) + h + 2
+    for k in range(12):
+        for y in (above - k * (h + 2), below + k * (h + 2)):
+            if y - h < 0 or y > H - 1:
+                continue
+            r = (x, y - h, x + w, y)
+            if not any(r[0] < p[2] and p[0] < r[2] and r[1] < p[3] and p[1] < r[3] for p in placed):
+                placed.append(r)
+                return x, y
+    y = int(min(max(above, h), H - 1))
+    placed.append((x, y - h, x + w, y))
+    return x, y
+
+
+def _label(
+    img: np.ndarray,
+    text: str,
+    org: tuple[int, int],
+    color: tuple[int, int, int],
+    placed: list | None = None,
+    box=None,
+) -> None:
+    """Text on a filled box of ``color`` at ``org`` (bottom-left corner), kept inside the image;
+    with ``placed`` and ``box``, moved off the labels placed before (see :func:`label_origin`)."""
     scale, th = _text_scale(img)
     (tw, tht), base = cv2.getTextSize(text, _FONT, scale, th)
+    if placed is not None and box is not None:
+        org = label_origin(placed, (tw + 4, tht + base + 4), box, img.shape)
     x = int(min(max(org[0], 0), max(img.shape[1] - tw - 4, 0)))
     y = int(min(max(org[1], tht + base + 4), img.shape[0] - 1))
     cv2.rectangle(img, (x, y - tht - base - 4), (x + tw + 4, y), color, -1)
@@ -164,9 +200,10 @@ def draw_boxes(
             dep = format_depth(float(objects.depth_m[i]), ok, "no depth")
             text = f"{text} {dep}".strip()
         if text:
-            tags.append((text, (p1[0], p1[1] - 2), color))
-    for text, org, color in tags:  # labels last, so that no box line crosses one
-        _label(out, text, org, color)
+            tags.append((text, (p1[0], p1[1] - 2), color, tuple(b)))
+    placed: list = []
+    for text, org, color, box in tags:  # labels last, so that no box line crosses one
+        _label(out, text, org, color, placed, box)
     return out
 
 

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
+from wastedepth.viz import label_origin
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -40,10 +41,15 @@ def spread_points(depth_m: np.ndarray, size: int) -> np.ndarray:
     return d
 
 
-def _label(img: np.ndarray, text: str, x: int, y: int, color, scale: float = 0.45) -> None:
-    """A filled label box with ``text``, bottom-left corner at (x, y), kept inside the image."""
+def _label(
+    img: np.ndarray, text: str, x: int, y: int, color, scale: float = 0.45, placed=None, box=None
+) -> None:
+    """A filled label box with ``text``, bottom-left corner at (x, y), kept inside the image;
+    with ``placed`` and ``box``, moved off the labels placed before (``viz.label_origin``)."""
     (w, h), base = cv2.getTextSize(text, FONT, scale, 1)
     H, W = img.shape[:2]
+    if placed is not None and box is not None:
+        x, y = label_origin(placed, (w + 4, h + base + 2), box, img.shape)
     x = int(np.clip(x, 0, max(W - w - 4, 0)))
     y = int(np.clip(y, h + 4, H - 1))
     cv2.rectangle(img, (x, y - h - 4), (x + w + 4, y + base - 2), color, -1)
@@ -82,6 +88,7 @@ def annotate(
         regions: (N, 4) the pixel regions the estimator used (shrunk boxes), drawn dashed-thin.
     """
     img = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+    tags = []
     for i, b in enumerate(np.asarray(boxes, float).reshape(-1, 4)):
         e = float(est_m[i])
         t = None if true_m is None else float(true_m[i])
@@ -105,7 +112,10 @@ def annotate(
         if regions is not None:
             r = regions[i]
             cv2.rectangle(img, (int(r[0]), int(r[1])), (int(r[2]) - 1, int(r[3]) - 1), color, 1)
-        _label(img, text, x1, y1 - 2, color, scale)
+        tags.append((text, x1, y1 - 2, color, (x1, y1, x2, y2)))
+    placed: list = []
+    for text, x, y, color, box in tags:  # after every box, so that no box line crosses a label
+        _label(img, text, x, y, color, scale, placed, box)
     if title:
         _label(img, title, 4, 22, (255, 255, 255), 0.55)
     return img
