@@ -348,8 +348,10 @@ class FusionService:
             now = time.monotonic()
             for msg, recv_ns in sorted(batch, key=lambda b: b[0].stamp_ns):
                 if self.policy.accept(msg.detector_id, now):
-                    self.last_accept = now
-                    self.fuse_one(msg, recv_ns)
+                    try:
+                        self.fuse_one(msg, recv_ns)
+                    except WastedepthError as e:  # e.g. non-finite boxes, sizes that disagree
+                        self.rt.rejects.count("invalid", f"detections of {msg.frame_id}: {e}")
                 else:
                     self.rt.drop("detector_not_selected")
             self.check_stale(now)
@@ -368,6 +370,10 @@ class FusionService:
             else:
                 rt.drop("frame_not_in_history")
             return
+        latest = self.latest
+        if latest is not None and entry.stamp_ns < latest.msg.stamp_ns:
+            rt.drop("older_than_published")  # published objects never go back in time
+            return
         t0 = time.perf_counter()
         fused, has_depth, scan = self.fused_for(pipe, entry)
         t1 = time.perf_counter()
@@ -382,7 +388,8 @@ class FusionService:
 
     def fused_for(self, pipe, entry: FrameEntry):
         """The fused depth of ``entry`` (cached for the last few frames)."""
-        hit = self.fused_cache.get(entry.frame_id)
+        with self.pipe_lock:
+            hit = self.fused_cache.get(entry.frame_id)
         if hit is not None:
             return hit
         depth = None
@@ -395,9 +402,11 @@ class FusionService:
         # The pipeline's result views its reused buffers: keep a copy for later queries.
         fused = pipe.fuse(depth, entry.depth_scale_m, None if scan is None else scan[1]).copy()
         out = (fused, depth is not None, scan)
-        self.fused_cache[entry.frame_id] = out
-        while len(self.fused_cache) > 4:
-            self.fused_cache.popitem(last=False)
+        with self.pipe_lock:  # not if a new calibration replaced the pipeline meanwhile
+            if self.pipeline is pipe:
+                self.fused_cache[entry.frame_id] = out
+                while len(self.fused_cache) > 4:
+                    self.fused_cache.popitem(last=False)
         return out
 
     def publish(self, det, entry, fused, dets, est, has_depth, scan, recv_ns, fuse_ms, est_ms):
@@ -410,7 +419,7 @@ class FusionService:
             detector_id=det.detector_id,
             model_id=det.model_id,
             method=est.method,
-            shrink=float(self.args.shrink),
+            shrink=float(est.shrink),
             objects=objects_from_estimate(est, dets),
             camera_depth=has_depth,
             lidar=scan is not None,
@@ -426,7 +435,8 @@ class FusionService:
             published_ns=now,
         )
         self.pub.put(msg)
-        self.latest = Latest(msg, fused, dets, time.monotonic())
+        self.last_accept = time.monotonic()  # objects are fresh while they are being published
+        self.latest = Latest(msg, fused, dets, self.last_accept)
         rt = self.rt
         rt.tick("published")
         rt.count("published")
