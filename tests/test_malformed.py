@@ -19,6 +19,7 @@ from wastedepth.schemas.array import Array, Image
 from wastedepth.schemas.codec import encode
 from wastedepth.schemas.messages import (
     CameraFrame,
+    Detections,
     LidarScan,
     ObjectDepths,
     ServiceStatus,
@@ -106,6 +107,32 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
         raw["ring"] = {"dtype": "<u2", "shape": [5], "data": b"\x00" * 10}
         p.client.put(keys.lidar_scan(R), msgpack.packb(raw))
 
+        # Detections that pass the schema but not the estimator: a non-finite box, sent as the
+        # selected detector on the newest frames (older ones are dropped before estimation).
+        frames = Collector(p.client, keys.camera_frame(R), CameraFrame)
+        wait_for(lambda: frames.snapshot(), 10, "camera frames", p.logs)
+        for _ in range(30):
+            frame = frames.snapshot()[-1]
+            nan_box = Detections(
+                robot=R,
+                frame_id=frame.frame_id,
+                seq=frame.seq,
+                stamp_ns=frame.stamp_ns,
+                detector_id="yx",
+                model_id="evil@0",
+                names=["x"],
+                image_width=640,
+                image_height=480,
+                boxes=Array.from_numpy(np.array([[10, 10, np.nan, 50]], "<f4")),
+                scores=Array.from_numpy(np.array([0.9], "<f4")),
+                class_ids=Array.from_numpy(np.array([0], "<i4")),
+                inference_ms=1.0,
+                received_ns=0,
+                published_ns=0,
+            )
+            p.client.put(keys.detections(R, "yx"), nan_box)
+            time.sleep(0.05)
+
         t0 = time.monotonic()
 
         def counts():
@@ -113,7 +140,7 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
             if {"fusion", "detector-yx"} - set(last):
                 return None
             f, d = last["fusion"].rejected, last["detector-yx"].rejected
-            if sum(f.values()) >= 5 * 8 + 1 and sum(d.values()) >= 8 + 2:
+            if sum(f.values()) >= 5 * 8 + 2 and sum(d.values()) >= 8 + 2:
                 return last
             return None
 
@@ -121,6 +148,7 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
         f, d = last["fusion"].rejected, last["detector-yx"].rejected
         for reason in ("msgpack", "not_a_map", "wrong_type", "version", "invalid"):
             assert f.get(reason, 0) >= 5 and d.get(reason, 0) >= 1, (reason, f, d)
+        assert f["invalid"] >= 5 + 1 + 1, f  # garbage, the bad scan and the non-finite box
         assert d.get("image", 0) >= 1 and d.get("key_mismatch", 0) >= 1, d
         assert last["fusion"].last_rejection and last["detector-yx"].last_rejection
 
