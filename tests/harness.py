@@ -35,13 +35,6 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def bundled_model() -> Path | None:
-    from wastedepth.detect import default_model_path
-
-    p = default_model_path(must_exist=False)
-    return p if p.is_file() else None
-
-
 class Service:
     """One service process (``python -m wastedepth.services.<name>``) with its log in a file."""
 

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, bundled_model, wait_for
+from harness import Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
@@ -34,17 +34,15 @@ def _iou(a, b) -> float:
 
 
 @pytest.fixture(scope="module")
-def pipe(tmp_path_factory, shared_data):
+def pipe(tmp_path_factory):
+    # The detector runs its default, the bundled model that ships in the package: no shared data.
     p = Pipeline(tmp_path_factory.mktemp("e2e"))
-    model = bundled_model()
-    det_args = [] if model else ["--model", YOLOX, "--names", YOLOX_NAMES, "--conf", "0.2"]
     p.objects = Collector(p.client, keys.objects("*"), ObjectDepths)
     p.truth = Collector(p.client, keys.sim_truth("e2e"), GroundTruth)
     p.status = Collector(p.client, keys.status("*"), ServiceStatus)
-    p.bundled = model is not None
     p.start("fusion", "e2e")
     p.start("fusion", "deg", "--stale-after", "5")
-    p.start("detector", "*", *det_args, "--detector-id", "det", "--threads", "1")
+    p.start("detector", "*", "--detector-id", "det", "--threads", "1")
     p.start("ingest", "e2e", "--scenario", str(E2E_SCENE))
     p.start(
         "ingest",
@@ -92,11 +90,8 @@ def test_query_returns_every_visible_object_with_depth(pipe):
         assert o.depth_m is not None and abs(o.depth_m - t.depth_m) <= tol(t.depth_m), (o, t)
         assert o.xyz_m is not None and abs(o.xyz_m[2] - o.depth_m) < 1e-6
         assert 0.0 <= o.frac_camera <= 1.0 and o.n_points > 0
-    if pipe.bundled:
-        assert len(matched) == len(truth.objects) == 6, (msg.objects, truth.objects)
-        assert all(o.class_name == t.class_name for o, t in matched)
-    else:  # COCO stand-in until the bundled model exists: it sees only a few of the objects
-        assert len(matched) >= 2, (msg.objects, truth.objects)
+    assert len(matched) == len(truth.objects) == 6, (msg.objects, truth.objects)
+    assert all(o.class_name == t.class_name for o, t in matched)
 
 
 def test_query_parameters_recompute_and_filter(pipe):

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from harness import YOLOX, YOLOX_NAMES, bundled_model, free_port, wait_for
+from harness import free_port, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -28,15 +28,14 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_up_stops_cleanly_on_sigint(tmp_path, shared_data):
-    det = [] if bundled_model() else ["--model", str(YOLOX), "--names", str(YOLOX_NAMES)]
+def test_up_stops_cleanly_on_sigint(tmp_path):
     log = tmp_path / "up.out"
     with open(log, "wb") as f:
         up = subprocess.Popen(
             [
                 sys.executable, "-m", "wastedepth", "up", "--no-tty", "--period", "0.5",
                 "--listen", f"tcp/127.0.0.1:{free_port()}", "--log-dir", str(tmp_path),
-                "--detector-args", "--threads 1", *det,
+                "--detector-args", "--threads 1",
             ],
             stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
         )  # fmt: skip
