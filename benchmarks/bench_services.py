@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import argparse
+import collections
 import os
 import signal
 import subprocess
@@ -160,11 +161,15 @@ def print_hop(hop_ours, hop_wire, hop_bare, hop_floor) -> None:
         print(f"latency ratio vs floor (median) {np.median(hop_ours) / np.median(hop_floor):.2f}")
 
 
-def query_benchmark(endpoint: str, robot: str, seconds: float, threads: int) -> tuple[list, int]:
+def query_benchmark(
+    endpoint: str, robot: str, seconds: float, threads: int
+) -> tuple[list, collections.Counter]:
+    """Hammer the query endpoint from ``threads`` threads; latencies of good replies, and the
+    failures counted by reason (no reply within 1 s, an error reply with its text, or several)."""
     client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     key = keys.query_objects(robot)
     lat: list[float] = []
-    errors = [0]
+    errors: collections.Counter = collections.Counter()
     stop = time.monotonic() + seconds
     lock = threading.Lock()
 
@@ -176,9 +181,17 @@ def query_benchmark(endpoint: str, robot: str, seconds: float, threads: int) -> 
             dt = (time.perf_counter_ns() - t0) / 1e6
             if len(replies) == 1 and replies[0].payload is not None:
                 mine.append(dt)
+                continue
+            if not replies:
+                why = f"no reply within 1 s (waited {dt:.0f} ms)"
+            elif len(replies) > 1:
+                why = f"{len(replies)} replies"
             else:
-                with lock:
-                    errors[0] += 1
+                why = f"error reply: {replies[0].error}"
+            with lock:
+                errors[why.split(" (")[0]] += 1
+                if errors.total() <= 5:
+                    print(f"  query failed: {why}", flush=True)
         with lock:
             lat.extend(mine)
 
@@ -188,7 +201,7 @@ def query_benchmark(endpoint: str, robot: str, seconds: float, threads: int) -> 
     for t in ts:
         t.join()
     client.close()
-    return lat, errors[0]
+    return lat, errors
 
 
 def main() -> int:
@@ -291,7 +304,8 @@ def main() -> int:
         f"{args.query_seconds:.0f} s)"
     )
     print(
-        f"throughput {len(q_lat) / args.query_seconds:.0f} queries/s, failed {q_err}"
+        f"throughput {len(q_lat) / args.query_seconds:.0f} queries/s, "
+        f"failed {q_err.total()} {dict(q_err) or ''}"
         "   (target >= 1000)"
     )
     print(stats("query latency", q_lat) + "   (target p99 <= 10)")
