@@ -25,6 +25,8 @@ import numpy as np
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
 
+SCAN_FILE = "1621940222454757.pcd"  # the frame's VLP-16 scan, beside frame0.jpg
+
 # Boxes placed by hand on frame0.jpg (1280x720; xyxy pixels, exclusive right/bottom), looked at
 # in 4x crops: the items' visible extent, shadows left out.
 LITTER_BOXES: tuple[dict, ...] = (
@@ -108,14 +110,14 @@ def evaluate(
 
     Returns (records, {densify: FusedDepth}, rgb, calib).
     """
-    from wastedepth.eval.kitti import lidar_model_from_scan
+    from wastedepth.eval.lidar_rings import lidar_model_from_scan
     from wastedepth.eval.runner import Modality, estimate_sweep, fuse
     from wastedepth.io import read_image_rgb, read_pcd
     from wastedepth.projection import transform_points
 
     folder = Path(folder)
     rgb = read_image_rgb(folder / "frame0.jpg")
-    scan = read_pcd(folder / "1621940222454757.pcd")
+    scan = read_pcd(folder / SCAN_FILE)
     calib = litter_calibration(rgb.shape[1], rgb.shape[0])
     model = lidar_model_from_scan(scan, "VLP-16 (rings by elevation)")
     plane = fit_ground_plane(transform_points(calib.T_cam_lidar, scan.xyz))

@@ -144,6 +144,24 @@ def bin_label(lo: float, hi: float) -> str:
     return f"{lo:g}-{hi:g}"
 
 
+def group_rows(
+    records: Iterable[dict],
+    by: Sequence[str],
+    *,
+    where: Callable[[dict], bool] | None = None,
+) -> dict[tuple, list[dict]]:
+    """The records (those ``where`` accepts) by the tuple of their ``by`` fields.
+
+    Groups keep the order in which they first appear in ``records`` (so a sweep stays sorted
+    as it was run); a missing field counts as None.
+    """
+    groups: dict[tuple, list[dict]] = {}
+    for r in records:
+        if where is None or where(r):
+            groups.setdefault(tuple(r.get(k) for k in by), []).append(r)
+    return groups
+
+
 def group_stats(
     records: Iterable[dict],
     by: Sequence[str],
@@ -154,15 +172,10 @@ def group_stats(
 ) -> list[dict]:
     """One row per distinct value of the ``by`` fields: those fields plus :class:`ErrorStats`.
 
-    Groups keep the order in which they first appear in ``records`` (so a sweep stays sorted
-    as it was run).
+    Groups are those of :func:`group_rows`, in its order.
     """
-    groups: dict[tuple, list[dict]] = {}
-    for r in records:
-        if where is None or where(r):
-            groups.setdefault(tuple(r.get(k) for k in by), []).append(r)
     out = []
-    for key, rows in groups.items():
+    for key, rows in group_rows(records, by, where=where).items():
         row = dict(zip(by, key, strict=True))
         row.update(records_stats(rows, est, true).as_dict())
         out.append(row)

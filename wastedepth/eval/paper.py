@@ -30,7 +30,7 @@ from wastedepth.eval.runner import (
     Modality,
     methods_available,
 )
-from wastedepth.eval.sim import OperatingPoint, run_detector, score_frame
+from wastedepth.eval.sim import OperatingPoint, recall, run_detector, score_frame
 
 SHRINKS = tuple(round(0.1 * i, 1) for i in range(10))
 OVERALL_SHRINKS = (0.0, 0.2, 0.4, 0.6)
@@ -307,9 +307,7 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
                 **{k: v for k, v in st[0].items() if k != "boxes"},
             }
             if dr:
-                row["recall"] = sum(d["n_matched"] for d in dr) / max(
-                    sum(d["n_truth"] for d in dr), 1
-                )
+                row["recall"] = recall(dr)
                 row["false_pos_per_frame"] = sum(d["n_false_pos"] for d in dr) / len(dr)
             else:
                 row["recall"], row["false_pos_per_frame"] = 1.0, 0.0

@@ -183,6 +183,11 @@ def score_frame(
     return recs, det_rows
 
 
+def recall(det_rows: Sequence[dict]) -> float:
+    """Matched over ground-truth objects, summed over :func:`score_frame`'s detection rows."""
+    return sum(d["n_matched"] for d in det_rows) / max(sum(d["n_truth"] for d in det_rows), 1)
+
+
 def _records(base: list[dict], sweep: dict, extra: dict) -> list[dict]:
     out = []
     for (m, s), est in sweep.items():

@@ -1,0 +1,112 @@
+"""Where an object's depth is read, and where its 3D position is put.
+
+The region of an object is its bounding box shrunk about its centre, or its mask. We read the
+paper's "BB reduced by 40%" as *each side scaled by 1 - 0.4 = 0.6 about the box centre* (the
+area falls to 36%); ``shrink=0`` is the whole box. Boxes are ``xyxy`` in pixels with exclusive
+right/bottom edges (the integer box [10, 20) covers columns 10..19); the shrunk box is rounded
+to whole pixels, keeps at least one pixel when the box is not empty, and is clipped to the
+image. Masks are used as given (no shrink), restricted to their box.
+
+The 3D position back-projects the box centre (or the mask centroid) at the estimated depth
+with ``K`` (undistorting the pixel first when the intrinsics carry distortion), in the camera
+frame: x right, y down, z forward, metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wastedepth.calib import CameraIntrinsics
+from wastedepth.errors import InputError
+from wastedepth.types import Detections
+
+DEFAULT_SHRINK = 0.4  # the paper's reduced BB
+
+
+def shrink_boxes(xyxy: np.ndarray, shrink: float, width: int, height: int) -> np.ndarray:
+    """Integer pixel regions of boxes shrunk about their centres and clipped to the image.
+
+    Args:
+        xyxy: (N, 4) float boxes, pixels, exclusive right/bottom edges.
+        shrink: fraction in [0, 1) removed from each side length (0.4 -> sides x 0.6).
+        width, height: image size.
+
+    Returns:
+        (N, 4) int32 ``[x0, y0, x1, y1]`` with exclusive ends; ``x1 <= x0`` means empty.
+
+    >>> shrink_boxes(np.array([[10.0, 10.0, 20.0, 30.0]]), 0.4, 640, 480).tolist()
+    [[12, 14, 18, 26]]
+    """
+    b = np.asarray(xyxy, dtype=np.float64).reshape(-1, 4)
+    scale = 1.0 - shrink
+    c = np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)
+    half = np.stack([(b[:, 2] - b[:, 0]), (b[:, 3] - b[:, 1])], axis=1) * (scale / 2)
+    lo = np.floor(c - half + 0.5)
+    hi = np.floor(c + half + 0.5)
+    # A non-empty box keeps at least its centre pixel.
+    thin = (hi <= lo) & (half > 0)
+    lo = np.where(thin, np.floor(c), lo)
+    hi = np.where(thin, lo + 1, hi)
+    lim = np.array([width, height], dtype=np.float64)
+    lo = np.clip(lo, 0, lim)
+    hi = np.clip(hi, 0, lim)
+    return np.concatenate([lo, hi], axis=1).astype(np.int32)
+
+
+def as_boxes(boxes, masks) -> tuple[np.ndarray, np.ndarray | None]:
+    """Checked (N, 4) float64 boxes and (N, H, W) bool masks (or None) from the caller's input.
+
+    ``boxes`` is (N, 4) xyxy, one (4,) box, :class:`Detections`, or None when ``masks`` is
+    given (each box is then its mask's bounding box); raises InputError on a wrong shape, a
+    mask count that does not match the boxes, or a non-finite box.
+    """
+    if isinstance(boxes, Detections):
+        xyxy = boxes.xyxy
+    elif boxes is None:
+        if masks is None:
+            raise InputError("estimate: need boxes, masks, or both")
+        xyxy = None
+    else:
+        xyxy = np.asarray(boxes, dtype=np.float64)
+        if xyxy.size == 0:
+            xyxy = xyxy.reshape(0, 4)
+        if xyxy.ndim == 1 and xyxy.shape[0] == 4:
+            xyxy = xyxy[None]
+        if xyxy.ndim != 2 or xyxy.shape[1] != 4:
+            raise InputError(f"boxes: expected shape (N, 4) xyxy, got {np.shape(boxes)}")
+    m = None
+    if masks is not None:
+        m = np.asarray(masks)
+        if m.ndim == 2:
+            m = m[None]
+        if m.ndim != 3:
+            raise InputError(f"masks: expected shape (N, H, W), got {m.shape}")
+        m = m.astype(bool, copy=False)
+        if xyxy is None:
+            rows, cols = m.any(axis=2), m.any(axis=1)
+            xyxy = np.zeros((len(m), 4))
+            for i in range(len(m)):
+                r, c = np.flatnonzero(rows[i]), np.flatnonzero(cols[i])
+                if len(r):
+                    xyxy[i] = (c[0], r[0], c[-1] + 1, r[-1] + 1)
+        elif len(m) != len(xyxy):
+            raise InputError(f"masks: expected {len(xyxy)} masks (one per box), got {len(m)}")
+    xyxy = np.asarray(xyxy, dtype=np.float64)
+    bad = ~np.isfinite(xyxy).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"boxes: box {i} has non-finite coordinates {xyxy[i].tolist()}")
+    return xyxy, m
+
+
+def back_project(uv: np.ndarray, z: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    """(N, 2) pixels (centres at integers) at depths (N,) -> (N, 3) camera-frame points."""
+    if camera.has_distortion and len(uv):
+        import cv2
+
+        xn = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
+    else:
+        K = camera.K
+        yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        xn = np.stack([(uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0], yn], axis=1)
+    return np.concatenate([xn * z[:, None], z[:, None]], axis=1)

@@ -1,0 +1,116 @@
+"""What the estimators return: per-object depths as a struct of arrays, and why one has none."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from wastedepth.errors import InputError
+from wastedepth.estimate_regions import DEFAULT_SHRINK
+from wastedepth.estimate_robust import DEFAULT_METHOD
+
+
+class Status(IntEnum):
+    """Why an object has, or has not, a depth."""
+
+    OK = 0
+    NO_DEPTH = 1  # the region holds no non-zero pixel
+    CENTRE_NO_DEPTH = 2  # the centre pixel holds 0 (eq. 7)
+    EMPTY_BOX = 3  # x2 <= x1 or y2 <= y1
+    OUTSIDE_IMAGE = 4  # the region (or, for centre, the centre pixel) lies outside the image
+    EMPTY_MASK = 5  # the mask selects no pixel inside the image
+
+
+REASONS = {
+    Status.OK: "ok",
+    Status.NO_DEPTH: "no depth data in the region",
+    Status.CENTRE_NO_DEPTH: "no depth data at the centre pixel",
+    Status.EMPTY_BOX: "empty box",
+    Status.OUTSIDE_IMAGE: "region outside the image",
+    Status.EMPTY_MASK: "empty mask",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectDepths:
+    """Depths of N objects of one frame by one method, as a struct of arrays.
+
+    Attributes:
+        depth_m: (N,) float64 metres along the optical axis; NaN where there is no depth.
+        status: (N,) uint8 :class:`Status` codes; ``valid`` is ``status == OK``.
+        xyz_m: (N, 3) float64 camera-frame position (x right, y down, z forward); NaN rows if none.
+        n_points: (N,) int64 pixels in the support of the estimate.
+        spread_m: (N,) float64 standard deviation of the support's depths (NaN if none).
+        frac_camera, frac_lidar: (N,) float64 fraction of the support from each sensor.
+        region_xyxy: (N, 4) int32 the pixel region used (shrunk and clipped box; exclusive ends).
+        method: the method name; shrink: the box shrink used (0 for masks).
+        used_mask: whether masks (rather than boxes) defined the regions.
+    """
+
+    depth_m: np.ndarray
+    status: np.ndarray
+    xyz_m: np.ndarray
+    n_points: np.ndarray
+    spread_m: np.ndarray
+    frac_camera: np.ndarray
+    frac_lidar: np.ndarray
+    region_xyxy: np.ndarray
+    method: str = DEFAULT_METHOD
+    shrink: float = DEFAULT_SHRINK
+    used_mask: bool = False
+
+    def __post_init__(self) -> None:
+        n = len(self.depth_m)
+        for name in ("status", "n_points", "spread_m", "frac_camera", "frac_lidar"):
+            if np.shape(getattr(self, name)) != (n,):
+                raise InputError(
+                    f"ObjectDepths.{name}: expected shape ({n},), "
+                    f"got {np.shape(getattr(self, name))}"
+                )
+        if np.shape(self.xyz_m) != (n, 3) or np.shape(self.region_xyxy) != (n, 4):
+            raise InputError("ObjectDepths: xyz_m must be (N, 3) and region_xyxy (N, 4)")
+
+    def __len__(self) -> int:
+        return len(self.depth_m)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(N,) bool: the object has a depth."""
+        return self.status == Status.OK
+
+    @property
+    def reasons(self) -> list[str]:
+        """Why each object has or has not a depth, in words."""
+        return [REASONS[Status(s)] for s in self.status.tolist()]
+
+    def to_dicts(self, labels: list[str] | None = None) -> list[dict]:
+        """One JSON-ready dict per object, in order; NaN becomes None."""
+
+        def num(x: float) -> float | None:
+            return None if not math.isfinite(x) else round(float(x), 6)
+
+        out = []
+        for i in range(len(self)):
+            ok = bool(self.status[i] == Status.OK)
+            rec = {
+                "depth_m": num(self.depth_m[i]),
+                "valid": ok,
+                "status": Status(int(self.status[i])).name.lower(),
+                "reason": REASONS[Status(int(self.status[i]))],
+                "xyz_m": [num(v) for v in self.xyz_m[i]] if ok else None,
+                "n_points": int(self.n_points[i]),
+                "spread_m": num(self.spread_m[i]),
+                "frac_camera": num(self.frac_camera[i]),
+                "frac_lidar": num(self.frac_lidar[i]),
+                "method": self.method,
+                "shrink": self.shrink,
+                "mask": self.used_mask,
+                "region_xyxy": self.region_xyxy[i].tolist(),
+            }
+            if labels is not None:
+                rec = {"label": labels[i], **rec}
+            out.append(rec)
+        return out

@@ -1,0 +1,175 @@
+"""The ``kitti`` part of ``wastedepth eval``: KITTI tables, figures and headline numbers.
+
+Runs :func:`wastedepth.eval.kitti.evaluate` on the KITTI samples and adds to the results: the
+records, the statistics per setting and per class, every object's signed error per method, the
+Fig. 6-style heatmap and the shrink curves, the headline (the default method against the paper's
+average at 16 beams) and annotated frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wastedepth.eval import metrics
+from wastedepth.eval.metrics import group_rows, group_stats
+from wastedepth.eval.suite import KITTI_GOAL_RATIO, EvalConfig, Results
+
+
+def kitti_part(cfg: EvalConfig, res: Results, methods, default) -> None:
+    """KITTI at 64 and 16 beams (skipped, with a note, when the samples are not there)."""
+    from wastedepth.eval import kitti, plots
+
+    root = cfg.data / "kitti_object_samples"
+    if not root.is_dir():
+        res.notes.append(f"KITTI skipped: {root} not found")
+        return
+    frames, notes = kitti.load_frames(root, limit=2 if cfg.quick else None)
+    res.notes += notes
+    shrinks = (0.0, 0.4) if cfg.quick else kitti.SHRINKS
+    densify = (2,) if cfg.quick else (1, 2)
+    recs, skipped = kitti.evaluate(
+        frames, methods=methods, shrinks=shrinks, densify=densify, progress=cfg.progress
+    )
+    res.notes += [f"KITTI object without ground truth: {s}" for s in skipped]
+    res.table("kitti_records", recs, keep=False)
+    by = group_stats(recs, ("beams", "densify", "method", "shrink"))
+    res.table("kitti_by_setting", by)
+    main = lambda r: r["densify"] == 2 and r["shrink"] == 0.4  # noqa: E731
+    res.table("kitti_by_class", group_stats(recs, ("beams", "method", "class"), where=main))
+    per_obj = []
+    for nb in (16, 64):
+        sel = [r for r in recs if main(r) and r["beams"] == nb]
+        for key, rows in group_rows(sel, ("frame", "object")).items():
+            row = {
+                "beams": nb,
+                "frame": key[0],
+                "object": key[1],
+                "class": rows[0]["class"],
+                "occluded": rows[0]["occluded"],
+                "box_h_px": rows[0]["box_h_px"],
+                "true_m": rows[0]["true_m"],
+            }
+            for r in rows:
+                row[f"err_{r['method']}"] = (
+                    r["est_m"] - r["true_m"] if np.isfinite(r["est_m"]) else None
+                )
+            per_obj.append(row)
+    res.table("kitti_per_object", per_obj)
+    # Fig. 6 on KITTI: |error| per object and shrink, per method (16 beams, densify 2).
+    for nb in (16,):
+        sel = [r for r in recs if r["beams"] == nb and r["densify"] == 2]
+        panels = []
+        for m in methods:
+            rows = [
+                dict(x, label=f"{x['frame'].split('/')[-1]}#{x['object']} {x['class'][:3]}")
+                for x in group_stats(
+                    [r for r in sel if r["method"] == m], ("frame", "object", "class", "shrink")
+                )
+            ]
+            rk, ck, mat = metrics.pivot(rows, "label", "shrink", "median_m")
+            panels.append(plots.Panel(m, mat, rk, [f"{int(round(c * 100))}" for c in ck]))
+        res.figure(
+            f"kitti_fig6_{nb}beams",
+            plots.heatmap_grid(
+                panels,
+                title=f"KITTI, {nb} beams, densify x2: |error| per object and box shrink (dm)",
+                xlabel="box shrink (%)",
+                ylabel="object (frame#index class)",
+                value_label="dm",
+                vmax=2.0,
+                scale=10.0,
+                fmt="{:.0f}",
+                cols=4,
+                cell=(26, 14),
+            ),
+        )
+    for nb in (16, 64):
+        series = []
+        for m in methods:
+            rows = [x for x in by if x["beams"] == nb and x["densify"] == 2 and x["method"] == m]
+            if rows:
+                series.append(
+                    plots.Series(
+                        m, [100 * x["shrink"] for x in rows], [x["median_m"] for x in rows]
+                    )
+                )
+        res.figure(
+            f"kitti_shrink_{nb}beams",
+            plots.line_plot(
+                series,
+                title=f"KITTI, {nb} beams (densify x2): median |error| vs box shrink",
+                xlabel="box shrink (%)",
+                ylabel="median |error| (m, log)",
+                logy=True,
+            ),
+        )
+    # Headline: the default method vs the paper's average of the 40%-shrunk box, 16 beams.
+    st = {
+        x["method"]: x for x in by if x["beams"] == 16 and x["densify"] == 2 and x["shrink"] == 0.4
+    }
+    if default in st and "average" in st:
+        d, a = st[default]["median_m"], st["average"]["median_m"]
+        ratio = a / d if d > 0 else float("inf")
+        res.headline(
+            "KITTI 16 beams: default median |error| (40% box)",
+            d,
+            detail=f"{default}; n={st[default]['n']}, coverage {st[default]['coverage']:.2f}",
+        )
+        res.headline(
+            "KITTI 16 beams: paper average median |error| (40% box)",
+            a,
+            detail=f"n={st['average']['n']}",
+        )
+        res.headline(
+            "KITTI 16 beams: improvement over paper average",
+            ratio,
+            unit="x",
+            goal=f">= {KITTI_GOAL_RATIO:g}x",
+            met=bool(ratio >= KITTI_GOAL_RATIO),
+        )
+    _kitti_pictures(cfg, res, frames, default)
+
+
+def _kitti_pictures(cfg: EvalConfig, res: Results, frames, default) -> None:
+    from wastedepth.eval import figures, kitti
+    from wastedepth.eval.lidar_rings import lidar_model_from_scan, thin_rings
+    from wastedepth.eval.runner import Modality, estimate_sweep, fuse
+    from wastedepth.io import read_image_rgb
+
+    wanted = (
+        ("pointpillars/000134", "training/000000", "mmdet3d/000008")
+        if not cfg.quick
+        else ("training/000000",)
+    )
+    for fr in frames:
+        if fr.name not in wanted:
+            continue
+        gts, _ = kitti.ground_truth(fr)
+        dets = kitti.detections_of(gts, fr.calib.camera.width, fr.calib.camera.height)
+        rgb = read_image_rgb(fr.image_path)
+        tiles = []
+        for nb, method in ((16, "average"), (16, default)):
+            scan = thin_rings(fr.scan, 64 // nb)
+            model = lidar_model_from_scan(scan, f"{nb} beams")
+            fused, lid = fuse(
+                Modality("lidar", camera=False, densify=2),
+                fr.calib,
+                scan=scan,
+                lidar_model=model,
+                with_lidar_image=True,
+            )
+            est = estimate_sweep(fused, fr.calib, dets.xyxy, methods=(method,), shrinks=(0.4,))[
+                (method, 0.4)
+            ]
+            vmax = float(np.percentile(lid[lid > 0], 95)) if (lid > 0).any() else 50.0
+            base = figures.overlay_depth(rgb, lid, vmax, radius=3)
+            img = figures.annotate(
+                base[:, :, ::-1],
+                dets.xyxy,
+                [g.obj.kind[:3] for g in gts],
+                est,
+                [g.depth_m for g in gts],
+                title=f"{fr.name}: {nb} beams x2, {method}, 40% box",
+            )
+            tiles.append(img)
+        res.figure("kitti_frame_" + fr.name.replace("/", "_"), figures.stack(tiles, width=1242))

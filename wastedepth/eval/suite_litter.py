@@ -1,0 +1,50 @@
+"""The ``litter`` part of ``wastedepth eval``: the real VLP-16 litter frame.
+
+Runs :func:`wastedepth.eval.litter.evaluate` and adds its records, the overlay of the most
+densified LiDAR image with the default method's depths, and how many items got a depth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wastedepth.eval.suite import EvalConfig, Results
+
+
+def litter_part(cfg: EvalConfig, res: Results, methods, default) -> None:
+    """The litter frame (skipped, with a note, when its folder is not there)."""
+    from wastedepth import viz
+    from wastedepth.estimate import estimate_depths
+    from wastedepth.eval import litter
+    from wastedepth.eval.lidar_rings import lidar_model_from_scan
+    from wastedepth.eval.runner import Modality, fuse
+    from wastedepth.io import read_pcd
+
+    folder = cfg.data / "vlp16_camera_epvelasco"
+    if not folder.is_dir():
+        res.notes.append(f"litter frame skipped: {folder} not found")
+        return
+    densify = (1, 4) if cfg.quick else (1, 2, 4, 8)
+    recs, fused_by, rgb, calib = litter.evaluate(folder, methods=methods, densify=densify)
+    res.table("litter", recs)
+    f = max(densify)
+    scan = read_pcd(folder / litter.SCAN_FILE)
+    _, lid = fuse(
+        Modality("lidar", camera=False, densify=f),
+        calib,
+        scan=scan,
+        lidar_model=lidar_model_from_scan(scan, "VLP-16"),
+        with_lidar_image=True,
+    )
+    boxes = np.array([b["xyxy"] for b in litter.LITTER_BOXES], float)
+    objs = estimate_depths(fused_by[f], boxes, calib.camera, method=default, shrink=0.0)
+    refs = {r["object"]: r["ground_ref_m"] for r in recs}
+    labels = [f"{b['label']} (ground {refs[i]:.2f} m):" for i, b in enumerate(litter.LITTER_BOXES)]
+    img = viz.overlay(rgb, lid, boxes, labels, objs, vrange=(2.0, 20.0))
+    res.figure("litter_overlay", img[:, :, ::-1])
+    n_ok = int(np.isfinite(objs.depth_m).sum())
+    res.headline(
+        f"litter frame: items with a depth (densify x{f}, {default}, whole box)",
+        n_ok,
+        unit=f"of {len(boxes)}",
+    )

@@ -1,0 +1,219 @@
+"""The ``paper`` part of ``wastedepth eval``: the paper's experiments 1-3 and Table 3, simulated.
+
+Runs the experiments of :mod:`wastedepth.eval.paper` and adds their records, tables and
+figures, the overall tables (per range bin, class and sensor set), the headline numbers against
+the paper's and the project's goals, and the annotated frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wastedepth.eval import metrics
+from wastedepth.eval.metrics import group_stats
+from wastedepth.eval.suite import PAPER_AVERAGE_40, SIM_GOAL_M, EvalConfig, Results
+
+
+def paper_part(cfg: EvalConfig, res: Results, methods, default) -> None:
+    """Experiments 1-3 and the overall row, with the bundled detector unless told not to."""
+    from wastedepth.eval import paper
+    from wastedepth.eval.progress import Progress
+
+    plan = paper.SimPlan.quick() if cfg.quick else paper.SimPlan()
+    plan.methods = methods
+    plan.progress = cfg.progress
+    if cfg.use_detector:
+        plan.detector, plan.detector_note = paper.load_detector(cfg.model)
+        if plan.detector_note:
+            res.notes.append(plan.detector_note)
+    counts = paper.n_frames(plan)
+    out = {}
+    for name, fn in (
+        ("exp1", paper.experiment1),
+        ("exp2", paper.experiment2),
+        ("exp3", paper.experiment3),
+        ("overall", paper.overall),
+    ):
+        with Progress(counts[name], f"simulation {name}", enabled=cfg.progress) as bar:
+            out[name] = fn(plan, bar)
+    e1 = out["exp1"]
+    res.table("exp1_records", e1["records"], keep=False)
+    res.table(
+        "exp1_by_setting", group_stats(e1["records"], ("boxes", "method", "region", "shrink"))
+    )
+    for k, img in e1["figures"].items():
+        res.figure(k, img)
+    for k in ("exp2", "exp3"):
+        res.table(f"{k}_records", out[k]["records"], keep=False)
+        res.table(f"{k}_summary", out[k]["table"])
+        for n, img in out[k]["figures"].items():
+            res.figure(n, img)
+    if out["exp3"]["detections"]:
+        res.table("exp3_detections", out["exp3"]["detections"])
+    _overall_tables(cfg, res, out["overall"], methods, default, plan)
+    _sim_pictures(res, out, default, plan)
+
+
+def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None:
+    from wastedepth.eval import plots
+    from wastedepth.eval.runner import FUSED
+    from wastedepth.eval.sim import recall
+
+    recs = [r for r in ov["records"] if r["in_paper_range"]]
+    res.table("overall_records", ov["records"], keep=False)
+    t3 = group_stats(recs, ("boxes", "modality", "method", "region", "shrink"))
+    res.table("table3", t3)
+    det = "conf 0.25" if plan.detector is not None else "gt"
+    headline_boxes = det
+    fused40 = lambda r: r["modality"] == FUSED.name and r["region"] == "box" and r["shrink"] == 0.4  # noqa: E731
+    by_bin_box = group_stats(recs, ("boxes", "method", "range_bin"), where=fused40)
+    by_bin_mask = group_stats(
+        recs,
+        ("boxes", "method", "range_bin"),
+        where=lambda r: r["modality"] == FUSED.name and r["region"] == "mask",
+    )
+    res.table(
+        "overall_by_range",
+        [dict(x, region="box 40%") for x in by_bin_box]
+        + [dict(x, region="mask") for x in by_bin_mask],
+    )
+    res.table("overall_by_class", group_stats(recs, ("boxes", "method", "class"), where=fused40))
+    res.table(
+        "overall_by_modality",
+        group_stats(
+            recs,
+            ("boxes", "modality", "method"),
+            where=lambda r: (
+                r["region"] == "box" and r["shrink"] == 0.4 and r["method"] in ("average", default)
+            ),
+        ),
+    )
+    # Figures: per range bin (methods), per modality (default and average).
+    bins = [metrics.bin_label(*b) for b in metrics.RANGE_BINS_M]
+    groups = []
+    for m in methods:
+        rows = {
+            x["range_bin"]: x
+            for x in by_bin_box
+            if x["boxes"] == headline_boxes and x["method"] == m
+        }
+        groups.append((m, [rows.get(b, {}).get("median_m", np.nan) for b in bins], None))
+    res.figure(
+        "overall_by_range",
+        plots.bar_chart(
+            bins,
+            groups,
+            title=(
+                "Simulation: median |error| per range bin "
+                f"(fused, 40% box, {_words(headline_boxes)})"
+            ),
+            xlabel="ground-truth depth (m)",
+            ylabel="median |error| (m, log)",
+            logy=True,
+            size=(900, 420),
+        ),
+    )
+    mods = list(dict.fromkeys(r["modality"] for r in recs))
+    groups = []
+    for m in tuple(dict.fromkeys(("average", default))):
+        vals = []
+        for mod in mods:
+            st = metrics.records_stats(
+                r
+                for r in recs
+                if r["modality"] == mod
+                and r["boxes"] == "gt"
+                and r["region"] == "box"
+                and r["shrink"] == 0.4
+                and r["method"] == m
+            )
+            vals.append(st.median_m)
+        groups.append((m, vals, None))
+    res.figure(
+        "overall_by_modality",
+        plots.bar_chart(
+            mods,
+            groups,
+            title="Simulation: median |error| by sensor set (GT boxes, 40% shrink, 0.3-6 m)",
+            ylabel="median |error| (m)",
+            value_fmt="{:.3f}",
+            size=(900, 400),
+        ),
+    )
+    # Headlines.
+    for boxes in dict.fromkeys((headline_boxes, "gt")):
+        for m in dict.fromkeys((default, "average")):
+            st = metrics.records_stats(
+                r for r in recs if r["boxes"] == boxes and fused40(r) and r["method"] == m
+            )
+            met = bool(st.median_m <= SIM_GOAL_M) if m == default else None
+            res.headline(
+                f"simulation 0.3-6 m: {m}, 40% box, {_words(boxes)}",
+                st.median_m,
+                goal=f"<= {SIM_GOAL_M} m" if m == default else f"paper {PAPER_AVERAGE_40} m",
+                met=met,
+                detail=f"{st.paper_form()} m, n={st.n}, coverage {st.coverage:.2f}",
+            )
+    dr = [d for d in ov["detections"] if d["boxes"] == det]
+    if dr:
+        res.headline("simulation: detector recall at IoU 0.5 (conf 0.25)", recall(dr), unit="")
+
+
+def _words(boxes: str) -> str:
+    return "GT boxes" if boxes == "gt" else f"detector boxes ({boxes})"
+
+
+def _sim_pictures(res: Results, out: dict, default, plan) -> None:
+    from wastedepth.eval import figures
+    from wastedepth.eval.paper import OPERATING_POINTS
+    from wastedepth.eval.runner import FUSED, estimate_sweep, fuse
+    from wastedepth.eval.sim import match, run_detector
+    from wastedepth.simulate import SimRig
+
+    pics = out["exp1"]["pictures"]
+    if FUSED.name not in pics:
+        return
+    fr, fused = pics[FUSED.name]
+    model = SimRig.default().lidar
+    _, lid = fuse(
+        FUSED,
+        fr.calib,
+        depth_raw=fr.depth_raw,
+        depth_scale=fr.depth_scale,
+        scan=fr.scan,
+        lidar_model=model,
+        with_lidar_image=True,
+    )
+    res.figure("sim_fig2_sources", figures.sources_panel(fr.depth_m, lid, fused, max_m=8.0))
+    gt = np.array([t.xyxy for t in fr.truth], float)
+    truth = [t.depth_m for t in fr.truth]
+    labels = [t.class_name for t in fr.truth]
+    tiles = []
+    for m in ("average", default):
+        est = estimate_sweep(fused, fr.calib, gt, methods=(m,), shrinks=(0.4,))[(m, 0.4)]
+        tiles.append(
+            figures.annotate(
+                fr.rgb, gt, labels, est, truth, title=f"Exp. 1, GT boxes, {m}, 40% box"
+            )
+        )
+    if plan.detector is not None:
+        dets = run_detector(plan.detector, fr.rgb, OPERATING_POINTS[0])
+        est = estimate_sweep(fused, fr.calib, dets.xyxy, methods=(default,), shrinks=(0.4,))[
+            (default, 0.4)
+        ]
+        idx = match(gt, dets.xyxy, dets.score)
+        true_d = np.full(len(dets), np.nan)
+        for g, d in enumerate(idx):
+            if d >= 0:
+                true_d[d] = truth[g]
+        tile = figures.annotate(
+            fr.rgb,
+            dets.xyxy,
+            dets.labels,
+            est,
+            true_d,
+            title=f"Exp. 1, bundled detector, {default}, 40% box",
+        )
+        tiles.append(tile)
+        res.figure("sim_exp1_detector", tile)
+    res.figure("sim_exp1_frame", figures.stack(tiles, width=640))
