@@ -14,7 +14,6 @@ camera-frame Z of the 64-beam points inside each labelled 3D box) is defined in
 from __future__ import annotations
 
 from wastedepth.eval.kitti_files import (
-    KITTI_CLASSES,
     KittiFrame,
     KittiObject,
     calib_from_p2,
@@ -38,7 +37,6 @@ from wastedepth.eval.paper import SHRINKS
 __all__ = [
     "EVAL_CLASSES",
     "GROUND_MARGIN_M",
-    "KITTI_CLASSES",
     "MIN_GT_POINTS",
     "SHRINKS",
     "GroundTruth",

@@ -20,8 +20,6 @@ from wastedepth.io import read_kitti_bin
 from wastedepth.sensors import LidarModel
 from wastedepth.types import LidarScan
 
-KITTI_CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram")
-
 
 @dataclass(frozen=True)
 class KittiObject:

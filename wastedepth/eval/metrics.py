@@ -125,7 +125,7 @@ def error_stats(
 def records_stats(records: Iterable[dict], est: str = "est_m", true: str = "true_m") -> ErrorStats:
     """:func:`error_stats` over the ``est`` and ``true`` fields of ``records``."""
     rows = list(records)
-    return error_stats([_num(r[est]) for r in rows], [float(r[true]) for r in rows])
+    return error_stats([as_float(r[est]) for r in rows], [float(r[true]) for r in rows])
 
 
 def range_bin(depth_m: float, bins: Sequence[tuple[float, float]] = RANGE_BINS_M) -> str | None:
@@ -196,11 +196,12 @@ def pivot(
     ii = {k: i for i, k in enumerate(ikeys)}
     cc = {k: i for i, k in enumerate(ckeys)}
     for r in rows:
-        m[ii[r[index]], cc[r[columns]]] = _num(r[value])
+        m[ii[r[index]], cc[r[columns]]] = as_float(r[value])
     return ikeys, ckeys, m
 
 
-def _num(v) -> float:
+def as_float(v) -> float:
+    """``v`` as a float, ``None`` as NaN (table cells may be empty)."""
     return math.nan if v is None else float(v)
 
 

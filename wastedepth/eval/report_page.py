@@ -17,6 +17,7 @@ from pathlib import Path
 
 import cv2
 
+from wastedepth.eval.metrics import as_float
 from wastedepth.eval.report_format import md_table, table_rows
 from wastedepth.eval.report_real import real_data_sections
 from wastedepth.eval.report_sim import simulation_sections
@@ -69,8 +70,11 @@ def write_report(res: Results, page: Path) -> Path:
     return page
 
 
-def _num(v) -> float:
-    return float("nan") if v is None else float(v)
+def _kitti_objects(res: Results) -> str:
+    """How many labelled KITTI objects the tables rest on ("n at 16 beams / m at 64" if they differ)."""
+    rows = res.data.get("kitti_per_object", [])
+    n = {b: sum(r["beams"] == b for r in rows) for b in (16, 64)}
+    return str(n[16]) if n[16] == n[64] else f"{n[16]} (16 beams) / {n[64]} (64 beams)"
 
 
 def recommend(res: Results, default: str, methods: list[str]) -> tuple[str, list[dict]]:
@@ -112,9 +116,9 @@ def recommend(res: Results, default: str, methods: list[str]) -> tuple[str, list
     for r in table:
         r["score"] = 0.0
     for k in keys:
-        best = min(_num(r[k]) for r in table)
+        best = min(as_float(r[k]) for r in table)
         for r in table:
-            r["score"] += math.log(max(_num(r[k]), 1e-9) / max(best, 1e-9))
+            r["score"] += math.log(max(as_float(r[k]), 1e-9) / max(best, 1e-9))
     table.sort(key=lambda r: r["score"])
     return (table[0]["method"] if table else default), table
 
@@ -224,7 +228,7 @@ def render(res: Results, copied: dict) -> str:
     add(
         "- The simulator is not the world: its depth noise, dropout and LiDAR model follow datasheets, and its "
         "objects are primitives; simulated errors are lower bounds on real ones.\n"
-        "- KITTI has 29 usable labelled objects in these 8 frames; each percentile above rests on few objects. "
+        f"- KITTI has {_kitti_objects(res)} usable labelled objects in these frames; each percentile above rests on few objects. "
         "The ground truth is itself LiDAR (a different, denser set of beams than the 16-beam estimate), so it "
         "measures the estimator's choice of surface, not the LiDAR's range accuracy.\n"
         "- The litter frame has no measured ground truth; its reference assumes flat ground.\n"
