@@ -220,3 +220,40 @@ def box_xyxy(calib: Calibration, box: Box) -> np.ndarray:
     return np.array(
         [uv[:, 0].min() + 0.5, uv[:, 1].min() + 0.5, uv[:, 0].max() + 0.5, uv[:, 1].max() + 0.5]
     )
+
+
+def detections_message(
+    frame_id: str,
+    stamp_ns: int,
+    boxes=(),
+    *,
+    robot: str = "r1",
+    seq: int = 0,
+    detector_id: str = "det",
+    class_ids=None,
+    names=("plastic", "carton", "glass", "metal"),
+    size=(640, 480),
+):
+    """A wire ``Detections`` of ``boxes`` (N, 4) xyxy pixels on frame ``frame_id``, score 1."""
+    from wastedepth.schemas.array import Array
+    from wastedepth.schemas.messages import Detections
+
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    c = np.zeros(len(b), np.int32) if class_ids is None else np.asarray(class_ids, np.int32)
+    return Detections(
+        robot=robot,
+        frame_id=frame_id,
+        seq=seq,
+        stamp_ns=stamp_ns,
+        detector_id=detector_id,
+        model_id="test@0",
+        names=list(names),
+        image_width=size[0],
+        image_height=size[1],
+        boxes=Array.from_numpy(b),
+        scores=Array.from_numpy(np.ones(len(b), np.float32)),
+        class_ids=Array.from_numpy(c),
+        inference_ms=0.0,
+        received_ns=stamp_ns,
+        published_ns=0,
+    )

@@ -1,0 +1,167 @@
+"""What the fusion service publishes and serves, without Zenoh: ObjectDepths messages built
+from the pipeline's estimates, and the query endpoint's parameters and answers.
+
+The query endpoint (``wastedepth/<robot>/query/objects``, see ``schemas/README.md``) serves the
+latest ObjectDepths; ``method`` and ``shrink`` are recomputed on the stored fused depth of that
+frame, ``min_score`` and ``max_age`` (s) filter, ``format=json`` switches the encoding.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from wastedepth.schemas.codec import encode, encode_json
+from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths
+
+from wastedepth.errors import InputError
+
+QUERY_PARAMETERS = ("method", "shrink", "min_score", "max_age", "format")
+
+
+@dataclass(eq=False)
+class Latest:
+    """What the query endpoint serves: the last published message, its inputs and encodings."""
+
+    msg: ObjectDepths
+    fused: object  # FusedDepth
+    dets: object  # types.Detections
+    published_mono: float
+    payload: dict[str, bytes] = field(default_factory=dict)
+
+    def encoded(self, fmt: str) -> bytes:
+        p = self.payload.get(fmt)
+        if p is None:
+            p = self.payload[fmt] = encode_json(self.msg) if fmt == "json" else encode(self.msg)
+        return p
+
+
+def _num(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def objects_from_estimate(est, dets, stale: bool = False) -> list[ObjectDepth]:
+    """One ObjectDepth per detection from the pipeline's ObjectDepths (NaN -> None)."""
+    labels = dets.labels
+    valid = np.asarray(est.valid)
+    out = []
+    for i in range(len(dets)):
+        ok = bool(valid[i])
+        xyz = est.xyz_m[i]
+        out.append(
+            ObjectDepth(
+                id=i,
+                class_id=int(dets.class_id[i]),
+                class_name=labels[i],
+                score=round(float(dets.score[i]), 4),
+                box=tuple(float(v) for v in dets.xyxy[i]),
+                depth_m=_num(est.depth_m[i]) if ok else None,
+                xyz_m=tuple(float(v) for v in xyz) if ok and np.all(np.isfinite(xyz)) else None,
+                method=est.method,
+                n_points=int(est.n_points[i]),
+                spread_m=_num(est.spread_m[i]),
+                frac_camera=_num(est.frac_camera[i]) or 0.0,
+                frac_lidar=_num(est.frac_lidar[i]) or 0.0,
+                stale=stale,
+            )
+        )
+    return out
+
+
+def objects_message(
+    robot: str, det, entry, est, dets, *, camera_depth: bool, scan, times: tuple, now_ns: int
+) -> ObjectDepths:
+    """The ObjectDepths of detections ``det`` (wire) / ``dets`` (arrays) fused with their frame
+    ``entry`` and ``scan`` ((seq, scan) or None), estimated as ``est``; ``times`` is (received
+    ns, fusion ms, estimation ms) and ``now_ns`` the publication time."""
+    recv_ns, fusion_ms, estimate_ms = times
+    return ObjectDepths(
+        robot=robot,
+        frame_id=entry.frame_id,
+        seq=entry.seq,
+        stamp_ns=entry.stamp_ns,
+        detector_id=det.detector_id,
+        model_id=det.model_id,
+        method=est.method,
+        shrink=float(est.shrink),
+        objects=objects_from_estimate(est, dets),
+        camera_depth=camera_depth,
+        lidar=scan is not None,
+        lidar_seq=None if scan is None else scan[0],
+        lidar_offset_ms=None if scan is None else (scan[1].stamp_ns - entry.stamp_ns) / 1e6,
+        latency=Latencies(
+            inference_ms=det.inference_ms,
+            detection_ms=(recv_ns - entry.stamp_ns) / 1e6,
+            fusion_ms=fusion_ms,
+            estimate_ms=estimate_ms,
+            total_ms=(now_ns - entry.stamp_ns) / 1e6,
+        ),
+        published_ns=now_ns,
+    )
+
+
+def stale_copy(msg: ObjectDepths, now_ns: int) -> ObjectDepths:
+    """``msg`` republished as the last known objects: ``stale`` set on it and every object."""
+    objs = [o.model_copy(update={"stale": True}) for o in msg.objects]
+    return msg.model_copy(update={"stale": True, "objects": objs, "published_ns": now_ns})
+
+
+def parse_query_params(req_params: dict[str, str]) -> dict:
+    """Parse and check query parameters; InputError (-> reply error) on a bad one."""
+    from wastedepth.estimate import canonical_method
+
+    out: dict = {}
+    for k, v in req_params.items():
+        try:
+            if k == "method":
+                out[k] = canonical_method(v)
+            elif k == "shrink":
+                out[k] = float(v)
+                if not 0 <= out[k] < 1:
+                    raise ValueError("must be in [0, 1)")
+            elif k in ("min_score", "max_age"):
+                out[k] = float(v)
+            elif k == "format":
+                if v not in ("json", "msgpack"):
+                    raise ValueError("expected json or msgpack")
+                out[k] = v
+            else:
+                raise ValueError(f"unknown parameter (known: {', '.join(QUERY_PARAMETERS)})")
+        except ValueError as e:
+            raise InputError(f"query parameter {k}={v!r}: {e}") from None
+    return out
+
+
+def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str]:
+    """(payload, encoding) answering parsed parameters ``p`` from ``latest``; ``pipe`` (the
+    current DepthPipeline) recomputes another method or shrink."""
+    fmt = p.get("format", "msgpack")
+    enc = "application/json" if fmt == "json" else "application/msgpack"
+    msg = latest.msg
+    method = p.get("method", msg.method)
+    shrink = p.get("shrink", msg.shrink)
+    recompute = method != msg.method or shrink != msg.shrink
+    if not recompute and "min_score" not in p and "max_age" not in p:
+        return latest.encoded(fmt), enc
+    if recompute:
+        if pipe is None:
+            raise InputError("no calibration: cannot recompute the depths")
+        est = pipe.estimate(
+            latest.fused, latest.dets, masks=latest.dets.masks, method=method, shrink=shrink
+        )
+        msg = msg.model_copy(
+            update={
+                "method": est.method,
+                "shrink": float(shrink),
+                "objects": objects_from_estimate(est, latest.dets, stale=msg.stale),
+            }
+        )
+    objs = msg.objects
+    if "min_score" in p:
+        objs = [o for o in objs if o.score >= p["min_score"]]
+    if "max_age" in p and (now_ns - msg.stamp_ns) / 1e9 > p["max_age"]:
+        objs = []
+    msg = msg.model_copy(update={"objects": objs})
+    return (encode_json(msg) if fmt == "json" else encode(msg)), enc
