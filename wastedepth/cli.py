@@ -1,4 +1,4 @@
-"""The ``wastedepth`` command line: one entry point, one subcommand per module in ``wastedepth.commands``.
+"""The ``wastedepth`` command line: one entry point, one subcommand per command module.
 
 A command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``,
 and imports its heavy dependencies inside ``run`` so that ``wastedepth --help`` stays fast.
@@ -19,8 +19,13 @@ from wastedepth.errors import WastedepthError
 def _command_modules():
     import wastedepth.commands as pkg
 
-    mods = [importlib.import_module(f"{pkg.__name__}.{m.name}") for m in pkgutil.iter_modules(pkg.__path__)]
-    return sorted((m for m in mods if hasattr(m, "NAME")), key=lambda m: (getattr(m, "ORDER", 50), m.NAME))
+    mods = [
+        importlib.import_module(f"{pkg.__name__}.{m.name}")
+        for m in pkgutil.iter_modules(pkg.__path__)
+    ]
+    return sorted(
+        (m for m in mods if hasattr(m, "NAME")), key=lambda m: (getattr(m, "ORDER", 50), m.NAME)
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,10 +34,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Depth of domestic waste from RGB-D camera + LiDAR fusion, over Eclipse Zenoh.",
     )
     parser.add_argument("--version", action="version", version=f"wastedepth {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _command_modules():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+        p = sub.add_parser(
+            mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP)
+        )
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
