@@ -16,6 +16,7 @@ Metrics (all at IoU 0.5, a detection must have the object's class):
   visible object counted.
 - At the operating threshold (``--conf``, the runtime's default 0.25): precision, and recall of
   objects at least ``--min-px`` tall, overall, per height bin and per depth bin.
+- The same precision and recall at the thresholds of ``SWEEP``, to choose an operating point.
 - Speed: median / p90 milliseconds per frame of ``Detector.detect`` (pre + inference + post).
 """
 
@@ -32,6 +33,7 @@ from wastedepth.train.data import EVAL_SEED0
 
 HEIGHT_BINS = ((12, 24), (24, 48), (48, 96), (96, 10_000))
 DEPTH_BINS = ((0.3, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, 4.5), (4.5, 6.0))
+SWEEP = (0.05, 0.10, 0.15, 0.20, 0.25, 0.30, 0.40, 0.50)
 
 
 def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -132,6 +134,7 @@ def evaluate(
         for c in range(len(names))
     }
     n_det_op = n_tp_op = 0
+    sweep = np.zeros((len(SWEEP), 3), np.int64)  # per threshold: detections, true positives, hits
     rec_rows = []  # (height, depth, hit at conf) for counted objects
     times = []
     for rgb, boxes, labels, depth in frames:
@@ -158,6 +161,10 @@ def evaluate(
             for hh, dd, ht, ig in zip(h[gm], depth[gm], hit, ignore[gm], strict=True):
                 if not ig:
                     rec_rows.append((float(hh), float(dd), bool(ht)))
+            for k, t in enumerate(SWEEP):
+                op = dm & (d.score >= t)
+                state, hit = match(d.xyxy[op], d.score[op], boxes[gm], ignore[gm])
+                sweep[k] += ((state >= 0).sum(), (state == 1).sum(), (hit & ~ignore[gm]).sum())
     ap = {}
     ap_all = {}
     for c, name in enumerate(names):
@@ -194,6 +201,14 @@ def evaluate(
         "conf": conf,
         "recall": recall(np.ones(len(rows), bool))["recall"],
         "precision": n_tp_op / n_det_op if n_det_op else None,
+        "sweep": [
+            {
+                "conf": t,
+                "recall": float(hits / len(rows)) if len(rows) else None,
+                "precision": float(tp / nd) if nd else None,
+            }
+            for t, (nd, tp, hits) in zip(SWEEP, sweep, strict=True)
+        ],
         "recall_by_height": by_h,
         "recall_by_depth": by_d,
         "ms_median": float(np.median(times)),
@@ -253,6 +268,9 @@ def print_table(r: dict) -> None:
         f"at conf {r['conf']}: recall (>= {r['min_px']:g} px) {_f(r['recall'])}  "
         f"precision {_f(r['precision'])}"
     )
+    print("threshold  " + "  ".join(f"{x['conf']:>6.2f}" for x in r["sweep"]))
+    for k in ("recall", "precision"):
+        print(f"{k:<10} " + "  ".join(f"{_f(x[k]):>6.6}" for x in r["sweep"]))
     for title, key in (("height", "recall_by_height"), ("depth", "recall_by_depth")):
         for b, v in r[key].items():
             print(f"  recall {title} {b:<10} n={v['n']:<5} {_f(v['recall'])}")
