@@ -6,12 +6,14 @@ Subscribes, under ``wastedepth/<robot>/``: ``camera/frame`` (kept in a bounded h
 the history (a late detection from a remote GPU still meets its frame; one whose frame has left
 the history is dropped and counted, never fused with another frame; one that comes before its
 frame waits for it, up to 0.3 s), and with the LiDAR scan nearest that frame's stamp within
-``--lidar-tolerance``. When no scan is within tolerance yet but one may still come (scans lag),
-the detection is held until it does or until the frame is ``--scan-wait-ms`` old, then fused once:
-with the scan, or camera-only. Without camera depth it fuses LiDAR-only, without scans
-camera-only (flagged in the message): with no LiDAR at all, or one that went silent, nothing
-waits. When detections stop for ``--stale-after`` s the last objects are republished with
-``stale`` set.
+``--lidar-tolerance``. When a nearer scan than those received may still come (scans lag; the
+next one is due a LiDAR period after the newest), the detection is held until it does or until
+the frame is ``--scan-wait-ms`` old, then fused once: with the nearest scan received, or
+camera-only. Without camera depth it fuses LiDAR-only, without scans camera-only (flagged in the
+message): with no LiDAR at all, or one that went silent, nothing waits. Published objects never
+go back in time, unless the clock does (a step back of over a second is counted in
+``clock_jumps`` and publication starts over). When detections stop for ``--stale-after`` s the
+last objects are republished with ``stale`` set.
 
 Detector policy (``--detectors``): ``*`` (default) uses whichever detector currently delivers,
 sticking to one while it stays fresh and moving to another when it goes stale; a comma-separated
@@ -21,7 +23,8 @@ Query endpoint ``wastedepth/<robot>/query/objects`` (see ``schemas/README.md``):
 ObjectDepths; parameters ``method``, ``shrink`` (recomputed on the stored fused depth of the
 latest frame), ``min_score``, ``max_age`` (s), ``format=json``.
 
-The decisions (histories, policy, holding) live in :mod:`wastedepth.services.fusion_state`, the
+What it remembers (frames, scans, detectors) lives in :mod:`wastedepth.services.fusion_history`,
+its decisions (fuse, hold, drop; the queue) in :mod:`wastedepth.services.fusion_state`, the
 messages and the query's answers in :mod:`wastedepth.services.fusion_objects`; this module wires
 them to Zenoh.
 
@@ -45,6 +48,13 @@ from wastedepth.schemas.messages import (
     ObjectDepths,
 )
 from wastedepth.services.common import ServiceRuntime, add_service_arguments, run_main
+from wastedepth.services.fusion_history import (
+    DetectorPolicy,
+    FrameEntry,
+    FrameHistory,
+    FusedCache,
+    ScanHistory,
+)
 from wastedepth.services.fusion_objects import (
     Latest,
     objects_message,
@@ -54,17 +64,13 @@ from wastedepth.services.fusion_objects import (
 )
 from wastedepth.services.fusion_state import (
     DetectionQueue,
-    DetectorPolicy,
     Drop,
-    FrameEntry,
-    FrameHistory,
     Fuse,
-    FusedCache,
     Hold,
     Pending,
-    ScanHistory,
     WaitRules,
     plan_all,
+    scan_wait_met,
 )
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
@@ -113,15 +119,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=100.0,
         metavar="MS",
-        help="hold a frame with no scan within tolerance yet until it is this old, for a late "
-        "scan (default 100 = a 10 Hz LiDAR's period; 0 = fuse camera-only at once)",
+        help="hold a frame until it is this old for a nearer scan than those received, when one "
+        "is due (default 100 = a 10 Hz LiDAR's period; 0 = fuse with what there is at once)",
     )
     p.add_argument(
         "--stale-after",
         type=float,
         default=0.5,
         metavar="S",
-        help="detections older than this mark objects stale (default 0.5 s)",
+        help="detections older than this mark objects stale (> 0; default 0.5 s)",
     )
     p.add_argument(
         "--densify",
@@ -137,7 +143,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 class FusionService:
     """Subscriptions, the fusion worker and the queryable; the depth work is the pipeline's,
-    the decisions are :mod:`fusion_state`'s, the messages :mod:`fusion_objects`'."""
+    the memory :mod:`fusion_history`'s, the decisions :mod:`fusion_state`'s, the messages
+    :mod:`fusion_objects`'."""
 
     def __init__(self, rt: ServiceRuntime, args: argparse.Namespace):
         self.rt, self.args, self.robot = rt, args, args.robot
@@ -196,6 +203,7 @@ class FusionService:
             self.rt.rejects.count("invalid", f"{key}: {e}")
             return
         self.rt.tick("scans")
+        self.rt.count("scans")
         self.queue.scan_arrived()
 
     def on_detections(self, key: str, msg: Detections) -> None:
@@ -214,8 +222,18 @@ class FusionService:
         # are woken by their frame or scan, or at their deadline.
         cap = min(0.1, self.args.stale_after / 2)
         while not self.rt.stop.is_set():
-            self.handle(self.queue.take(cap))
+            self.step(cap)
+
+    def step(self, max_wait_s: float) -> None:
+        """One round of the worker: take what there is to do, do it, check staleness. Nothing
+        raised here ends the service: a bug or a failing publication is counted and logged
+        (rejected ``internal``), and the next round goes on."""
+        items = self.queue.take(max_wait_s)
+        try:
+            self.handle(items)
             self.check_stale(time.monotonic())
+        except Exception as e:  # never one of one detection: handle() catches those itself
+            self.rt.rejects.count("internal", f"fusion worker: {e!r}", exc_info=True)
 
     def handle(self, items: list[Pending]) -> None:
         """Plan new and held detections (oldest frame first) and fuse, hold or drop each."""
@@ -227,7 +245,7 @@ class FusionService:
             if item.waits_for is None and not self.policy.accept(item.det.detector_id, now):
                 rt.drop("detector_not_selected")
             elif pipe is None:
-                rt.drop("no_calibration")
+                self.drop(item, "no_calibration")
             else:
                 admitted.append(item)
         latest, now_ns = self.latest, time.time_ns()
@@ -235,22 +253,56 @@ class FusionService:
         for item, todo in plan_all(
             admitted, now_ns, self.frames, self.scans, published, self.rules
         ):
-            if isinstance(todo, Hold):
-                if item.waits_for != todo.reason:
-                    rt.count(f"{todo.reason}_waits")
-                if self.queue.hold(item, todo) is not None:
-                    rt.drop("held_overflow")
-                continue
-            if item.waits_for == "scan" and isinstance(todo, Fuse):
-                rt.count("scan_waits_met" if todo.scan is not None else "scan_waits_missed")
-                rt.latency("scan_wait", (now_ns - item.held_since_ns) / 1e6)
-            if isinstance(todo, Drop):
-                rt.drop(todo.reason)
-                continue
             try:
-                self.fuse_one(pipe, item.det, item.recv_ns, todo.entry, todo.scan)
+                self.carry_out(pipe, item, todo, now_ns)
             except WastedepthError as e:  # e.g. non-finite boxes, sizes that disagree
                 rt.rejects.count("invalid", f"detections of {item.det.frame_id}: {e}")
+            except Exception as e:  # a bug, a numerical error, a failing publication
+                rt.rejects.count(
+                    "internal", f"detections of {item.det.frame_id}: {e!r}", exc_info=True
+                )
+
+    def carry_out(self, pipe, item: Pending, todo: Fuse | Hold | Drop, now_ns: int) -> None:
+        """Hold, drop or fuse ``item`` as planned, counting scan waits so that ``scan_waits``
+        = ``scan_waits_met`` + ``scan_waits_missed`` + those still held."""
+        rt = self.rt
+        if isinstance(todo, Hold):
+            if item.waits_for != todo.reason:
+                rt.count(f"{todo.reason}_waits")
+            evicted = self.queue.hold(item, todo)
+            if evicted is not None:
+                self.drop(evicted, "held_overflow")
+            return
+        if isinstance(todo, Drop):
+            self.drop(item, todo.reason)
+            return
+        if item.waits_for == "scan":
+            rt.count("scan_waits_met" if scan_wait_met(item, todo) else "scan_waits_missed")
+            rt.latency("scan_wait", (now_ns - item.held_since_ns) / 1e6)
+        if todo.clock_jump:
+            self.note_clock_jump(todo.entry)
+        self.fuse_one(pipe, item.det, item.recv_ns, todo.entry, todo.scan)
+
+    def drop(self, item: Pending, reason: str) -> None:
+        """Drop ``item``, counted under ``reason``; one that waited for a scan missed it."""
+        self.rt.drop(reason)
+        if item.waits_for == "scan":
+            self.rt.count("scan_waits_missed")
+
+    def note_clock_jump(self, entry: FrameEntry) -> None:
+        """Count and log a clock stepped back, once: publishing ``entry`` starts over from it
+        (another detection of that frame in the same round is no second jump)."""
+        latest = self.latest
+        if latest is None or latest.msg.stamp_ns - entry.stamp_ns <= self.rules.clock_jump_ns:
+            return
+        self.rt.count("clock_jumps")
+        self.rt.log.warning(
+            "clock stepped back: frame %s is %.3f s older than the last published one (%s) yet "
+            "the newest received; publishing from it on",
+            entry.frame_id,
+            (latest.msg.stamp_ns - entry.stamp_ns) / 1e9,
+            latest.msg.frame_id,
+        )
 
     def fuse_one(self, pipe, det: Detections, recv_ns: int, entry: FrameEntry, scan) -> None:
         t0 = time.perf_counter()
@@ -352,6 +404,10 @@ def run(args: argparse.Namespace) -> int:
     ):
         if not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{flag}: expected a finite number >= 0, got {v}")
+    if not (math.isfinite(args.stale_after) and args.stale_after > 0):
+        raise ConfigError(
+            f"--stale-after: expected a finite number of seconds > 0, got {args.stale_after}"
+        )
     with Transport.open(config_from_args(args)) as t:
         rt = ServiceRuntime(
             t,

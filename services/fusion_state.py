@@ -1,118 +1,30 @@
-"""The fusion service's state, without Zenoh or the pipeline: what it remembers and decides.
+"""The fusion service's decisions, without Zenoh or the pipeline: what to do with a detection.
 
-- :class:`FrameHistory` and :class:`ScanHistory`: the last camera frames (by frame id) and LiDAR
-  scans (by stamp), bounded.
-- :class:`DetectorPolicy`: whose detections are fused.
 - :func:`plan`: what to do with one detection now: fuse it (with its own frame and the scan
-  nearest that frame's stamp), hold it (its frame, or a scan within tolerance of it, is still on
-  the way), or drop it (with the reason counted in the status); :func:`plan_all` for a batch,
-  in which no held detection is overtaken by a newer one.
+  nearest that frame's stamp), hold it (its frame, or a scan nearer that frame than any held, is
+  still on the way), or drop it (with the reason counted in the status); :func:`plan_all` for a
+  batch, in which no held detection is overtaken by a newer one.
 - :class:`DetectionQueue`: the detections between their arrival (Zenoh threads) and their fusion
   (the worker), woken by a new detection or by the frame or scan a held one waits for.
 
-All times are integer nanoseconds of the wall clock, the clock the sensors stamp with.
+What it decides from (frames, scans, detectors seen) is :mod:`fusion_history`'s. All times are
+integer nanoseconds of the wall clock, the clock the sensors stamp with.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from wastedepth.services.fusion_history import FrameEntry, FrameHistory, ScanHistory
+
 # How long after its arrival a detection waits for a camera frame that has not come yet.
 FRAME_WAIT_NS = 300_000_000
-
-
-@dataclass(eq=False)
-class FrameEntry:
-    """A camera frame kept for fusion: its depth (still as the wire image) and identity."""
-
-    frame_id: str
-    seq: int
-    stamp_ns: int
-    depth: object  # schemas.Image | None
-    depth_scale_m: float
-
-
-class FrameHistory:
-    """The last ``size`` camera frames by frame id (bounded; oldest evicted first)."""
-
-    def __init__(self, size: int):
-        self._d: OrderedDict[str, FrameEntry] = OrderedDict()
-        self._size = max(1, size)
-        self._lock = threading.Lock()
-
-    def add(self, e: FrameEntry) -> None:
-        with self._lock:
-            self._d[e.frame_id] = e
-            while len(self._d) > self._size:
-                self._d.popitem(last=False)
-
-    def get(self, frame_id: str) -> FrameEntry | None:
-        with self._lock:
-            return self._d.get(frame_id)
-
-    def newest_stamp(self) -> int:
-        """Stamp of the frame added last (0 when there is none)."""
-        with self._lock:
-            return next(reversed(self._d.values())).stamp_ns if self._d else 0
-
-
-class ScanHistory:
-    """The last ``size`` LiDAR scans as ``(seq, scan)``; ``scan`` has a ``stamp_ns``."""
-
-    def __init__(self, size: int = 10):
-        self._d: deque = deque(maxlen=size)
-        self._lock = threading.Lock()
-
-    def add(self, seq: int, scan) -> None:
-        with self._lock:
-            self._d.append((seq, scan))
-
-    def nearest(self, stamp_ns: int, tol_ns: int):
-        """(seq, scan) of the scan nearest ``stamp_ns``, or None when none is within ``tol_ns``."""
-        with self._lock:
-            best = min(self._d, key=lambda s: abs(s[1].stamp_ns - stamp_ns), default=None)
-        if best is None or abs(best[1].stamp_ns - stamp_ns) > tol_ns:
-            return None
-        return best
-
-    def newest_stamp(self) -> int | None:
-        """The latest scan stamp held, None before the first scan (a robot without LiDAR)."""
-        with self._lock:
-            return max((s.stamp_ns for _, s in self._d), default=None)
-
-
-class DetectorPolicy:
-    """Which detector's detections to fuse.
-
-    ``preferred`` ``*`` uses whichever detector delivers, sticking to one while it stays fresh
-    (seen within ``stale_after_s``) and moving to another when it goes stale; a comma-separated
-    list is an order of preference: the first fresh one in the list is used, others are ignored.
-    """
-
-    def __init__(self, preferred: str, stale_after_s: float):
-        self.preferred = [d for d in preferred.split(",") if d and d != "*"] or None
-        self.stale_after = stale_after_s
-        self.last_seen: dict[str, float] = {}
-        self.current: str | None = None
-
-    def accept(self, detector_id: str, now: float) -> bool:
-        """Whether a detection of ``detector_id`` arriving at ``now`` (s) is to be fused."""
-        if self.preferred is not None and detector_id not in self.preferred:
-            return False
-        self.last_seen[detector_id] = now
-        fresh = {d for d, t in self.last_seen.items() if now - t <= self.stale_after}
-        if self.preferred is not None:
-            self.current = next(d for d in self.preferred if d in fresh)
-        elif self.current not in fresh:
-            self.current = detector_id
-        return detector_id == self.current
-
-
-# ------------------------------------------------------------------------- one detection
+# How far behind the last published frame the newest frame may be before the clock counts as
+# having stepped back (NTP, or one bogus future stamp) instead of that frame being late.
+CLOCK_JUMP_NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -121,14 +33,17 @@ class WaitRules:
 
     Attributes:
         lidar_tolerance_ns: max |scan stamp - frame stamp| for a scan to be fused with a frame.
-        scan_wait_ns: a frame with no scan within tolerance is held for one until it is this old
-            (0 = never hold: fuse camera-only at once); see :func:`scan_may_still_come`.
+        scan_wait_ns: a frame is held for a nearer scan than those in the history until it is
+            this old (0 = never hold); see :func:`nearer_scan_may_come`.
         frame_wait_ns: a detection whose frame has not come is held this long after arriving.
+        clock_jump_ns: the newest frame older than the last published one by more than this
+            means the clock stepped back: it is fused, and publication starts over from it.
     """
 
     lidar_tolerance_ns: int
     scan_wait_ns: int
     frame_wait_ns: int = FRAME_WAIT_NS
+    clock_jump_ns: int = CLOCK_JUMP_NS
 
 
 @dataclass(eq=False)
@@ -140,22 +55,35 @@ class Pending:
     waits_for: str | None = None  # None (new), "frame" or "scan"
     held_since_ns: int = 0
     deadline_ns: int = 0
+    # For a scan wait: the offset (scan - frame stamp) of the scan it had when the wait began,
+    # None when it had none within tolerance; the wait is met by a nearer one.
+    offset_at_wait_ns: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
 class Fuse:
-    """Fuse now: with ``entry`` (the detection's own frame) and ``scan`` ((seq, scan) or None)."""
+    """Fuse now: with ``entry`` (the detection's own frame) and ``scan`` ((seq, scan) or None);
+    ``clock_jump`` when the frame is older than the last published one because the clock
+    stepped back (see :attr:`WaitRules.clock_jump_ns`)."""
 
     entry: FrameEntry
     scan: tuple | None
+    clock_jump: bool = False
+
+    @property
+    def offset_ns(self) -> int | None:
+        """Scan stamp - frame stamp, None without a scan."""
+        return None if self.scan is None else self.scan[1].stamp_ns - self.entry.stamp_ns
 
 
 @dataclass(frozen=True)
 class Hold:
-    """Hold until the frame or scan named by ``reason`` comes, or until ``deadline_ns``."""
+    """Hold until the frame or scan named by ``reason`` comes, or until ``deadline_ns``; for a
+    scan, ``offset_ns`` is that of the farther scan it would be fused with now (or None)."""
 
     reason: str  # "frame" or "scan"
     deadline_ns: int
+    offset_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -165,22 +93,38 @@ class Drop:
     reason: str
 
 
-def scan_may_still_come(
-    frame_stamp_ns: int, newest_scan_ns: int | None, now_ns: int, rules: WaitRules
+def nearer_scan_may_come(
+    frame_stamp_ns: int,
+    best_offset_ns: int | None,
+    newest_scan_ns: int | None,
+    scan_period_ns: int | None,
+    now_ns: int,
+    rules: WaitRules,
 ) -> bool:
-    """Whether a scan within tolerance of a frame that has none may still arrive in time.
+    """Whether a scan nearer a frame than the best one held may still arrive in time.
 
-    Scans arrive in stamp order, so none will once a scan at or past ``frame + tolerance`` is
-    held. There is nothing to wait for without any scan yet (no LiDAR), once the frame is
+    ``best_offset_ns`` is the best scan's stamp - frame stamp, None when no scan is within
+    tolerance (then any scan within tolerance is nearer). Scans arrive in stamp order, the next
+    one about ``scan_period_ns`` after the newest (right after it while the period is unknown),
+    so none nearer will come once that is at or past frame + |best offset|: a scan on time costs
+    no wait. There is nothing to wait for without any scan yet (no LiDAR), once the frame is
     ``scan_wait`` old, or when the scans stopped before ``frame - tolerance - scan_wait`` (the
     LiDAR is silent: waiting would only delay the camera-only answer).
     """
     tol, wait = rules.lidar_tolerance_ns, rules.scan_wait_ns
-    return (
-        newest_scan_ns is not None
-        and now_ns < frame_stamp_ns + wait
-        and frame_stamp_ns - tol - wait <= newest_scan_ns < frame_stamp_ns + tol
-    )
+    if newest_scan_ns is None or now_ns >= frame_stamp_ns + wait:
+        return False
+    if newest_scan_ns < frame_stamp_ns - tol - wait:
+        return False
+    reach = tol if best_offset_ns is None else abs(best_offset_ns)
+    return newest_scan_ns + (scan_period_ns or 0) < frame_stamp_ns + reach
+
+
+def scan_wait_met(item: Pending, todo: Fuse) -> bool:
+    """Whether ``item``, held for a scan, is fused with one nearer its frame than it had."""
+    if todo.scan is None:
+        return False
+    return item.offset_at_wait_ns is None or abs(todo.offset_ns) < abs(item.offset_at_wait_ns)
 
 
 def plan(
@@ -193,24 +137,31 @@ def plan(
     may_wait_for_scan: bool = True,
 ) -> Fuse | Hold | Drop:
     """What to do with ``item`` now, given the histories and the stamp of the last published
-    frame (published objects never go back in time; a detection is only ever fused with its own
-    frame). ``may_wait_for_scan`` False fuses without a scan rather than hold for one."""
+    frame (published objects never go back in time, unless the clock did; a detection is only
+    ever fused with its own frame). ``may_wait_for_scan`` False fuses with the nearest scan
+    there is rather than hold for a nearer one."""
     det = item.det
     entry = frames.get(det.frame_id)
     if entry is None:
         if det.stamp_ns > frames.newest_stamp() and now_ns - item.recv_ns < rules.frame_wait_ns:
             return Hold("frame", item.recv_ns + rules.frame_wait_ns)
         return Drop("frame_not_in_history")
+    jump = False
     if published_stamp_ns is not None and entry.stamp_ns < published_stamp_ns:
-        return Drop("older_than_published")
+        # Behind the last published frame, yet the newest received, by far: the clock stepped
+        # back, or that frame's stamp was bogus; without this nothing would be published again.
+        jump = (
+            entry is frames.newest() and published_stamp_ns - entry.stamp_ns > rules.clock_jump_ns
+        )
+        if not jump:
+            return Drop("older_than_published")
     scan = scans.nearest(entry.stamp_ns, rules.lidar_tolerance_ns)
-    if (
-        scan is None
-        and may_wait_for_scan
-        and scan_may_still_come(entry.stamp_ns, scans.newest_stamp(), now_ns, rules)
+    offset = None if scan is None else scan[1].stamp_ns - entry.stamp_ns
+    if may_wait_for_scan and nearer_scan_may_come(
+        entry.stamp_ns, offset, scans.newest_stamp(), scans.period_ns(), now_ns, rules
     ):
-        return Hold("scan", entry.stamp_ns + rules.scan_wait_ns)
-    return Fuse(entry, scan)
+        return Hold("scan", entry.stamp_ns + rules.scan_wait_ns, offset)
+    return Fuse(entry, scan, jump)
 
 
 def plan_all(
@@ -221,12 +172,19 @@ def plan_all(
     published_stamp_ns: int | None,
     rules: WaitRules,
 ) -> list[tuple[Pending, Fuse | Hold | Drop]]:
-    """:func:`plan` for ``items`` (oldest frame first), to be carried out in that order.
+    """:func:`plan` for ``items``, ordered by their frames' stamps (the detection's own stamp
+    while its frame has not come), to be carried out in that order.
 
     A detection held for a scan is never overtaken: when a newer one is fused now (its scan came,
     or the LiDAR counts as silent from its frame on), publishing it would make the held one
     older than published, so the held one is fused first with what there is.
     """
+
+    def frame_stamp(it: Pending) -> int:
+        e = frames.get(it.det.frame_id)
+        return it.det.stamp_ns if e is None else e.stamp_ns
+
+    items = sorted(items, key=frame_stamp)
     todos = [(it, plan(it, now_ns, frames, scans, published_stamp_ns, rules)) for it in items]
     newest_fused = max((i for i, (_, t) in enumerate(todos) if isinstance(t, Fuse)), default=0)
     for i, (it, t) in enumerate(todos[:newest_fused]):
@@ -268,10 +226,12 @@ class DetectionQueue:
         return replaced
 
     def hold(self, item: Pending, h: Hold) -> Pending | None:
-        """Hold ``item`` as ``h`` says; returns the oldest held one if it had to make room."""
+        """Hold ``item`` (handed over by :meth:`take`) as ``h`` says; a new wait (for another
+        thing than before) starts now. Returns the oldest held one if it had to make room."""
         with self._cond:
             if item.waits_for != h.reason:
                 item.held_since_ns = self._clock()
+                item.offset_at_wait_ns = h.offset_ns
             item.waits_for, item.deadline_ns = h.reason, h.deadline_ns
             self._held.append(item)
             if self._seen[h.reason] != self._seen_at_take[h.reason]:
@@ -307,8 +267,8 @@ class DetectionQueue:
 
     def take(self, max_wait_s: float) -> list[Pending]:
         """Wait for something to do (at most ``max_wait_s``, less to the earliest held
-        deadline), then hand over every new and held detection, oldest frame first; the
-        caller plans each again and holds back those that still wait."""
+        deadline), then hand over every new and held detection, by stamp; the caller plans
+        each again (:func:`plan_all`) and holds back those that still wait."""
         with self._cond:
             timeout = max_wait_s
             if self._held:
@@ -321,35 +281,3 @@ class DetectionQueue:
             self._wake = False
             self._seen_at_take = dict(self._seen)
         return sorted(out, key=lambda p: p.det.stamp_ns)
-
-
-class FusedCache:
-    """Fused depths of the last ``size`` (frame id, scan seq) pairs, for one pipeline.
-
-    Several detectors' detections of one frame fuse it once. Entries belong to the pipeline they
-    were computed with: :meth:`reset` (a new calibration) empties the cache, and a result computed
-    with a pipeline replaced meanwhile is not stored.
-    """
-
-    def __init__(self, size: int = 4):
-        self._d: OrderedDict[tuple, object] = OrderedDict()
-        self._size = size
-        self._owner: object = None
-        self._lock = threading.Lock()
-
-    def reset(self, owner) -> None:
-        with self._lock:
-            self._d.clear()
-            self._owner = owner
-
-    def get(self, owner, key: tuple):
-        with self._lock:
-            return self._d.get(key) if owner is self._owner else None
-
-    def put(self, owner, key: tuple, value) -> None:
-        with self._lock:
-            if owner is not self._owner:
-                return
-            self._d[key] = value
-            while len(self._d) > self._size:
-                self._d.popitem(last=False)

@@ -9,6 +9,7 @@ from factories import detections_message, make_calibration, small_lidar
 from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.convert import msg_to_detections
 from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.services.fusion_history import FrameEntry
 from wastedepth.services.fusion_objects import (
     Latest,
     objects_from_estimate,
@@ -17,7 +18,6 @@ from wastedepth.services.fusion_objects import (
     query_answer,
     stale_copy,
 )
-from wastedepth.services.fusion_state import FrameEntry
 
 from wastedepth.errors import InputError
 from wastedepth.pipeline import DepthPipeline

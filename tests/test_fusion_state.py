@@ -1,5 +1,5 @@
-"""The fusion service's state without Zenoh: histories, detector policy, the plan for one
-detection (fuse, hold for its frame or a late scan, drop) and the queue that wakes the worker."""
+"""The fusion service's decisions without Zenoh: the plan for one detection (fuse, hold for its
+frame or a nearer scan, drop) and for a batch, and the queue that wakes the worker."""
 
 from __future__ import annotations
 
@@ -9,22 +9,20 @@ import time
 import numpy as np
 import pytest
 from factories import detections_message
+from wastedepth.services.fusion_history import FrameEntry, FrameHistory, ScanHistory
 from wastedepth.services.fusion_state import (
+    CLOCK_JUMP_NS,
     FRAME_WAIT_NS,
     DetectionQueue,
-    DetectorPolicy,
     Drop,
-    FrameEntry,
-    FrameHistory,
     Fuse,
-    FusedCache,
     Hold,
     Pending,
-    ScanHistory,
     WaitRules,
+    nearer_scan_may_come,
     plan,
     plan_all,
-    scan_may_still_come,
+    scan_wait_met,
 )
 
 from wastedepth.types import LidarScan
@@ -53,45 +51,6 @@ def _histories(frame_stamps=(T0,), scan_stamps=()):
 
 def _item(i: int = 0, stamp_ns: int = T0, recv_ns: int = T0 + 20 * MS, det: str = "det"):
     return Pending(detections_message(f"f-{i}", stamp_ns, detector_id=det), recv_ns)
-
-
-# ------------------------------------------------------------------------- histories
-
-
-def test_frame_history_is_bounded_and_keeps_the_newest():
-    h = FrameHistory(3)
-    assert h.get("f-0") is None and h.newest_stamp() == 0
-    for i in range(5):
-        h.add(_frame(i, T0 + i))
-    assert h.get("f-0") is None and h.get("f-1") is None
-    assert h.get("f-4").seq == 4 and h.newest_stamp() == T0 + 4
-
-
-def test_scan_history_nearest_within_tolerance_and_newest():
-    h = ScanHistory(3)
-    assert h.nearest(T0, 10**9) is None and h.newest_stamp() is None
-    for j, s in enumerate((T0 - 90 * MS, T0 + 30 * MS, T0 - 10 * MS)):
-        h.add(j, _scan(s))
-    seq, scan = h.nearest(T0, 100 * MS)
-    assert seq == 2 and scan.stamp_ns == T0 - 10 * MS
-    assert h.nearest(T0 + 500 * MS, 100 * MS) is None
-    assert h.newest_stamp() == T0 + 30 * MS  # the latest stamp, not the last added
-    h.add(3, _scan(T0 + 40 * MS))  # bounded: the oldest (seq 0) leaves
-    assert h.nearest(T0 - 90 * MS, 5 * MS) is None
-
-
-def test_detector_policy_any_sticks_then_moves_when_stale():
-    p = DetectorPolicy("*", stale_after_s=0.5)
-    assert p.accept("a", 0.0) and not p.accept("b", 0.1) and p.accept("a", 0.2)
-    assert p.accept("b", 1.0)  # a stale since 0.7: b takes over
-    assert not p.accept("a", 1.1)
-
-
-def test_detector_policy_preference_order():
-    p = DetectorPolicy("gpu,cpu", stale_after_s=0.5)
-    assert not p.accept("other", 0.0)
-    assert p.accept("cpu", 0.0) and p.accept("gpu", 0.1) and not p.accept("cpu", 0.2)
-    assert p.accept("cpu", 1.0)  # gpu silent since 0.1
 
 
 # ------------------------------------------------------------------------- plan
@@ -139,22 +98,88 @@ def test_plan_stops_waiting_for_a_scan():
     assert isinstance(todo, Fuse) and todo.scan is None
 
 
+def test_plan_waits_for_the_nearest_scan_when_a_farther_one_is_in_tolerance():
+    """Frame at T, the scan at T-90 ms in, the T+10 ms one in flight: the detection (T+40) is
+    held for the nearer one and fused with it, not fused at once with the -90 ms scan."""
+    for scan_stamps in ((T0 - 190 * MS, T0 - 90 * MS), (T0 - 90 * MS,)):  # period known or not
+        frames, scans = _histories(scan_stamps=scan_stamps)
+        item = _item(recv_ns=T0 + 40 * MS)
+        todo = plan(item, T0 + 40 * MS, frames, scans, None, RULES)
+        assert todo == Hold("scan", T0 + 100 * MS, -90 * MS), scan_stamps
+        item.waits_for, item.offset_at_wait_ns = "scan", todo.offset_ns
+        scans.add(7, _scan(T0 + 10 * MS))
+        todo = plan(item, T0 + 52 * MS, frames, scans, None, RULES)
+        assert isinstance(todo, Fuse) and todo.scan[0] == 7 and todo.offset_ns == 10 * MS
+        assert scan_wait_met(item, todo)
+    # The T+10 ms scan was lost: at the deadline, the -90 ms one (the wait missed).
+    frames, scans = _histories(scan_stamps=(T0 - 190 * MS, T0 - 90 * MS))
+    todo = plan(item, T0 + 100 * MS, frames, scans, None, RULES)
+    assert isinstance(todo, Fuse) and todo.offset_ns == -90 * MS
+    assert not scan_wait_met(item, todo)
+
+
+def test_plan_on_time_lidar_waits_only_when_the_nearest_scan_is_the_next_one():
+    """A 10 Hz LiDAR on time, at every phase: a detection planned 20 ms after its frame waits
+    only when the nearest scan is the next one and is not in yet, at most half a period after
+    the frame, and is then fused with the nearest scan."""
+    waited = []
+    for d_ms in range(100):  # the first scan at or after the frame comes d ms after it
+        stamps = [T0 + (d_ms + k * 100) * MS for k in range(-3, 1)]  # stamps[3]: the next
+        frames, scans = _histories()
+        for j, s in enumerate(stamps):
+            if s <= T0 + 20 * MS:  # what has arrived by the plan
+                scans.add(j, _scan(s))
+        nearest = min(stamps, key=lambda s: abs(s - T0))
+        todo = plan(_item(), T0 + 20 * MS, frames, scans, None, RULES)
+        if isinstance(todo, Hold):
+            waited.append(d_ms)
+            scans.add(3, _scan(stamps[3]))
+            todo = plan(_item(), stamps[3], frames, scans, None, RULES)
+        assert isinstance(todo, Fuse) and todo.scan[1].stamp_ns == nearest, d_ms
+    assert waited == list(range(21, 50))
+
+
+def test_plan_after_the_clock_stepped_back_starts_over():
+    """Published up to T+5 s (the clock before NTP stepped it back, or one bogus future stamp):
+    the newest frame, that far behind, is fused and flagged; older frames are still late."""
+    frames, scans = _histories(frame_stamps=(T0 - 67 * MS, T0))
+    ahead = T0 + 5 * 10**9
+    todo = plan(_item(1, T0), T0 + 20 * MS, frames, scans, ahead, RULES)
+    assert isinstance(todo, Fuse) and todo.clock_jump and todo.entry.frame_id == "f-1"
+    late = _item(0, T0 - 67 * MS)
+    assert plan(late, T0 + 20 * MS, frames, scans, ahead, RULES) == Drop("older_than_published")
+    # Behind by no more than the bound: late (or a small step back), not a jump.
+    near = T0 + CLOCK_JUMP_NS
+    assert plan(_item(1, T0), T0, frames, scans, near, RULES) == Drop("older_than_published")
+    todo = plan(_item(1, T0), T0, frames, scans, None, RULES)
+    assert isinstance(todo, Fuse) and not todo.clock_jump
+
+
 @pytest.mark.parametrize(
-    ("newest_ms", "now_ms", "expected"),
+    ("best_ms", "newest_ms", "period_ms", "now_ms", "expected"),
     [
-        (None, 0, False),  # no LiDAR
-        (-150, 0, True),  # the frame's scan is late
-        (-150, 99, True),
-        (-150, 100, False),  # waited scan_wait
-        (99, 0, True),  # a scan inside the window may still come... (newest < frame + tol)
-        (100, 0, False),  # ...but not once one at frame + tol is here
-        (-200, 0, True),
-        (-201, 0, False),  # silent for longer than tolerance + wait: dead
+        (None, None, None, 0, False),  # no LiDAR
+        (None, -150, None, 0, True),  # the frame's scan is late
+        (None, -150, 100, 99, True),
+        (None, -150, 100, 100, False),  # waited scan_wait
+        (None, -201, None, 0, False),  # silent for longer than tolerance + wait: dead
+        (None, -200, None, 0, True),
+        (None, 99, None, 0, True),  # period unknown: one within tolerance may still come...
+        (None, 100, None, 0, False),  # ...but not once one at frame + tolerance is in
+        (None, -50, 150, 0, False),  # the next one is due past frame + tolerance
+        (-90, -90, None, 0, True),  # a nearer one may come right after the newest
+        (-90, -90, 100, 0, True),  # the next one is due at +10 ms
+        (-40, -40, 100, 0, False),  # the next one, due at +60 ms, is farther: no wait
+        (-50, -50, 100, 0, False),  # as near: no wait
+        (10, 10, 100, 0, False),  # the nearest is in
+        (0, 0, None, 0, False),
     ],
 )
-def test_scan_may_still_come(newest_ms, now_ms, expected):
+def test_nearer_scan_may_come(best_ms, newest_ms, period_ms, now_ms, expected):
+    ns = lambda ms: None if ms is None else ms * MS  # noqa: E731
     newest = None if newest_ms is None else T0 + newest_ms * MS
-    assert scan_may_still_come(T0, newest, T0 + now_ms * MS, RULES) is expected
+    got = nearer_scan_may_come(T0, ns(best_ms), newest, ns(period_ms), T0 + now_ms * MS, RULES)
+    assert got is expected
 
 
 def test_plan_holds_a_detection_until_its_frame_comes():
@@ -204,6 +229,18 @@ def test_plan_all_never_lets_a_newer_frame_overtake_one_held_for_a_scan():
     # Held for a scan with nothing newer fused: it keeps waiting.
     todos = plan_all([held, waits_frame], T0 + 40 * MS, frames, scans, None, RULES)
     assert [t.reason for _, t in todos] == ["scan", "frame"]
+
+
+def test_plan_all_orders_by_the_frames_stamps():
+    """A detection's stamp disagrees with its frame's: the frame's decides (the drop rule
+    compares frames' stamps); a detection whose frame has not come goes by its own."""
+    frames, scans = _histories(frame_stamps=(T0, T0 + 67 * MS))
+    a = _item(0, T0 + 500 * MS)  # frame f-0 is at T0
+    b = _item(1, T0 - 500 * MS)  # frame f-1 is at T0 + 67 ms
+    c = _item(2, T0 + 100 * MS, recv_ns=T0 + 90 * MS)  # frame not in yet
+    todos = plan_all([c, b, a], T0 + 90 * MS, frames, scans, None, RULES)
+    assert [it for it, _ in todos] == [a, b, c]
+    assert [type(t) for _, t in todos] == [Fuse, Fuse, Hold]
 
 
 # ------------------------------------------------------------------------- queue
@@ -266,32 +303,31 @@ def test_queue_wakes_for_a_frame_that_came_while_planning():
 
 
 def test_queue_hold_keeps_when_the_wait_began_and_is_bounded():
+    """As the worker does: take, plan, hold back; again each round until the wait ends."""
     clock = _Clock()
     q = DetectionQueue(max_held=2, clock=clock)
-    items = [_item(i, T0 + i) for i in range(3)]
-    assert q.hold(items[1], Hold("frame", T0 + 10**9)) is None
+    q.put(detections_message("f-1", T0 + 1, detector_id="a"), T0)
+    (item,) = q.take(0.0)
+    assert q.hold(item, Hold("frame", T0 + 10**9)) is None and item.held_since_ns == T0
     clock.t += 5 * MS
-    q.hold(items[1], Hold("frame", T0 + 10**9))  # held again for the same reason
-    assert items[1].held_since_ns == T0
-    q.hold(items[1], Hold("scan", T0 + 10**9))  # now for a scan: a new wait
-    assert items[1].held_since_ns == T0 + 5 * MS and items[1].waits_for == "scan"
-    q.take(0.0)
-    q.hold(items[1], Hold("scan", T0 + 10**9))
-    q.hold(items[2], Hold("scan", T0 + 10**9))
-    assert q.hold(items[0], Hold("frame", T0 + 10**9)) is items[0]  # the oldest makes room
+    assert q.take(0.0) == [item]  # woken (here: not waiting at all), its frame still not in
+    q.hold(item, Hold("frame", T0 + 10**9))  # the same wait goes on
+    assert item.held_since_ns == T0
+    clock.t += 5 * MS
+    assert q.take(0.0) == [item]  # its frame came; a nearer scan than the one in is due
+    q.hold(item, Hold("scan", T0 + 10**9, -90 * MS))  # a new wait, from now
+    assert item.held_since_ns == T0 + 10 * MS and item.waits_for == "scan"
+    assert item.offset_at_wait_ns == -90 * MS
+    assert q.take(0.0) == [item]
+    q.hold(item, Hold("scan", T0 + 10**9, -50 * MS))  # a nearer scan came, not yet the nearest
+    assert item.held_since_ns == T0 + 10 * MS and item.offset_at_wait_ns == -90 * MS
+    # Three detectors' detections held in one round (oldest frame first): the oldest makes
+    # room.
+    q.put(detections_message("f-2", T0 + 2, detector_id="b"), T0)
+    q.put(detections_message("f-0", T0, detector_id="c"), T0)
+    items = q.take(0.0)
+    assert [p.det.frame_id for p in items] == ["f-0", "f-1", "f-2"]
+    assert q.hold(items[0], Hold("frame", T0 + 10**9)) is None
+    assert q.hold(items[1], Hold("scan", T0 + 10**9)) is None
+    assert q.hold(items[2], Hold("frame", T0 + 10**9)) is items[0]
     assert q.held() == 2
-
-
-def test_fused_cache_belongs_to_one_pipeline():
-    old, new = object(), object()
-    c = FusedCache(size=2)
-    c.reset(old)
-    c.put(old, ("f-0", None), "a")
-    assert c.get(old, ("f-0", None)) == "a" and c.get(old, ("f-0", 3)) is None
-    c.reset(new)
-    assert c.get(new, ("f-0", None)) is None
-    c.put(old, ("f-1", None), "stale")  # computed with the replaced pipeline: not kept
-    assert c.get(new, ("f-1", None)) is None and c.get(old, ("f-1", None)) is None
-    for i in range(3):
-        c.put(new, (f"f-{i}", 1), i)
-    assert c.get(new, ("f-0", 1)) is None and c.get(new, ("f-2", 1)) == 2

@@ -9,7 +9,9 @@ others: a frame fused without its own scan shows as camera-only.
   the detection for it and publish each frame once, LiDAR-backed (objects beyond 3 m get LiDAR
   pixels), with exactly the depths of that frame fused with that scan.
 - No LiDAR, then a LiDAR on time, then none again (it died): camera-only objects appear without
-  any wait, LiDAR-backed ones while it runs.
+  any wait, LiDAR-backed ones while it runs. "On time" means fusion has the scan before the
+  detection: the test waits for fusion's status to count it (a scan 0.4 s after the last one
+  is not waited for, the LiDAR having been silent for longer than tolerance + wait).
 """
 
 from __future__ import annotations
@@ -163,6 +165,7 @@ def test_late_scan_still_gives_a_lidar_backed_result_for_its_frame(tmp_path):
     c = last.counters
     assert c.get("scan_waits", 0) >= 1 and c.get("scan_waits_met", 0) >= 1, c
     assert c.get("scan_waits_missed", 0) == 0, c
+    assert c["scan_waits"] == c["scan_waits_met"], c  # nothing is still held
     assert last.latencies_ms["scan_wait"].max_ms < 500, last.latencies_ms
 
 
@@ -173,12 +176,19 @@ def test_without_lidar_camera_only_objects_come_at_once(tmp_path):
         t_start = time.monotonic()
         phases = {"none": range(k0, k0 + 3), "lidar": range(k0 + 3, k0 + 6)}
         phases["dead"] = range(k0 + 6, k0 + 9)
+        scans = 0
         for phase, frames in phases.items():
             for k in frames:
                 stamp = feeder.frame(k)
                 if phase == "lidar":  # on time: the scan is there before the detection
                     feeder.scan(k, stamp)
-                    time.sleep(0.03)
+                    scans += 1
+                    wait_for(
+                        lambda n=scans: status.snapshot()[-1].counters.get("scans", 0) >= n,
+                        10,
+                        f"fusion to have scan {k}",
+                        p.logs,
+                    )
                 feeder.detections(k)
                 time.sleep(PERIOD_S)
         wait_for(

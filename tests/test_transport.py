@@ -138,6 +138,25 @@ def test_publish_subscribe_typed_and_rejects(net):
     assert rejects.snapshot() == {"msgpack": 1} and "test/frames" in rejects.last
 
 
+def test_a_failing_subscriber_callback_is_counted_and_the_next_message_served(net):
+    a, b, _ = net
+    got, rejects = [], Rejects()
+
+    def callback(key, msg):
+        if msg.seq == 1:
+            raise ZeroDivisionError("a bug in the callback")
+        got.append(msg.seq)
+
+    b.subscribe("test/cb", CameraFrame, callback, rejects)
+    time.sleep(0.3)
+    pub = a.publisher("test/cb")
+    wait_for(lambda: pub.put(_frame(0)) and got, 5, "a first frame")
+    pub.put(_frame(1))
+    pub.put(_frame(2))
+    wait_for(lambda: 2 in got, 5, "the frame after the failing one")
+    assert rejects.snapshot() == {"internal": 1} and "ZeroDivisionError" in rejects.last
+
+
 def test_subscribe_latest_never_queues(net):
     a, b, _ = net
     rejects = Rejects()
@@ -194,8 +213,11 @@ def test_liveliness_tokens_appear_and_vanish(net, tmp_path):
     c = Transport.open(make_config(connect=[ep], multicast_scouting=False))
     c.alive_token("wastedepth/r1/alive/fusion")
     wait_for(lambda: ("wastedepth/r1/alive/fusion", True) in events, 5, "token")
-    wait_for(lambda: a.alive_keys("wastedepth/*/alive/*") == ["wastedepth/r1/alive/fusion"], 5,
-             "the token in a liveliness query")
+    wait_for(
+        lambda: a.alive_keys("wastedepth/*/alive/*") == ["wastedepth/r1/alive/fusion"],
+        5,
+        "the token in a liveliness query",
+    )
     c.close()
     wait_for(lambda: ("wastedepth/r1/alive/fusion", False) in events, 5, "token gone")
 

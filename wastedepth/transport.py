@@ -218,7 +218,9 @@ class Rejects:
             self.count(e.reason, f"{key}: {e}")
             return None
 
-    def count(self, reason: str, message: str) -> None:
+    def count(self, reason: str, message: str, exc_info: bool = False) -> None:
+        """Count a rejection; log it (with the traceback being handled, given ``exc_info``) at
+        most once a second."""
         with self._lock:
             self.by_reason[reason] += 1
             self.last = message[:300]
@@ -227,7 +229,7 @@ class Rejects:
             if loud:
                 self._last_log = now
         if loud:
-            self._log.warning("rejected message (%s): %s", reason, message[:300])
+            self._log.warning("rejected message (%s): %s", reason, message[:300], exc_info=exc_info)
 
     def snapshot(self) -> dict[str, int]:
         with self._lock:
@@ -330,7 +332,8 @@ class Transport:
         """Call ``callback(key, message)`` in zenoh's thread for every valid message on ``key``.
 
         For small, low-rate messages (calibration, scans, detections, status); big streams go
-        through :meth:`subscribe_latest`. Exceptions from ``callback`` are logged, not raised.
+        through :meth:`subscribe_latest`. Exceptions from ``callback`` are counted in
+        ``rejects`` as ``internal`` and logged, not raised.
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -340,8 +343,8 @@ class Transport:
                 return
             try:
                 callback(k, msg)
-            except Exception:  # a bug in one callback must not kill zenoh's thread
-                log.exception("subscriber callback on %s failed", k)
+            except Exception as e:  # a bug in one callback must not kill zenoh's thread
+                rejects.count("internal", f"{k}: subscriber callback failed: {e!r}", exc_info=True)
 
         self._keep(self.session.declare_subscriber(key, on_sample))
 

@@ -259,8 +259,7 @@ def render(view: View, robot: str) -> str:
         missed = [t for t in truth.objects if id(t) not in found]
         for t in missed:
             rows.append(
-                f"{'-':>3} {'(missed)':<10} {'':>5} {'':>8} {t.class_name:<10.10} "
-                f"{t.depth_m:>8.3f}"
+                f"{'-':>3} {'(missed)':<10} {'':>5} {'':>8} {t.class_name:<10.10} {t.depth_m:>8.3f}"
             )
         rows.append(
             f"ground truth: {len(truth.objects)} objects in this frame, "
