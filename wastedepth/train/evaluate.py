@@ -222,10 +222,11 @@ def _f(v) -> str:
 
 
 def best_threshold(
-    model: Path, frames, min_px: float = 12.0, threads: int = 2
+    model: Path, frames, min_px: float = 12.0, threads: int = 2, beta: float = 1.0
 ) -> tuple[float, float]:
-    """The score threshold of highest F1 (objects >= ``min_px`` tall, IoU 0.5, right class) on
-    ``frames``; returns (threshold, F1). Used on *validation* scenes to calibrate the export."""
+    """The score threshold of highest F-beta (objects >= ``min_px`` tall, IoU 0.5, right class)
+    on ``frames``; returns (threshold, F-beta). ``beta`` > 1 weights recall more (F2: recall
+    counts twice). Used on *validation* scenes to calibrate the export."""
     from wastedepth.detect import Detector
 
     det = Detector.load(
@@ -246,9 +247,10 @@ def best_threshold(
     ctp = np.cumsum(tp)
     prec = ctp / np.arange(1, len(tp) + 1)
     rec = ctp / max(n_gt, 1)
-    f1 = 2 * prec * rec / np.maximum(prec + rec, 1e-9)
-    i = int(np.argmax(f1))
-    return float(sc[i]), float(f1[i])
+    b2 = beta * beta
+    fb = (1 + b2) * prec * rec / np.maximum(b2 * prec + rec, 1e-9)
+    i = int(np.argmax(fb))
+    return float(sc[i]), float(fb[i])
 
 
 def print_table(r: dict) -> None:

@@ -122,7 +122,14 @@ def main(argv: list[str] | None = None) -> None:
         default=0,
         metavar="N",
         help="choose score_power on N validation scenes (VAL_SEED0 + i) so that the "
-        "best-F1 threshold lands on 0.25",
+        "best F-beta threshold lands on 0.25",
+    )
+    p.add_argument(
+        "--beta",
+        type=float,
+        default=1.0,
+        help="F-beta of the calibration: 1 balances precision and recall, 2 weights recall "
+        "twice (a missed object costs a litter-picking robot more than a false alarm)",
     )
     p.add_argument(
         "--val-cache", type=Path, default=None, help="keep rendered validation frames here"
@@ -141,9 +148,15 @@ def main(argv: list[str] | None = None) -> None:
         from wastedepth.train.evaluate import best_threshold, load_frames
 
         frames = load_frames(a.calibrate, 0, a.val_cache, seed0=VAL_SEED0)
-        t, f1 = best_threshold(out, frames, threads=a.threads)
+        t, fb = best_threshold(out, frames, threads=a.threads, beta=a.beta)
         gamma = float(np.log(0.25) / np.log(min(max(t, 1e-3), 0.999)))
-        print(f"validation: best F1 {f1:.4f} at raw score {t:.4f} -> score_power {gamma:.4f}")
+        print(
+            f"validation ({len(frames)} scenes): best F{a.beta:g} {fb:.4f} at raw score {t:.4f}"
+            f" -> score_power {gamma:.4f}"
+        )
+        meta["score_calibration"] = (
+            f"best F{a.beta:g} threshold on {len(frames)} validation scenes moved to 0.25"
+        )
         out = export_onnx(model, names, a.out, tuple(a.imgsz), extra_meta=meta, score_power=gamma)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
 
