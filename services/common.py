@@ -222,6 +222,35 @@ def install_signal_handlers(stop: threading.Event) -> None:
         signal.signal(sig, handler)
 
 
+def open_transport(
+    args: argparse.Namespace, log: logging.Logger, max_period_s: float = 5.0
+) -> Transport:
+    """The service's Zenoh session, waiting for its router or peers to become reachable.
+
+    A client (e.g. a detector on a GPU host) may start before the robot's router: Zenoh then
+    refuses to open ("Unable to connect"), and the service retries with a growing period (0.5 s
+    up to ``max_period_s``), logging each failure, until it connects or is interrupted. Any other
+    error (a bad endpoint, an invalid config) is raised at once.
+    """
+    from wastedepth.transport import config_from_args
+
+    period, attempt = 0.5, 0
+    while True:
+        try:
+            t = Transport.open(config_from_args(args))
+        except WastedepthError as e:
+            if "unable to connect" not in str(e).lower():
+                raise
+            attempt += 1
+            log.warning("%s; retrying in %.1f s (attempt %d)", e, period, attempt)
+            time.sleep(period)
+            period = min(period * 2, max_period_s)
+            continue
+        if attempt:
+            log.info("connected after %d failed attempts", attempt)
+        return t
+
+
 def setup_logging(verbose: int) -> None:
     level = (logging.INFO, logging.DEBUG)[min(verbose, 1)]
     logging.basicConfig(

@@ -13,6 +13,7 @@ ids may run at once; each can be stopped or replaced without touching the other 
 from __future__ import annotations
 
 import argparse
+import logging
 import re
 import time
 from collections import deque
@@ -20,7 +21,12 @@ from collections import deque
 from wastedepth.schemas import keys
 from wastedepth.schemas.convert import detections_to_msg
 from wastedepth.schemas.messages import CameraFrame
-from wastedepth.services.common import ServiceRuntime, add_service_arguments, run_main
+from wastedepth.services.common import (
+    ServiceRuntime,
+    add_service_arguments,
+    open_transport,
+    run_main,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,7 +61,6 @@ def _names(value: str | None):
 
 def run(args: argparse.Namespace) -> int:
     from wastedepth.detect import Detector, default_model_path
-    from wastedepth.transport import Transport, config_from_args
 
     model_path = args.model or default_model_path()
     det = Detector.load(
@@ -70,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     keys.check_name(detector_id, "detector id")
     instance = f"detector-{detector_id}" if args.instance == "detector-<id>" else args.instance
 
-    with Transport.open(config_from_args(args)) as t:
+    with open_transport(args, logging.getLogger("wastedepth.detector")) as t:
         rt = ServiceRuntime(
             t,
             service="detector",

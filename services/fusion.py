@@ -34,6 +34,7 @@ them to Zenoh.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import threading
 import time
@@ -47,7 +48,12 @@ from wastedepth.schemas.messages import (
     LidarScan,
     ObjectDepths,
 )
-from wastedepth.services.common import ServiceRuntime, add_service_arguments, run_main
+from wastedepth.services.common import (
+    ServiceRuntime,
+    add_service_arguments,
+    open_transport,
+    run_main,
+)
 from wastedepth.services.fusion_history import (
     DetectorPolicy,
     FrameEntry,
@@ -394,7 +400,6 @@ def _pipeline_config(overrides: dict):
 
 def run(args: argparse.Namespace) -> int:
     from wastedepth.estimate import canonical_method
-    from wastedepth.transport import Transport, config_from_args
 
     keys.check_name(args.robot, "robot")
     args.method = canonical_method(args.method)
@@ -408,7 +413,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--stale-after: expected a finite number of seconds > 0, got {args.stale_after}"
         )
-    with Transport.open(config_from_args(args)) as t:
+    with open_transport(args, logging.getLogger("wastedepth.fusion")) as t:
         rt = ServiceRuntime(
             t,
             service="fusion",

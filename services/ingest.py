@@ -19,6 +19,7 @@ Sources: the simulator (``--scenario``, default ``paper_exp1``), live at the sen
 from __future__ import annotations
 
 import argparse
+import logging
 import secrets
 import time
 
@@ -27,7 +28,12 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.convert import calibration_to_msg, scan_to_msg
 from wastedepth.schemas.messages import CameraFrame, GroundTruth, TruthObject
-from wastedepth.services.common import ServiceRuntime, add_service_arguments, run_main
+from wastedepth.services.common import (
+    ServiceRuntime,
+    add_service_arguments,
+    open_transport,
+    run_main,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,8 +112,6 @@ def _truth_msg(robot: str, frame: CameraFrame, truth: tuple) -> GroundTruth:
 def run(args: argparse.Namespace) -> int:
     from wastedepth.services.sources import RecordingSource, SimSource
 
-    from wastedepth.transport import Transport, config_from_args
-
     keys.check_name(args.robot, "robot")
     if args.recording:
         source = RecordingSource(args.recording)
@@ -122,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     run_id = secrets.token_hex(4)
     robot = args.robot
 
-    with Transport.open(config_from_args(args)) as t:
+    with open_transport(args, logging.getLogger("wastedepth.ingest")) as t:
         rt = ServiceRuntime(
             t,
             service="ingest",
