@@ -83,6 +83,8 @@ def train(args: argparse.Namespace) -> Path:
         init = torch.load(args.init, map_location="cpu", weights_only=False)
         model.load_state_dict(init["ema"])
         steps_before = int(init.get("total_steps", init.get("steps", 0)))
+    if args.init_steps is not None:
+        steps_before = args.init_steps
     ema = EMA(model)
     decay, no_decay = [], []
     for p in model.parameters():
@@ -131,14 +133,14 @@ def train(args: argparse.Namespace) -> Path:
             opt.step()
             ema.update(model)
             step += 1
-            ep_loss.append(float(loss))
+            ep_loss.append(float(loss.detach()))
             if step % args.log_every == 0:
                 rec = {
                     "step": step,
                     "epoch": epoch,
                     "t_s": round(time.time() - t0, 1),
                     "lr": opt.param_groups[0]["lr"],
-                    "loss": float(loss),
+                    "loss": float(loss.detach()),
                     **parts,
                 }
                 print(json.dumps(rec), flush=True)
@@ -228,6 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
         "--init", type=Path, default=None, help="start from this checkpoint's EMA weights"
+    )
+    p.add_argument(
+        "--init-steps",
+        type=int,
+        default=None,
+        help="training steps behind --init, where its checkpoint does not record them all",
     )
     p.add_argument("--out", type=Path, default=Path("runs/wastedet"))
     p.add_argument("--export", type=Path, default=None, help="write the ONNX model here at the end")
