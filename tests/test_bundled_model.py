@@ -61,7 +61,7 @@ def test_bundled_model_finds_held_out_simulated_objects():
             total += 1
             found += bool(same.any() and iou_matrix(d.xyxy[same], gt).max() >= 0.5)
     assert total >= 30
-    # Measured 65 / 74 = 0.88 with the committed model at the runtime's default threshold 0.25
-    # (held-out 300-scene recall 0.89, see MODEL_CARD.md); the floor leaves room for onnxruntime
+    # Measured 69 / 74 = 0.93 with the committed model at the runtime's default threshold 0.25
+    # (held-out 300-scene recall 0.93, see MODEL_CARD.md); the floor leaves room for onnxruntime
     # versions and for the 74 objects being few.
-    assert found / total >= 0.8, f"recall {found}/{total} at IoU 0.5 on objects >= 12 px tall"
+    assert found / total >= 0.85, f"recall {found}/{total} at IoU 0.5 on objects >= 12 px tall"

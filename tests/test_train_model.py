@@ -181,3 +181,30 @@ def test_score_power_recalibrates_without_changing_the_ranking():
     torch.testing.assert_close(cal[:, 4:], raw[:, 4:].sqrt())
     order = raw[0, 4:].flatten().argsort()
     assert (cal[0, 4:].flatten()[order].diff() >= 0).all()  # same ranking
+
+
+def test_training_run_end_to_end_continues_and_exports(tmp_path):
+    """``python -m wastedepth.train`` on two rendered scenes: a run from scratch, then one
+    continued from its checkpoint with ``--init-steps``, exported to a model the runtime loads."""
+    detect = pytest.importorskip("wastedepth.detect")
+    from wastedepth.train.data import TRAIN_SEED0, render_cache
+    from wastedepth.train.train import main
+
+    data = tmp_path / "cache"
+    assert render_cache(data, range(TRAIN_SEED0, TRAIN_SEED0 + 2)) == 2
+    common = ["--data", str(data), "--epochs", "1", "--steps-per-epoch", "2", "--batch", "2"]
+    common += ["--crop", "96", "128", "--threads", "1", "--log-every", "1"]
+    main([*common, "--out", str(tmp_path / "a")])
+    first = torch.load(tmp_path / "a" / "last.pt", map_location="cpu", weights_only=False)
+    assert first["steps"] == 2 and first["total_steps"] == 2 and first["images"] == 2
+
+    onnx_path = tmp_path / "b.onnx"
+    cont = ["--init", str(tmp_path / "a" / "last.pt"), "--init-steps", "1000"]
+    main([*common, *cont, "--out", str(tmp_path / "b"), "--export", str(onnx_path)])
+    second = torch.load(tmp_path / "b" / "last.pt", map_location="cpu", weights_only=False)
+    assert second["total_steps"] == 1002
+    proto = onnx.load(str(onnx_path))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert meta["train_steps"] == "1002" and meta["train_images"] == "2"
+    det = detect.Detector.load(onnx_path)
+    assert det.names == NAMES and det.family == "yolov8"
