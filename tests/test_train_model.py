@@ -208,3 +208,10 @@ def test_training_run_end_to_end_continues_and_exports(tmp_path):
     assert meta["train_steps"] == "1002" and meta["train_images"] == "2"
     det = detect.Detector.load(onnx_path)
     assert det.names == NAMES and det.family == "yolov8"
+
+
+def test_init_steps_without_init_is_refused(tmp_path):
+    from wastedepth.train.train import main
+
+    with pytest.raises(SystemExit, match="--init-steps counts the steps behind --init"):
+        main(["--data", str(tmp_path), "--init-steps", "5"])

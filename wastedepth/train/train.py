@@ -62,6 +62,8 @@ def lr_at(progress: float, base: float, warmup: float = 0.03, final: float = 0.0
 
 def train(args: argparse.Namespace) -> Path:
     """Run training as configured by ``args``; returns the checkpoint path."""
+    if args.init_steps is not None and args.init is None:
+        raise SystemExit("--init-steps counts the steps behind --init: give --init too")
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
@@ -140,7 +142,7 @@ def train(args: argparse.Namespace) -> Path:
                     "epoch": epoch,
                     "t_s": round(time.time() - t0, 1),
                     "lr": opt.param_groups[0]["lr"],
-                    "loss": float(loss.detach()),
+                    "loss": ep_loss[-1],
                     **parts,
                 }
                 print(json.dumps(rec), flush=True)
