@@ -158,7 +158,7 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
     extra = lambda s: tuple(shlex.split(s))  # noqa: E731
     fallback = []
     if args.fallback or args.fallback_model:
-        remote = remote_detector_id(args)
+        remote = detector_id_of(args)
         fusion += ["--detectors", f"{remote},{FALLBACK_ID}"]
         fallback = [
             "--detector-id", FALLBACK_ID, "--instance", f"detector-{FALLBACK_ID}",
@@ -195,11 +195,6 @@ def fallback_model_path() -> Path:
     from wastedepth.detect import default_model_path
 
     return default_model_path().with_name("wastedet_320x256.onnx")
-
-
-def remote_detector_id(args: argparse.Namespace) -> str:
-    """The shared detector's id, as the detector service derives it from its model's file."""
-    return re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(args.model).stem) if args.model else "wastedet"
 
 
 def detector_specs(args: argparse.Namespace, detector: list[str], robot: str) -> list[ServiceSpec]:
