@@ -15,6 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 from test_bag import T0, kitti_messages, load_kitti, write_bag
 from test_rosmsg import ROS1, ROS2, header
 
+from wastedepth.errors import CalibrationError
 from wastedepth.io import read_pcd
 from wastedepth.sources.bag import BagSource
 from wastedepth.sources.base import CameraEvent, ScanEvent
@@ -83,6 +84,22 @@ def test_nebula_bag_scans_equal_the_decoder_and_the_reference(nebula, shared_dat
     ref = read_pcd(shared_data / NEBULA / "1673400472138016708.pcd").xyz
     assert _within(ref, events[-1].scan.xyz, 0.03) >= 0.995
     assert src.stats()["decode_errors"] == 0
+
+
+def test_lidar_calib_decodes_the_bags_packets_with_that_file(nebula, shared_data, tmp_path):
+    """``--lidar-calib`` reaches a bag's packets (it was ignored for bags); a bad file is one
+    error at construction, before any message is read."""
+    path, packets = nebula
+    calib = str(shared_data / "velodyne_vlp16_packets" / "VLP16db.yaml")  # zero offsets
+    events = list(BagSource(path, lidar_model="vlp16", lidar_calib=calib).events())
+    plain = PacketDecoder(model="vlp16")
+    with_file = PacketDecoder(model="vlp16", calib_file=calib)
+    payloads, stamps = packets[0]
+    want = with_file.decode_packets(payloads, stamps)
+    np.testing.assert_array_equal(events[0].scan.xyz, want.xyz)
+    assert not np.array_equal(want.xyz, plain.decode_packets(payloads, stamps).xyz)
+    with pytest.raises(CalibrationError, match="nope.yaml: file not found"):
+        BagSource(path, lidar_model="vlp16", lidar_calib=str(tmp_path / "nope.yaml"))
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "mcap"])

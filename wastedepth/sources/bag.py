@@ -212,8 +212,9 @@ class BagSource(Source):
             ``camera_color_optical_frame`` and ``velodyne``.
         lidar_model: ``"vlp16"`` forces VLP-16 decoding of VelodyneScan packets (and gives the
             calibration VLP-16's beam model); None = from the packets' factory byte.
-        cut_azimuth_deg: handed to the packet decoder; a VelodyneScan and a PointCloud2 are
-            already cut revolutions, so it does not re-cut them.
+        lidar_calib: a velodyne-decoder calibration YAML for the VelodyneScan packets (None =
+            the model's own). There is no cut azimuth: a VelodyneScan is a revolution the
+            recording driver already cut, and a PointCloud2 is already points.
 
     Raises:
         InputError: one line naming the file and the problem: a missing path, a file rosbags
@@ -236,12 +237,12 @@ class BagSource(Source):
         camera_frame: str | None = None,
         lidar_frame: str | None = None,
         lidar_model: str | None = None,
-        cut_azimuth_deg: float | None = None,
+        lidar_calib: str | None = None,
     ):
         self.path = Path(path)
         self.name = f"bag:{self.path.name}"
         self._lidar_model = lidar_model
-        self._cut_azimuth_deg = cut_azimuth_deg
+        self._lidar_calib = lidar_calib
         self._closed = threading.Event()
         self._run_decoder = None
         self.camera_frame = self.lidar_frame = None  # the tf frames T_cam_lidar was sought between
@@ -258,6 +259,8 @@ class BagSource(Source):
                 f"{self.path}: a wastedepth wire recording (written by `wastedepth record`), not "
                 "a ROS bag; replay it as a wire recording (`wastedepth up --bag` dispatches it)"
             )
+        if lidar_calib is not None:
+            self._new_decoder()  # a missing or malformed calibration file fails here, at once
         bag = self._open()
         try:
             self._inspect(
@@ -485,7 +488,7 @@ class BagSource(Source):
         """A packet decoder (one per pass over the bag: it tracks the packet clock)."""
         from wastedepth.velodyne import PacketDecoder
 
-        return PacketDecoder(model=self._lidar_model, cut_azimuth_deg=self._cut_azimuth_deg)
+        return PacketDecoder(model=self._lidar_model, calib_file=self._lidar_calib)
 
     def events(self) -> Iterator[Event]:
         """The bag's events in stamp order, as fast as they convert; restartable (each call

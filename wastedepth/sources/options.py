@@ -69,7 +69,7 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
             "--cut-azimuth",
             type=float,
             metavar="DEG",
-            help="LiDAR azimuth where revolutions are cut (default: opposite the camera's view)",
+            help="live/pcap LiDAR azimuth where revolutions are cut (default: opposite the camera)",
         ),
         add("--bag", metavar="PATH", help="ROS 1 .bag, ROS 2 bag folder, or .mcap file"),
         add("--rgb-topic", metavar="TOPIC", help="bag: colour image topic (default: by type)"),
@@ -197,6 +197,9 @@ def _check_flags_apply(args: argparse.Namespace, sim: list[str], real: list[str]
         if given(d) and not (args.velodyne_udp or args.pcap or args.bag):
             raise ConfigError(f"{flag(d)}: only with a Velodyne source (--velodyne-udp, --pcap, "
                               "--bag)")  # fmt: skip
+    if args.cut_azimuth is not None and args.bag is not None:
+        raise ConfigError("--cut-azimuth: only for --velodyne-udp and --pcap (a bag's VelodyneScan "
+                          "messages are revolutions its driver already cut)")  # fmt: skip
     if args.pcap_port != 2368 and args.pcap is None:
         raise ConfigError("--pcap-port: only with --pcap")
     for d in ("camera_fps", "lidar_hz"):
@@ -278,7 +281,7 @@ def _open_real(args, opened: list[Source], file_calib: CalibFile | None) -> bool
                 camera_frame=args.camera_frame,
                 lidar_frame=args.lidar_frame,
                 lidar_model=args.lidar_model,
-                cut_azimuth_deg=_cut_azimuth(args, file_calib),
+                lidar_calib=args.lidar_calib,
             )
         )
         return True
