@@ -31,8 +31,10 @@ from wastedepth.errors import SchemaError
 
 M = TypeVar("M", bound=Message)
 
-# Schema versions this code reads. A newer major version is rejected with reason "version".
-COMPATIBLE_VERSIONS = frozenset({SCHEMA_VERSION})
+# Schema versions this code reads: its own and every older one whose messages still validate (the
+# fields added since are optional), such as recordings written by version 1. A newer version is
+# rejected with reason "version".
+COMPATIBLE_VERSIONS = frozenset({1, SCHEMA_VERSION})
 
 # Rejection reasons (the keys of ServiceStatus.rejected).
 REASONS = ("too_large", "msgpack", "limit", "not_a_map", "wrong_type", "version", "invalid")

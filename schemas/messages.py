@@ -22,7 +22,9 @@ from pydantic import BaseModel, Field, ValidationInfo, model_validator
 from wastedepth.schemas.array import WIRE_CONFIG, Array, Blob, Image
 from wastedepth.schemas.limits import limits_of, over_limit
 
-SCHEMA_VERSION = 1
+# 2: ObjectDepth gained ``occluded`` and ``confidence`` (optional). Readers refuse fields they do
+# not know, so a version-1 reader must see "version" rather than an "invalid" message.
+SCHEMA_VERSION = 2
 
 Name = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")
 Stamp = Field(ge=0, lt=2**63)

@@ -31,6 +31,7 @@ from wastedepth.schemas.export import main as export_main
 from wastedepth.schemas.export import schema_texts
 from wastedepth.schemas.messages import (
     MESSAGES,
+    SCHEMA_VERSION,
     CameraCalibration,
     CameraFrame,
     Detections,
@@ -179,7 +180,7 @@ def test_scan_and_calibration_round_trip():
         (b"\xc1", "msgpack"),
         (msgpack.packb([1, 2]), "not_a_map"),
         (msgpack.packb({"type": "LidarScan", "schema_version": 1}), "wrong_type"),
-        (msgpack.packb({"type": "CameraFrame", "schema_version": 2}), "version"),
+        (msgpack.packb({"type": "CameraFrame", "schema_version": 3}), "version"),
         (msgpack.packb({"type": "CameraFrame"}), "version"),
         (msgpack.packb({"type": "CameraFrame", "schema_version": 1, "robot": "r1"}), "invalid"),
     ],
@@ -249,6 +250,17 @@ def test_object_depths_json_round_trip_and_decode_any():
     assert decode_any(encode(s)) == s
     with pytest.raises(RejectedMessage, match="unknown"):
         decode_any(msgpack.packb({"type": "Other", "schema_version": 1}))
+    # A version-1 payload (no occluded/confidence: what a recording of version 1 holds) still
+    # reads; a version-2 one, which a version-1 reader would refuse, carries the new fields.
+    v1 = msgpack.unpackb(encode(msg))
+    assert v1["schema_version"] == SCHEMA_VERSION == 2 and "occluded" in v1["objects"][0]
+    v1["schema_version"] = 1
+    for obj in v1["objects"]:
+        del obj["occluded"], obj["confidence"]
+    old = decode(msgpack.packb(v1), ObjectDepths)
+    assert old.objects[0].occluded is None and old.model_dump(exclude={"schema_version"}) == (
+        msg.model_dump(exclude={"schema_version"})
+    )
 
 
 def test_bytes_in_json_are_base64url():
