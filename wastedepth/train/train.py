@@ -24,12 +24,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from wastedepth.simulate.scene import CLASSES  # the model learns the simulator's classes
 from wastedepth.train.data import EVAL_SEED0, TRAIN_SEED0, CachedSet, augment, collate, render_cache
 from wastedepth.train.export import export_onnx
 from wastedepth.train.loss import DetectionLoss
 from wastedepth.train.model import WasteDet, decode_xyxy, flatten, make_anchors
-
-CLASSES = ("plastic", "carton", "glass", "metal")
 
 
 class EMA:
