@@ -87,10 +87,9 @@ from wastedepth.services.fusion_objects import (
 from wastedepth.services.fusion_query import (
     AnswerCache,
     BoundedWorker,
-    Coalescer,
+    Recomputer,
     check_query_params,
     needs_recompute,
-    params_key,
 )
 from wastedepth.services.fusion_state import (
     DetectionQueue,
@@ -250,9 +249,15 @@ class FusionService:
         self.last_accept = 0.0
         self.fused_cache = FusedCache()
         self.answers = AnswerCache()
-        self.coalescer = Coalescer()
         self.query_worker = BoundedWorker(
             "query", threads=args.query_workers, backlog=args.query_backlog
+        )
+        self.recompute = Recomputer(
+            self.answer,
+            self.query_worker,
+            busy_text=self.busy_text(),
+            count=rt.count,
+            internal=lambda p, e: rt.rejects.count("internal", f"query {p}: {e!r}", exc_info=True),
         )
 
     # callbacks (zenoh threads) -----------------------------------------------------------
@@ -571,7 +576,7 @@ class FusionService:
     def publish(self, msg: ObjectDepths, fused, dets) -> None:
         self.pub.put(msg)
         self.last_accept = time.monotonic()  # objects are fresh while they are being published
-        self.latest = Latest(msg, fused, dets, self.last_accept)
+        self.serve(Latest(msg, fused, dets, self.last_accept))
         rt = self.rt
         rt.tick("published")
         rt.count("published")
@@ -590,10 +595,17 @@ class FusionService:
             return
         msg = stale_copy(latest.msg, time.time_ns())
         self.pub.put(msg)
-        self.latest = Latest(msg, latest.fused, latest.dets, latest.published_mono)
+        self.serve(Latest(msg, latest.fused, latest.dets, latest.published_mono))
         self.rt.count("stale_published")
 
     # query -------------------------------------------------------------------------------
+    def serve(self, latest: Latest) -> None:
+        """Queries are answered from ``latest`` from now on; the recomputations asked lately
+        start for it at once (see :class:`fusion_query.Recomputer`)."""
+        self.latest = latest
+        self.answers.advance(latest)
+        self.recompute.new_latest(latest)
+
     def on_query(self, req) -> list[tuple[str, bytes, str]] | None:
         """Answer a query: at once from the latest objects, or, when it recomputes another
         method or shrink, on the bounded worker (None: answered later; ``busy`` when full)."""
@@ -603,23 +615,15 @@ class FusionService:
         if latest is None:
             raise InputError(f"{self.robot}: no objects yet")
         self.rt.tick("queries")
+        recompute = needs_recompute(latest.msg, p)
+        if recompute:
+            self.recompute.asked(p)
         hit = self.answers.get(latest, p)
         if hit is not None:
             return hit
-        if not needs_recompute(latest.msg, p):
+        if not recompute:
             return self.answer(latest, p)
-        key = params_key(p)
-        key = None if key is None else (latest, key)
-        if key is not None:
-            joined = self.coalescer.join(key, req)
-            if joined == "joined":
-                return None  # answered with the result being computed
-            if joined == "full":
-                self.busy()
-        if not self.query_worker.submit(lambda: self.answer_later(key, req, latest, p)):
-            for waiting in self.coalescer.finish(key) if key is not None else ():
-                if waiting is not req:
-                    waiting.fail(self.busy_text())
+        if not self.recompute.submit(req, latest, p):
             self.busy()
         return None
 
@@ -641,21 +645,6 @@ class FusionService:
         out = [(keys.query_objects(self.robot), payload, enc)]
         self.answers.put(latest, p, out)
         return out
-
-    def answer_later(self, key, req, latest: Latest, p: dict) -> None:
-        """Recompute once (on the worker) and answer ``req`` and the queries that joined it."""
-        try:
-            result, error = self.answer(latest, p), None
-        except WastedepthError as e:
-            result, error = None, str(e)
-        except Exception as e:  # a bug: counted, answered, the worker goes on
-            self.rt.rejects.count("internal", f"query {req.selector[:80]}: {e!r}", exc_info=True)
-            result, error = None, f"internal error: {type(e).__name__}"
-        for r in [req] if key is None else self.coalescer.finish(key):
-            if error is None:
-                r.answer(result)
-            else:
-                r.fail(error)
 
 
 # The calibration source of a robot that serves no calibration queryable: its publications.

@@ -4,12 +4,17 @@
   of range before anything is computed; the error quotes at most :data:`QUOTE` characters of
   what was sent (an error text echoing 10 kB of a selector helps nobody).
 - :func:`needs_recompute`: whether a query asks for another method or shrink than published.
-- :class:`AnswerCache`: the answers given for the latest objects, so that a thousand clients
-  asking for the same method recompute it once per frame.
+- :class:`AnswerCache`: the answers given for the latest objects, by their exact parameters, so
+  that a thousand clients asking for the same method recompute it once per frame (answers are
+  deterministic for one frame and one parameter set).
 - :class:`Coalescer`: queries asking what is being recomputed wait for that one result
   instead of each queueing its own.
 - :class:`BoundedWorker`: the threads that recompute, with a bounded backlog: a query that
   finds it full is answered ``busy`` at once instead of timing out behind the others.
+- :class:`HotParams` + :class:`Recomputer`: the recomputing parameter sets asked lately are
+  computed for each new frame as soon as it is published, before their queries come, so that
+  those queries find their answer cached (or join the computation under way) instead of
+  waiting for a fresh estimation each.
 """
 
 from __future__ import annotations
@@ -18,12 +23,13 @@ import logging
 import math
 import queue
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 
 from wastedepth.services.fusion_objects import QUERY_PARAMETERS
 
-from wastedepth.errors import InputError
+from wastedepth.errors import InputError, WastedepthError
 
 log = logging.getLogger(__name__)
 
@@ -108,32 +114,45 @@ class Coalescer:
 
 
 class AnswerCache:
-    """Answers given for the latest objects, by their parameters (those without ``max_age``,
-    whose answer depends on when it is asked); a new latest empties it. Thread-safe."""
+    """Answers given for the latest objects, by their exact parameters (those without
+    ``max_age``, whose answer depends on when it is asked); at most ``size``. Thread-safe.
+
+    :meth:`advance` (a new latest) empties it; an answer computed for a latest that is no
+    longer the current one is not kept (a slow recomputation for the frame before must not
+    evict the answers for this one). Without any :meth:`advance`, the first :meth:`put` of
+    another latest advances to it.
+    """
 
     def __init__(self, size: int = 32):
         self._latest: object = None
         self._d: OrderedDict[tuple, list] = OrderedDict()
         self._size = size
         self._lock = threading.Lock()
+        self._advanced = False
 
-    @staticmethod
-    def _key(p: dict) -> tuple | None:
-        return params_key(p)
+    def advance(self, latest) -> None:
+        """``latest`` is now the one answered: the answers for any other are dropped."""
+        with self._lock:
+            self._advanced = True
+            if latest is not self._latest:
+                self._latest = latest
+                self._d.clear()
 
     def get(self, latest, p: dict) -> list | None:
-        key = self._key(p)
+        key = params_key(p)
         with self._lock:
             if key is None or latest is not self._latest:
                 return None
             return self._d.get(key)
 
     def put(self, latest, p: dict, answer: list) -> None:
-        key = self._key(p)
+        key = params_key(p)
         if key is None:
             return
         with self._lock:
             if latest is not self._latest:
+                if self._advanced:
+                    return
                 self._latest = latest
                 self._d.clear()
             self._d[key] = answer
@@ -183,3 +202,154 @@ class BoundedWorker:
                 break
         for t in self._threads:
             t.join(timeout)
+
+    def waiting(self) -> int:
+        """Jobs submitted and not yet started (approximate: other threads move it)."""
+        return self._q.qsize()
+
+    @property
+    def backlog(self) -> int:
+        return self._q.maxsize
+
+
+class HotParams:
+    """The recomputing parameter sets (parsed, as :func:`params_key` keys them) asked within
+    the last ``horizon_s`` seconds, at most ``size`` of them, the most recently asked kept.
+    Thread-safe; the clock is ``time.monotonic`` unless told."""
+
+    def __init__(self, size: int = 4, horizon_s: float = 2.0):
+        self._d: OrderedDict[tuple, tuple[dict, float]] = OrderedDict()
+        self._size, self._horizon = size, horizon_s
+        self._lock = threading.Lock()
+
+    def asked(self, p: dict, now: float | None = None) -> None:
+        key = params_key(p)
+        if key is None or self._size < 1:
+            return
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self._d[key] = (p, now)
+            self._d.move_to_end(key)
+            while len(self._d) > self._size:
+                self._d.popitem(last=False)
+
+    def recent(self, now: float | None = None) -> list[dict]:
+        """The parameter sets asked within the horizon, the most recent first."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            for key in [k for k, (_, t) in self._d.items() if now - t > self._horizon]:
+                del self._d[key]
+            return [p for p, _ in reversed(self._d.values())]
+
+
+class _Precompute:
+    """The placeholder request of a computation started for a new frame, before any query."""
+
+    def answer(self, replies) -> None:
+        pass
+
+    def fail(self, text: str) -> None:
+        pass
+
+
+PRECOMPUTE = _Precompute()
+
+
+class Recomputer:
+    """Recomputing queries: coalesced by (latest, parameters), run on ``worker``, answered
+    ``busy`` at once when it is full, and computed ahead for the parameter sets asked lately.
+
+    ``compute(latest, p)`` returns the replies (and caches them); :meth:`submit` takes a query
+    that needs it (False: the worker is full, the caller answers ``busy``); :meth:`new_latest`
+    is told each new latest and starts the computations of :class:`HotParams`' sets for it,
+    using at most half of the worker's backlog, so that real queries keep room. A computation
+    for a latest already replaced, that no query waits for, is skipped. :meth:`asked` is told
+    every recomputing query, answered from the cache or not (what is asked stays hot).
+    ``count(name, n)`` counts ``queries_busy``, ``precomputed`` and ``precompute_skipped``;
+    ``internal(p, e)`` an unexpected exception of ``compute`` for ``p`` (a bug: the queries get
+    an error, the worker goes on).
+    """
+
+    def __init__(
+        self,
+        compute: Callable[[object, dict], list],
+        worker: BoundedWorker,
+        *,
+        busy_text: str,
+        count: Callable[[str, int], None],
+        internal: Callable[[dict, Exception], None],
+        hot: HotParams | None = None,
+    ):
+        self._compute, self.worker = compute, worker
+        self.busy_text, self._count, self._internal = busy_text, count, internal
+        self.hot = hot if hot is not None else HotParams()
+        self.coalescer = Coalescer()
+        self._current: object = None
+
+    def submit(self, req, latest, p: dict) -> bool:
+        """Answer ``req`` (later) with ``compute(latest, p)``; False when the worker is full
+        (``req`` is then the caller's to answer busy; queries that joined it are answered busy
+        here)."""
+        key = params_key(p)
+        key = None if key is None else (latest, key)
+        if key is not None:
+            joined = self.coalescer.join(key, req)
+            if joined == "joined":
+                return True
+            if joined == "full":
+                return False
+        if self.worker.submit(lambda: self._run(key, req, latest, p)):
+            return True
+        others = [r for r in self.coalescer.finish(key) if r is not req] if key else []
+        for r in others:
+            r.fail(self.busy_text)
+        self._count("queries_busy", sum(r is not PRECOMPUTE for r in others))
+        return False
+
+    def asked(self, p: dict) -> None:
+        """A query asked to recompute ``p`` (keeps it among the sets computed ahead)."""
+        self.hot.asked(p)
+
+    def new_latest(self, latest) -> None:
+        """``latest`` is served from now on: compute the lately asked parameter sets for it."""
+        self._current = latest
+        room = self.worker.backlog // 2
+        for p in self.hot.recent():
+            if self.worker.waiting() >= room:
+                return
+            key = (latest, params_key(p))
+            if self.coalescer.join(key, PRECOMPUTE) != "first":
+                continue
+            if not self.worker.submit(lambda key=key, p=p: self._run(key, PRECOMPUTE, latest, p)):
+                for r in self.coalescer.finish(key):
+                    if r is not PRECOMPUTE:
+                        r.fail(self.busy_text)
+                        self._count("queries_busy", 1)
+                return
+
+    def _run(self, key, req, latest, p: dict) -> None:
+        """On the worker: compute once, answer ``req`` and the queries that joined it."""
+        if req is PRECOMPUTE and latest is not self._current:
+            waiting = [r for r in self.coalescer.finish(key) if r is not PRECOMPUTE]
+            if not waiting:
+                self._count("precompute_skipped", 1)
+                return
+            key, req = None, waiting  # queries joined it meanwhile: answer them
+        try:
+            result, error = self._compute(latest, p), None
+        except WastedepthError as e:
+            result, error = None, str(e)
+        except Exception as e:  # a bug: counted by the service, answered, the worker goes on
+            self._internal(p, e)
+            result, error = None, f"internal error: {type(e).__name__}"
+        if req is PRECOMPUTE:
+            self._count("precomputed", 1)
+        if key is not None:
+            reqs = self.coalescer.finish(key)
+        else:
+            reqs = req if isinstance(req, list) else [req]
+        for r in reqs:
+            if error is None:
+                r.answer(result)
+            else:
+                r.fail(error)

@@ -3,8 +3,9 @@ a router on loopback, the real pipeline (slowed down where a test needs the work
 
 Recomputing queries run on a bounded worker: those asking for what is being recomputed wait for
 that result (one estimation for all of them), those finding the worker full are answered
-``busy`` at once; none goes unanswered. Bad parameters are refused quoting at most 80
-characters.
+``busy`` at once; none goes unanswered. The parameter sets asked lately are computed for each
+new frame before they are asked again, and the answers for one frame are not evicted by a late
+computation for the frame before. Bad parameters are refused quoting at most 80 characters.
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ from factories import detections_message, make_calibration, make_camera, small_l
 from harness import free_port, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
+from wastedepth.schemas.codec import decode
 from wastedepth.schemas.convert import calibration_to_msg
-from wastedepth.schemas.messages import CameraFrame
+from wastedepth.schemas.messages import CameraFrame, ObjectDepths
 from wastedepth.services.common import ServiceRuntime
 from wastedepth.services.fusion import FusionService, build_parser
+from wastedepth.services.fusion_query import AnswerCache
 
 from wastedepth.transport import Transport, make_config, open_router
 
@@ -29,14 +32,19 @@ W, H = 160, 120
 
 
 class SlowPipeline:
-    """The real pipeline; its estimation takes ``delay_s`` longer and is counted."""
+    """The real pipeline; its estimation takes ``delay_s`` longer (only for the (method,
+    shrink) ``only`` when given) and is counted (``asked``: the (method, shrink) of each)."""
 
-    def __init__(self, pipe, delay_s: float):
-        self._pipe, self.delay_s, self.estimates = pipe, delay_s, 0
+    def __init__(self, pipe, delay_s: float, only: tuple | None = None):
+        self._pipe, self.delay_s, self.only, self.estimates = pipe, delay_s, only, 0
+        self.asked: list[tuple] = []
 
     def estimate(self, *args, **kw):
         self.estimates += 1
-        time.sleep(self.delay_s)
+        asked = (kw.get("method"), kw.get("shrink"))
+        self.asked.append(asked)
+        if self.only is None or asked == self.only:
+            time.sleep(self.delay_s)
         return self._pipe.estimate(*args, **kw)
 
     def __getattr__(self, name):
@@ -54,16 +62,7 @@ def _serve(*flags: str):
     calib = make_calibration(make_camera(W, H, 150.0))
     svc.apply_calibration("test", calibration_to_msg(ROBOT, calib, small_lidar(), time.time_ns()))
     t.queryable(keys.query_objects(ROBOT), svc.on_query)
-    now = time.time_ns()
-    depth = Image.depth(np.full((H, W), 1500, np.uint16))
-    frame = CameraFrame(
-        robot=ROBOT, frame_id="q-0", seq=0, stamp_ns=now, depth=depth, published_ns=0
-    )
-    svc.on_frame(keys.camera_frame(ROBOT), frame)
-    det = detections_message("q-0", now, [[40, 30, 80, 60]], robot=ROBOT, size=(W, H))
-    svc.on_detections(keys.detections(ROBOT, "det"), det)
-    svc.step(0.0)
-    assert svc.latest is not None
+    _publish_frame(svc, 0)
 
     def close():
         rt.stop.set()
@@ -74,6 +73,20 @@ def _serve(*flags: str):
 
     wait_for(lambda: client.get(keys.query_objects(ROBOT), timeout=0.5), 10, "the queryable")
     return svc, client, close
+
+
+def _publish_frame(svc, i: int) -> None:
+    """Frame ``q-<i>`` and its detections into the service, fused and published."""
+    now = time.time_ns()
+    depth = Image.depth(np.full((H, W), 1500 + 10 * i, np.uint16))
+    frame = CameraFrame(
+        robot=ROBOT, frame_id=f"q-{i}", seq=i, stamp_ns=now, depth=depth, published_ns=0
+    )
+    svc.on_frame(keys.camera_frame(ROBOT), frame)
+    det = detections_message(f"q-{i}", now, [[40, 30, 80, 60]], robot=ROBOT, size=(W, H))
+    svc.on_detections(keys.detections(ROBOT, "det"), det)
+    svc.step(0.0)
+    assert svc.latest is not None and svc.latest.msg.frame_id == f"q-{i}"
 
 
 def _ask_all(client, selectors: list[str]) -> list:
@@ -123,3 +136,59 @@ def test_bad_parameters_are_refused_briefly():
             assert len(r.error) < 250 and "x" * 81 not in r.error, r.error
     finally:
         close()
+
+
+def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again():
+    svc, client, close = _serve()
+    try:
+        slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0)
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
+        (r,) = client.get(sel, timeout=2.0)
+        assert r.error is None and slow.asked.count(("median", 0.3)) == 1
+        _publish_frame(svc, 1)
+        wait_for(lambda: svc.rt.counters["precomputed"] == 1, 10, "the computation ahead")
+        assert slow.asked.count(("median", 0.3)) == 2, slow.asked
+        (r,) = client.get(sel, timeout=2.0)  # from the cache: no third estimation
+        msg = decode(r.payload, ObjectDepths)
+        assert (msg.frame_id, msg.method, msg.shrink) == ("q-1", "median", 0.3)
+        assert slow.asked.count(("median", 0.3)) == 2, slow.asked
+    finally:
+        close()
+
+
+def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
+    svc, client, close = _serve()
+    try:
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
+        (r,) = client.get(sel, timeout=2.0)
+        assert r.error is None
+        slow = svc.pipeline = SlowPipeline(svc.pipeline, 1.0, only=("median", 0.3))
+        for i in (1, 2, 3):  # frame 1's computation runs; 2's waits and is overtaken by 3
+            _publish_frame(svc, i)
+        wait_for(
+            lambda: svc.rt.counters["precomputed"] == 2,
+            20,
+            "frames 1 and 3 computed",
+            logs=lambda: f"{dict(svc.rt.counters)} {slow.asked}",
+        )
+        assert svc.rt.counters["precompute_skipped"] == 1
+        assert slow.asked.count(("median", 0.3)) == 2, slow.asked
+        (r,) = client.get(sel, timeout=2.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-3"
+        assert slow.asked.count(("median", 0.3)) == 2, "frame 3's answer came from the cache"
+    finally:
+        close()
+
+
+def test_an_answer_for_the_frame_before_does_not_evict_this_frames():
+    cache, older, newer = AnswerCache(), object(), object()
+    p = {"method": "median", "shrink": 0.3}
+    cache.advance(older)
+    cache.advance(newer)
+    cache.put(newer, p, ["new"])
+    cache.put(older, p, ["old"])  # a slow recomputation for the frame before, finishing late
+    assert cache.get(newer, p) == ["new"]
+    assert cache.get(older, p) is None
+    assert cache.get(newer, {**p, "max_age": 1.0}) is None  # depends on when it is asked
+    cache.advance(older)
+    assert cache.get(older, p) is None
