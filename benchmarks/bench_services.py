@@ -13,7 +13,10 @@
    sent on schedule whatever the answers do), ``--recompute`` of them (20 %) asking for another
    method and shrink: latency p99 of the answered, and the unanswered counted apart from the
    ``busy`` answers (the bounded recomputing worker refusing at once) and other errors; the
-   same rate with no recomputing query as the baseline, in the same run.
+   same rate with no recomputing query as the baseline, in the same run. Latencies run from
+   when a query was sent; how late the generator sent them is reported apart. The floor, in
+   the same moments: a bare queryable in its own process answering fusion's payload, asked
+   every 10th slot beside fusion by the same clients.
 
     python benchmarks/bench_services.py --minutes 5
     python benchmarks/bench_services.py --seconds 30      # a short run
@@ -211,37 +214,78 @@ def query_benchmark(
 
 
 RECOMPUTE = (("median", 0.3), ("average", 0.4), ("centre", 0.2), ("trimmed", 0.4))
+# Part 4's floor: a bare queryable in its own process, answering the same payload as fusion
+# without any work, asked every FLOOR_EVERY-th query slot beside fusion (same clients, same
+# router, same moment): what the transport, Python and the machine's load cost a query.
+FLOOR_ROBOT = "bench-floor"
+FLOOR_EVERY = 10
+
+
+def serve_floor(endpoint: str, robot: str) -> None:
+    """The floor's queryable (``--_floor``): fusion's plain answer, fetched once, replied to
+    every query on ``keys.query_objects(FLOOR_ROBOT)`` through the same :class:`Transport`
+    wrapper, until stdin closes or SIGINT."""
+    t = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+    deadline = time.monotonic() + 30
+    replies = []
+    while not replies and time.monotonic() < deadline:
+        replies = [r for r in t.get(keys.query_objects(robot), timeout=1.0) if r.payload]
+    if not replies:
+        raise SystemExit("floor: fusion never answered")
+    answer = [(keys.query_objects(FLOOR_ROBOT), replies[0].payload, replies[0].encoding)]
+    t.queryable(keys.query_objects(FLOOR_ROBOT), lambda req: answer)
+    print("ready", flush=True)
+    try:
+        sys.stdin.read()
+    except KeyboardInterrupt:  # the benchmark stops its processes with SIGINT
+        pass
+    t.close()
 
 
 def query_rate_benchmark(
     endpoint: str, robot: str, seconds: float, rate: float, recompute: float, seed: int = 0
 ):
     """Open-loop queries at ``rate``/s for ``seconds``; a ``recompute`` fraction of them ask for
-    another method and shrink (a few combinations, as clients with their own preference would).
-    Returns (latencies ms of ok answers, Counter of outcomes: ok, busy, error, unanswered)."""
+    another method and shrink (a few combinations, as clients with their own preference would;
+    each client process draws its own with ``seed``).
+
+    A query's latency runs from when it was sent to its first reply (the clock read first in
+    the reply callback); a query the generator sends late (its own CPU, the machine's load) is
+    measured from when it was sent, and how late it was is returned apart (``late_ms``), with
+    the generator's own CPU time. Returns (latencies ms of ok answers by kind ``plain`` /
+    ``recompute``, Counter of outcomes: ok, busy, error, unanswered, ..., lateness ms of each
+    query sent)."""
     import zenoh
 
     client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     key = keys.query_objects(robot)
     lock = threading.Lock()
-    lat: list[float] = []
+    lat: dict[str, list[float]] = {"plain": [], "recompute": [], "floor": []}
     outcome: collections.Counter = collections.Counter()
-    pending: dict[int, float] = {}
-    rng = np.random.default_rng(0)
+    pending: dict[object, tuple[float, str]] = {}
+    rng = np.random.default_rng(seed)
 
-    def start(i: int, selector: str) -> None:
+    def start(i: object, selector: str, kind: str) -> None:
         first = [True]
 
         def on_reply(reply) -> None:
+            t = time.perf_counter()
             with lock:
                 if not first[0]:
                     outcome["extra_reply"] += 1
                     return
                 first[0] = False
-                t0 = pending.pop(i, None)
-                if reply.ok is not None:
+                t0, _ = pending.pop(i, (None, kind))
+                if t0 is None:  # answered after its timeout was counted
+                    outcome["late_reply"] += 1
+                elif kind == "floor":
+                    if reply.ok is not None:
+                        lat[kind].append((t - t0) * 1e3)
+                    else:
+                        outcome["floor_error"] += 1
+                elif reply.ok is not None:
                     outcome["ok"] += 1
-                    lat.append((time.perf_counter() - t0) * 1e3)
+                    lat[kind].append((t - t0) * 1e3)
                 elif reply.err.payload.to_string().startswith("busy"):
                     outcome["busy"] += 1
                 else:
@@ -250,10 +294,10 @@ def query_rate_benchmark(
         def on_end() -> None:
             with lock:
                 if pending.pop(i, None) is not None:
-                    outcome["unanswered"] += 1
+                    outcome["floor_unanswered" if kind == "floor" else "unanswered"] += 1
 
         with lock:
-            pending[i] = time.perf_counter()
+            pending[i] = (time.perf_counter(), kind)
         client.session.get(
             selector,
             zenoh.handlers.Callback(on_reply, on_end),
@@ -262,21 +306,24 @@ def query_rate_benchmark(
             timeout=1.0,
         )
 
+    floor_key = keys.query_objects(FLOOR_ROBOT)
     n = int(seconds * rate)
+    late_ms = np.zeros(n)
+    cpu0 = os.times()
     t_start = time.perf_counter()
-    late = 0
     for i in range(n):
         due = t_start + i / rate
         wait = due - time.perf_counter()
         if wait > 0:
             time.sleep(wait)
-        elif wait < -0.01:
-            late += 1
-        sel = key
+        sel, kind = key, "plain"
         if rng.random() < recompute:
             m, sh = RECOMPUTE[rng.integers(len(RECOMPUTE))]
-            sel = f"{key}?method={m};shrink={sh}"
-        start(i, sel)
+            sel, kind = f"{key}?method={m};shrink={sh}", "recompute"
+        late_ms[i] = max(0.0, time.perf_counter() - due) * 1e3
+        start(i, sel, kind)
+        if i % FLOOR_EVERY == 0:
+            start(("floor", i), floor_key, "floor")
     sent_s = time.perf_counter() - t_start
     deadline = time.monotonic() + 3.0
     while time.monotonic() < deadline:
@@ -284,14 +331,18 @@ def query_rate_benchmark(
             if not pending:
                 break
         time.sleep(0.05)
+    cpu1 = os.times()
+    wall = time.perf_counter() - t_start
     with lock:
-        outcome["unanswered"] += len(pending)
+        outcome["unanswered"] += sum(kind != "floor" for _, kind in pending.values())
         outcome["sent"] = n
-        outcome["sent_late_10ms"] = late
+        outcome["sent_late_10ms"] = int(np.count_nonzero(late_ms > 10))
         outcome["achieved_rate"] = int(n / sent_s)
-        lat = list(lat)
+        outcome["cpu_ms"] = int((cpu1.user + cpu1.system - cpu0.user - cpu0.system) * 1e3)
+        outcome["wall_ms"] = int(wall * 1e3)
+        lat = {k: list(v) for k, v in lat.items()}
     client.close()
-    return lat, outcome
+    return lat, outcome, late_ms.tolist()
 
 
 def query_rate_procs(endpoint, robot, seconds, rate, recompute, procs: int):
@@ -304,24 +355,49 @@ def query_rate_procs(endpoint, robot, seconds, rate, recompute, procs: int):
         subprocess.Popen([*cmd, str(rate / procs), str(recompute), str(i)], stdout=subprocess.PIPE)
         for i in range(procs)
     ]
-    lat: list[float] = []
+    lat: dict[str, list[float]] = {"plain": [], "recompute": [], "floor": []}
     outcome: collections.Counter = collections.Counter()
+    late: list[float] = []
+    rates, walls = [], []
     for pr in ps:
         out, _ = pr.communicate(timeout=seconds + 60)
         got = json.loads(out.decode().strip().splitlines()[-1])
-        lat += got["lat"]
+        for k, v in got["lat"].items():
+            lat[k] += v
+        rates.append(got["outcome"].pop("achieved_rate"))
+        walls.append(got["outcome"].pop("wall_ms"))
         outcome.update(got["outcome"])
-    return lat, outcome
+        late += got["late_ms"]
+    outcome["achieved_rate"] = sum(rates)
+    outcome["wall_ms"] = max(walls)
+    return lat, outcome, late
 
 
-def print_query_rate(name: str, lat, outcome) -> None:
+def print_query_rate(name: str, lat: dict, outcome, late_ms, procs: int) -> None:
     o = dict(outcome)
+    late = np.asarray(late_ms, float)
+    cpu = o.pop("cpu_ms") / max(1, o.pop("wall_ms"))
     print(
-        f"{name}: sent {o.pop('sent')} at {o.pop('achieved_rate')}/s "
-        f"({o.pop('sent_late_10ms')} sent > 10 ms late); "
-        + ", ".join(f"{k} {v}" for k, v in o.items())
+        f"{name}: sent {o.pop('sent')} at {o.pop('achieved_rate')}/s; "
+        + ", ".join(f"{k} {v}" for k, v in o.items() if k != "sent_late_10ms")
     )
-    print("  " + stats("latency of answered queries", lat) + "   (target p99 <= 20, no unanswered)")
+    print(
+        f"  generator: sent late by median {np.median(late):.1f} p99 "
+        f"{np.percentile(late, 99):.1f} max {late.max():.1f} ms "
+        f"({o['sent_late_10ms']} > 10 ms; not in the latencies), "
+        f"its {procs} processes' CPU {cpu:.0%} of a core"
+    )
+    every = [*lat["plain"], *lat["recompute"]]
+    print(
+        "  " + stats("latency of answered queries", every) + "   (target p99 <= 20, no unanswered)"
+    )
+    for kind in ("plain", "recompute"):
+        if lat[kind]:
+            print("    " + stats(kind, lat[kind]))
+    print(
+        "  "
+        + stats(f"floor (a bare queryable, every {FLOOR_EVERY}th slot, same clients)", lat["floor"])
+    )
 
 
 def main() -> int:
@@ -346,15 +422,19 @@ def main() -> int:
     )
     p.add_argument("--query-procs", type=int, default=4, help="client processes of part 4")
     p.add_argument("--_query-worker", nargs=6, help=argparse.SUPPRESS)
+    p.add_argument("--_floor", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args._query_worker:
         import json
 
         ep, robot, secs, rate, frac, seed = args._query_worker
-        lat, outcome = query_rate_benchmark(
+        lat, outcome, late = query_rate_benchmark(
             ep, robot, float(secs), float(rate), float(frac), int(seed)
         )
-        print(json.dumps({"lat": lat, "outcome": dict(outcome)}))
+        print(json.dumps({"lat": lat, "outcome": dict(outcome), "late_ms": late}))
+        return 0
+    if args._floor:
+        serve_floor(*args._floor)
         return 0
     if args.hop_only:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -391,16 +471,30 @@ def main() -> int:
             return 1
         got.clear()
         if args.query_rate_only:
+            floor = subprocess.Popen(
+                [sys.executable, __file__, "--_floor", endpoint, robot],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+            )
+            procs.append(floor)
+            if floor.stdout.readline().strip() != b"ready":
+                print("the floor's queryable did not start", file=sys.stderr)
+                return 1
             for name, frac in (
                 ("baseline, no recomputing", 0.0),
                 (f"{args.recompute:.0%} recomputing", args.recompute),
             ):
-                lat, outcome = query_rate_procs(
+                lat, outcome, late = query_rate_procs(
                     endpoint, robot, args.query_seconds, args.query_rate, frac, args.query_procs
                 )
                 print_query_rate(
-                    f"== 4. query endpoint at {args.query_rate:.0f}/s, {name}", lat, outcome
+                    f"== 4. query endpoint at {args.query_rate:.0f}/s, {name}",
+                    lat,
+                    outcome,
+                    late,
+                    args.query_procs,
                 )
+                print(f"  load average {os.getloadavg()[0]:.1f}", flush=True)
             status_raw: dict = {}
             client.subscribe_raw(keys.status(robot), lambda k, pl: status_raw.__setitem__(k, pl))
             time.sleep(1.5)
@@ -409,8 +503,11 @@ def main() -> int:
             for _k, pl in sorted(status_raw.items()):
                 st = decode(pl, ServiceStatus)
                 if st.service == "fusion":
-                    busy = st.counters.get("queries_busy", 0)
-                    print(f"  fusion: queries_busy {busy}, rejected {st.rejected}")
+                    c = {
+                        k: st.counters.get(k, 0)
+                        for k in ("queries_busy", "precomputed", "precompute_skipped")
+                    }
+                    print(f"  fusion: {c}, rejected {st.rejected}")
             return 0
         print(f"pipeline streaming; measuring for {run_s:.0f} s", flush=True)
         start = time.monotonic()
