@@ -301,9 +301,11 @@ class Recomputer:
         if self.worker.submit(lambda: self._run(key, req, latest, p)):
             return True
         others = [r for r in self.coalescer.finish(key) if r is not req] if key else []
+        others = [r for r in others if r is not PRECOMPUTE]
         for r in others:
             r.fail(self.busy_text)
-        self._count("queries_busy", sum(r is not PRECOMPUTE for r in others))
+        if others:
+            self._count("queries_busy", len(others))
         return False
 
     def asked(self, p: dict) -> None:
@@ -329,12 +331,12 @@ class Recomputer:
 
     def _run(self, key, req, latest, p: dict) -> None:
         """On the worker: compute once, answer ``req`` and the queries that joined it."""
+        reqs = None
         if req is PRECOMPUTE and latest is not self._current:
-            waiting = [r for r in self.coalescer.finish(key) if r is not PRECOMPUTE]
-            if not waiting:
+            reqs = [r for r in self.coalescer.finish(key) if r is not PRECOMPUTE]
+            if not reqs:
                 self._count("precompute_skipped", 1)
-                return
-            key, req = None, waiting  # queries joined it meanwhile: answer them
+                return  # queries that joined it meanwhile are answered below
         try:
             result, error = self._compute(latest, p), None
         except WastedepthError as e:
@@ -344,10 +346,8 @@ class Recomputer:
             result, error = None, f"internal error: {type(e).__name__}"
         if req is PRECOMPUTE:
             self._count("precomputed", 1)
-        if key is not None:
-            reqs = self.coalescer.finish(key)
-        else:
-            reqs = req if isinstance(req, list) else [req]
+        if reqs is None:
+            reqs = [req] if key is None else self.coalescer.finish(key)
         for r in reqs:
             if error is None:
                 r.answer(result)
