@@ -70,7 +70,7 @@ def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subpr
         det += ["--names", args.names]
     procs = []
     for name, extra in (
-        ("fusion", []),
+        ("fusion", ["--query-ahead", str(args.query_ahead)]),
         ("detector", det),
         ("ingest", ["--scenario", args.scenario]),
     ):
@@ -286,10 +286,10 @@ def query_rate_benchmark(
                 elif reply.ok is not None:
                     outcome["ok"] += 1
                     lat[kind].append((t - t0) * 1e3)
-                elif reply.err.payload.to_string().startswith("busy"):
+                elif (text := reply.err.payload.to_string()).startswith("busy"):
                     outcome["busy"] += 1
-                else:
-                    outcome["error"] += 1
+                else:  # by its text: a router's "Timeout" is an unanswered query too
+                    outcome[f"error {text[:40]!r}"] += 1
 
         def on_end() -> None:
             with lock:
@@ -421,6 +421,12 @@ def main() -> int:
         help="only part 4 (the pipeline streams meanwhile), for --query-seconds",
     )
     p.add_argument("--query-procs", type=int, default=4, help="client processes of part 4")
+    p.add_argument(
+        "--query-ahead",
+        type=int,
+        default=4,
+        help="fusion's --query-ahead (0: recompute only when asked, to compare)",
+    )
     p.add_argument("--_query-worker", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--_floor", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -505,9 +511,18 @@ def main() -> int:
                 if st.service == "fusion":
                     c = {
                         k: st.counters.get(k, 0)
-                        for k in ("queries_busy", "precomputed", "precompute_skipped")
+                        for k in (
+                            "queries_busy",
+                            "recompute_cached",
+                            "recompute_joined",
+                            "recompute_queued",
+                            "precomputed",
+                            "precompute_skipped",
+                        )
                     }
-                    print(f"  fusion: {c}, rejected {st.rejected}")
+                    print(
+                        f"  fusion (--query-ahead {args.query_ahead}): {c}, rejected {st.rejected}"
+                    )
             return 0
         print(f"pipeline streaming; measuring for {run_s:.0f} s", flush=True)
         start = time.monotonic()

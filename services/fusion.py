@@ -87,6 +87,7 @@ from wastedepth.services.fusion_objects import (
 from wastedepth.services.fusion_query import (
     AnswerCache,
     BoundedWorker,
+    HotParams,
     Recomputer,
     check_query_params,
     needs_recompute,
@@ -212,6 +213,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="recomputing queries waiting for a worker; more are answered busy (default 8)",
     )
+    p.add_argument(
+        "--query-ahead",
+        type=int,
+        default=4,
+        metavar="N",
+        help="recompute the N parameter sets asked within the last 2 s for each new frame "
+        "before they are asked again (default 4; 0: only when asked)",
+    )
     add_limit_arguments(p)
 
 
@@ -258,6 +267,7 @@ class FusionService:
             busy_text=self.busy_text(),
             count=rt.count,
             internal=lambda p, e: rt.rejects.count("internal", f"query {p}: {e!r}", exc_info=True),
+            hot=HotParams(size=args.query_ahead),
         )
 
     # callbacks (zenoh threads) -----------------------------------------------------------
@@ -620,6 +630,8 @@ class FusionService:
             self.recompute.asked(p)
         hit = self.answers.get(latest, p)
         if hit is not None:
+            if recompute:
+                self.rt.count("recompute_cached")
             return hit
         if not recompute:
             return self.answer(latest, p)
@@ -694,6 +706,8 @@ def check_arguments(args: argparse.Namespace) -> None:
     ):
         if n < 1:
             raise ConfigError(f"{flag}: expected an integer >= 1, got {n}")
+    if args.query_ahead < 0:
+        raise ConfigError(f"--query-ahead: expected an integer >= 0, got {args.query_ahead}")
     limits_from_args(args)
 
 

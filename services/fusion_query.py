@@ -265,7 +265,9 @@ class Recomputer:
     using at most half of the worker's backlog, so that real queries keep room. A computation
     for a latest already replaced, that no query waits for, is skipped. :meth:`asked` is told
     every recomputing query, answered from the cache or not (what is asked stays hot).
-    ``count(name, n)`` counts ``queries_busy``, ``precomputed`` and ``precompute_skipped``;
+    ``count(name, n)`` counts ``queries_busy``, ``recompute_joined`` (a query that joined a
+    computation under way), ``recompute_queued`` (one that queued its own), ``precomputed`` and
+    ``precompute_skipped``;
     ``internal(p, e)`` an unexpected exception of ``compute`` for ``p`` (a bug: the queries get
     an error, the worker goes on).
     """
@@ -295,10 +297,12 @@ class Recomputer:
         if key is not None:
             joined = self.coalescer.join(key, req)
             if joined == "joined":
+                self._count("recompute_joined", 1)
                 return True
             if joined == "full":
                 return False
         if self.worker.submit(lambda: self._run(key, req, latest, p)):
+            self._count("recompute_queued", 1)
             return True
         others = [r for r in self.coalescer.finish(key) if r is not req] if key else []
         others = [r for r in others if r is not PRECOMPUTE]

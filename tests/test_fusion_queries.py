@@ -14,6 +14,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 from factories import detections_message, make_calibration, make_camera, small_lidar
 from harness import free_port, wait_for
 from wastedepth.schemas import keys
@@ -22,9 +23,10 @@ from wastedepth.schemas.codec import decode
 from wastedepth.schemas.convert import calibration_to_msg
 from wastedepth.schemas.messages import CameraFrame, ObjectDepths
 from wastedepth.services.common import ServiceRuntime
-from wastedepth.services.fusion import FusionService, build_parser
+from wastedepth.services.fusion import FusionService, build_parser, check_arguments
 from wastedepth.services.fusion_query import AnswerCache
 
+from wastedepth.errors import ConfigError
 from wastedepth.transport import Transport, make_config, open_router
 
 ROBOT = "qy"
@@ -152,6 +154,25 @@ def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again():
         msg = decode(r.payload, ObjectDepths)
         assert (msg.frame_id, msg.method, msg.shrink) == ("q-1", "median", 0.3)
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
+        assert svc.rt.counters["recompute_cached"] == 1
+        assert svc.rt.counters["recompute_queued"] == 1  # the first query only
+    finally:
+        close()
+
+
+def test_without_query_ahead_a_new_frame_computes_nothing_until_asked():
+    svc, client, close = _serve("--query-ahead", "0")
+    try:
+        slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0)
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
+        (r,) = client.get(sel, timeout=2.0)
+        assert r.error is None
+        _publish_frame(svc, 1)
+        (r,) = client.get(sel, timeout=2.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+        assert svc.rt.counters["precomputed"] == 0
+        assert svc.rt.counters["recompute_queued"] == 2, "each frame's first query computes"
+        assert slow.asked.count(("median", 0.3)) == 2, slow.asked
     finally:
         close()
 
@@ -192,3 +213,9 @@ def test_an_answer_for_the_frame_before_does_not_evict_this_frames():
     assert cache.get(newer, {**p, "max_age": 1.0}) is None  # depends on when it is asked
     cache.advance(older)
     assert cache.get(older, p) is None
+
+
+def test_query_ahead_must_not_be_negative():
+    args = build_parser().parse_args(["--robot", ROBOT, "--query-ahead", "-1"])
+    with pytest.raises(ConfigError, match="--query-ahead"):
+        check_arguments(args)
