@@ -37,8 +37,9 @@ class SlowPipeline:
     """The real pipeline; its estimation takes ``delay_s`` longer (only for the (method,
     shrink) ``only`` when given) and is counted (``asked``: the (method, shrink) of each)."""
 
-    def __init__(self, pipe, delay_s: float, only: tuple | None = None):
+    def __init__(self, pipe, delay_s: float, only: tuple | None = None, gate=None):
         self._pipe, self.delay_s, self.only, self.estimates = pipe, delay_s, only, 0
+        self.gate = gate  # a threading.Event: when given, estimation waits for it, not delay_s
         self.asked: list[tuple] = []
 
     def estimate(self, *args, **kw):
@@ -46,7 +47,10 @@ class SlowPipeline:
         asked = (kw.get("method"), kw.get("shrink"))
         self.asked.append(asked)
         if self.only is None or asked == self.only:
-            time.sleep(self.delay_s)
+            if self.gate is not None:
+                assert self.gate.wait(60), "the test never opened the gate"
+            else:
+                time.sleep(self.delay_s)
         return self._pipe.estimate(*args, **kw)
 
     def __getattr__(self, name):
@@ -183,20 +187,23 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
         (r,) = client.get(sel, timeout=2.0)
         assert r.error is None
-        slow = svc.pipeline = SlowPipeline(svc.pipeline, 1.0, only=("median", 0.3))
-        for i in (1, 2, 3):  # frame 1's computation runs; 2's waits and is overtaken by 3
+        gate = threading.Event()
+        slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0, only=("median", 0.3), gate=gate)
+        for i in (1, 2, 3):  # frame 1's computation holds the worker (or has not begun): 2 waits
             _publish_frame(svc, i)
+        gate.set()  # frame 3 is out: a computation for 2 (and for 1, if it had not begun) is moot
+        c = svc.rt.counters
         wait_for(
-            lambda: svc.rt.counters["precomputed"] == 2,
+            lambda: c["precomputed"] + c["precompute_skipped"] == 3,
             20,
-            "frames 1 and 3 computed",
-            logs=lambda: f"{dict(svc.rt.counters)} {slow.asked}",
+            "the computations ahead of frames 1-3 done or skipped",
+            logs=lambda: f"{dict(c)} {slow.asked}",
         )
-        assert svc.rt.counters["precompute_skipped"] == 1
-        assert slow.asked.count(("median", 0.3)) == 2, slow.asked
+        assert c["precompute_skipped"] in (1, 2), dict(c)  # frame 2's always, 1's if not begun
+        assert slow.asked.count(("median", 0.3)) == c["precomputed"], slow.asked
         (r,) = client.get(sel, timeout=2.0)
         assert decode(r.payload, ObjectDepths).frame_id == "q-3"
-        assert slow.asked.count(("median", 0.3)) == 2, "frame 3's answer came from the cache"
+        assert slow.asked.count(("median", 0.3)) == c["precomputed"], "frame 3's came from cache"
     finally:
         close()
 
