@@ -1,0 +1,271 @@
+"""Benchmark of ``kill -9`` under ``wastedepth up`` (issue 11): the restart timeline of each
+service, step by step. Prints numbers only; asserts nothing.
+
+Each round starts ``wastedepth up`` afresh (the simulator on paper_exp1, the bundled detector,
+fusion; so that every kill is that service's first failure, as one crash in the field is), waits
+for objects, then kills each service in turn with SIGKILL, waiting for objects of frames captured
+after the kill before the next. For every kill it records, in seconds after the kill:
+
+- ``started``: the new process's start (``/proc/<pid>/stat``; the supervisor's backoff before);
+- the steps the service logs as it starts (``imports``, ``sources`` = the scene rendered,
+  ``model`` = the ONNX session made, ``session`` = Zenoh open, ``running`` = subscribed and its
+  liveliness token declared, ``calibration`` = fusion's pipeline built), from its log's stamps;
+- ``alive``: its liveliness token seen by a client of the router;
+- ``output``: its first output seen by that client (ingest's frames, by their ground truth;
+  the detector's detections; fusion's objects);
+- ``objects``: the first non-stale objects of a frame captured after the kill: the goal of
+  issue 11 is 3 s.
+
+Min / median / max over the rounds per service and step; the machine's load average before and
+after. ``--python`` runs ``up`` with another interpreter (another checkout's venv), and
+``--baseline PYTHON`` alternates rounds between that one and this one, so that a change is
+measured against its baseline in the same run and load.
+
+    python benchmarks/bench_restart.py --rounds 5
+    python benchmarks/bench_restart.py --rounds 4 --baseline /work/main/.venv/bin/python
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+from wastedepth.schemas import keys
+from wastedepth.schemas.messages import Detections, GroundTruth, ObjectDepths
+
+from wastedepth.transport import Rejects, Transport, make_config
+
+ROBOT = "r1"
+SERVICES = ("detector", "fusion", "ingest")
+INSTANCE = {"ingest": "ingest", "detector": "detector-wastedet", "fusion": "fusion"}
+# Log lines that mark a start-up step, by service: (step, pattern). Both this checkout's lines and
+# older ones (a --baseline's) are recognised.
+STEPS = {
+    "ingest": [
+        ("imports", r"start-up: imports done"),
+        ("session", r"start-up: zenoh session open"),
+        ("sources", r"start-up: sources open|LiDAR: .* rings"),
+        ("running", r"ingest \S+ running for robot"),
+    ],
+    "detector": [
+        ("imports", r"start-up: imports done"),
+        ("session", r"start-up: zenoh session open"),
+        ("model", r"provider \S+ExecutionProvider"),
+        ("running", r"detector \S+ running for robot"),
+    ],
+    "fusion": [
+        ("imports", r"start-up: imports done"),
+        ("session", r"start-up: zenoh session open"),
+        ("running", r"fusion \S+ running for robot"),
+        ("calibration", r"calibration: \d+x\d+"),
+    ],
+}
+ORDER = ["started", "imports", "session", "model", "sources", "running", "calibration", "alive",
+         "output", "objects"]  # fmt: skip
+LOG_LINE = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) \S+ \w+ (.*)$", re.M)
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def children(pid: int) -> dict[int, str]:
+    """The child processes of ``pid``: pid -> the service module it runs."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            mod = next((c.decode() for c in cmd if c.startswith(b"wastedepth.services.")), "")
+            out[int(d.name)] = mod.rsplit(".", 1)[-1]
+    return out
+
+
+def started_at(pid: int) -> float:
+    """Wall-clock time (s) at which process ``pid`` started (to the kernel's 10 ms tick)."""
+    ticks = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    uptime = float(Path("/proc/uptime").read_text().split()[0])
+    return time.time() - (uptime - ticks / CLK_TCK)
+
+
+class Watch:
+    """A client of up's router: arrival times (wall s) of objects, frames, detections and
+    liveliness tokens."""
+
+    def __init__(self, endpoint: str):
+        self.t = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+        self.lock = threading.Condition()
+        self.objects: list[tuple[float, int, bool]] = []  # arrival, stamp_ns, fresh with objects
+        self.outputs: dict[str, list[float]] = {s: [] for s in SERVICES}
+        self.alive: dict[str, list[float]] = {s: [] for s in SERVICES}
+        rejects = Rejects()
+        self.t.subscribe(keys.objects(ROBOT), ObjectDepths, self._on_objects, rejects)
+        self.t.subscribe(keys.sim_truth(ROBOT), GroundTruth, self._on("ingest"), rejects)
+        self.t.subscribe(keys.detections(ROBOT), Detections, self._on("detector"), rejects)
+        self.t.on_alive(keys.alive(ROBOT), self._on_alive)
+
+    def _on_objects(self, _key, msg: ObjectDepths) -> None:
+        now = time.time()
+        with self.lock:
+            self.objects.append((now, msg.stamp_ns, bool(msg.objects) and not msg.stale))
+            self.outputs["fusion"].append(now)
+            self.lock.notify_all()
+
+    def _on(self, service: str):
+        def on(_key, _msg) -> None:
+            with self.lock:
+                self.outputs[service].append(time.time())
+
+        return on
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        service = next((s for s, i in INSTANCE.items() if key.endswith("/" + i)), None)
+        if alive and service is not None:
+            with self.lock:
+                self.alive[service].append(time.time())
+
+    def first_objects_after(self, t_kill: float, timeout: float) -> float | None:
+        """Arrival of the first fresh objects of a frame captured after ``t_kill``."""
+        k = int(t_kill * 1e9)
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while True:
+                hit = next((a for a, stamp, ok in self.objects if ok and stamp > k), None)
+                left = deadline - time.monotonic()
+                if hit is not None or left <= 0:
+                    return hit
+                self.lock.wait(min(left, 0.5))
+
+    def first(self, series: list[float], after: float) -> float | None:
+        with self.lock:
+            return next((t for t in series if t > after), None)
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def log_steps(text: str, service: str, after: float) -> dict[str, float]:
+    """The start-up steps a service logged after wall time ``after``: step -> wall time."""
+    out: dict[str, float] = {}
+    for stamp, line in LOG_LINE.findall(text):
+        t = datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        if t < after - 0.001:
+            continue
+        for step, pattern in STEPS[service]:
+            if step not in out and re.search(pattern, line):
+                out[step] = t
+    return out
+
+
+def one_round(python: str, work: Path, settle_s: float) -> dict[str, dict[str, float]]:
+    """Start up, kill each service once, return {service: {step: s after its kill}}."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    log_dir = Path(tempfile.mkdtemp(dir=work))
+    argv = [python, "-m", "wastedepth", "up", "--no-tty", "--listen", endpoint,
+            "--log-dir", str(log_dir), "--detector-args", "--threads 1"]  # fmt: skip
+    out = open(log_dir / "up.out", "wb")  # noqa: SIM115
+    up = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
+                          env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    watch = Watch(endpoint)
+    result: dict[str, dict[str, float]] = {}
+    try:
+        if watch.first_objects_after(time.time(), 180) is None:
+            raise SystemExit("up never delivered objects:\n" + (log_dir / "up.out").read_text())
+        for service in SERVICES:
+            time.sleep(settle_s)  # let the last restart's start-up transients pass
+            if watch.first_objects_after(time.time(), 30) is None:
+                raise SystemExit(f"no objects before killing {service}")
+            old = next(p for p, m in children(up.pid).items() if m == service)
+            log = log_dir / f"{service}.log"
+            t_kill = time.time()
+            os.kill(old, signal.SIGKILL)
+            t_objects = watch.first_objects_after(t_kill, 60)
+            new = [p for p, m in children(up.pid).items() if m == service and p != old]
+            steps: dict[str, float] = {}
+            if new:
+                steps["started"] = started_at(new[0])
+            steps.update(log_steps(log.read_text(errors="replace"), service, t_kill))
+            after = steps.get("started", t_kill)
+            for name, series in (("alive", watch.alive), ("output", watch.outputs)):
+                t = watch.first(series[service], after)
+                if t is not None:
+                    steps[name] = t
+            if t_objects is not None:
+                steps["objects"] = t_objects
+            result[service] = {k: v - t_kill for k, v in steps.items()}
+    finally:
+        watch.close()
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+            up.wait()
+        out.close()
+    return result
+
+
+def report(label: str, rounds: list[dict[str, dict[str, float]]]) -> None:
+    print(f"\n{label}: seconds after kill -9, min / median / max over {len(rounds)} rounds")
+    for service in SERVICES:
+        print(f"  {service}")
+        for step in ORDER:
+            v = [r[service][step] for r in rounds if step in r.get(service, {})]
+            if v:
+                print(f"    {step:<12} {min(v):6.2f} {float(np.median(v)):6.2f} {max(v):6.2f}"
+                      f"   (n={len(v)})")  # fmt: skip
+        obj = [r[service].get("objects") for r in rounds if service in r]
+        within = sum(1 for v in obj if v is not None and v <= 3.0)
+        print(f"    objects within 3 s: {within} of {len(obj)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=5, help="fresh up runs (default 5)")
+    ap.add_argument("--python", default=sys.executable, help="the interpreter that runs up")
+    ap.add_argument("--baseline", metavar="PYTHON", help="alternate rounds with this interpreter")
+    ap.add_argument("--settle", type=float, default=2.0, help="seconds between kills (default 2)")
+    args = ap.parse_args()
+    runs = {"this": args.python} | ({"baseline": args.baseline} if args.baseline else {})
+    results: dict[str, list] = {k: [] for k in runs}
+    print(load())
+    with tempfile.TemporaryDirectory(prefix="bench-restart-") as work:
+        for i in range(args.rounds):
+            for label, python in runs.items() if i % 2 == 0 else reversed(runs.items()):
+                r = one_round(python, Path(work), args.settle)
+                results[label].append(r)
+                print(f"round {i + 1} {label}: " + "; ".join(
+                    f"{s} {r[s].get('objects', float('nan')):.2f} s" for s in SERVICES if s in r
+                ) + f"  ({load()})", flush=True)  # fmt: skip
+    for label, rounds in results.items():
+        report(f"{label} ({runs[label]})", rounds)
+    print("\n" + load())
+
+
+if __name__ == "__main__":
+    main()
