@@ -53,27 +53,36 @@ INSTANCE = {"ingest": "ingest", "detector": "detector-wastedet", "fusion": "fusi
 # older ones (a --baseline's) are recognised.
 STEPS = {
     "ingest": [
+        ("ready", r"standby: ready"),
+        ("take over", r"standby: taking over"),
         ("imports", r"start-up: imports done"),
         ("session", r"start-up: zenoh session open"),
         ("sources", r"start-up: sources open|LiDAR: .* rings"),
         ("running", r"ingest \S+ running for robot"),
     ],
     "detector": [
+        ("ready", r"standby: ready"),
+        ("take over", r"standby: taking over"),
         ("imports", r"start-up: imports done"),
         ("session", r"start-up: zenoh session open"),
         ("model", r"provider \S+ExecutionProvider"),
         ("running", r"detector \S+ running for robot"),
     ],
     "fusion": [
+        ("ready", r"standby: ready"),
+        ("take over", r"standby: taking over"),
         ("imports", r"start-up: imports done"),
         ("session", r"start-up: zenoh session open"),
         ("running", r"fusion \S+ running for robot"),
         ("calibration", r"calibration: \d+x\d+"),
     ],
 }
-ORDER = ["started", "imports", "session", "model", "sources", "running", "calibration", "alive",
-         "output", "objects"]  # fmt: skip
-LOG_LINE = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) \S+ \w+ (.*)$", re.M)
+ORDER = ["started", "take over", "imports", "session", "model", "sources", "running",
+         "calibration", "alive", "output", "objects"]  # fmt: skip
+# A service's log line: stamp, logger[pid] (older checkouts: no pid), level, message.
+LOG_LINE = re.compile(
+    r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) [^\s\[]+(?:\[(\d+)\])? \w+ (.*)$", re.M
+)
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -87,8 +96,9 @@ def load() -> str:
     return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def children(pid: int) -> dict[int, str]:
-    """The child processes of ``pid``: pid -> the service module it runs."""
+def children(pid: int, spares: bool = False) -> dict[int, str]:
+    """The child processes of ``pid``: pid -> the service module it runs; those started as
+    spares (``--standby``) only when ``spares`` (and then only they)."""
     out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -98,10 +108,19 @@ def children(pid: int) -> dict[int, str]:
             cmd = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and (b"--standby" in cmd) == spares:
             mod = next((c.decode() for c in cmd if c.startswith(b"wastedepth.services.")), "")
             out[int(d.name)] = mod.rsplit(".", 1)[-1]
     return out
+
+
+def spare_ready(up_pid: int, service: str, log: Path) -> bool:
+    """Whether ``service`` has a spare that has logged that it is ready."""
+    spares = [p for p, m in children(up_pid, spares=True).items() if m == service]
+    if not spares:
+        return False
+    text = log.read_text(errors="replace")
+    return "ready" in log_steps(text, service, started_at(spares[0]) - 0.05, spares[0])
 
 
 def started_at(pid: int) -> float:
@@ -167,12 +186,13 @@ class Watch:
         self.t.close()
 
 
-def log_steps(text: str, service: str, after: float) -> dict[str, float]:
-    """The start-up steps a service logged after wall time ``after``: step -> wall time."""
+def log_steps(text: str, service: str, after: float, pid: int | None = None) -> dict[str, float]:
+    """The start-up steps a service logged after wall time ``after`` (by process ``pid`` only,
+    when given and the lines name it): step -> wall time."""
     out: dict[str, float] = {}
-    for stamp, line in LOG_LINE.findall(text):
+    for stamp, line_pid, line in LOG_LINE.findall(text):
         t = datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
-        if t < after - 0.001:
+        if t < after - 0.001 or (pid is not None and line_pid and int(line_pid) != pid):
             continue
         for step, pattern in STEPS[service]:
             if step not in out and re.search(pattern, line):
@@ -180,13 +200,16 @@ def log_steps(text: str, service: str, after: float) -> dict[str, float]:
     return out
 
 
-def one_round(python: str, work: Path, settle_s: float) -> dict[str, dict[str, float]]:
-    """Start up, kill each service once, return {service: {step: s after its kill}}."""
+def one_round(
+    python: str, extra: list[str], standby: bool, work: Path, settle_s: float
+) -> dict[str, dict[str, float]]:
+    """Start up, kill each service once (after its spare is ready when ``standby``), return
+    {service: {step: s after its kill}}."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     log_dir = Path(tempfile.mkdtemp(dir=work))
     argv = [python, "-m", "wastedepth", "up", "--no-tty", "--listen", endpoint,
-            "--log-dir", str(log_dir), "--detector-args", "--threads 1"]  # fmt: skip
+            "--log-dir", str(log_dir), "--detector-args", "--threads 1", *extra]  # fmt: skip
     out = open(log_dir / "up.out", "wb")  # noqa: SIM115
     up = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
                           env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
@@ -199,16 +222,26 @@ def one_round(python: str, work: Path, settle_s: float) -> dict[str, dict[str, f
             time.sleep(settle_s)  # let the last restart's start-up transients pass
             if watch.first_objects_after(time.time(), 30) is None:
                 raise SystemExit(f"no objects before killing {service}")
-            old = next(p for p, m in children(up.pid).items() if m == service)
             log = log_dir / f"{service}.log"
+            deadline = time.monotonic() + 90
+            while standby and not spare_ready(up.pid, service, log):
+                if time.monotonic() > deadline:
+                    raise SystemExit(f"no spare of {service} got ready")
+                time.sleep(0.2)
+            old = next(p for p, m in children(up.pid).items() if m == service)
             t_kill = time.time()
             os.kill(old, signal.SIGKILL)
             t_objects = watch.first_objects_after(t_kill, 60)
-            new = [p for p, m in children(up.pid).items() if m == service and p != old]
+            # The process now serving: the spare that took over (the first started) or anew.
+            new = sorted(
+                (started_at(p), p) for p, m in children(up.pid, standby).items() if m == service
+            )
+            new = [p for _, p in new if p != old]
             steps: dict[str, float] = {}
-            if new:
+            if new and started_at(new[0]) > t_kill:
                 steps["started"] = started_at(new[0])
-            steps.update(log_steps(log.read_text(errors="replace"), service, t_kill))
+            text = log.read_text(errors="replace")
+            steps.update(log_steps(text, service, t_kill, new[0] if new else None))
             after = steps.get("started", t_kill)
             for name, series in (("alive", watch.alive), ("output", watch.outputs)):
                 t = watch.first(series[service], after)
@@ -249,21 +282,32 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5, help="fresh up runs (default 5)")
     ap.add_argument("--python", default=sys.executable, help="the interpreter that runs up")
     ap.add_argument("--baseline", metavar="PYTHON", help="alternate rounds with this interpreter")
+    ap.add_argument("--cold", action="store_true",
+                    help="also rounds of this checkout with up --no-standby")  # fmt: skip
     ap.add_argument("--settle", type=float, default=2.0, help="seconds between kills (default 2)")
     args = ap.parse_args()
-    runs = {"this": args.python} | ({"baseline": args.baseline} if args.baseline else {})
+    # label -> (interpreter, up's extra flags, whether spares are waited for)
+    runs = {"this": (args.python, ["--standby-after", "3"], True)}
+    if args.cold:
+        runs["this, --no-standby"] = (args.python, ["--no-standby"], False)
+    if args.baseline:
+        runs["baseline"] = (args.baseline, [], False)
     results: dict[str, list] = {k: [] for k in runs}
     print(load())
     with tempfile.TemporaryDirectory(prefix="bench-restart-") as work:
         for i in range(args.rounds):
-            for label, python in runs.items() if i % 2 == 0 else reversed(runs.items()):
-                r = one_round(python, Path(work), args.settle)
+            order = list(runs.items())
+            for label, (python, extra, standby) in (
+                order[i % len(order) :] + order[: i % len(order)]
+            ):
+                r = one_round(python, extra, standby, Path(work), args.settle)
                 results[label].append(r)
                 print(f"round {i + 1} {label}: " + "; ".join(
                     f"{s} {r[s].get('objects', float('nan')):.2f} s" for s in SERVICES if s in r
                 ) + f"  ({load()})", flush=True)  # fmt: skip
     for label, rounds in results.items():
-        report(f"{label} ({runs[label]})", rounds)
+        python, extra, _ = runs[label]
+        report(f"{label} ({python} up {' '.join(extra)})", rounds)
     print("\n" + load())
 
 

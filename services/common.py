@@ -4,6 +4,11 @@ A service builds a :class:`ServiceRuntime` in ``main()``: it owns the stop event
 SIGTERM), the counters and meters that go into the ServiceStatus published about once a second on
 ``wastedepth/<robot>/status/<instance>``, and the liveliness token
 ``wastedepth/<robot>/alive/<instance>``. Nothing here knows about depth or detection.
+
+A service started with ``--standby`` is a supervisor's spare (:mod:`wastedepth.supervise`): it
+runs up to the point where it would open its Zenoh session (or, for ingest, a device) and waits
+there, in :func:`await_takeover`, for a line on its stdin; the end of stdin ends it. Each start
+logs ``start-up:`` lines (imports done, session open) with the seconds since the process started.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from wastedepth.schemas import keys
@@ -52,7 +58,40 @@ def add_service_arguments(parser: argparse.ArgumentParser, instance_default: str
         action="store_true",
         help="print the effective zenoh configuration and exit",
     )
+    parser.add_argument(
+        "--standby",
+        action="store_true",
+        help="(for a supervisor) a spare: prepare what opens no connection (imports, flags, "
+        "model, scene, recordings), then wait for a line on stdin before opening the session",
+    )
     parser.add_argument("-v", "--verbose", action="count", default=0)
+
+
+def process_age_s() -> float:
+    """Seconds since this process started (from Linux's ``/proc``, to the kernel's 10 ms tick;
+    NaN where that cannot be read): the ``start-up:`` log lines' clock."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime_s = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+    return uptime_s - ticks / os.sysconf("SC_CLK_TCK")
+
+
+def await_takeover(args: argparse.Namespace, log: logging.Logger) -> None:
+    """A spare (``--standby``) waits here until its supervisor writes a line on its stdin, then
+    goes on as the service (once: the flag is cleared); the end of stdin (its supervisor no longer
+    needs it, or is gone) exits it with 0. Without ``--standby``, returns at once."""
+    if not getattr(args, "standby", False):
+        return
+    log.info("standby: ready %.2f s after the process started; waiting to take over",
+             process_age_s())  # fmt: skip
+    line = sys.stdin.readline()
+    args.standby = False
+    if not line:
+        log.info("standby: not needed any more; exiting")
+        raise SystemExit(0)
+    log.info("standby: taking over")
 
 
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
@@ -256,10 +295,12 @@ def open_transport(
     A client (e.g. a detector on a GPU host) may start before the robot's router: Zenoh then
     refuses to open ("Unable to connect"), and the service retries with a growing period (0.5 s
     up to ``max_period_s``), logging each failure, until it connects or is interrupted. Any other
-    error (a bad endpoint, an invalid config) is raised at once.
+    error (a bad endpoint, an invalid config) is raised at once. A spare (``--standby``) waits to
+    take over first (:func:`await_takeover`).
     """
     from wastedepth.transport import config_from_args
 
+    await_takeover(args, log)
     period, attempt = 0.5, 0
     while True:
         try:
@@ -274,6 +315,7 @@ def open_transport(
             continue
         if attempt:
             log.info("connected after %d failed attempts", attempt)
+        log.info("start-up: zenoh session open %.2f s after the process started", process_age_s())
         return t
 
 
@@ -283,7 +325,8 @@ def setup_logging(verbose: int) -> None:
         force=True,  # the CLI configured logging for its own (quieter) default already
         level=level,
         stream=sys.stderr,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        # The pid tells a service's lines from its spare's, which share its log (supervise.py).
+        format="%(asctime)s %(name)s[%(process)d] %(levelname)s %(message)s",
     )
 
 
@@ -301,6 +344,9 @@ def run_main(
 
         print(config_text(config_from_args(args)))
         return 0
+    logging.getLogger(f"wastedepth.{parser.prog.removeprefix('wastedepth-')}").info(
+        "start-up: imports done %.2f s after the process started", process_age_s()
+    )
     try:
         return int(run(args) or 0)
     except WastedepthError as e:

@@ -39,7 +39,9 @@ from wastedepth.schemas.messages import CameraFrame, GroundTruth, TruthObject
 from wastedepth.services.common import (
     ServiceRuntime,
     add_service_arguments,
+    await_takeover,
     open_transport,
+    process_age_s,
     run_main,
 )
 
@@ -60,6 +62,7 @@ from wastedepth.sources.options import (
     check_source_arguments,
     open_sources,
 )
+from wastedepth.sources.realsense import is_recording_path
 
 REAL_CAMERA_NOTE = (
     "the camera source is real, and the bundled detector was trained on simulated scenes only: "
@@ -361,6 +364,13 @@ def wire_recording(args: argparse.Namespace) -> bool:
     return is_recording(args.bag)
 
 
+def opens_device(args: argparse.Namespace) -> bool:
+    """Whether the sources open a device (a live RealSense, a Velodyne UDP port) rather than
+    files or the simulator: a spare (``--standby``) opens those only once it takes over."""
+    live_camera = args.realsense is not None and not is_recording_path(args.realsense)
+    return live_camera or args.velodyne_udp is not None
+
+
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
     if wire_recording(args):
@@ -368,7 +378,10 @@ def run(args: argparse.Namespace) -> int:
 
         return replay.run(args)
     log = logging.getLogger("wastedepth.ingest")
+    if opens_device(args):  # a spare must not hold a camera or a UDP port: it waits before
+        await_takeover(args, log)
     sources = open_sources(args)
+    log.info("start-up: sources open %.2f s after the process started", process_age_s())
     try:
         return _serve(args, sources, log)
     finally:

@@ -2,18 +2,34 @@
 
 ``wastedepth up`` runs each service as its own process (``python -m wastedepth.services.<name>``)
 and hands them to a :class:`Supervisor`. A service that dies (a non-zero exit, a signal such as
-``kill -9``) is restarted after a backoff that doubles from ``backoff_s`` up to ``max_backoff_s``
-(policy ``on-failure``), as soon as the backoff allows (a thread waits on each process, so a
-death is acted on when it happens, not when the caller next polls), unless it has died
-``max_failures`` times within ``window_s``: then the supervisor gives up and says why. A service
-that exits 0 has finished (ingest at the end of a recording) and is not restarted. Stopping
-sends SIGINT to each (a user's Ctrl-C), then SIGKILL after a grace period.
+``kill -9``) is restarted at once the first time and then after a backoff that doubles from
+``backoff_s`` up to ``max_backoff_s`` (policy ``on-failure``), as soon as the backoff allows (a
+thread waits on each process, so a death is acted on when it happens, not when the caller next
+polls), unless it has died ``max_failures`` times within ``window_s``: then the supervisor gives
+up and says why. One that exits 2 (bad flags, config or input at start-up) would fail again: it is
+not restarted. A service that exits 0 has finished (ingest at the end of a recording) and is not
+restarted. Stopping sends SIGINT to each (a user's Ctrl-C), then SIGKILL after a grace period.
+
+A restart is fast because it usually starts nothing: once a service has run ``standby_after_s``,
+a spare of it is started with ``--standby`` (see :func:`wastedepth.services.common.
+await_takeover`): it does everything that opens no connection (imports, flags, the detector's
+model and its warm-up, the simulator's scene, recorded sources) and then waits on its stdin. When
+the service dies, the spare is told to take over (a line on its stdin) and only opens its Zenoh
+session, subscribes and goes; a new spare follows ``standby_after_s`` later. A spare that dies
+before it is needed is reported and not replaced (that service's restarts then start cold); one
+whose supervisor goes away reads the end of its stdin and exits.
+
+Children run with one OpenBLAS thread (``OPENBLAS_NUM_THREADS=1`` unless the environment sets
+it): the services are several processes on one host, and numpy's pool of one thread per core in
+each of them oversubscribes the cores; on 2 loaded cores it made the simulator's scene render
+(ingest's start) 1.8x slower.
 
 The restart decision is the pure :func:`restart_delay`, tested without processes.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -25,6 +41,16 @@ from pathlib import Path
 
 RESTART_POLICIES = ("on-failure", "never")
 EXIT_USAGE = 2  # a service refused its flags, config or input at start-up
+STANDBY_FLAG = "--standby"  # a service's flag: prepare, then wait on stdin to take over
+TAKE_OVER = b"go\n"  # what a spare reads on its stdin when it is to take over
+
+
+def child_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of the service processes: ``base`` (this process's) with one OpenBLAS
+    thread unless it says otherwise (see the module's docstring)."""
+    env = dict(os.environ if base is None else base)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return env
 
 
 @dataclass(frozen=True)
@@ -59,26 +85,34 @@ def restart_delay(
     """Seconds to wait before restarting a service whose failure times are ``failures`` (the
     newest last, ``now`` included), or None to give up (``max_failures`` within ``window_s``).
 
+    The first failure in the window is restarted at once (one crash costs no wait); a second
+    waits ``backoff_s``, and each further one twice as long as the one before.
+
     >>> restart_delay(deque([10.0]), 10.0)
-    0.5
+    0.0
     >>> restart_delay(deque([1.0, 2.0, 3.0]), 3.0)
-    2.0
+    1.0
     >>> restart_delay(deque([1.0, 2.0, 3.0, 4.0, 5.0]), 5.0) is None
     True
     """
     recent = [t for t in failures if now - t <= window_s]
     if len(recent) >= max_failures:
         return None
-    return min(max_backoff_s, backoff_s * 2 ** (len(recent) - 1))
+    if len(recent) <= 1:
+        return 0.0
+    return min(max_backoff_s, backoff_s * 2 ** (len(recent) - 2))
 
 
 @dataclass
 class Managed:
-    """One supervised service: its spec, its current process and its history."""
+    """One supervised service: its spec, its current process, its spare and its history."""
 
     spec: ServiceSpec
     log: Path
     proc: subprocess.Popen | None = None
+    started: float = 0.0  # monotonic time at which ``proc`` started or took over
+    spare: subprocess.Popen | None = None  # a standby ready to take over
+    standby_ok: bool = True  # False once a spare died unasked: restarts start cold
     restarts: int = 0
     failures: deque = field(default_factory=lambda: deque(maxlen=64))
     restart_at: float | None = None  # monotonic time of the pending restart
@@ -91,7 +125,8 @@ class Managed:
 
 
 class Supervisor:
-    """Starts the services, restarts the ones that die, and stops them all."""
+    """Starts the services, restarts the ones that die (through their spares when they have
+    one), and stops them all."""
 
     def __init__(
         self,
@@ -102,6 +137,8 @@ class Supervisor:
         backoff_s: float = 0.5,
         max_failures: int = 5,
         window_s: float = 60.0,
+        standby: bool = True,
+        standby_after_s: float = 10.0,
     ):
         if policy not in RESTART_POLICIES:
             raise ValueError(f"restart policy {policy!r}: expected one of {RESTART_POLICIES}")
@@ -111,6 +148,9 @@ class Supervisor:
         self.backoff_s = backoff_s
         self.max_failures = max_failures
         self.window_s = window_s
+        self.standby = standby and policy != "never"
+        self.standby_after_s = standby_after_s
+        self.env = child_environment()
         self.services: dict[str, Managed] = {}
         self.gave_up: str | None = None  # why the supervisor stopped restarting
         self._lock = threading.Lock()  # the services' state, shared with the watch threads
@@ -121,21 +161,33 @@ class Supervisor:
         with self._lock:
             self._start(spec)
 
-    def _start(self, spec: ServiceSpec) -> None:
-        m = self.services.get(spec.name) or Managed(spec, self.log_dir / f"{spec.name}.log")
-        self.services[spec.name] = m
+    def _spawn(self, m: Managed, standby: bool) -> subprocess.Popen:
+        spec = m.spec
+        argv = [*spec.command[:3], *self.common, *spec.command[3:]]
         with open(m.log, "ab") as f:
-            m.proc = subprocess.Popen(
-                [*spec.command[:3], *self.common, *spec.command[3:]],
+            return subprocess.Popen(
+                [*argv, STANDBY_FLAG] if standby else argv,
                 stdout=f,
                 stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
+                stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
                 start_new_session=True,
+                env=self.env,
             )
+
+    def _start(self, spec: ServiceSpec) -> bool:
+        """Start ``spec``'s service: its spare takes over when it has one (True), else a new
+        process starts (False)."""
+        m = self.services.get(spec.name) or Managed(spec, self.log_dir / f"{spec.name}.log")
+        self.services[spec.name] = m
+        spare, m.spare = m.spare, None
+        took_over = spare is not None and _release(spare, TAKE_OVER)
+        m.proc = spare if took_over else self._spawn(m, standby=False)
+        m.started = time.monotonic()
         m.restart_at = None
         threading.Thread(
             target=self._watch, args=(m, m.proc), name=f"watch {spec.name}", daemon=True
         ).start()
+        return took_over
 
     def _watch(self, m: Managed, proc: subprocess.Popen) -> None:
         """Wait for ``proc`` to end, then restart it as soon as its backoff allows (a thread):
@@ -170,6 +222,7 @@ class Supervisor:
         m.last_code = code
         if code == 0:
             m.finished = True
+            self._drop_spare(m)
             return [f"service {name} finished"]
         m.failures.append(now)
         if code == EXIT_USAGE:  # the project's exit for bad input at start-up: it would again
@@ -195,21 +248,41 @@ class Supervisor:
             )
             return [self.gave_up]
         m.restart_at = now + delay
-        return [f"service {name} {what}; restarting in {delay:g} s"]
+        return [f"service {name} {what}; restarting " + (f"in {delay:g} s" if delay else "now")]
 
     def _restart_due(self, m: Managed, now: float) -> list[str]:
         if m.restart_at is None or now < m.restart_at or self.gave_up:
             return []
         m.restarts += 1
-        self._start(m.spec)
-        return [f"service {m.spec.name} restarted (restart {m.restarts})"]
+        how = "its standby took over" if self._start(m.spec) else "started anew"
+        return [f"service {m.spec.name} restarted (restart {m.restarts}: {how})"]
+
+    def _tend_spare(self, m: Managed, now: float) -> list[str]:
+        """Start ``m``'s spare once its process has run ``standby_after_s``; report one that
+        died unasked (its restarts then start cold)."""
+        if m.spare is not None:
+            code = m.spare.poll()
+            if code is None:
+                return []
+            m.spare, m.standby_ok = None, False
+            return [f"the standby of {m.spec.name} {describe_exit(code)}; its restarts start cold"]
+        due = now - m.started >= self.standby_after_s
+        if self.standby and m.standby_ok and due and m.running and not m.finished:
+            m.spare = self._spawn(m, standby=True)
+        return []
+
+    def _drop_spare(self, m: Managed) -> None:
+        """End ``m``'s spare, if any: the end of its stdin tells it to exit."""
+        spare, m.spare = m.spare, None
+        if spare is not None:
+            _release(spare, b"")
 
     def poll(self, now: float | None = None) -> list[str]:
         """Check every service once (deaths are also acted on as they happen, by a thread per
-        process): schedule restarts of the dead, start the due ones.
+        process): schedule restarts of the dead, start the due ones, start the spares due.
 
         Returns lines describing what happened since the last call (a death, a restart, giving
-        up), for the user.
+        up, a spare lost), for the user.
         """
         now = time.monotonic() if now is None else now
         with self._lock:
@@ -219,6 +292,7 @@ class Supervisor:
                 if self.gave_up:
                     break
                 events += self._restart_due(m, now)
+                events += self._tend_spare(m, now)
         return events
 
     def finished(self, name: str) -> bool:
@@ -237,27 +311,59 @@ class Supervisor:
         return "\n".join(lines[-n:])
 
     def pids(self) -> list[int]:
+        """The running services' processes (not their spares)."""
         return [m.proc.pid for m in self.services.values() if m.running]
 
+    def spare_pids(self) -> dict[str, int]:
+        """The spares waiting to take over, by service name."""
+        with self._lock:
+            return {
+                n: m.spare.pid
+                for n, m in self.services.items()
+                if m.spare is not None and m.spare.poll() is None
+            }
+
     def stop(self, grace_s: float = 5.0) -> dict[str, int]:
-        """SIGINT to every running service, SIGKILL after ``grace_s``; their exit codes."""
+        """SIGINT to every running service, SIGKILL after ``grace_s``; their exit codes. The
+        spares get SIGINT too (and the end of their stdin), and the same grace."""
         self._stopping.set()
         with self._lock:
+            spares = [m.spare for m in self.services.values() if m.spare is not None]
             for m in self.services.values():
                 m.restart_at = None
-                if m.running:
-                    m.proc.send_signal(signal.SIGINT)
+                self._drop_spare(m)
+            for proc in [*spares, *(m.proc for m in self.services.values() if m.running)]:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)
         deadline = time.monotonic() + grace_s
         codes = {}
         for name, m in self.services.items():
-            if m.proc is None:
-                continue
-            try:
-                codes[name] = m.proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                m.proc.kill()
-                codes[name] = m.proc.wait()
+            if m.proc is not None:
+                codes[name] = _wait(m.proc, deadline)
+        for spare in spares:
+            _wait(spare, deadline)
         return codes
+
+
+def _release(proc: subprocess.Popen, line: bytes) -> bool:
+    """Write ``line`` to a spare's stdin and close it (an empty line: only close, the spare
+    reads the end and exits). False when the spare is gone already."""
+    try:
+        if line:
+            proc.stdin.write(line)
+        proc.stdin.close()
+    except (BrokenPipeError, OSError, ValueError):
+        return False
+    return proc.poll() is None
+
+
+def _wait(proc: subprocess.Popen, deadline: float) -> int:
+    """``proc``'s exit code, killing it at ``deadline`` (monotonic s)."""
+    try:
+        return proc.wait(max(0.1, deadline - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
 
 
 def describe_exit(code: int) -> str:

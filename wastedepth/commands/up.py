@@ -5,8 +5,10 @@ unless ``--listen``), then the three services as separate processes (``python -m
 wastedepth.services.<name>``, connected to that router) under supervision: ingest (the simulator
 on scenario ``paper_exp1`` unless a sensor, recording or bag is named: the same source flags as
 ``wastedepth serve ingest``), the detector on the bundled model, fusion. Every flag is checked, and
-the sources opened once, before anything starts. A service that dies is restarted with backoff
-(``--restart on-failure``); one that dies 5 times in a minute stops everything, with the reason.
+the sources opened once, before anything starts. A service that dies is restarted at once, then
+with backoff (``--restart on-failure``), by a prepared spare of it when it has one (started
+``--standby-after`` s after it; ``--no-standby``: none); one that dies 5 times in a minute stops
+everything, with the reason.
 It prints a live table of the objects (class, depth, error against the simulator's ground truth,
 stale flag, latency), refreshed in place on a terminal and as log lines otherwise (``--no-tty``).
 Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything cleanly.
@@ -108,6 +110,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=RESTART_POLICIES,
         default="on-failure",
         help="restart a service that dies (default on-failure; 5 deaths in a minute stop all)",
+    )
+    parser.add_argument(
+        "--no-standby",
+        action="store_true",
+        help="no spare processes: a restart starts the service anew (slower; saves the memory "
+        "of a prepared spare of each service, a few hundred MB in all)",
+    )
+    parser.add_argument(
+        "--standby-after",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="start each service's spare once the service has run S s (default 10)",
     )
     parser.add_argument("--ingest-args", default="", help="extra flags for ingest (one string)")
     parser.add_argument("--detector-args", default="", help="extra flags for the detector")
@@ -280,6 +295,8 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         raise ConfigError(f"--duration: expected seconds > 0, got {args.duration}")
     if not args.period > 0:
         raise ConfigError(f"--period: expected seconds > 0, got {args.period}")
+    if not (math.isfinite(args.standby_after) and args.standby_after >= 0):
+        raise ConfigError(f"--standby-after: expected seconds >= 0, got {args.standby_after}")
     checked = {spec.name: check_service(spec, common) for spec in specs}
     from wastedepth.services.detector import load_detector
 
@@ -392,7 +409,13 @@ class _Up:
     def __init__(self, args, listen, router_cfg, common, specs, sources, log_dir):
         self.args, self.listen, self.router_cfg = args, listen, router_cfg
         self.specs, self.sources, self.log_dir = specs, sources, log_dir
-        self.sup = Supervisor(log_dir, common, policy=args.restart)
+        self.sup = Supervisor(
+            log_dir,
+            common,
+            policy=args.restart,
+            standby=not args.no_standby,
+            standby_after_s=args.standby_after,
+        )
         self.stop = threading.Event()
         self.interrupted = False
         self.tty = sys.stdout.isatty() and not args.no_tty
