@@ -367,7 +367,9 @@ def wire_recording(args: argparse.Namespace) -> bool:
 def opens_device(args: argparse.Namespace) -> bool:
     """Whether the sources open a device (a live RealSense, a Velodyne UDP port) rather than
     files or the simulator: a spare (``--standby``) opens those only once it takes over."""
-    live_camera = args.realsense is not None and not is_recording_path(args.realsense)
+    live_camera = (
+        args.realsense == "" or bool(args.realsense) and not is_recording_path(args.realsense)
+    )
     return live_camera or args.velodyne_udp is not None
 
 

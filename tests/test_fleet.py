@@ -234,7 +234,7 @@ def test_up_with_a_fallback_objects_come_from_the_onboard_detector_while_the_sha
     port = free_port()
     argv = [sys.executable, "-m", "wastedepth", "up", "--no-tty", "--fallback", "--listen",
             f"tcp/127.0.0.1:{port}", "--detector-args", "--threads 1",
-            "--log-dir", str(tmp_path)]  # fmt: skip
+            "--log-dir", str(tmp_path), "--no-standby"]  # fmt: skip
     log = tmp_path / "up.out"
     with open(log, "wb") as f:
         up = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT)

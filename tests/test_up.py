@@ -17,14 +17,16 @@ from harness import Collector, free_port, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ObjectDepths
 
-from wastedepth.supervise import restart_delay
+from wastedepth.supervise import STANDBY_FLAG, restart_delay
 from wastedepth.transport import Transport, make_config
 
 pytestmark = pytest.mark.timeout(180)
+STANDBY = STANDBY_FLAG.encode()
 
 
-def _children(pid: int) -> dict[int, str]:
-    """The child processes of ``pid``: pid -> the wastedepth service module it runs."""
+def _children(pid: int, spares: bool = False) -> dict[int, str]:
+    """The child processes of ``pid``: pid -> the wastedepth service module it runs; with
+    ``spares``, those started as spares (``--standby``) only, else only the others."""
     out = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
@@ -33,10 +35,16 @@ def _children(pid: int) -> dict[int, str]:
                 cmd = (d / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid and (STANDBY in cmd) == spares:
                 mod = next((c.decode() for c in cmd if c.startswith(b"wastedepth.services.")), "")
                 out[int(d.name)] = mod.rsplit(".", 1)[-1]
     return out
+
+
+def _spare_ready(up_pid: int, name: str, log: Path) -> bool:
+    """Whether service ``name`` has a spare that has logged that it is ready."""
+    spares = [p for p, m in _children(up_pid, spares=True).items() if m == name]
+    return bool(spares) and f"[{spares[0]}] INFO standby: ready" in log.read_text()
 
 
 def _up(
@@ -67,12 +75,16 @@ def _frames_seen(log: Path) -> int:
 
 
 def test_up_stops_cleanly_on_sigint_with_130_and_leaves_no_temp_folder(tmp_path):
-    up, log = _up(tmp_path, log_dir=False)
+    """Its services and their spares stop; none is left behind."""
+    up, log = _up(tmp_path, "--standby-after", "1", log_dir=False)
     try:
         kids = wait_for(lambda: len(_children(up.pid)) >= 3 and _children(up.pid), 60, "services")
         wait_for(
             lambda: "depth m" in log.read_text(), 90, "the live table", lambda: log.read_text()
         )
+        spares = wait_for(lambda: len(_children(up.pid, True)) >= 3 and _children(up.pid, True),
+                          60, "a spare of each service")  # fmt: skip
+        kids = {**kids, **spares}
         up.send_signal(signal.SIGINT)
         assert up.wait(30) == 130, log.read_text()[-3000:]
     finally:
@@ -84,9 +96,18 @@ def test_up_stops_cleanly_on_sigint_with_130_and_leaves_no_temp_folder(tmp_path)
     assert not list(tmp_path.glob("wastedepth-up-*")), "up left its temporary log folder"
 
 
-def test_a_killed_service_is_restarted_and_objects_flow_again(tmp_path):
+@pytest.mark.parametrize(
+    "standby", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["spare", "anew"]
+)
+def test_a_killed_service_is_restarted_and_objects_flow_again(tmp_path, standby):
+    """kill -9 of each service in turn: its spare takes over (or, --no-standby, it starts
+    anew), and objects of frames captured after the kill flow again. The time is printed (the
+    goal of issue 11 is 3 s; bench_restart.py measures it step by step); the deadline here only
+    proves the restart."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    up, log = _up(tmp_path, listen=endpoint)
+    flags = ("--standby-after", "1") if standby else ("--no-standby",)
+    up, log = _up(tmp_path, *flags, listen=endpoint)
+    how = "its standby took over" if standby else "started anew"
     client = None
     try:
         wait_for(lambda: _frames_seen(log) >= 0, 120, "objects", lambda: log.read_text())
@@ -94,11 +115,14 @@ def test_a_killed_service_is_restarted_and_objects_flow_again(tmp_path):
         objects = Collector(client, keys.objects("r1"), ObjectDepths)
         took = {}
         for name in ("detector", "fusion", "ingest"):
+            if standby:
+                wait_for(lambda n=name: _spare_ready(up.pid, n, tmp_path / f"{n}.log"), 90,
+                         f"a spare of {name} ready", lambda: log.read_text()[-3000:])  # fmt: skip
             victim = next(p for p, m in _children(up.pid).items() if m == name)
             killed_ns, killed_mono = time.time_ns(), time.monotonic()
             os.kill(victim, signal.SIGKILL)
             wait_for(
-                lambda n=name: f"service {n} restarted" in log.read_text(),
+                lambda n=name: f"service {n} restarted (restart 1: {how})" in log.read_text(),
                 30,
                 f"{name} restarted",
                 lambda: log.read_text()[-3000:],
@@ -181,24 +205,23 @@ def test_bad_flags_are_one_line_and_exit_2_before_anything_starts(tmp_path, argv
     assert "router on" not in out.stdout  # nothing was started
 
 
-def test_restart_backoff_doubles_and_gives_up_after_five_in_a_minute():
+def test_restart_is_at_once_then_backoff_doubles_and_gives_up_after_five_in_a_minute():
     f = deque()
     delays = []
     for t in (0.0, 1.0, 2.0, 3.0):
         f.append(t)
         delays.append(restart_delay(f, t))
-    assert delays == [0.5, 1.0, 2.0, 4.0]
+    assert delays == [0.0, 0.5, 1.0, 2.0]  # the first at once
     f.append(4.0)
     assert restart_delay(f, 4.0) is None
-    assert restart_delay(deque([0.0, 1.0, 2.0, 3.0, 70.0]), 70.0) == 0.5  # old ones forgotten
+    assert restart_delay(deque([0.0, 1.0, 2.0, 3.0, 70.0]), 70.0) == 0.0  # old ones forgotten
     assert restart_delay(deque([float(t) for t in range(5)]), 4.0, max_backoff_s=1.5) is None
     assert restart_delay(deque([0.0, 1.0, 2.0, 3.0]), 3.0, max_backoff_s=1.5) == 1.5
-    time.sleep(0)
 
 
 @pytest.mark.slow
 def test_a_fleet_of_three_robots_shares_one_detector_and_matches_each_own_truth(tmp_path):
-    up, log = _up(tmp_path, "--robots", "3", "--duration", "60")
+    up, log = _up(tmp_path, "--robots", "3", "--duration", "60", "--no-standby")
     try:
         assert up.wait(170) == 0, log.read_text()[-3000:]
     finally:
