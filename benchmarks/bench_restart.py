@@ -200,6 +200,13 @@ def log_steps(text: str, service: str, after: float, pid: int | None = None) -> 
     return out
 
 
+class RoundFailed(Exception):
+    """A round that could not go on (its logs are kept and named)."""
+
+    def __init__(self, what: str, log_dir: Path):
+        super().__init__(f"{what} (logs in {log_dir})")
+
+
 def one_round(
     python: str, extra: list[str], standby: bool, work: Path, settle_s: float
 ) -> dict[str, dict[str, float]]:
@@ -211,22 +218,24 @@ def one_round(
     argv = [python, "-m", "wastedepth", "up", "--no-tty", "--listen", endpoint,
             "--log-dir", str(log_dir), "--detector-args", "--threads 1", *extra]  # fmt: skip
     out = open(log_dir / "up.out", "wb")  # noqa: SIM115
-    up = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
+    # Run from the log folder: a checkout's folder as the working directory would put its
+    # wastedepth package before the interpreter's own install.
+    up = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=log_dir,
                           env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
     watch = Watch(endpoint)
     result: dict[str, dict[str, float]] = {}
     try:
         if watch.first_objects_after(time.time(), 180) is None:
-            raise SystemExit("up never delivered objects:\n" + (log_dir / "up.out").read_text())
+            raise RoundFailed("up never delivered objects", log_dir)
         for service in SERVICES:
             time.sleep(settle_s)  # let the last restart's start-up transients pass
             if watch.first_objects_after(time.time(), 30) is None:
-                raise SystemExit(f"no objects before killing {service}")
+                raise RoundFailed(f"no objects before killing {service}", log_dir)
             log = log_dir / f"{service}.log"
             deadline = time.monotonic() + 90
             while standby and not spare_ready(up.pid, service, log):
                 if time.monotonic() > deadline:
-                    raise SystemExit(f"no spare of {service} got ready")
+                    raise RoundFailed(f"no spare of {service} got ready", log_dir)
                 time.sleep(0.2)
             old = next(p for p, m in children(up.pid).items() if m == service)
             t_kill = time.time()
@@ -285,6 +294,7 @@ def main() -> None:
     ap.add_argument("--cold", action="store_true",
                     help="also rounds of this checkout with up --no-standby")  # fmt: skip
     ap.add_argument("--settle", type=float, default=2.0, help="seconds between kills (default 2)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="every kill's steps")
     args = ap.parse_args()
     # label -> (interpreter, up's extra flags, whether spares are waited for)
     runs = {"this": (args.python, ["--standby-after", "3"], True)}
@@ -294,21 +304,28 @@ def main() -> None:
         runs["baseline"] = (args.baseline, [], False)
     results: dict[str, list] = {k: [] for k in runs}
     print(load())
-    with tempfile.TemporaryDirectory(prefix="bench-restart-") as work:
-        for i in range(args.rounds):
-            order = list(runs.items())
-            for label, (python, extra, standby) in (
-                order[i % len(order) :] + order[: i % len(order)]
-            ):
-                r = one_round(python, extra, standby, Path(work), args.settle)
-                results[label].append(r)
-                print(f"round {i + 1} {label}: " + "; ".join(
-                    f"{s} {r[s].get('objects', float('nan')):.2f} s" for s in SERVICES if s in r
-                ) + f"  ({load()})", flush=True)  # fmt: skip
+    work = Path(tempfile.mkdtemp(prefix="bench-restart-"))
+    for i in range(args.rounds):
+        order = list(runs.items())
+        k = i % len(order)  # each variant first in turn
+        for label, (python, extra, standby) in order[k:] + order[:k]:
+            try:
+                r = one_round(python, extra, standby, work, args.settle)
+            except RoundFailed as e:
+                print(f"round {i + 1} {label}: failed: {e}", flush=True)
+                continue
+            results[label].append(r)
+            print(f"round {i + 1} {label}: " + "; ".join(
+                f"{s} {r[s].get('objects', float('nan')):.2f} s" for s in SERVICES if s in r
+            ) + f"  ({load()})", flush=True)  # fmt: skip
+            if args.verbose:
+                for s in SERVICES:
+                    steps = sorted(r.get(s, {}).items(), key=lambda kv: kv[1])
+                    print(f"    {s}: " + ", ".join(f"{k} {v:.2f}" for k, v in steps))
     for label, rounds in results.items():
         python, extra, _ = runs[label]
         report(f"{label} ({python} up {' '.join(extra)})", rounds)
-    print("\n" + load())
+    print(f"\n{load()}\nlogs in {work}")
 
 
 if __name__ == "__main__":

@@ -290,8 +290,12 @@ class FusionService:
 
     def calibration_loop(self) -> None:
         """Ask the robot's ingest for its calibration until one is taken, then whenever a
-        different one is published; never more often than ``--calib-min-period``."""
+        different one is published, never more often than ``--calib-min-period``. Until the
+        first is taken, an unanswered query is asked again sooner (0.05 s, doubling up to that
+        period): a session just opened (a restart) may ask before the router routes its query
+        to the ingest, and nothing is fused before the calibration."""
         period = self.args.calib_min_period
+        retry = CALIB_FIRST_RETRY_S
         while not self.rt.stop.is_set():
             if self.pipeline is not None and not self.calib_wanted.wait(0.2):
                 continue
@@ -301,7 +305,11 @@ class FusionService:
             except Exception as e:  # a closing session, a bug: counted, the loop goes on
                 if not self.rt.stop.is_set():
                     self.rt.rejects.count("internal", f"calibration query: {e!r}", exc_info=True)
-            self.rt.stop.wait(period)
+            if self.pipeline is None:
+                self.rt.stop.wait(retry)
+                retry = min(2 * retry, period)
+            else:
+                self.rt.stop.wait(period)
 
     def fetch_calibration(self) -> None:
         """Query ``camera/calibration`` and take the answer of the ingest it is pinned to (the
@@ -661,6 +669,7 @@ class FusionService:
 
 # The calibration source of a robot that serves no calibration queryable: its publications.
 PUBLISHED = "published"
+CALIB_FIRST_RETRY_S = 0.05  # the first wait before asking again for a first calibration
 
 
 class QueryBusy(InputError):
