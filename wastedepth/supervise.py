@@ -22,7 +22,7 @@ whose supervisor goes away reads the end of its stdin and exits.
 Children run with one OpenBLAS thread (``OPENBLAS_NUM_THREADS=1`` unless the environment sets
 it): the services are several processes on one host, and numpy's pool of one thread per core in
 each of them oversubscribes the cores; on 2 loaded cores it made the simulator's scene render
-(ingest's start) 1.8x slower.
+(ingest's start) about twice as slow, in wall time and in CPU time (its threads spin).
 
 The restart decision is the pure :func:`restart_delay`, tested without processes.
 """
