@@ -266,7 +266,7 @@ class Supervisor:
                 return []
             m.spare, m.standby_ok = None, False
             return [f"the standby of {m.spec.name} {describe_exit(code)}; its restarts start cold"]
-        due = now - m.started >= self.standby_after_s
+        due = now - m.started >= self.standby_after_s and not self._stopping.is_set()
         if self.standby and m.standby_ok and due and m.running and not m.finished:
             m.spare = self._spawn(m, standby=True)
         return []
