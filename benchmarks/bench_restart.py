@@ -251,7 +251,7 @@ def one_round(
                 steps["started"] = started_at(new[0])
             text = log.read_text(errors="replace")
             steps.update(log_steps(text, service, t_kill, new[0] if new else None))
-            after = steps.get("started", t_kill)
+            after = steps.get("started", steps.get("take over", t_kill))  # not the dead one's
             for name, series in (("alive", watch.alive), ("output", watch.outputs)):
                 t = watch.first(series[service], after)
                 if t is not None:
