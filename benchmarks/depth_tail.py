@@ -39,9 +39,10 @@ SCENARIOS = ("paper_exp1", "paper_exp2", "paper_exp3")
 STATS = ("median", "p95", "p99", "std")
 
 
-def _frames():
-    """(scene name, frame index, SimFrame) of the overall part's plan, in its order."""
-    for task in scene_tasks(SCENARIOS, 6, 200, 1000, 2):
+def _frames(first_seed: int = 1000, n_random: int = 200, scenarios=SCENARIOS):
+    """(scene name, frame index, SimFrame) of the overall part's plan, in its order (other
+    seeds give scenes the evaluation never saw, to check a change on)."""
+    for task in scene_tasks(scenarios, 6, n_random, first_seed, 2):
         if task.scenario is not None:
             sim = simulate.Simulator(simulate.load_scenario(task.scenario))
             for i in range(task.frames):
@@ -53,13 +54,13 @@ def _frames():
             yield base.name, k, sim.frame(k), sim.rig.lidar
 
 
-def build_cache(cache: Path) -> None:
+def build_cache(cache: Path, first_seed: int = 1000, n_random: int = 200, scenarios=SCENARIOS):
     """Render, fuse and detect every frame once; one ``.npz`` per frame under ``cache``."""
     cache.mkdir(parents=True, exist_ok=True)
     detector, note = load_detector()
     if detector is None:
         raise SystemExit(note)
-    for n, (name, i, fr, model) in enumerate(_frames()):
+    for n, (name, i, fr, model) in enumerate(_frames(first_seed, n_random, scenarios)):
         out = cache / f"{n:04d}.npz"
         if out.exists():
             continue
@@ -178,9 +179,12 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, required=True, help="folder of the rendered frames")
     ap.add_argument("--methods", nargs="+", default=["frustum"])
     ap.add_argument("--worst", type=int, default=12, help="worst objects to list per method")
+    ap.add_argument("--first-seed", type=int, default=1000, help="the first random scene")
+    ap.add_argument("--random-scenes", type=int, default=200)
+    ap.add_argument("--no-scenarios", action="store_true", help="random scenes only")
     a = ap.parse_args()
     t0 = time.perf_counter()
-    build_cache(a.cache)
+    build_cache(a.cache, a.first_seed, a.random_scenes, () if a.no_scenarios else SCENARIOS)
     t1 = time.perf_counter()
     c0 = time.process_time()
     recs = score(a.cache, tuple(a.methods))

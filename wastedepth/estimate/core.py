@@ -244,6 +244,7 @@ def _method_result(
         first,
         lambda i, px: _support_of(method, fused, req, i, px, []),
         req.params,
+        fused.depth_m,
     )
     for i, est in enumerate(final):
         cols.put(i, est)

@@ -23,9 +23,16 @@ Otherwise (side by side at one depth, or ``i`` in front and ``j`` read at ``i``'
 pixels are given back. Two rounds: an object freed of a wrong reading in the first round then
 gives its true cluster to the second.
 
-Boxes whose centres nearly coincide (within :data:`CONCENTRIC` half-sizes) are left alone:
-they are one object boxed twice (a detection of the whole and one of a part), or an occluder
-dead in front of the centre, which the boxes cannot tell apart.
+A small object in front of a large one is the common case where a region says nothing: ``j``'s
+region lies inside ``i``'s box, and ``i``'s region inside ``j``'s (a can before a tall bottle, a
+detection box drawn over both). Then ``j``'s cluster is its own when it is the majority of its
+whole region, and whether ``j``'s depth is ``i``'s own surface is read from ``i``'s whole box
+instead of its region: where that box leaves ``j``'s, ``j``'s depth must not outweigh ``i``'s
+new one (:func:`_beside`; one object boxed twice, a whole and a part, fails it). Two objects
+read at one depth whose boxes nearly coincide (:data:`SAME_BOX_IOU`) are left as they are
+(:func:`_keeps_shared`): the boxes cannot say which is in front, and a wrong guess would swap
+the two depths. (Boxes were once left alone whenever their centres nearly coincided; that also
+kept a tall bottle's depth in the box of the carton it stands before, 1.1 m short.)
 
 ``occluded`` is the fraction of ``i``'s depth pixels that belong to a nearer overlapping
 object (inside its box, in its cluster, in front of ``i``'s final depth), whether or not they
@@ -40,6 +47,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from wastedepth.boxes import box_iou
 from wastedepth.estimate.paper import Support
 from wastedepth.estimate.regions import Pixels
 from wastedepth.estimate.robust import RobustParams
@@ -48,22 +56,14 @@ from wastedepth.estimate.status import Status
 ROUNDS = 2
 PRIVATE_SHARE = 0.1  # of j's depth pixels that must lie outside i's box to judge j's cluster
 OWN_SHARE = 0.5  # of those that j's cluster must hold for it to be j's own
-
-
-CONCENTRIC = 0.25  # centres closer than this many half-sizes: one object boxed twice
+# Two boxes overlapping this much are one box as far as boxes can tell (COCO's strict match,
+# AP75): which of two objects so boxed is in front, and owns a surface both read, is unknown.
+SAME_BOX_IOU = 0.75
 
 
 def _overlaps(box: np.ndarray, region: tuple[int, int, int, int]) -> bool:
     x0, y0, x1, y1 = region
     return bool(box[0] < x1 and box[2] > x0 and box[1] < y1 and box[3] > y0)
-
-
-def _concentric(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether box ``b``'s centre lies within :data:`CONCENTRIC` half-sizes of box ``a``'s."""
-    hw, hh = max((a[2] - a[0]) / 2, 0.5), max((a[3] - a[1]) / 2, 0.5)
-    dx = abs((a[0] + a[2]) - (b[0] + b[2])) / 2
-    dy = abs((a[1] + a[3]) - (b[1] + b[3])) / 2
-    return bool(dx <= CONCENTRIC * hw and dy <= CONCENTRIC * hh)
 
 
 def refine(
@@ -72,6 +72,7 @@ def refine(
     first: Sequence[Support | Status],
     support: Callable[[int, Pixels], Support | Status],
     params: RobustParams,
+    depth_m: np.ndarray | None = None,
 ) -> tuple[list[Support | Status], np.ndarray]:
     """Each object's estimate without the pixels of nearer overlapping objects.
 
@@ -81,6 +82,8 @@ def refine(
         first: each object's estimate on its whole region, by the method being refined.
         support: ``support(i, pixels)``: the same method on object ``i``'s reduced pixels.
         params: the gap tolerances that widen a cluster.
+        depth_m: (H, W) the frame's depth image (metres, 0 = none), for the tests that read
+            whole boxes; None restricts them to the regions.
 
     Returns:
         (estimates, occluded): the refined estimates (N,) and (N,) float64 fraction of each
@@ -102,10 +105,7 @@ def refine(
             others = [
                 j
                 for j in range(n)
-                if j != i
-                and isinstance(cur[j], Support)
-                and _overlaps(boxes[j], px.region)
-                and not _concentric(boxes[i], boxes[j])
+                if j != i and isinstance(cur[j], Support) and _overlaps(boxes[j], px.region)
             ]
             if not others:
                 continue
@@ -114,10 +114,11 @@ def refine(
                 for j in others
                 if _not_behind(first[i], cur[j], params)
                 and _owns_its_cluster(pixels[j], cur[j], boxes[i], params)
+                and not _keeps_shared(depth_m, boxes, i, j, cur, params)
             ]
             if not others:
                 continue
-            nxt[i] = _without_nearer(i, px, first[i], others, boxes, cur, support, params)
+            nxt[i] = _without_nearer(i, px, first[i], others, boxes, cur, support, params, depth_m)
         cur = nxt
     for i, px in enumerate(pixels):
         if isinstance(px, Pixels) and len(px.vals) and isinstance(cur[i], Support):
@@ -164,7 +165,7 @@ def _hidden_share(
         if j == i or not isinstance(sj, Support) or sj.depth_m >= si.depth_m:
             continue
         bx = boxes[j]
-        if not _overlaps(bx, px.region) or _concentric(boxes[i], bx):
+        if not _overlaps(bx, px.region):
             continue
         if not _owns_its_cluster(pixels[j], sj, boxes[i], p):
             continue
@@ -191,10 +192,13 @@ def _owns_its_cluster(pj: Pixels, sj: Support, box_i: np.ndarray, p: RobustParam
     xs, ys = pj.coords()
     private = ~((xs >= box_i[0]) & (xs < box_i[2]) & (ys >= box_i[1]) & (ys < box_i[3]))
     n_priv = np.count_nonzero(private)
-    if n_priv < max(p.min_support_points, PRIVATE_SHARE * len(pj.vals)):
-        return False
     lo, hi = _core(sj, p)
     at_j = (pj.vals >= lo) & (pj.vals <= hi)
+    if n_priv < max(p.min_support_points, PRIVATE_SHARE * len(pj.vals)):
+        # j's region lies inside i's box (a small object before a large one): its cluster is
+        # its own when it is the majority of that region; a shared surface is then told
+        # apart from i's side (_without_nearer) and by which box it fills (_keeps_shared).
+        return bool(np.count_nonzero(at_j) >= OWN_SHARE * len(pj.vals))
     return bool(np.count_nonzero(private & at_j) >= OWN_SHARE * n_priv)
 
 
@@ -207,6 +211,7 @@ def _without_nearer(
     cur: list,
     support: Callable[[int, Pixels], Support | Status],
     p: RobustParams,
+    depth_m: np.ndarray | None = None,
 ) -> Support | Status:
     """Object ``i``'s estimate less the clusters of the overlapping ``others`` in front of it."""
     xs, ys = px.coords()
@@ -232,9 +237,65 @@ def _without_nearer(
         if np.count_nonzero(~trial) < p.min_support_points:
             continue
         s = support(i, px.without(trial))
-        if isinstance(s, Support) and s.depth_m > hi:
-            removed, est = trial, s
+        if not (isinstance(s, Support) and s.depth_m > hi):
+            continue
+        # A region (nearly) inside j's box cannot say whether j's depth is i's own surface:
+        # i's whole box can. Where it leaves j's box, j's depth must not outweigh the new one.
+        small = n_out < max(p.min_support_points, PRIVATE_SHARE * len(vals))
+        if small and depth_m is not None and _beside(depth_m, boxes[i], bx, (lo, hi), s, p):
+            continue
+        removed, est = trial, s
     return est
+
+
+def _box_pixels(depth_m: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+    """The depth pixels of ``box`` (its integer pixels ``ceil(x0) <= x < ceil(x1)``, as the
+    regions' inside tests count them), clipped to the image, and the crop's (x, y) origin."""
+    H, W = depth_m.shape
+    x0, y0 = min(max(int(np.ceil(box[0])), 0), W), min(max(int(np.ceil(box[1])), 0), H)
+    x1, y1 = min(max(int(np.ceil(box[2])), x0), W), min(max(int(np.ceil(box[3])), y0), H)
+    return depth_m[y0:y1, x0:x1], (x0, y0)
+
+
+def _keeps_shared(
+    depth_m: np.ndarray | None, boxes: np.ndarray, i: int, j: int, cur: list, p: RobustParams
+) -> bool:
+    """Whether ``i`` keeps a surface it reads together with ``j`` (each read within the other's
+    core) because their boxes overlap by :data:`SAME_BOX_IOU` or more: such boxes are one box
+    as far as boxes can tell, so nothing says which object is in front; were each to give the
+    surface to the other in the same round, both would be read wrong (the two swap depths),
+    while when both keep it at least the nearer is read right."""
+    si, sj = cur[i], cur[j]
+    if depth_m is None or not isinstance(si, Support):
+        return False
+    lo_j, hi_j = _core(sj, p)
+    lo_i, hi_i = _core(si, p)
+    if not (lo_j <= si.depth_m <= hi_j and lo_i <= sj.depth_m <= hi_i):
+        return False
+    return float(box_iou(boxes[i : i + 1], boxes[j : j + 1])[0, 0]) >= SAME_BOX_IOU
+
+
+def _beside(
+    depth_m: np.ndarray,
+    box_i: np.ndarray,
+    box_j: np.ndarray,
+    core_j: tuple[float, float],
+    s: Support,
+    p: RobustParams,
+) -> bool:
+    """Whether ``j``'s depth (``core_j``) may be ``i``'s own surface beside ``j`` (one object
+    boxed twice, a whole and a part, or two side by side), not an occluder: in ``i``'s whole
+    box outside ``j``'s it holds more pixels than ``i``'s new depth ``s``. Where that part holds
+    no depth at all nothing is concluded: sparse LiDAR leaves a pedestrian's head above a car
+    without a point (KITTI at 16 beams), and the head is still there."""
+    d, (x0, y0) = _box_pixels(depth_m, box_i)
+    ys, xs = np.mgrid[y0 : y0 + d.shape[0], x0 : x0 + d.shape[1]]
+    out = ~((xs >= box_j[0]) & (xs < box_j[2]) & (ys >= box_j[1]) & (ys < box_j[3])) & (d > 0)
+    lo, hi = core_j
+    lo_s, hi_s = _core(s, p)
+    n_j = np.count_nonzero(out & (d >= lo) & (d <= hi))
+    n_s = np.count_nonzero(out & (d >= lo_s) & (d <= hi_s))
+    return bool(n_j > n_s)
 
 
 def confidence(sup: Support | Status, occluded: float, n_pixels: int, p: RobustParams) -> float:
