@@ -80,6 +80,51 @@ def test_occluder_in_front_of_the_background_only_is_not_mistaken():
     assert r.depth_m.tolist() == [4.0, 2.0]
 
 
+def _scene(near_xyxy, near_m=2.0, far_xyxy=(200, 100, 300, 300), far_m=4.0, bg_m=10.0):
+    """A wall at ``bg_m``, a far object filling ``far_xyxy`` at ``far_m`` and a nearer one
+    filling ``near_xyxy`` at ``near_m`` (integer pixel boxes, exclusive ends)."""
+    d = np.full((480, 640), bg_m, np.float32)
+    x0, y0, x1, y1 = far_xyxy
+    d[y0:y1, x0:x1] = far_m
+    x0, y0, x1, y1 = near_xyxy
+    d[y0:y1, x0:x1] = near_m
+    return FusedDepth(d, np.full(d.shape, SOURCE_CAMERA, np.uint8))
+
+
+def test_a_narrow_object_dead_in_front_of_the_far_box_centre_leaves_it():
+    """A tall bottle before a carton, centred on the carton's box (the boxes' centres nearly
+    coincide, which once left the carton read at the bottle, 1.1 m short in simulation)."""
+    near = (235, 150, 265, 260)
+    fused = _scene(near)
+    boxes = np.array([[200, 100, 300, 300], near], float)
+    r = estimate_depths(fused, boxes, CAM)
+    assert r.depth_m.tolist() == [4.0, 2.0]
+    assert r.occluded[0] > 0.3
+
+
+def test_a_nearer_object_whose_region_lies_in_the_far_box_gives_its_surface_back():
+    """The far object's box was drawn over both (its visible top and the near object below):
+    the near one's region lies wholly inside the far box, so only its whole region says the
+    cluster is its own."""
+    near = (220, 180, 280, 300)
+    fused = _scene(near, far_xyxy=(215, 120, 285, 180))
+    boxes = np.array([[215, 120, 285, 300], near], float)
+    alone = estimate_depths(fused, boxes[:1], CAM)
+    assert alone.depth_m[0] == pytest.approx(2.0)  # its centre lies on the near object
+    r = estimate_depths(fused, boxes, CAM)
+    assert r.depth_m.tolist() == [4.0, 2.0]
+
+
+def test_two_objects_in_one_box_do_not_swap_depths():
+    """Two detections with the same box (one per object, a near one below a far one seen above
+    it): the boxes cannot say which is in front, so both keep the surface both read and the
+    near one is read right, instead of each giving it to the other."""
+    fused = _scene((220, 180, 280, 300), far_xyxy=(220, 120, 280, 180))
+    boxes = np.array([[220, 120, 280, 300], [220, 120, 280, 300]], float)
+    r = estimate_depths(fused, boxes, CAM)
+    assert r.depth_m.tolist() == [2.0, 2.0]
+
+
 def test_masks_bound_the_region():
     fused, boxes = two_boxes()
     masks = np.zeros((2, 480, 640), bool)
