@@ -115,6 +115,19 @@ def test_a_nearer_object_whose_region_lies_in_the_far_box_gives_its_surface_back
     assert r.depth_m.tolist() == [4.0, 2.0]
 
 
+def test_a_loose_box_reaching_over_a_farther_object_reads_its_own():
+    """The near object's box reaches up over the farther object seen above it (boxed too), so
+    its centre, and most of its region, lie on the farther surface: that surface is the far
+    box's, and the near object is read at its own."""
+    near = (220, 200, 280, 260)
+    fused = _scene(near, far_xyxy=(215, 100, 285, 200))
+    boxes = np.array([[220, 120, 280, 260], [215, 100, 285, 200]], float)
+    alone = estimate_depths(fused, boxes[:1], CAM)
+    assert alone.depth_m[0] == pytest.approx(4.0)
+    r = estimate_depths(fused, boxes, CAM)
+    assert r.depth_m.tolist() == [2.0, 4.0]
+
+
 def test_two_objects_in_one_box_do_not_swap_depths():
     """Two detections with the same box (one per object, a near one below a far one seen above
     it): the boxes cannot say which is in front, so both keep the surface both read and the

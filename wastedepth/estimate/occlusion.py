@@ -14,8 +14,10 @@ its core does not) are set aside and ``i`` is estimated again without them,
 unless that depth fills most (over :data:`OWN_SHARE`) of the part of ``i``'s region outside
 ``j``'s box too: then it is ``i``'s own surface, two objects side by side at one range. (A
 lower share would mistake the ground at the occluder's range, around every object, for it.)
-The exclusion stands only when ``i``'s new depth lies behind ``j``'s core (then ``j`` is
-really in front of ``i``), and only for a ``j`` that owns its cluster: the cluster fills the
+The exclusion stands only when ``i``'s new depth lies outside ``j``'s core: behind it (then
+``j`` is really in front of ``i``), or in front of it (``i`` was read at ``j``'s surface,
+which lies behind ``i``: a loosely drawn box of ``i`` reaches over the farther ``j``, whose own
+box says whose surface that is), and only for a ``j`` that owns its cluster: the cluster fills the
 part of ``j``'s region outside ``i``'s box (:func:`_owns_its_cluster`). Two boxes on one
 surface, or on two objects closer in depth than the gap tolerance (two pedestrians 0.5 m apart
 at 21 m on KITTI), share one cluster, and taking it from either would leave the background.
@@ -213,7 +215,9 @@ def _without_nearer(
     p: RobustParams,
     depth_m: np.ndarray | None = None,
 ) -> Support | Status:
-    """Object ``i``'s estimate less the clusters of the overlapping ``others`` in front of it."""
+    """Object ``i``'s estimate less the clusters of the overlapping ``others`` (each not read
+    behind ``i``'s first reading), nearest first; each exclusion kept only when it moves ``i``
+    off ``j``'s core (see the module docstring)."""
     xs, ys = px.coords()
     vals = px.vals
     removed = np.zeros(len(vals), bool)
@@ -237,7 +241,9 @@ def _without_nearer(
         if np.count_nonzero(~trial) < p.min_support_points:
             continue
         s = support(i, px.without(trial))
-        if not (isinstance(s, Support) and s.depth_m > hi):
+        # i must leave j's surface: behind it (j occludes i), or in front of it (i was read at
+        # the farther j's surface, which i's box reached over).
+        if not (isinstance(s, Support) and (s.depth_m > hi or s.depth_m < lo)):
             continue
         # A region (nearly) inside j's box cannot say whether j's depth is i's own surface:
         # i's whole box can. Where it leaves j's box, j's depth must not outweigh the new one.
