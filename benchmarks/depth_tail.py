@@ -40,18 +40,28 @@ STATS = ("median", "p95", "p99", "std")
 
 
 def _frames(first_seed: int = 1000, n_random: int = 200, scenarios=SCENARIOS):
-    """(scene name, frame index, SimFrame) of the overall part's plan, in its order (other
-    seeds give scenes the evaluation never saw, to check a change on)."""
+    """(scene name, frame index, render) of the overall part's plan, in its order (other seeds
+    give scenes the evaluation never saw, to check a change on); ``render()`` gives the
+    (SimFrame, LiDAR model), so a cached frame costs nothing."""
     for task in scene_tasks(scenarios, 6, n_random, first_seed, 2):
         if task.scenario is not None:
-            sim = simulate.Simulator(simulate.load_scenario(task.scenario))
+            sims: list = []  # the scenario's simulator, made on the first render
+
+            def render(i, name=task.scenario, sims=sims):
+                if not sims:
+                    sims.append(simulate.Simulator(simulate.load_scenario(name)))
+                return sims[0].frame(i), sims[0].rig.lidar
+
             for i in range(task.frames):
-                yield task.scenario, i, sim.frame(i), sim.rig.lidar
+                yield task.scenario, i, lambda i=i, r=render: r(i)
             continue
-        base = simulate.random_scene(task.seed)
         for k in range(task.frames):
-            sim = simulate.Simulator(moved(base, k))
-            yield base.name, k, sim.frame(k), sim.rig.lidar
+
+            def render(k=k, seed=task.seed):
+                sim = simulate.Simulator(moved(simulate.random_scene(seed), k))
+                return sim.frame(k), sim.rig.lidar
+
+            yield f"random_{task.seed}", k, render
 
 
 def build_cache(cache: Path, first_seed: int = 1000, n_random: int = 200, scenarios=SCENARIOS):
@@ -60,10 +70,11 @@ def build_cache(cache: Path, first_seed: int = 1000, n_random: int = 200, scenar
     detector, note = load_detector()
     if detector is None:
         raise SystemExit(note)
-    for n, (name, i, fr, model) in enumerate(_frames(first_seed, n_random, scenarios)):
+    for n, (name, i, render) in enumerate(_frames(first_seed, n_random, scenarios)):
         out = cache / f"{n:04d}.npz"
         if out.exists():
             continue
+        fr, model = render()
         fused = fuse(
             FUSED,
             fr.calib,
@@ -95,8 +106,9 @@ def build_cache(cache: Path, first_seed: int = 1000, n_random: int = 200, scenar
             print(f"cached {n} frames", flush=True)
 
 
-def score(cache: Path, methods: tuple[str, ...]) -> list[dict]:
-    """Records (scene, frame, object, class, true_m, visible, iou, method, est_m, occluded)."""
+def score(cache: Path, methods: tuple[str, ...], gt_boxes: bool = False) -> list[dict]:
+    """Records (scene, frame, object, class, true_m, visible, iou, method, est_m, occluded);
+    with ``gt_boxes`` every object is read in its ground-truth box (the eval's ``gt`` rows)."""
     recs = []
     for f in sorted(cache.glob("*.npz")):
         z = np.load(f)
@@ -104,8 +116,10 @@ def score(cache: Path, methods: tuple[str, ...]) -> list[dict]:
         if not len(gt):
             continue
         dxy, dsc = z["det_xyxy"], z["det_score"]
-        idx = match(gt, dxy, dsc)
+        idx = match(gt, dxy, dsc) if not gt_boxes else np.arange(len(gt))
         hit = idx >= 0
+        if gt_boxes:
+            dxy = gt
         boxes = np.where(hit[:, None], dxy[np.clip(idx, 0, None)] if len(dxy) else gt, gt)
         ious = iou_matrix(gt, dxy) if len(dxy) else np.zeros((len(gt), 0))
         w, h = z["size"].tolist()
@@ -182,12 +196,13 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=1000, help="the first random scene")
     ap.add_argument("--random-scenes", type=int, default=200)
     ap.add_argument("--no-scenarios", action="store_true", help="random scenes only")
+    ap.add_argument("--gt-boxes", action="store_true", help="ground-truth boxes, not detections")
     a = ap.parse_args()
     t0 = time.perf_counter()
     build_cache(a.cache, a.first_seed, a.random_scenes, () if a.no_scenarios else SCENARIOS)
     t1 = time.perf_counter()
     c0 = time.process_time()
-    recs = score(a.cache, tuple(a.methods))
+    recs = score(a.cache, tuple(a.methods), a.gt_boxes)
     c1 = time.process_time()
     for m in a.methods:
         report(recs, m, a.worst)
