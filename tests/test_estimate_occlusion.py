@@ -138,6 +138,18 @@ def test_two_objects_in_one_box_do_not_swap_depths():
     assert r.depth_m.tolist() == [2.0, 2.0]
 
 
+def test_boxes_drawn_twice_on_one_object_keep_it():
+    """A whole-object box and a tighter one inside it, both on the one object before a wall:
+    each region lies in the other's box, and taking the shared surface from the outer box
+    would leave the wall, which fills the space around that box as well."""
+    object_xyxy = (240, 140, 300, 300)
+    fused = _scene(object_xyxy, near_m=3.0, far_xyxy=object_xyxy, far_m=3.0)
+    boxes = np.array([[225, 120, 315, 320], [238, 138, 302, 302]], float)
+    for shrink in (0.0, 0.4):
+        r = estimate_depths(fused, boxes, CAM, shrink=shrink)
+        assert r.depth_m.tolist() == [3.0, 3.0], shrink
+
+
 def test_masks_bound_the_region():
     fused, boxes = two_boxes()
     masks = np.zeros((2, 480, 640), bool)

@@ -30,7 +30,9 @@ region lies inside ``i``'s box, and ``i``'s region inside ``j``'s (a can before 
 detection box drawn over both). Then ``j``'s cluster is its own when it is the majority of its
 whole region, and whether ``j``'s depth is ``i``'s own surface is read from ``i``'s whole box
 instead of its region: where that box leaves ``j``'s, ``j``'s depth must not outweigh ``i``'s
-new one (:func:`_beside`; one object boxed twice, a whole and a part, fails it). Two objects
+new one (:func:`_beside`; one object boxed twice, a whole and a part, fails it), and the
+surface left to ``i`` must not fill a ring around ``i``'s box (:func:`_confined`): an object's
+surface ends at its box, the wall behind a box drawn twice on one object does not. Two objects
 read at one depth whose boxes nearly coincide (:data:`SAME_BOX_IOU`) are left as they are
 (:func:`_keeps_shared`): the boxes cannot say which is in front, and a wrong guess would swap
 the two depths. (Boxes were once left alone whenever their centres nearly coincided; that also
@@ -61,6 +63,7 @@ OWN_SHARE = 0.5  # of those that j's cluster must hold for it to be j's own
 # Two boxes overlapping this much are one box as far as boxes can tell (COCO's strict match,
 # AP75): which of two objects so boxed is in front, and owns a surface both read, is unknown.
 SAME_BOX_IOU = 0.75
+RING = 0.25  # of a box's width/height: the band around it that tells its surface from background
 
 
 def _overlaps(box: np.ndarray, region: tuple[int, int, int, int]) -> bool:
@@ -120,7 +123,10 @@ def refine(
             ]
             if not others:
                 continue
-            nxt[i] = _without_nearer(i, px, first[i], others, boxes, cur, support, params, depth_m)
+            nested = {j for j in others if _region_inside(pixels[j], boxes[i], params)}
+            nxt[i] = _without_nearer(
+                i, px, first[i], others, boxes, cur, support, params, depth_m, nested
+            )
         cur = nxt
     for i, px in enumerate(pixels):
         if isinstance(px, Pixels) and len(px.vals) and isinstance(cur[i], Support):
@@ -184,6 +190,16 @@ def _hidden_share(
     return float(np.count_nonzero(hidden)) / len(vals)
 
 
+def _region_inside(pj: Pixels | Status, box_i: np.ndarray, p: RobustParams) -> bool:
+    """Whether ``j``'s region leaves too little outside ``i``'s box to judge ``j``'s cluster by
+    (fewer than :data:`PRIVATE_SHARE` of its depth pixels, or ``min_support_points``)."""
+    if not isinstance(pj, Pixels) or not len(pj.vals):
+        return True
+    xs, ys = pj.coords()
+    private = ~((xs >= box_i[0]) & (xs < box_i[2]) & (ys >= box_i[1]) & (ys < box_i[3]))
+    return bool(np.count_nonzero(private) < max(p.min_support_points, PRIVATE_SHARE * len(xs)))
+
+
 def _owns_its_cluster(pj: Pixels, sj: Support, box_i: np.ndarray, p: RobustParams) -> bool:
     """Whether ``j``'s depth cluster is ``j``'s own: it holds :data:`OWN_SHARE` of the part of
     ``j``'s region that ``i``'s box leaves free, a part that must hold :data:`PRIVATE_SHARE`
@@ -198,8 +214,8 @@ def _owns_its_cluster(pj: Pixels, sj: Support, box_i: np.ndarray, p: RobustParam
     at_j = (pj.vals >= lo) & (pj.vals <= hi)
     if n_priv < max(p.min_support_points, PRIVATE_SHARE * len(pj.vals)):
         # j's region lies inside i's box (a small object before a large one): its cluster is
-        # its own when it is the majority of that region; a shared surface is then told
-        # apart from i's side (_without_nearer) and by which box it fills (_keeps_shared).
+        # its own when it is the majority of that region; whether the surface left to i is
+        # i's own is then asked of i's whole box (_without_nearer, _confined).
         return bool(np.count_nonzero(at_j) >= OWN_SHARE * len(pj.vals))
     return bool(np.count_nonzero(private & at_j) >= OWN_SHARE * n_priv)
 
@@ -214,6 +230,7 @@ def _without_nearer(
     support: Callable[[int, Pixels], Support | Status],
     p: RobustParams,
     depth_m: np.ndarray | None = None,
+    nested: set[int] | frozenset[int] = frozenset(),
 ) -> Support | Status:
     """Object ``i``'s estimate less the clusters of the overlapping ``others`` (each not read
     behind ``i``'s first reading), nearest first; each exclusion kept only when it moves ``i``
@@ -249,6 +266,15 @@ def _without_nearer(
         # i's whole box can. Where it leaves j's box, j's depth must not outweigh the new one.
         small = n_out < max(p.min_support_points, PRIVATE_SHARE * len(vals))
         if small and depth_m is not None and _beside(depth_m, boxes[i], bx, (lo, hi), s, p):
+            continue
+        # When either region lay inside the other's box, the regions alone cannot tell a far
+        # object's own surface from the background around a box drawn twice on one object: the
+        # new depth must not fill the space around i's box.
+        if (
+            (small or j in nested)
+            and depth_m is not None
+            and not _confined(depth_m, boxes[i], s, p)
+        ):
             continue
         removed, est = trial, s
     return est
@@ -302,6 +328,27 @@ def _beside(
     n_j = np.count_nonzero(out & (d >= lo) & (d <= hi))
     n_s = np.count_nonzero(out & (d >= lo_s) & (d <= hi_s))
     return bool(n_j > n_s)
+
+
+def _confined(depth_m: np.ndarray, box_i: np.ndarray, s: Support, p: RobustParams) -> bool:
+    """Whether ``i``'s new depth ``s`` can be a surface of ``i``'s own rather than background:
+    it holds less than :data:`OWN_SHARE` of the depth pixels of a ring around ``i``'s box
+    (:data:`RING` of the box's size on each side, clipped to the image). A detector draws its
+    box around what it sees, so an object's surface ends at the box, while the wall, ground or
+    sky behind a box drawn twice on one object fills the space around it too. A ring without
+    depth (a box as large as the image) shows nothing (False)."""
+    bw, bh = box_i[2] - box_i[0], box_i[3] - box_i[1]
+    mx, my = max(2.0, RING * bw), max(2.0, RING * bh)
+    outer = np.array([box_i[0] - mx, box_i[1] - my, box_i[2] + mx, box_i[3] + my])
+    d, (x0, y0) = _box_pixels(depth_m, outer)
+    ys, xs = np.mgrid[y0 : y0 + d.shape[0], x0 : x0 + d.shape[1]]
+    in_i = (xs >= box_i[0]) & (xs < box_i[2]) & (ys >= box_i[1]) & (ys < box_i[3])
+    ring = ~in_i & (d > 0)
+    n_ring = np.count_nonzero(ring)
+    if n_ring < p.min_support_points:
+        return False
+    lo, hi = _core(s, p)
+    return bool(np.count_nonzero(ring & (d >= lo) & (d <= hi)) < OWN_SHARE * n_ring)
 
 
 def confidence(sup: Support | Status, occluded: float, n_pixels: int, p: RobustParams) -> float:
