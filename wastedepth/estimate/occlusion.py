@@ -79,7 +79,7 @@ def refine(
     params: RobustParams,
     depth_m: np.ndarray | None = None,
 ) -> tuple[list[Support | Status], np.ndarray]:
-    """Each object's estimate without the pixels of nearer overlapping objects.
+    """Each object's estimate without the pixels of the overlapping objects' own clusters.
 
     Args:
         boxes: (N, 4) xyxy boxes of the frame's objects, pixels.
