@@ -9,6 +9,7 @@ with :mod:`wastedepth.detect.decode`, so every model gives boxes in original-ima
 from __future__ import annotations
 
 import hashlib
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -123,6 +124,12 @@ class Detector:
         self.max_det = int(max_det)
         self.last_timing_ms: dict[str, float] = {}
         self.class_map: ClassMap | None = None
+        # The batch tensor, reused by every call (grown to the largest batch seen): a fresh
+        # 3.7 MB an image costs its page faults on every call (pre-processing 2.9-4.0 ms an
+        # image at batch 8 fresh against 2.2-2.7 reused, measured here). The lock keeps two
+        # threads from filling it at once.
+        self._batch = np.zeros((0, 3, *layout.input_hw), np.float32)
+        self._lock = threading.Lock()
 
     @classmethod
     def load(
@@ -260,15 +267,16 @@ class Detector:
             )
         if len(images) == 0:
             return []
-        t0 = time.perf_counter()
-        h, w = self.input_size
-        fixed = self.batch_size
-        chunk = fixed or len(images)
-        n_slots = -(-len(images) // chunk) * chunk
-        batch = np.zeros((n_slots, 3, h, w), np.float32)
-        transforms = prepare_batch(images, self.layout.preprocess, batch)
-        t1 = time.perf_counter()
-        outs = [self._model.run(batch[start : start + chunk]) for start in range(0, n_slots, chunk)]
+        with self._lock:
+            t0 = time.perf_counter()
+            fixed = self.batch_size
+            chunk = fixed or len(images)
+            n_slots = -(-len(images) // chunk) * chunk
+            batch = self._batch_tensor(n_slots)
+            transforms = prepare_batch(images, self.layout.preprocess, batch)
+            batch[len(images) :] = 0  # a fixed-batch model's padding slots
+            t1 = time.perf_counter()
+            outs = [self._model.run(batch[i : i + chunk]) for i in range(0, n_slots, chunk)]
         outs = outs[0] if len(outs) == 1 else [np.concatenate(o) for o in zip(*outs, strict=True)]
         t2 = time.perf_counter()
         decoded = self.layout.decode_batch([o[: len(images)] for o in outs], self.conf_threshold)
@@ -283,6 +291,12 @@ class Detector:
             "post": (t3 - t2) * 1e3,
         }
         return results
+
+    def _batch_tensor(self, n: int) -> np.ndarray:
+        """(n, 3, h, w) float32: the first ``n`` slots of the reused batch tensor."""
+        if len(self._batch) < n:
+            self._batch = np.zeros((n, *self._batch.shape[1:]), np.float32)
+        return self._batch[:n]
 
     def _postprocess(self, cands, protos, tf: Transform) -> Detections:
         kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms)

@@ -77,6 +77,9 @@ class OnnxModel:
         provider: the execution provider the session runs on (``session.get_providers()[0]``).
         precision: ``"fp32"`` or ``"fp16"``, what the session really computes in.
         precision_note: why fp16 was not used, when it was asked for and is not.
+
+    ``spinning``: let idle intra-op threads spin between operators (onnxruntime's default; a
+    little less latency on a dedicated host, whole cores burnt on a shared one).
     """
 
     def __init__(
@@ -86,6 +89,7 @@ class OnnxModel:
         providers=None,
         fp16: bool = False,
         intra_op_threads: int | None = None,
+        spinning: bool = False,
     ):
         self.path = Path(path)
         if not self.path.is_file():
@@ -102,6 +106,11 @@ class OnnxModel:
         opts.inter_op_num_threads = 1
         if intra_op_threads:
             opts.intra_op_num_threads = int(intra_op_threads)
+        # Idle intra-op threads sleep instead of spinning for the next operator (onnxruntime's
+        # default): on a host whose cores the other services share, spinning threads burn them.
+        # Measured on 2 loaded cores, bundled model at 640x480, 2 threads: 22.5-23.6 ms CPU an
+        # image spinning against 12.9-14.9 not (and no slower in wall time).
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         chosen = choose_providers(providers)
         self.precision, self.precision_note = "fp32", ""
         if fp16:
