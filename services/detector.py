@@ -86,6 +86,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="robots' frames per session call (default 8; 1 = one frame at a time)",
     )
     p.add_argument(
+        "--session-batch",
+        default="auto",
+        metavar="N|auto",
+        help="most frames of a batch per session call of a dynamic-batch model (default auto: "
+        "the fastest an image, timed at start-up; on a CPU often fewer than --max-batch)",
+    )
+    p.add_argument(
         "--max-wait-ms",
         type=float,
         default=10.0,
@@ -145,6 +152,10 @@ def check_arguments(args: argparse.Namespace) -> None:
     robots_of(args.robot)
     if args.max_batch < 1:
         raise ConfigError(f"--max-batch: expected at least 1, got {args.max_batch}")
+    if args.session_batch != "auto" and not (
+        args.session_batch.isdigit() and int(args.session_batch) >= 1
+    ):
+        raise ConfigError(f"--session-batch: expected auto or at least 1, got {args.session_batch}")
     if not (math.isfinite(args.max_wait_ms) and 0 <= args.max_wait_ms <= 1000):
         raise ConfigError(f"--max-wait-ms: expected 0-1000 ms, got {args.max_wait_ms}")
     if not (math.isfinite(args.fallback_after_ms) and 0 < args.fallback_after_ms <= 60_000):
@@ -181,6 +192,10 @@ def run(args: argparse.Namespace) -> int:
     det = load_detector(args)
     model_path = args.model or default_model_path()
     det.warmup(batch=args.max_batch)
+    if args.session_batch == "auto":
+        det.tune_session_batch(args.max_batch)
+    elif det.batch_size is None:
+        det.session_batch = int(args.session_batch)
     detector_id = args.detector_id or re.sub(r"[^A-Za-z0-9_.\-]", "_", det.model_id.split("@")[0])
     keys.check_name(detector_id, "detector id")
     instance = f"detector-{detector_id}" if args.instance == "detector-<id>" else args.instance
@@ -202,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
             model=str(model_path),
             batching=det.batching,
             max_batch=str(args.max_batch),
+            session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
             input_size=f"{det.input_size[1]}x{det.input_size[0]}",
         )
         replicas = ReplicaSet(t.zid) if args.replicas else None

@@ -21,6 +21,7 @@ from wastedepth.services.detector_state import rendezvous_owner
 
 import wastedepth
 from wastedepth.detect import Detector, default_model_path
+from wastedepth.errors import ConfigError
 
 SMALL = Path(wastedepth.__file__).resolve().parent / "models" / "wastedet_320x256.onnx"
 
@@ -50,6 +51,25 @@ def test_the_bundled_model_batches_in_one_call_like_single_images(rgbs, single):
     for b, s in zip(batch, [*single, det.detect(odd)], strict=True):
         _same_boxes(b, s)
     assert sum(len(s) for s in single) > 10
+
+
+def test_a_batch_in_smaller_session_calls_gives_the_same_boxes(rgbs, single):
+    det = Detector.load(default_model_path())
+    assert det.tune_session_batch(8) in (1, 2, 4, 8)
+    det.session_batch = 2  # 5 frames: session calls of 2, 2 and 1
+    batch = det.detect_batch([*rgbs, rgbs[0]])
+    for b, s in zip(batch, [*single, single[0]], strict=True):
+        _same_boxes(b, s)
+
+
+def test_session_batch_flag_is_checked_at_start_up():
+    from wastedepth.services import detector
+
+    for bad in ("0", "x", "-2"):
+        args = detector.build_parser().parse_args(["--session-batch", bad])
+        with pytest.raises(ConfigError, match="--session-batch"):
+            detector.check_arguments(args)
+    detector.check_arguments(detector.build_parser().parse_args(["--session-batch", "4"]))
 
 
 def _statuses(p: Pipeline, robot: str = "*") -> Collector:

@@ -130,6 +130,9 @@ class Detector:
         # threads from filling it at once.
         self._batch = np.zeros((0, 3, *layout.input_hw), np.float32)
         self._lock = threading.Lock()
+        # A dynamic-batch model's most images per session call (None: all in one call); see
+        # tune_session_batch.
+        self.session_batch: int | None = None
 
     @classmethod
     def load(
@@ -248,6 +251,30 @@ class Detector:
         if batch > 1:
             self.detect_batch([img] * batch)
 
+    def tune_session_batch(self, max_batch: int, rounds: int = 3) -> int:
+        """Choose, by timing, how many images of a dynamic-batch model go into one session call.
+
+        Runs batches of 1, 2, 4, ... and ``max_batch`` grey images, ``rounds`` times interleaved,
+        and keeps the size with the least time an image (its best round: the machine is shared).
+        On a GPU that is the whole batch; on this 2-core CPU the bundled model at 640 x 480 costs
+        more an image in bigger batches (1 thread: 9.9, 10.5, 11.4 and 13.1 ms CPU an image at
+        batch 1, 2, 4 and 8), so there a batch of robots' frames runs in smaller calls. A
+        fixed-batch model keeps its size. Returns the size chosen (also ``session_batch``).
+        """
+        if self.batch_size is not None:
+            return self.batch_size
+        sizes = sorted({1 << k for k in range(max_batch.bit_length())} | {max_batch})
+        h, w = self.input_size
+        x = np.full((max(sizes), 3, h, w), 114 / 255, np.float32)
+        best = {b: float("inf") for b in sizes}
+        for _ in range(rounds):
+            for b in sizes:
+                t0 = time.perf_counter()
+                self._model.run(x[:b])
+                best[b] = min(best[b], (time.perf_counter() - t0) / b)
+        self.session_batch = min(sizes, key=lambda b: (best[b], -b))
+        return self.session_batch
+
     def detect(self, rgb: np.ndarray) -> Detections:
         """Detect objects in one (H, W, 3) uint8 RGB image; boxes in its pixels."""
         return self.detect_batch([rgb])[0]
@@ -255,11 +282,13 @@ class Detector:
     def detect_batch(self, images: Sequence[np.ndarray]) -> list[Detections]:
         """Detect objects in several (H, W, 3) uint8 RGB images (of any sizes).
 
-        A model with a dynamic batch runs all of them in one session call; a fixed-batch model
-        runs in chunks of its batch size (the last chunk padded). Each image is converted
-        straight into its slot of the batch tensor; decoding pre-filters the whole batch's
-        scores at once; NMS runs per image. Each image's boxes are those :meth:`detect` gives it
-        alone (up to the session's float rounding for a different batch size).
+        A model with a dynamic batch runs all of them in one session call (or in calls of
+        ``session_batch`` images, when :meth:`tune_session_batch` found that faster); a
+        fixed-batch model runs in chunks of its batch size (the last chunk padded). Each image
+        is converted straight into its slot of the reused batch tensor; decoding pre-filters
+        the whole batch's scores at once; NMS runs per image. Each image's boxes are those
+        :meth:`detect` gives it alone (up to the session's float rounding for another batch
+        size).
         """
         if isinstance(images, np.ndarray) and images.ndim == 3:
             raise InputError(
@@ -269,9 +298,8 @@ class Detector:
             return []
         with self._lock:
             t0 = time.perf_counter()
-            fixed = self.batch_size
-            chunk = fixed or len(images)
-            n_slots = -(-len(images) // chunk) * chunk
+            chunk = self.batch_size or min(len(images), self.session_batch or len(images))
+            n_slots = -(-len(images) // chunk) * chunk if self.batch_size else len(images)
             batch = self._batch_tensor(n_slots)
             transforms = prepare_batch(images, self.layout.preprocess, batch)
             batch[len(images) :] = 0  # a fixed-batch model's padding slots
