@@ -3,8 +3,9 @@
 Subscribes ``wastedepth/<robot>/camera/rgb`` (``--robot '*'`` serves every robot, ``r1,r2`` a
 list), keeps the newest frame of each robot only (older unread frames are overwritten and
 counted as ``frame_overwritten`` drops), runs the ONNX detector runtime on a batch of robots'
-frames in one session call (``--max-batch``, ``--max-wait-ms``; robots served in turn when
-there are more than a batch holds, see :mod:`detector_state`), and publishes each frame's
+frames (``--max-batch``, ``--max-wait-ms``; robots served in turn when there are more than a
+batch holds, see :mod:`detector_state`) in session calls of ``--session-batch`` frames (by
+default the size that runs fastest an image, timed at start-up), and publishes each frame's
 ``wastedepth/<frame's robot>/detections/<detector_id>`` tagged with the frame's id, sequence and
 stamp and the model id. Several detectors with different ids may run at once; each can be
 stopped or replaced without touching the other services.
@@ -243,28 +244,38 @@ def run(args: argparse.Namespace) -> int:
                 rt.info["robots"] = ",".join(gatherer.active())
                 if not frames:
                     continue
-                t0 = time.perf_counter()
-                dets = det.detect_batch([rgb for _item, _frame, rgb in frames])
-                infer_ms = (time.perf_counter() - t0) * 1e3
-                rt.latency("inference", infer_ms)
                 rt.count("batches")
                 rt.count("batched_frames", len(frames))
-                for (item, frame, _rgb), d in zip(frames, dets, strict=True):
-                    held.append(
-                        detections_to_msg(
-                            frame,
-                            d,
-                            detector_id=detector_id,
-                            model_id=det.model_id,
-                            inference_ms=infer_ms,
-                            received_ns=item.received_ns,
-                        )
-                    )
-                while len(held) > args.delay_frames:
-                    _publish(t, rt, pubs, held.popleft(), detector_id)
+                _detect(t, rt, det, frames, held, pubs, detector_id, args.delay_frames)
         finally:
             rt.shutdown()
     return 0
+
+
+def _detect(t, rt: ServiceRuntime, det, frames: list, held: deque, pubs, detector_id, delay):
+    """Detect the gathered batch's ``frames`` in session calls of the size the detector runs
+    fastest (``--session-batch``) and publish each call's detections as soon as it returns
+    (after ``delay`` more frames, ``--delay-frames``), so a big batch adds no latency to its
+    first frames."""
+    step = det.batch_size or det.session_batch or len(frames)
+    for i in range(0, len(frames), step):
+        chunk = frames[i : i + step]
+        t0 = time.perf_counter()
+        dets = det.detect_batch([rgb for _item, _frame, rgb in chunk])
+        infer_ms = (time.perf_counter() - t0) * 1e3
+        rt.latency("inference", infer_ms)
+        for (item, frame, _rgb), d in zip(chunk, dets, strict=True):
+            msg = detections_to_msg(
+                frame,
+                d,
+                detector_id=detector_id,
+                model_id=det.model_id,
+                inference_ms=infer_ms,
+                received_ns=item.received_ns,
+            )
+            held.append(msg)
+        while len(held) > delay:
+            _publish(t, rt, pubs, held.popleft(), detector_id)
 
 
 def _usable(rt: ServiceRuntime, items: list, gates, replicas) -> list[tuple]:
