@@ -535,10 +535,12 @@ def main() -> int:
                         f"p99 {pct(v, 99):.2f} ms"
                     )
                 ratio = pct(h["out"]["net"], 50) / pct(h["out"]["shm"], 50)
+                floor = min(h["out"]["net"]) / min(h["out"]["shm"])
                 fx = h["fixed"]
                 print(
-                    f"  payload {h['size']} bytes; network/SHM median {ratio:.2f}x; lost "
-                    f"{h['lost']}, SHM pool full {h['shm_full']}; paths seen {h['paths']}"
+                    f"  payload {h['size']} bytes; network/SHM median {ratio:.2f}x "
+                    f"(min {floor:.2f}x); lost {h['lost']}, SHM pool full {h['shm_full']}; "
+                    f"paths seen {h['paths']}"
                 )
                 print(
                     f"  paid by both paths in Python (median ms): encode {fx['encode']:.3f}, "
