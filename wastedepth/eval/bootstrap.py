@@ -31,18 +31,31 @@ def _weighted_stats(x: np.ndarray, w: np.ndarray, stat: str) -> np.ndarray:
     """``stat`` of the ascending sample ``x`` (n,) under each row of count weights ``w`` (B, n):
     the statistic of every resample at once (a resample is ``x[i]`` repeated ``w[b, i]`` times).
     Quantiles are the inverted empirical CDF of the resample."""
+    return _weighted_many(x, w, (stat,))[stat]
+
+
+def _weighted_many(x: np.ndarray, w: np.ndarray, stats: Sequence[str]) -> dict[str, np.ndarray]:
+    """:func:`_weighted_stats` of several statistics over the same resamples ``w`` (B, n): the
+    totals and the cumulative weights the quantiles invert are computed once for all."""
     tot = w.sum(axis=1)
-    if stat == "mean":
-        return (w @ x) / tot
-    if stat == "std":
-        m = (w @ x) / tot
-        return np.sqrt(np.maximum((w @ (x * x)) / tot - m * m, 0.0))
-    q = _quantile_of(stat)
-    if q is None:
-        raise ValueError(f"unknown statistic {stat!r}: expected median, mean, std or pNN")
-    cw = np.cumsum(w, axis=1)
-    idx = np.count_nonzero(cw < (q * tot)[:, None], axis=1)
-    return x[np.minimum(idx, len(x) - 1)]
+    out: dict[str, np.ndarray] = {}
+    cw = None
+    for stat in stats:
+        if stat == "mean":
+            out[stat] = (w @ x) / tot
+            continue
+        if stat == "std":
+            m = (w @ x) / tot
+            out[stat] = np.sqrt(np.maximum((w @ (x * x)) / tot - m * m, 0.0))
+            continue
+        q = _quantile_of(stat)
+        if q is None:
+            raise ValueError(f"unknown statistic {stat!r}: expected median, mean, std or pNN")
+        if cw is None:
+            cw = np.cumsum(w, axis=1)
+        idx = np.count_nonzero(cw < (q * tot)[:, None], axis=1)
+        out[stat] = x[np.minimum(idx, len(x) - 1)]
+    return out
 
 
 def bootstrap_ci(
@@ -74,10 +87,36 @@ def bootstrap_ci(
     >>> bool(lo < 49.5 < hi), bool(hi - lo < 15)
     (True, True)
     """
+    return bootstrap_cis(values, (stat,), groups=groups, n_boot=n_boot, level=level, seed=seed)[
+        stat
+    ]
+
+
+def bootstrap_cis(
+    values: Sequence[float] | np.ndarray,
+    stats: Sequence[str],
+    *,
+    groups: Sequence | None = None,
+    n_boot: int = N_BOOT,
+    level: float = LEVEL,
+    seed: int = 0,
+) -> dict[str, tuple[float, float]]:
+    """:func:`bootstrap_ci` of each of ``stats`` -> ``{stat: (lo, hi)}``, all from the same
+    resamples: each interval equals the one :func:`bootstrap_ci` gives with the same seed, for
+    the cost of drawing and weighting the resamples once.
+
+    >>> cis = bootstrap_cis(np.arange(100.0), ("mean", "p90"), seed=1)
+    >>> cis["mean"] == bootstrap_ci(np.arange(100.0), "mean", seed=1)
+    True
+    """
+    stats = tuple(dict.fromkeys(stats))
+    for st in stats:
+        if st not in ("mean", "std") and _quantile_of(st) is None:
+            raise ValueError(f"unknown statistic {st!r}: expected median, mean, std or pNN")
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     ok = np.isfinite(v)
     if not ok.any():
-        return float("nan"), float("nan")
+        return {st: (float("nan"), float("nan")) for st in stats}
     x = v[ok]
     if groups is None:
         gid = np.arange(len(x))
@@ -88,16 +127,20 @@ def bootstrap_ci(
     x, gid = x[order], gid[order]
     k = int(gid.max()) + 1
     rng = np.random.default_rng(seed)
-    boots = []
+    boots: dict[str, list[np.ndarray]] = {st: [] for st in stats}
     per = max(1, 4_000_000 // max(len(x), 1))  # resamples per block: bounded memory
     for start in range(0, n_boot, per):
         b = min(per, n_boot - start)
         picks = rng.integers(0, k, size=(b, k)) + (np.arange(b) * k)[:, None]
         counts = np.bincount(picks.ravel(), minlength=b * k).reshape(b, k).astype(np.float64)
-        boots.append(_weighted_stats(x, counts[:, gid], stat))
+        for st, val in _weighted_many(x, counts[:, gid], stats).items():
+            boots[st].append(val)
     alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(np.concatenate(boots), (alpha, 1.0 - alpha))
-    return float(lo), float(hi)
+    out = {}
+    for st in stats:
+        lo, hi = np.quantile(np.concatenate(boots[st]), (alpha, 1.0 - alpha))
+        out[st] = (float(lo), float(hi))
+    return out
 
 
 def bootstrap_ratio_ci(

@@ -15,8 +15,9 @@ a run gives the same tables whatever the number of workers.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -129,6 +130,82 @@ def workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+@dataclass
+class OverallRun:
+    """The overall evaluation under way: its chunks, and their futures in the worker processes
+    (``executor`` None = scored in-process by :func:`finish_overall`, with ``detector``)."""
+
+    chunks: list[ChunkJob]
+    futures: dict[Future, int]
+    executor: ProcessPoolExecutor | None
+    detector: object | None
+    started: float
+
+    def cancel(self) -> None:
+        """Stop the worker processes (the chunks not yet scored are dropped)."""
+        if self.executor is not None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+
+def start_overall(
+    tasks: Sequence[SceneTask],
+    methods: tuple[str, ...],
+    *,
+    detector=None,
+    model: Path | None = None,
+    n_workers: int | None = None,
+) -> OverallRun:
+    """Submit ``tasks`` to ``n_workers`` processes (one per core by default) and return at once,
+    so the caller can do other work while they score; :func:`finish_overall` collects them.
+
+    ``detector`` is the loaded detector (None = ground-truth boxes only); workers load their own
+    from ``model``. With one worker (or one chunk) nothing starts: the scenes are scored
+    in-process when finished.
+    """
+    n_workers = workers() if n_workers is None else n_workers
+    use_det = detector is not None
+    chunks = [
+        ChunkJob(tuple(tasks[k : k + CHUNK_SCENES]), tuple(methods), use_det, model)
+        for k in range(0, len(tasks), CHUNK_SCENES)
+    ]
+    t0 = time.monotonic()
+    if n_workers <= 1 or len(chunks) <= 1:
+        return OverallRun(chunks, {}, None, detector, t0)
+    ex = ProcessPoolExecutor(
+        max_workers=min(n_workers, len(chunks)), mp_context=get_context("spawn")
+    )
+    futures = {ex.submit(score_chunk, job): k for k, job in enumerate(chunks)}
+    return OverallRun(chunks, futures, ex, detector, t0)
+
+
+def finish_overall(run: OverallRun, on_frames: Callable[[int], None] | None = None) -> dict:
+    """The records and detection rows of a started run, in the order of its tasks whatever the
+    order the chunks finished in; ``on_frames(n)`` is called as chunks of n frames finish."""
+    results: list[tuple[list[dict], list[dict]] | None] = [None] * len(run.chunks)
+    try:
+        if run.executor is None:
+            for k, job in enumerate(run.chunks):
+                results[k] = score_chunk(job, run.detector)
+                if on_frames:
+                    on_frames(sum(t.frames for t in job.tasks))
+        else:
+            for fut in as_completed(run.futures):
+                k = run.futures[fut]
+                results[k] = fut.result()
+                if on_frames:
+                    on_frames(sum(t.frames for t in run.chunks[k].tasks))
+    finally:
+        run.cancel()
+    recs = [r for res in results for r in res[0]]
+    det_rows = [d for res in results for d in res[1]]
+    lo, hi = PAPER_RANGE_M
+    for r in recs:
+        r["range_bin"] = range_bin(r["true_m"])
+        r["in_paper_range"] = lo <= r["true_m"] <= hi
+    return {"records": recs, "detections": det_rows}
+
+
 def run_overall(
     tasks: Sequence[SceneTask],
     methods: tuple[str, ...],
@@ -138,36 +215,7 @@ def run_overall(
     n_workers: int | None = None,
     on_frames: Callable[[int], None] | None = None,
 ) -> dict:
-    """Score ``tasks`` (in ``n_workers`` processes; in-process when 1) -> records, detections.
-
-    ``detector`` is the loaded detector for in-process scoring (None = ground-truth boxes only,
-    unless workers load ``model``); ``on_frames(n)`` is called as chunks of n frames finish.
-    """
-    n_workers = workers() if n_workers is None else n_workers
-    use_det = detector is not None
-    chunks = [
-        ChunkJob(tuple(tasks[k : k + CHUNK_SCENES]), tuple(methods), use_det, model)
-        for k in range(0, len(tasks), CHUNK_SCENES)
-    ]
-    results: list[tuple[list[dict], list[dict]] | None] = [None] * len(chunks)
-    if n_workers <= 1 or len(chunks) <= 1:
-        for k, job in enumerate(chunks):
-            results[k] = score_chunk(job, detector)
-            if on_frames:
-                on_frames(sum(t.frames for t in job.tasks))
-    else:
-        ctx = get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(n_workers, len(chunks)), mp_context=ctx) as ex:
-            futures = {ex.submit(score_chunk, job): k for k, job in enumerate(chunks)}
-            for fut in as_completed(futures):
-                k = futures[fut]
-                results[k] = fut.result()
-                if on_frames:
-                    on_frames(sum(t.frames for t in chunks[k].tasks))
-    recs = [r for res in results for r in res[0]]
-    det_rows = [d for res in results for d in res[1]]
-    lo, hi = PAPER_RANGE_M
-    for r in recs:
-        r["range_bin"] = range_bin(r["true_m"])
-        r["in_paper_range"] = lo <= r["true_m"] <= hi
-    return {"records": recs, "detections": det_rows}
+    """Score ``tasks`` (in ``n_workers`` processes; in-process when 1) -> records, detections:
+    :func:`start_overall` then :func:`finish_overall`."""
+    run = start_overall(tasks, methods, detector=detector, model=model, n_workers=n_workers)
+    return finish_overall(run, on_frames)

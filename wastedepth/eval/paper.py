@@ -27,7 +27,7 @@ import numpy as np
 from wastedepth import simulate
 from wastedepth.eval import plots
 from wastedepth.eval.metrics import group_stats, pivot
-from wastedepth.eval.overall import run_overall, scene_tasks
+from wastedepth.eval.overall import OverallRun, finish_overall, scene_tasks, start_overall
 from wastedepth.eval.runner import (
     FUSED,
     methods_available,
@@ -311,9 +311,9 @@ def experiment3(plan: SimPlan, bar=None) -> dict:
     }
 
 
-def overall(plan: SimPlan, bar=None) -> dict:
-    """Table 3 in simulation: paper scenarios and random scenes seen from moving viewpoints,
-    all sensor sets and methods, scored over the machine's cores (:mod:`~.overall`)."""
+def start_overall_run(plan: SimPlan) -> OverallRun:
+    """Submit the overall evaluation's scenes to worker processes (one per core) and return at
+    once: the caller runs the other experiments while they score, then :func:`overall`."""
     tasks = scene_tasks(
         plan.overall_scenarios,
         plan.frames_per_scenario,
@@ -321,14 +321,17 @@ def overall(plan: SimPlan, bar=None) -> dict:
         plan.first_random_seed,
         plan.frames_per_random,
     )
-    return run_overall(
-        tasks,
-        plan.methods,
-        detector=plan.detector,
-        model=plan.model,
-        n_workers=plan.workers,
-        on_frames=bar.update if bar else None,
+    return start_overall(
+        tasks, plan.methods, detector=plan.detector, model=plan.model, n_workers=plan.workers
     )
+
+
+def overall(plan: SimPlan, bar=None, started: OverallRun | None = None) -> dict:
+    """Table 3 in simulation: paper scenarios and random scenes seen from moving viewpoints,
+    all sensor sets and methods, scored over the machine's cores (:mod:`~.overall`); collects
+    ``started`` (from :func:`start_overall_run`) or starts and collects a run."""
+    run = started if started is not None else start_overall_run(plan)
+    return finish_overall(run, on_frames=bar.update if bar else None)
 
 
 def n_frames(plan: SimPlan) -> dict[str, int]:

@@ -20,6 +20,9 @@ from wastedepth.errors import ConfigError
 
 DPI = 100  # pixels per inch of the rendered figures: sizes in pixels are figsize * DPI
 FONT_PT = 9.0
+# zlib level of every PNG the evaluation writes: 6 makes files 1.5 % larger than 9 in a quarter
+# of the time (the 22 figures of a run: 1.7 s against 7.2 s CPU); the pixels are the same.
+PNG_COMPRESSION = 6
 # Tableau-10 in BGR: distinguishable, colour-blind friendlier than pure RGB.
 PALETTE = [
     (180, 119, 31),
@@ -91,7 +94,7 @@ def save_png(img: np.ndarray, path: str | Path) -> Path:
     """Write ``img`` (BGR) as a compressed PNG, creating the folder."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+    if not cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION]):
         raise OSError(f"could not write {path}")
     return path
 

@@ -19,16 +19,24 @@ class Progress:
         desc: what is being done, shown before the bar.
         stream: where to write (default stderr).
         enabled: False = print nothing at all.
+        t0: ``time.monotonic()`` when the work began (default: now), for work that started
+            in the background before its bar opens.
     """
 
     def __init__(
-        self, total: int, desc: str, *, stream: TextIO | None = None, enabled: bool = True
+        self,
+        total: int,
+        desc: str,
+        *,
+        stream: TextIO | None = None,
+        enabled: bool = True,
+        t0: float | None = None,
     ):
         self.total, self.desc, self.n = int(total), desc, 0
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.t0 = time.monotonic()
+        self.t0 = time.monotonic() if t0 is None else float(t0)
         self._last = 0.0
 
     def __enter__(self) -> Progress:

@@ -50,6 +50,17 @@ class Results:
     figures: dict[str, Path] = field(default_factory=dict)
     data: dict[str, list[dict]] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
+    wall_s: float | None = None  # the whole run: wall clock, and CPU of it and its workers
+    cpu_s: float | None = None
+
+    def merge(self, other: Results) -> None:
+        """Append ``other``'s headlines, notes, tables, figures and timings (a part run apart)."""
+        self.summary += other.summary
+        self.notes += other.notes
+        self.tables.update(other.tables)
+        self.figures.update(other.figures)
+        self.data.update(other.data)
+        self.timings_s.update(other.timings_s)
 
     def table(self, name: str, rows: list[dict], keep: bool = True) -> None:
         self.tables[name] = write_csv(rows, self.out / f"{name}.csv")

@@ -7,10 +7,13 @@ the paper's and the project's goals, and the annotated frames.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from wastedepth.eval import figures, metrics, paper, plots
 from wastedepth.eval.metrics import group_stats
+from wastedepth.eval.overall import OverallRun
 from wastedepth.eval.paper import OPERATING_POINTS
 from wastedepth.eval.progress import Progress
 from wastedepth.eval.results import (
@@ -27,27 +30,53 @@ from wastedepth.eval.tails import confidence_table, tail_row, tail_table
 from wastedepth.simulate import SimRig
 
 
-def paper_part(cfg: EvalConfig, res: Results, methods, default) -> None:
-    """Experiments 1-3 and the overall row, with the bundled detector unless told not to."""
+@dataclass
+class PaperStart:
+    """The paper part's plan (detector loaded) and its overall evaluation, already submitted to
+    the worker processes by :func:`start_paper`."""
 
+    plan: paper.SimPlan
+    overall: OverallRun
+
+    def cancel(self) -> None:
+        self.overall.cancel()
+
+
+def start_paper(cfg: EvalConfig, methods) -> PaperStart:
+    """Load the detector and start scoring the overall scenes in worker processes, so that the
+    other parts run in this process meanwhile (:func:`paper_part` collects them)."""
     plan = paper.SimPlan.quick() if cfg.quick else paper.SimPlan()
     plan.methods = methods
     plan.progress = cfg.progress
     if cfg.use_detector:
         plan.detector, plan.detector_note = load_detector(cfg.model)
         plan.model = cfg.model
-        if plan.detector_note:
-            res.notes.append(plan.detector_note)
+    return PaperStart(plan, paper.start_overall_run(plan))
+
+
+def paper_part(
+    cfg: EvalConfig, res: Results, methods, default, started: PaperStart | None = None
+) -> None:
+    """Experiments 1-3 and the overall row, with the bundled detector unless told not to;
+    ``started`` is :func:`start_paper`'s run (None = start it here)."""
+
+    started = started if started is not None else start_paper(cfg, methods)
+    plan = started.plan
+    if plan.detector_note:
+        res.notes.append(plan.detector_note)
     counts = paper.n_frames(plan)
     out = {}
     for name, fn in (
         ("exp1", paper.experiment1),
         ("exp2", paper.experiment2),
         ("exp3", paper.experiment3),
-        ("overall", paper.overall),
     ):
         with Progress(counts[name], f"simulation {name}", enabled=cfg.progress) as bar:
             out[name] = fn(plan, bar)
+    with Progress(
+        counts["overall"], "simulation overall", enabled=cfg.progress, t0=started.overall.started
+    ) as bar:
+        out["overall"] = paper.overall(plan, bar, started.overall)
     e1 = out["exp1"]
     res.table("exp1_records", e1["records"], keep=False)
     res.table(

@@ -3,7 +3,7 @@
 Over evaluation records (see :mod:`~wastedepth.eval.metrics`), one row per group with the
 coverage and the 50th/90th/95th/99th percentiles and standard deviation of ``|est - true|``,
 each percentile with its bootstrap 95 % interval, objects resampled by scene
-(:func:`~wastedepth.eval.bootstrap.bootstrap_ci`).
+(:func:`~wastedepth.eval.bootstrap.bootstrap_cis`, one set of resamples per row).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
-from wastedepth.eval.bootstrap import bootstrap_ci
+from wastedepth.eval.bootstrap import bootstrap_cis
 from wastedepth.eval.metrics import as_float, group_rows
 
 TAIL_STATS = ("median", "p90", "p95", "p99", "std")
@@ -50,10 +50,10 @@ def tail_row(records: Sequence[dict], stats: Sequence[str] = TAIL_STATS, seed: i
     err, scene, missing = abs_errors(records)
     n = len(err)
     row: dict = {"n": n, "coverage": n / (n + missing) if n + missing else float("nan")}
+    cis = bootstrap_cis(err, stats, groups=scene, seed=seed) if n else {}
     for st in stats:
         row[f"{st}_m"] = stat_value(err, st)
-        lo, hi = bootstrap_ci(err, st, groups=scene, seed=seed) if n else (np.nan, np.nan)
-        row[f"{st}_lo"], row[f"{st}_hi"] = lo, hi
+        row[f"{st}_lo"], row[f"{st}_hi"] = cis.get(st, (np.nan, np.nan))
     return row
 
 
