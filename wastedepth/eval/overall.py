@@ -18,6 +18,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -40,6 +41,11 @@ CHUNK_SCENES = 6
 # the others at the 40 % box and the masks only, which is what every table of them but the
 # shrink columns of Table 3 reads (a third of the scoring time of the run).
 SWEEP_SCENES = 16
+# One BLAS thread per worker process: with OpenBLAS's default of one thread per core, the workers'
+# many small matrix products (the renderer's ray transforms) spin-wait on each other's cores,
+# 18 % more CPU for the same renders. OpenBLAS splits a product's rows, never its sums, among
+# threads, so the results are the same bits.
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1"}
 
 
 @dataclass(frozen=True)
@@ -172,11 +178,27 @@ def start_overall(
     t0 = time.monotonic()
     if n_workers <= 1 or len(chunks) <= 1:
         return OverallRun(chunks, {}, None, detector, t0)
-    ex = ProcessPoolExecutor(
-        max_workers=min(n_workers, len(chunks)), mp_context=get_context("spawn")
-    )
-    futures = {ex.submit(score_chunk, job): k for k, job in enumerate(chunks)}
+    with _environ(WORKER_ENV):  # the workers spawn during the submits and inherit it
+        ex = ProcessPoolExecutor(
+            max_workers=min(n_workers, len(chunks)), mp_context=get_context("spawn")
+        )
+        futures = {ex.submit(score_chunk, job): k for k, job in enumerate(chunks)}
     return OverallRun(chunks, futures, ex, detector, t0)
+
+
+@contextmanager
+def _environ(values: dict[str, str]):
+    """Set environment variables for the processes started inside the block, then restore."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def finish_overall(run: OverallRun, on_frames: Callable[[int], None] | None = None) -> dict:

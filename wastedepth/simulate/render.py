@@ -195,7 +195,7 @@ def render_camera(
         albedo[idx] = np.clip(MATERIALS[mname].albedo(surf), 0.0, 1.0)
         normal[idx] = nw
         material[idx] = mat_index[mname]
-    rgb, spec = _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W)
+    rgb, spec = _shade(world, scene, pts, rng_m, unit, normal, albedo, material, names, pidf, H, W)
     return CameraRender(
         depth,
         pid,
@@ -228,16 +228,16 @@ def _shadow(
     P = pts[idx] + normal[idx] * 2e-4
     a, b, s_ = P @ e1, P @ e2, P @ L
     order = np.argsort(a, kind="stable")
-    a_sorted = a[order]
+    a_sorted, b_sorted, s_sorted = a[order], b[order], s_[order]  # each strip is then a slice
     for p in world.prims:
         rad = p.radius
         ca, cb, cs = p.c @ e1, p.c @ e2, p.c @ L
         i0, i1 = np.searchsorted(a_sorted, [ca - rad, ca + rad])
         if i0 >= i1:
             continue
-        sub = order[i0:i1]
-        near = ((a[sub] - ca) ** 2 + (b[sub] - cb) ** 2 < rad * rad) & (cs - s_[sub] > -rad)
-        cand = sub[near]
+        da, db = a_sorted[i0:i1] - ca, b_sorted[i0:i1] - cb
+        near = (da**2 + db**2 < rad * rad) & (cs - s_sorted[i0:i1] > -rad)
+        cand = order[i0:i1][near]
         if len(cand) == 0:
             continue
         t = intersect(p, P[cand], L)
@@ -245,11 +245,14 @@ def _shadow(
     return sh
 
 
-def _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W):
+def _shade(world, scene, pts, rng_m, unit, normal, albedo, material, names, pidf, H, W):
+    """(rgb (H, W, 3) float32 0-255, spec (N,)) of the hit points ``pts`` (N, 3) at ranges
+    ``rng_m`` (N,) seen along ``unit`` (N, 3), from their normals, albedo and materials."""
     light = scene.lighting
     L = sun_direction(light)
     hit = pidf != SKY
-    lit = hit & (normal @ L > 0)
+    n_dot_l = normal @ L
+    lit = hit & (n_dot_l > 0)
     sh = _shadow(world, pts, normal, lit, L) if light.shadows else np.zeros(len(pts), np.float32)
     soft = 1.2 if light.sky == "clear" else 3.0
     sh = cv2.GaussianBlur(sh.reshape(H, W), (0, 0), soft).ravel()
@@ -260,7 +263,7 @@ def _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W)
         * (1.0 if light.sky == "clear" else 1.6)
         * np.array([0.82, 0.88, 1.0], np.float32)
     )
-    ndl = np.clip(normal @ L, 0, None).astype(np.float32) * (1 - sh)
+    ndl = np.clip(n_dot_l, 0, None).astype(np.float32) * (1 - sh)
     up = np.clip(-normal[:, 1], -1, 1).astype(np.float32)
     spec_k = np.array([MATERIALS[n].spec for n in names], np.float32)[material]
     shin = np.array([MATERIALS[n].shininess for n in names], np.float32)[material]
@@ -279,7 +282,6 @@ def _shade(world, scene, pts, unit, normal, albedo, material, names, pidf, H, W)
     col += albedo * trans[:, None] * (0.5 * sun[None] + 0.3 * amb[None])
     col[shiny] += metal[shiny, None] * 0.35 * env * (0.5 + 0.5 * albedo[shiny])
     col += spec[:, None] * np.array([1.0, 0.98, 0.95], np.float32)
-    rng_m = np.linalg.norm(pts, axis=1)
     haze = (1 - np.exp(-rng_m / (250.0 if light.sky == "clear" else 90.0))).astype(np.float32)
     horizon = sky_color(np.array([[0.0, -0.01, 1.0]]), light, scene.seed)[0]
     col = col * (1 - haze[:, None]) + horizon * haze[:, None]

@@ -72,10 +72,19 @@ def fbm(
     amp, total = 1.0, 0.0
     for k in range(octaves):
         f = freq * 2.0**k
-        n = value_noise(x * f, y * f, seed + 7919 * k) - 0.5
-        if footprint is not None:
-            n = n * np.clip(1.5 - 2.0 * footprint * f, 0.0, 1.0)
-        out += amp * n
+        if footprint is None:
+            out += amp * (value_noise(x * f, y * f, seed + 7919 * k) - 0.5)
+        else:
+            # Where the footprint fades an octave out entirely its noise is not computed: it
+            # would add amp * 0 (the same image, at a fraction of the cost for far ground).
+            w = np.clip(1.5 - 2.0 * footprint * f, 0.0, 1.0)
+            on = w > 0
+            if on.all():
+                out += amp * ((value_noise(x * f, y * f, seed + 7919 * k) - 0.5) * w)
+            elif on.any():
+                xs, ys = np.asarray(x)[on], np.asarray(y)[on]
+                n = (value_noise(xs * f, ys * f, seed + 7919 * k) - 0.5) * w[on]
+                out[on] += amp * n
         total += amp
         amp *= gain
     return out / total
