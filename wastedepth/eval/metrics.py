@@ -162,9 +162,15 @@ def group_rows(
     as it was run); a missing field counts as None.
     """
     groups: dict[tuple, list[dict]] = {}
+    by = tuple(by)
     for r in records:
         if where is None or where(r):
-            groups.setdefault(tuple(r.get(k) for k in by), []).append(r)
+            key = tuple([r.get(k) for k in by])
+            rows = groups.get(key)
+            if rows is None:
+                groups[key] = [r]
+            else:
+                rows.append(r)
     return groups
 
 
@@ -215,12 +221,16 @@ def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
     """Write long-format rows as CSV (the union of the keys as header, first-seen order)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fields = list(dict.fromkeys(k for r in rows for k in r))
+    fields: dict[str, None] = {}
+    for r in rows:
+        if not r.keys() <= fields.keys():
+            fields.update(dict.fromkeys(r))
+    names = list(fields)
     with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: _fmt(v) for k, v in r.items()})
+        w = csv.writer(f)  # what csv.DictWriter writes (excel dialect, "" for a missing key)
+        w.writerow(names)
+        fmt = _fmt
+        w.writerows([fmt(r[k]) if k in r else "" for k in names] for r in rows)
     return path
 
 
