@@ -36,7 +36,9 @@ OVERALL_MODALITIES: tuple[Modality, ...] = (FUSED, FUSED_RAW, CAMERA_ONLY, LIDAR
 ABLATION_METHODS = tuple(dict.fromkeys(("average", "median", DEFAULT_METHOD, "frustum")))
 OVERALL_SHRINKS = (0.0, 0.2, 0.4, 0.6)
 HEADLINE_OP = OperatingPoint("conf 0.25", conf=0.25)
-CHUNK_SCENES = 6
+# Scenes per job sent to a worker: small, so that the two workers finish within a scene or two of
+# each other (a job's overhead, loading the detector, is 0.02 s).
+CHUNK_SCENES = 2
 # Scenes scored with the whole shrink sweep (the paper's scenarios and the first random seeds);
 # the others at the 40 % box and the masks only, which is what every table of them but the
 # shrink columns of Table 3 reads (a third of the scoring time of the run).
@@ -161,19 +163,22 @@ def start_overall(
     detector=None,
     model: Path | None = None,
     n_workers: int | None = None,
+    chunk_scenes: int = CHUNK_SCENES,
 ) -> OverallRun:
     """Submit ``tasks`` to ``n_workers`` processes (one per core by default) and return at once,
     so the caller can do other work while they score; :func:`finish_overall` collects them.
 
     ``detector`` is the loaded detector (None = ground-truth boxes only); workers load their own
-    from ``model``. With one worker (or one chunk) nothing starts: the scenes are scored
-    in-process when finished.
+    from ``model``. Scenes go out in chunks of ``chunk_scenes`` (each loads the detector once).
+    With one worker (or one chunk) nothing starts: the scenes are scored in-process when
+    finished.
     """
     n_workers = workers() if n_workers is None else n_workers
     use_det = detector is not None
+    step = max(int(chunk_scenes), 1)
     chunks = [
-        ChunkJob(tuple(tasks[k : k + CHUNK_SCENES]), tuple(methods), use_det, model)
-        for k in range(0, len(tasks), CHUNK_SCENES)
+        ChunkJob(tuple(tasks[k : k + step]), tuple(methods), use_det, model)
+        for k in range(0, len(tasks), step)
     ]
     t0 = time.monotonic()
     if n_workers <= 1 or len(chunks) <= 1:

@@ -73,10 +73,19 @@ def paper_part(
     ):
         with Progress(counts[name], f"simulation {name}", enabled=cfg.progress) as bar:
             out[name] = fn(plan, bar)
+    _experiment_tables(res, out)
+    pictures = _sim_pictures(out, default, plan)  # drawn while the workers score
     with Progress(
         counts["overall"], "simulation overall", enabled=cfg.progress, t0=started.overall.started
     ) as bar:
-        out["overall"] = paper.overall(plan, bar, started.overall)
+        ov = paper.overall(plan, bar, started.overall)
+    _overall_tables(cfg, res, ov, methods, default, plan)
+    for name, img in pictures:
+        res.figure(name, img)
+
+
+def _experiment_tables(res: Results, out: dict) -> None:
+    """Experiments 1-3's records, tables and figures."""
     e1 = out["exp1"]
     res.table("exp1_records", e1["records"], keep=False)
     res.table(
@@ -91,8 +100,6 @@ def paper_part(
             res.figure(n, img)
     if out["exp3"]["detections"]:
         res.table("exp3_detections", out["exp3"]["detections"])
-    _overall_tables(cfg, res, out["overall"], methods, default, plan)
-    _sim_pictures(res, out, default, plan)
 
 
 def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None:
@@ -235,10 +242,13 @@ def _words(boxes: str) -> str:
     return "GT boxes" if boxes == "gt" else f"detector boxes ({boxes})"
 
 
-def _sim_pictures(res: Results, out: dict, default, plan) -> None:
+def _sim_pictures(out: dict, default, plan) -> list[tuple[str, np.ndarray]]:
+    """Experiment 1's pictures, (figure name, BGR image) in the order the results list them:
+    the sources of Fig. 2, the frame with the detector's boxes, the annotated frames."""
     pics = out["exp1"]["pictures"]
+    figs: list[tuple[str, np.ndarray]] = []
     if FUSED.name not in pics:
-        return
+        return figs
     fr, fused = pics[FUSED.name]
     model = SimRig.default().lidar
     _, lid = fuse(
@@ -250,7 +260,7 @@ def _sim_pictures(res: Results, out: dict, default, plan) -> None:
         lidar_model=model,
         with_lidar_image=True,
     )
-    res.figure("sim_fig2_sources", plots.sources_figure(fr.depth_m, lid, fused, max_m=8.0))
+    figs.append(("sim_fig2_sources", plots.sources_figure(fr.depth_m, lid, fused, max_m=8.0)))
     gt = np.array([t.xyxy for t in fr.truth], float)
     truth = [t.depth_m for t in fr.truth]
     labels = [t.class_name for t in fr.truth]
@@ -281,5 +291,6 @@ def _sim_pictures(res: Results, out: dict, default, plan) -> None:
             title=f"Exp. 1, bundled detector, {default}, 40% box",
         )
         tiles.append(tile)
-        res.figure("sim_exp1_detector", tile)
-    res.figure("sim_exp1_frame", figures.stack(tiles, width=640))
+        figs.append(("sim_exp1_detector", tile))
+    figs.append(("sim_exp1_frame", figures.stack(tiles, width=640)))
+    return figs
