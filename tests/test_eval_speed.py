@@ -1,7 +1,7 @@
 """The evaluation's fast paths give what the plain ones give: the overall scenes scored in worker
 processes equal the in-process run, one set of bootstrap resamples per row equals one per
 statistic, the CSV writer equals ``csv.DictWriter``, and the renderer's octave skipping equals
-the full fractal sum."""
+the full fractal sum; the overall's progress bar counts from when its workers started."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import csv
 import io
 import math
 import os
+import time
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ import pytest
 from wastedepth.eval import overall
 from wastedepth.eval.bootstrap import bootstrap_ci, bootstrap_cis
 from wastedepth.eval.metrics import _fmt, write_csv
+from wastedepth.eval.progress import Progress
 from wastedepth.eval.sim import load_detector
 from wastedepth.simulate.textures import fbm, value_noise
 
@@ -123,3 +125,13 @@ def test_fbm_skips_only_octaves_that_fade_to_nothing():
         got = fbm(x, y, seed, freq, octaves, fp)
         np.testing.assert_array_equal(got, ref / total)
     assert np.array_equal(fbm(x, y, 3, 1.0, 2), fbm(x, y, 3, 1.0, 2, np.zeros(n, np.float32)))
+
+
+def test_progress_counts_from_when_the_background_work_began():
+    """A bar opened after its work started in the background reports the time since then."""
+    out = io.StringIO()
+    with Progress(4, "overall", stream=out, t0=time.monotonic() - 100.0) as bar:
+        bar.update(4)
+    first, done = out.getvalue().splitlines()
+    assert first == "overall: 4 steps ..."
+    assert done.startswith("overall: done, 4 steps in 10") and done.endswith(" s")
