@@ -241,8 +241,16 @@ def run_overall(
     model: Path | None = None,
     n_workers: int | None = None,
     on_frames: Callable[[int], None] | None = None,
+    chunk_scenes: int = CHUNK_SCENES,
 ) -> dict:
     """Score ``tasks`` (in ``n_workers`` processes; in-process when 1) -> records, detections:
     :func:`start_overall` then :func:`finish_overall`."""
-    run = start_overall(tasks, methods, detector=detector, model=model, n_workers=n_workers)
+    run = start_overall(
+        tasks,
+        methods,
+        detector=detector,
+        model=model,
+        n_workers=n_workers,
+        chunk_scenes=chunk_scenes,
+    )
     return finish_overall(run, on_frames)
