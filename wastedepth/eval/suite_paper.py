@@ -7,10 +7,13 @@ the paper's and the project's goals, and the annotated frames.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from wastedepth.eval import figures, metrics, paper, plots
 from wastedepth.eval.metrics import group_stats
+from wastedepth.eval.overall import OverallRun
 from wastedepth.eval.paper import OPERATING_POINTS
 from wastedepth.eval.progress import Progress
 from wastedepth.eval.results import (
@@ -27,27 +30,62 @@ from wastedepth.eval.tails import confidence_table, tail_row, tail_table
 from wastedepth.simulate import SimRig
 
 
-def paper_part(cfg: EvalConfig, res: Results, methods, default) -> None:
-    """Experiments 1-3 and the overall row, with the bundled detector unless told not to."""
+@dataclass
+class PaperStart:
+    """The paper part's plan (detector loaded) and its overall evaluation, already submitted to
+    the worker processes by :func:`start_paper`."""
 
+    plan: paper.SimPlan
+    overall: OverallRun
+
+    def cancel(self) -> None:
+        self.overall.cancel()
+
+
+def start_paper(cfg: EvalConfig, methods) -> PaperStart:
+    """Load the detector and start scoring the overall scenes in worker processes, so that the
+    other parts run in this process meanwhile (:func:`paper_part` collects them)."""
     plan = paper.SimPlan.quick() if cfg.quick else paper.SimPlan()
     plan.methods = methods
     plan.progress = cfg.progress
     if cfg.use_detector:
         plan.detector, plan.detector_note = load_detector(cfg.model)
         plan.model = cfg.model
-        if plan.detector_note:
-            res.notes.append(plan.detector_note)
+    return PaperStart(plan, paper.start_overall_run(plan))
+
+
+def paper_part(
+    cfg: EvalConfig, res: Results, methods, default, started: PaperStart | None = None
+) -> None:
+    """Experiments 1-3 and the overall row, with the bundled detector unless told not to;
+    ``started`` is :func:`start_paper`'s run (None = start it here)."""
+
+    started = started if started is not None else start_paper(cfg, methods)
+    plan = started.plan
+    if plan.detector_note:
+        res.notes.append(plan.detector_note)
     counts = paper.n_frames(plan)
     out = {}
     for name, fn in (
         ("exp1", paper.experiment1),
         ("exp2", paper.experiment2),
         ("exp3", paper.experiment3),
-        ("overall", paper.overall),
     ):
         with Progress(counts[name], f"simulation {name}", enabled=cfg.progress) as bar:
             out[name] = fn(plan, bar)
+    _experiment_tables(res, out)
+    pictures = _sim_pictures(out, default, plan)  # drawn while the workers score
+    with Progress(
+        counts["overall"], "simulation overall", enabled=cfg.progress, t0=started.overall.started
+    ) as bar:
+        ov = paper.overall(plan, bar, started.overall)
+    _overall_tables(cfg, res, ov, methods, default, plan)
+    for name, img in pictures:
+        res.figure(name, img)
+
+
+def _experiment_tables(res: Results, out: dict) -> None:
+    """Experiments 1-3's records, tables and figures."""
     e1 = out["exp1"]
     res.table("exp1_records", e1["records"], keep=False)
     res.table(
@@ -62,8 +100,6 @@ def paper_part(cfg: EvalConfig, res: Results, methods, default) -> None:
             res.figure(n, img)
     if out["exp3"]["detections"]:
         res.table("exp3_detections", out["exp3"]["detections"])
-    _overall_tables(cfg, res, out["overall"], methods, default, plan)
-    _sim_pictures(res, out, default, plan)
 
 
 def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None:
@@ -206,10 +242,13 @@ def _words(boxes: str) -> str:
     return "GT boxes" if boxes == "gt" else f"detector boxes ({boxes})"
 
 
-def _sim_pictures(res: Results, out: dict, default, plan) -> None:
+def _sim_pictures(out: dict, default, plan) -> list[tuple[str, np.ndarray]]:
+    """Experiment 1's pictures, (figure name, BGR image) in the order the results list them:
+    the sources of Fig. 2, the frame with the detector's boxes, the annotated frames."""
     pics = out["exp1"]["pictures"]
+    figs: list[tuple[str, np.ndarray]] = []
     if FUSED.name not in pics:
-        return
+        return figs
     fr, fused = pics[FUSED.name]
     model = SimRig.default().lidar
     _, lid = fuse(
@@ -221,7 +260,7 @@ def _sim_pictures(res: Results, out: dict, default, plan) -> None:
         lidar_model=model,
         with_lidar_image=True,
     )
-    res.figure("sim_fig2_sources", plots.sources_figure(fr.depth_m, lid, fused, max_m=8.0))
+    figs.append(("sim_fig2_sources", plots.sources_figure(fr.depth_m, lid, fused, max_m=8.0)))
     gt = np.array([t.xyxy for t in fr.truth], float)
     truth = [t.depth_m for t in fr.truth]
     labels = [t.class_name for t in fr.truth]
@@ -252,5 +291,6 @@ def _sim_pictures(res: Results, out: dict, default, plan) -> None:
             title=f"Exp. 1, bundled detector, {default}, 40% box",
         )
         tiles.append(tile)
-        res.figure("sim_exp1_detector", tile)
-    res.figure("sim_exp1_frame", figures.stack(tiles, width=640))
+        figs.append(("sim_exp1_detector", tile))
+    figs.append(("sim_exp1_frame", figures.stack(tiles, width=640)))
+    return figs
