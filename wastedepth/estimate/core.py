@@ -216,19 +216,26 @@ def estimate_methods(
     for i, px in enumerate(pixels):
         if isinstance(px, Pixels):
             centroids[i] = px.centroid
+    stats: list[list] = [[] for _ in range(n)]  # per object, shared by the paper's methods
     out = {}
     for nm in req.names:
-        out[nm] = _method_result(nm, fused, req, pixels).result(nm, req, centroids, camera)
+        cols = _method_result(nm, fused, req, pixels, stats)
+        out[nm] = cols.result(nm, req, centroids, camera)
     return out
 
 
 def _method_result(
-    method: str, fused: FusedDepth, req: _Request, pixels: list[Pixels | Status]
+    method: str,
+    fused: FusedDepth,
+    req: _Request,
+    pixels: list[Pixels | Status],
+    stats: list[list],
 ) -> _Columns:
     """One method's estimates of every object; the project's methods then read the objects
-    together (:func:`~wastedepth.estimate.occlusion.refine`) and say how far to trust each."""
+    together (:func:`~wastedepth.estimate.occlusion.refine`) and say how far to trust each.
+    ``stats`` holds each object's region statistics once computed (one slot per object), so
+    the paper's methods of one call share them."""
     n = len(pixels)
-    stats: list[list] = [[] for _ in range(n)]  # per object, shared by the paper's methods
     first = [
         px if isinstance(px, Status) else _support_of(method, fused, req, i, px, stats[i])
         for i, px in enumerate(pixels)
