@@ -1,7 +1,9 @@
 """The ``wastedepth`` command line: one entry point, one subcommand per command module.
 
-A command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``,
-and imports its heavy dependencies inside ``run`` so that ``wastedepth --help`` stays fast.
+A command module defines ``NAME`` (its module's name), ``HELP``, ``add_arguments(parser)`` and
+``run(args) -> int``. Only the module of the command being run is imported (the others' imports,
+zenoh, onnxruntime, cv2, cost 0.3 s of CPU at every start); ``wastedepth --help`` and a command
+that does not exist import them all, to list them.
 """
 
 from __future__ import annotations
@@ -17,17 +19,28 @@ from wastedepth import __version__
 from wastedepth.errors import WastedepthError
 
 
-def _command_modules():
-    mods = [
-        importlib.import_module(f"{commands_pkg.__name__}.{m.name}")
-        for m in pkgutil.iter_modules(commands_pkg.__path__)
-    ]
+def _command_modules(only: str | None = None):
+    """The command modules in the order of ``--help``; just the one named ``only`` if it exists."""
+    names = [m.name for m in pkgutil.iter_modules(commands_pkg.__path__)]
+    if only in names:
+        names = [only]
+    mods = [importlib.import_module(f"{commands_pkg.__name__}.{n}") for n in names]
     return sorted(
         (m for m in mods if hasattr(m, "NAME")), key=lambda m: (getattr(m, "ORDER", 50), m.NAME)
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_in(argv: list[str]) -> str | None:
+    """The command word of ``argv``: its first word after the top-level ``-v`` flags, if any."""
+    for a in argv:
+        if a == "--verbose" or (a.startswith("-v") and set(a[1:]) == {"v"}):
+            continue
+        return None if a.startswith("-") else a
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or of the command ``only`` alone when it is one."""
     parser = argparse.ArgumentParser(
         prog="wastedepth",
         description="Depth of domestic waste from RGB-D camera + LiDAR fusion, over Eclipse Zenoh.",
@@ -37,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for mod in _command_modules():
+    for mod in _command_modules(only):
         p = sub.add_parser(
             mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP)
         )
@@ -48,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     try:  # Ctrl-C while the commands' modules are still importing is a Ctrl-C too
-        args = build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else argv
+        args = build_parser(_command_in(argv)).parse_args(argv)
     except KeyboardInterrupt:
         return 130
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
