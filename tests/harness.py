@@ -6,6 +6,8 @@ are stopped with SIGINT like a user's Ctrl-C, and their logs are shown when a te
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import signal
 import socket
@@ -16,6 +18,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from wastedepth.cli import main as cli_main
 from wastedepth.transport import Rejects, Transport, make_config, open_router
 
 SHARED = Path(
@@ -33,6 +36,28 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def cli(*argv: str, stdin: str = "") -> subprocess.CompletedProcess:
+    """``wastedepth ARGV`` run in this process: its exit status, stdout and stderr (text).
+
+    The same ``wastedepth.cli.main`` as the installed command, argparse's exit 2 included, without
+    the 0.3-0.6 s of CPU that a fresh interpreter spends importing: for the tests of bad flags and
+    of commands that end by themselves. What starts services or needs its own signals runs as a
+    subprocess.
+    """
+    out, err = io.StringIO(), io.StringIO()
+    saved = sys.stdin
+    sys.stdin = io.StringIO(stdin)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = cli_main(list(argv))
+            except SystemExit as e:  # argparse's usage errors
+                code = e.code if isinstance(e.code, int) else int(e.code is not None)
+    finally:
+        sys.stdin = saved
+    return subprocess.CompletedProcess(["wastedepth", *argv], code, out.getvalue(), err.getvalue())
 
 
 def interrupt(proc: subprocess.Popen, timeout: float = 30.0) -> int:

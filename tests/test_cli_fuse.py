@@ -1,5 +1,7 @@
-"""`wastedepth fuse` as a subprocess on real frames: KITTI (image + 64-beam scan + calib) and a
-RealSense RGB-D frame (camera only)."""
+"""`wastedepth fuse` on real frames: KITTI (image + 64-beam scan + calib) and a RealSense RGB-D
+frame (camera only). The runs that write overlays go through a subprocess, as a user runs the
+command; the checks of boxes, methods and errors call the same ``cli.main`` in this process
+(``harness.cli``), without an interpreter's start-up each."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from harness import cli
 
 
 def fuse(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
@@ -20,6 +23,11 @@ def fuse(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
         text=True,
         timeout=120,
     )
+
+
+def fuse_here(*args: str, stdin: str = "") -> subprocess.CompletedProcess:
+    """``wastedepth fuse ARGS`` in this process."""
+    return cli("fuse", *args, stdin=stdin)
 
 
 def kitti_cars(root, frame: str) -> list[tuple[list[float], float]]:
@@ -97,15 +105,17 @@ def test_kitti_methods_boxes_from_stdin_and_file(kitti, tmp_path):
     root, frame, cars = kitti
     boxes = json.dumps([{"xyxy": b, "label": "car"} for b, _ in cars])
     args = [*_kitti_inputs(root, frame), "--lidar-model", "auto"]
-    a = fuse(*args, "--json", "--boxes", "-", "--method", "median", "--densify", "1", stdin=boxes)
+    a = fuse_here(
+        *args, "--json", "--boxes", "-", "--method", "median", "--densify", "1", stdin=boxes
+    )
     f = tmp_path / "boxes.json"
     f.write_text(boxes)
-    b = fuse(*args, "--json", "--boxes", str(f), "--method", "median", "--densify", "1")
+    b = fuse_here(*args, "--json", "--boxes", str(f), "--method", "median", "--densify", "1")
     assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
     assert json.loads(a.stdout) == json.loads(b.stdout)
     assert all(r["method"] == "median" for r in json.loads(a.stdout))
     # the table form names every box
-    t = fuse(*args, "--boxes", boxes)
+    t = fuse_here(*args, "--boxes", boxes)
     assert t.returncode == 0 and t.stdout.count(" car ") == 2
 
 
@@ -149,15 +159,15 @@ def test_realsense_camera_only(shared_data, tmp_path):
 def test_errors_are_clear(shared_data, tmp_path):
     d = shared_data / "rgbd_realsense_6dposeannotator"
     base = ["--image", str(d / "rgb.png"), "--calib", str(d / "realsense_intrinsic.json")]
-    p = fuse(*base, "--boxes", '[{"xyxy": [1, 2, 3]}]')
+    p = fuse_here(*base, "--boxes", '[{"xyxy": [1, 2, 3]}]')
     assert p.returncode == 2 and "entry 0" in p.stderr
-    p = fuse(*base, "--boxes", "not json")
+    p = fuse_here(*base, "--boxes", "not json")
     assert p.returncode == 2 and "neither JSON nor a readable file" in p.stderr
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.zeros((240, 320), np.uint16))
-    p = fuse(*base, "--depth", str(small), "--boxes", "[]")
+    p = fuse_here(*base, "--depth", str(small), "--boxes", "[]")
     assert p.returncode == 2 and "320x240" in p.stderr and "640x480" in p.stderr
-    p = fuse(*base, "--boxes", '[{"xyxy": [NaN, 0, 10, 10]}]')
+    p = fuse_here(*base, "--boxes", '[{"xyxy": [NaN, 0, 10, 10]}]')
     assert p.returncode == 2 and "non-finite" in p.stderr
 
 
@@ -171,7 +181,7 @@ def test_errors_are_clear(shared_data, tmp_path):
 )
 def test_bad_boxes_are_refused_before_any_file_is_read(tmp_path, boxes, words):
     # The image does not even exist: the boxes are checked first, one line, exit 2.
-    p = fuse("--image", str(tmp_path / "no.png"), "--calib", "x.json", "--boxes", boxes)
+    p = fuse_here("--image", str(tmp_path / "no.png"), "--calib", "x.json", "--boxes", boxes)
     assert p.returncode == 2 and words in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
 
@@ -179,7 +189,7 @@ def test_bad_boxes_are_refused_before_any_file_is_read(tmp_path, boxes, words):
 def test_what_detect_json_prints_is_accepted_as_boxes(shared_data):
     d = shared_data / "rgbd_realsense_6dposeannotator"
     boxes = '[{"xyxy": [1, 2, 30, 40], "score": 0.9, "class_id": 0, "label": "a", "id": 3}]'
-    p = fuse("--image", str(d / "rgb.png"), "--calib", str(d / "realsense_intrinsic.json"),
+    p = fuse_here("--image", str(d / "rgb.png"), "--calib", str(d / "realsense_intrinsic.json"),
              "--boxes", boxes, "--json")  # fmt: skip
     assert p.returncode == 0, p.stderr
 
@@ -195,12 +205,12 @@ def test_bad_lidar_files_are_named(shared_data, tmp_path, make, words):
     d = shared_data / "kitti_object_samples/training"
     lidar = tmp_path / "scan.bin"
     make(lidar)
-    p = fuse("--image", str(d / "image_2/000003.png"), "--calib", str(d / "calib/000003.txt"),
+    p = fuse_here("--image", str(d / "image_2/000003.png"), "--calib", str(d / "calib/000003.txt"),
              "--lidar", str(lidar))  # fmt: skip
     assert p.returncode == 2 and str(lidar) in p.stderr and words in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
 
 
 def test_a_folder_as_image_is_called_a_folder(tmp_path):
-    p = fuse("--image", str(tmp_path), "--calib", "x.json")
+    p = fuse_here("--image", str(tmp_path), "--calib", "x.json")
     assert p.returncode == 2 and "is a folder" in p.stderr and "not found" not in p.stderr

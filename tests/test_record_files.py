@@ -18,6 +18,7 @@ import jsonschema
 import numpy as np
 import pytest
 from factories import make_calibration
+from harness import cli
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from wastedepth.schemas import keys
@@ -527,12 +528,7 @@ def test_record_refuses_bad_flags_in_one_line(tmp_path):
         ([str(tmp_path / "no" / "x.mcap")], "does not exist"),
         ([str(tmp_path / "y.mcap"), "--duration", "-1"], "--duration"),
     ):
-        r = subprocess.run(
-            [sys.executable, "-m", "wastedepth", "record", *argv],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        r = cli("record", *argv)  # in this process: the same cli.main
         assert r.returncode == 2, r.stderr
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and want in lines[0], r.stderr

@@ -13,7 +13,7 @@ from collections import deque
 from pathlib import Path
 
 import pytest
-from harness import Collector, free_port, wait_for
+from harness import Collector, cli, free_port, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ObjectDepths
 
@@ -190,15 +190,11 @@ def test_up_gives_up_at_once_on_a_start_up_error(tmp_path):
         (["--secure", "certs"], "a secure router listens on one tls/ endpoint only"),
     ],
 )
-def test_bad_flags_are_one_line_and_exit_2_before_anything_starts(tmp_path, argv, message):
-    port = free_port()
-    out = subprocess.run(
-        [sys.executable, "-m", "wastedepth", "up", "--listen", f"tcp/127.0.0.1:{port}", *argv],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=tmp_path,
-    )
+def test_bad_flags_are_one_line_and_exit_2_before_anything_starts(
+    tmp_path, monkeypatch, argv, message
+):
+    monkeypatch.chdir(tmp_path)  # in this process (harness.cli): nothing may start to be stopped
+    out = cli("up", "--listen", f"tcp/127.0.0.1:{free_port()}", *argv)
     assert out.returncode == 2, out
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], out.stderr
