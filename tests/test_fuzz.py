@@ -14,6 +14,7 @@ services must not crash, objects must keep flowing, and no service's RSS may gro
 from __future__ import annotations
 
 import collections
+import functools
 import time
 from pathlib import Path
 
@@ -121,7 +122,11 @@ def _strategy(model):
     return st.binary(max_size=512) | _VALUES.map(msgpack.packb) | fields.map(msgpack.packb)
 
 
-def _generated(model, n: int) -> list[bytes]:
+@functools.cache
+def _generated(model, n: int) -> tuple[bytes, ...]:
+    """``n`` payloads drawn by hypothesis for ``model``. Derandomized: the same ones at every
+    call, so each is drawn once per run (the frame and detection models serve two keys each, and
+    drawing costs 5-10 ms of CPU a payload)."""
     out: list[bytes] = []
 
     @settings(
@@ -137,7 +142,7 @@ def _generated(model, n: int) -> list[bytes]:
         out.append(payload)
 
     collect()
-    return out
+    return tuple(out)
 
 
 def _payloads(model, n: int, seed: int) -> list[bytes]:
@@ -145,7 +150,7 @@ def _payloads(model, n: int, seed: int) -> list[bytes]:
     ms each), the rest mutations of a valid message."""
     rng = np.random.default_rng(seed)
     valid = _valid(model, time.time_ns())
-    gen = _generated(model, n // 4)
+    gen = list(_generated(model, n // 4))
     return gen + [_mutate(valid, rng) for _ in range(n - len(gen))]
 
 
@@ -165,8 +170,9 @@ def _fuzz(tmp_path, per_key: int) -> None:
     try:
         objects = Collector(p.client, keys.objects(R), ObjectDepths)
         status = Collector(p.client, keys.status(R), ServiceStatus)
-        fusion = p.start("fusion", R)
-        detector = p.start("detector", R, "--detector-id", DET, "--threads", "1")
+        quick = ("--status-period", "0.2")  # the counts are seen 0.2 s after they change
+        fusion = p.start("fusion", R, *quick)
+        detector = p.start("detector", R, "--detector-id", DET, "--threads", "1", *quick)
         p.start("ingest", R, "--scenario", str(SCENE), "--camera-fps", "10")
         targets = [
             ("fusion", keys.camera_frame(R), CameraFrame),

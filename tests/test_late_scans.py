@@ -10,8 +10,9 @@ others: a frame fused without its own scan shows as camera-only.
   pixels), with exactly the depths of that frame fused with that scan.
 - No LiDAR, then a LiDAR on time, then none again (it died): camera-only objects appear without
   any wait, LiDAR-backed ones while it runs. "On time" means fusion has the scan before the
-  detection: the test waits for fusion's status to count it (a scan 0.4 s after the last one
-  is not waited for, the LiDAR having been silent for longer than tolerance + wait).
+  detection: the test waits for fusion's status to count it. Each frame follows the previous
+  one's objects, except the first after the LiDAR died: it comes 0.4 s after the last scan, so
+  that it is not waited for (the LiDAR silent for longer than tolerance + wait).
 """
 
 from __future__ import annotations
@@ -176,13 +177,15 @@ def test_without_lidar_camera_only_objects_come_at_once(tmp_path):
         t_start = time.monotonic()
         phases = {"none": range(k0, k0 + 3), "lidar": range(k0 + 3, k0 + 6)}
         phases["dead"] = range(k0 + 6, k0 + 9)
-        scans = 0
+        scans, last_scan_ns = 0, 0
         for phase, frames in phases.items():
+            if phase == "dead":  # the LiDAR silent for PERIOD_S: no wait is due
+                time.sleep(max(0.0, PERIOD_S - (time.time_ns() - last_scan_ns) / 1e9))
             for k in frames:
                 stamp = feeder.frame(k)
                 if phase == "lidar":  # on time: the scan is there before the detection
                     feeder.scan(k, stamp)
-                    scans += 1
+                    scans, last_scan_ns = scans + 1, stamp
                     wait_for(
                         lambda n=scans: status.snapshot()[-1].counters.get("scans", 0) >= n,
                         10,
@@ -190,7 +193,12 @@ def test_without_lidar_camera_only_objects_come_at_once(tmp_path):
                         p.logs,
                     )
                 feeder.detections(k)
-                time.sleep(PERIOD_S)
+                objects.wait(
+                    lambda items, k=k: any(m.seq == k for _, m in items),
+                    10,
+                    f"the objects of frame {k}",
+                    p.logs,
+                )
         wait_for(
             lambda: {m.seq for m in objects.since(t_start)} >= set(range(k0, k0 + 9)),
             30,
