@@ -9,8 +9,9 @@ client on the network could. What was measured before (issue 11):
 - a 498 KB PNG that decodes to 16000x16000 added 440 MB to fusion, a 4 MB JPEG bomb took the
   detector to 1.65 GB;
 - re-published frame ids with fake depth made 944 of 968 objects wrong, and nothing counted it
-  (now the first copy wins and the second is counted; the attacker wins only a race it rarely
-  does: the access control of issue 11 item 2 decides who may publish frames at all);
+  (now the first copy wins and the second is counted; in a deployment of peers the attacker can
+  still win the race when the camera's own copy comes late over its direct link: the access
+  control of issue 11 item 2 decides who may publish frames at all);
 - frames stamped a day ahead or an hour behind were published;
 - a second queryable on ``query/objects`` made ``wastedepth query`` print forged objects, exit 0;
 - a calibration published at 20 Hz by anyone dropped objects from 14 to 0.25 Hz;
@@ -79,15 +80,20 @@ class Attack:
         self.frames = Collector(p.client, keys.camera_frame(R), CameraFrame)
         self.fusion = p.start("fusion", R)
         self.detector = p.start("detector", R, "--detector-id", DET, "--threads", "1")
-        self.ingest = p.start("ingest", R, "--scenario", str(SCENE), "--camera-fps", "10")
+        self.ingest = p.start(  # a client: see the duplicate frames' test
+            "ingest", R, "--mode", "client", "--scenario", str(SCENE), "--camera-fps", "10"
+        )
 
     def put(self, key: str, payload) -> None:
         """Publish as an attacker would, without dropping under congestion."""
         data = payload if isinstance(payload, bytes) else encode(payload)
         self.p.client.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
 
-    def fresh(self, since: float) -> list[ObjectDepths]:
-        return [m for m in self.objects.since(since) if m.objects and not m.stale]
+    def fresh(self, since: float, until: float = float("inf")) -> list[ObjectDepths]:
+        """The objects messages with objects, not stale, that came between the two times."""
+        with self.objects.lock:
+            got = [m for t, m in self.objects.items if since <= t <= until]
+        return [m for m in got if m.objects and not m.stale]
 
     def rate(self, seconds: float) -> float:
         """Objects messages per second over the next ``seconds``."""
@@ -140,6 +146,15 @@ def atk(tmp_path_factory):
     assert all(c == 0 for c in codes.values()), codes
 
 
+@pytest.fixture(scope="module")
+def calm(atk) -> tuple[float, float]:
+    """A window of 3 s (monotonic start, end) with no attack: the baseline of the attack tests
+    (the longest gap between objects, the share of objects off by 0.2 m anyway)."""
+    t0 = time.monotonic()
+    time.sleep(3.0)
+    return t0, time.monotonic()
+
+
 def _detections(frame_id: str, stamp_ns: int, n_boxes: int) -> bytes:
     rng = np.random.default_rng(n_boxes)
     xy = rng.uniform(0, 400, (n_boxes, 2))
@@ -147,11 +162,9 @@ def _detections(frame_id: str, stamp_ns: int, n_boxes: int) -> bytes:
     return encode(detections_message(frame_id, stamp_ns, boxes, robot=R, detector_id=DET))
 
 
-def test_oversized_detections_and_arrays_are_refused_before_their_cost(atk):
-    t_base = time.monotonic()
-    time.sleep(3.0)  # the baseline: the longest gap between objects on this machine as it is
+def test_oversized_detections_and_arrays_are_refused_before_their_cost(atk, calm):
+    base_gap = atk.max_gap(*calm)  # the longest gap between objects on this machine as it is
     t0 = time.monotonic()
-    base_gap = atk.max_gap(t_base, t0)
     frame = wait_for(lambda: atk.frames.since(t0), 10, "a camera frame")[-1]
     huge = _detections(frame.frame_id, frame.stamp_ns, 100_000)  # 1.6 MB, was 10.3 s of fusion
     for _ in range(3):
@@ -216,9 +229,19 @@ def test_image_bombs_are_refused_before_decoding(atk):
     assert not [m for m in atk.objects.since(t0) if m.frame_id.startswith("bomb-")]
 
 
-def test_duplicate_frame_ids_with_fake_depth_change_no_object(atk):
-    """The attacker re-publishes every frame it sees under the same id with a flat 0.4 m depth."""
+def test_duplicate_frame_ids_with_fake_depth_change_no_object(atk, calm):
+    """The attacker re-publishes every frame it sees under the same id with a flat 0.4 m depth.
+
+    Ingest and the attacker are clients of the router here, so that the camera's frame and the
+    attacker's copy reach fusion over one link (the router's), in the order the router got them:
+    the copy always comes second, whatever the load. (Over peers' direct links the copy can win
+    when fusion is starved and takes two links' frames in either order: 17 % of the frames were
+    measured so under load.)
+    """
     fake = Image.depth(np.full((H, W), 400, np.uint16))
+    rogue = Transport.open(
+        make_config(connect=[atk.p.endpoint], mode="client", multicast_scouting=False)
+    )
     stop = threading.Event()
     sent, done = [0], set()
 
@@ -229,31 +252,35 @@ def test_duplicate_frame_ids_with_fake_depth_change_no_object(atk):
         if msg.frame_id in done:  # our own copy, coming back
             return
         done.add(msg.frame_id)
-        atk.p.client.session.put(
-            keys.camera_frame(R), encode(msg.model_copy(update={"depth": fake}))
-        )
+        rogue.session.put(keys.camera_frame(R), encode(msg.model_copy(update={"depth": fake})))
         sent[0] += 1
 
-    t_base = time.monotonic()
-    time.sleep(3.0)  # the baseline: how many objects are off by more than 0.2 m anyway
-    base = np.asarray(atk.errors(atk.fresh(t_base)))
-    sub = atk.p.client.session.declare_subscriber(keys.camera_frame(R), on_frame)
+    # How many objects are off by more than 0.2 m anyway, in the calm window.
+    base = np.asarray(atk.errors(atk.fresh(*calm)))
+    sub = rogue.session.declare_subscriber(keys.camera_frame(R), on_frame)
     try:
-        t0 = time.monotonic()
-        time.sleep(4.0)
+        t0 = time.monotonic()  # until 25 frames are copied and 40 objects can be told right
+        wait_for(
+            lambda: sent[0] >= 25 and len(atk.errors(atk.fresh(t0))) >= 40,
+            20,
+            "25 copied frames and 40 objects of them",
+            atk.p.logs,
+            period=0.2,
+        )
     finally:
         stop.set()
         sub.undeclare()
+        rogue.close()
     r = atk.wait_rejected("fusion", "duplicate_frame", sent[0], t0)
     errs = np.asarray(atk.errors(atk.fresh(t0)))
     assert errs.size >= 30 and base.size >= 20, (errs, base)
     wrong, wrong0 = float((errs > 0.2).mean()), float((base > 0.2).mean())
     print(f"duplicates: {sent[0]} sent, {wrong:.1%} of {errs.size} objects wrong "
           f"({wrong0:.1%} before), rejected {r}")  # fmt: skip
-    # The first copy of a frame id wins: the attacker's copy wins the race only when the
-    # original is late (0 % of the frames on a quiet machine, up to 17 % measured under load);
-    # only access control (who may publish frames) closes that.
-    assert wrong <= wrong0 + 0.3, f"{wrong:.1%} objects wrong, {wrong0:.1%} before (was 97.5 %)"
+    # The first copy of a frame id wins and the attacker's copy always comes second here: no
+    # more objects are wrong than without the attack, but for the sampling noise of two windows
+    # of a few dozen objects.
+    assert wrong <= wrong0 + 0.1, f"{wrong:.1%} objects wrong, {wrong0:.1%} before (was 97.5 %)"
     assert r["duplicate_frame"] >= sent[0] >= 20, (r, sent)
 
 
