@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from harness import free_port, wait_for
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode, encode
@@ -30,6 +31,15 @@ from wastedepth.transport import (
     open_router,
     parse_parameters,
 )
+
+
+def _put_all(t: Transport, key: str, *msgs: CameraFrame | bytes) -> None:
+    """Publish ``msgs`` in order, waiting for room rather than dropping: the tests that count
+    what arrives must not depend on how congested a loaded machine's link is (a publisher drops
+    under congestion, by design)."""
+    for m in msgs:
+        data = m if isinstance(m, bytes) else encode(m)
+        t.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def _frame(seq: int) -> CameraFrame:
@@ -155,8 +165,7 @@ def test_a_failing_subscriber_callback_is_counted_and_the_next_message_served(ne
     time.sleep(0.3)
     pub = a.publisher("test/cb")
     wait_for(lambda: pub.put(_frame(0)) and got, 5, "a first frame")
-    pub.put(_frame(1))
-    pub.put(_frame(2))
+    _put_all(a, "test/cb", _frame(1), _frame(2))
     wait_for(lambda: 2 in got, 5, "the frame after the failing one")
     assert rejects.snapshot() == {"internal": 1} and "ZeroDivisionError" in rejects.last
 
@@ -169,9 +178,8 @@ def test_subscribe_latest_never_queues(net):
     pub = a.publisher("test/latest")
     wait_for(lambda: pub.put(_frame(0)) and slot.received, 5, "the first frame")
     slot.take(0)
-    for i in range(1, 51):
-        pub.put(_frame(i))
-    pub.put(b"not a frame")  # rejected before the slot: cannot displace the good frame
+    # The last is rejected before the slot: it cannot displace the good frame.
+    _put_all(a, "test/latest", *map(_frame, range(1, 51)), b"not a frame")
     wait_for(lambda: rejects.snapshot(), 5, "the rejection")
     item = slot.take(1)
     assert item.value.seq == 50 and slot.take(0.05) is None
