@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -32,8 +33,32 @@ NANODET = SHARED / "onnx_nanodet_m" / "nanodet_m_320.onnx"
 NANODET_NAMES = SHARED / "onnx_nanodet_m" / "coco_classes.txt"
 
 
+def _ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range for sockets bound to port 0 (Linux's default where it is unreadable)."""
+    try:
+        lo, hi = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except (OSError, ValueError):
+        return 32768, 60999
+    return lo, hi
+
+
 def free_port() -> int:
-    with socket.socket() as s:
+    """A TCP port free on 127.0.0.1 now, for a router that a test (or its subprocess) opens later.
+
+    Drawn below the kernel's ephemeral range, so that no socket bound to port 0 meanwhile (every
+    peer's listener, in this test or in the other worker's) can be given it first.
+    """
+    lo, _ = _ephemeral_ports()
+    rng = random.Random()
+    for _ in range(200):
+        port = rng.randrange(max(1024, lo - 20000), lo)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket() as s:  # every one tried is taken: let the kernel choose
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
