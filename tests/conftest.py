@@ -52,9 +52,29 @@ SLOW = {
 }
 
 
+# The files that take longest (5-25 s each on 2 cores, most of it waiting on their services),
+# longest first: they run first, so that the two workers (pytest-xdist, whole files each) end
+# with short files and together. The other files keep their order after them.
+LONG_FIRST = (
+    "test_record.py",
+    "test_untrusted.py",
+    "test_fuzz.py",
+    "test_up.py",
+    "test_bag_e2e.py",
+    "test_services_e2e.py",
+    "test_late_detections.py",
+    "test_late_scans.py",
+    "test_tls.py",
+    "test_fleet.py",
+    "test_transport.py",
+)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         file = item.path.name
         name = item.originalname if hasattr(item, "originalname") else item.name
         if file in SLOW or f"{file}::{name}" in SLOW:
             item.add_marker(pytest.mark.slow)
+    rank = {f: i for i, f in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable
