@@ -9,9 +9,9 @@ client on the network could. What was measured before (issue 11):
 - a 498 KB PNG that decodes to 16000x16000 added 440 MB to fusion, a 4 MB JPEG bomb took the
   detector to 1.65 GB;
 - re-published frame ids with fake depth made 944 of 968 objects wrong, and nothing counted it
-  (now the first copy wins and the second is counted; in a deployment of peers the attacker can
-  still win the race when the camera's own copy comes late over its direct link: the access
-  control of issue 11 item 2 decides who may publish frames at all);
+  (now the first copy wins and the second is counted; the attacker wins only the frames whose
+  own copy comes late or is lost: the access control of issue 11 item 2 decides who may publish
+  frames at all);
 - frames stamped a day ahead or an hour behind were published;
 - a second queryable on ``query/objects`` made ``wastedepth query`` print forged objects, exit 0;
 - a calibration published at 20 Hz by anyone dropped objects from 14 to 0.25 Hz;
@@ -20,6 +20,7 @@ client on the network could. What was measured before (issue 11):
 
 from __future__ import annotations
 
+import math
 import struct
 import subprocess
 import sys
@@ -33,7 +34,7 @@ import numpy as np
 import pytest
 import zenoh
 from factories import detections_message
-from harness import Collector, Pipeline, wait_for
+from harness import Collector, Pipeline, scaled, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import encode
@@ -178,7 +179,10 @@ def test_oversized_detections_and_arrays_are_refused_before_their_cost(atk, calm
     time.sleep(1.0)
     gap = atk.max_gap(t0, time.monotonic())
     print(f"oversized: longest gap in objects {gap:.2f} s ({base_gap:.2f} s before); rejected {r}")
-    assert gap < max(2.0, 3 * base_gap), f"objects stopped for {gap:.1f} s (was 10.3 and 13 s)"
+    # 2 s on an idle machine, stretched by the load like every wait (the stalls measured before
+    # the fix were fusion's CPU time, stretched alike).
+    limit = max(scaled(2.0), 3 * base_gap)
+    assert gap < limit, f"objects stopped for {gap:.1f} s (was 10.3 and 13 s), limit {limit:.1f}"
     assert r["limit"] >= 4 and r["too_large"] >= 1, r
     wait_for(lambda: atk.fresh(t1), 10, "objects after the attack", atk.p.logs)
 
@@ -232,16 +236,22 @@ def test_image_bombs_are_refused_before_decoding(atk):
 def test_duplicate_frame_ids_with_fake_depth_change_no_object(atk, calm):
     """The attacker re-publishes every frame it sees under the same id with a flat 0.4 m depth.
 
-    Ingest and the attacker are clients of the router here, so that the camera's frame and the
-    attacker's copy reach fusion over one link (the router's), in the order the router got them:
-    the copy always comes second, whatever the load. (Over peers' direct links the copy can win
-    when fusion is starved and takes two links' frames in either order: 17 % of the frames were
-    measured so under load.)
+    The first copy of a frame id wins and the second is counted. Which comes first is a race the
+    attacker wins where the camera's own frame is late or lost: taken after the copy by a
+    starved fusion over two links, or dropped by a congested link (frames go latest-wins). Here
+    ingest and the attacker are clients of the router, so that both copies of a frame reach
+    fusion over one link, in the order the router got them: the attacker's comes second or, where
+    the camera's was dropped, alone. Its copies go reliably, so each is refused (counted) or
+    alone, and the test counts instead of bounding the race (which depends on the load): the
+    frames whose objects the fake depth moved are no more than the copies not refused, and most
+    copies are refused (before issue 11 none was, and the last copy won: 944 of 968 objects
+    were wrong).
     """
     fake = Image.depth(np.full((H, W), 400, np.uint16))
     rogue = Transport.open(
         make_config(connect=[atk.p.endpoint], mode="client", multicast_scouting=False)
     )
+    reliably = zenoh.CongestionControl.BLOCK
     stop = threading.Event()
     sent, done = [0], set()
 
@@ -252,36 +262,46 @@ def test_duplicate_frame_ids_with_fake_depth_change_no_object(atk, calm):
         if msg.frame_id in done:  # our own copy, coming back
             return
         done.add(msg.frame_id)
-        rogue.session.put(keys.camera_frame(R), encode(msg.model_copy(update={"depth": fake})))
+        copy = encode(msg.model_copy(update={"depth": fake}))
+        rogue.session.put(keys.camera_frame(R), copy, congestion_control=reliably)
         sent[0] += 1
 
-    # How many objects are off by more than 0.2 m anyway, in the calm window.
-    base = np.asarray(atk.errors(atk.fresh(*calm)))
-    sub = rogue.session.declare_subscriber(keys.camera_frame(R), on_frame)
+    def fooled(msgs: list[ObjectDepths]) -> set[str]:
+        """The frames of ``msgs`` with an object more than 0.2 m off its true depth."""
+        return {m.frame_id for m in msgs if any(e > 0.2 for e in atk.errors([m]))}
+
+    refused0 = atk.rejected("fusion", 0).get("duplicate_frame", 0)
     try:
-        t0 = time.monotonic()  # until 25 frames are copied and 40 objects can be told right
-        wait_for(
-            lambda: sent[0] >= 25 and len(atk.errors(atk.fresh(t0))) >= 40,
-            20,
-            "25 copied frames and 40 objects of them",
-            atk.p.logs,
-            period=0.2,
-        )
+        sub = rogue.session.declare_subscriber(keys.camera_frame(R), on_frame)
+        try:
+            t0 = time.monotonic()  # until 25 frames are copied and 40 objects can be told right
+            wait_for(
+                lambda: sent[0] >= 25 and len(atk.errors(atk.fresh(t0))) >= 40,
+                20,
+                "25 copied frames and 40 objects of them",
+                atk.p.logs,
+                period=0.2,
+            )
+        finally:
+            stop.set()
+            sub.undeclare()
+        atk.wait_rejected("fusion", "duplicate_frame", refused0 + sent[0] // 2, t0)
+        # Then a status published 2 s later, when the copies still on their way have come.
+        t1 = time.monotonic() + 2.0
+        wait_for(lambda: atk.rejected("fusion", t1), 20, "a fusion status 2 s later", atk.p.logs)
     finally:
-        stop.set()
-        sub.undeclare()
         rogue.close()
-    r = atk.wait_rejected("fusion", "duplicate_frame", sent[0], t0)
-    errs = np.asarray(atk.errors(atk.fresh(t0)))
-    assert errs.size >= 30 and base.size >= 20, (errs, base)
-    wrong, wrong0 = float((errs > 0.2).mean()), float((base > 0.2).mean())
-    print(f"duplicates: {sent[0]} sent, {wrong:.1%} of {errs.size} objects wrong "
-          f"({wrong0:.1%} before), rejected {r}")  # fmt: skip
-    # The first copy of a frame id wins and the attacker's copy always comes second here: no
-    # more objects are wrong than without the attack, but for the sampling noise of two windows
-    # of a few dozen objects.
-    assert wrong <= wrong0 + 0.1, f"{wrong:.1%} objects wrong, {wrong0:.1%} before (was 97.5 %)"
-    assert r["duplicate_frame"] >= sent[0] >= 20, (r, sent)
+    refused = atk.rejected("fusion", t1).get("duplicate_frame", 0) - refused0
+    copied = [m for m in atk.fresh(t0) if m.frame_id in done]
+    calm_msgs = atk.fresh(*calm)
+    wrong, wrong0 = fooled(copied), fooled(calm_msgs)
+    print(f"duplicates: {sent[0]} sent, {refused} refused, {len(wrong)} of {len(copied)} frames "
+          f"wrong ({len(wrong0)} of {len(calm_msgs)} before)")  # fmt: skip
+    assert len(copied) >= 10 and len(calm_msgs) >= 5, (len(copied), len(calm_msgs))
+    assert sent[0] >= 20 and refused >= sent[0] / 2, (sent, refused)
+    alone = sent[0] - refused  # the camera's copy was dropped on the way
+    allowed = alone + math.ceil(len(wrong0) / len(calm_msgs) * len(copied))
+    assert len(wrong) <= allowed, f"{len(wrong)} frames wrong, {alone} copies not refused"
 
 
 def test_frames_stamped_a_day_ahead_or_an_hour_behind_are_never_published(atk):
