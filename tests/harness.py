@@ -6,7 +6,10 @@ are stopped with SIGINT like a user's Ctrl-C, and their logs are shown when a te
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -16,6 +19,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from wastedepth.cli import main as cli_main
 from wastedepth.transport import Rejects, Transport, make_config, open_router
 
 SHARED = Path(
@@ -29,10 +33,56 @@ NANODET = SHARED / "onnx_nanodet_m" / "nanodet_m_320.onnx"
 NANODET_NAMES = SHARED / "onnx_nanodet_m" / "coco_classes.txt"
 
 
+def _ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range for sockets bound to port 0 (Linux's default where it is unreadable)."""
+    try:
+        lo, hi = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except (OSError, ValueError):
+        return 32768, 60999
+    return lo, hi
+
+
 def free_port() -> int:
-    with socket.socket() as s:
+    """A TCP port free on 127.0.0.1 now, for a router that a test (or its subprocess) opens later.
+
+    Drawn below the kernel's ephemeral range, so that no socket bound to port 0 meanwhile (every
+    peer's listener, in this test or in the other worker's) can be given it first.
+    """
+    lo, _ = _ephemeral_ports()
+    rng = random.Random()
+    for _ in range(200):
+        port = rng.randrange(max(1024, lo - 20000), lo)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket() as s:  # every one tried is taken: let the kernel choose
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def cli(*argv: str, stdin: str = "") -> subprocess.CompletedProcess:
+    """``wastedepth ARGV`` run in this process: its exit status, stdout and stderr (text).
+
+    The same ``wastedepth.cli.main`` as the installed command, argparse's exit 2 included, without
+    the 0.3-0.6 s of CPU that a fresh interpreter spends importing: for the tests of bad flags and
+    of commands that end by themselves. What starts services or needs its own signals runs as a
+    subprocess.
+    """
+    out, err = io.StringIO(), io.StringIO()
+    saved = sys.stdin
+    sys.stdin = io.StringIO(stdin)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = cli_main(list(argv))
+            except SystemExit as e:  # argparse's usage errors
+                code = e.code if isinstance(e.code, int) else int(e.code is not None)
+    finally:
+        sys.stdin = saved
+    return subprocess.CompletedProcess(["wastedepth", *argv], code, out.getvalue(), err.getvalue())
 
 
 def interrupt(proc: subprocess.Popen, timeout: float = 30.0) -> int:
