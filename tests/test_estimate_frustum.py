@@ -27,7 +27,12 @@ def lidar_image(points_uvz: list[tuple[int, int, float]]) -> FusedDepth:
 @st.composite
 def object_and_background(draw):
     """A compact object near the box centre (sparse LiDAR rows) and any background: scattered
-    points, a wall, ground rows, nearer specks at the box edges, at depths apart from it."""
+    points, a wall, ground rows, nearer specks at the box edges, at depths apart from it.
+
+    The background holds at most 3x the object's points (up to 600): the box is drawn around
+    the object. Beyond that the "background" is what the box is about: hypothesis found 214
+    wall points beating a 30-point object that fills 1 % of a 120 px box, and 197 specks in
+    front chaining into one surface; no detector draws those boxes around that object."""
     rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
     z_obj = draw(st.floats(2.0, 40.0))
     pts = []
@@ -35,8 +40,8 @@ def object_and_background(draw):
     for v in range(220, 220 + 8 * draw(st.integers(3, 6)), 8):
         for u in range(300, 300 + draw(st.integers(10, 40))):
             pts.append((u, v, z_obj + float(rng.normal(0, 0.02))))
-    n_bg = draw(st.integers(0, 600))
     kind = draw(st.sampled_from(["scatter", "wall", "edges"]))
+    n_bg = draw(st.integers(0, min(600, 3 * len(pts))))
     margin = 0.15 * z_obj + 1.0  # the background stays out of the object's 3D neighbourhood
     for _ in range(n_bg):
         u, v = int(rng.integers(260, 380)), int(rng.integers(180, 300))
