@@ -8,7 +8,8 @@ SIGTERM), the counters and meters that go into the ServiceStatus published about
 A service started with ``--standby`` is a supervisor's spare (:mod:`wastedepth.supervise`): it
 runs up to the point where it would open its Zenoh session (or, for ingest, a device) and waits
 there, in :func:`await_takeover`, for a line on its stdin; the end of stdin ends it. Each start
-logs ``start-up:`` lines (imports done, session open) with the seconds since the process started.
+logs ``start-up:`` lines (session open, sources open; imports done at debug level, so that a
+refused flag stays one line) with the seconds since the process started.
 """
 
 from __future__ import annotations
@@ -344,7 +345,8 @@ def run_main(
 
         print(config_text(config_from_args(args)))
         return 0
-    logging.getLogger(f"wastedepth.{parser.prog.removeprefix('wastedepth-')}").info(
+    # Debug: before the flags are checked, so at the default level a refusal stays one line.
+    logging.getLogger(f"wastedepth.{parser.prog.removeprefix('wastedepth-')}").debug(
         "start-up: imports done %.2f s after the process started", process_age_s()
     )
     try:
