@@ -215,24 +215,10 @@ def one_round(
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     log_dir = Path(tempfile.mkdtemp(dir=work))
-    argv = [
-        python,
-        "-m",
-        "wastedepth",
-        "up",
-        "--no-tty",
-        "--listen",
-        endpoint,
-        "--log-dir",
-        str(log_dir),
-        "--detector-args",
-        "--threads 1 -v",
-        "--ingest-args",
-        "-v",
-        "--fusion-args",
-        "-v",
-        *extra,
-    ]  # fmt: skip  (-v: the debug "imports done" step)
+    # -v for each service: its "imports done" step is logged at debug level.
+    argv = [python, "-m", "wastedepth", "up", "--no-tty", "--listen", endpoint,
+            "--log-dir", str(log_dir), "--detector-args", "--threads 1 -v",
+            "--ingest-args", "-v", "--fusion-args", "-v", *extra]  # fmt: skip
     out = open(log_dir / "up.out", "wb")  # noqa: SIM115
     # Run from the log folder: a checkout's folder as the working directory would put its
     # wastedepth package before the interpreter's own install.
