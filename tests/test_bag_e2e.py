@@ -195,10 +195,12 @@ def test_litter_frame_mcap_bag_through_serve_ingest_equals_fuse(tmp_path, epvela
 def test_litter_frame_through_up_bag_equals_fuse(tmp_path, epvelasco):
     bag, calib, want = epvelasco
     port = free_port()
+    # --no-standby: spares are test_supervise's; here they would only take CPU.
     argv = [sys.executable, "-m", "wastedepth", "up", "--no-tty", "--robot", "upbag",
             "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(tmp_path),
             "--detector-args", "--threads 1", "--fusion-args", "--detectors gt",
-            "--bag", str(bag), "--calib", str(calib), "--loop"]  # fmt: skip
+            "--bag", str(bag), "--calib", str(calib), "--loop",
+            "--no-standby"]  # fmt: skip
     log = tmp_path / "up.out"
     with open(log, "wb") as f:
         up = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,

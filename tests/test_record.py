@@ -64,6 +64,7 @@ def recording(tmp_path_factory):
                 sys.executable, "-m", "wastedepth", "up", "--no-tty", "--period", "0.5",
                 "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(tmp),
                 "--detector-args", "--threads 1",
+                "--no-standby",  # spares are test_supervise's; here they would only take CPU
             ],
             stdout=f, stderr=subprocess.STDOUT, env=env,
         )  # fmt: skip
