@@ -420,7 +420,8 @@ def test_the_pacer_loops_a_recording_at_its_recorded_timing(tmp_path, real):
     period_ms = 66.7
     frames = shifted_frames(rgb, depth, [1, 2, 3], [T0_MS + period_ms * k for k in range(3)])
     src = RealSenseSource(str(write_recording(tmp_path / "loop.db3", frames, cam)))
-    pacer = Pacer(src, rate=4.0, loop=True)
+    # No late restamping (test_sources tests it): a busy machine may stall a frame past 0.5 s.
+    pacer = Pacer(src, rate=4.0, loop=True, late_ns=10**12)
     got = list(islice(pacer.events(), 7))
     assert [e.seq for e in got] == [1, 2, 3, 1, 2, 3, 1]
     for ev, fr in zip(got, frames * 3, strict=False):

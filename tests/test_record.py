@@ -165,10 +165,21 @@ def test_view_channels_validate_against_foxglove_schemas(recording):
         for obj, text in zip(o.objects, a["texts"], strict=True):
             want = "no depth" if obj.depth_m is None else f"{obj.depth_m:.2f} m"
             assert text["text"].startswith(obj.class_name) and text["text"].endswith(want)
-    # Each annotation pairs with an image of the same timestamp (Foxglove's image panel).
+    # Each annotation pairs with an image of the same timestamp (Foxglove's image panel) when
+    # its frame is in the recording: frames from before the start, or dropped by a recorder
+    # that fell behind (counted), have objects but no image.
     stamps = {json.dumps(b["timestamp"]) for _, b in by_topic["wastedepth/r1/view/camera"]}
-    paired = [a for a in anns if a["points"] and json.dumps(a["points"][0]["timestamp"]) in stamps]
-    assert len(paired) >= len([a for a in anns if a["points"]]) - 3  # frames before the start
+    recorded = {
+        decode(m.data, CameraFrame).stamp_ns for _, c, m in msgs if c.topic == keys.camera_rgb("r1")
+    }
+    drawn = [a for a in anns if a["points"]]
+    of_recorded = [
+        t
+        for t in (a["points"][0]["timestamp"] for a in drawn)
+        if t["sec"] * 10**9 + t["nsec"] in recorded
+    ]
+    assert len(of_recorded) >= len(drawn) // 2 > 0
+    assert all(json.dumps(t) in stamps for t in of_recorded)
 
 
 class _Seen:
