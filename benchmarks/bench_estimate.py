@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from wastedepth.estimate import estimate_methods
-from wastedepth.eval.runner import FUSED, fuse
+from wastedepth.eval.runner import FUSED, fuse_frame
 from wastedepth.simulate import Simulator, load_scenario, random_scene
 
 METHODS = ("median", "centre_cluster", "frustum")
@@ -26,14 +26,7 @@ def _frames():
     for scene in (load_scenario("paper_exp3"), random_scene(1001, n_objects=10)):
         sim = Simulator(scene)
         fr = sim.frame(0)
-        fused = fuse(
-            FUSED,
-            fr.calib,
-            depth_raw=fr.depth_raw,
-            depth_scale=fr.depth_scale,
-            scan=fr.scan,
-            lidar_model=sim.rig.lidar,
-        )
+        fused = fuse_frame(FUSED, fr, sim.rig.lidar)
         yield scene.name, fused, np.array([t.xyxy for t in fr.truth]), fr.calib.camera
 
 

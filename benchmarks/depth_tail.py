@@ -30,7 +30,7 @@ from wastedepth.estimate import estimate_methods
 from wastedepth.eval.bootstrap import bootstrap_ci
 from wastedepth.eval.metrics import PAPER_RANGE_M
 from wastedepth.eval.overall import HEADLINE_OP, scene_tasks
-from wastedepth.eval.runner import FUSED, fuse
+from wastedepth.eval.runner import FUSED, fuse_frame
 from wastedepth.eval.sim import iou_matrix, load_detector, match, run_detector
 from wastedepth.eval.viewpoints import moved
 from wastedepth.types import FusedDepth
@@ -75,14 +75,7 @@ def build_cache(cache: Path, first_seed: int = 1000, n_random: int = 200, scenar
         if out.exists():
             continue
         fr, model = render()
-        fused = fuse(
-            FUSED,
-            fr.calib,
-            depth_raw=fr.depth_raw,
-            depth_scale=fr.depth_scale,
-            scan=fr.scan,
-            lidar_model=model,
-        )
+        fused = fuse_frame(FUSED, fr, model)
         dets = run_detector(detector, fr.rgb, HEADLINE_OP)
         truth = list(fr.truth)
         cam = fr.calib.camera

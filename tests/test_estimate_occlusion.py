@@ -13,7 +13,7 @@ from wastedepth.estimate import (
     estimate_depths,
     estimate_methods,
 )
-from wastedepth.eval.runner import FUSED, fuse
+from wastedepth.eval.runner import FUSED, fuse_frame
 from wastedepth.eval.sim import OperatingPoint, load_detector, match, run_detector
 from wastedepth.simulate import Simulator, load_scenario
 from wastedepth.types import SOURCE_CAMERA, FusedDepth
@@ -183,14 +183,7 @@ def test_half_occluded_can_of_paper_exp3(exp3, frame):
     boxes: read at its occluder (0.44 m short) before the frame's objects informed each other."""
     sim, detector = exp3
     fr = sim.frame(frame)
-    fused = fuse(
-        FUSED,
-        fr.calib,
-        depth_raw=fr.depth_raw,
-        depth_scale=fr.depth_scale,
-        scan=fr.scan,
-        lidar_model=sim.rig.lidar,
-    )
+    fused = fuse_frame(FUSED, fr, sim.rig.lidar)
     can = fr.truth[4]
     assert can.class_name == "metal" and can.visible_fraction < 0.5
     dets = run_detector(detector, fr.rgb, OperatingPoint("conf 0.25", conf=0.25))

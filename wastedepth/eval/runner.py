@@ -80,6 +80,20 @@ def fuse(
     return fused
 
 
+def fuse_frame(modality: Modality, frame, lidar_model: LidarModel | None, **kw):
+    """:func:`fuse` of a simulator frame (a :class:`~wastedepth.simulate.SimFrame`: its
+    calibration, raw depth, depth scale and scan); ``kw`` as for :func:`fuse`."""
+    return fuse(
+        modality,
+        frame.calib,
+        depth_raw=frame.depth_raw,
+        depth_scale=frame.depth_scale,
+        scan=frame.scan,
+        lidar_model=lidar_model,
+        **kw,
+    )
+
+
 def estimate_sweep_full(
     fused: FusedDepth,
     calib: Calibration,

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from wastedepth.boxes import box_iou, greedy_match
-from wastedepth.eval.runner import Modality, estimate_sweep_full, fuse
+from wastedepth.eval.runner import Modality, estimate_sweep_full, fuse_frame
 from wastedepth.types import Detections
 
 MATCH_IOU = 0.5
@@ -110,14 +110,7 @@ def score_frame(
         for i, t in enumerate(truth)
     ]
     fused_cache = {}
-    fuse_with = lambda mod: fuse(  # noqa: E731 - the frame's inputs, one modality
-        mod,
-        frame.calib,
-        depth_raw=frame.depth_raw,
-        depth_scale=frame.depth_scale,
-        scan=frame.scan,
-        lidar_model=lidar_model,
-    )
+    fuse_with = lambda mod: fuse_frame(mod, frame, lidar_model)  # noqa: E731
     for mod in modalities:
         fused = fuse_with(mod)
         fused_cache[mod.name] = fused

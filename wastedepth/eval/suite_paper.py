@@ -24,7 +24,7 @@ from wastedepth.eval.results import (
     EvalConfig,
     Results,
 )
-from wastedepth.eval.runner import FUSED, estimate_sweep, fuse
+from wastedepth.eval.runner import FUSED, estimate_sweep, fuse_frame
 from wastedepth.eval.sim import load_detector, match, recall, run_detector
 from wastedepth.eval.tails import confidence_table, tail_row, tail_table
 from wastedepth.simulate import SimRig
@@ -251,15 +251,7 @@ def _sim_pictures(out: dict, default, plan) -> list[tuple[str, np.ndarray]]:
         return figs
     fr, fused = pics[FUSED.name]
     model = SimRig.default().lidar
-    _, lid = fuse(
-        FUSED,
-        fr.calib,
-        depth_raw=fr.depth_raw,
-        depth_scale=fr.depth_scale,
-        scan=fr.scan,
-        lidar_model=model,
-        with_lidar_image=True,
-    )
+    _, lid = fuse_frame(FUSED, fr, model, with_lidar_image=True)
     figs.append(("sim_fig2_sources", plots.sources_figure(fr.depth_m, lid, fused, max_m=8.0)))
     gt = np.array([t.xyxy for t in fr.truth], float)
     truth = [t.depth_m for t in fr.truth]
