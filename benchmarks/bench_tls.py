@@ -1,33 +1,48 @@
 """Benchmark: one hop of a 640x480 RGB + z16 depth frame over mutual TLS against plain TCP.
 
-Prints numbers; asserts nothing. Three routers in this process on loopback: plain TCP, TLS with
-mutual authentication and the generated access control (what ``--secure`` runs), and TLS without
-the access control (to tell the encryption's cost from the ACL's). Each has a publisher and a
-subscriber session as Zenoh clients (the secure topology: every message crosses the router), with
-robot certificates made here. The variants are interleaved frame by frame, so machine load hits
-them alike. One sample: from the arrays to a CameraFrame, msgpack, publish, router, receive,
-validation, numpy views (the services' transport end to end), in ms, and the CPU time (user +
-sys, every thread of this process) it took.
+Prints numbers; asserts nothing. Three variants on loopback: plain TCP, TLS with mutual
+authentication and the generated access control (what ``--secure`` runs), and TLS without the
+access control (to tell the encryption's cost from the ACL's). Each is a router, a publisher and
+a subscriber session as Zenoh clients (the secure topology: every message crosses the router),
+with robot certificates made here. The variants are interleaved frame by frame, so machine load
+hits them alike. One sample: from the arrays to a CameraFrame, msgpack, publish, router,
+receive, validation, numpy views (the services' transport end to end), in ms.
+
+Two layouts (``--layout``):
+
+- ``processes`` (the default, the deployment's): each router, publisher and subscriber is its
+  own process, as ``wastedepth up`` runs the router in its own process and ingest (publisher)
+  and fusion (subscriber) in theirs, so each has its own Zenoh runtime (tx/rx thread pools) and
+  its own GIL. This process only coordinates, over pipes. The publisher stamps
+  ``time.perf_counter_ns()`` before it builds the frame and the subscriber when it has the
+  arrays: on Linux both read CLOCK_MONOTONIC, one clock for every process. CPU per frame is each
+  process's own (user + sys, all its threads), sampled after every frame.
+- ``inprocess``: every router and session in this one process, sharing one Zenoh runtime and
+  one GIL (the layout of the earlier runs, kept for comparison); CPU is this process's.
 
 Then where TLS's extra time goes: the cipher suite the sessions negotiate (read from the
 router's ServerHello, sent in clear, through a loopback relay), and the floor: a frame crossing
 the router is encrypted twice and decrypted twice (publisher -> router -> subscriber), each
 pass an AEAD over the frame in 16 KiB TLS records plus a copy of it into or out of a record,
-measured here with the ``cryptography`` library (OpenSSL) for the suites TLS 1.3 offers.
+measured here with the ``cryptography`` library (OpenSSL) for the suites TLS 1.3 offers. The
+Zenoh pools' thread counts are printed too, so that a ``ZENOH_RUNTIME`` setting (inherited by
+every process) is seen to take effect.
 
-    python benchmarks/bench_tls.py --frames 300 --rate 15
+    python benchmarks/bench_tls.py --frames 200 --rate 15 [--layout inprocess]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import socket
 import struct
 import tempfile
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +57,7 @@ from wastedepth.transport import Rejects, Transport, make_config
 
 ROBOT = "bench"
 WARMUP = 10
+POOLS = ("app", "acc", "tx", "rx", "net")  # zenoh-runtime's pools, named in their threads
 
 
 def free_port() -> int:
@@ -62,20 +78,52 @@ def _cfg(overrides: dict) -> list[str]:
     return [f"{k}:{json.dumps(v)}" for k, v in overrides.items()]
 
 
+def test_frame() -> tuple[np.ndarray, np.ndarray]:
+    """The frame every variant sends: RGB (480, 640, 3) uint8 and z16 depth (480, 640) in mm,
+    random (incompressible), the same in every process."""
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (480, 640, 3), np.uint8)
+    return rgb, rng.integers(0, 6000, (480, 640), np.uint16)
+
+
+def camera_frame(seq: int, rgb: np.ndarray, depth: np.ndarray) -> CameraFrame:
+    return CameraFrame(
+        robot=ROBOT,
+        frame_id=f"b-{seq}",
+        seq=seq,
+        stamp_ns=time.time_ns(),
+        rgb=Image.rgb(rgb),
+        depth=Image.depth(depth),
+        published_ns=time.time_ns(),
+    )
+
+
+def pool_threads() -> dict[str, int]:
+    """This process's threads of each zenoh-runtime pool (named ``<pool>-<n>``): workers and
+    the blocking threads alive now."""
+    names = Counter()
+    for comm in Path("/proc/self/task").glob("*/comm"):
+        pool, sep, n = comm.read_text().strip().rpartition("-")
+        if sep and pool in POOLS and n.isdigit():
+            names[pool] += 1
+    return {p: names[p] for p in POOLS if names[p]}
+
+
 class Hop:
-    """A router, a publisher and a subscriber session; ``send`` times one frame end to end."""
+    """In-process layout: a router, a publisher and a subscriber session in this process;
+    ``send`` times one frame end to end."""
 
     def __init__(self, router_cfg: list[str], node_cfg: list[str]):
         self.router = Transport.open(make_config(cfg=router_cfg))
         self.tx = Transport.open(make_config(cfg=node_cfg))
         self.rx = Transport.open(make_config(cfg=node_cfg))
+        self.rgb, self.depth = test_frame()
         self.got = threading.Event()
         self.t0 = 0
         self.seq = 0
         self.late = 0
-        self.port: int | None = None  # the router's, for negotiated_suite
         self.samples: list[float] = []
-        self.cpu_ms: list[float] = []
+        self.cpu_ms: dict[str, list[float]] = {"process": []}
         self.cpu0 = 0.0
         self.rejects = Rejects()
         self.rx.subscribe(keys.camera_frame(ROBOT), CameraFrame, self._on, self.rejects)
@@ -88,31 +136,155 @@ class Hop:
             self.late += 1
             return
         self.samples.append((time.perf_counter_ns() - self.t0) / 1e6)
-        self.cpu_ms.append((time.process_time() - self.cpu0) * 1e3)
+        self.cpu_ms["process"].append((time.process_time() - self.cpu0) * 1e3)
         self.got.set()
 
-    def send(self, rgb: np.ndarray, depth: np.ndarray, timeout: float = 2.0) -> bool:
+    def send(self, timeout: float = 2.0) -> bool:
         self.got.clear()
         self.seq += 1
-        i = self.seq
         self.cpu0 = time.process_time()
         self.t0 = time.perf_counter_ns()
-        self.pub.put(
-            CameraFrame(
-                robot=ROBOT,
-                frame_id=f"b-{i}",
-                seq=i,
-                stamp_ns=time.time_ns(),
-                rgb=Image.rgb(rgb),
-                depth=Image.depth(depth),
-                published_ns=time.time_ns(),
-            )
-        )
+        self.pub.put(camera_frame(self.seq, self.rgb, self.depth))
         return self.got.wait(timeout)
 
-    def close(self) -> None:
+    def reset(self) -> None:
+        self.samples.clear()
+        self.cpu_ms["process"].clear()
+        self.late = 0
+
+    def stop(self) -> tuple[int, dict[str, dict[str, int]]]:
+        """Close the sessions; (messages rejected, {"process": zenoh pool threads})."""
+        threads = {"process": pool_threads()}
         for t in (self.tx, self.rx, self.router):
             t.close()
+        return sum(self.rejects.snapshot().values()), threads
+
+
+def serve(role: str, cfg: list[str], conn) -> None:
+    """A child of the processes layout: one session of ``role`` (``router``, ``publisher`` or
+    ``subscriber``) doing what the coordinator asks on ``conn`` until ``stop``.
+
+    Requests: ``("send", seq)`` (publisher: stamp, build, publish; replies ``("sent", seq,
+    t0_ns)``), ``("cpu",)`` (replies ``("cpu", process CPU ns)``), ``("stop",)`` (replies
+    ``("stopped", rejected, pool threads)``). The subscriber sends ``("got", seq, t1_ns)`` for
+    every frame, from zenoh's thread.
+    """
+    lock = threading.Lock()
+
+    def reply(*msg) -> None:
+        with lock:
+            conn.send(msg)
+
+    def on(key, msg: CameraFrame) -> None:
+        msg.rgb.to_numpy()
+        msg.depth.to_numpy()
+        reply("got", msg.seq, time.perf_counter_ns())
+
+    t = Transport.open(make_config(cfg=cfg))
+    rejects = Rejects()
+    if role == "subscriber":
+        t.subscribe(keys.camera_frame(ROBOT), CameraFrame, on, rejects)
+    pub = t.publisher(keys.camera_frame(ROBOT)) if role == "publisher" else None
+    rgb, depth = test_frame()
+    reply("ready")
+    try:
+        while (req := conn.recv())[0] != "stop":
+            if req[0] == "send":
+                t0 = time.perf_counter_ns()
+                pub.put(camera_frame(req[1], rgb, depth))
+                reply("sent", req[1], t0)
+            elif req[0] == "cpu":
+                reply("cpu", time.process_time_ns())
+        threads = pool_threads()
+    finally:
+        t.close()
+    reply("stopped", sum(rejects.snapshot().values()), threads)
+
+
+class Child:
+    """One process of the processes layout and this end of its pipe."""
+
+    def __init__(self, ctx, role: str, cfg: list[str]):
+        self.role = role
+        self.conn, theirs = ctx.Pipe()
+        self.proc = ctx.Process(target=serve, args=(role, cfg, theirs), daemon=True)
+        self.proc.start()
+        theirs.close()
+        self.late = 0  # frames that arrived after the coordinator had given up on them
+        self.cpu_ns = 0
+
+    def expect(self, kind: str, timeout: float = 60.0, seq: int | None = None) -> tuple | None:
+        """The next message of ``kind`` (and ``seq``), or None after ``timeout`` s; frames
+        received for an older seq on the way are counted late."""
+        deadline = time.monotonic() + timeout
+        while self.conn.poll(max(0.0, deadline - time.monotonic())):
+            msg = self.conn.recv()
+            if msg[0] == kind and (seq is None or msg[1] == seq):
+                return msg
+            if msg[0] == "got":
+                self.late += 1
+        if not self.proc.is_alive():
+            raise RuntimeError(f"the {self.role} process died (exit {self.proc.exitcode})")
+        return None
+
+    def cpu_delta_ms(self) -> float:
+        """This process's CPU since the last call, in ms."""
+        self.conn.send(("cpu",))
+        now = self.expect("cpu")[1]
+        delta, self.cpu_ns = now - self.cpu_ns, now
+        return delta / 1e6
+
+    def stop(self) -> tuple[int, dict[str, int]]:
+        self.conn.send(("stop",))
+        msg = self.expect("stopped", 20.0)
+        self.proc.join(10)
+        return (msg[1], msg[2]) if msg else (0, {})
+
+
+class ProcHop:
+    """Processes layout: a router, a publisher and a subscriber, each in its own process."""
+
+    def __init__(self, router: Child, ctx, node_cfg: list[str]):
+        self.children = {
+            "router": router,
+            "publisher": Child(ctx, "publisher", node_cfg),
+            "subscriber": Child(ctx, "subscriber", node_cfg),
+        }
+        self.seq = 0
+        self.samples: list[float] = []
+        self.cpu_ms: dict[str, list[float]] = {role: [] for role in self.children}
+
+    @property
+    def late(self) -> int:
+        return self.children["subscriber"].late
+
+    def ready(self) -> None:
+        for c in self.children.values():
+            if c.role != "router" and c.expect("ready") is None:
+                raise RuntimeError(f"the {c.role} process did not start")
+
+    def send(self, timeout: float = 2.0) -> bool:
+        self.seq += 1
+        pub, sub = self.children["publisher"], self.children["subscriber"]
+        pub.conn.send(("send", self.seq))
+        t0 = pub.expect("sent", seq=self.seq)[2]
+        got = sub.expect("got", timeout, seq=self.seq)
+        if got is not None:
+            self.samples.append((got[2] - t0) / 1e6)
+        for role, c in self.children.items():
+            self.cpu_ms[role].append(c.cpu_delta_ms())
+        return got is not None
+
+    def reset(self) -> None:
+        self.samples.clear()
+        for v in self.cpu_ms.values():
+            v.clear()
+        self.children["subscriber"].late = 0
+
+    def stop(self) -> tuple[int, dict[str, dict[str, int]]]:
+        """Stop the processes; (messages rejected, {role: zenoh pool threads})."""
+        out = {role: c.stop() for role, c in self.children.items()}
+        return sum(r for r, _ in out.values()), {role: th for role, (_, th) in out.items()}
 
 
 # TLS 1.3 cipher suites (RFC 8446 B.4) by their code in a ServerHello.
@@ -210,74 +382,109 @@ def aead_pass_ms(nbytes: int, repeat: int = 30) -> dict[str, tuple[float, float]
     return out
 
 
-def hops(cert_dir: Path, shm: bool) -> dict[str, Hop]:
-    """The three variants, each on its own free loopback port.
+def variant_configs(
+    cert_dir: Path, shm: bool, cfg: list[str], tls_cfg: list[str]
+) -> dict[str, tuple[list[str], list[str], int]]:
+    """Per variant: (router's ``--cfg`` entries, a client's, the router's port), each on its
+    own free loopback port. ``cfg`` is laid over every session, ``tls_cfg`` over the TLS ones.
 
     Without ``shm``, Zenoh's shared memory is off in every session: on one host it would carry
     the frame's bytes beside the link, TLS or not, while TLS is for links between hosts.
     """
-    extra = [] if shm else ["transport/shared_memory/enabled:false"]
-    tcp = f"tcp/127.0.0.1:{free_port()}"
+    extra = ([] if shm else ["transport/shared_memory/enabled:false"]) + list(cfg)
+    port = free_port()
+    tcp = f"tcp/127.0.0.1:{port}"
     plain_router = ['mode:"router"', f"listen/endpoints:{json.dumps([tcp])}", *extra]
     plain_node = ['mode:"client"', f"connect/endpoints:{json.dumps([tcp])}", *extra]
-    out = {"tcp": Hop(plain_router, plain_node)}
+    out = {"tcp": (plain_router, plain_node, port)}
     ident = [Identity("robot", ROBOT)]
     for name, acl in (("tls + mTLS + ACL", True), ("tls + mTLS, no ACL", False)):
-        ep = f"tls/127.0.0.1:{free_port()}"
+        port = free_port()
+        ep = f"tls/127.0.0.1:{port}"
         router = tls_overrides(cert_dir, "robot", ROBOT, router=True, endpoint=ep, acl=ident)
         if not acl:
             del router["access_control"]
         node = tls_overrides(cert_dir, "robot", ROBOT, endpoint=ep)
-        out[name] = Hop(_cfg(router) + extra, _cfg(node) + extra)
-        out[name].port = int(ep.rsplit(":", 1)[1])
+        out[name] = (_cfg(router) + extra + list(tls_cfg), _cfg(node) + extra + list(tls_cfg), port)
     return out
 
 
-def main(frames: int, rate_hz: float, shm: bool = False) -> None:
-    rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 255, (480, 640, 3), np.uint8)
-    depth = rng.integers(0, 6000, (480, 640), np.uint16)
+def start_hops(layout: str, configs: dict) -> dict:
+    """The variants' hops in ``layout``, connected and ready."""
+    if layout == "inprocess":
+        return {name: Hop(r, n) for name, (r, n, _) in configs.items()}
+    # spawn, not fork: a child must not inherit a copy of this process's zenoh runtime
+    ctx = multiprocessing.get_context("spawn")
+    routers = {name: Child(ctx, "router", r) for name, (r, _, _) in configs.items()}
+    for c in routers.values():  # a client's session opens only once its router listens
+        if c.expect("ready") is None:
+            raise RuntimeError("a router process did not start")
+    out = {name: ProcHop(routers[name], ctx, n) for name, (_, n, _) in configs.items()}
+    for h in out.values():
+        h.ready()
+    return out
+
+
+def main(
+    frames: int,
+    rate_hz: float,
+    layout: str = "processes",
+    shm: bool = False,
+    cfg: list[str] = (),
+    tls_cfg: list[str] = (),
+) -> None:
+    rgb, depth = test_frame()
     with tempfile.TemporaryDirectory() as d:
-        variants = hops(Path(d), shm)
+        configs = variant_configs(Path(d), shm, cfg, tls_cfg)
+        variants = start_hops(layout, configs)
         load = (0.0, 0.0, 0.0)
         suite = "unknown"
+        ends = {}
         try:
             for h in variants.values():  # routes learnt before timing
                 deadline = time.monotonic() + 10
-                while not h.send(rgb, depth, 0.2) and time.monotonic() < deadline:
+                while not h.send(0.2) and time.monotonic() < deadline:
                     pass
-                h.samples.clear()
-                h.cpu_ms.clear()
-                h.late = 0
+                h.reset()
             lost = dict.fromkeys(variants, 0)
             for _ in range(frames + WARMUP):
                 for name, h in variants.items():
-                    lost[name] += not h.send(rgb, depth)
+                    lost[name] += not h.send()
                     time.sleep(1.0 / rate_hz)
             load = os.getloadavg()
-            suite = negotiated_suite(variants["tls + mTLS + ACL"].port, Path(d))
+            suite = negotiated_suite(configs["tls + mTLS + ACL"][2], Path(d))
         finally:
-            for h in variants.values():
-                h.close()
+            for name, h in variants.items():
+                ends[name] = h.stop()
     nbytes = rgb.nbytes + depth.nbytes
-    print(f"one hop, 640x480 RGB + z16 depth ({nbytes:,} B), through a router")
+    print(f"one hop, 640x480 RGB + z16 depth ({nbytes:,} B), through a router; layout {layout}")
     print(
         f"on loopback, {frames} frames per variant interleaved at {rate_hz:g} Hz each, "
         f"shared memory {'on' if shm else 'off'}; load average {load[0]:.1f} {load[1]:.1f}"
     )
+    for what, entries in (("every session", cfg), ("the TLS sessions", tls_cfg)):
+        if entries:
+            print(f"config laid over {what}: {' '.join(entries)}")
+    runtime = os.environ.get("ZENOH_RUNTIME")
+    pools = ", ".join(
+        f"{role} " + " ".join(f"{p} {n}" for p, n in th.items())
+        for role, th in ends["tls + mTLS + ACL"][1].items()
+    )
+    print(f"zenoh pool threads ({'ZENOH_RUNTIME=' + runtime if runtime else 'defaults'}): {pools}")
     base = np.asarray(variants["tcp"].samples[WARMUP:])
-    base_cpu = np.asarray(variants["tcp"].cpu_ms[WARMUP:])
+    base_cpu = sum(np.median(v[WARMUP:]) for v in variants["tcp"].cpu_ms.values())
     for name, h in variants.items():
         v = np.asarray(h.samples[WARMUP:])
-        cpu = np.asarray(h.cpu_ms[WARMUP:])
-        rejected = sum(h.rejects.snapshot().values())
-        print(stats(name, v) + f"  lost {lost[name]} (late {h.late})  rejected {rejected}")
-        print(f"{'':<26} CPU (user+sys, all threads) median {np.median(cpu):.2f} ms per frame")
+        print(stats(name, v) + f"  lost {lost[name]} (late {h.late})  rejected {ends[name][0]}")
+        per = {role: float(np.median(c[WARMUP:])) for role, c in h.cpu_ms.items()}
+        cpu = sum(per.values())
+        parts = "  ".join(f"{role} {ms:.2f}" for role, ms in per.items()) if len(per) > 1 else ""
+        print(f"{'':<26} CPU (user+sys, all threads) median ms per frame: {parts}  total {cpu:.2f}")
         if name != "tcp":
             print(
                 f"{'':<26} ratio to tcp: median {np.median(v) / np.median(base):.2f}  "
                 f"p99 {np.percentile(v, 99) / np.percentile(base, 99):.2f}  (goal <= 1.2)  "
-                f"CPU {np.median(cpu) / np.median(base_cpu):.2f}"
+                f"CPU {cpu / base_cpu:.2f}"
             )
     print(f"negotiated cipher suite (the router's ServerHello): {suite}")
     passes = aead_pass_ms(nbytes)
@@ -300,6 +507,28 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--frames", type=int, default=300, help="frames per variant (default 300)")
     p.add_argument("--rate", type=float, default=15.0, help="frames/s per variant (default 15)")
+    p.add_argument(
+        "--layout",
+        choices=("processes", "inprocess"),
+        default="processes",
+        help="router, publisher and subscriber each in its own process, as deployed (default), "
+        "or all in this one",
+    )
     p.add_argument("--shm", action="store_true", help="keep zenoh's shared memory on (same host)")
+    p.add_argument(
+        "--cfg",
+        metavar="KEY:VALUE",
+        action="append",
+        default=[],
+        help="a zenoh config change for every session (repeatable), e.g. "
+        "'transport/link/rx/buffer_size:131072'",
+    )
+    p.add_argument(
+        "--tls-cfg",
+        metavar="KEY:VALUE",
+        action="append",
+        default=[],
+        help="a zenoh config change for the TLS variants' sessions only (repeatable)",
+    )
     a = p.parse_args()
-    main(a.frames, a.rate, a.shm)
+    main(a.frames, a.rate, a.layout, a.shm, a.cfg, a.tls_cfg)
