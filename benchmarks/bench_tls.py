@@ -501,6 +501,32 @@ def main(
         f"{(tcp_med + 2 * lo) / tcp_med:.2f} .. {(tcp_med + 4 * lo) / tcp_med:.2f} at this run's "
         f"tcp median {tcp_med:.2f} ms (copies into and out of records not included)"
     )
+    if layout == "processes":
+        print_measured_floor(variants["tcp"], variants["tls + mTLS + ACL"])
+
+
+def print_measured_floor(tcp: ProcHop, tls: ProcHop) -> None:
+    """The floor again from what TLS cost each process in this run (median CPU per frame over
+    tcp's): the router is store-and-forward (it reassembles the frame before it sends it on), so
+    the hops run one after the other, and within a hop the best case is the two ends working in
+    parallel on the two cores: extra = max(publisher, router/2) + max(router/2, subscriber)."""
+    extra = {
+        role: float(np.median(tls.cpu_ms[role][WARMUP:]) - np.median(tcp.cpu_ms[role][WARMUP:]))
+        for role in tls.cpu_ms
+    }
+    half = extra["router"] / 2
+    overlap = max(extra["publisher"], half) + max(half, extra["subscriber"])
+    serial = sum(extra.values())
+    tcp_med = float(np.median(tcp.samples[WARMUP:]))
+    got = float(np.median(tls.samples[WARMUP:])) - tcp_med
+    print(
+        "TLS's extra CPU per frame measured here (rustls in zenoh: AEAD and record copies): "
+        + "  ".join(f"{role} {ms:+.2f}" for role, ms in extra.items())
+        + f" ms; on the critical path {overlap:.2f} ms with each link's ends in parallel, "
+        f"{serial:.2f} ms one after the other: ratio floor {(tcp_med + overlap) / tcp_med:.2f} "
+        f".. {(tcp_med + serial) / tcp_med:.2f}; measured extra {got:.2f} ms "
+        f"(ratio {(tcp_med + got) / tcp_med:.2f})"
+    )
 
 
 if __name__ == "__main__":
