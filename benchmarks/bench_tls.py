@@ -24,11 +24,16 @@ Then where TLS's extra time goes: the cipher suite the sessions negotiate (read 
 router's ServerHello, sent in clear, through a loopback relay), and the floor: a frame crossing
 the router is encrypted twice and decrypted twice (publisher -> router -> subscriber), each
 pass an AEAD over the frame in 16 KiB TLS records plus a copy of it into or out of a record,
-measured here with the ``cryptography`` library (OpenSSL) for the suites TLS 1.3 offers. The
+measured here with the ``cryptography`` library (OpenSSL) for the suites TLS 1.3 offers; in
+the processes layout, the floor again from what TLS cost each process in the run itself. The
 Zenoh pools' thread counts are printed too, so that a ``ZENOH_RUNTIME`` setting (inherited by
 every process) is seen to take effect.
 
-    python benchmarks/bench_tls.py --frames 200 --rate 15 [--layout inprocess]
+``--payload rgb-jpeg`` sends instead what crosses hosts when ingest runs with ``--rgb-jpeg 80``
+(a detector on the GPU host): the RGB image alone as a 40 KB JPEG. ``--shm`` keeps Zenoh's
+shared memory on, as on one host (``up --secure``), where the frame's bytes go beside the link.
+
+    python benchmarks/bench_tls.py --frames 200 --rate 15 [--layout inprocess] [--shm]
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import cv2
 import numpy as np
 from cryptography.hazmat.primitives.ciphers.aead import AESGCM, ChaCha20Poly1305
 from wastedepth.schemas import keys
@@ -57,7 +63,9 @@ from wastedepth.transport import Rejects, Transport, make_config
 
 ROBOT = "bench"
 WARMUP = 10
-POOLS = ("app", "acc", "tx", "rx", "net")  # zenoh-runtime's pools, named in their threads
+POOLS = ("app", "acc", "tx", "rx", "net")
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+JPEG_QUALITY = 80  # zenoh-runtime's pools, named in their threads
 
 
 def free_port() -> int:
@@ -86,16 +94,50 @@ def test_frame() -> tuple[np.ndarray, np.ndarray]:
     return rgb, rng.integers(0, 6000, (480, 640), np.uint16)
 
 
-def camera_frame(seq: int, rgb: np.ndarray, depth: np.ndarray) -> CameraFrame:
-    return CameraFrame(
-        robot=ROBOT,
-        frame_id=f"b-{seq}",
-        seq=seq,
-        stamp_ns=time.time_ns(),
-        rgb=Image.rgb(rgb),
-        depth=Image.depth(depth),
-        published_ns=time.time_ns(),
-    )
+class Payload:
+    """What one sample publishes, by ``kind``:
+
+    - ``frame``: the camera frame (RGB + z16 depth, 1.5 MB), built from the arrays per sample;
+    - ``rgb-jpeg``: what a detector on another host receives on ``camera/rgb`` with ingest's
+      ``--rgb-jpeg 80``: the real D435i image of ``../shared/data`` as JPEG, encoded once (the
+      hop is timed, not the encoder), and not decoded on receipt.
+    """
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        if kind == "frame":
+            self.rgb, self.depth = test_frame()
+            self.nbytes = self.rgb.nbytes + self.depth.nbytes
+            self.title = f"640x480 RGB + z16 depth ({self.nbytes:,} B)"
+        else:
+            bgr = cv2.imread(str(DATA / "rgbd_realsense_6dposeannotator" / "rgb.png"))
+            if bgr is None:
+                raise SystemExit(f"bench_tls: cannot read the test image under {DATA}")
+            self.jpeg = Image.rgb(bgr[..., ::-1], jpeg_quality=JPEG_QUALITY)
+            self.nbytes = len(self.jpeg.data)
+            self.title = f"640x480 RGB as JPEG {JPEG_QUALITY} ({self.nbytes:,} B)"
+
+    def message(self, seq: int) -> CameraFrame:
+        if self.kind == "frame":
+            rgb, depth = Image.rgb(self.rgb), Image.depth(self.depth)
+        else:
+            rgb, depth = self.jpeg, None
+        return CameraFrame(
+            robot=ROBOT,
+            frame_id=f"b-{seq}",
+            seq=seq,
+            stamp_ns=time.time_ns(),
+            rgb=rgb,
+            depth=depth,
+            published_ns=time.time_ns(),
+        )
+
+
+def received(msg: CameraFrame) -> None:
+    """What a subscriber does with a frame before it is timed: numpy views of raw images."""
+    for im in (msg.rgb, msg.depth):
+        if im is not None and im.encoding != "jpeg":
+            im.to_numpy()
 
 
 def pool_threads() -> dict[str, int]:
@@ -113,11 +155,11 @@ class Hop:
     """In-process layout: a router, a publisher and a subscriber session in this process;
     ``send`` times one frame end to end."""
 
-    def __init__(self, router_cfg: list[str], node_cfg: list[str]):
+    def __init__(self, router_cfg: list[str], node_cfg: list[str], payload: Payload):
         self.router = Transport.open(make_config(cfg=router_cfg))
         self.tx = Transport.open(make_config(cfg=node_cfg))
         self.rx = Transport.open(make_config(cfg=node_cfg))
-        self.rgb, self.depth = test_frame()
+        self.payload = payload
         self.got = threading.Event()
         self.t0 = 0
         self.seq = 0
@@ -130,8 +172,7 @@ class Hop:
         self.pub = self.tx.publisher(keys.camera_frame(ROBOT))
 
     def _on(self, key, msg: CameraFrame) -> None:
-        msg.rgb.to_numpy()
-        msg.depth.to_numpy()
+        received(msg)
         if msg.seq != self.seq:  # a frame given up on, arriving after the next was sent
             self.late += 1
             return
@@ -144,7 +185,7 @@ class Hop:
         self.seq += 1
         self.cpu0 = time.process_time()
         self.t0 = time.perf_counter_ns()
-        self.pub.put(camera_frame(self.seq, self.rgb, self.depth))
+        self.pub.put(self.payload.message(self.seq))
         return self.got.wait(timeout)
 
     def reset(self) -> None:
@@ -160,7 +201,7 @@ class Hop:
         return sum(self.rejects.snapshot().values()), threads
 
 
-def serve(role: str, cfg: list[str], conn) -> None:
+def serve(role: str, cfg: list[str], kind: str, conn) -> None:
     """A child of the processes layout: one session of ``role`` (``router``, ``publisher`` or
     ``subscriber``) doing what the coordinator asks on ``conn`` until ``stop``.
 
@@ -176,8 +217,7 @@ def serve(role: str, cfg: list[str], conn) -> None:
             conn.send(msg)
 
     def on(key, msg: CameraFrame) -> None:
-        msg.rgb.to_numpy()
-        msg.depth.to_numpy()
+        received(msg)
         reply("got", msg.seq, time.perf_counter_ns())
 
     t = Transport.open(make_config(cfg=cfg))
@@ -185,13 +225,13 @@ def serve(role: str, cfg: list[str], conn) -> None:
     if role == "subscriber":
         t.subscribe(keys.camera_frame(ROBOT), CameraFrame, on, rejects)
     pub = t.publisher(keys.camera_frame(ROBOT)) if role == "publisher" else None
-    rgb, depth = test_frame()
+    payload = Payload(kind) if role == "publisher" else None
     reply("ready")
     try:
         while (req := conn.recv())[0] != "stop":
             if req[0] == "send":
                 t0 = time.perf_counter_ns()
-                pub.put(camera_frame(req[1], rgb, depth))
+                pub.put(payload.message(req[1]))
                 reply("sent", req[1], t0)
             elif req[0] == "cpu":
                 reply("cpu", time.process_time_ns())
@@ -204,10 +244,10 @@ def serve(role: str, cfg: list[str], conn) -> None:
 class Child:
     """One process of the processes layout and this end of its pipe."""
 
-    def __init__(self, ctx, role: str, cfg: list[str]):
+    def __init__(self, ctx, role: str, cfg: list[str], kind: str = "frame"):
         self.role = role
         self.conn, theirs = ctx.Pipe()
-        self.proc = ctx.Process(target=serve, args=(role, cfg, theirs), daemon=True)
+        self.proc = ctx.Process(target=serve, args=(role, cfg, kind, theirs), daemon=True)
         self.proc.start()
         theirs.close()
         self.late = 0  # frames that arrived after the coordinator had given up on them
@@ -244,10 +284,10 @@ class Child:
 class ProcHop:
     """Processes layout: a router, a publisher and a subscriber, each in its own process."""
 
-    def __init__(self, router: Child, ctx, node_cfg: list[str]):
+    def __init__(self, router: Child, ctx, node_cfg: list[str], kind: str):
         self.children = {
             "router": router,
-            "publisher": Child(ctx, "publisher", node_cfg),
+            "publisher": Child(ctx, "publisher", node_cfg, kind),
             "subscriber": Child(ctx, "subscriber", node_cfg),
         }
         self.seq = 0
@@ -409,17 +449,19 @@ def variant_configs(
     return out
 
 
-def start_hops(layout: str, configs: dict) -> dict:
+def start_hops(layout: str, configs: dict, payload: Payload) -> dict:
     """The variants' hops in ``layout``, connected and ready."""
     if layout == "inprocess":
-        return {name: Hop(r, n) for name, (r, n, _) in configs.items()}
+        return {name: Hop(r, n, payload) for name, (r, n, _) in configs.items()}
     # spawn, not fork: a child must not inherit a copy of this process's zenoh runtime
     ctx = multiprocessing.get_context("spawn")
     routers = {name: Child(ctx, "router", r) for name, (r, _, _) in configs.items()}
     for c in routers.values():  # a client's session opens only once its router listens
         if c.expect("ready") is None:
             raise RuntimeError("a router process did not start")
-    out = {name: ProcHop(routers[name], ctx, n) for name, (_, n, _) in configs.items()}
+    out = {
+        name: ProcHop(routers[name], ctx, n, payload.kind) for name, (_, n, _) in configs.items()
+    }
     for h in out.values():
         h.ready()
     return out
@@ -429,14 +471,15 @@ def main(
     frames: int,
     rate_hz: float,
     layout: str = "processes",
+    kind: str = "frame",
     shm: bool = False,
     cfg: list[str] = (),
     tls_cfg: list[str] = (),
 ) -> None:
-    rgb, depth = test_frame()
+    payload = Payload(kind)
     with tempfile.TemporaryDirectory() as d:
         configs = variant_configs(Path(d), shm, cfg, tls_cfg)
-        variants = start_hops(layout, configs)
+        variants = start_hops(layout, configs, payload)
         load = (0.0, 0.0, 0.0)
         suite = "unknown"
         ends = {}
@@ -456,8 +499,8 @@ def main(
         finally:
             for name, h in variants.items():
                 ends[name] = h.stop()
-    nbytes = rgb.nbytes + depth.nbytes
-    print(f"one hop, 640x480 RGB + z16 depth ({nbytes:,} B), through a router; layout {layout}")
+    nbytes = payload.nbytes
+    print(f"one hop, {payload.title}, through a router; layout {layout}")
     print(
         f"on loopback, {frames} frames per variant interleaved at {rate_hz:g} Hz each, "
         f"shared memory {'on' if shm else 'off'}; load average {load[0]:.1f} {load[1]:.1f}"
@@ -510,8 +553,8 @@ def print_measured_floor(tcp: ProcHop, tls: ProcHop) -> None:
     tcp's): the router is store-and-forward (it reassembles the frame before it sends it on), so
     the hops run one after the other, and within a hop the best case is the two ends working in
     parallel on the two cores: extra = max(publisher, router/2) + max(router/2, subscriber)."""
-    extra = {
-        role: float(np.median(tls.cpu_ms[role][WARMUP:]) - np.median(tcp.cpu_ms[role][WARMUP:]))
+    extra = {  # below zero is noise
+        role: max(0.0, np.median(tls.cpu_ms[role][WARMUP:]) - np.median(tcp.cpu_ms[role][WARMUP:]))
         for role in tls.cpu_ms
     }
     half = extra["router"] / 2
@@ -540,6 +583,13 @@ if __name__ == "__main__":
         help="router, publisher and subscriber each in its own process, as deployed (default), "
         "or all in this one",
     )
+    p.add_argument(
+        "--payload",
+        choices=("frame", "rgb-jpeg"),
+        default="frame",
+        help="the camera frame, RGB + depth, 1.5 MB (default), or the RGB-only JPEG a detector "
+        "on another host receives with ingest's --rgb-jpeg 80",
+    )
     p.add_argument("--shm", action="store_true", help="keep zenoh's shared memory on (same host)")
     p.add_argument(
         "--cfg",
@@ -557,4 +607,4 @@ if __name__ == "__main__":
         help="a zenoh config change for the TLS variants' sessions only (repeatable)",
     )
     a = p.parse_args()
-    main(a.frames, a.rate, a.layout, a.shm, a.cfg, a.tls_cfg)
+    main(a.frames, a.rate, a.layout, a.payload, a.shm, a.cfg, a.tls_cfg)
