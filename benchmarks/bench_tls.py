@@ -58,6 +58,7 @@ from wastedepth.schemas.array import Image
 from wastedepth.schemas.messages import CameraFrame
 
 from wastedepth.certs import Identity
+from wastedepth.errors import ConfigError
 from wastedepth.secure import tls_overrides
 from wastedepth.transport import Rejects, Transport, make_config
 
@@ -258,7 +259,10 @@ class Child:
         received for an older seq on the way are counted late."""
         deadline = time.monotonic() + timeout
         while self.conn.poll(max(0.0, deadline - time.monotonic())):
-            msg = self.conn.recv()
+            try:
+                msg = self.conn.recv()
+            except EOFError:
+                raise RuntimeError(f"the {self.role} process ended (see its error above)") from None
             if msg[0] == kind and (seq is None or msg[1] == seq):
                 return msg
             if msg[0] == "got":
@@ -451,6 +455,8 @@ def variant_configs(
 
 def start_hops(layout: str, configs: dict, payload: Payload) -> dict:
     """The variants' hops in ``layout``, connected and ready."""
+    for entries in (e for r, n, _ in configs.values() for e in (r, n)):
+        make_config(cfg=entries)  # a bad --cfg is told here in one line, not by a child
     if layout == "inprocess":
         return {name: Hop(r, n, payload) for name, (r, n, _) in configs.items()}
     # spawn, not fork: a child must not inherit a copy of this process's zenoh runtime
@@ -607,4 +613,7 @@ if __name__ == "__main__":
         help="a zenoh config change for the TLS variants' sessions only (repeatable)",
     )
     a = p.parse_args()
-    main(a.frames, a.rate, a.layout, a.payload, a.shm, a.cfg, a.tls_cfg)
+    try:
+        main(a.frames, a.rate, a.layout, a.payload, a.shm, a.cfg, a.tls_cfg)
+    except ConfigError as e:
+        p.exit(2, f"bench_tls: {e}\n")
