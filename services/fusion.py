@@ -53,6 +53,7 @@ import threading
 import time
 
 from wastedepth.schemas import keys
+from wastedepth.schemas.codec import encode
 from wastedepth.schemas.convert import msg_to_calibration, msg_to_detections, msg_to_scan
 from wastedepth.schemas.messages import (
     CameraCalibration,
@@ -77,20 +78,12 @@ from wastedepth.services.fusion_history import (
     ScanHistory,
     retained_bytes,
 )
-from wastedepth.services.fusion_objects import (
-    Latest,
-    objects_message,
-    parse_query_params,
-    query_answer,
-    stale_copy,
-)
+from wastedepth.services.fusion_objects import Latest, objects_message, stale_copy
 from wastedepth.services.fusion_query import (
-    AnswerCache,
     BoundedWorker,
     HotParams,
+    QueryEndpoint,
     Recomputer,
-    check_query_params,
-    needs_recompute,
 )
 from wastedepth.services.fusion_state import (
     DetectionQueue,
@@ -105,6 +98,7 @@ from wastedepth.services.fusion_state import (
     same_calibration,
     scan_wait_met,
 )
+from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
 
@@ -221,6 +215,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="recompute the N parameter sets asked within the last 2 s for each new frame "
         "before they are asked again (default 4; 0: only when asked)",
     )
+    p.add_argument(
+        "--query-process",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="serve the query endpoint from a process of its own, so that queries never wait "
+        "behind fusion's work for Python's lock (default; --no-query-process: in this one)",
+    )
     add_limit_arguments(p)
 
 
@@ -257,17 +258,28 @@ class FusionService:
         self.latest: Latest | None = None
         self.last_accept = 0.0
         self.fused_cache = FusedCache()
-        self.answers = AnswerCache()
+        self.endpoint = QueryEndpoint(
+            self.robot,
+            recompute=lambda req, latest, p: self.recompute.submit(req, latest, p),
+            asked=lambda p: self.recompute.asked(p),
+            count=self.count_query,
+            busy_text=self.busy_text(),
+            pipeline=self.current_pipeline,
+        )
+        self.answers = self.endpoint.answers
         self.query_worker = BoundedWorker(
             "query", threads=args.query_workers, backlog=args.query_backlog
         )
+        # Set by run() with --query-process: the child process that serves the queryable.
+        self.query_process = None
         self.recompute = Recomputer(
-            self.answer,
+            self.endpoint.answer,
             self.query_worker,
             busy_text=self.busy_text(),
-            count=rt.count,
+            count=self.count_recompute,
             internal=lambda p, e: rt.rejects.count("internal", f"query {p}: {e!r}", exc_info=True),
             hot=HotParams(size=args.query_ahead),
+            ahead=self.computed_ahead,
         )
 
     # callbacks (zenoh threads) -----------------------------------------------------------
@@ -592,9 +604,10 @@ class FusionService:
         return out
 
     def publish(self, msg: ObjectDepths, fused, dets) -> None:
-        self.pub.put(msg)
+        payload = encode(msg)  # once: published, and the plain query's answer
+        self.pub.put(payload)
         self.last_accept = time.monotonic()  # objects are fresh while they are being published
-        self.serve(Latest(msg, fused, dets, self.last_accept))
+        self.serve(Latest(msg, fused, dets, self.last_accept, payload={"msgpack": payload}))
         rt = self.rt
         rt.tick("published")
         rt.count("published")
@@ -618,34 +631,61 @@ class FusionService:
 
     # query -------------------------------------------------------------------------------
     def serve(self, latest: Latest) -> None:
-        """Queries are answered from ``latest`` from now on; the recomputations asked lately
-        start for it at once (see :class:`fusion_query.Recomputer`)."""
+        """Queries are answered from ``latest`` from now on (by the query process, when there
+        is one, once it has been handed over); the recomputations asked lately start for it at
+        once (see :class:`fusion_query.Recomputer`)."""
         self.latest = latest
-        self.answers.advance(latest)
+        self.endpoint.serve(latest)
+        if self.query_process is not None:
+            self.query_process.serve(latest)
         self.recompute.new_latest(latest)
 
     def on_query(self, req) -> list[tuple[str, bytes, str]] | None:
-        """Answer a query: at once from the latest objects, or, when it recomputes another
-        method or shrink, on the bounded worker (None: answered later; ``busy`` when full)."""
-        check_query_params(req.params)
-        p = parse_query_params(req.params)
-        latest = self.latest
-        if latest is None:
-            raise InputError(f"{self.robot}: no objects yet")
-        self.rt.tick("queries")
-        recompute = needs_recompute(latest.msg, p)
-        if recompute:
-            self.recompute.asked(p)
-        hit = self.answers.get(latest, p)
-        if hit is not None:
-            if recompute:
-                self.rt.count("recompute_cached")
-            return hit
-        if not recompute:
-            return self.answer(latest, p)
-        if not self.recompute.submit(req, latest, p):
-            self.busy()
-        return None
+        """Answer a query in this process (``--no-query-process``): see
+        :class:`fusion_query.QueryEndpoint`."""
+        return self.endpoint.on_query(req)
+
+    def start_query_process(self) -> None:
+        """Serve the queryable from a process of its own (:mod:`query_process`), which this
+        process hands every latest and does the recomputations for."""
+        self.query_process = QueryProcess(
+            self.args,
+            recompute=self.recompute,
+            answers=self.answers,
+            latest=lambda: self.latest,
+            count=self.rt.count,
+            busy_text=self.busy_text(),
+            info=self.rt.info,
+        )
+        self.query_process.start()
+
+    def query_process_counters(self) -> dict[str, int]:
+        """The query process's counters, added to this process's of the same name."""
+        if self.query_process is None:
+            return {}
+        own = self.rt.counters
+        return {k: v + own.get(k, 0) for k, v in self.query_process.counters().items()}
+
+    def computed_ahead(self, latest: Latest, p: dict, replies: list) -> None:
+        """An answer computed ahead for a new frame: the query process keeps it for its
+        queries."""
+        if self.query_process is not None:
+            self.query_process.computed_ahead(latest, p, replies)
+
+    def current_pipeline(self):
+        with self.pipe_lock:
+            return self.pipeline
+
+    def count_query(self, name: str, n: int = 1) -> None:
+        if name == "queries":
+            self.rt.tick("queries")
+        self.rt.count(name, n)
+
+    def count_recompute(self, name: str, n: int = 1) -> None:
+        """The Recomputer's counts; with a query process, the queries answered ``busy`` are
+        counted there, one by one (here only the requests it forwarded are seen)."""
+        if name != "queries_busy" or self.query_process is None:
+            self.rt.count(name, n)
 
     def busy_text(self) -> str:
         return (
@@ -653,27 +693,13 @@ class FusionService:
             "ask again, or without method/shrink"
         )
 
-    def busy(self):
-        """Count and raise the ``busy`` answer (the query is not queued)."""
-        self.rt.count("queries_busy")
-        raise QueryBusy(self.busy_text())
-
     def answer(self, latest: Latest, p: dict) -> list[tuple[str, bytes, str]]:
-        with self.pipe_lock:
-            pipe = self.pipeline
-        payload, enc = query_answer(latest, p, pipe, time.time_ns())
-        out = [(keys.query_objects(self.robot), payload, enc)]
-        self.answers.put(latest, p, out)
-        return out
+        return self.endpoint.answer(latest, p)
 
 
 # The calibration source of a robot that serves no calibration queryable: its publications.
 PUBLISHED = "published"
 CALIB_FIRST_RETRY_S = 0.05  # the first wait before asking again for a first calibration
-
-
-class QueryBusy(InputError):
-    """The recomputing worker is full: the query is answered ``busy`` instead of waiting."""
 
 
 def _pipeline_config(overrides: dict):
@@ -741,8 +767,14 @@ def run(args: argparse.Namespace) -> int:
         t.subscribe(keys.camera_frame(r), CameraFrame, svc.on_frame, rt.rejects)
         t.subscribe(keys.lidar_scan(r), LidarScan, svc.on_scan, rt.rejects)
         t.subscribe(keys.detections(r), Detections, svc.on_detections, rt.rejects)
-        t.queryable(keys.query_objects(r), svc.on_query)
-        rt.extra_counters = lambda: {f"{k}_payloads": v for k, v in t.paths.items()}
+        if args.query_process:
+            svc.start_query_process()
+        else:
+            t.queryable(keys.query_objects(r), svc.on_query)
+        rt.extra_counters = lambda: {
+            **{f"{k}_payloads": v for k, v in t.paths.items()},
+            **svc.query_process_counters(),
+        }
         rt.start()
         calib = threading.Thread(target=svc.calibration_loop, name="calibration", daemon=True)
         calib.start()
@@ -750,6 +782,8 @@ def run(args: argparse.Namespace) -> int:
             svc.run()
         finally:
             rt.shutdown()
+            if svc.query_process is not None:
+                svc.query_process.close()
             svc.query_worker.close()
     return 0
 

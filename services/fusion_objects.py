@@ -29,6 +29,8 @@ class Latest:
     dets: object  # types.Detections
     published_mono: float
     payload: dict[str, bytes] = field(default_factory=dict)
+    # Names this latest between fusion and its query process (0: not handed over).
+    token: int = 0
 
     def encoded(self, fmt: str) -> bytes:
         p = self.payload.get(fmt)

@@ -15,6 +15,8 @@
   computed for each new frame as soon as it is published, before their queries come, so that
   those queries find their answer cached (or join the computation under way) instead of
   waiting for a fresh estimation each.
+- :class:`QueryEndpoint`: how one query is answered (checks, cache, at once or recomputed),
+  the same in fusion's own queryable and in its query process (:mod:`query_process`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 
-from wastedepth.services.fusion_objects import QUERY_PARAMETERS
+from wastedepth.schemas import keys
+from wastedepth.services.fusion_objects import QUERY_PARAMETERS, parse_query_params, query_answer
 
 from wastedepth.errors import InputError, WastedepthError
 
@@ -269,7 +272,8 @@ class Recomputer:
     computation under way), ``recompute_queued`` (one that queued its own), ``precomputed`` and
     ``precompute_skipped``;
     ``internal(p, e)`` an unexpected exception of ``compute`` for ``p`` (a bug: the queries get
-    an error, the worker goes on).
+    an error, the worker goes on); ``ahead(latest, p, replies)``, when given, is told each answer
+    computed ahead (fusion hands it to its query process).
     """
 
     def __init__(
@@ -281,8 +285,9 @@ class Recomputer:
         count: Callable[[str, int], None],
         internal: Callable[[dict, Exception], None],
         hot: HotParams | None = None,
+        ahead: Callable[[object, dict, list], None] | None = None,
     ):
-        self._compute, self.worker = compute, worker
+        self._compute, self.worker, self._ahead = compute, worker, ahead
         self.busy_text, self._count, self._internal = busy_text, count, internal
         self.hot = hot if hot is not None else HotParams()
         self.coalescer = Coalescer()
@@ -350,6 +355,8 @@ class Recomputer:
             result, error = None, f"internal error: {type(e).__name__}"
         if req is PRECOMPUTE:
             self._count("precomputed", 1)
+            if error is None and self._ahead is not None:
+                self._ahead(latest, p, result)
         if reqs is None:
             reqs = [req] if key is None else self.coalescer.finish(key)
         for r in reqs:
@@ -357,3 +364,73 @@ class Recomputer:
                 r.answer(result)
             else:
                 r.fail(error)
+
+
+class QueryBusy(InputError):
+    """The recomputing worker is full: the query is answered ``busy`` instead of waiting."""
+
+
+class QueryEndpoint:
+    """How a query on ``keys.query_objects(robot)`` is answered, wherever it is served.
+
+    :meth:`on_query` checks the parameters, answers from the latest (:meth:`serve`) at once
+    (a plain or filtered query: an encoding at most), from the :class:`AnswerCache`, or hands a
+    recomputing one to ``recompute(req, latest, p)`` (False: nothing can take it now, the query
+    is answered ``busy_text``); ``asked(p)`` is told every recomputing query, cached or not.
+    ``pipeline()`` is the DepthPipeline that recomputes (None where there is none: fusion's
+    query process only filters and encodes). ``count(name, n)`` counts ``queries``,
+    ``recompute_cached`` and ``queries_busy``.
+    """
+
+    def __init__(
+        self,
+        robot: str,
+        *,
+        recompute: Callable[[object, object, dict], bool],
+        asked: Callable[[dict], None],
+        count: Callable[[str, int], None],
+        busy_text: str,
+        pipeline: Callable[[], object] = lambda: None,
+    ):
+        self.robot, self.key = robot, keys.query_objects(robot)
+        self._recompute, self._asked, self._count = recompute, asked, count
+        self.busy_text, self._pipeline = busy_text, pipeline
+        self.answers = AnswerCache()
+        self.latest = None
+
+    def serve(self, latest) -> None:
+        """Queries are answered from ``latest`` (a :class:`fusion_objects.Latest`) from now on."""
+        self.latest = latest
+        self.answers.advance(latest)
+
+    def on_query(self, req) -> list[tuple[str, bytes, str]] | None:
+        """The replies of ``req`` (a transport Request), or None: answered later by whoever
+        recomputes; InputError (a reply error) for a bad parameter or no objects yet."""
+        check_query_params(req.params)
+        p = parse_query_params(req.params)
+        latest = self.latest
+        if latest is None:
+            raise InputError(f"{self.robot}: no objects yet")
+        self._count("queries", 1)
+        recompute = needs_recompute(latest.msg, p)
+        if recompute:
+            self._asked(p)
+        hit = self.answers.get(latest, p)
+        if hit is not None:
+            if recompute:
+                self._count("recompute_cached", 1)
+            return hit
+        if not recompute:
+            return self.answer(latest, p)
+        if not self._recompute(req, latest, p):
+            self._count("queries_busy", 1)
+            raise QueryBusy(self.busy_text)
+        return None
+
+    def answer(self, latest, p: dict) -> list[tuple[str, bytes, str]]:
+        """The replies answering ``p`` from ``latest`` (recomputed with :meth:`pipeline` when
+        ``p`` asks another method or shrink), kept in the cache."""
+        payload, enc = query_answer(latest, p, self._pipeline(), time.time_ns())
+        out = [(self.key, payload, enc)]
+        self.answers.put(latest, p, out)
+        return out

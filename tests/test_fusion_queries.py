@@ -1,5 +1,7 @@
-"""The fusion service's query endpoint under load, in this process: real Zenoh sessions through
-a router on loopback, the real pipeline (slowed down where a test needs the worker full).
+"""The fusion service's query endpoint under load: real Zenoh sessions through a router on
+loopback, the real pipeline (slowed down where a test needs the worker full), fusion in this
+process; the queryable served by fusion's query process (a real child process, the default) or
+by fusion itself (``--no-query-process``): every test runs against both.
 
 Recomputing queries run on a bounded worker: those asking for what is being recomputed wait for
 that result (one estimation for all of them), those finding the worker full are answered
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -57,32 +60,50 @@ class SlowPipeline:
         return getattr(self._pipe, name)
 
 
-def _serve(*flags: str):
+@pytest.fixture(params=["process", "in-process"])
+def path(request) -> str:
+    """Who serves the queryable: fusion's query process, or fusion itself."""
+    return request.param
+
+
+def _serve(path: str, *flags: str):
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_router([ep])
     conf = make_config(connect=[ep], multicast_scouting=False)
     t, client = Transport.open(conf), Transport.open(conf)
     rt = ServiceRuntime(t, service="fusion", robot=ROBOT, instance="fusion")
-    svc = FusionService(rt, build_parser().parse_args(["--robot", ROBOT, *flags]))
+    own = ["--connect", ep, "--robot", ROBOT]
+    svc = FusionService(rt, build_parser().parse_args([*own, *flags]))
     svc.pub = t.publisher(keys.objects(ROBOT))
+    rt.extra_counters = svc.query_process_counters
     calib = make_calibration(make_camera(W, H, 150.0))
     svc.apply_calibration("test", calibration_to_msg(ROBOT, calib, small_lidar(), time.time_ns()))
-    t.queryable(keys.query_objects(ROBOT), svc.on_query)
+    if path == "process":
+        svc.start_query_process()
+    else:
+        t.queryable(keys.query_objects(ROBOT), svc.on_query)
     _publish_frame(svc, 0)
 
     def close():
         rt.stop.set()
+        if svc.query_process is not None:
+            svc.query_process.close()
         svc.query_worker.close()
         client.close()
         t.close()
         router.close()
 
-    wait_for(lambda: client.get(keys.query_objects(ROBOT), timeout=0.5), 10, "the queryable")
+    wait_for(
+        lambda: any(r.error is None for r in client.get(keys.query_objects(ROBOT), timeout=0.5)),
+        10,
+        "the queryable",
+    )
     return svc, client, close
 
 
 def _publish_frame(svc, i: int) -> None:
-    """Frame ``q-<i>`` and its detections into the service, fused and published."""
+    """Frame ``q-<i>`` and its detections into the service, fused and published (and read by
+    the query process, when there is one)."""
     now = time.time_ns()
     depth = Image.depth(np.full((H, W), 1500 + 10 * i, np.uint16))
     frame = CameraFrame(
@@ -93,6 +114,16 @@ def _publish_frame(svc, i: int) -> None:
     svc.on_detections(keys.detections(ROBOT, "det"), det)
     svc.step(0.0)
     assert svc.latest is not None and svc.latest.msg.frame_id == f"q-{i}"
+    if svc.query_process is not None:
+        svc.query_process.sync()
+
+
+def counters(svc) -> dict[str, int]:
+    """Fusion's status counters, the query process's included (as they are once it has handled
+    everything sent to it)."""
+    if svc.query_process is not None:
+        svc.query_process.sync()
+    return Counter(svc.rt.status_message().counters)
 
 
 def _ask_all(client, selectors: list[str]) -> list:
@@ -110,8 +141,8 @@ def _ask_all(client, selectors: list[str]) -> list:
     return out
 
 
-def test_recomputing_queries_coalesce_or_are_busy_never_unanswered():
-    svc, client, close = _serve("--query-workers", "1", "--query-backlog", "2")
+def test_recomputing_queries_coalesce_or_are_busy_never_unanswered(path):
+    svc, client, close = _serve(path, "--query-workers", "1", "--query-backlog", "2")
     try:
         slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.3)
         key = keys.query_objects(ROBOT)
@@ -125,15 +156,15 @@ def test_recomputing_queries_coalesce_or_are_busy_never_unanswered():
         busy = [r[0] for r in replies if r[0].error and r[0].error.startswith("busy")]
         ok = [r[0] for r in replies if r[0].error is None]
         assert len(ok) + len(busy) == 8 and busy and len(ok) >= 3, replies
-        assert svc.rt.counters["queries_busy"] == len(busy)
+        assert counters(svc)["queries_busy"] == len(busy)
         (plain,) = client.get(key, timeout=2.0)  # no recomputing: never waits for the worker
         assert plain.error is None
     finally:
         close()
 
 
-def test_bad_parameters_are_refused_briefly():
-    svc, client, close = _serve()
+def test_bad_parameters_are_refused_briefly(path):
+    svc, client, close = _serve(path)
     try:
         key = keys.query_objects(ROBOT)
         for params in ("shrink=nan", "min_score=-1", "max_age=-5", "x" * 5000 + "=1"):
@@ -144,28 +175,29 @@ def test_bad_parameters_are_refused_briefly():
         close()
 
 
-def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again():
-    svc, client, close = _serve()
+def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again(path):
+    svc, client, close = _serve(path)
     try:
         slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0)
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
         (r,) = client.get(sel, timeout=2.0)
         assert r.error is None and slow.asked.count(("median", 0.3)) == 1
         _publish_frame(svc, 1)
-        wait_for(lambda: svc.rt.counters["precomputed"] == 1, 10, "the computation ahead")
+        wait_for(lambda: counters(svc)["precomputed"] == 1, 10, "the computation ahead")
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
         (r,) = client.get(sel, timeout=2.0)  # from the cache: no third estimation
         msg = decode(r.payload, ObjectDepths)
         assert (msg.frame_id, msg.method, msg.shrink) == ("q-1", "median", 0.3)
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
-        assert svc.rt.counters["recompute_cached"] == 1
-        assert svc.rt.counters["recompute_queued"] == 1  # the first query only
+        c = counters(svc)
+        assert c["recompute_cached"] == 1
+        assert c["recompute_queued"] == 1  # the first query only
     finally:
         close()
 
 
-def test_without_query_ahead_a_new_frame_computes_nothing_until_asked():
-    svc, client, close = _serve("--query-ahead", "0")
+def test_without_query_ahead_a_new_frame_computes_nothing_until_asked(path):
+    svc, client, close = _serve(path, "--query-ahead", "0")
     try:
         slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0)
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
@@ -174,15 +206,16 @@ def test_without_query_ahead_a_new_frame_computes_nothing_until_asked():
         _publish_frame(svc, 1)
         (r,) = client.get(sel, timeout=2.0)
         assert decode(r.payload, ObjectDepths).frame_id == "q-1"
-        assert svc.rt.counters["precomputed"] == 0
-        assert svc.rt.counters["recompute_queued"] == 2, "each frame's first query computes"
+        c = counters(svc)
+        assert c["precomputed"] == 0
+        assert c["recompute_queued"] == 2, "each frame's first query computes"
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
     finally:
         close()
 
 
-def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
-    svc, client, close = _serve()
+def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped(path):
+    svc, client, close = _serve(path)
     try:
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
         (r,) = client.get(sel, timeout=2.0)
@@ -192,7 +225,7 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
         for i in (1, 2, 3):  # frame 1's computation holds the worker (or has not begun): 2 waits
             _publish_frame(svc, i)
         gate.set()  # frame 3 is out: a computation for 2 (and for 1, if it had not begun) is moot
-        c = svc.rt.counters
+        c = svc.rt.counters  # fusion's own: the computations ahead are its
         wait_for(
             lambda: c["precomputed"] + c["precompute_skipped"] == 3,
             20,

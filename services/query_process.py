@@ -1,0 +1,494 @@
+"""Fusion's query process: the queryable ``wastedepth/<robot>/query/objects`` served by a
+process of its own, so that a query never waits for the GIL behind fusion's frame work or its
+recomputations, and a query flood cannot slow fusion's objects.
+
+Fusion (:class:`QueryProcess`) starts it as ``python -m wastedepth.services.query_process
+--fd N``; N is its end of a local socket pair, the only link between the two (pickled tuples,
+see :class:`Link`). Over it fusion sends its own Zenoh flags (the same endpoints and TLS
+identity, so the ACL sees the same robot; the process listens nowhere), then each new latest
+(the ObjectDepths payload it published) and each answer it computed ahead for the parameter
+sets asked lately. The process answers plain, filtered and cached queries itself
+(:class:`fusion_query.QueryEndpoint`, the same code as fusion's in-process queryable) and
+forwards a recomputing miss, once per frame and parameter set however many ask
+(:class:`Forwarder`), to fusion's :class:`fusion_query.Recomputer`, whose answer (or ``busy``
+when its worker is full) it hands to every query waiting for it. Its counters (``queries``,
+``queries_busy``, ``recompute_cached``, ``recompute_joined``, ``recompute_forwarded``) reach
+fusion's status. It exits when the link closes: fusion stopped or was killed (``kill -9``
+included); fusion restarts a process that died, after a backoff (``query_process_restarts``,
+logged).
+
+Messages, fusion -> process: ``("init", flags, robot, busy_text, verbose)``, ``("latest", token,
+payload)``, ``("answer", token, p, replies)``, ``("done", rid, replies, error, busy)``,
+``("sync", n)``. Process -> fusion: ``("ready", zid)``, ``("asked", p)``, ``("recompute", rid,
+token, p)``, ``("counters", counters)``, ``("synced", n, counters)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter, OrderedDict
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+
+from wastedepth.schemas import keys
+from wastedepth.schemas.codec import decode
+from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.services.common import open_transport, setup_logging
+from wastedepth.services.fusion_objects import Latest
+from wastedepth.services.fusion_query import Coalescer, QueryEndpoint, params_key
+
+from wastedepth.errors import WastedepthError
+from wastedepth.supervise import describe_exit
+
+log = logging.getLogger("wastedepth.fusion.query")
+
+# fusion's flags that make its Zenoh session (transport/config.py), handed to the process.
+TRANSPORT_FLAGS = ("mode", "connect", "listen", "config", "cfg", "multicast_scouting")
+REPORT_PERIOD_S = 0.5  # the process reports its counters this often
+ASKED_PERIOD_S = 0.5  # a parameter set asked again is told to fusion at most this often
+RESTART_FIRST_S = 0.2  # the first wait before restarting a dead process, doubling to:
+RESTART_MAX_S = 5.0
+RECENT = 8  # latests fusion remembers by token, for the recomputations forwarded for them
+
+
+class Link:
+    """One end of the socket pair between fusion and its query process: pickled tuples, sent
+    whole under a lock (any thread may send); :meth:`send` says False once the other end is
+    gone, :meth:`recv` raises EOFError then. :meth:`close` shuts the socket down first, so that
+    a thread blocked in :meth:`recv` (here and at the other end) reads the end."""
+
+    def __init__(self, sock: socket.socket):
+        self._sock = sock
+        self._conn = Connection(os.dup(sock.fileno()))
+        self._lock = threading.Lock()
+
+    def send(self, msg: tuple) -> bool:
+        try:
+            with self._lock:
+                self._conn.send(msg)
+        except OSError:  # the other end closed (BrokenPipeError, ConnectionResetError)
+            return False
+        return True
+
+    def recv(self) -> tuple:
+        try:
+            return self._conn.recv()
+        except OSError:
+            raise EOFError from None
+
+    def close(self) -> None:
+        try:
+            self._sock.shutdown(socket.SHUT_RDWR)
+        except OSError:  # not connected any more
+            pass
+        self._sock.close()
+        with self._lock:
+            self._conn.close()
+
+
+# ------------------------------------------------------------------------- the process
+
+
+class Forwarder:
+    """In the query process: recomputing misses sent to fusion, at most one per (latest token,
+    parameters) at a time; the queries asking the same wait for that one (``recompute_joined``).
+    :meth:`submit` is :class:`QueryEndpoint`'s ``recompute``; :meth:`done` hands fusion's answer
+    to every query waiting for it and keeps it in ``cache``."""
+
+    def __init__(self, link: Link, cache, count: Callable[[str, int], None]):
+        self._link, self._cache, self._count = link, cache, count
+        self.coalescer = Coalescer()
+        self._ids = itertools.count(1)
+        self._pending: dict[int, tuple] = {}
+        self._lock = threading.Lock()
+
+    def submit(self, req, latest: Latest, p: dict) -> bool:
+        pk = params_key(p)
+        key = None if pk is None else (latest.token, pk)
+        if key is not None:
+            joined = self.coalescer.join(key, req)
+            if joined == "joined":
+                self._count("recompute_joined", 1)
+                return True
+            if joined == "full":
+                return False
+        rid = next(self._ids)
+        with self._lock:
+            self._pending[rid] = (key, req, latest, p)
+        if not self._link.send(("recompute", rid, latest.token, p)):
+            self.done(rid, None, "fusion is gone", False)
+            return True
+        self._count("recompute_forwarded", 1)
+        return True
+
+    def done(self, rid: int, replies: list | None, error: str | None, busy: bool) -> None:
+        with self._lock:
+            key, req, latest, p = self._pending.pop(rid)
+        reqs = [req] if key is None else self.coalescer.finish(key)
+        if replies is not None:
+            self._cache.put(latest, p, replies)
+        if busy:
+            self._count("queries_busy", len(reqs))
+        for r in reqs:
+            if replies is not None:
+                r.answer(replies)
+            else:
+                r.fail(error)
+
+
+class QueryServer:
+    """The query process's state: the latest handed over, the answer cache, the counters, and
+    the messages from fusion (:meth:`handle`)."""
+
+    def __init__(self, link: Link, robot: str, busy_text: str):
+        self.link = link
+        self.counters: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._asked: dict[tuple, float] = {}
+        self.endpoint = QueryEndpoint(
+            robot,
+            recompute=lambda req, latest, p: self.forwarder.submit(req, latest, p),
+            asked=self.asked,
+            count=self.count,
+            busy_text=busy_text,
+        )
+        self.forwarder = Forwarder(link, self.endpoint.answers, self.count)
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] += n
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counters)
+
+    def asked(self, p: dict) -> None:
+        """A recomputing query asked ``p``: told to fusion (it computes ``p`` ahead for the next
+        frames), at once when it is new, then at most every :data:`ASKED_PERIOD_S`."""
+        key, now = params_key(p), time.monotonic()
+        if key is None or now - self._asked.get(key, -1e9) < ASKED_PERIOD_S:
+            return
+        if len(self._asked) > 256:
+            self._asked.clear()
+        self._asked[key] = now
+        self.link.send(("asked", p))
+
+    def handle(self, msg: tuple) -> None:
+        kind = msg[0]
+        if kind == "latest":
+            _, token, payload = msg
+            obj = decode(payload, ObjectDepths)
+            latest = Latest(obj, None, None, time.monotonic(), {"msgpack": payload}, token)
+            self.endpoint.serve(latest)
+        elif kind == "answer":
+            _, token, p, replies = msg
+            latest = self.endpoint.latest
+            if latest is not None and latest.token == token:
+                self.endpoint.answers.put(latest, p, replies)
+        elif kind == "done":
+            self.forwarder.done(*msg[1:])
+        elif kind == "sync":
+            self.link.send(("synced", msg[1], self.snapshot()))
+        else:
+            log.warning("query process: unknown message %r from fusion", kind)
+
+    def report_loop(self, stop: threading.Event) -> None:
+        while not stop.wait(REPORT_PERIOD_S):
+            if not self.link.send(("counters", self.snapshot())):
+                return
+
+
+def serve(link: Link, flags: dict, robot: str, busy_text: str) -> int:
+    """Open the session (fusion's flags, listening nowhere), serve the queryable, and handle
+    fusion's messages until the link closes."""
+    ns = argparse.Namespace(**flags)
+    ns.cfg = [*(ns.cfg or []), "listen/endpoints:[]"]
+    server = QueryServer(link, robot, busy_text)
+    stop = threading.Event()
+    with open_transport(ns, log) as t:
+        t.queryable(keys.query_objects(robot), server.endpoint.on_query)
+        link.send(("ready", t.zid))
+        threading.Thread(target=server.report_loop, args=(stop,), daemon=True).start()
+        while True:
+            try:
+                msg = link.recv()
+            except EOFError:
+                break
+            try:
+                server.handle(msg)
+            except Exception:  # a bug: logged, the process goes on serving
+                log.exception("query process: handling %r failed", msg[0])
+        stop.set()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="wastedepth-fusion-query", description=__doc__.splitlines()[0])
+    p.add_argument("--fd", type=int, required=True, help="fusion's end of the link (inherited)")
+    args = p.parse_args(argv)
+    # Fusion ends this process by closing the link; a Ctrl-C to the group is fusion's to handle.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    link = Link(socket.socket(fileno=args.fd))
+    try:
+        kind, flags, robot, busy_text, verbose = link.recv()
+    except EOFError:
+        return 0
+    setup_logging(verbose)
+    if kind != "init":
+        log.error("query process: expected init from fusion, got %r", kind)
+        return 2
+    try:
+        return serve(link, flags, robot, busy_text)
+    except WastedepthError as e:
+        log.error("query process: %s", e)
+        return 2
+
+
+# ----------------------------------------------------------------------- fusion's side
+
+
+class Forwarded:
+    """In fusion: a recomputation the query process forwarded, as a request that
+    :class:`fusion_query.Recomputer` answers."""
+
+    def __init__(self, qp: QueryProcess, rid: int):
+        self._qp, self._rid = qp, rid
+
+    def answer(self, replies: list) -> None:
+        self._qp.send(("done", self._rid, replies, None, False))
+
+    def fail(self, text: str) -> None:
+        self._qp.send(("done", self._rid, None, text, text == self._qp.busy_text))
+
+
+class ReportedRate:
+    """A rate measured elsewhere, in the shape of :class:`common.RateMeter` for the status."""
+
+    def __init__(self):
+        self.value = 0.0
+
+    def rate(self) -> float:
+        return self.value
+
+
+class QueryProcess:
+    """Fusion's side of its query process: starts it, hands it each latest (:meth:`serve`) and
+    each answer computed ahead, recomputes what it forwards (``recompute``: the
+    :class:`fusion_query.Recomputer`, ``answers``: fusion's AnswerCache, ``latest()``: the
+    current latest), and restarts it when it dies. ``count(name)`` counts
+    ``query_process_restarts``; :meth:`counters` are the process's, summed over restarts;
+    ``info["query_process_pid"]`` (fusion's status) is the pid of the one running."""
+
+    def __init__(
+        self,
+        args: argparse.Namespace,
+        *,
+        recompute,
+        answers,
+        latest: Callable[[], Latest | None],
+        count: Callable[[str], None],
+        busy_text: str,
+        info: dict[str, str] | None = None,
+    ):
+        flags = {k: getattr(args, k, None) for k in TRANSPORT_FLAGS}
+        self._init = ("init", flags, args.robot, busy_text, args.verbose)
+        self._info = info if info is not None else {}
+        self.busy_text = busy_text
+        self._recompute, self._answers, self._latest, self._count = (
+            recompute,
+            answers,
+            latest,
+            count,
+        )
+        self._lock = threading.Lock()
+        self._link: Link | None = None
+        self.proc: subprocess.Popen | None = None
+        self._tokens = itertools.count(1)
+        self._recent: OrderedDict[int, Latest] = OrderedDict()
+        self._last_latest: tuple | None = None
+        self._base: Counter[str] = Counter()  # the counters of processes that died
+        self._current: dict[str, int] = {}
+        self._synced: dict[int, dict] = {}
+        self._sync_cond = threading.Condition()
+        self._sync_ids = itertools.count(1)
+        self.ready = threading.Event()  # the current process serves the queryable
+        self.zid: str | None = None
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # lifetime ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._spawn()
+        self._thread = threading.Thread(target=self._run, name="query-process", daemon=True)
+        self._thread.start()
+
+    def _spawn(self) -> None:
+        ours, theirs = socket.socketpair()
+        with theirs:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", __name__, "--fd", str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+            )
+        link = Link(ours)
+        link.send(self._init)
+        with self._lock:
+            self.ready.clear()
+            self.proc, self._link = proc, link
+            self._info["query_process_pid"] = str(proc.pid)
+            if self._last_latest is not None:
+                link.send(self._last_latest)
+        log.info("query process started (pid %d)", proc.pid)
+
+    def _run(self) -> None:
+        """Read the process's messages; when it ends, restart it (backoff: :data:`RESTART_FIRST_S`
+        doubling to :data:`RESTART_MAX_S`, back to the first after a minute of service)."""
+        delay = RESTART_FIRST_S
+        while True:
+            with self._lock:
+                proc, link = self.proc, self._link
+            started = time.monotonic()
+            self._read(link)
+            link.close()
+            try:
+                code = proc.wait(5.0)
+            except subprocess.TimeoutExpired:  # it closed the link yet lingers
+                proc.kill()
+                code = proc.wait()
+            if self._closing.is_set():
+                return
+            with self._lock:
+                self._base.update(self._current)
+                self._current = {}
+            if time.monotonic() - started > 60:
+                delay = RESTART_FIRST_S
+            self._count("query_process_restarts")
+            log.warning(
+                "query process (pid %d) %s; restarting it in %.1f s",
+                proc.pid,
+                describe_exit(code),
+                delay,
+            )
+            if self._closing.wait(delay):
+                return
+            delay = min(2 * delay, RESTART_MAX_S)
+            self._spawn()
+
+    def _read(self, link: Link) -> None:
+        while True:
+            try:
+                msg = link.recv()
+            except EOFError:
+                return
+            try:
+                self._handle(msg)
+            except Exception:  # a bug: logged, fusion goes on
+                log.exception("query process message %r: handling failed", msg[0])
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Close the link (the process then exits) and wait for it."""
+        self._closing.set()
+        with self._lock:
+            proc, link = self.proc, self._link
+        if link is not None:
+            link.close()
+        if proc is not None:
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    # messages ---------------------------------------------------------------------------
+    def send(self, msg: tuple) -> bool:
+        with self._lock:
+            link = self._link
+        return link is not None and link.send(msg)
+
+    def serve(self, latest: Latest) -> None:
+        """Hand ``latest`` over (named by a new token); the process answers from it once it
+        has read it."""
+        latest.token = next(self._tokens)
+        msg = ("latest", latest.token, latest.encoded("msgpack"))
+        with self._lock:
+            self._recent[latest.token] = latest
+            while len(self._recent) > RECENT:
+                self._recent.popitem(last=False)
+            self._last_latest = msg
+            link = self._link
+        if link is not None:
+            link.send(msg)
+
+    def computed_ahead(self, latest: Latest, p: dict, replies: list) -> None:
+        if latest.token:
+            self.send(("answer", latest.token, p, replies))
+
+    def _handle(self, msg: tuple) -> None:
+        kind = msg[0]
+        if kind == "recompute":
+            self._recompute_for(*msg[1:])
+        elif kind == "asked":
+            self._recompute.asked(msg[1])
+        elif kind == "counters":
+            with self._lock:
+                self._current = msg[1]
+        elif kind == "synced":
+            with self._sync_cond:
+                with self._lock:
+                    self._current = msg[2]
+                self._synced[msg[1]] = msg[2]
+                self._sync_cond.notify_all()
+        elif kind == "ready":
+            self.zid = msg[1]
+            self.ready.set()
+            log.info("query process serves the queryable (zenoh id %s)", self.zid)
+        else:
+            log.warning("query process: unknown message %r", kind)
+
+    def _recompute_for(self, rid: int, token: int, p: dict) -> None:
+        with self._lock:
+            latest = self._recent.get(token)
+        latest = latest if latest is not None else self._latest()
+        if latest is None:
+            self.send(("done", rid, None, "no objects yet", False))
+            return
+        hit = self._answers.get(latest, p)
+        if hit is not None:
+            self._count("recompute_cached")
+            self.send(("done", rid, hit, None, False))
+            return
+        if not self._recompute.submit(Forwarded(self, rid), latest, p):
+            self.send(("done", rid, None, self.busy_text, True))
+
+    # status -----------------------------------------------------------------------------
+    def counters(self) -> dict[str, int]:
+        """The query process's counters (those of processes that died included)."""
+        with self._lock:
+            out = Counter(self._base)
+            out.update(self._current)
+        return dict(out)
+
+    def sync(self, timeout: float = 10.0) -> dict[str, int]:
+        """Wait until the process has handled every message sent before this call; its
+        counters then (summed over restarts). WastedepthError when it does not answer."""
+        n = next(self._sync_ids)
+        with self._sync_cond:
+            if not self.send(("sync", n)) or not self._sync_cond.wait_for(
+                lambda: n in self._synced, timeout
+            ):
+                raise WastedepthError(f"the query process did not answer within {timeout} s")
+            self._synced.pop(n)
+        return self.counters()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
