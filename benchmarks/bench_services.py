@@ -70,7 +70,14 @@ def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subpr
         det += ["--names", args.names]
     procs = []
     for name, extra in (
-        ("fusion", ["--query-ahead", str(args.query_ahead)]),
+        (
+            "fusion",
+            [
+                "--query-ahead",
+                str(args.query_ahead),
+                "--query-process" if args.query_process else "--no-query-process",
+            ],
+        ),
         ("detector", det),
         ("ingest", ["--scenario", args.scenario]),
     ):
@@ -427,6 +434,12 @@ def main() -> int:
         default=4,
         help="fusion's --query-ahead (0: recompute only when asked, to compare)",
     )
+    p.add_argument(
+        "--query-process",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fusion's --query-process (default) or --no-query-process, to compare",
+    )
     p.add_argument("--_query-worker", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--_floor", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -512,16 +525,21 @@ def main() -> int:
                     c = {
                         k: st.counters.get(k, 0)
                         for k in (
+                            "queries",
                             "queries_busy",
                             "recompute_cached",
                             "recompute_joined",
                             "recompute_queued",
                             "precomputed",
                             "precompute_skipped",
+                            "recompute_forwarded",
+                            "query_process_restarts",
                         )
                     }
+                    qp = "--query-process" if args.query_process else "--no-query-process"
                     print(
-                        f"  fusion (--query-ahead {args.query_ahead}): {c}, rejected {st.rejected}"
+                        f"  fusion (--query-ahead {args.query_ahead} {qp}): {c}, "
+                        f"rejected {st.rejected}"
                     )
             return 0
         print(f"pipeline streaming; measuring for {run_s:.0f} s", flush=True)

@@ -354,9 +354,9 @@ class Recomputer:
             self._internal(p, e)
             result, error = None, f"internal error: {type(e).__name__}"
         if req is PRECOMPUTE:
-            self._count("precomputed", 1)
             if error is None and self._ahead is not None:
-                self._ahead(latest, p, result)
+                self._ahead(latest, p, result)  # before it counts: a test waits for the count
+            self._count("precomputed", 1)
         if reqs is None:
             reqs = [req] if key is None else self.coalescer.finish(key)
         for r in reqs:

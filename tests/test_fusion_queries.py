@@ -12,25 +12,30 @@ computation for the frame before. Bad parameters are refused quoting at most 80 
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
 from factories import detections_message, make_calibration, make_camera, small_lidar
-from harness import free_port, wait_for
+from harness import Collector, Service, free_port, scaled, wait_for
 from wastedepth.schemas import keys
-from wastedepth.schemas.array import Image
-from wastedepth.schemas.codec import decode
+from wastedepth.schemas.array import Array, Image
+from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.convert import calibration_to_msg
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths
+from wastedepth.schemas.messages import CameraFrame, ObjectDepths, ServiceStatus
 from wastedepth.services.common import ServiceRuntime
 from wastedepth.services.fusion import FusionService, build_parser, check_arguments
+from wastedepth.services.fusion_objects import parse_query_params, query_answer
 from wastedepth.services.fusion_query import AnswerCache
 
 from wastedepth.errors import ConfigError
 from wastedepth.transport import Transport, make_config, open_router
+from wastedepth.transport.session import parse_parameters
 
 ROBOT = "qy"
 W, H = 160, 120
@@ -101,16 +106,18 @@ def _serve(path: str, *flags: str):
     return svc, client, close
 
 
-def _publish_frame(svc, i: int) -> None:
-    """Frame ``q-<i>`` and its detections into the service, fused and published (and read by
-    the query process, when there is one)."""
+def _publish_frame(svc, i: int, boxes=((40, 30, 80, 60),), scores=None) -> None:
+    """Frame ``q-<i>`` and its detections (``boxes`` xyxy px, ``scores``: 1 each unless given)
+    into the service, fused and published (and read by the query process, when there is one)."""
     now = time.time_ns()
     depth = Image.depth(np.full((H, W), 1500 + 10 * i, np.uint16))
     frame = CameraFrame(
         robot=ROBOT, frame_id=f"q-{i}", seq=i, stamp_ns=now, depth=depth, published_ns=0
     )
     svc.on_frame(keys.camera_frame(ROBOT), frame)
-    det = detections_message(f"q-{i}", now, [[40, 30, 80, 60]], robot=ROBOT, size=(W, H))
+    det = detections_message(f"q-{i}", now, boxes, robot=ROBOT, size=(W, H))
+    if scores is not None:
+        det = det.model_copy(update={"scores": Array.from_numpy(np.asarray(scores, np.float32))})
     svc.on_detections(keys.detections(ROBOT, "det"), det)
     svc.step(0.0)
     assert svc.latest is not None and svc.latest.msg.frame_id == f"q-{i}"
@@ -259,3 +266,108 @@ def test_query_ahead_must_not_be_negative():
     args = build_parser().parse_args(["--robot", ROBOT, "--query-ahead", "-1"])
     with pytest.raises(ConfigError, match="--query-ahead"):
         check_arguments(args)
+
+
+# ------------------------------------------------------------------- the query process
+
+
+def test_the_query_process_answers_plain_and_filtered_queries_as_fusion_would():
+    svc, client, close = _serve("process")
+    try:
+        _publish_frame(svc, 1, boxes=[[20, 20, 60, 60], [90, 40, 140, 100]], scores=[0.9, 0.4])
+        key = keys.query_objects(ROBOT)
+        qp = svc.query_process
+        assert qp.zid and qp.zid != svc.rt.transport.zid
+        for params in ("", "min_score=0.5", "max_age=0", "max_age=100", "format=json",
+                       "min_score=0.5;format=json"):  # fmt: skip
+            sel = f"{key}?{params}" if params else key
+            (r,) = client.get(sel, timeout=5.0)
+            assert r.error is None and r.replier == qp.zid, (params, r)
+            p = parse_query_params(parse_parameters(params))
+            ref_payload, ref_enc = query_answer(svc.latest, p, None, time.time_ns())
+            json_fmt = p.get("format") == "json"
+            assert r.encoding == ref_enc, params
+            got = (decode_json if json_fmt else decode)(r.payload, ObjectDepths)
+            ref = (decode_json if json_fmt else decode)(ref_payload, ObjectDepths)
+            assert got == ref, params
+            n = {"min_score=0.5": 1, "max_age=0": 0}.get(params.split(";")[0], 2)
+            assert len(got.objects) == n and got.frame_id == "q-1", (params, got.objects)
+        assert counters(svc)["queries"] >= 6
+    finally:
+        close()
+
+
+def test_recomputing_queries_are_computed_by_fusion_once_and_answered_by_the_process():
+    svc, client, close = _serve("process")
+    try:
+        slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.2)
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3;min_score=0.5"
+        replies = _ask_all(client, [sel] * 10)
+        assert all(len(r) == 1 and r[0].error is None for r in replies), replies
+        assert {r[0].replier for r in replies} == {svc.query_process.zid}
+        msg = decode(replies[0][0].payload, ObjectDepths)
+        assert (msg.method, msg.shrink) == ("median", 0.3)
+        assert slow.asked == [("median", 0.3)], "ten queries, one estimation, in fusion"
+        c = counters(svc)
+        assert c["recompute_forwarded"] == 1, dict(c)
+        assert c["recompute_joined"] + c["recompute_cached"] == 9, dict(c)
+    finally:
+        close()
+
+
+def test_a_dead_query_process_is_restarted_and_serves_the_latest_again():
+    svc, client, close = _serve("process")
+    try:
+        qp = svc.query_process
+        old_pid, old_zid = qp.proc.pid, qp.zid
+        assert svc.rt.info["query_process_pid"] == str(old_pid)
+        os.kill(old_pid, signal.SIGKILL)
+        wait_for(lambda: qp.ready.is_set() and qp.zid != old_zid, 20, "a new query process")
+        assert svc.rt.counters["query_process_restarts"] == 1
+        assert svc.rt.info["query_process_pid"] == str(qp.proc.pid) != str(old_pid)
+        (r,) = client.get(keys.query_objects(ROBOT), timeout=5.0)
+        assert r.error is None and r.replier == qp.zid, r
+        assert decode(r.payload, ObjectDepths).frame_id == "q-0", "the latest handed over again"
+        _publish_frame(svc, 1)
+        (r,) = client.get(keys.query_objects(ROBOT), timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+    finally:
+        close()
+
+
+def _gone(pid: int) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie nobody reaped yet)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "kill-9"])
+def test_fusion_stopped_or_killed_leaves_no_query_process(tmp_path, sig):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([ep])
+    client = Transport.open(make_config(connect=[ep], multicast_scouting=False))
+    flags = ["--connect", ep, "--no-multicast-scouting", "--robot", ROBOT, "--status-period", "0.2"]
+    fusion = Service("fusion", flags, tmp_path)
+    try:
+        statuses = Collector(client, keys.status(ROBOT, "fusion"), ServiceStatus)
+        st = statuses.wait(
+            lambda items: next((m for _, m in items if "query_process_pid" in m.info), None),
+            30,
+            "fusion's status naming its query process",
+            logs=fusion.output,
+        )
+        child = int(st.info["query_process_pid"])
+        assert not _gone(child)
+        # The process answers (no objects yet: an error reply, but a reply, from the process).
+        wait_for(lambda: client.get(keys.query_objects(ROBOT), timeout=0.5), 20, "an answer")
+        os.kill(fusion.pid, sig)
+        fusion.proc.wait(scaled(20))
+        wait_for(lambda: _gone(child), 10, f"the query process {child} to end", fusion.output)
+        assert client.get(keys.query_objects(ROBOT), timeout=0.5) == [], "nobody answers"
+    finally:
+        fusion.stop()
+        client.close()
+        router.close()
