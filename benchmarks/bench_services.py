@@ -76,6 +76,7 @@ def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subpr
                 "--query-ahead",
                 str(args.query_ahead),
                 "--query-process" if args.query_process else "--no-query-process",
+                *args.fusion_flag,
             ],
         ),
         ("detector", det),
@@ -440,6 +441,13 @@ def main() -> int:
         default=True,
         help="fusion's --query-process (default) or --no-query-process, to compare",
     )
+    p.add_argument(
+        "--fusion-flag",
+        action="append",
+        default=[],
+        metavar="FLAG",
+        help="a flag passed on to fusion (repeatable), e.g. --fusion-flag=--no-query-before",
+    )
     p.add_argument("--_query-worker", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--_floor", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -532,11 +540,15 @@ def main() -> int:
                             "recompute_queued",
                             "precomputed",
                             "precompute_skipped",
+                            "recompute_before",
                             "recompute_forwarded",
                             "query_process_restarts",
                         )
                     }
-                    qp = "--query-process" if args.query_process else "--no-query-process"
+                    qp = " ".join(
+                        ["--query-process" if args.query_process else "--no-query-process"]
+                        + args.fusion_flag
+                    )
                     print(
                         f"  fusion (--query-ahead {args.query_ahead} {qp}): {c}, "
                         f"rejected {st.rejected}"

@@ -216,6 +216,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "before they are asked again (default 4; 0: only when asked)",
     )
     p.add_argument(
+        "--query-before",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="while a new frame's answer to a recomputing query is computed ahead, answer that "
+        "query from the frame before (one frame older; its frame_id says which) instead of "
+        "waiting (default; needs --query-ahead > 0; --no-query-before: always wait)",
+    )
+    p.add_argument(
         "--query-process",
         action=argparse.BooleanOptionalAction,
         default=True,
@@ -265,6 +273,7 @@ class FusionService:
             count=self.count_query,
             busy_text=self.busy_text(),
             pipeline=self.current_pipeline,
+            answer_before=self.answer_before(),
         )
         self.answers = self.endpoint.answers
         self.query_worker = BoundedWorker(
@@ -655,6 +664,7 @@ class FusionService:
             latest=lambda: self.latest,
             count=self.rt.count,
             busy_text=self.busy_text(),
+            answer_before=self.answer_before(),
             info=self.rt.info,
         )
         self.query_process.start()
@@ -686,6 +696,11 @@ class FusionService:
         counted there, one by one (here only the requests it forwarded are seen)."""
         if name != "queries_busy" or self.query_process is None:
             self.rt.count(name, n)
+
+    def answer_before(self) -> bool:
+        """Whether a recomputing query may be answered from the frame before while the newest
+        one's answer is computed ahead (see :class:`fusion_query.QueryEndpoint`)."""
+        return self.args.query_before and self.args.query_ahead > 0
 
     def busy_text(self) -> str:
         return (

@@ -148,6 +148,12 @@ class AnswerCache:
                 return None
             return self._d.get(key)
 
+    def answers_for(self, latest) -> dict[tuple, list]:
+        """The answers kept for ``latest``, by :func:`params_key` (empty when it is not the
+        current one)."""
+        with self._lock:
+            return dict(self._d) if latest is self._latest else {}
+
     def put(self, latest, p: dict, answer: list) -> None:
         key = params_key(p)
         if key is None:
@@ -302,7 +308,8 @@ class Recomputer:
         if key is not None:
             joined = self.coalescer.join(key, req)
             if joined == "joined":
-                self._count("recompute_joined", 1)
+                if req is not PRECOMPUTE:
+                    self._count("recompute_joined", 1)
                 return True
             if joined == "full":
                 return False
@@ -376,10 +383,19 @@ class QueryEndpoint:
     :meth:`on_query` checks the parameters, answers from the latest (:meth:`serve`) at once
     (a plain or filtered query: an encoding at most), from the :class:`AnswerCache`, or hands a
     recomputing one to ``recompute(req, latest, p)`` (False: nothing can take it now, the query
-    is answered ``busy_text``); ``asked(p)`` is told every recomputing query, cached or not.
+    is answered ``busy_text``; ``req`` :data:`PRECOMPUTE`: computed for the queries to come,
+    nobody waits); ``asked(p)`` is told every recomputing query, cached or not.
+
+    With ``answer_before`` (fusion computes the sets asked lately ahead for each new frame), a
+    recomputing query that finds no answer for the newest frame yet, but one for the frame
+    before (handed over within :data:`BEFORE_MAX_S`, neither of them stale), is answered
+    that one at once (``recompute_before``; its ``frame_id`` and ``stamp_ns`` say which frame)
+    instead of waiting for the estimation under way: one frame behind (67 ms at 15 FPS) rather
+    than tens of ms more wait.
+
     ``pipeline()`` is the DepthPipeline that recomputes (None where there is none: fusion's
     query process only filters and encodes). ``count(name, n)`` counts ``queries``,
-    ``recompute_cached`` and ``queries_busy``.
+    ``recompute_cached``, ``recompute_before`` and ``queries_busy``.
     """
 
     def __init__(
@@ -391,15 +407,24 @@ class QueryEndpoint:
         count: Callable[[str, int], None],
         busy_text: str,
         pipeline: Callable[[], object] = lambda: None,
+        answer_before: bool = False,
     ):
         self.robot, self.key = robot, keys.query_objects(robot)
         self._recompute, self._asked, self._count = recompute, asked, count
         self.busy_text, self._pipeline = busy_text, pipeline
+        self.answer_before = answer_before
         self.answers = AnswerCache()
         self.latest = None
+        self._before: dict[tuple, list] = {}
 
     def serve(self, latest) -> None:
         """Queries are answered from ``latest`` (a :class:`fusion_objects.Latest`) from now on."""
+        old = self.latest
+        before = {}
+        if self.answer_before and old is not None and not old.msg.stale:
+            if time.monotonic() - old.published_mono <= BEFORE_MAX_S:
+                before = self.answers.answers_for(old)
+        self._before = before
         self.latest = latest
         self.answers.advance(latest)
 
@@ -422,6 +447,11 @@ class QueryEndpoint:
             return hit
         if not recompute:
             return self.answer(latest, p)
+        before = self._before.get(params_key(p)) if not latest.msg.stale else None
+        if before is not None:
+            self._recompute(PRECOMPUTE, latest, p)  # for the queries to come
+            self._count("recompute_before", 1)
+            return before
         if not self._recompute(req, latest, p):
             self._count("queries_busy", 1)
             raise QueryBusy(self.busy_text)
@@ -434,3 +464,7 @@ class QueryEndpoint:
         out = [(self.key, payload, enc)]
         self.answers.put(latest, p, out)
         return out
+
+
+# A recomputing query is answered from the frame before only if that one was served within this.
+BEFORE_MAX_S = 1.0

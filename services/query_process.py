@@ -17,10 +17,10 @@ fusion's status. It exits when the link closes: fusion stopped or was killed (``
 included); fusion restarts a process that died, after a backoff (``query_process_restarts``,
 logged).
 
-Messages, fusion -> process: ``("init", flags, robot, busy_text, verbose)``, ``("latest", token,
-payload)``, ``("answer", token, p, replies)``, ``("done", rid, replies, error, busy)``,
-``("sync", n)``. Process -> fusion: ``("ready", zid)``, ``("asked", p)``, ``("recompute", rid,
-token, p)``, ``("counters", counters)``, ``("synced", n, counters)``.
+Messages, fusion -> process: ``("init", flags, robot, busy_text, answer_before, verbose)``,
+``("latest", token, payload)``, ``("answer", token, p, replies)``, ``("done", rid, replies,
+error, busy)``, ``("sync", n)``. Process -> fusion: ``("ready", zid)``, ``("asked", p)``,
+``("recompute", rid, token, p)``, ``("counters", counters)``, ``("synced", n, counters)``.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from wastedepth.schemas.codec import decode
 from wastedepth.schemas.messages import ObjectDepths
 from wastedepth.services.common import open_transport, setup_logging
 from wastedepth.services.fusion_objects import Latest
-from wastedepth.services.fusion_query import Coalescer, QueryEndpoint, params_key
+from wastedepth.services.fusion_query import PRECOMPUTE, Coalescer, QueryEndpoint, params_key
 
 from wastedepth.errors import WastedepthError
 from wastedepth.supervise import describe_exit
@@ -117,7 +117,8 @@ class Forwarder:
         if key is not None:
             joined = self.coalescer.join(key, req)
             if joined == "joined":
-                self._count("recompute_joined", 1)
+                if req is not PRECOMPUTE:
+                    self._count("recompute_joined", 1)
                 return True
             if joined == "full":
                 return False
@@ -149,7 +150,7 @@ class QueryServer:
     """The query process's state: the latest handed over, the answer cache, the counters, and
     the messages from fusion (:meth:`handle`)."""
 
-    def __init__(self, link: Link, robot: str, busy_text: str):
+    def __init__(self, link: Link, robot: str, busy_text: str, answer_before: bool = False):
         self.link = link
         self.counters: Counter[str] = Counter()
         self._lock = threading.Lock()
@@ -160,6 +161,7 @@ class QueryServer:
             asked=self.asked,
             count=self.count,
             busy_text=busy_text,
+            answer_before=answer_before,
         )
         self.forwarder = Forwarder(link, self.endpoint.answers, self.count)
 
@@ -207,12 +209,12 @@ class QueryServer:
                 return
 
 
-def serve(link: Link, flags: dict, robot: str, busy_text: str) -> int:
+def serve(link: Link, flags: dict, robot: str, busy_text: str, answer_before: bool) -> int:
     """Open the session (fusion's flags, listening nowhere), serve the queryable, and handle
     fusion's messages until the link closes."""
     ns = argparse.Namespace(**flags)
     ns.cfg = [*(ns.cfg or []), "listen/endpoints:[]"]
-    server = QueryServer(link, robot, busy_text)
+    server = QueryServer(link, robot, busy_text, answer_before)
     stop = threading.Event()
     with open_transport(ns, log) as t:
         t.queryable(keys.query_objects(robot), server.endpoint.on_query)
@@ -239,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     link = Link(socket.socket(fileno=args.fd))
     try:
-        kind, flags, robot, busy_text, verbose = link.recv()
+        kind, flags, robot, busy_text, answer_before, verbose = link.recv()
     except EOFError:
         return 0
     setup_logging(verbose)
@@ -247,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("query process: expected init from fusion, got %r", kind)
         return 2
     try:
-        return serve(link, flags, robot, busy_text)
+        return serve(link, flags, robot, busy_text, answer_before)
     except WastedepthError as e:
         log.error("query process: %s", e)
         return 2
@@ -297,10 +299,11 @@ class QueryProcess:
         latest: Callable[[], Latest | None],
         count: Callable[[str], None],
         busy_text: str,
+        answer_before: bool = False,
         info: dict[str, str] | None = None,
     ):
         flags = {k: getattr(args, k, None) for k in TRANSPORT_FLAGS}
-        self._init = ("init", flags, args.robot, busy_text, args.verbose)
+        self._init = ("init", flags, args.robot, busy_text, answer_before, args.verbose)
         self._info = info if info is not None else {}
         self.busy_text = busy_text
         self._recompute, self._answers, self._latest, self._count = (

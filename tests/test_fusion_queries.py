@@ -248,6 +248,40 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped(path):
         close()
 
 
+@pytest.mark.parametrize("before", [True, False], ids=["query-before", "no-query-before"])
+def test_while_a_new_frame_is_computed_ahead_its_queries_get_the_frame_before(path, before):
+    flags = [] if before else ["--no-query-before"]
+    svc, client, close = _serve(path, *flags)
+    gate = threading.Event()
+    try:
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
+        (r,) = client.get(sel, timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-0"
+        svc.pipeline = SlowPipeline(svc.pipeline, 0.0, only=("median", 0.3), gate=gate)
+        _publish_frame(svc, 1)  # its computation ahead waits for the gate
+        got: list = []
+        asking = threading.Thread(target=lambda: got.extend(client.get(sel, timeout=30.0)))
+        asking.start()
+        if before:
+            asking.join(scaled(10))
+            assert not asking.is_alive(), "answered without waiting for the estimation"
+            (r,) = got
+            assert decode(r.payload, ObjectDepths).frame_id == "q-0", "the frame before"
+            assert counters(svc)["recompute_before"] == 1
+        gate.set()
+        asking.join(scaled(30))
+        wait_for(lambda: counters(svc)["precomputed"] == 1, 10, "the computation ahead")
+        if not before:
+            (r,) = got
+            assert decode(r.payload, ObjectDepths).frame_id == "q-1", "waited for the newest"
+            assert counters(svc)["recompute_before"] == 0
+        (r,) = client.get(sel, timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+    finally:
+        gate.set()
+        close()
+
+
 def test_an_answer_for_the_frame_before_does_not_evict_this_frames():
     cache, older, newer = AnswerCache(), object(), object()
     p = {"method": "median", "shrink": 0.3}
