@@ -387,11 +387,11 @@ class QueryEndpoint:
     nobody waits); ``asked(p)`` is told every recomputing query, cached or not.
 
     With ``answer_before`` (fusion computes the sets asked lately ahead for each new frame), a
-    recomputing query that finds no answer for the newest frame yet, but one for the frame
-    before (handed over within :data:`BEFORE_MAX_S`, neither of them stale), is answered
-    that one at once (``recompute_before``; its ``frame_id`` and ``stamp_ns`` say which frame)
-    instead of waiting for the estimation under way: one frame behind (67 ms at 15 FPS) rather
-    than tens of ms more wait.
+    recomputing query that finds no answer for the newest frame yet is answered at once with
+    the newest one given for an earlier frame (``recompute_before``; its ``frame_id`` and
+    ``stamp_ns`` say which), if that frame was served at most :data:`BEFORE_MAX_S` ago and
+    neither is stale, instead of waiting for the estimation under way: usually one frame behind
+    (67 ms at 15 FPS), rather than tens of ms more wait on a loaded machine.
 
     ``pipeline()`` is the DepthPipeline that recomputes (None where there is none: fusion's
     query process only filters and encodes). ``count(name, n)`` counts ``queries``,
@@ -415,16 +415,20 @@ class QueryEndpoint:
         self.answer_before = answer_before
         self.answers = AnswerCache()
         self.latest = None
-        self._before: dict[tuple, list] = {}
+        # params_key -> (replies, when their latest was served): answers for earlier frames.
+        self._before: dict[tuple, tuple[list, float]] = {}
 
     def serve(self, latest) -> None:
         """Queries are answered from ``latest`` (a :class:`fusion_objects.Latest`) from now on."""
         old = self.latest
-        before = {}
         if self.answer_before and old is not None and not old.msg.stale:
-            if time.monotonic() - old.published_mono <= BEFORE_MAX_S:
-                before = self.answers.answers_for(old)
-        self._before = before
+            t = old.published_mono
+            self._before = {
+                **{k: v for k, v in self._before.items() if t - v[1] <= BEFORE_MAX_S},
+                **{k: (v, t) for k, v in self.answers.answers_for(old).items()},
+            }
+        else:
+            self._before = {}
         self.latest = latest
         self.answers.advance(latest)
 
@@ -448,10 +452,10 @@ class QueryEndpoint:
         if not recompute:
             return self.answer(latest, p)
         before = self._before.get(params_key(p)) if not latest.msg.stale else None
-        if before is not None:
+        if before is not None and time.monotonic() - before[1] <= BEFORE_MAX_S:
             self._recompute(PRECOMPUTE, latest, p)  # for the queries to come
             self._count("recompute_before", 1)
-            return before
+            return before[0]
         if not self._recompute(req, latest, p):
             self._count("queries_busy", 1)
             raise QueryBusy(self.busy_text)
@@ -466,5 +470,6 @@ class QueryEndpoint:
         return out
 
 
-# A recomputing query is answered from the frame before only if that one was served within this.
-BEFORE_MAX_S = 1.0
+# A recomputing query is answered from an earlier frame only if that one was served within this
+# (fusion's --stale-after default: objects older are stale anyway).
+BEFORE_MAX_S = 0.5

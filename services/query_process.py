@@ -29,6 +29,7 @@ import argparse
 import itertools
 import logging
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -58,6 +59,8 @@ ASKED_PERIOD_S = 0.5  # a parameter set asked again is told to fusion at most th
 RESTART_FIRST_S = 0.2  # the first wait before restarting a dead process, doubling to:
 RESTART_MAX_S = 5.0
 RECENT = 8  # latests fusion remembers by token, for the recomputations forwarded for them
+# Messages fusion queues for the process; a process this far behind is stuck: killed, restarted.
+OUTBOX = 512
 
 
 class Link:
@@ -211,15 +214,15 @@ class QueryServer:
 
 def serve(link: Link, flags: dict, robot: str, busy_text: str, answer_before: bool) -> int:
     """Open the session (fusion's flags, listening nowhere), serve the queryable, and handle
-    fusion's messages until the link closes."""
+    fusion's messages until the link closes. They are read from the start, so that the end of
+    the link ends the process even while it waits for the router to take its session."""
     ns = argparse.Namespace(**flags)
     ns.cfg = [*(ns.cfg or []), "listen/endpoints:[]"]
     server = QueryServer(link, robot, busy_text, answer_before)
-    stop = threading.Event()
-    with open_transport(ns, log) as t:
-        t.queryable(keys.query_objects(robot), server.endpoint.on_query)
-        link.send(("ready", t.zid))
-        threading.Thread(target=server.report_loop, args=(stop,), daemon=True).start()
+    gone = threading.Event()
+    session_open = threading.Event()
+
+    def read() -> None:
         while True:
             try:
                 msg = link.recv()
@@ -229,7 +232,17 @@ def serve(link: Link, flags: dict, robot: str, busy_text: str, answer_before: bo
                 server.handle(msg)
             except Exception:  # a bug: logged, the process goes on serving
                 log.exception("query process: handling %r failed", msg[0])
-        stop.set()
+        gone.set()
+        if not session_open.is_set():  # still retrying to connect: nothing to close
+            os._exit(0)
+
+    threading.Thread(target=read, name="link", daemon=True).start()
+    with open_transport(ns, log) as t:
+        session_open.set()
+        t.queryable(keys.query_objects(robot), server.endpoint.on_query)
+        link.send(("ready", t.zid))
+        threading.Thread(target=server.report_loop, args=(gone,), daemon=True).start()
+        gone.wait()
     return 0
 
 
@@ -327,12 +340,22 @@ class QueryProcess:
         self.zid: str | None = None
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
+        # (link, message) to send, by a thread of its own: fusion's threads never block on a
+        # process that reads slowly.
+        self._outbox: queue.Queue[tuple[Link, tuple] | None] = queue.Queue(maxsize=OUTBOX)
 
     # lifetime ---------------------------------------------------------------------------
     def start(self) -> None:
         self._spawn()
         self._thread = threading.Thread(target=self._run, name="query-process", daemon=True)
         self._thread.start()
+        threading.Thread(target=self._send_loop, name="query-process-send", daemon=True).start()
+
+    def _send_loop(self) -> None:
+        while (item := self._outbox.get()) is not None:
+            link, msg = item
+            if link is self._link:  # not one for a process already replaced
+                link.send(msg)
 
     def _spawn(self) -> None:
         ours, theirs = socket.socketpair()
@@ -402,6 +425,10 @@ class QueryProcess:
         self._closing.set()
         with self._lock:
             proc, link = self.proc, self._link
+        try:
+            self._outbox.put_nowait(None)
+        except queue.Full:
+            pass  # the sender is stuck on a process that is being ended: its thread is a daemon
         if link is not None:
             link.close()
         if proc is not None:
@@ -413,9 +440,20 @@ class QueryProcess:
 
     # messages ---------------------------------------------------------------------------
     def send(self, msg: tuple) -> bool:
+        """Queue ``msg`` for the process (never blocks); a process :data:`OUTBOX` messages
+        behind is stuck: it is killed (``query_process_stuck``), and restarted."""
         with self._lock:
-            link = self._link
-        return link is not None and link.send(msg)
+            link, proc = self._link, self.proc
+        if link is None:
+            return False
+        try:
+            self._outbox.put_nowait((link, msg))
+        except queue.Full:
+            self._count("query_process_stuck")
+            log.warning("query process (pid %d) %d messages behind: killing it", proc.pid, OUTBOX)
+            proc.kill()
+            return False
+        return True
 
     def serve(self, latest: Latest) -> None:
         """Hand ``latest`` over (named by a new token); the process answers from it once it
@@ -427,9 +465,7 @@ class QueryProcess:
             while len(self._recent) > RECENT:
                 self._recent.popitem(last=False)
             self._last_latest = msg
-            link = self._link
-        if link is not None:
-            link.send(msg)
+        self.send(msg)
 
     def computed_ahead(self, latest: Latest, p: dict, replies: list) -> None:
         if latest.token:
