@@ -53,7 +53,6 @@ import threading
 import time
 
 from wastedepth.schemas import keys
-from wastedepth.schemas.codec import encode
 from wastedepth.schemas.convert import msg_to_calibration, msg_to_detections, msg_to_scan
 from wastedepth.schemas.messages import (
     CameraCalibration,
@@ -613,10 +612,9 @@ class FusionService:
         return out
 
     def publish(self, msg: ObjectDepths, fused, dets) -> None:
-        payload = encode(msg)  # once: published, and the plain query's answer
-        self.pub.put(payload)
+        self.pub.put(msg)
         self.last_accept = time.monotonic()  # objects are fresh while they are being published
-        self.serve(Latest(msg, fused, dets, self.last_accept, payload={"msgpack": payload}))
+        self.serve(Latest(msg, fused, dets, self.last_accept))
         rt = self.rt
         rt.tick("published")
         rt.count("published")
