@@ -23,6 +23,11 @@ Query endpoint ``wastedepth/<robot>/query/objects`` (see ``schemas/README.md``):
 ObjectDepths; parameters ``method``, ``shrink`` (recomputed on the stored fused depth of the
 latest frame, on a bounded worker: ``busy`` when it is full), ``min_score``, ``max_age`` (s),
 ``format=json``; a NaN, negative or out-of-range value is refused (see :mod:`fusion_query`).
+The parameter sets asked lately are computed ahead for each new frame (``--query-ahead``);
+while that is under way, their queries get the answer for an earlier frame (``--query-before``).
+The queryable is served by a process of its own (:mod:`query_process`, ``--query-process``):
+queries never wait for Python's lock behind this process's frame work and recomputations;
+``--no-query-process`` serves it from this process.
 
 On a network it does not trust (issue 11): what a message may cost is capped before it is paid
 (``--limit NAME=VALUE``, see ``schemas/limits.py``; the frame history in bytes too,
@@ -666,6 +671,7 @@ class FusionService:
             info=self.rt.info,
         )
         self.query_process.start()
+        self.rt.rates["queries"] = self.query_process.rate
 
     def query_process_counters(self) -> dict[str, int]:
         """The query process's counters, added to this process's of the same name."""
@@ -690,9 +696,10 @@ class FusionService:
         self.rt.count(name, n)
 
     def count_recompute(self, name: str, n: int = 1) -> None:
-        """The Recomputer's counts; with a query process, the queries answered ``busy`` are
-        counted there, one by one (here only the requests it forwarded are seen)."""
-        if name != "queries_busy" or self.query_process is None:
+        """The Recomputer's counts; with a query process, the queries answered ``busy`` and
+        those that joined a computation under way are counted there, one by one (here only the
+        requests it forwarded are seen, some of them for no query waiting)."""
+        if self.query_process is None or name not in ("queries_busy", "recompute_joined"):
             self.rt.count(name, n)
 
     def answer_before(self) -> bool:

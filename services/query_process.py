@@ -286,10 +286,19 @@ class Forwarded:
 
 
 class ReportedRate:
-    """A rate measured elsewhere, in the shape of :class:`common.RateMeter` for the status."""
+    """Queries per second of the query process, from its reported ``queries`` counts, in the
+    shape of :class:`common.RateMeter` for fusion's status (``rates_hz["queries"]``)."""
 
     def __init__(self):
+        self._last: tuple[float, int] | None = None
         self.value = 0.0
+
+    def report(self, queries: int, now: float) -> None:
+        """``queries`` counted by ``now`` (monotonic s); a count that went down (a new process)
+        only starts over."""
+        if self._last is not None and now > self._last[0] and queries >= self._last[1]:
+            self.value = (queries - self._last[1]) / (now - self._last[0])
+        self._last = (now, queries)
 
     def rate(self) -> float:
         return self.value
@@ -336,6 +345,7 @@ class QueryProcess:
         self._synced: dict[int, dict] = {}
         self._sync_cond = threading.Condition()
         self._sync_ids = itertools.count(1)
+        self.rate = ReportedRate()  # queries per second (a new process's counts start at 0)
         self.ready = threading.Event()  # the current process serves the queryable
         self.zid: str | None = None
         self._closing = threading.Event()
@@ -480,6 +490,7 @@ class QueryProcess:
         elif kind == "counters":
             with self._lock:
                 self._current = msg[1]
+            self.rate.report(msg[1].get("queries", 0), time.monotonic())
         elif kind == "synced":
             with self._sync_cond:
                 with self._lock:
