@@ -702,10 +702,12 @@ class FusionService:
         if self.query_process is None or name not in ("queries_busy", "recompute_joined"):
             self.rt.count(name, n)
 
-    def answer_before(self) -> bool:
-        """Whether a recomputing query may be answered from the frame before while the newest
-        one's answer is computed ahead (see :class:`fusion_query.QueryEndpoint`)."""
-        return self.args.query_before and self.args.query_ahead > 0
+    def answer_before(self) -> float:
+        """For how long (s) after a frame was replaced a recomputing query may get its answer
+        while the newest one's is computed ahead (see :class:`fusion_query.QueryEndpoint`):
+        ``--stale-after``, or 0 (never) with ``--no-query-before`` or ``--query-ahead 0``."""
+        on = self.args.query_before and self.args.query_ahead > 0
+        return self.args.stale_after if on else 0.0
 
     def busy_text(self) -> str:
         return (

@@ -386,12 +386,13 @@ class QueryEndpoint:
     is answered ``busy_text``; ``req`` :data:`PRECOMPUTE`: computed for the queries to come,
     nobody waits); ``asked(p)`` is told every recomputing query, cached or not.
 
-    With ``answer_before`` (fusion computes the sets asked lately ahead for each new frame), a
-    recomputing query that finds no answer for the newest frame yet is answered at once with
-    the newest one given for an earlier frame (``recompute_before``; its ``frame_id`` and
-    ``stamp_ns`` say which), if that frame was served at most :data:`BEFORE_MAX_S` ago and
-    neither is stale, instead of waiting for the estimation under way: usually one frame behind
-    (67 ms at 15 FPS), rather than tens of ms more wait on a loaded machine.
+    With ``answer_before`` > 0 s (fusion computes the sets asked lately ahead for each new
+    frame), a recomputing query that finds no answer for the newest frame yet is answered at
+    once with the newest one given for an earlier frame (``recompute_before``; its ``frame_id``
+    and ``stamp_ns`` say which), if that frame was the newest at most ``answer_before`` s ago
+    (fusion: its ``--stale-after``) and neither is stale, instead of waiting for the estimation
+    under way: usually one frame behind (67 ms at 15 FPS), rather than tens of ms more wait on
+    a loaded machine.
 
     ``pipeline()`` is the DepthPipeline that recomputes (None where there is none: fusion's
     query process only filters and encodes). ``count(name, n)`` counts ``queries``,
@@ -407,7 +408,7 @@ class QueryEndpoint:
         count: Callable[[str, int], None],
         busy_text: str,
         pipeline: Callable[[], object] = lambda: None,
-        answer_before: bool = False,
+        answer_before: float = 0.0,
     ):
         self.robot, self.key = robot, keys.query_objects(robot)
         self._recompute, self._asked, self._count = recompute, asked, count
@@ -415,16 +416,16 @@ class QueryEndpoint:
         self.answer_before = answer_before
         self.answers = AnswerCache()
         self.latest = None
-        # params_key -> (replies, when their latest was served): answers for earlier frames.
+        # params_key -> (replies, when their latest stopped being the newest): earlier frames'.
         self._before: dict[tuple, tuple[list, float]] = {}
 
     def serve(self, latest) -> None:
         """Queries are answered from ``latest`` (a :class:`fusion_objects.Latest`) from now on."""
         old = self.latest
         if self.answer_before and old is not None and not old.msg.stale:
-            t = old.published_mono
+            t = time.monotonic()  # when ``old`` stops being the newest
             self._before = {
-                **{k: v for k, v in self._before.items() if t - v[1] <= BEFORE_MAX_S},
+                **{k: v for k, v in self._before.items() if t - v[1] <= self.answer_before},
                 **{k: (v, t) for k, v in self.answers.answers_for(old).items()},
             }
         else:
@@ -452,7 +453,7 @@ class QueryEndpoint:
         if not recompute:
             return self.answer(latest, p)
         before = self._before.get(params_key(p)) if not latest.msg.stale else None
-        if before is not None and time.monotonic() - before[1] <= BEFORE_MAX_S:
+        if before is not None and time.monotonic() - before[1] <= self.answer_before:
             self._recompute(PRECOMPUTE, latest, p)  # for the queries to come
             self._count("recompute_before", 1)
             return before[0]
@@ -468,8 +469,3 @@ class QueryEndpoint:
         out = [(self.key, payload, enc)]
         self.answers.put(latest, p, out)
         return out
-
-
-# A recomputing query is answered from an earlier frame only if that one was served within this
-# (fusion's --stale-after default: objects older are stale anyway).
-BEFORE_MAX_S = 0.5

@@ -153,7 +153,7 @@ class QueryServer:
     """The query process's state: the latest handed over, the answer cache, the counters, and
     the messages from fusion (:meth:`handle`)."""
 
-    def __init__(self, link: Link, robot: str, busy_text: str, answer_before: bool = False):
+    def __init__(self, link: Link, robot: str, busy_text: str, answer_before: float = 0.0):
         self.link = link
         self.counters: Counter[str] = Counter()
         self._lock = threading.Lock()
@@ -212,7 +212,7 @@ class QueryServer:
                 return
 
 
-def serve(link: Link, flags: dict, robot: str, busy_text: str, answer_before: bool) -> int:
+def serve(link: Link, flags: dict, robot: str, busy_text: str, answer_before: float) -> int:
     """Open the session (fusion's flags, listening nowhere), serve the queryable, and handle
     fusion's messages until the link closes. They are read from the start, so that the end of
     the link ends the process even while it waits for the router to take its session."""
@@ -321,7 +321,7 @@ class QueryProcess:
         latest: Callable[[], Latest | None],
         count: Callable[[str], None],
         busy_text: str,
-        answer_before: bool = False,
+        answer_before: float = 0.0,
         info: dict[str, str] | None = None,
     ):
         flags = {k: getattr(args, k, None) for k in TRANSPORT_FLAGS}

@@ -250,7 +250,8 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped(path):
 
 @pytest.mark.parametrize("before", [True, False], ids=["query-before", "no-query-before"])
 def test_while_a_new_frame_is_computed_ahead_its_queries_get_the_frame_before(path, before):
-    flags = [] if before else ["--no-query-before"]
+    # --stale-after: how long the frame before may answer (a loaded machine's wait included)
+    flags = ["--stale-after", "30"] if before else ["--no-query-before"]
     svc, client, close = _serve(path, *flags)
     gate = threading.Event()
     try:
