@@ -16,7 +16,8 @@
    same rate with no recomputing query as the baseline, in the same run. Latencies run from
    when a query was sent; how late the generator sent them is reported apart. The floor, in
    the same moments: a bare queryable in its own process answering fusion's payload, asked
-   every 10th slot beside fusion by the same clients.
+   every 10th slot beside fusion by the same clients. ``--no-query-process`` (fusion answers
+   queries itself) and ``--fusion-flag=--no-query-before`` compare with the earlier paths.
 
     python benchmarks/bench_services.py --minutes 5
     python benchmarks/bench_services.py --seconds 30      # a short run
