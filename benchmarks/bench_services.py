@@ -16,7 +16,8 @@
    same rate with no recomputing query as the baseline, in the same run. Latencies run from
    when a query was sent; how late the generator sent them is reported apart. The floor, in
    the same moments: a bare queryable in its own process answering fusion's payload, asked
-   every 10th slot beside fusion by the same clients.
+   every 10th slot beside fusion by the same clients. ``--no-query-process`` (fusion answers
+   queries itself) and ``--fusion-flag=--no-query-before`` compare with the earlier paths.
 
     python benchmarks/bench_services.py --minutes 5
     python benchmarks/bench_services.py --seconds 30      # a short run
@@ -70,7 +71,15 @@ def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subpr
         det += ["--names", args.names]
     procs = []
     for name, extra in (
-        ("fusion", ["--query-ahead", str(args.query_ahead)]),
+        (
+            "fusion",
+            [
+                "--query-ahead",
+                str(args.query_ahead),
+                "--query-process" if args.query_process else "--no-query-process",
+                *args.fusion_flag,
+            ],
+        ),
         ("detector", det),
         ("ingest", ["--scenario", args.scenario]),
     ):
@@ -427,6 +436,19 @@ def main() -> int:
         default=4,
         help="fusion's --query-ahead (0: recompute only when asked, to compare)",
     )
+    p.add_argument(
+        "--query-process",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fusion's --query-process (default) or --no-query-process, to compare",
+    )
+    p.add_argument(
+        "--fusion-flag",
+        action="append",
+        default=[],
+        metavar="FLAG",
+        help="a flag passed on to fusion (repeatable), e.g. --fusion-flag=--no-query-before",
+    )
     p.add_argument("--_query-worker", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--_floor", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -512,16 +534,25 @@ def main() -> int:
                     c = {
                         k: st.counters.get(k, 0)
                         for k in (
+                            "queries",
                             "queries_busy",
                             "recompute_cached",
                             "recompute_joined",
                             "recompute_queued",
                             "precomputed",
                             "precompute_skipped",
+                            "recompute_before",
+                            "recompute_forwarded",
+                            "query_process_restarts",
                         )
                     }
+                    qp = " ".join(
+                        ["--query-process" if args.query_process else "--no-query-process"]
+                        + args.fusion_flag
+                    )
                     print(
-                        f"  fusion (--query-ahead {args.query_ahead}): {c}, rejected {st.rejected}"
+                        f"  fusion (--query-ahead {args.query_ahead} {qp}): {c}, "
+                        f"rejected {st.rejected}"
                     )
             return 0
         print(f"pipeline streaming; measuring for {run_s:.0f} s", flush=True)

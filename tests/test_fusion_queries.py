@@ -1,5 +1,7 @@
-"""The fusion service's query endpoint under load, in this process: real Zenoh sessions through
-a router on loopback, the real pipeline (slowed down where a test needs the worker full).
+"""The fusion service's query endpoint under load: real Zenoh sessions through a router on
+loopback, the real pipeline (slowed down where a test needs the worker full), fusion in this
+process; the queryable served by fusion's query process (a real child process, the default) or
+by fusion itself (``--no-query-process``): every test runs against both.
 
 Recomputing queries run on a bounded worker: those asking for what is being recomputed wait for
 that result (one estimation for all of them), those finding the worker full are answered
@@ -10,24 +12,30 @@ computation for the frame before. Bad parameters are refused quoting at most 80 
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
+from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
 from factories import detections_message, make_calibration, make_camera, small_lidar
-from harness import free_port, wait_for
+from harness import Collector, Service, free_port, scaled, wait_for
 from wastedepth.schemas import keys
-from wastedepth.schemas.array import Image
-from wastedepth.schemas.codec import decode
+from wastedepth.schemas.array import Array, Image
+from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.convert import calibration_to_msg
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths
+from wastedepth.schemas.messages import CameraFrame, ObjectDepths, ServiceStatus
 from wastedepth.services.common import ServiceRuntime
 from wastedepth.services.fusion import FusionService, build_parser, check_arguments
+from wastedepth.services.fusion_objects import parse_query_params, query_answer
 from wastedepth.services.fusion_query import AnswerCache
 
 from wastedepth.errors import ConfigError
 from wastedepth.transport import Transport, make_config, open_router
+from wastedepth.transport.session import parse_parameters
 
 ROBOT = "qy"
 W, H = 160, 120
@@ -57,42 +65,72 @@ class SlowPipeline:
         return getattr(self._pipe, name)
 
 
-def _serve(*flags: str):
+@pytest.fixture(params=["process", "in-process"])
+def path(request) -> str:
+    """Who serves the queryable: fusion's query process, or fusion itself."""
+    return request.param
+
+
+def _serve(path: str, *flags: str):
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_router([ep])
     conf = make_config(connect=[ep], multicast_scouting=False)
     t, client = Transport.open(conf), Transport.open(conf)
     rt = ServiceRuntime(t, service="fusion", robot=ROBOT, instance="fusion")
-    svc = FusionService(rt, build_parser().parse_args(["--robot", ROBOT, *flags]))
+    own = ["--connect", ep, "--robot", ROBOT]
+    svc = FusionService(rt, build_parser().parse_args([*own, *flags]))
     svc.pub = t.publisher(keys.objects(ROBOT))
+    rt.extra_counters = svc.query_process_counters
     calib = make_calibration(make_camera(W, H, 150.0))
     svc.apply_calibration("test", calibration_to_msg(ROBOT, calib, small_lidar(), time.time_ns()))
-    t.queryable(keys.query_objects(ROBOT), svc.on_query)
+    if path == "process":
+        svc.start_query_process()
+    else:
+        t.queryable(keys.query_objects(ROBOT), svc.on_query)
     _publish_frame(svc, 0)
 
     def close():
         rt.stop.set()
+        if svc.query_process is not None:
+            svc.query_process.close()
         svc.query_worker.close()
         client.close()
         t.close()
         router.close()
 
-    wait_for(lambda: client.get(keys.query_objects(ROBOT), timeout=0.5), 10, "the queryable")
+    wait_for(
+        lambda: any(r.error is None for r in client.get(keys.query_objects(ROBOT), timeout=0.5)),
+        10,
+        "the queryable",
+    )
     return svc, client, close
 
 
-def _publish_frame(svc, i: int) -> None:
-    """Frame ``q-<i>`` and its detections into the service, fused and published."""
+def _publish_frame(svc, i: int, boxes=((40, 30, 80, 60),), scores=None) -> None:
+    """Frame ``q-<i>`` and its detections (``boxes`` xyxy px, ``scores``: 1 each unless given)
+    into the service, fused and published (and read by the query process, when there is one)."""
     now = time.time_ns()
     depth = Image.depth(np.full((H, W), 1500 + 10 * i, np.uint16))
     frame = CameraFrame(
         robot=ROBOT, frame_id=f"q-{i}", seq=i, stamp_ns=now, depth=depth, published_ns=0
     )
     svc.on_frame(keys.camera_frame(ROBOT), frame)
-    det = detections_message(f"q-{i}", now, [[40, 30, 80, 60]], robot=ROBOT, size=(W, H))
+    det = detections_message(f"q-{i}", now, boxes, robot=ROBOT, size=(W, H))
+    if scores is not None:
+        det = det.model_copy(update={"scores": Array.from_numpy(np.asarray(scores, np.float32))})
     svc.on_detections(keys.detections(ROBOT, "det"), det)
     svc.step(0.0)
     assert svc.latest is not None and svc.latest.msg.frame_id == f"q-{i}"
+    if svc.query_process is not None:
+        svc.query_process.sync()
+
+
+def counters(svc) -> dict[str, int]:
+    """Fusion's status counters, the query process's included (as they are once it has handled
+    everything sent to it)."""
+    if svc.query_process is not None:
+        svc.query_process.sync()
+    return Counter(svc.rt.status_message().counters)
 
 
 def _ask_all(client, selectors: list[str]) -> list:
@@ -110,8 +148,8 @@ def _ask_all(client, selectors: list[str]) -> list:
     return out
 
 
-def test_recomputing_queries_coalesce_or_are_busy_never_unanswered():
-    svc, client, close = _serve("--query-workers", "1", "--query-backlog", "2")
+def test_recomputing_queries_coalesce_or_are_busy_never_unanswered(path):
+    svc, client, close = _serve(path, "--query-workers", "1", "--query-backlog", "2")
     try:
         slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.3)
         key = keys.query_objects(ROBOT)
@@ -125,15 +163,15 @@ def test_recomputing_queries_coalesce_or_are_busy_never_unanswered():
         busy = [r[0] for r in replies if r[0].error and r[0].error.startswith("busy")]
         ok = [r[0] for r in replies if r[0].error is None]
         assert len(ok) + len(busy) == 8 and busy and len(ok) >= 3, replies
-        assert svc.rt.counters["queries_busy"] == len(busy)
+        assert counters(svc)["queries_busy"] == len(busy)
         (plain,) = client.get(key, timeout=2.0)  # no recomputing: never waits for the worker
         assert plain.error is None
     finally:
         close()
 
 
-def test_bad_parameters_are_refused_briefly():
-    svc, client, close = _serve()
+def test_bad_parameters_are_refused_briefly(path):
+    svc, client, close = _serve(path)
     try:
         key = keys.query_objects(ROBOT)
         for params in ("shrink=nan", "min_score=-1", "max_age=-5", "x" * 5000 + "=1"):
@@ -144,28 +182,29 @@ def test_bad_parameters_are_refused_briefly():
         close()
 
 
-def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again():
-    svc, client, close = _serve()
+def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again(path):
+    svc, client, close = _serve(path)
     try:
         slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0)
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
         (r,) = client.get(sel, timeout=2.0)
         assert r.error is None and slow.asked.count(("median", 0.3)) == 1
         _publish_frame(svc, 1)
-        wait_for(lambda: svc.rt.counters["precomputed"] == 1, 10, "the computation ahead")
+        wait_for(lambda: counters(svc)["precomputed"] == 1, 10, "the computation ahead")
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
         (r,) = client.get(sel, timeout=2.0)  # from the cache: no third estimation
         msg = decode(r.payload, ObjectDepths)
         assert (msg.frame_id, msg.method, msg.shrink) == ("q-1", "median", 0.3)
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
-        assert svc.rt.counters["recompute_cached"] == 1
-        assert svc.rt.counters["recompute_queued"] == 1  # the first query only
+        c = counters(svc)
+        assert c["recompute_cached"] == 1
+        assert c["recompute_queued"] == 1  # the first query only
     finally:
         close()
 
 
-def test_without_query_ahead_a_new_frame_computes_nothing_until_asked():
-    svc, client, close = _serve("--query-ahead", "0")
+def test_without_query_ahead_a_new_frame_computes_nothing_until_asked(path):
+    svc, client, close = _serve(path, "--query-ahead", "0")
     try:
         slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.0)
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
@@ -174,15 +213,16 @@ def test_without_query_ahead_a_new_frame_computes_nothing_until_asked():
         _publish_frame(svc, 1)
         (r,) = client.get(sel, timeout=2.0)
         assert decode(r.payload, ObjectDepths).frame_id == "q-1"
-        assert svc.rt.counters["precomputed"] == 0
-        assert svc.rt.counters["recompute_queued"] == 2, "each frame's first query computes"
+        c = counters(svc)
+        assert c["precomputed"] == 0
+        assert c["recompute_queued"] == 2, "each frame's first query computes"
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
     finally:
         close()
 
 
-def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
-    svc, client, close = _serve()
+def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped(path):
+    svc, client, close = _serve(path)
     try:
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
         (r,) = client.get(sel, timeout=2.0)
@@ -192,7 +232,7 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
         for i in (1, 2, 3):  # frame 1's computation holds the worker (or has not begun): 2 waits
             _publish_frame(svc, i)
         gate.set()  # frame 3 is out: a computation for 2 (and for 1, if it had not begun) is moot
-        c = svc.rt.counters
+        c = svc.rt.counters  # fusion's own: the computations ahead are its
         wait_for(
             lambda: c["precomputed"] + c["precompute_skipped"] == 3,
             20,
@@ -205,6 +245,41 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped():
         assert decode(r.payload, ObjectDepths).frame_id == "q-3"
         assert slow.asked.count(("median", 0.3)) == c["precomputed"], "frame 3's came from cache"
     finally:
+        close()
+
+
+@pytest.mark.parametrize("before", [True, False], ids=["query-before", "no-query-before"])
+def test_while_a_new_frame_is_computed_ahead_its_queries_get_the_frame_before(path, before):
+    # --stale-after: how long the frame before may answer (a loaded machine's wait included)
+    flags = ["--stale-after", "30"] if before else ["--no-query-before"]
+    svc, client, close = _serve(path, *flags)
+    gate = threading.Event()
+    try:
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
+        (r,) = client.get(sel, timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-0"
+        svc.pipeline = SlowPipeline(svc.pipeline, 0.0, only=("median", 0.3), gate=gate)
+        _publish_frame(svc, 1)  # its computation ahead waits for the gate
+        got: list = []
+        asking = threading.Thread(target=lambda: got.extend(client.get(sel, timeout=30.0)))
+        asking.start()
+        if before:
+            asking.join(scaled(10))
+            assert not asking.is_alive(), "answered without waiting for the estimation"
+            (r,) = got
+            assert decode(r.payload, ObjectDepths).frame_id == "q-0", "the frame before"
+            assert counters(svc)["recompute_before"] == 1
+        gate.set()
+        asking.join(scaled(30))
+        wait_for(lambda: counters(svc)["precomputed"] == 1, 10, "the computation ahead")
+        if not before:
+            (r,) = got
+            assert decode(r.payload, ObjectDepths).frame_id == "q-1", "waited for the newest"
+            assert counters(svc)["recompute_before"] == 0
+        (r,) = client.get(sel, timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+    finally:
+        gate.set()
         close()
 
 
@@ -226,3 +301,108 @@ def test_query_ahead_must_not_be_negative():
     args = build_parser().parse_args(["--robot", ROBOT, "--query-ahead", "-1"])
     with pytest.raises(ConfigError, match="--query-ahead"):
         check_arguments(args)
+
+
+# ------------------------------------------------------------------- the query process
+
+
+def test_the_query_process_answers_plain_and_filtered_queries_as_fusion_would():
+    svc, client, close = _serve("process")
+    try:
+        _publish_frame(svc, 1, boxes=[[20, 20, 60, 60], [90, 40, 140, 100]], scores=[0.9, 0.4])
+        key = keys.query_objects(ROBOT)
+        qp = svc.query_process
+        assert qp.zid and qp.zid != svc.rt.transport.zid
+        for params in ("", "min_score=0.5", "max_age=0", "max_age=100", "format=json",
+                       "min_score=0.5;format=json"):  # fmt: skip
+            sel = f"{key}?{params}" if params else key
+            (r,) = client.get(sel, timeout=5.0)
+            assert r.error is None and r.replier == qp.zid, (params, r)
+            p = parse_query_params(parse_parameters(params))
+            ref_payload, ref_enc = query_answer(svc.latest, p, None, time.time_ns())
+            json_fmt = p.get("format") == "json"
+            assert r.encoding == ref_enc, params
+            got = (decode_json if json_fmt else decode)(r.payload, ObjectDepths)
+            ref = (decode_json if json_fmt else decode)(ref_payload, ObjectDepths)
+            assert got == ref, params
+            n = {"min_score=0.5": 1, "max_age=0": 0}.get(params.split(";")[0], 2)
+            assert len(got.objects) == n and got.frame_id == "q-1", (params, got.objects)
+        assert counters(svc)["queries"] >= 6
+    finally:
+        close()
+
+
+def test_recomputing_queries_are_computed_by_fusion_once_and_answered_by_the_process():
+    svc, client, close = _serve("process")
+    try:
+        slow = svc.pipeline = SlowPipeline(svc.pipeline, 0.2)
+        sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3;min_score=0.5"
+        replies = _ask_all(client, [sel] * 10)
+        assert all(len(r) == 1 and r[0].error is None for r in replies), replies
+        assert {r[0].replier for r in replies} == {svc.query_process.zid}
+        msg = decode(replies[0][0].payload, ObjectDepths)
+        assert (msg.method, msg.shrink) == ("median", 0.3)
+        assert slow.asked == [("median", 0.3)], "ten queries, one estimation, in fusion"
+        c = counters(svc)
+        assert c["recompute_forwarded"] == 1, dict(c)
+        assert c["recompute_joined"] + c["recompute_cached"] == 9, dict(c)
+    finally:
+        close()
+
+
+def test_a_dead_query_process_is_restarted_and_serves_the_latest_again():
+    svc, client, close = _serve("process")
+    try:
+        qp = svc.query_process
+        old_pid, old_zid = qp.proc.pid, qp.zid
+        assert svc.rt.info["query_process_pid"] == str(old_pid)
+        os.kill(old_pid, signal.SIGKILL)
+        wait_for(lambda: qp.ready.is_set() and qp.zid != old_zid, 20, "a new query process")
+        assert svc.rt.counters["query_process_restarts"] == 1
+        assert svc.rt.info["query_process_pid"] == str(qp.proc.pid) != str(old_pid)
+        (r,) = client.get(keys.query_objects(ROBOT), timeout=5.0)
+        assert r.error is None and r.replier == qp.zid, r
+        assert decode(r.payload, ObjectDepths).frame_id == "q-0", "the latest handed over again"
+        _publish_frame(svc, 1)
+        (r,) = client.get(keys.query_objects(ROBOT), timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+    finally:
+        close()
+
+
+def _gone(pid: int) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie nobody reaped yet)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "kill-9"])
+def test_fusion_stopped_or_killed_leaves_no_query_process(tmp_path, sig):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([ep])
+    client = Transport.open(make_config(connect=[ep], multicast_scouting=False))
+    flags = ["--connect", ep, "--no-multicast-scouting", "--robot", ROBOT, "--status-period", "0.2"]
+    fusion = Service("fusion", flags, tmp_path)
+    try:
+        statuses = Collector(client, keys.status(ROBOT, "fusion"), ServiceStatus)
+        st = statuses.wait(
+            lambda items: next((m for _, m in items if "query_process_pid" in m.info), None),
+            30,
+            "fusion's status naming its query process",
+            logs=fusion.output,
+        )
+        child = int(st.info["query_process_pid"])
+        assert not _gone(child)
+        # The process answers (no objects yet: an error reply, but a reply, from the process).
+        wait_for(lambda: client.get(keys.query_objects(ROBOT), timeout=0.5), 20, "an answer")
+        os.kill(fusion.pid, sig)
+        fusion.proc.wait(scaled(20))
+        wait_for(lambda: _gone(child), 10, f"the query process {child} to end", fusion.output)
+        assert client.get(keys.query_objects(ROBOT), timeout=0.5) == [], "nobody answers"
+    finally:
+        fusion.stop()
+        client.close()
+        router.close()
