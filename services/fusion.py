@@ -52,6 +52,7 @@ them to Zenoh.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import threading
@@ -768,6 +769,15 @@ def check_arguments(args: argparse.Namespace) -> None:
     limits_from_args(args)
 
 
+def connects_somewhere(args: argparse.Namespace) -> bool:
+    """Whether fusion's session is told to connect to an endpoint (a router or a peer), which
+    the query process, listening nowhere, connects to as well. A fusion that only listens
+    (clients come to it) serves its queries itself."""
+    from wastedepth.transport import config_from_args
+
+    return json.loads(config_from_args(args).get_json("connect/endpoints") or "[]") != []
+
+
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
     limits = limits_from_args(args)
@@ -789,9 +799,11 @@ def run(args: argparse.Namespace) -> int:
         t.subscribe(keys.camera_frame(r), CameraFrame, svc.on_frame, rt.rejects)
         t.subscribe(keys.lidar_scan(r), LidarScan, svc.on_scan, rt.rejects)
         t.subscribe(keys.detections(r), Detections, svc.on_detections, rt.rejects)
-        if args.query_process:
+        if args.query_process and connects_somewhere(args):
             svc.start_query_process()
         else:
+            if args.query_process:  # the process would reach nobody: it listens nowhere
+                rt.log.info("no connect endpoint: the query endpoint is served by this process")
             t.queryable(keys.query_objects(r), svc.on_query)
         rt.extra_counters = lambda: {
             **{f"{k}_payloads": v for k, v in t.paths.items()},

@@ -406,3 +406,30 @@ def test_fusion_stopped_or_killed_leaves_no_query_process(tmp_path, sig):
         fusion.stop()
         client.close()
         router.close()
+
+
+def test_a_fusion_that_only_listens_serves_its_queries_itself(tmp_path):
+    """The query process listens nowhere and connects where fusion connects: a fusion with no
+    connect endpoint, which clients reach at its own listener, answers them from its own
+    session (and names no query process)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    flags = ["--listen", ep, "--no-multicast-scouting", "--robot", ROBOT, "--status-period", "0.2"]
+    fusion = Service("fusion", flags, tmp_path)
+    client = None
+    try:
+        running = lambda: "running for robot" in fusion.output()  # noqa: E731
+        wait_for(running, 30, "fusion running", fusion.output)
+        client = Transport.open(make_config(connect=[ep], multicast_scouting=False))
+        replies = wait_for(
+            lambda: client.get(keys.query_objects(ROBOT), timeout=0.5), 20, "an answer",
+            fusion.output,
+        )  # fmt: skip
+        assert "no objects yet" in (replies[0].error or ""), replies
+        statuses = Collector(client, keys.status(ROBOT, "fusion"), ServiceStatus)
+        st = statuses.wait(lambda items: items[-1][1] if items else None, 20, "fusion's status")
+        assert "query_process_pid" not in st.info, st.info
+        assert "served by this process" in fusion.output()
+    finally:
+        if client is not None:
+            client.close()
+        fusion.stop()
