@@ -48,6 +48,7 @@ from wastedepth.services.common import (
 from wastedepth.services.detector_state import BatchGatherer, FallbackGate, ReplicaSet
 
 from wastedepth.detect.classmap import ClassMap
+from wastedepth.detect.stages import StagedBatches
 from wastedepth.errors import ConfigError
 
 
@@ -232,50 +233,87 @@ def run(args: argparse.Namespace) -> int:
             t.subscribe_latest(keys.camera_rgb(r), CameraFrame, rt.rejects, slot=gatherer)
         rt.extra_dropped = lambda: {"frame_overwritten": gatherer.overwritten}
         rt.extra_counters = lambda: {"not_mine": gatherer.not_mine}
-        pubs: dict[str, object] = {}
-        held: deque = deque()
+        deliver = _Deliver(t, rt, det.model_id, detector_id, args.delay_frames)
         rt.start()
         if replicas is not None:  # ready: the others may hand this replica its robots now
             t.alive_token(keys.detector_replica(detector_id, replicas.me))
-        try:
-            while not rt.stop.is_set():
-                items = gatherer.take_batch(args.max_batch, args.max_wait_ms / 1e3, timeout=0.2)
-                frames = _usable(rt, items, gates, replicas)
-                rt.info["robots"] = ",".join(gatherer.active())
-                if not frames:
-                    continue
+
+        def gather() -> list[tuple]:
+            items = gatherer.take_batch(args.max_batch, args.max_wait_ms / 1e3, timeout=0.2)
+            frames = _usable(rt, items, gates, replicas)
+            rt.info["robots"] = ",".join(gatherer.active())
+            if frames:
                 rt.count("batches")
                 rt.count("batched_frames", len(frames))
-                _detect(t, rt, det, frames, held, pubs, detector_id, args.delay_frames)
+            return frames
+
+        try:
+            if args.max_batch == 1:
+                _serve_serially(rt, det, gather, deliver)
+            else:
+                rt.info["stages"] = "gather+prepare | session | finish+publish"
+
+                def source() -> list[tuple]:
+                    return [((item, frame), rgb) for item, frame, rgb in gather()]
+
+                StagedBatches(det, source, deliver, rt.stop).run()
         finally:
             rt.shutdown()
     return 0
 
 
-def _detect(t, rt: ServiceRuntime, det, frames: list, held: deque, pubs, detector_id, delay):
-    """Detect the gathered batch's ``frames`` in session calls of the size the detector runs
-    fastest (``--session-batch``) and publish each call's detections as soon as it returns
-    (after ``delay`` more frames, ``--delay-frames``), so a big batch adds no latency to its
-    first frames."""
-    step = det.batch_size or det.session_batch or len(frames)
-    for i in range(0, len(frames), step):
-        chunk = frames[i : i + step]
-        t0 = time.perf_counter()
-        dets = det.detect_batch([rgb for _item, _frame, rgb in chunk])
-        infer_ms = (time.perf_counter() - t0) * 1e3
-        rt.latency("inference", infer_ms)
-        for (item, frame, _rgb), d in zip(chunk, dets, strict=True):
-            msg = detections_to_msg(
-                frame,
-                d,
-                detector_id=detector_id,
-                model_id=det.model_id,
-                inference_ms=infer_ms,
-                received_ns=item.received_ns,
+def _serve_serially(rt: ServiceRuntime, det, gather, deliver: _Deliver) -> None:
+    """One frame at a time (``--max-batch 1``): gather, detect, publish, in turn, on this
+    thread; the batched detector runs the same steps overlapped (:class:`StagedBatches`)."""
+    while not rt.stop.is_set():
+        frames = gather()
+        if frames:
+            dets = det.detect_batch([rgb for _item, _frame, rgb in frames])
+            deliver([(item, frame) for item, frame, _rgb in frames], dets, det.last_timing_ms)
+
+
+class _Deliver:
+    """Publish each detected frame's ``Detections`` on its robot's key, as soon as its session
+    call's results are decoded (after ``delay`` more frames, ``--delay-frames``), so a big batch
+    adds no latency to its first frames. Called from one thread at a time."""
+
+    def __init__(self, t, rt: ServiceRuntime, model_id: str, detector_id: str, delay: int):
+        self.t, self.rt, self.delay = t, rt, delay
+        self.model_id, self.detector_id = model_id, detector_id
+        self.pubs: dict[str, object] = {}
+        self.held: deque[Detections] = deque()
+
+    def __call__(self, tags: list[tuple], dets: list, timing_ms: dict[str, float]) -> None:
+        """``tags``: (sample, CameraFrame) per frame; ``dets`` their detections; ``timing_ms``
+        their session call's {"pre", "infer", "post"} ms (the detector's time on them)."""
+        det_ms = sum(timing_ms.values())
+        self.rt.latency("inference", det_ms)
+        for (item, frame), d in zip(tags, dets, strict=True):
+            self.held.append(
+                detections_to_msg(
+                    frame,
+                    d,
+                    detector_id=self.detector_id,
+                    model_id=self.model_id,
+                    inference_ms=det_ms,
+                    received_ns=item.received_ns,
+                )
             )
-            held.append(msg)
-        while len(held) > delay:
-            _publish(t, rt, pubs, held.popleft(), detector_id)
+        while len(self.held) > self.delay:
+            self._publish(self.held.popleft())
+
+    def _publish(self, msg: Detections) -> None:
+        now = time.time_ns()
+        msg = msg.model_copy(update={"published_ns": now})
+        pub = self.pubs.get(msg.robot)
+        if pub is None:
+            pub = self.pubs[msg.robot] = self.t.publisher(
+                keys.detections(msg.robot, self.detector_id)
+            )
+        pub.put(msg)
+        self.rt.tick("published")
+        self.rt.count("published")
+        self.rt.latency("stamp_to_publish", (now - msg.stamp_ns) / 1e6)
 
 
 def _usable(rt: ServiceRuntime, items: list, gates, replicas) -> list[tuple]:
@@ -312,18 +350,6 @@ def _usable(rt: ServiceRuntime, items: list, gates, replicas) -> list[tuple]:
         )
         rt.info["fallback"] = ",".join(f"{r}={state}" for r, state in states)
     return out
-
-
-def _publish(t, rt: ServiceRuntime, pubs: dict, msg: Detections, detector_id: str) -> None:
-    now = time.time_ns()
-    msg = msg.model_copy(update={"published_ns": now})
-    pub = pubs.get(msg.robot)
-    if pub is None:
-        pub = pubs[msg.robot] = t.publisher(keys.detections(msg.robot, detector_id))
-    pub.put(msg)
-    rt.tick("published")
-    rt.count("published")
-    rt.latency("stamp_to_publish", (now - msg.stamp_ns) / 1e6)
 
 
 def _join_replicas(t, rt: ServiceRuntime, replicas: ReplicaSet, gatherer, detector_id) -> None:

@@ -89,8 +89,9 @@ def test_one_detector_batches_four_robots_and_gives_each_its_single_image_boxes(
     try:
         dets = Collector(p.client, keys.detections("*", "wastedet"), Detections)
         st = _statuses(p)
+        # Session calls of 2: a batch of four robots is two jobs through the staged detector.
         p.start("detector", "*", "--detector-id", "wastedet", "--max-batch", "8",
-                "--max-wait-ms", "100", "--threads", "1")  # fmt: skip
+                "--session-batch", "2", "--max-wait-ms", "100", "--threads", "1")  # fmt: skip
         with FramePump(p.client, robots, rgbs, fps=4):
 
             def all_four():
@@ -104,7 +105,8 @@ def test_one_detector_batches_four_robots_and_gives_each_its_single_image_boxes(
         seen = Counter((m.robot, m.frame_id) for m in dets.snapshot())
         assert max(seen.values()) == 1
         s = wait_for(lambda: _last(st, "detector-wastedet"), 10, "status")
-        assert s.info["batching"] == "dynamic"
+        assert s.info["batching"] == "dynamic" and s.info["session_batch"] == "2"
+        assert s.info["stages"].startswith("gather+prepare | session")  # the staged path ran
         assert s.counters["batched_frames"] > s.counters["batches"]  # some batches held several
     finally:
         p.close()

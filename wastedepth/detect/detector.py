@@ -12,6 +12,7 @@ import hashlib
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +90,26 @@ def file_model_id(path: Path) -> str:
     return f"{path.stem}@{h.hexdigest()[:12]}"
 
 
+@dataclass
+class PreparedBatch:
+    """A batch of images ready for the session (:meth:`Detector.prepare`).
+
+    Attributes:
+        tensor: (n_slots, 3, h, w) float32 network input; a fixed-batch model's padding slots
+            (past ``n``) are zero.
+        n: how many images it holds.
+        chunk: images per session call.
+        transforms: each image's original -> network-input pixel :class:`Transform`.
+        timing_ms: {"pre", "infer", "post"} milliseconds, filled as its stages run.
+    """
+
+    tensor: np.ndarray
+    n: int
+    chunk: int
+    transforms: list[Transform]
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
 class Detector:
     """An ONNX detector. Create with :meth:`load`; call :meth:`detect` / :meth:`detect_batch`.
 
@@ -124,11 +145,11 @@ class Detector:
         self.max_det = int(max_det)
         self.last_timing_ms: dict[str, float] = {}
         self.class_map: ClassMap | None = None
-        # The batch tensor, reused by every call (grown to the largest batch seen): a fresh
-        # 3.7 MB an image costs its page faults on every call (pre-processing 2.9-4.0 ms an
-        # image at batch 8 fresh against 2.2-2.7 reused, measured here). The lock keeps two
-        # threads from filling it at once.
-        self._batch = np.zeros((0, 3, *layout.input_hw), np.float32)
+        # Batch tensors, reused (each grown to the largest batch it held): a fresh 3.7 MB an
+        # image costs its page faults on every call (pre-processing 2.9-4.0 ms an image at
+        # batch 8 fresh against 2.2-2.7 reused, measured here). A pool, not one tensor, so
+        # that a batch can be prepared while another is in the session; the lock guards it.
+        self._free: list[np.ndarray] = []
         self._lock = threading.Lock()
         # A dynamic-batch model's most images per session call (None: all in one call); see
         # tune_session_batch.
@@ -285,10 +306,11 @@ class Detector:
         A model with a dynamic batch runs all of them in one session call (or in calls of
         ``session_batch`` images, when :meth:`tune_session_batch` found that faster); a
         fixed-batch model runs in chunks of its batch size (the last chunk padded). Each image
-        is converted straight into its slot of the reused batch tensor; decoding pre-filters
+        is converted straight into its slot of a reused batch tensor; decoding pre-filters
         the whole batch's scores at once; NMS runs per image. Each image's boxes are those
         :meth:`detect` gives it alone (up to the session's float rounding for another batch
-        size).
+        size). The three stages are :meth:`prepare`, :meth:`infer` and :meth:`finish`, which
+        :class:`~wastedepth.detect.stages.StagedBatches` runs on threads of their own.
         """
         if isinstance(images, np.ndarray) and images.ndim == 3:
             raise InputError(
@@ -296,35 +318,65 @@ class Detector:
             )
         if len(images) == 0:
             return []
-        with self._lock:
-            t0 = time.perf_counter()
-            chunk = self.batch_size or min(len(images), self.session_batch or len(images))
-            n_slots = -(-len(images) // chunk) * chunk if self.batch_size else len(images)
-            batch = self._batch_tensor(n_slots)
-            transforms = prepare_batch(images, self.layout.preprocess, batch)
-            batch[len(images) :] = 0  # a fixed-batch model's padding slots
-            t1 = time.perf_counter()
-            outs = [self._model.run(batch[i : i + chunk]) for i in range(0, n_slots, chunk)]
-        outs = outs[0] if len(outs) == 1 else [np.concatenate(o) for o in zip(*outs, strict=True)]
-        t2 = time.perf_counter()
-        decoded = self.layout.decode_batch([o[: len(images)] for o in outs], self.conf_threshold)
-        results = [
-            self._postprocess(cands, protos, tf)
-            for (cands, protos), tf in zip(decoded, transforms, strict=True)
-        ]
-        t3 = time.perf_counter()
-        self.last_timing_ms = {
-            "pre": (t1 - t0) * 1e3,
-            "infer": (t2 - t1) * 1e3,
-            "post": (t3 - t2) * 1e3,
-        }
+        batch = self.prepare(images)
+        outs = self.infer(batch)
+        results = self.finish(batch, outs)
+        self.last_timing_ms = dict(batch.timing_ms)
         return results
 
-    def _batch_tensor(self, n: int) -> np.ndarray:
-        """(n, 3, h, w) float32: the first ``n`` slots of the reused batch tensor."""
-        if len(self._batch) < n:
-            self._batch = np.zeros((n, *self._batch.shape[1:]), np.float32)
-        return self._batch[:n]
+    def prepare(self, images: Sequence[np.ndarray]) -> PreparedBatch:
+        """Pre-process (H, W, 3) uint8 RGB images (at least one) into a batch tensor for
+        :meth:`infer`. The tensor comes from a pool that :meth:`infer` gives it back to, so
+        that one batch can be prepared while another is in the session (thread-safe)."""
+        t0 = time.perf_counter()
+        n = len(images)
+        chunk = self.batch_size or min(n, self.session_batch or n)
+        n_slots = -(-n // chunk) * chunk if self.batch_size else n
+        tensor = self._take_tensor(n_slots)
+        transforms = prepare_batch(images, self.layout.preprocess, tensor)
+        tensor[n:] = 0  # a fixed-batch model's padding slots
+        pre_ms = (time.perf_counter() - t0) * 1e3
+        return PreparedBatch(tensor, n, chunk, transforms, {"pre": pre_ms})
+
+    def infer(self, batch: PreparedBatch) -> list[np.ndarray]:
+        """The session's outputs for a :meth:`prepare` d batch (batch dimension first, its
+        images only), in session calls of ``batch.chunk`` images; onnxruntime releases the GIL
+        meanwhile. The batch's tensor goes back to the pool: call once per batch."""
+        t0 = time.perf_counter()
+        x = batch.tensor
+        try:
+            outs = [self._model.run(x[i : i + batch.chunk]) for i in range(0, len(x), batch.chunk)]
+        finally:
+            with self._lock:
+                self._free.append(x.base if x.base is not None else x)
+        if len(outs) == 1:
+            outs = outs[0]
+        else:
+            outs = [np.concatenate(o) for o in zip(*outs, strict=True)]
+        batch.timing_ms["infer"] = (time.perf_counter() - t0) * 1e3
+        return [o[: batch.n] for o in outs]
+
+    def finish(self, batch: PreparedBatch, outs: Sequence[np.ndarray]) -> list[Detections]:
+        """Decode :meth:`infer` 's outputs into each image's detections, boxes in its pixels."""
+        t0 = time.perf_counter()
+        decoded = self.layout.decode_batch(list(outs), self.conf_threshold)
+        results = [
+            self._postprocess(cands, protos, tf)
+            for (cands, protos), tf in zip(decoded, batch.transforms, strict=True)
+        ]
+        batch.timing_ms["post"] = (time.perf_counter() - t0) * 1e3
+        return results
+
+    def _take_tensor(self, n: int) -> np.ndarray:
+        """(n, 3, h, w) float32: the first ``n`` slots of a pooled batch tensor (the largest
+        free one, grown when too small)."""
+        with self._lock:
+            buf = max(self._free, key=len) if self._free else None
+            if buf is not None:
+                self._free.remove(buf)
+        if buf is None or len(buf) < n:
+            buf = np.zeros((n, 3, *self.layout.input_hw), np.float32)
+        return buf[:n]
 
     def _postprocess(self, cands, protos, tf: Transform) -> Detections:
         kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms)

@@ -1,0 +1,119 @@
+"""The staged detector (wastedepth/detect/stages.py): the bundled model's batches through three
+overlapping stages on their threads give the boxes ``detect`` gives each image alone, in order,
+with at most a bounded number of batches in flight; a failing stage ends the run with its
+error. The real Detector and onnxruntime, no transport."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from fleet_helpers import sim_rgbs
+
+from wastedepth.detect import Detector, default_model_path
+from wastedepth.detect.stages import Handover, StagedBatches
+
+
+@pytest.fixture(scope="module")
+def det():
+    return Detector.load(default_model_path(), intra_op_threads=1)
+
+
+@pytest.fixture(scope="module")
+def rgbs():
+    frames = sim_rgbs(4)
+    odd = np.ascontiguousarray(frames[0][40:400, 10:600])  # letterboxed: another transform
+    return [*frames, odd]
+
+
+def _same_boxes(a, b) -> None:
+    np.testing.assert_array_equal(a.class_id, b.class_id)
+    np.testing.assert_allclose(a.xyxy, b.xyxy, atol=1e-4)
+    np.testing.assert_allclose(a.score, b.score, atol=1e-4)
+
+
+def _run(det, batches, sink_extra=None):
+    """``batches`` (lists of (tag, rgb)) through StagedBatches; returns ([(tag, dets)] in the
+    order the sink got them, the most batches gathered and not yet delivered at a gather)."""
+    todo = list(batches)
+    n_frames = sum(len(b) for b in todo)
+    stop = threading.Event()
+    got, in_flight = [], []
+    counts = {"gathered": 0, "delivered": 0}
+
+    def source():
+        if not todo:
+            stop.wait(0.05)
+            return []
+        in_flight.append(counts["gathered"] - counts["delivered"])
+        counts["gathered"] += 1
+        return todo.pop(0)
+
+    def sink(tags, dets, timing_ms):
+        assert set(timing_ms) == {"pre", "infer", "post"}
+        if sink_extra is not None:
+            sink_extra()
+        got.extend(zip(tags, dets, strict=True))
+        counts["delivered"] += 1
+        if len(got) == n_frames:
+            stop.set()
+
+    StagedBatches(det, source, sink, stop).run()
+    return got, max(in_flight)
+
+
+def test_staged_batches_give_each_frame_its_single_image_boxes_in_order(det, rgbs):
+    single = [det.detect(r) for r in rgbs]
+    assert sum(len(s) for s in single) > 10
+    rng = np.random.default_rng(3)
+    batches, k = [], 0
+    for size in (1, 5, 3, 2, 4, 1, 5, 2):  # session calls of 2: a batch of 5 is 3 calls
+        idx = rng.integers(0, len(rgbs), size)
+        batches.append([((k + j, int(i)), rgbs[i]) for j, i in enumerate(idx)])
+        k += size
+    det.session_batch = 2
+    try:
+        got, _ = _run(det, batches)
+    finally:
+        det.session_batch = None
+    assert [tag for tag, _ in got] == [tag for b in batches for tag, _ in b]
+    for (_, i), d in got:
+        _same_boxes(d, single[i])
+
+
+def test_a_slow_sink_holds_the_gatherer_back_instead_of_queueing_stale_frames(det, rgbs):
+    """With the last stage slow, frames are gathered only as batches leave: at most one in the
+    session, one handed to the last stage and one there (the gatherer waits for the session's
+    slot to be free before it takes frames)."""
+    batches = [[(i, rgbs[i % len(rgbs)])] for i in range(8)]
+    got, most = _run(det, batches, sink_extra=lambda: time.sleep(0.05))  # a slow publisher
+    assert [t for t, _ in got] == list(range(8))
+    assert most <= 3
+
+
+def test_a_failing_stage_ends_the_run_with_its_error(det, rgbs):
+    stop = threading.Event()
+
+    def sink(tags, dets, timing_ms):
+        raise RuntimeError("sink broke")
+
+    with pytest.raises(RuntimeError, match="sink broke"):
+        StagedBatches(det, lambda: [(0, rgbs[0])], sink, stop).run()
+    assert stop.is_set()
+    assert not [t for t in threading.enumerate() if t.name.startswith("detect-")]
+
+
+def test_handover_passes_one_item_and_gives_up_when_stopped():
+    stop = threading.Event()
+    h = Handover(stop)
+    assert h.put("a")
+    taker = []
+    t = threading.Thread(target=lambda: taker.append(h.take()))
+    t.start()
+    assert h.wait_empty()  # the other thread took it
+    t.join()
+    assert taker == ["a"]
+    stop.set()
+    assert h.take() is None and h.put("b") and not h.put("c") and not h.wait_empty()

@@ -1,0 +1,159 @@
+"""Batches of images through a :class:`~wastedepth.detect.Detector` in three overlapping stages.
+
+Serially, a detector's session waits while Python gathers and pre-processes the next batch and
+decodes and hands out the last one (on this 2-core machine, 8 robots at 15 FPS: 18-20 ms CPU a
+detected frame against the session's ~14 ms, and a third of a core idle). onnxruntime releases
+the GIL in ``session.run``, so :class:`StagedBatches` runs each stage on its own thread:
+
+    gather + prepare (batch k+1)  ->  session (batch k)  ->  finish + deliver (batch k-1)
+
+Between two stages one batch at most is handed over (:class:`Handover`), and the first stage
+gathers a batch only once the session took the one before, so the frames it gathers are the
+newest there are when the session is about to need them (no queue of stale frames builds up).
+Which frames to gather and where results go are the caller's (``source`` and ``sink``); this
+module knows no transport.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from wastedepth.detect.detector import Detector
+from wastedepth.types import Detections
+
+# How long a stage waits for its input before it looks at ``stop`` again (s).
+POLL_S = 0.1
+
+_EMPTY = object()
+
+# A gathered batch: (tag, (H, W, 3) uint8 RGB) per frame; the tag is the caller's.
+Frames = Sequence[tuple[Any, np.ndarray]]
+
+
+class Handover:
+    """One item passed from one stage's thread to the next (thread-safe).
+
+    :meth:`put` waits until the previous item was taken; :meth:`take` waits for an item;
+    :meth:`wait_empty` waits until the slot is free. Each gives up when ``stop`` is set.
+    """
+
+    def __init__(self, stop: threading.Event):
+        self._item = _EMPTY
+        self._cond = threading.Condition()
+        self._stop = stop
+
+    def wait_empty(self) -> bool:
+        """Wait until the slot is free; False when stopped first."""
+        with self._cond:
+            while self._item is not _EMPTY:
+                if self._stop.is_set():
+                    return False
+                self._cond.wait(POLL_S)
+            return not self._stop.is_set()
+
+    def put(self, item) -> bool:
+        """Hand ``item`` over once the slot is free; False (not handed over) when stopped."""
+        with self._cond:
+            while self._item is not _EMPTY:
+                if self._stop.is_set():
+                    return False
+                self._cond.wait(POLL_S)
+            self._item = item
+            self._cond.notify_all()
+            return True
+
+    def take(self):
+        """The item handed over, waiting for one; None when stopped first."""
+        with self._cond:
+            while self._item is _EMPTY:
+                if self._stop.is_set():
+                    return None
+                self._cond.wait(POLL_S)
+            item, self._item = self._item, _EMPTY
+            self._cond.notify_all()
+            return item
+
+
+class StagedBatches:
+    """Detect batches with the session's calls overlapping the Python before and after them.
+
+    Args:
+        det: the detector (its ``session_batch`` or fixed batch size cuts a gathered batch
+            into session calls; each call is one pipelined job).
+        source: returns the next gathered batch (:data:`Frames`), waiting a little for one
+            itself; an empty batch when none came (asked again unless stopped).
+        sink: ``sink(tags, detections, timing_ms)`` for each session call's frames in order,
+            with that call's {"pre", "infer", "post"} ms.
+        stop: set to end :meth:`run` (also set by :meth:`run` when a stage fails).
+
+    ``run`` runs the session on the calling thread and the two Python stages on threads of
+    their own; the results are those of ``det.detect_batch`` on the same frames.
+    """
+
+    def __init__(
+        self,
+        det: Detector,
+        source: Callable[[], Frames],
+        sink: Callable[[list, list[Detections], dict[str, float]], None],
+        stop: threading.Event,
+    ):
+        self.det, self.source, self.sink, self.stop = det, source, sink, stop
+        self._to_session = Handover(stop)
+        self._to_finish = Handover(stop)
+        self._errors: list[BaseException] = []
+
+    def run(self) -> None:
+        """Run until ``stop`` is set; re-raises the first error of any stage."""
+        threads = [
+            threading.Thread(target=self._guard, args=(f,), name=f"detect-{f.__name__[1:]}")
+            for f in (self._gather, self._finish)
+        ]
+        for t in threads:
+            t.start()
+        try:
+            self._guard(self._session)
+        finally:
+            self.stop.set()
+            for t in threads:
+                t.join()
+        if self._errors:
+            raise self._errors[0]
+
+    def _guard(self, stage: Callable[[], None]) -> None:
+        try:
+            stage()
+        except BaseException as e:  # re-raised by run, on the caller's thread
+            self._errors.append(e)
+            self.stop.set()
+
+    def _gather(self) -> None:
+        """Stage 1: once the session took the last job, gather and prepare the next one."""
+        waiting: list = []  # frames gathered but not yet prepared (a batch of several calls)
+        while self._to_session.wait_empty():
+            if not waiting:
+                waiting = list(self.source())
+                if not waiting:
+                    continue
+            step = self.det.batch_size or self.det.session_batch or len(waiting)
+            job, waiting = waiting[:step], waiting[step:]
+            batch = self.det.prepare([rgb for _tag, rgb in job])
+            self._to_session.put(([tag for tag, _rgb in job], batch))
+
+    def _session(self) -> None:
+        """Stage 2 (the calling thread): run each prepared job's session calls."""
+        while (job := self._to_session.take()) is not None:
+            tags, batch = job
+            outs = self.det.infer(batch)
+            if not self._to_finish.put((tags, batch, outs)):
+                return
+
+    def _finish(self) -> None:
+        """Stage 3: decode each job's outputs and hand its detections to the sink."""
+        while (job := self._to_finish.take()) is not None:
+            tags, batch, outs = job
+            dets = self.det.finish(batch, outs)
+            self.sink(tags, dets, batch.timing_ms)
