@@ -83,6 +83,19 @@ def test_staged_batches_give_each_frame_its_single_image_boxes_in_order(det, rgb
         _same_boxes(d, single[i])
 
 
+def test_batches_prepared_while_others_wait_keep_their_own_tensors(det, rgbs):
+    """Three batches of different sizes prepared before any runs (three pooled tensors), run
+    in another order, then again from the pool: each gives its own frames' boxes."""
+    single = [det.detect(r) for r in rgbs]
+    for _ in range(2):
+        sizes = [(0, 1), (2, 3, 4), (1, 0)]
+        prepared = [det.prepare([rgbs[i] for i in idx]) for idx in sizes]
+        for k in (2, 0, 1):
+            dets = det.finish(prepared[k], det.infer(prepared[k]))
+            for d, i in zip(dets, sizes[k], strict=True):
+                _same_boxes(d, single[i])
+
+
 def test_a_slow_sink_holds_the_gatherer_back_instead_of_queueing_stale_frames(det, rgbs):
     """With the last stage slow, frames are gathered only as batches leave: at most one in the
     session, one handed to the last stage and one there (the gatherer waits for the session's

@@ -371,9 +371,8 @@ class Detector:
         """(n, 3, h, w) float32: the first ``n`` slots of a pooled batch tensor (the largest
         free one, grown when too small)."""
         with self._lock:
-            buf = max(self._free, key=len) if self._free else None
-            if buf is not None:
-                self._free.remove(buf)
+            biggest = max(range(len(self._free)), key=lambda i: len(self._free[i]), default=None)
+            buf = None if biggest is None else self._free.pop(biggest)
         if buf is None or len(buf) < n:
             buf = np.zeros((n, 3, *self.layout.input_hw), np.float32)
         return buf[:n]
