@@ -281,7 +281,13 @@ def robots_run(bed: Bed, det: subprocess.Popen, names: list[str], arr: Arrivals,
 
 
 def robots_section(
-    bed: Bed, sizes: list[int], rounds: int, seconds: float, warm: float, extra: list[str]
+    bed: Bed,
+    sizes: list[int],
+    rounds: int,
+    seconds: float,
+    warm: float,
+    extra: list[str],
+    batched_extra: list[str],
 ) -> None:
     n_max = max(sizes)
     statuses: dict[str, ServiceStatus] = {}
@@ -289,11 +295,11 @@ def robots_section(
         keys.status("*"), ServiceStatus, lambda _k, m: statuses.update({m.instance: m}), Rejects()
     )
     dets, arrs, names = {}, {}, {}
-    for mode, mb in (("unbatched", "1"), ("batched", "8")):
+    for mode, mb, own in (("unbatched", "1", []), ("batched", "8", batched_extra)):
         names[mode] = [f"{mode[0]}{i}" for i in range(n_max)]
         arrs[mode] = Arrivals(bed.client, keys.detections("*", mode))
         dets[mode] = bed.detector(
-            ",".join(names[mode]), "--detector-id", mode, "--max-batch", mb, *extra
+            ",".join(names[mode]), "--detector-id", mode, "--max-batch", mb, *extra, *own
         )
     print(
         f"{'robots':>6} {'mode':>9} {'det/s':>6} {'missed':>6} {'p50 ms':>7} {'p99 ms':>7} "
@@ -326,7 +332,8 @@ def robots_section(
             f"{n:>6} batched/unbatched det/s: median {ratio:.2f}x, "
             f"per pair {', '.join(f'{x:.2f}' for x in pairs)}; detector CPU per frame "
             f"unbatched {eff['unbatched']:.1f} ms, batched {eff['batched']:.1f} ms "
-            f"(its session calls of {sb}; extra detector flags {extra})",
+            f"(its session calls of {sb}, {st.info.get('threads', '?') if st else '?'} "
+            f"session threads; extra detector flags {extra}, batched only {batched_extra})",
             flush=True,
         )
 
@@ -500,6 +507,7 @@ def main() -> int:
     ap.add_argument(
         "--detector-args", default="", help="extra flags for both detectors, e.g. '--threads 1'"
     )
+    ap.add_argument("--batched-args", default="", help="extra flags for the batched detector only")
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections of {SECTIONS}")
     ap.add_argument("--feed", help=argparse.SUPPRESS)  # the feeder process: its robots
     ap.add_argument("--connect", help=argparse.SUPPRESS)
@@ -520,7 +528,13 @@ def main() -> int:
                 print("\n1. robots at 15 FPS through one detector (bundled model, CPU), one feeder")
                 sizes = [int(x) for x in args.robots.split(",")]
                 robots_section(
-                    bed, sizes, args.rounds, args.seconds, args.warm, args.detector_args.split()
+                    bed,
+                    sizes,
+                    args.rounds,
+                    args.seconds,
+                    args.warm,
+                    args.detector_args.split(),
+                    args.batched_args.split(),
                 )
             if "pipeline" in only:
                 print("\n2. the rest of the pipeline, one robot (simulator ingest + fusion)")

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import re
 import time
 from collections import deque
@@ -95,6 +96,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the fastest an image, timed at start-up; on a CPU often fewer than --max-batch)",
     )
     p.add_argument(
+        "--sessions",
+        default="auto",
+        metavar="N|auto",
+        help="session calls at once in the batched detector (default auto: on a CPU one per "
+        "core, each on --threads intra-op threads, default 1; on a GPU 2); --max-batch 1 runs "
+        "one call at a time on --threads threads",
+    )
+    p.add_argument(
         "--max-wait-ms",
         type=float,
         default=10.0,
@@ -158,6 +167,8 @@ def check_arguments(args: argparse.Namespace) -> None:
         args.session_batch.isdigit() and int(args.session_batch) >= 1
     ):
         raise ConfigError(f"--session-batch: expected auto or at least 1, got {args.session_batch}")
+    if args.sessions != "auto" and not (args.sessions.isdigit() and int(args.sessions) >= 1):
+        raise ConfigError(f"--sessions: expected auto or at least 1, got {args.sessions}")
     if not (math.isfinite(args.max_wait_ms) and 0 <= args.max_wait_ms <= 1000):
         raise ConfigError(f"--max-wait-ms: expected 0-1000 ms, got {args.max_wait_ms}")
     if not (math.isfinite(args.fallback_after_ms) and 0 < args.fallback_after_ms <= 60_000):
@@ -185,13 +196,29 @@ def load_detector(args: argparse.Namespace, threads: int | None = None):
     )
 
 
+def session_count(args: argparse.Namespace, provider: str) -> int:
+    """How many session calls the batched detector runs at once (``--sessions``): on the CPU
+    provider by default as many as the cores hold calls of ``--threads`` (default 1) intra-op
+    threads, since on this 2-core machine two calls of one thread each detect more images a
+    second than one call of two threads (that pays for its threads' waiting on each other,
+    14.2 against 9.9 ms CPU an image); on a GPU provider 2 (one call's copies overlap the
+    other's compute)."""
+    if args.sessions != "auto":
+        return int(args.sessions)
+    if provider != "CPUExecutionProvider":
+        return 2
+    return max(1, len(os.sched_getaffinity(0)) // (args.threads or 1))
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.detect import default_model_path
 
     check_arguments(args)
     limits = limits_from_args(args)
     robots = robots_of(args.robot)
-    det = load_detector(args)
+    staged = args.max_batch > 1
+    det = load_detector(args, threads=(args.threads or 1) if staged else None)
+    sessions = session_count(args, det.provider) if staged else 1
     model_path = args.model or default_model_path()
     det.warmup(batch=args.max_batch)
     if args.session_batch == "auto":
@@ -221,6 +248,8 @@ def run(args: argparse.Namespace) -> int:
             max_batch=str(args.max_batch),
             session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
             input_size=f"{det.input_size[1]}x{det.input_size[0]}",
+            threads=str((args.threads or 1) if staged else (args.threads or "auto")),
+            sessions=str(sessions),
         )
         replicas = ReplicaSet(t.zid) if args.replicas else None
         gatherer = BatchGatherer(accept=None if replicas is None else replicas.owns)
@@ -238,8 +267,8 @@ def run(args: argparse.Namespace) -> int:
         if replicas is not None:  # ready: the others may hand this replica its robots now
             t.alive_token(keys.detector_replica(detector_id, replicas.me))
 
-        def gather() -> list[tuple]:
-            items = gatherer.take_batch(args.max_batch, args.max_wait_ms / 1e3, timeout=0.2)
+        def gather(n: int) -> list[tuple]:
+            items = gatherer.take_batch(n, args.max_wait_ms / 1e3, timeout=0.2)
             frames = _usable(rt, items, gates, replicas)
             rt.info["robots"] = ",".join(gatherer.active())
             if frames:
@@ -248,15 +277,15 @@ def run(args: argparse.Namespace) -> int:
             return frames
 
         try:
-            if args.max_batch == 1:
+            if not staged:
                 _serve_serially(rt, det, gather, deliver)
             else:
                 rt.info["stages"] = "gather+prepare | session | finish+publish"
 
-                def source() -> list[tuple]:
-                    return [((item, frame), rgb) for item, frame, rgb in gather()]
+                def source(n: int) -> list[tuple]:
+                    return [((item, frame), rgb) for item, frame, rgb in gather(n)]
 
-                StagedBatches(det, source, deliver, rt.stop).run()
+                StagedBatches(det, source, deliver, rt.stop, args.max_batch, sessions).run()
         finally:
             rt.shutdown()
     return 0
@@ -266,7 +295,7 @@ def _serve_serially(rt: ServiceRuntime, det, gather, deliver: _Deliver) -> None:
     """One frame at a time (``--max-batch 1``): gather, detect, publish, in turn, on this
     thread; the batched detector runs the same steps overlapped (:class:`StagedBatches`)."""
     while not rt.stop.is_set():
-        frames = gather()
+        frames = gather(1)
         if frames:
             dets = det.detect_batch([rgb for _item, _frame, rgb in frames])
             deliver([(item, frame) for item, frame, _rgb in frames], dets, det.last_timing_ms)

@@ -13,7 +13,7 @@ import pytest
 from fleet_helpers import sim_rgbs
 
 from wastedepth.detect import Detector, default_model_path
-from wastedepth.detect.stages import Handover, StagedBatches
+from wastedepth.detect.stages import Handover, InOrder, StagedBatches
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def _same_boxes(a, b) -> None:
     np.testing.assert_allclose(a.score, b.score, atol=1e-4)
 
 
-def _run(det, batches, sink_extra=None):
+def _run(det, batches, sink_extra=None, sessions=1):
     """``batches`` (lists of (tag, rgb)) through StagedBatches; returns ([(tag, dets)] in the
     order the sink got them, the most batches gathered and not yet delivered at a gather)."""
     todo = list(batches)
@@ -42,8 +42,10 @@ def _run(det, batches, sink_extra=None):
     stop = threading.Event()
     got, in_flight = [], []
     counts = {"gathered": 0, "delivered": 0}
+    asked = set()
 
-    def source():
+    def source(n):
+        asked.add(n)
         if not todo:
             stop.wait(0.05)
             return []
@@ -60,11 +62,13 @@ def _run(det, batches, sink_extra=None):
         if len(got) == n_frames:
             stop.set()
 
-    StagedBatches(det, source, sink, stop).run()
+    StagedBatches(det, source, sink, stop, sessions=sessions).run()
+    assert asked == {det.session_batch or 8}  # one session call's frames at a time
     return got, max(in_flight)
 
 
-def test_staged_batches_give_each_frame_its_single_image_boxes_in_order(det, rgbs):
+@pytest.mark.parametrize("sessions", [1, 3])
+def test_staged_batches_give_each_frame_its_single_image_boxes_in_order(det, rgbs, sessions):
     single = [det.detect(r) for r in rgbs]
     assert sum(len(s) for s in single) > 10
     rng = np.random.default_rng(3)
@@ -75,7 +79,7 @@ def test_staged_batches_give_each_frame_its_single_image_boxes_in_order(det, rgb
         k += size
     det.session_batch = 2
     try:
-        got, _ = _run(det, batches)
+        got, _ = _run(det, batches, sessions=sessions)
     finally:
         det.session_batch = None
     assert [tag for tag, _ in got] == [tag for b in batches for tag, _ in b]
@@ -113,9 +117,22 @@ def test_a_failing_stage_ends_the_run_with_its_error(det, rgbs):
         raise RuntimeError("sink broke")
 
     with pytest.raises(RuntimeError, match="sink broke"):
-        StagedBatches(det, lambda: [(0, rgbs[0])], sink, stop).run()
+        StagedBatches(det, lambda _n: [(0, rgbs[0])], sink, stop).run()
     assert stop.is_set()
     assert not [t for t in threading.enumerate() if t.name.startswith("detect-")]
+
+
+def test_in_order_hands_jobs_over_in_number_order_and_bounds_the_later_ones():
+    stop = threading.Event()
+    q = InOrder(stop, cap=2)
+    assert q.put(2, "c") and q.put(1, "b")
+    late = threading.Thread(target=lambda: q.put(3, "d"))  # two later jobs wait: it waits too
+    late.start()
+    assert q.put(0, "a")  # the next in order always gets in
+    assert [q.take() for _ in range(4)] == ["a", "b", "c", "d"]
+    late.join()
+    stop.set()
+    assert q.take() is None
 
 
 def test_handover_passes_one_item_and_gives_up_when_stopped():

@@ -7,9 +7,10 @@ the GIL in ``session.run``, so :class:`StagedBatches` runs each stage on its own
 
     gather + prepare (batch k+1)  ->  session (batch k)  ->  finish + deliver (batch k-1)
 
-Between two stages one batch at most is handed over (:class:`Handover`), and the first stage
-gathers a batch only once the session took the one before, so the frames it gathers are the
-newest there are when the session is about to need them (no queue of stale frames builds up).
+Between two stages one batch at most is handed over (:class:`Handover`; :class:`InOrder` from
+several session threads), and the first stage gathers a batch only once a session thread took
+the one before, so the frames it gathers are the newest there are when the session is about to
+need them (no queue of stale frames builds up).
 Which frames to gather and where results go are the caller's (``source`` and ``sink``); this
 module knows no transport.
 """
@@ -78,39 +79,90 @@ class Handover:
             return item
 
 
+class InOrder:
+    """Jobs numbered 0, 1, 2, ... handed from several threads to one, in number order
+    (thread-safe): several session calls at once may end in another order, and a robot's
+    detections must still leave in the order of its frames.
+
+    :meth:`put` waits while ``cap`` later jobs wait already (the next job in order is always
+    let in, so no thread waits on one that cannot come); :meth:`take` waits for the next job.
+    Each gives up when ``stop`` is set.
+    """
+
+    def __init__(self, stop: threading.Event, cap: int):
+        self._done: dict[int, Any] = {}
+        self._next = 0
+        self._cond = threading.Condition()
+        self._stop, self._cap = stop, cap
+
+    def put(self, seq: int, item) -> bool:
+        """Hand over job ``seq``; False (not handed over) when stopped first."""
+        with self._cond:
+            while len(self._done) >= self._cap and seq != self._next:
+                if self._stop.is_set():
+                    return False
+                self._cond.wait(POLL_S)
+            self._done[seq] = item
+            self._cond.notify_all()
+            return True
+
+    def take(self):
+        """The next job in number order, waiting for it; None when stopped first."""
+        with self._cond:
+            while self._next not in self._done:
+                if self._stop.is_set():
+                    return None
+                self._cond.wait(POLL_S)
+            item = self._done.pop(self._next)
+            self._next += 1
+            self._cond.notify_all()
+            return item
+
+
 class StagedBatches:
     """Detect batches with the session's calls overlapping the Python before and after them.
 
     Args:
-        det: the detector (its ``session_batch`` or fixed batch size cuts a gathered batch
-            into session calls; each call is one pipelined job).
-        source: returns the next gathered batch (:data:`Frames`), waiting a little for one
-            itself; an empty batch when none came (asked again unless stopped).
-        sink: ``sink(tags, detections, timing_ms)`` for each session call's frames in order,
-            with that call's {"pre", "infer", "post"} ms.
+        det: the detector; each job is one session call of its fixed batch size, its
+            ``session_batch`` or else ``max_batch`` images.
+        source: ``source(n)`` returns the next batch of at most ``n`` frames (:data:`Frames`;
+            ``n`` is a session call's size), waiting a little for one itself; an empty batch
+            when none came (asked again unless stopped).
+        sink: ``sink(tags, detections, timing_ms)`` for each session call's frames, in the
+            order they were gathered, with that call's {"pre", "infer", "post"} ms.
         stop: set to end :meth:`run` (also set by :meth:`run` when a stage fails).
+        max_batch: the most frames a job holds (a session call of a model that takes any).
+        sessions: session calls at once, each on a thread of its own (onnxruntime runs
+            concurrent calls of one session); on a CPU, calls of one intra-op thread each
+            use the cores with less waiting than one call spread over them.
 
-    ``run`` runs the session on the calling thread and the two Python stages on threads of
-    their own; the results are those of ``det.detect_batch`` on the same frames.
+    ``run`` runs the first session thread on the calling thread, the others and the two
+    Python stages on threads of their own; the results are those of ``det.detect_batch`` on
+    the same frames.
     """
 
     def __init__(
         self,
         det: Detector,
-        source: Callable[[], Frames],
+        source: Callable[[int], Frames],
         sink: Callable[[list, list[Detections], dict[str, float]], None],
         stop: threading.Event,
+        max_batch: int = 8,
+        sessions: int = 1,
     ):
         self.det, self.source, self.sink, self.stop = det, source, sink, stop
+        self.max_batch, self.sessions = max_batch, sessions
         self._to_session = Handover(stop)
-        self._to_finish = Handover(stop)
+        self._to_finish = InOrder(stop, sessions)
         self._errors: list[BaseException] = []
 
     def run(self) -> None:
         """Run until ``stop`` is set; re-raises the first error of any stage."""
+        stages = [("gather", self._gather), ("finish", self._finish)]
+        stages += [(f"session{k}", self._session) for k in range(1, self.sessions)]
         threads = [
-            threading.Thread(target=self._guard, args=(f,), name=f"detect-{f.__name__[1:]}")
-            for f in (self._gather, self._finish)
+            threading.Thread(target=self._guard, args=(f,), name=f"detect-{name}")
+            for name, f in stages
         ]
         for t in threads:
             t.start()
@@ -131,28 +183,28 @@ class StagedBatches:
             self.stop.set()
 
     def _gather(self) -> None:
-        """Stage 1: once the session took the last job, gather and prepare the next one."""
-        waiting: list = []  # frames gathered but not yet prepared (a batch of several calls)
+        """Stage 1: once a session thread took the last job, gather and prepare the next one:
+        at most one session call's frames, so that every job holds the newest frames there
+        are."""
+        seq = 0
         while self._to_session.wait_empty():
-            if not waiting:
-                waiting = list(self.source())
-                if not waiting:
-                    continue
-            step = self.det.batch_size or self.det.session_batch or len(waiting)
-            job, waiting = waiting[:step], waiting[step:]
-            batch = self.det.prepare([rgb for _tag, rgb in job])
-            self._to_session.put(([tag for tag, _rgb in job], batch))
+            n = min(self.det.batch_size or self.det.session_batch or self.max_batch, self.max_batch)
+            frames = self.source(n)
+            if frames:
+                batch = self.det.prepare([rgb for _tag, rgb in frames])
+                if self._to_session.put((seq, [tag for tag, _rgb in frames], batch)):
+                    seq += 1
 
     def _session(self) -> None:
-        """Stage 2 (the calling thread): run each prepared job's session calls."""
+        """Stage 2: run each prepared job's session calls."""
         while (job := self._to_session.take()) is not None:
-            tags, batch = job
+            seq, tags, batch = job
             outs = self.det.infer(batch)
-            if not self._to_finish.put((tags, batch, outs)):
+            if not self._to_finish.put(seq, (tags, batch, outs)):
                 return
 
     def _finish(self) -> None:
-        """Stage 3: decode each job's outputs and hand its detections to the sink."""
+        """Stage 3: decode each job's outputs and hand its detections to the sink, in order."""
         while (job := self._to_finish.take()) is not None:
             tags, batch, outs = job
             dets = self.det.finish(batch, outs)
