@@ -5,7 +5,9 @@
    the session calls ``tune_session_batch`` chose, with the pre / session / post split; all
    interleaved in one run.
 1. Robots through one detector: 1, 2, 4, 8 simulated robots at 15 FPS into a detector process,
-   batched (``--max-batch 8``, ``--session-batch auto``) against unbatched (``--max-batch 1``).
+   batched (``--max-batch 8``, ``--session-batch auto``: the staged detector, ``--sessions``
+   calls at once) against unbatched (``--max-batch 1``: one frame at a time, on onnxruntime's
+   default threads); ``--detector-args`` go to both, ``--batched-args`` to the batched one.
    Both detectors run for the whole benchmark, each on robots of its own names, and the runs
    alternate between them (``--rounds`` pairs per fleet size), so that both see the same load.
    The frames come from one light feeder process that publishes pre-rendered frames for all
@@ -28,6 +30,7 @@ The machine's load average is printed with every number (the CPU is shared).
 
     python benchmarks/bench_fleet.py --seconds 6 --rounds 2
     python benchmarks/bench_fleet.py --only robots --robots 4,8
+    python benchmarks/bench_fleet.py --only robots --robots 8 --batched-args '--sessions 1'
 """
 
 from __future__ import annotations
@@ -327,13 +330,15 @@ def robots_section(
         eff = {m: pct([r["ms_per_frame"] for r in v], 50) for m, v in res.items()}
         ratio = med["batched"] / max(med["unbatched"], 1e-9)
         st = statuses.get("detector-batched")
-        sb = st.info.get("session_batch", "?") if st else "?"
+        info = st.info if st else {}
+        sb = info.get("session_batch", "?")
         print(
             f"{n:>6} batched/unbatched det/s: median {ratio:.2f}x, "
             f"per pair {', '.join(f'{x:.2f}' for x in pairs)}; detector CPU per frame "
             f"unbatched {eff['unbatched']:.1f} ms, batched {eff['batched']:.1f} ms "
-            f"(its session calls of {sb}, {st.info.get('threads', '?') if st else '?'} "
-            f"session threads; extra detector flags {extra}, batched only {batched_extra})",
+            f"(batched: session calls of {sb}, {info.get('sessions', '?')} at once on "
+            f"{info.get('threads', '?')} threads each; flags for both {extra}, batched only "
+            f"{batched_extra})",
             flush=True,
         )
 

@@ -2,13 +2,19 @@
 
 Subscribes ``wastedepth/<robot>/camera/rgb`` (``--robot '*'`` serves every robot, ``r1,r2`` a
 list), keeps the newest frame of each robot only (older unread frames are overwritten and
-counted as ``frame_overwritten`` drops), runs the ONNX detector runtime on a batch of robots'
+counted as ``frame_overwritten`` drops), runs the ONNX detector runtime on batches of robots'
 frames (``--max-batch``, ``--max-wait-ms``; robots served in turn when there are more than a
-batch holds, see :mod:`detector_state`) in session calls of ``--session-batch`` frames (by
+batch holds, see :mod:`detector_state`) of ``--session-batch`` frames a session call (by
 default the size that runs fastest an image, timed at start-up), and publishes each frame's
 ``wastedepth/<frame's robot>/detections/<detector_id>`` tagged with the frame's id, sequence and
 stamp and the model id. Several detectors with different ids may run at once; each can be
 stopped or replaced without touching the other services.
+
+Batched (``--max-batch`` above 1), the detector runs in stages on threads of their own
+(:mod:`wastedepth.detect.stages`): gathering and pre-processing the next session call's frames,
+``--sessions`` session calls at once (by default one per core, each on one intra-op thread),
+and decoding and publishing the last ones, in the order they were gathered. ``--max-batch 1``
+detects one frame at a time on one thread (gather, session, publish in turn).
 
 Replicas (``--replicas``): several processes with one detector id share the robots by
 rendezvous hashing over their liveliness tokens (``wastedepth/_replicas/<id>/<zenoh id>``);
@@ -86,7 +92,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=8,
         metavar="N",
-        help="robots' frames per session call (default 8; 1 = one frame at a time)",
+        help="most robots' frames per session call (default 8; 1 = one frame at a time, no stages)",
     )
     p.add_argument(
         "--session-batch",

@@ -27,6 +27,11 @@ from wastedepth.errors import InputError, ModelError
 from wastedepth.types import Detections
 
 BUNDLED_MODEL = "wastedet.onnx"
+# How much slower an image (fraction) a smaller session call may be and still be chosen over a
+# bigger one (Detector.tune_session_batch): on this 2-core CPU, one intra-op thread, batch 2
+# came out a few percent faster than 1 on a loaded machine, and the 4-robot p99 with calls of 2
+# was 261-316 ms against 135-137 with calls of 1 (bench_fleet, separate loaded runs).
+SESSION_BATCH_SLACK = 0.10
 
 
 def default_model_path(*, must_exist: bool = True) -> Path:
@@ -276,11 +281,13 @@ class Detector:
         """Choose, by timing, how many images of a dynamic-batch model go into one session call.
 
         Runs batches of 1, 2, 4, ... and ``max_batch`` grey images, ``rounds`` times interleaved,
-        and keeps the size with the least time an image (its best round: the machine is shared).
-        On a GPU that is the whole batch; on this 2-core CPU the bundled model at 640 x 480 costs
-        more an image in bigger batches (1 thread: 9.9, 10.5, 11.4 and 13.1 ms CPU an image at
-        batch 1, 2, 4 and 8), so there a batch of robots' frames runs in smaller calls. A
-        fixed-batch model keeps its size. Returns the size chosen (also ``session_batch``).
+        and keeps the smallest size within ``SESSION_BATCH_SLACK`` of the least time an image
+        (each size's best round: the machine is shared); a bigger call delays its first frames'
+        results, so it has to pay for that. On a GPU that is the whole batch; on this 2-core
+        CPU the bundled model at 640 x 480 costs more an image in bigger batches (1 thread: 9.9,
+        10.5, 11.4 and 13.1 ms CPU an image at batch 1, 2, 4 and 8), so there a batch of robots'
+        frames runs in smaller calls. A fixed-batch model keeps its size. Returns the size
+        chosen (also ``session_batch``).
         """
         if self.batch_size is not None:
             return self.batch_size
@@ -293,7 +300,8 @@ class Detector:
                 t0 = time.perf_counter()
                 self._model.run(x[:b])
                 best[b] = min(best[b], (time.perf_counter() - t0) / b)
-        self.session_batch = min(sizes, key=lambda b: (best[b], -b))
+        fastest = min(best.values())
+        self.session_batch = min(b for b in sizes if best[b] <= fastest * (1 + SESSION_BATCH_SLACK))
         return self.session_batch
 
     def detect(self, rgb: np.ndarray) -> Detections:
@@ -366,6 +374,15 @@ class Detector:
         ]
         batch.timing_ms["post"] = (time.perf_counter() - t0) * 1e3
         return results
+
+    def reserve(self, tensors: int, batch: int) -> None:
+        """Fill the pool with ``tensors`` batch tensors of ``batch`` images (3.7 MB an image at
+        640 x 480; smaller ones dropped), so that a staged detector holding that many batches
+        at once under load allocates none beyond what it took at start-up."""
+        with self._lock:
+            self._free = [b for b in self._free if len(b) >= batch]
+            while len(self._free) < tensors:
+                self._free.append(np.zeros((batch, 3, *self.layout.input_hw), np.float32))
 
     def _take_tensor(self, n: int) -> np.ndarray:
         """(n, 3, h, w) float32: the first ``n`` slots of a pooled batch tensor (the largest

@@ -158,6 +158,8 @@ class StagedBatches:
 
     def run(self) -> None:
         """Run until ``stop`` is set; re-raises the first error of any stage."""
+        # A tensor for each job that can be in flight (one handed over, one in each session).
+        self.det.reserve(self.sessions + 1, self._job_size())
         stages = [("gather", self._gather), ("finish", self._finish)]
         stages += [(f"session{k}", self._session) for k in range(1, self.sessions)]
         threads = [
@@ -175,6 +177,10 @@ class StagedBatches:
         if self._errors:
             raise self._errors[0]
 
+    def _job_size(self) -> int:
+        """The most frames a job holds: one session call's."""
+        return min(self.det.batch_size or self.det.session_batch or self.max_batch, self.max_batch)
+
     def _guard(self, stage: Callable[[], None]) -> None:
         try:
             stage()
@@ -188,8 +194,7 @@ class StagedBatches:
         are."""
         seq = 0
         while self._to_session.wait_empty():
-            n = min(self.det.batch_size or self.det.session_batch or self.max_batch, self.max_batch)
-            frames = self.source(n)
+            frames = self.source(self._job_size())
             if frames:
                 batch = self.det.prepare([rgb for _tag, rgb in frames])
                 if self._to_session.put((seq, [tag for tag, _rgb in frames], batch)):
