@@ -101,9 +101,9 @@ def test_batches_prepared_while_others_wait_keep_their_own_tensors(det, rgbs):
 
 
 def test_a_slow_sink_holds_the_gatherer_back_instead_of_queueing_stale_frames(det, rgbs):
-    """With the last stage slow, frames are gathered only as batches leave: at most one in the
-    session, one handed to the last stage and one there (the gatherer waits for the session's
-    slot to be free before it takes frames)."""
+    """With the last stage slow, frames are gathered only as batches leave: besides the one
+    being gathered, at most one handed to the session or in it, one handed to the last stage
+    and one there (a job leaves the session only once the last stage took the one before)."""
     batches = [[(i, rgbs[i % len(rgbs)])] for i in range(8)]
     got, most = _run(det, batches, sink_extra=lambda: time.sleep(0.05))  # a slow publisher
     assert [t for t, _ in got] == list(range(8))
@@ -139,11 +139,9 @@ def test_handover_passes_one_item_and_gives_up_when_stopped():
     stop = threading.Event()
     h = Handover(stop)
     assert h.put("a")
-    taker = []
-    t = threading.Thread(target=lambda: taker.append(h.take()))
-    t.start()
-    assert h.wait_empty()  # the other thread took it
-    t.join()
-    assert taker == ["a"]
+    putter = threading.Thread(target=lambda: h.put("b"))  # waits until "a" was taken
+    putter.start()
+    assert h.take() == "a" and h.take() == "b"
+    putter.join()
     stop.set()
-    assert h.take() is None and h.put("b") and not h.put("c") and not h.wait_empty()
+    assert h.take() is None and h.put("c") and not h.put("d")

@@ -8,9 +8,9 @@ the GIL in ``session.run``, so :class:`StagedBatches` runs each stage on its own
     gather + prepare (batch k+1)  ->  session (batch k)  ->  finish + deliver (batch k-1)
 
 Between two stages one batch at most is handed over (:class:`Handover`; :class:`InOrder` from
-several session threads), and the first stage gathers a batch only once a session thread took
-the one before, so the frames it gathers are the newest there are when the session is about to
-need them (no queue of stale frames builds up).
+several session threads), and the first stage gathers a batch only when it can start soon (one
+session: while the call before it runs; several: when one is free), so the frames it gathers
+are the newest there are when a session is about to need them (no queue of stale frames).
 Which frames to gather and where results go are the caller's (``source`` and ``sink``); this
 module knows no transport.
 """
@@ -38,23 +38,14 @@ Frames = Sequence[tuple[Any, np.ndarray]]
 class Handover:
     """One item passed from one stage's thread to the next (thread-safe).
 
-    :meth:`put` waits until the previous item was taken; :meth:`take` waits for an item;
-    :meth:`wait_empty` waits until the slot is free. Each gives up when ``stop`` is set.
+    :meth:`put` waits until the previous item was taken; :meth:`take` waits for an item. Each
+    gives up when ``stop`` is set.
     """
 
     def __init__(self, stop: threading.Event):
         self._item = _EMPTY
         self._cond = threading.Condition()
         self._stop = stop
-
-    def wait_empty(self) -> bool:
-        """Wait until the slot is free; False when stopped first."""
-        with self._cond:
-            while self._item is not _EMPTY:
-                if self._stop.is_set():
-                    return False
-                self._cond.wait(POLL_S)
-            return not self._stop.is_set()
 
     def put(self, item) -> bool:
         """Hand ``item`` over once the slot is free; False (not handed over) when stopped."""
@@ -152,14 +143,20 @@ class StagedBatches:
     ):
         self.det, self.source, self.sink, self.stop = det, source, sink, stop
         self.max_batch, self.sessions = max_batch, sessions
+        # Jobs handed over or in a session call at once: with one session, the next job is
+        # prepared while it runs (it would wait on Python otherwise); with several, the next is
+        # gathered when one of them is free (the others keep the cores busy meanwhile), so no
+        # job waits for a session with frames older than need be.
+        self.depth = sessions + 1 if sessions == 1 else sessions
+        self._slots = threading.Semaphore(self.depth)
         self._to_session = Handover(stop)
         self._to_finish = InOrder(stop, sessions)
         self._errors: list[BaseException] = []
 
     def run(self) -> None:
         """Run until ``stop`` is set; re-raises the first error of any stage."""
-        # A tensor for each job that can be in flight (one handed over, one in each session).
-        self.det.reserve(self.sessions + 1, self._job_size())
+        # A tensor for each job that can be handed over or in a session call at once.
+        self.det.reserve(self.depth, self._job_size())
         stages = [("gather", self._gather), ("finish", self._finish)]
         stages += [(f"session{k}", self._session) for k in range(1, self.sessions)]
         threads = [
@@ -189,16 +186,25 @@ class StagedBatches:
             self.stop.set()
 
     def _gather(self) -> None:
-        """Stage 1: once a session thread took the last job, gather and prepare the next one:
-        at most one session call's frames, so that every job holds the newest frames there
-        are."""
+        """Stage 1: when a job may start (:attr:`depth`), gather and prepare the next one: at
+        most one session call's frames, the newest there are."""
         seq = 0
-        while self._to_session.wait_empty():
+        while self._start():
             frames = self.source(self._job_size())
-            if frames:
-                batch = self.det.prepare([rgb for _tag, rgb in frames])
-                if self._to_session.put((seq, [tag for tag, _rgb in frames], batch)):
-                    seq += 1
+            if not frames:
+                self._slots.release()
+                continue
+            batch = self.det.prepare([rgb for _tag, rgb in frames])
+            if self._to_session.put((seq, [tag for tag, _rgb in frames], batch)):
+                seq += 1
+
+    def _start(self) -> bool:
+        """Wait until fewer than :attr:`depth` jobs are handed over or in a session call, and
+        take a place; False when stopped first."""
+        while not self._slots.acquire(timeout=POLL_S):
+            if self.stop.is_set():
+                return False
+        return not self.stop.is_set()
 
     def _session(self) -> None:
         """Stage 2: run each prepared job's session calls."""
@@ -207,6 +213,7 @@ class StagedBatches:
             outs = self.det.infer(batch)
             if not self._to_finish.put(seq, (tags, batch, outs)):
                 return
+            self._slots.release()  # after the hand-over: a slow last stage holds stage 1 back
 
     def _finish(self) -> None:
         """Stage 3: decode each job's outputs and hand its detections to the sink, in order."""
