@@ -28,10 +28,13 @@ from wastedepth.types import Detections
 
 BUNDLED_MODEL = "wastedet.onnx"
 # How much slower an image (fraction) a smaller session call may be and still be chosen over a
-# bigger one (Detector.tune_session_batch): on this 2-core CPU, one intra-op thread, batch 2
-# came out a few percent faster than 1 on a loaded machine, and the 4-robot p99 with calls of 2
-# was 261-316 ms against 135-137 with calls of 1 (bench_fleet, separate loaded runs).
-SESSION_BATCH_SLACK = 0.10
+# bigger one (Detector.tune_session_batch). A bigger call delays its first frames' results, and
+# the timing at start-up is noisy on a shared machine: on this 2-core CPU (one intra-op thread,
+# where batch 1 is the fastest an image when quiet) calls of 2 were chosen at start-up under
+# load 7 (8 robots 1.12x unbatched, p50 78-89 ms, against 1.29x and 53-58 ms with calls of 1),
+# and timing two calls at once chose calls of 8 under load 13 (0.97x, p50 200-419 ms). A GPU,
+# several times faster an image in a batch of 8, still gets its batch.
+SESSION_BATCH_SLACK = 0.25
 
 
 def default_model_path(*, must_exist: bool = True) -> Path:
@@ -282,7 +285,7 @@ class Detector:
 
         Runs batches of 1, 2, 4, ... and ``max_batch`` grey images, ``rounds`` times interleaved
         (``concurrent`` calls at once, as a staged detector with that many sessions runs them),
-        and keeps the smallest size within ``SESSION_BATCH_SLACK`` of the least time an image
+        and keeps the smallest size within :data:`SESSION_BATCH_SLACK` of the least time an image
         (each size's best round: the machine is shared); a bigger call delays its first frames'
         results, so it has to pay for that. On a GPU that is the whole batch; on this 2-core
         CPU the bundled model at 640 x 480 costs more an image in bigger batches (1 thread: 9.9,
