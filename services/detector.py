@@ -228,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
     model_path = args.model or default_model_path()
     det.warmup(batch=args.max_batch)
     if args.session_batch == "auto":
-        det.tune_session_batch(args.max_batch, concurrent=sessions)
+        det.tune_session_batch(args.max_batch)
     elif det.batch_size is None:
         det.session_batch = int(args.session_batch)
     detector_id = args.detector_id or re.sub(r"[^A-Za-z0-9_.\-]", "_", det.model_id.split("@")[0])

@@ -56,7 +56,6 @@ def test_the_bundled_model_batches_in_one_call_like_single_images(rgbs, single):
 def test_a_batch_in_smaller_session_calls_gives_the_same_boxes(rgbs, single):
     det = Detector.load(default_model_path())
     assert det.tune_session_batch(8) in (1, 2, 4, 8)
-    assert det.tune_session_batch(4, rounds=1, concurrent=2) in (1, 2, 4)  # as 2 sessions run
     det.session_batch = 2  # 5 frames: session calls of 2, 2 and 1
     batch = det.detect_batch([*rgbs, rgbs[0]])
     for b, s in zip(batch, [*single, single[0]], strict=True):

@@ -280,11 +280,10 @@ class Detector:
         if batch > 1:
             self.detect_batch([img] * batch)
 
-    def tune_session_batch(self, max_batch: int, rounds: int = 3, concurrent: int = 1) -> int:
+    def tune_session_batch(self, max_batch: int, rounds: int = 3) -> int:
         """Choose, by timing, how many images of a dynamic-batch model go into one session call.
 
-        Runs batches of 1, 2, 4, ... and ``max_batch`` grey images, ``rounds`` times interleaved
-        (``concurrent`` calls at once, as a staged detector with that many sessions runs them),
+        Runs batches of 1, 2, 4, ... and ``max_batch`` grey images, ``rounds`` times interleaved,
         and keeps the smallest size within :data:`SESSION_BATCH_SLACK` of the least time an image
         (each size's best round: the machine is shared); a bigger call delays its first frames'
         results, so it has to pay for that. On a GPU that is the whole batch; on this 2-core
@@ -301,22 +300,12 @@ class Detector:
         best = {b: float("inf") for b in sizes}
         for _ in range(rounds):
             for b in sizes:
-                best[b] = min(best[b], self._time_calls(x[:b], concurrent) / (b * concurrent))
+                t0 = time.perf_counter()
+                self._model.run(x[:b])
+                best[b] = min(best[b], (time.perf_counter() - t0) / b)
         fastest = min(best.values())
         self.session_batch = min(b for b in sizes if best[b] <= fastest * (1 + SESSION_BATCH_SLACK))
         return self.session_batch
-
-    def _time_calls(self, x: np.ndarray, concurrent: int) -> float:
-        """Seconds (wall) that ``concurrent`` session calls on ``x`` take at once."""
-        run = self._model.run
-        others = [threading.Thread(target=run, args=(x,)) for _ in range(concurrent - 1)]
-        t0 = time.perf_counter()
-        for c in others:
-            c.start()
-        self._model.run(x)
-        for c in others:
-            c.join()
-        return time.perf_counter() - t0
 
     def detect(self, rgb: np.ndarray) -> Detections:
         """Detect objects in one (H, W, 3) uint8 RGB image; boxes in its pixels."""
