@@ -5,7 +5,9 @@
    the session calls ``tune_session_batch`` chose, with the pre / session / post split; all
    interleaved in one run.
 1. Robots through one detector: 1, 2, 4, 8 simulated robots at 15 FPS into a detector process,
-   batched (``--max-batch 8``, ``--session-batch auto``) against unbatched (``--max-batch 1``).
+   batched (``--max-batch 8``, ``--session-batch auto``: the staged detector, ``--sessions``
+   calls at once) against unbatched (``--max-batch 1``: one frame at a time, on onnxruntime's
+   default threads); ``--detector-args`` go to both, ``--batched-args`` to the batched one.
    Both detectors run for the whole benchmark, each on robots of its own names, and the runs
    alternate between them (``--rounds`` pairs per fleet size), so that both see the same load.
    The frames come from one light feeder process that publishes pre-rendered frames for all
@@ -28,6 +30,7 @@ The machine's load average is printed with every number (the CPU is shared).
 
     python benchmarks/bench_fleet.py --seconds 6 --rounds 2
     python benchmarks/bench_fleet.py --only robots --robots 4,8
+    python benchmarks/bench_fleet.py --only robots --robots 8 --batched-args '--sessions 1'
 """
 
 from __future__ import annotations
@@ -281,7 +284,13 @@ def robots_run(bed: Bed, det: subprocess.Popen, names: list[str], arr: Arrivals,
 
 
 def robots_section(
-    bed: Bed, sizes: list[int], rounds: int, seconds: float, warm: float, extra: list[str]
+    bed: Bed,
+    sizes: list[int],
+    rounds: int,
+    seconds: float,
+    warm: float,
+    extra: list[str],
+    batched_extra: list[str],
 ) -> None:
     n_max = max(sizes)
     statuses: dict[str, ServiceStatus] = {}
@@ -289,11 +298,11 @@ def robots_section(
         keys.status("*"), ServiceStatus, lambda _k, m: statuses.update({m.instance: m}), Rejects()
     )
     dets, arrs, names = {}, {}, {}
-    for mode, mb in (("unbatched", "1"), ("batched", "8")):
+    for mode, mb, own in (("unbatched", "1", []), ("batched", "8", batched_extra)):
         names[mode] = [f"{mode[0]}{i}" for i in range(n_max)]
         arrs[mode] = Arrivals(bed.client, keys.detections("*", mode))
         dets[mode] = bed.detector(
-            ",".join(names[mode]), "--detector-id", mode, "--max-batch", mb, *extra
+            ",".join(names[mode]), "--detector-id", mode, "--max-batch", mb, *extra, *own
         )
     print(
         f"{'robots':>6} {'mode':>9} {'det/s':>6} {'missed':>6} {'p50 ms':>7} {'p99 ms':>7} "
@@ -321,12 +330,15 @@ def robots_section(
         eff = {m: pct([r["ms_per_frame"] for r in v], 50) for m, v in res.items()}
         ratio = med["batched"] / max(med["unbatched"], 1e-9)
         st = statuses.get("detector-batched")
-        sb = st.info.get("session_batch", "?") if st else "?"
+        info = st.info if st else {}
+        sb = info.get("session_batch", "?")
         print(
             f"{n:>6} batched/unbatched det/s: median {ratio:.2f}x, "
             f"per pair {', '.join(f'{x:.2f}' for x in pairs)}; detector CPU per frame "
             f"unbatched {eff['unbatched']:.1f} ms, batched {eff['batched']:.1f} ms "
-            f"(its session calls of {sb}; extra detector flags {extra})",
+            f"(batched: session calls of {sb}, {info.get('sessions', '?')} at once on "
+            f"{info.get('threads', '?')} threads each; flags for both {extra}, batched only "
+            f"{batched_extra})",
             flush=True,
         )
 
@@ -500,6 +512,7 @@ def main() -> int:
     ap.add_argument(
         "--detector-args", default="", help="extra flags for both detectors, e.g. '--threads 1'"
     )
+    ap.add_argument("--batched-args", default="", help="extra flags for the batched detector only")
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections of {SECTIONS}")
     ap.add_argument("--feed", help=argparse.SUPPRESS)  # the feeder process: its robots
     ap.add_argument("--connect", help=argparse.SUPPRESS)
@@ -520,7 +533,13 @@ def main() -> int:
                 print("\n1. robots at 15 FPS through one detector (bundled model, CPU), one feeder")
                 sizes = [int(x) for x in args.robots.split(",")]
                 robots_section(
-                    bed, sizes, args.rounds, args.seconds, args.warm, args.detector_args.split()
+                    bed,
+                    sizes,
+                    args.rounds,
+                    args.seconds,
+                    args.warm,
+                    args.detector_args.split(),
+                    args.batched_args.split(),
                 )
             if "pipeline" in only:
                 print("\n2. the rest of the pipeline, one robot (simulator ingest + fusion)")

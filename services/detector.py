@@ -2,13 +2,19 @@
 
 Subscribes ``wastedepth/<robot>/camera/rgb`` (``--robot '*'`` serves every robot, ``r1,r2`` a
 list), keeps the newest frame of each robot only (older unread frames are overwritten and
-counted as ``frame_overwritten`` drops), runs the ONNX detector runtime on a batch of robots'
+counted as ``frame_overwritten`` drops), runs the ONNX detector runtime on batches of robots'
 frames (``--max-batch``, ``--max-wait-ms``; robots served in turn when there are more than a
-batch holds, see :mod:`detector_state`) in session calls of ``--session-batch`` frames (by
+batch holds, see :mod:`detector_state`) of ``--session-batch`` frames a session call (by
 default the size that runs fastest an image, timed at start-up), and publishes each frame's
 ``wastedepth/<frame's robot>/detections/<detector_id>`` tagged with the frame's id, sequence and
 stamp and the model id. Several detectors with different ids may run at once; each can be
 stopped or replaced without touching the other services.
+
+Batched (``--max-batch`` above 1), the detector runs in stages on threads of their own
+(:mod:`wastedepth.detect.stages`): gathering and pre-processing the next session call's frames,
+``--sessions`` session calls at once (by default one per core, each on one intra-op thread),
+and decoding and publishing the last ones, in the order they were gathered. ``--max-batch 1``
+detects one frame at a time on one thread (gather, session, publish in turn).
 
 Replicas (``--replicas``): several processes with one detector id share the robots by
 rendezvous hashing over their liveliness tokens (``wastedepth/_replicas/<id>/<zenoh id>``);
@@ -30,6 +36,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import re
 import time
 from collections import deque
@@ -48,6 +55,7 @@ from wastedepth.services.common import (
 from wastedepth.services.detector_state import BatchGatherer, FallbackGate, ReplicaSet
 
 from wastedepth.detect.classmap import ClassMap
+from wastedepth.detect.stages import StagedBatches
 from wastedepth.errors import ConfigError
 
 
@@ -84,7 +92,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=8,
         metavar="N",
-        help="robots' frames per session call (default 8; 1 = one frame at a time)",
+        help="most robots' frames per session call (default 8; 1 = one frame at a time, no stages)",
     )
     p.add_argument(
         "--session-batch",
@@ -92,6 +100,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N|auto",
         help="most frames of a batch per session call of a dynamic-batch model (default auto: "
         "the fastest an image, timed at start-up; on a CPU often fewer than --max-batch)",
+    )
+    p.add_argument(
+        "--sessions",
+        default="auto",
+        metavar="N|auto",
+        help="session calls at once in the batched detector (default auto: on a CPU one per "
+        "core, each on --threads intra-op threads, default 1; on a GPU 2); --max-batch 1 runs "
+        "one call at a time on --threads threads",
     )
     p.add_argument(
         "--max-wait-ms",
@@ -157,6 +173,8 @@ def check_arguments(args: argparse.Namespace) -> None:
         args.session_batch.isdigit() and int(args.session_batch) >= 1
     ):
         raise ConfigError(f"--session-batch: expected auto or at least 1, got {args.session_batch}")
+    if args.sessions != "auto" and not (args.sessions.isdigit() and int(args.sessions) >= 1):
+        raise ConfigError(f"--sessions: expected auto or at least 1, got {args.sessions}")
     if not (math.isfinite(args.max_wait_ms) and 0 <= args.max_wait_ms <= 1000):
         raise ConfigError(f"--max-wait-ms: expected 0-1000 ms, got {args.max_wait_ms}")
     if not (math.isfinite(args.fallback_after_ms) and 0 < args.fallback_after_ms <= 60_000):
@@ -184,13 +202,29 @@ def load_detector(args: argparse.Namespace, threads: int | None = None):
     )
 
 
+def session_count(args: argparse.Namespace, provider: str) -> int:
+    """How many session calls the batched detector runs at once (``--sessions``): on the CPU
+    provider by default as many as the cores hold calls of ``--threads`` (default 1) intra-op
+    threads, since on this 2-core machine two calls of one thread each detect more images a
+    second than one call of two threads (that pays for its threads' waiting on each other,
+    14.2 against 9.9 ms CPU an image); on a GPU provider 2 (one call's copies overlap the
+    other's compute)."""
+    if args.sessions != "auto":
+        return int(args.sessions)
+    if provider != "CPUExecutionProvider":
+        return 2
+    return max(1, len(os.sched_getaffinity(0)) // (args.threads or 1))
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.detect import default_model_path
 
     check_arguments(args)
     limits = limits_from_args(args)
     robots = robots_of(args.robot)
-    det = load_detector(args)
+    staged = args.max_batch > 1
+    det = load_detector(args, threads=(args.threads or 1) if staged else None)
+    sessions = session_count(args, det.provider) if staged else 1
     model_path = args.model or default_model_path()
     det.warmup(batch=args.max_batch)
     if args.session_batch == "auto":
@@ -220,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
             max_batch=str(args.max_batch),
             session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
             input_size=f"{det.input_size[1]}x{det.input_size[0]}",
+            threads=str((args.threads or 1) if staged else (args.threads or "auto")),
+            sessions=str(sessions),
         )
         replicas = ReplicaSet(t.zid) if args.replicas else None
         gatherer = BatchGatherer(accept=None if replicas is None else replicas.owns)
@@ -232,50 +268,87 @@ def run(args: argparse.Namespace) -> int:
             t.subscribe_latest(keys.camera_rgb(r), CameraFrame, rt.rejects, slot=gatherer)
         rt.extra_dropped = lambda: {"frame_overwritten": gatherer.overwritten}
         rt.extra_counters = lambda: {"not_mine": gatherer.not_mine}
-        pubs: dict[str, object] = {}
-        held: deque = deque()
+        deliver = _Deliver(t, rt, det.model_id, detector_id, args.delay_frames)
         rt.start()
         if replicas is not None:  # ready: the others may hand this replica its robots now
             t.alive_token(keys.detector_replica(detector_id, replicas.me))
-        try:
-            while not rt.stop.is_set():
-                items = gatherer.take_batch(args.max_batch, args.max_wait_ms / 1e3, timeout=0.2)
-                frames = _usable(rt, items, gates, replicas)
-                rt.info["robots"] = ",".join(gatherer.active())
-                if not frames:
-                    continue
+
+        def gather(n: int) -> list[tuple]:
+            items = gatherer.take_batch(n, args.max_wait_ms / 1e3, timeout=0.2)
+            frames = _usable(rt, items, gates, replicas)
+            rt.info["robots"] = ",".join(gatherer.active())
+            if frames:
                 rt.count("batches")
                 rt.count("batched_frames", len(frames))
-                _detect(t, rt, det, frames, held, pubs, detector_id, args.delay_frames)
+            return frames
+
+        try:
+            if not staged:
+                _serve_serially(rt, det, gather, deliver)
+            else:
+                rt.info["stages"] = "gather+prepare | session | finish+publish"
+
+                def source(n: int) -> list[tuple]:
+                    return [((item, frame), rgb) for item, frame, rgb in gather(n)]
+
+                StagedBatches(det, source, deliver, rt.stop, args.max_batch, sessions).run()
         finally:
             rt.shutdown()
     return 0
 
 
-def _detect(t, rt: ServiceRuntime, det, frames: list, held: deque, pubs, detector_id, delay):
-    """Detect the gathered batch's ``frames`` in session calls of the size the detector runs
-    fastest (``--session-batch``) and publish each call's detections as soon as it returns
-    (after ``delay`` more frames, ``--delay-frames``), so a big batch adds no latency to its
-    first frames."""
-    step = det.batch_size or det.session_batch or len(frames)
-    for i in range(0, len(frames), step):
-        chunk = frames[i : i + step]
-        t0 = time.perf_counter()
-        dets = det.detect_batch([rgb for _item, _frame, rgb in chunk])
-        infer_ms = (time.perf_counter() - t0) * 1e3
-        rt.latency("inference", infer_ms)
-        for (item, frame, _rgb), d in zip(chunk, dets, strict=True):
-            msg = detections_to_msg(
-                frame,
-                d,
-                detector_id=detector_id,
-                model_id=det.model_id,
-                inference_ms=infer_ms,
-                received_ns=item.received_ns,
+def _serve_serially(rt: ServiceRuntime, det, gather, deliver: _Deliver) -> None:
+    """One frame at a time (``--max-batch 1``): gather, detect, publish, in turn, on this
+    thread; the batched detector runs the same steps overlapped (:class:`StagedBatches`)."""
+    while not rt.stop.is_set():
+        frames = gather(1)
+        if frames:
+            dets = det.detect_batch([rgb for _item, _frame, rgb in frames])
+            deliver([(item, frame) for item, frame, _rgb in frames], dets, det.last_timing_ms)
+
+
+class _Deliver:
+    """Publish each detected frame's ``Detections`` on its robot's key, as soon as its session
+    call's results are decoded (after ``delay`` more frames, ``--delay-frames``), so a big batch
+    adds no latency to its first frames. Called from one thread at a time."""
+
+    def __init__(self, t, rt: ServiceRuntime, model_id: str, detector_id: str, delay: int):
+        self.t, self.rt, self.delay = t, rt, delay
+        self.model_id, self.detector_id = model_id, detector_id
+        self.pubs: dict[str, object] = {}
+        self.held: deque[Detections] = deque()
+
+    def __call__(self, tags: list[tuple], dets: list, timing_ms: dict[str, float]) -> None:
+        """``tags``: (sample, CameraFrame) per frame; ``dets`` their detections; ``timing_ms``
+        their session call's {"pre", "infer", "post"} ms (the detector's time on them)."""
+        det_ms = sum(timing_ms.values())
+        self.rt.latency("inference", det_ms)
+        for (item, frame), d in zip(tags, dets, strict=True):
+            self.held.append(
+                detections_to_msg(
+                    frame,
+                    d,
+                    detector_id=self.detector_id,
+                    model_id=self.model_id,
+                    inference_ms=det_ms,
+                    received_ns=item.received_ns,
+                )
             )
-            held.append(msg)
-        while len(held) > delay:
-            _publish(t, rt, pubs, held.popleft(), detector_id)
+        while len(self.held) > self.delay:
+            self._publish(self.held.popleft())
+
+    def _publish(self, msg: Detections) -> None:
+        now = time.time_ns()
+        msg = msg.model_copy(update={"published_ns": now})
+        pub = self.pubs.get(msg.robot)
+        if pub is None:
+            pub = self.pubs[msg.robot] = self.t.publisher(
+                keys.detections(msg.robot, self.detector_id)
+            )
+        pub.put(msg)
+        self.rt.tick("published")
+        self.rt.count("published")
+        self.rt.latency("stamp_to_publish", (now - msg.stamp_ns) / 1e6)
 
 
 def _usable(rt: ServiceRuntime, items: list, gates, replicas) -> list[tuple]:
@@ -312,18 +385,6 @@ def _usable(rt: ServiceRuntime, items: list, gates, replicas) -> list[tuple]:
         )
         rt.info["fallback"] = ",".join(f"{r}={state}" for r, state in states)
     return out
-
-
-def _publish(t, rt: ServiceRuntime, pubs: dict, msg: Detections, detector_id: str) -> None:
-    now = time.time_ns()
-    msg = msg.model_copy(update={"published_ns": now})
-    pub = pubs.get(msg.robot)
-    if pub is None:
-        pub = pubs[msg.robot] = t.publisher(keys.detections(msg.robot, detector_id))
-    pub.put(msg)
-    rt.tick("published")
-    rt.count("published")
-    rt.latency("stamp_to_publish", (now - msg.stamp_ns) / 1e6)
 
 
 def _join_replicas(t, rt: ServiceRuntime, replicas: ReplicaSet, gatherer, detector_id) -> None:

@@ -12,6 +12,7 @@ import hashlib
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,14 @@ from wastedepth.errors import InputError, ModelError
 from wastedepth.types import Detections
 
 BUNDLED_MODEL = "wastedet.onnx"
+# How much slower an image (fraction) a smaller session call may be and still be chosen over a
+# bigger one (Detector.tune_session_batch). A bigger call delays its first frames' results, and
+# the timing at start-up is noisy on a shared machine: on this 2-core CPU (one intra-op thread,
+# where batch 1 is the fastest an image when quiet) calls of 2 were chosen at start-up under
+# load 7 (8 robots 1.12x unbatched, p50 78-89 ms, against 1.29x and 53-58 ms with calls of 1),
+# and timing two calls at once chose calls of 8 under load 13 (0.97x, p50 200-419 ms). A GPU,
+# several times faster an image in a batch of 8, still gets its batch.
+SESSION_BATCH_SLACK = 0.25
 
 
 def default_model_path(*, must_exist: bool = True) -> Path:
@@ -89,6 +98,26 @@ def file_model_id(path: Path) -> str:
     return f"{path.stem}@{h.hexdigest()[:12]}"
 
 
+@dataclass
+class PreparedBatch:
+    """A batch of images ready for the session (:meth:`Detector.prepare`).
+
+    Attributes:
+        tensor: (n_slots, 3, h, w) float32 network input; a fixed-batch model's padding slots
+            (past ``n``) are zero.
+        n: how many images it holds.
+        chunk: images per session call.
+        transforms: each image's original -> network-input pixel :class:`Transform`.
+        timing_ms: {"pre", "infer", "post"} milliseconds, filled as its stages run.
+    """
+
+    tensor: np.ndarray
+    n: int
+    chunk: int
+    transforms: list[Transform]
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
 class Detector:
     """An ONNX detector. Create with :meth:`load`; call :meth:`detect` / :meth:`detect_batch`.
 
@@ -124,11 +153,11 @@ class Detector:
         self.max_det = int(max_det)
         self.last_timing_ms: dict[str, float] = {}
         self.class_map: ClassMap | None = None
-        # The batch tensor, reused by every call (grown to the largest batch seen): a fresh
-        # 3.7 MB an image costs its page faults on every call (pre-processing 2.9-4.0 ms an
-        # image at batch 8 fresh against 2.2-2.7 reused, measured here). The lock keeps two
-        # threads from filling it at once.
-        self._batch = np.zeros((0, 3, *layout.input_hw), np.float32)
+        # Batch tensors, reused (each grown to the largest batch it held): a fresh 3.7 MB an
+        # image costs its page faults on every call (pre-processing 2.9-4.0 ms an image at
+        # batch 8 fresh against 2.2-2.7 reused, measured here). A pool, not one tensor, so
+        # that a batch can be prepared while another is in the session; the lock guards it.
+        self._free: list[np.ndarray] = []
         self._lock = threading.Lock()
         # A dynamic-batch model's most images per session call (None: all in one call); see
         # tune_session_batch.
@@ -255,11 +284,13 @@ class Detector:
         """Choose, by timing, how many images of a dynamic-batch model go into one session call.
 
         Runs batches of 1, 2, 4, ... and ``max_batch`` grey images, ``rounds`` times interleaved,
-        and keeps the size with the least time an image (its best round: the machine is shared).
-        On a GPU that is the whole batch; on this 2-core CPU the bundled model at 640 x 480 costs
-        more an image in bigger batches (1 thread: 9.9, 10.5, 11.4 and 13.1 ms CPU an image at
-        batch 1, 2, 4 and 8), so there a batch of robots' frames runs in smaller calls. A
-        fixed-batch model keeps its size. Returns the size chosen (also ``session_batch``).
+        and keeps the smallest size within :data:`SESSION_BATCH_SLACK` of the least time an image
+        (each size's best round: the machine is shared); a bigger call delays its first frames'
+        results, so it has to pay for that. On a GPU that is the whole batch; on this 2-core
+        CPU the bundled model at 640 x 480 costs more an image in bigger batches (1 thread: 9.9,
+        10.5, 11.4 and 13.1 ms CPU an image at batch 1, 2, 4 and 8), so there a batch of robots'
+        frames runs in smaller calls. A fixed-batch model keeps its size. Returns the size
+        chosen (also ``session_batch``).
         """
         if self.batch_size is not None:
             return self.batch_size
@@ -272,7 +303,8 @@ class Detector:
                 t0 = time.perf_counter()
                 self._model.run(x[:b])
                 best[b] = min(best[b], (time.perf_counter() - t0) / b)
-        self.session_batch = min(sizes, key=lambda b: (best[b], -b))
+        fastest = min(best.values())
+        self.session_batch = min(b for b in sizes if best[b] <= fastest * (1 + SESSION_BATCH_SLACK))
         return self.session_batch
 
     def detect(self, rgb: np.ndarray) -> Detections:
@@ -285,10 +317,11 @@ class Detector:
         A model with a dynamic batch runs all of them in one session call (or in calls of
         ``session_batch`` images, when :meth:`tune_session_batch` found that faster); a
         fixed-batch model runs in chunks of its batch size (the last chunk padded). Each image
-        is converted straight into its slot of the reused batch tensor; decoding pre-filters
+        is converted straight into its slot of a reused batch tensor; decoding pre-filters
         the whole batch's scores at once; NMS runs per image. Each image's boxes are those
         :meth:`detect` gives it alone (up to the session's float rounding for another batch
-        size).
+        size). The three stages are :meth:`prepare`, :meth:`infer` and :meth:`finish`, which
+        :class:`~wastedepth.detect.stages.StagedBatches` runs on threads of their own.
         """
         if isinstance(images, np.ndarray) and images.ndim == 3:
             raise InputError(
@@ -296,35 +329,73 @@ class Detector:
             )
         if len(images) == 0:
             return []
-        with self._lock:
-            t0 = time.perf_counter()
-            chunk = self.batch_size or min(len(images), self.session_batch or len(images))
-            n_slots = -(-len(images) // chunk) * chunk if self.batch_size else len(images)
-            batch = self._batch_tensor(n_slots)
-            transforms = prepare_batch(images, self.layout.preprocess, batch)
-            batch[len(images) :] = 0  # a fixed-batch model's padding slots
-            t1 = time.perf_counter()
-            outs = [self._model.run(batch[i : i + chunk]) for i in range(0, n_slots, chunk)]
-        outs = outs[0] if len(outs) == 1 else [np.concatenate(o) for o in zip(*outs, strict=True)]
-        t2 = time.perf_counter()
-        decoded = self.layout.decode_batch([o[: len(images)] for o in outs], self.conf_threshold)
-        results = [
-            self._postprocess(cands, protos, tf)
-            for (cands, protos), tf in zip(decoded, transforms, strict=True)
-        ]
-        t3 = time.perf_counter()
-        self.last_timing_ms = {
-            "pre": (t1 - t0) * 1e3,
-            "infer": (t2 - t1) * 1e3,
-            "post": (t3 - t2) * 1e3,
-        }
+        batch = self.prepare(images)
+        outs = self.infer(batch)
+        results = self.finish(batch, outs)
+        self.last_timing_ms = dict(batch.timing_ms)
         return results
 
-    def _batch_tensor(self, n: int) -> np.ndarray:
-        """(n, 3, h, w) float32: the first ``n`` slots of the reused batch tensor."""
-        if len(self._batch) < n:
-            self._batch = np.zeros((n, *self._batch.shape[1:]), np.float32)
-        return self._batch[:n]
+    def prepare(self, images: Sequence[np.ndarray]) -> PreparedBatch:
+        """Pre-process (H, W, 3) uint8 RGB images (at least one) into a batch tensor for
+        :meth:`infer`. The tensor comes from a pool that :meth:`infer` gives it back to, so
+        that one batch can be prepared while another is in the session (thread-safe)."""
+        t0 = time.perf_counter()
+        n = len(images)
+        chunk = self.batch_size or min(n, self.session_batch or n)
+        n_slots = -(-n // chunk) * chunk if self.batch_size else n
+        tensor = self._take_tensor(n_slots)
+        transforms = prepare_batch(images, self.layout.preprocess, tensor)
+        tensor[n:] = 0  # a fixed-batch model's padding slots
+        pre_ms = (time.perf_counter() - t0) * 1e3
+        return PreparedBatch(tensor, n, chunk, transforms, {"pre": pre_ms})
+
+    def infer(self, batch: PreparedBatch) -> list[np.ndarray]:
+        """The session's outputs for a :meth:`prepare` d batch (batch dimension first, its
+        images only), in session calls of ``batch.chunk`` images; onnxruntime releases the GIL
+        meanwhile. The batch's tensor goes back to the pool: call once per batch."""
+        t0 = time.perf_counter()
+        x = batch.tensor
+        try:
+            outs = [self._model.run(x[i : i + batch.chunk]) for i in range(0, len(x), batch.chunk)]
+        finally:
+            with self._lock:
+                self._free.append(x.base if x.base is not None else x)
+        if len(outs) == 1:
+            outs = outs[0]
+        else:
+            outs = [np.concatenate(o) for o in zip(*outs, strict=True)]
+        batch.timing_ms["infer"] = (time.perf_counter() - t0) * 1e3
+        return [o[: batch.n] for o in outs]
+
+    def finish(self, batch: PreparedBatch, outs: Sequence[np.ndarray]) -> list[Detections]:
+        """Decode :meth:`infer` 's outputs into each image's detections, boxes in its pixels."""
+        t0 = time.perf_counter()
+        decoded = self.layout.decode_batch(list(outs), self.conf_threshold)
+        results = [
+            self._postprocess(cands, protos, tf)
+            for (cands, protos), tf in zip(decoded, batch.transforms, strict=True)
+        ]
+        batch.timing_ms["post"] = (time.perf_counter() - t0) * 1e3
+        return results
+
+    def reserve(self, tensors: int, batch: int) -> None:
+        """Fill the pool with ``tensors`` batch tensors of ``batch`` images (3.7 MB an image at
+        640 x 480; smaller ones dropped), so that a staged detector holding that many batches
+        at once under load allocates none beyond what it took at start-up."""
+        with self._lock:
+            self._free = [b for b in self._free if len(b) >= batch]
+            while len(self._free) < tensors:
+                self._free.append(np.zeros((batch, 3, *self.layout.input_hw), np.float32))
+
+    def _take_tensor(self, n: int) -> np.ndarray:
+        """(n, 3, h, w) float32: the first ``n`` slots of a pooled batch tensor (the largest
+        free one, grown when too small)."""
+        with self._lock:
+            biggest = max(range(len(self._free)), key=lambda i: len(self._free[i]), default=None)
+            buf = None if biggest is None else self._free.pop(biggest)
+        if buf is None or len(buf) < n:
+            buf = np.zeros((n, 3, *self.layout.input_hw), np.float32)
+        return buf[:n]
 
     def _postprocess(self, cands, protos, tf: Transform) -> Detections:
         kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms)
