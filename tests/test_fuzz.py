@@ -146,11 +146,12 @@ def _generated(model, n: int) -> tuple[bytes, ...]:
 
 
 def _payloads(model, n: int, seed: int) -> list[bytes]:
-    """``n`` payloads for a key of ``model``: a quarter hypothesis's (its generation costs a few
-    ms each), the rest mutations of a valid message."""
+    """``n`` payloads for a key of ``model``: a tenth hypothesis's, the rest mutations of a
+    valid message. A draw costs 4-16 ms of CPU (a CameraFrame's map of random fields the most):
+    at a quarter, drawing took 7.8 of the default test's CPU seconds."""
     rng = np.random.default_rng(seed)
     valid = _valid(model, time.time_ns())
-    gen = list(_generated(model, n // 4))
+    gen = list(_generated(model, n // 10))
     return gen + [_mutate(valid, rng) for _ in range(n - len(gen))]
 
 
