@@ -12,9 +12,10 @@ stopped or replaced without touching the other services.
 
 Batched (``--max-batch`` above 1), the detector runs in stages on threads of their own
 (:mod:`wastedepth.detect.stages`): gathering and pre-processing the next session call's frames,
-``--sessions`` session calls at once (by default one per core, each on one intra-op thread),
-and decoding and publishing the last ones, in the order they were gathered. ``--max-batch 1``
-detects one frame at a time on one thread (gather, session, publish in turn).
+``--sessions`` session calls at once (by default for a fleet one per core, each on one intra-op
+thread; for one robot one call on every core), and decoding and publishing the last ones, in the
+order they were gathered. ``--max-batch 1`` detects one frame at a time on one thread (gather,
+session, publish in turn).
 
 Replicas (``--replicas``): several processes with one detector id share the robots by
 rendezvous hashing over their liveliness tokens (``wastedepth/_replicas/<id>/<zenoh id>``);
@@ -105,9 +106,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--sessions",
         default="auto",
         metavar="N|auto",
-        help="session calls at once in the batched detector (default auto: on a CPU one per "
-        "core, each on --threads intra-op threads, default 1; on a GPU 2); --max-batch 1 runs "
-        "one call at a time on --threads threads",
+        help="session calls at once in the batched detector (default auto: for one robot 1 on "
+        "every core; for a fleet on a CPU one per core, each on --threads intra-op threads, "
+        "default 1, and on a GPU 2); --max-batch 1 runs one call at a time on --threads threads",
     )
     p.add_argument(
         "--max-wait-ms",
@@ -202,15 +203,35 @@ def load_detector(args: argparse.Namespace, threads: int | None = None):
     )
 
 
-def session_count(args: argparse.Namespace, provider: str) -> int:
+def one_robot(robots: list[str]) -> bool:
+    """Whether ``--robot`` names a single robot (not ``*`` nor a list): its frames come one at
+    a time, so there is never a second frame to detect beside the one in the session."""
+    return robots != [keys.ANY] and len(robots) == 1
+
+
+def session_threads(args: argparse.Namespace, robots: list[str]) -> int | None:
+    """The intra-op threads of each session: ``--threads``; else, in the batched detector of a
+    fleet, 1 (see :func:`session_count`), and onnxruntime's own choice (every core) for the
+    serial detector and for one robot, whose one frame at a time is detected soonest on every
+    core (13.6-15.0 ms median inference against 17.8-18.6 ms on one thread of two sessions, one
+    robot at 15 FPS, bench_services part 1)."""
+    if args.threads is not None:
+        return args.threads
+    fleet = args.max_batch > 1 and not (one_robot(robots) and args.sessions == "auto")
+    return 1 if fleet else None
+
+
+def session_count(args: argparse.Namespace, provider: str, robots: list[str]) -> int:
     """How many session calls the batched detector runs at once (``--sessions``): on the CPU
     provider by default as many as the cores hold calls of ``--threads`` (default 1) intra-op
     threads, since on this 2-core machine two calls of one thread each detect more images a
     second than one call of two threads (that pays for its threads' waiting on each other,
     14.2 against 9.9 ms CPU an image); on a GPU provider 2 (one call's copies overlap the
-    other's compute)."""
+    other's compute); for one robot 1 (:func:`session_threads`)."""
     if args.sessions != "auto":
         return int(args.sessions)
+    if one_robot(robots):
+        return 1
     if provider != "CPUExecutionProvider":
         return 2
     return max(1, len(os.sched_getaffinity(0)) // (args.threads or 1))
@@ -223,8 +244,9 @@ def run(args: argparse.Namespace) -> int:
     limits = limits_from_args(args)
     robots = robots_of(args.robot)
     staged = args.max_batch > 1
-    det = load_detector(args, threads=(args.threads or 1) if staged else None)
-    sessions = session_count(args, det.provider) if staged else 1
+    threads = session_threads(args, robots)
+    det = load_detector(args, threads=threads)
+    sessions = session_count(args, det.provider, robots) if staged else 1
     model_path = args.model or default_model_path()
     det.warmup(batch=args.max_batch)
     if args.session_batch == "auto":
@@ -254,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
             max_batch=str(args.max_batch),
             session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
             input_size=f"{det.input_size[1]}x{det.input_size[0]}",
-            threads=str((args.threads or 1) if staged else (args.threads or "auto")),
+            threads=str(threads or "auto"),
             sessions=str(sessions),
         )
         replicas = ReplicaSet(t.zid) if args.replicas else None

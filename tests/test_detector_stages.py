@@ -5,12 +5,14 @@ error. The real Detector and onnxruntime, no transport."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
 import numpy as np
 import pytest
 from fleet_helpers import sim_rgbs
+from wastedepth.services.detector import build_parser, robots_of, session_count, session_threads
 
 from wastedepth.detect import Detector, default_model_path
 from wastedepth.detect.stages import Handover, InOrder, StagedBatches
@@ -145,3 +147,27 @@ def test_handover_passes_one_item_and_gives_up_when_stopped():
     putter.join()
     stop.set()
     assert h.take() is None and h.put("c") and not h.put("d")
+
+
+@pytest.mark.parametrize(
+    ("flags", "want"),
+    [
+        (["--robot", "r1"], (None, 1)),  # one robot: one call on every core
+        (["--robot", "*"], (1, "cores")),  # a fleet: one 1-thread call per core
+        (["--robot", "r1,r2"], (1, "cores")),
+        (["--robot", "r1", "--sessions", "2"], (1, 2)),  # asked: a fleet's threads
+        (["--robot", "*", "--threads", "2"], (2, "cores/2")),
+        (["--robot", "*", "--max-batch", "1"], (None, 1)),  # serial: onnxruntime's threads
+    ],
+)
+def test_session_threads_and_count_by_default_suit_one_robot_or_a_fleet(flags, want):
+    args = build_parser().parse_args(flags)
+    robots = robots_of(args.robot)
+    staged = args.max_batch > 1
+    cores = len(os.sched_getaffinity(0))
+    count = {"cores": cores, "cores/2": max(1, cores // 2)}.get(want[1], want[1])
+    got = (
+        session_threads(args, robots),
+        session_count(args, "CPUExecutionProvider", robots) if staged else 1,
+    )
+    assert got == (want[0], count)
