@@ -65,6 +65,7 @@ LONG_FIRST = (
     "test_record.py",
     "test_untrusted.py",
     "test_fuzz.py",
+    "test_fusion_queries.py",
     "test_up.py",
     "test_bag_e2e.py",
     "test_services_e2e.py",

@@ -134,9 +134,15 @@ class Service:
 
 
 class Pipeline:
-    """A router in this process, service processes connected to it, and a client session."""
+    """A router in this process, service processes connected to it, and a client session.
 
-    def __init__(self, log_dir: Path):
+    Fusion serves its query endpoint itself (``--no-query-process``) unless
+    ``query_process``: fusion's query process (its default) costs a process start, 0.6 s of CPU,
+    that only the tests that query need; they ask for it.
+    """
+
+    def __init__(self, log_dir: Path, query_process: bool = False):
+        self.query_process = query_process
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.router = open_router([self.endpoint])
@@ -148,7 +154,8 @@ class Pipeline:
         return ["--connect", self.endpoint, "--no-multicast-scouting", "--robot", robot]
 
     def start(self, name: str, robot: str, *args: str) -> Service:
-        s = Service(name, [*self.common(robot), *map(str, args)], self.log_dir)
+        own = ["--no-query-process"] if name == "fusion" and not self.query_process else []
+        s = Service(name, [*self.common(robot), *own, *map(str, args)], self.log_dir)
         self.services.append(s)
         return s
 

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.timeout(180)
 
 
 def test_swap_detector_mid_stream(tmp_path, shared_data):
-    p = Pipeline(tmp_path)
+    p = Pipeline(tmp_path, query_process=True)
     try:
         objects = Collector(p.client, keys.objects("sw"), ObjectDepths)
         alive: dict[str, float] = {}

@@ -65,6 +65,10 @@ class SlowPipeline:
         return getattr(self._pipe, name)
 
 
+# The computations ahead are fusion's Recomputer's on either path: tested on the default one.
+DEFAULT_PATH_ONLY = pytest.mark.parametrize("path", ["process"])
+
+
 @pytest.fixture(params=["process", "in-process"])
 def path(request) -> str:
     """Who serves the queryable: fusion's query process, or fusion itself."""
@@ -182,6 +186,7 @@ def test_bad_parameters_are_refused_briefly(path):
         close()
 
 
+@DEFAULT_PATH_ONLY
 def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again(path):
     svc, client, close = _serve(path)
     try:
@@ -203,6 +208,7 @@ def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again(pat
         close()
 
 
+@DEFAULT_PATH_ONLY
 def test_without_query_ahead_a_new_frame_computes_nothing_until_asked(path):
     svc, client, close = _serve(path, "--query-ahead", "0")
     try:
@@ -221,6 +227,7 @@ def test_without_query_ahead_a_new_frame_computes_nothing_until_asked(path):
         close()
 
 
+@DEFAULT_PATH_ONLY
 def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped(path):
     svc, client, close = _serve(path)
     try:

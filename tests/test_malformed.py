@@ -44,7 +44,7 @@ def _garbage(msg_type: str) -> list[bytes]:
 
 
 def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
-    p = Pipeline(tmp_path)
+    p = Pipeline(tmp_path, query_process=True)
     try:
         objects = Collector(p.client, keys.objects(R), ObjectDepths)
         status = Collector(p.client, keys.status(R), ServiceStatus)

@@ -31,7 +31,7 @@ E2E_SCENE = Path(__file__).parent / "data" / "e2e_scene.toml"
 @pytest.fixture(scope="module")
 def pipe(tmp_path_factory):
     # The detector runs its default, the bundled model that ships in the package: no shared data.
-    p = Pipeline(tmp_path_factory.mktemp("e2e"))
+    p = Pipeline(tmp_path_factory.mktemp("e2e"), query_process=True)
     p.objects = Collector(p.client, keys.objects("*"), ObjectDepths)
     p.truth = Collector(p.client, keys.sim_truth("e2e"), GroundTruth)
     p.status = Collector(p.client, keys.status("*"), ServiceStatus)

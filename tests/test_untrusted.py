@@ -136,7 +136,7 @@ class Attack:
 
 @pytest.fixture(scope="module")
 def atk(tmp_path_factory):
-    p = Pipeline(tmp_path_factory.mktemp("untrusted"))
+    p = Pipeline(tmp_path_factory.mktemp("untrusted"), query_process=True)
     try:
         a = Attack(p)
         wait_for(lambda: a.fresh(0), 90, "objects", p.logs)
