@@ -248,9 +248,12 @@ def run(args: argparse.Namespace) -> int:
     det = load_detector(args, threads=threads)
     sessions = session_count(args, det.provider, robots) if staged else 1
     model_path = args.model or default_model_path()
-    det.warmup(batch=args.max_batch)
+    # One robot's frames come one at a time: its calls are of one frame, so neither a warm-up
+    # at --max-batch nor timing the call sizes (1.45 s of CPU at start-up together) is needed.
+    most = args.max_batch if not one_robot(robots) else 1
+    det.warmup(batch=most)
     if args.session_batch == "auto":
-        det.tune_session_batch(args.max_batch)
+        det.tune_session_batch(most)
     elif det.batch_size is None:
         det.session_batch = int(args.session_batch)
     detector_id = args.detector_id or re.sub(r"[^A-Za-z0-9_.\-]", "_", det.model_id.split("@")[0])
