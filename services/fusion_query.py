@@ -115,6 +115,18 @@ class Coalescer:
         with self._lock:
             return self._d.pop(key, [])
 
+    def admit(self, key, req, count: Callable[[str, int], None]) -> bool | None:
+        """:meth:`join` for a recomputing query ``req`` (or :data:`PRECOMPUTE`): None when the
+        caller starts the computation (also when ``key`` is None: nothing to share), True when
+        it joined one under way (a query is counted ``recompute_joined``), False when too many
+        wait already."""
+        if key is None:
+            return None
+        joined = self.join(key, req)
+        if joined == "joined" and req is not PRECOMPUTE:
+            count("recompute_joined", 1)
+        return None if joined == "first" else joined == "joined"
+
 
 class AnswerCache:
     """Answers given for the latest objects, by their exact parameters (those without
@@ -305,14 +317,8 @@ class Recomputer:
         here)."""
         key = params_key(p)
         key = None if key is None else (latest, key)
-        if key is not None:
-            joined = self.coalescer.join(key, req)
-            if joined == "joined":
-                if req is not PRECOMPUTE:
-                    self._count("recompute_joined", 1)
-                return True
-            if joined == "full":
-                return False
+        if (shared := self.coalescer.admit(key, req, self._count)) is not None:
+            return shared
         if self.worker.submit(lambda: self._run(key, req, latest, p)):
             self._count("recompute_queued", 1)
             return True

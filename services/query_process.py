@@ -45,7 +45,7 @@ from wastedepth.schemas.codec import decode
 from wastedepth.schemas.messages import ObjectDepths
 from wastedepth.services.common import open_transport, setup_logging
 from wastedepth.services.fusion_objects import Latest
-from wastedepth.services.fusion_query import PRECOMPUTE, Coalescer, QueryEndpoint, params_key
+from wastedepth.services.fusion_query import Coalescer, QueryEndpoint, params_key
 
 from wastedepth.errors import WastedepthError
 from wastedepth.supervise import describe_exit
@@ -117,14 +117,8 @@ class Forwarder:
     def submit(self, req, latest: Latest, p: dict) -> bool:
         pk = params_key(p)
         key = None if pk is None else (latest.token, pk)
-        if key is not None:
-            joined = self.coalescer.join(key, req)
-            if joined == "joined":
-                if req is not PRECOMPUTE:
-                    self._count("recompute_joined", 1)
-                return True
-            if joined == "full":
-                return False
+        if (shared := self.coalescer.admit(key, req, self._count)) is not None:
+            return shared
         rid = next(self._ids)
         with self._lock:
             self._pending[rid] = (key, req, latest, p)
