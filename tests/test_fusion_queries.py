@@ -137,6 +137,14 @@ def counters(svc) -> dict[str, int]:
     return Counter(svc.rt.status_message().counters)
 
 
+def settle(svc) -> None:
+    """Let the query process handle what fusion handed it so far. :func:`counters` syncs before
+    it reads fusion's own counts, so a count it shows (``precomputed``) may be newer than the
+    hand-over of that answer: sync again before asking for it."""
+    if svc.query_process is not None:
+        svc.query_process.sync()
+
+
 def _ask_all(client, selectors: list[str]) -> list:
     """Send every selector at once (a thread each); the replies of each."""
     out: list = [None] * len(selectors)
@@ -196,6 +204,7 @@ def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again(pat
         assert r.error is None and slow.asked.count(("median", 0.3)) == 1
         _publish_frame(svc, 1)
         wait_for(lambda: counters(svc)["precomputed"] == 1, 10, "the computation ahead")
+        settle(svc)
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
         (r,) = client.get(sel, timeout=2.0)  # from the cache: no third estimation
         msg = decode(r.payload, ObjectDepths)
@@ -283,14 +292,9 @@ def test_while_a_new_frame_is_computed_ahead_its_queries_get_the_frame_before(pa
             (r,) = got
             assert decode(r.payload, ObjectDepths).frame_id == "q-1", "waited for the newest"
             assert counters(svc)["recompute_before"] == 0
-        # The newest frame's answer from then on. Eventually, not at the first query: once
-        # under a busy core the query process still gave the frame before right after the
-        # counters said the computation was handed over (cause not found; see the note).
-        newest = lambda: [  # noqa: E731
-            r for r in client.get(sel, timeout=5.0)
-            if r.payload and decode(r.payload, ObjectDepths).frame_id == "q-1"
-        ]  # fmt: skip
-        wait_for(newest, 10, "the newest frame's answer")
+        settle(svc)
+        (r,) = client.get(sel, timeout=5.0)
+        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
     finally:
         gate.set()
         close()
