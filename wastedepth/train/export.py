@@ -88,16 +88,18 @@ def export_onnx(
 
 
 def check_against_torch(
-    wrapper: torch.nn.Module, path: Path, x: torch.Tensor, atol: float = 1e-3
+    wrapper: torch.nn.Module, path: Path, x: torch.Tensor, atol: float = 1e-3, rtol: float = 1e-5
 ) -> float:
     """Run ``path`` in onnxruntime (the detector's own runtime, on the CPU) on ``x``, compare
-    with ``wrapper(x)``; returns the max diff."""
+    with ``wrapper(x)`` (within ``atol + rtol * |value|``: boxes are in pixels, up to 640);
+    returns the max diff."""
     got = OnnxModel(path, providers=["CPUExecutionProvider"]).run(x.numpy())[0]
     with torch.no_grad():
         want = wrapper(x).numpy()
     diff = float(np.abs(got - want).max())
     assert got.shape == want.shape, f"onnxruntime output shape {got.shape} != torch {want.shape}"
-    assert diff <= atol, f"onnxruntime output differs from torch by {diff} (> {atol})"
+    ok = np.abs(got - want) <= atol + rtol * np.abs(want)
+    assert ok.all(), f"onnxruntime output differs from torch by {diff} (> {atol} + {rtol} x)"
     return diff
 
 

@@ -117,6 +117,11 @@ class WasteDet(nn.Module):
         feats = [self.smooth[0](p3), self.smooth[1](p4), self.smooth[2](p5)]
         return [h(f) for h, f in zip(self.heads, feats, strict=True)]
 
+    @staticmethod
+    def decode(raw: torch.Tensor, points: torch.Tensor, stride: torch.Tensor) -> torch.Tensor:
+        """Raw box outputs (B, A, 4) -> xyxy pixels (B, A, 4): see :func:`decode_xyxy`."""
+        return decode_xyxy(raw, points, stride)
+
 
 def make_anchors(
     shapes: list[tuple[int, int]], strides=STRIDES, device=None
@@ -155,13 +160,16 @@ def decode_xyxy(raw: torch.Tensor, points: torch.Tensor, stride: torch.Tensor) -
 class ExportWrapper(nn.Module):
     """Model + in-graph decoding to the YOLOv8 layout: (B, 4 + C, A) = cx, cy, w, h, sigmoid scores.
 
+    Any model with ``strides``, per-level (class logits, raw box) outputs and a ``decode(raw,
+    points, stride)`` of its box parameterisation (:class:`WasteDet`, ``yolox.WasteDetX``).
+
     The anchor grid is fixed for ``imgsz`` (h, w) at export, so it is stored as constants.
     ``score_power`` (gamma) exports ``score ** gamma``: a monotonic recalibration that changes no
     ranking (so no AP and no NMS result) but puts the best operating point at the runtime's
     default threshold of 0.25 (the task-aligned soft targets make raw scores run low).
     """
 
-    def __init__(self, model: WasteDet, imgsz: tuple[int, int], score_power: float = 1.0):
+    def __init__(self, model: nn.Module, imgsz: tuple[int, int], score_power: float = 1.0):
         super().__init__()
         self.model = model
         self.score_power = float(score_power)
@@ -172,9 +180,8 @@ class ExportWrapper(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         cls, raw, _ = flatten(self.model(images))
-        d = F.softplus(raw) * self.stride[:, None]
-        x1y1 = self.points - d[..., :2]
-        x2y2 = self.points + d[..., 2:]
+        xyxy = self.model.decode(raw, self.points, self.stride)
+        x1y1, x2y2 = xyxy[..., :2], xyxy[..., 2:]
         cxcywh = torch.cat([(x1y1 + x2y2) * 0.5, x2y2 - x1y1], -1)
         scores = cls.sigmoid()
         if self.score_power != 1.0:
