@@ -58,7 +58,7 @@ class FinetuneConfig:
     sim_cache: str | None = None
     real_fraction: float = 0.5
     imgsz: tuple[int, int] = (384, 512)
-    crop: int = 384
+    crop: int = 0  # square training crops of this side; 0: the export height
     batch: int = 16
     epochs: int = 30
     steps_per_epoch: int = 0
@@ -131,9 +131,13 @@ def _fit_scale(h: int, w: int, imgsz: tuple[int, int]) -> float:
     return min(imgsz[0] / h, imgsz[1] / w)
 
 
+def _crop(cfg: FinetuneConfig) -> int:
+    return cfg.crop or cfg.imgsz[0]
+
+
 def real_sample(data: RealSamples, rng, cfg: FinetuneConfig):
     """One augmented real sample (a mosaic of four with probability ``cfg.mosaic``)."""
-    c = cfg.crop
+    c = _crop(cfg)
     if rng.random() >= cfg.mosaic:
         i = int(rng.integers(len(data)))
         s0 = _fit_scale(*data.images[i].shape[:2], cfg.imgsz)
@@ -157,26 +161,28 @@ def real_sample(data: RealSamples, rng, cfg: FinetuneConfig):
 def sim_sample(sim: CachedSet, rng, cfg: FinetuneConfig):
     i = int(rng.integers(len(sim)))
     s0 = _fit_scale(*sim.images[i].shape[:2], cfg.imgsz)
-    img, b, lab = augment(sim.images[i], sim.boxes[i], sim.labels[i], rng, (cfg.crop, cfg.crop),
+    img, b, lab = augment(sim.images[i], sim.boxes[i], sim.labels[i], rng, (_crop(cfg),) * 2,
                           scale=(0.75 * s0, 1.4 * s0))  # fmt: skip
     if rng.random() < 0.4:
         img = _clahe(img)
     return img, b, lab
 
 
-def load_init(init: str | None, num_classes: int) -> tuple[WasteDetX, int]:
-    """The start: an ONNX file (YOLOX-Nano COCO export or an exported WasteDetX) or a ``.pt``
-    checkpoint of this trainer; returns the model and the training steps behind it."""
+def load_init(init: str | None, names: tuple[str, ...]) -> tuple[WasteDetX, int]:
+    """The start: an ONNX file (a YOLOX-Nano COCO export, or an exported WasteDetX such as the
+    bundled model) or a ``.pt`` checkpoint of this trainer; the class layers are fresh unless the
+    start already has exactly ``names``. Returns the model and the training steps behind it."""
     if init is None:
-        return WasteDetX(num_classes), 0
+        return WasteDetX(len(names)), 0
     if str(init).endswith(".pt"):
         ck = torch.load(init, map_location="cpu", weights_only=False)
         model = WasteDetX(len(ck["names"]))
         model.load_state_dict(ck["ema"])
-        if len(ck["names"]) != num_classes:
-            model.reset_classes(num_classes)
-        return model, int(ck.get("total_steps", 0))
-    model, steps = from_onnx(init, num_classes)
+        have, steps = tuple(ck["names"]), int(ck.get("total_steps", 0))
+    else:
+        model, have, steps = from_onnx(init)
+    if have != tuple(names):
+        model.reset_classes(len(names))
     return model, steps
 
 
@@ -238,7 +244,7 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
     val_items = []
     if "val" in data.splits:
         val_items = [(item, item.read_rgb()) for item in data.split("val")]
-    model, steps_before = load_init(cfg.init, len(cfg.names))
+    model, steps_before = load_init(cfg.init, tuple(cfg.names))
     ema = EMA(model)
     decay, no_decay = [], []
     for p in model.parameters():
@@ -260,7 +266,7 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
         state = ck["state"]
         steps_before = ck["steps_before"]
     crit = DetectionLoss(w_cls=1.0, w_box=5.0)
-    c = cfg.crop
+    c = _crop(cfg)
     points, stride = make_anchors([(c // s, c // s) for s in model.strides], model.strides)
     n_real = max(1, round(cfg.batch * cfg.real_fraction)) if sim is not None else cfg.batch
     spe = cfg.steps_per_epoch or max(1, math.ceil(len(real) / n_real))
@@ -333,3 +339,62 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
             done = True
     log.close()
     return out / ("best.pt" if (out / "best.pt").exists() else "last.pt")
+
+
+def choose_score_power(
+    model: WasteDetX, cfg: FinetuneConfig, val_items, max_false_per_image: float = 0.4
+) -> tuple[float, dict]:
+    """The exported ``score ** gamma`` that puts the validation split's best operating point on
+    the runtime's default threshold 0.25: the threshold of highest recall with at most
+    ``max_false_per_image`` false boxes per image (class-agnostic), else the best F1.
+
+    A monotonic recalibration (no ranking, AP or NMS result changes); returns gamma and the
+    chosen raw operating point's numbers."""
+    from wastedepth.detect import Detector
+    from wastedepth.eval.coco_metrics import ImageDetections, ImageTruth, operating_point
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_onnx(model.eval(), tuple(cfg.names), Path(tmp) / "cal.onnx",
+                           tuple(cfg.imgsz), description="calibration")  # fmt: skip
+        det = Detector.load(path, conf_threshold=0.01, intra_op_threads=cfg.threads)
+        truths, dets = [], []
+        for item, img in val_items:
+            d = det.detect(img)
+            truths.append(ImageTruth(item.boxes, item.labels, item.width, item.height))
+            dets.append(ImageDetections(d.xyxy, d.score, d.class_id))
+    best, best_f1 = None, None
+    for t in np.arange(0.05, 0.951, 0.01):
+        op = operating_point(truths, dets, float(t))
+        f1 = 2 * op["precision"] * op["recall"] / max(1e-9, op["precision"] + op["recall"])
+        if op["false_per_image"] <= max_false_per_image and (
+            best is None or op["recall"] > best[1]["recall"]
+        ):
+            best = (float(t), op)
+        if best_f1 is None or f1 > best_f1[2]:
+            best_f1 = (float(t), op, f1)
+    t, op = (best if best is not None else best_f1[:2])
+    return float(np.log(0.25) / np.log(t)), {"raw_threshold": t, **op}
+
+
+def export_checkpoint(ckpt_path: str | Path, out: str | Path, val_items=None,
+                      description: str | None = None) -> Path:  # fmt: skip
+    """Export a checkpoint's EMA weights to ``out`` (ONNX, YOLOv8 layout, ``names``/``imgsz``/
+    ``arch`` metadata), with the score calibration chosen on ``val_items`` where given."""
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    cfg = FinetuneConfig(**{k: (tuple(v) if k in ("names", "imgsz") else v)
+                            for k, v in ck["config"].items()})  # fmt: skip
+    model = WasteDetX(len(ck["names"]))
+    model.load_state_dict(ck["ema"])
+    meta = {"arch": "wastedetx", "train_steps": str(ck["total_steps"]),
+            "train_epochs": str(ck["state"]["epoch"]),
+            "train_init": Path(cfg.init).name if cfg.init else "scratch"}  # fmt: skip
+    gamma = 1.0
+    if val_items:
+        gamma, op = choose_score_power(model, cfg, val_items)
+        meta["score_calibration"] = (
+            f"raw threshold {op['raw_threshold']:.2f} (validation recall {op['recall']:.3f}, "
+            f"{op['false_per_image']:.2f} false boxes/image) moved to 0.25"
+        )
+    desc = description or "WasteDetX: YOLOX-Nano fine-tuned on labelled waste images"
+    return export_onnx(model.eval(), tuple(ck["names"]), Path(out), tuple(cfg.imgsz),
+                       description=desc, extra_meta=meta, score_power=gamma)  # fmt: skip

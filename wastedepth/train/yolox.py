@@ -293,21 +293,19 @@ def from_yolox_onnx(onnx_path: str | Path, num_classes: int = 4) -> WasteDetX:
     return model
 
 
-def from_onnx(onnx_path: str | Path, num_classes: int) -> tuple[WasteDetX, int]:
-    """A WasteDetX from an ONNX file: an exported WasteDetX (``arch`` metadata; the bundled
-    model) with its weights, or a YOLOX-Nano COCO export with fresh class layers; and the
-    training steps its metadata records (0 for YOLOX)."""
+def from_onnx(onnx_path: str | Path) -> tuple[WasteDetX, tuple[str, ...] | None, int]:
+    """A WasteDetX from an ONNX file, its class names and the training steps behind it: an
+    exported WasteDetX (``arch`` metadata; the bundled model) with all its weights, or a
+    YOLOX-Nano COCO export (names None: its class layers are fresh, 0 steps)."""
     import onnx
 
     meta = {p.key: p.value for p in onnx.load(str(onnx_path), load_external_data=False)
             .metadata_props}  # fmt: skip
     if meta.get("arch") != ARCH:
-        return from_yolox_onnx(onnx_path, num_classes), 0
+        return from_yolox_onnx(onnx_path), None, 0
     from wastedepth.detect.names import parse_metadata_names
 
     names = parse_metadata_names(meta["names"])
     model = WasteDetX(len(names))
     load_onnx_weights(model, onnx_path, bgr255=False)
-    if len(names) != num_classes:
-        model.reset_classes(num_classes)
-    return model, int(meta.get("train_steps") or 0)
+    return model, names, int(meta.get("train_steps") or 0)
