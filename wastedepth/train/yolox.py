@@ -265,13 +265,12 @@ def load_onnx_weights(model: YOLOXNano, onnx_path: str | Path, bgr255: bool = Tr
 def check_against_onnx(model: YOLOXNano, onnx_path: str | Path, seed: int = 0) -> float:
     """Largest absolute difference between ``model`` and the ONNX export on one random image
     (the export's decoded layout: tx ty tw th, sigmoid obj, sigmoid classes)."""
-    import onnxruntime as ort
+    from wastedepth.detect.runtime import OnnxModel  # the project's one onnxruntime user
 
-    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    inp = sess.get_inputs()[0]
-    h, w = inp.shape[2], inp.shape[3]
+    onnx_model = OnnxModel(onnx_path, providers=["CPUExecutionProvider"])
+    h, w = onnx_model.input.shape[2], onnx_model.input.shape[3]
     bgr = np.random.default_rng(seed).uniform(0, 255, (1, 3, h, w)).astype(np.float32)
-    ref = sess.run(None, {inp.name: bgr})[0]
+    ref = onnx_model.run(bgr)[0]
     rgb = torch.from_numpy(bgr[:, ::-1].copy() / 255.0)
     model.eval()
     with torch.no_grad():
