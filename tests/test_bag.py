@@ -88,7 +88,7 @@ def kitti(shared_data):
     return load_kitti(shared_data)
 
 
-def kitti_messages(fmt, kitti, *, layout=KITTI_LAYOUT, info_size=None):
+def kitti_messages(fmt, kitti, *, layout=KITTI_LAYOUT, info_size=None, info_model="plumb_bob"):
     """Two KITTI frames: bgr8 images (rows padded), shuffled PointCloud2s, CameraInfo, and
     T_cam_lidar as base_link -> velodyne and base_link -> camera_link -> optical frame."""
     ts = ts_of(fmt)
@@ -113,7 +113,7 @@ def kitti_messages(fmt, kitti, *, layout=KITTI_LAYOUT, info_size=None):
             ("/kitti/camera/image_raw", stamp + 1000, image_msg(
                 ts, rgb[..., ::-1], "bgr8", stamp, "camera_color_optical_frame", pad=2)),
             ("/kitti/camera/camera_info", stamp + 2000, camera_info_msg(
-                ts, cam, stamp_ns=stamp, frame="camera_color_optical_frame")),
+                ts, cam, info_model, stamp_ns=stamp, frame="camera_color_optical_frame")),
             ("/kitti/velodyne_points", stamp + 3000, cloud_msg(
                 ts, scan, layout, stamp + 50_000_000, "velodyne", pad=4)),
         ]  # fmt: skip
@@ -395,6 +395,33 @@ def test_camera_info_size_disagrees_with_the_image(tmp_path, kitti):
     with pytest.raises(InputError) as e:
         BagSource(path)
     _one_line_error(e, path, "/kitti/camera/camera_info", "1280x720", "1242x375")
+
+
+def test_refused_camera_info_names_its_topic_once(tmp_path, kitti):
+    msgs = kitti_messages("ros1", kitti, info_model="equidistant")
+    path = write_bag(tmp_path / "fish", "ros1", msgs)
+    with pytest.raises(InputError) as e:
+        BagSource(path)
+    _one_line_error(e, path, "/kitti/camera/camera_info", "distortion_model", "equidistant")
+    assert str(e.value).count("/kitti/camera/camera_info") == 1
+
+
+def test_realsense_sdk_recording_reads_the_sdks_distortion_model_names(shared_data):
+    """The SDK's own .bag names its model "Brown Conrady" (coefficients all zero here)."""
+    path = shared_data / "realsense_d435_sdk_bag/single_depth_color_640x480.bag"
+    src = BagSource(
+        path,
+        rgb_topic="/device_0/sensor_1/Color_0/image/data",
+        depth_topic="/device_0/sensor_0/Depth_0/image/data",
+        info_topic="/device_0/sensor_1/Color_0/info/camera_info",
+    )
+    cam = src.calib_parts().camera
+    assert cam.size == (640, 480) and not cam.has_distortion
+    np.testing.assert_allclose(
+        [cam.fx, cam.fy, cam.cx, cam.cy], [613.20, 613.42, 319.94, 239.18], atol=0.01
+    )
+    cams, scans = _events(src)
+    assert len(cams) == 1 and not scans and cams[0].rgb.shape == (480, 640, 3)
 
 
 def _storage_file(path, fmt):

@@ -319,6 +319,33 @@ def test_camera_info_gives_opencv_intrinsics(ts):
     assert not rosmsg.camera_info_to_intrinsics(zero).has_distortion
 
 
+def test_camera_info_with_the_realsense_sdks_model_names_converts_as_a_live_camera():
+    """An SDK recording writes rs2_distortion names; D is then the SDK's five coeffs."""
+    from wastedepth.realsense_calib import camera_from_rs
+
+    K = [[615.3, 0, 321.2], [0, 615.9, 239.4], [0, 0, 1]]
+    c = [-0.0557, 0.0659, -0.0005, 0.0009, -0.0208]
+    base = CameraIntrinsics(K, 640, 480)
+    for label, name in [
+        ("Brown Conrady", "brown_conrady"),
+        ("Inverse Brown Conrady", "inverse_brown_conrady"),
+        ("Modified Brown Conrady", "modified_brown_conrady"),
+    ]:
+        cam = rosmsg.camera_info_to_intrinsics(camera_info_msg(ROS1, base, label, c))
+        live = camera_from_rs(
+            width=640, height=480, fx=615.3, fy=615.9, ppx=321.2, ppy=239.4, model=name, coeffs=c
+        )
+        np.testing.assert_array_equal(cam.K, live.K)
+        np.testing.assert_array_equal(cam.dist, live.dist)
+    assert cam.dist.size == 5  # the modified model is fitted, not copied
+    zero = camera_info_msg(ROS1, base, "Inverse Brown Conrady", [0.0] * 5)
+    assert not rosmsg.camera_info_to_intrinsics(zero).has_distortion
+    skewed = camera_info_msg(ROS1, CameraIntrinsics(K, 640, 480), "Brown Conrady", c)
+    skewed.K[1] = 0.5
+    with pytest.raises(CalibrationError, match="info: K: expected \\[fx, 0, ppx"):
+        rosmsg.camera_info_to_intrinsics(skewed, source="info")
+
+
 def test_camera_info_refusals():
     cam = CameraIntrinsics([[600, 0, 320], [0, 600, 240], [0, 0, 1]], 640, 480)
     fish = camera_info_msg(ROS2, cam, "equidistant", [0.1, 0.0, 0.0, 0.0])

@@ -15,6 +15,16 @@ top-left pixel's centre as in OpenCV). The distortion maps as follows:
   refused with a :class:`CalibrationError` when it is off by more than ``tol_px`` anywhere in the
   image (fisheye lenses), rather than passing on a model that puts points in the wrong place.
 
+What "Inverse Brown Conrady" means, and why it is accepted: ``rs2_distortion`` documents it as
+Brown-Conrady that "undistorts image instead of distorting it", i.e. coefficients of the closed
+form from distorted to undistorted coordinates (``rs2_deproject_pixel_to_point``; the SR300's
+depth streams). Yet the SDK's projection, ``rs2_project_point_to_pixel``, applies those same
+coefficients forward, exactly as for ``modified_brown_conrady`` (librealsense issue #6382), and
+the colour streams that report non-zero inverse coefficients (D455; the L515 until 2021, whose
+label librealsense PR #8523 called a mislabel of forward Brown-Conrady) are used that way by the
+SDK's own alignment. wastedepth projects LiDAR points onto the colour image, so it follows the
+SDK's projection: the LiDAR lands where ``rs.align`` puts the camera's own depth. The D435's colour stream reports it with all-zero coefficients: no distortion either way.
+
 Pure numpy: the caller reads the fields from pyrealsense2 and passes them as plain values.
 """
 

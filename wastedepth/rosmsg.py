@@ -9,7 +9,8 @@ attribute, so any object with the same fields converts. Covered:
 - ``sensor_msgs/CompressedImage``: JPEG / PNG colour (``compressed_image_transport``) and
   ``compressedDepth`` PNG with its 12-byte header (``compressed_depth_image_transport``).
 - ``sensor_msgs/CameraInfo`` to :class:`~wastedepth.calib.CameraIntrinsics` (``plumb_bob`` and
-  ``rational_polynomial`` D are already OpenCV's coefficient order).
+  ``rational_polynomial`` D are already OpenCV's coefficient order; the RealSense SDK's own
+  model names, which its ``.bag`` recordings write, go through :mod:`wastedepth.realsense_calib`).
 - ``sensor_msgs/PointCloud2`` to :class:`~wastedepth.types.LidarScan`, fields read at the offsets
   and types the message declares.
 - ``tf2_msgs/TFMessage`` to rigid transforms between two frames, chains composed.
@@ -32,6 +33,8 @@ from wastedepth.calib import CameraIntrinsics
 from wastedepth.calib_formats.opencv import intrinsics_from_opencv_dict
 from wastedepth.errors import CalibrationError, InputError
 from wastedepth.io import depth_m_to_z16
+from wastedepth.realsense_calib import MODELS as RS_MODELS
+from wastedepth.realsense_calib import camera_from_rs, model_name
 from wastedepth.types import LidarScan
 
 # The frame names that the realsense2_camera and velodyne ROS drivers use by default.
@@ -52,6 +55,9 @@ _POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f
 _INTENSITY_NAMES = ("intensity", "reflectivity", "i")
 _RING_NAMES = ("ring", "laser_id", "line", "channel")
 _TIME_NAMES = ("time", "t", "time_stamp", "timestamp")
+# sensor_msgs/distortion_models.h names (and the empty one of an uncalibrated driver): read as
+# OpenCV documents; any other name the RealSense SDK uses is its own (rs2_distortion).
+_ROS_MODELS = ("plumb_bob", "rational_polynomial", "equidistant", "none", "")
 
 # compressed_depth_image_transport: int32 format + float32 depthParam[2], before the PNG.
 _COMPRESSED_DEPTH_HEADER = np.dtype([("format", "<i4"), ("quant_a", "<f4"), ("quant_b", "<f4")])
@@ -254,7 +260,10 @@ def camera_info_to_intrinsics(msg: Any, *, source: str | None = None) -> CameraI
     when K is all zero (the driver's way of saying the camera is uncalibrated).
 
     ``plumb_bob`` D is (k1, k2, t1, t2, k3) and ``rational_polynomial`` D is (k1, k2, t1, t2, k3,
-    k4, k5, k6): OpenCV's coefficient order, taken as they are. Other models (``equidistant``),
+    k4, k5, k6): OpenCV's coefficient order, taken as they are. A RealSense SDK recording names
+    the SDK's ``rs2_distortion`` instead (``"Brown Conrady"``, ``"Inverse Brown Conrady"``, ...)
+    with D its five ``coeffs``: converted as a live camera's are
+    (:func:`~wastedepth.realsense_calib.camera_from_rs`). Other models (``equidistant``),
     binning and a partial ROI are refused: the image they describe is not the one K fits.
     Errors are :class:`~wastedepth.errors.CalibrationError` naming ``source`` and the field.
     """
@@ -273,6 +282,8 @@ def camera_info_to_intrinsics(msg: Any, *, source: str | None = None) -> CameraI
             raise CalibrationError(
                 f"a partial region of interest {full} is not supported", source=source, field="roi"
             )
+    if msg.distortion_model not in _ROS_MODELS and model_name(msg.distortion_model) in RS_MODELS:
+        return _sdk_camera_info(msg, K, source)
     doc = {
         "width": int(msg.width),
         "height": int(msg.height),
@@ -281,6 +292,29 @@ def camera_info_to_intrinsics(msg: Any, *, source: str | None = None) -> CameraI
         "distortion_model": msg.distortion_model,
     }
     return intrinsics_from_opencv_dict(doc, source=source)
+
+
+def _sdk_camera_info(msg: Any, K: np.ndarray, source: str | None) -> CameraIntrinsics:
+    """A CameraInfo that the RealSense SDK wrote: K holds ``fx, fy, ppx, ppy`` (no skew) and D
+    the model's five coefficients."""
+    if K.size != 9 or K[1] or K[3] or K[6] or K[7] or K[8] != 1:
+        raise CalibrationError(
+            f"expected [fx, 0, ppx, 0, fy, ppy, 0, 0, 1] with the SDK's model "
+            f"{msg.distortion_model!r}, got {K.tolist()}",
+            source=source,
+            field="K",
+        )
+    return camera_from_rs(
+        width=int(msg.width),
+        height=int(msg.height),
+        fx=float(K[0]),
+        fy=float(K[4]),
+        ppx=float(K[2]),
+        ppy=float(K[5]),
+        model=msg.distortion_model,
+        coeffs=np.asarray(_field(msg, "d", "D"), dtype=np.float64).reshape(-1),
+        source=source,
+    )
 
 
 # --------------------------------------------------------------------------------------------

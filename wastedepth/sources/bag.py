@@ -392,11 +392,8 @@ class BagSource(Source):
 
     def _camera_info(self, bag, rgb):
         msg = bag.first(self.info_topic)
-        cam = self._convert(
-            self.info_topic,
-            lambda m: rosmsg.camera_info_to_intrinsics(m, source=self.info_topic),
-            msg,
-        )
+        # _convert names the topic: the conversion's own errors carry only the field.
+        cam = self._convert(self.info_topic, rosmsg.camera_info_to_intrinsics, msg)
         size = (int(msg.width), int(msg.height))
         if size != (rgb.shape[1], rgb.shape[0]):
             raise self._fail(
