@@ -318,6 +318,37 @@ def test_bag_with_images_and_clouds_but_no_calibration_is_normal(tmp_path, kitti
     assert src.kinds == {"camera", "lidar"} and len(list(src.events())) == 4
 
 
+def _opened(*argv):
+    import argparse
+
+    from wastedepth.sources.options import add_source_arguments, open_sources
+
+    p = argparse.ArgumentParser()
+    add_source_arguments(p)
+    return open_sources(p.parse_args([str(a) for a in argv]))
+
+
+def test_a_kitti_calib_file_takes_its_image_size_from_the_bags_first_frame(
+    tmp_path, kitti, shared_data
+):
+    msgs = [m for m in kitti_messages("ros1", kitti) if "camera_info" not in m[0]]
+    bag = write_bag(tmp_path / "bare", "ros1", [m for m in msgs if m[0] != "/tf_static"])
+    txt = shared_data / f"kitti_object_samples/training/calib/{KITTI_FRAMES[0]}.txt"
+    sources = _opened("--bag", bag, "--calib", txt)
+    try:
+        _, calib = kitti  # loaded with the image's size, as `wastedepth fuse` does
+        assert sources.calib.camera.size == calib.camera.size == (1242, 375)
+        np.testing.assert_array_equal(sources.calib.camera.K, calib.camera.K)
+        np.testing.assert_array_equal(sources.calib.T_cam_lidar, calib.T_cam_lidar)
+    finally:
+        for s in sources.sources:
+            s.close()
+    clouds = write_bag(tmp_path / "clouds", "ros1", [m for m in msgs if "velodyne" in m[0]])
+    with pytest.raises(InputError) as e:
+        _opened("--bag", clouds, "--calib", txt)
+    assert str(e.value).startswith(f"--calib {txt}: a KITTI calib file holds no image size")
+
+
 def test_close_from_another_thread_ends_events(tmp_path, kitti):
     src = BagSource(write_bag(tmp_path / "k", "sqlite3", kitti_messages("sqlite3", kitti)))
     got = []

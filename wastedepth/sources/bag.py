@@ -311,7 +311,7 @@ class BagSource(Source):
         self.rgb_topic = self._pick(
             bag, "colour image", rgb_topic, true_colour or colour, images, want=colour
         )
-        self.depth_topic = self.info_topic = self._camera = None
+        self.depth_topic = self.info_topic = self._camera = self._image_size = None
         if self.rgb_topic is None:
             if depth_topic is not None:
                 raise self._fail(f"--depth-topic {depth_topic} needs a colour image topic too")
@@ -319,6 +319,7 @@ class BagSource(Source):
         rgb_msg = firsts[self.rgb_topic]
         rgb = self._convert(self.rgb_topic, rosmsg.to_rgb, rgb_msg)
         rgb_frame = rosmsg.frame_name(rgb_msg.header.frame_id)
+        self._image_size = (rgb.shape[1], rgb.shape[0])
 
         # depth is aligned to colour: prefer the one that shares the colour image's frame
         same_frame = [t for t in depth if rosmsg.frame_name(firsts[t].header.frame_id) == rgb_frame]
@@ -443,13 +444,15 @@ class BagSource(Source):
 
     def calib_parts(self) -> CalibParts:
         """Intrinsics from the CameraInfo topic, T_cam_lidar from /tf_static, each None when the
-        bag lacks it; VLP-16's beam model when ``lidar_model`` names it; depth in millimetres."""
+        bag lacks it; VLP-16's beam model when ``lidar_model`` names it; depth in millimetres;
+        the first colour image's size."""
         forced_vlp16 = (self._lidar_model or "").replace("-", "").lower() == "vlp16"
         return CalibParts(
             camera=self._camera,
             T_cam_lidar=None if self._T is None else self._T.copy(),
             lidar=VLP16 if forced_vlp16 else None,
             depth_scale_m=rosmsg.DEPTH_SCALE_M if self.depth_topic else None,
+            image_size=self._image_size,
         )
 
     def stats(self) -> dict[str, int]:

@@ -92,12 +92,15 @@ class CalibParts:
         T_cam_lidar: (4, 4) LiDAR frame -> camera optical frame.
         lidar: the LiDAR's model (rings, elevations, rate).
         depth_scale_m: metres per depth unit.
+        image_size: (width, height) of the colour images, pixels, where the source knows it
+            (a bag's first frame): what a ``--calib`` file without one (KITTI) is read with.
     """
 
     camera: CameraIntrinsics | None = None
     T_cam_lidar: np.ndarray | None = None
     lidar: LidarModel | None = None
     depth_scale_m: float | None = None
+    image_size: tuple[int, int] | None = None
 
 
 class Source(ABC):

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from wastedepth.calib import Calibration
-from wastedepth.calib_io import load_calibration
+from wastedepth.calib_io import detect_kind, load_calibration
 from wastedepth.errors import CalibrationError, ConfigError, InputError
 from wastedepth.sensors import VLP16, LidarModel
 from wastedepth.sources.base import CAMERA, LIDAR, CalibParts, Source
@@ -230,13 +230,19 @@ def open_sources(args: argparse.Namespace) -> Sources:
     device) when anything is wrong; nothing has been started then.
     """
     check_source_arguments(args)
-    file_calib = read_calib_file(args.calib) if args.calib else None
+    # A KITTI file holds no image size: it is read once the sources are open, with the size of
+    # their images (as `wastedepth fuse` reads it with its image's), so its T_cam_lidar cannot
+    # set the default --cut-azimuth of a packet source.
+    sized_later = args.calib is not None and detect_kind(args.calib) == "kitti"
+    file_calib = read_calib_file(args.calib) if args.calib and not sized_later else None
     opened: list[Source] = []
     try:
         real = _open_real(args, opened, file_calib)
         if not real:
             opened.append(_open_sim(args))
         parts = [s.calib_parts() for s in opened]
+        if sized_later:
+            file_calib = read_calib_file(args.calib, _image_size(args.calib, opened, parts))
         sources = merge_calibration(opened, parts, file_calib, args)
         sources.real_camera = real and CAMERA in sources.kinds
         sources.loops = bool(args.loop) or args.recording is not None
@@ -315,13 +321,30 @@ class CalibFile:
     has_extrinsics: bool
 
 
-def read_calib_file(path: str) -> CalibFile:
+def read_calib_file(path: str, image_size: tuple[int, int] | None = None) -> CalibFile:
+    """The ``--calib`` file; ``image_size`` (width, height) for a format that holds none."""
     try:
-        return CalibFile(path, load_calibration(path, require_extrinsics=True), True)
+        calib = load_calibration(path, image_size=image_size, require_extrinsics=True)
+        return CalibFile(path, calib, True)
     except CalibrationError as e:
         if e.field != "T_cam_lidar":
             raise
-    return CalibFile(path, load_calibration(path, require_extrinsics=False), False)
+    calib = load_calibration(path, image_size=image_size, require_extrinsics=False)
+    return CalibFile(path, calib, False)
+
+
+def _image_size(path: str, sources: list[Source], parts: list[CalibParts]) -> tuple[int, int]:
+    """The colour images' (width, height) as the sources know it, for a ``--calib`` file that
+    holds no image size; an InputError when none knows it."""
+    for p in parts:
+        size = p.camera.size if p.camera is not None else p.image_size
+        if size is not None:
+            return size
+    names = " + ".join(s.name for s in sources)
+    raise InputError(
+        f"--calib {path}: a KITTI calib file holds no image size, and {names} gives no colour "
+        "image to take it from"
+    )
 
 
 def merge_calibration(
