@@ -184,6 +184,7 @@ class Ingest:
         self.streams: dict[tuple[int, str], Stream] = {}
         self.replay_clock = ReplayClock()  # recordings of one run replayed in step
         self.pacers: dict[int, Pacer] = {}
+        self.lidar_asked: set[int] = set()  # the sources asked, on their first scan, for a model
         shm = not args.no_shm  # frames and scans stay on the robot: same host as fusion
         self.pub_frame = t.publisher(keys.camera_frame(self.robot), shm=shm)
         self.pub_rgb = t.publisher(keys.camera_rgb(self.robot))
@@ -237,12 +238,25 @@ class Ingest:
         if not stream.monitor.check(stamp, ev.arrival_ns, ev.seq):
             return
         elapsed = time.monotonic() - self.started
+        if ev.kind == LIDAR and index not in self.lidar_asked:
+            self.learn_lidar(index)
         if ev.kind == CAMERA:
             self.publish_capture(ev, stamp, elapsed)
         elif not self.args.no_lidar and (
             self.args.stop_lidar_after is None or elapsed < self.args.stop_lidar_after
         ):
             self.publish_scan(ev, stamp)
+
+    def learn_lidar(self, index: int) -> None:
+        """On a source's first scan: the LiDAR model its data named (live packets' factory byte),
+        logged once and published from then on, where it was not known at start-up."""
+        self.lidar_asked.add(index)
+        if self.sources.lidar_known:
+            return
+        found = self.sources.sources[index].calib_parts().lidar
+        if found is not None:
+            self.sources.lidar, self.sources.lidar_known = found, True
+            self.rt.log.info("LiDAR: %s, %d rings, found in its data", found.name, found.n_rings)
 
     def publish_scan(self, ev: ScanEvent, stamp: int) -> None:
         with self.lock:
@@ -393,12 +407,14 @@ def run(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace, sources: Sources, log: logging.Logger) -> int:
     for note in sources.notes:
         log.info("calibration: %s", note)
-    if LIDAR in sources.kinds:
+    if LIDAR in sources.kinds and sources.lidar_known:
         log.info(
             "LiDAR: %s, %d rings (--lidar-model to decode packets as another model)",
             sources.lidar.name,
             sources.lidar.n_rings,
         )
+    elif LIDAR in sources.kinds:
+        log.info("LiDAR: model not known before its first scan; %s assumed", sources.lidar.name)
     if sources.real_camera:
         log.warning(REAL_CAMERA_NOTE)
     with open_transport(args, log) as t:

@@ -158,3 +158,27 @@ def test_ingest_publishes_the_nebula_scans_as_the_reference_decodes_them(tmp_pat
     last = next(scan for seq, scan in got.items() if seq % 4 == 3)
     assert set(np.unique(last.ring).tolist()) <= set(range(16))
     assert _within(ref, last.xyz, 0.03) >= 0.995
+
+
+def test_a_vlp32c_bag_names_its_model_before_the_first_scan(shared_data, tmp_path, kitti):
+    """nebula's VLP-32C packets: the model comes from their factory byte (0x28) at open, so
+    ingest's start-up line and its calibration say VLP-32C, not the VLP-16 default."""
+    from test_bag import _opened
+
+    path = shared_data / "velodyne_vlp32c_rosbag2_nebula/1713492677464078412"
+    lidar = BagSource(path).calib_parts().lidar
+    assert (lidar.name, lidar.n_rings) == ("VLP-32C", 32)
+    sources = _opened("--bag", path)
+    try:
+        assert sources.lidar_known and sources.lidar.name == "VLP-32C"
+    finally:
+        for s in sources.sources:
+            s.close()
+    # PointCloud2 names no model: VLP-16 is assumed, and ingest says so
+    msgs = [m for m in kitti_messages("ros1", kitti) if "velodyne" in m[0]]
+    sources = _opened("--bag", write_bag(tmp_path / "clouds", "ros1", msgs))
+    try:
+        assert not sources.lidar_known and sources.lidar.name == "VLP-16"
+    finally:
+        for s in sources.sources:
+            s.close()

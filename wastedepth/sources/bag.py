@@ -351,6 +351,7 @@ class BagSource(Source):
         self.lidar_topic = self._pick(
             bag, "LiDAR", lidar_topic, [t for t in clouds if bag.counts[t]], clouds
         )
+        self._lidar = None
         if self.lidar_topic is None:
             return ""
         first = bag.first(self.lidar_topic)
@@ -361,6 +362,8 @@ class BagSource(Source):
             raise self._fail(
                 f"{self.lidar_topic}: no packet of the first VelodyneScan decodes ({counts})"
             )
+        # the packets' model (their factory byte, or --lidar-model); a PointCloud2 tells none
+        self._lidar = None if decoder is None else decoder.lidar_model
         return rosmsg.frame_name(first.header.frame_id)
 
     def _pick(self, bag, role, asked, candidates, of_type, want=None) -> str | None:
@@ -444,13 +447,14 @@ class BagSource(Source):
 
     def calib_parts(self) -> CalibParts:
         """Intrinsics from the CameraInfo topic, T_cam_lidar from /tf_static, each None when the
-        bag lacks it; VLP-16's beam model when ``lidar_model`` names it; depth in millimetres;
-        the first colour image's size."""
+        bag lacks it; VLP-16's beam model when ``lidar_model`` names it, else the model that
+        the VelodyneScan packets name (None for PointCloud2); depth in millimetres; the first
+        colour image's size."""
         forced_vlp16 = (self._lidar_model or "").replace("-", "").lower() == "vlp16"
         return CalibParts(
             camera=self._camera,
             T_cam_lidar=None if self._T is None else self._T.copy(),
-            lidar=VLP16 if forced_vlp16 else None,
+            lidar=VLP16 if forced_vlp16 else self._lidar,
             depth_scale_m=rosmsg.DEPTH_SCALE_M if self.depth_topic else None,
             image_size=self._image_size,
         )

@@ -120,11 +120,12 @@ class Sources:
 
     sources: list[Source]
     calib: Calibration | None  # None: a LiDAR-only ingest that knows no camera
-    lidar: LidarModel
+    lidar: LidarModel  # VLP-16 until a source tells (lidar_known False): live packets, clouds
     depth_scale_m: float
     real_camera: bool = False
     loops: bool = False
     notes: list[str] = field(default_factory=list)
+    lidar_known: bool = True
 
     @property
     def name(self) -> str:
@@ -397,4 +398,5 @@ def merge_calibration(
         lidar or VLP16,
         float(scale or 0.001),
         notes=notes,
+        lidar_known=lidar is not None,
     )
