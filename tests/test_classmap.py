@@ -72,3 +72,20 @@ def test_detect_command_takes_a_class_map(shared_data):
     assert out.returncode == 0 and '"label": "plastic"' in out.stdout, out.stderr
     bad = subprocess.run([*base, "--class-map", "nothing"], capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def test_a_target_that_misspells_a_waste_class_is_one_line_and_exit_2(shared_data):
+    """``bottle=plastik`` used to report "plastik" detections; a target of the user's own
+    (``cup=mug``) or one of the model's classes is still taken as given."""
+    from harness import cli
+
+    d = shared_data / "onnx_yolox_nano"
+    argv = ["detect", "--model", str(d / "yolox_nano.onnx"), "--names", str(d / "coco_classes.txt")]
+    argv += ["--image", str(shared_data / "rgbd_open3d_testdata" / "TUM_color.png")]
+    bad = cli(*argv, "--class-map", "bottle=plastik,cup=carton")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    assert "target 'plastik' is not a waste class; did you mean 'plastic'?" in bad.stderr
+    m = ClassMap.parse("bottle=plastic,cup=mug,vase=bottle")
+    m.check(("bottle", "cup", "vase"))
+    with pytest.raises(ConfigError, match="'glas' is not a waste class; did you mean 'glass'"):
+        ClassMap.parse("wine glass=glas").check(("wine glass",))

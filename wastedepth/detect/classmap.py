@@ -9,6 +9,7 @@ class; the output names are the map's targets in the order they first appear.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,7 +60,9 @@ class ClassMap:
         return np.array([out_id.get(target.get(n, ""), -1) for n in model_names], np.int32)
 
     def check(self, model_names: tuple[str, ...]) -> None:
-        """ConfigError when the map names a class the model does not have (a typo)."""
+        """ConfigError when the map names a class the model does not have, or a target that
+        is a near miss of a waste class (``plastik``; a typo): any other target is taken as the
+        user's own class name."""
         unknown = [s for s, _ in self.pairs if s not in model_names]
         if unknown:
             shown = ", ".join(model_names[:12]) + (", ..." if len(model_names) > 12 else "")
@@ -67,6 +70,15 @@ class ClassMap:
                 f"--class-map: the model has no class {', '.join(map(repr, unknown))} "
                 f"(its classes: {shown})"
             )
+        from wastedepth.simulate.scene import CLASSES  # the waste classes
+
+        for target in self.names:
+            near = difflib.get_close_matches(target, CLASSES, n=1, cutoff=0.75)
+            if target not in CLASSES and target not in model_names and near:
+                raise ConfigError(
+                    f"--class-map: target {target!r} is not a waste class; did you mean "
+                    f"{near[0]!r}? (the waste classes: {', '.join(CLASSES)})"
+                )
 
     def apply(self, dets: Detections) -> Detections:
         """The detections of mapped classes, renamed; the others dropped (masks follow)."""
