@@ -630,3 +630,40 @@ def test_is_recording_recognises_even_a_truncated_recording(recorded, tmp_path):
     text.write_text("not mcap")
     assert not is_recording(other) and not is_recording(text)
     assert not is_recording(tmp_path / "missing.mcap") and not is_recording(tmp_path)
+
+
+def test_record_duration_leaves_out_what_arrives_after_it():
+    """``record --duration``: a writer that fell behind still writes the backlog received in
+    time, and leaves out what was received after the end (it used to write it all)."""
+    import io
+    import queue
+    import threading
+    import time
+
+    from wastedepth.commands.record import drain, format_summary, write_until
+
+    payload = encode(calibration_to_msg(ROBOT, make_calibration(), VLP16, T0))
+    key = keys.camera_calibration(ROBOT)
+    end = time.time_ns() + 200_000_000
+    inbox: queue.Queue = queue.Queue()
+    for received in (end - 2, end - 1, end, end + 1):  # in time, in time, late, late
+        inbox.put((key, payload, received))
+    f = io.BytesIO()
+    writer = RecordingWriter(f, robot=ROBOT)
+    assert write_until(inbox, writer, threading.Event(), end) == 1
+    assert drain(inbox, writer, end) == 1
+    stats = writer.finish()
+    assert stats.messages == {key: 2}
+    f.seek(0)
+    log_times = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+    assert log_times == [end - 2, end - 1]
+    assert "left out 2 messages received after --duration" in format_summary(
+        stats, "x.mcap", 0.2, 0, 2
+    )
+    # with no end, a stop ends it; the time being up with an empty inbox ends it too
+    stop = threading.Event()
+    stop.set()
+    assert write_until(queue.Queue(), writer, stop, None) == 0
+    t0 = time.monotonic()
+    assert write_until(queue.Queue(), writer, threading.Event(), time.time_ns() + 50_000_000) == 0
+    assert time.monotonic() - t0 < 1.0

@@ -74,7 +74,41 @@ def check_args(args: argparse.Namespace) -> None:
         raise InputError(f"{out}: exists (use --force to overwrite)")
 
 
-def format_summary(stats, out: Path, seconds: float, dropped: int) -> str:
+def write_until(inbox: queue.Queue, writer, stop: threading.Event, end_ns: int | None) -> int:
+    """Write the ``(key, payload, received_ns)`` items of ``inbox`` as they come, until ``stop``
+    is set or the host clock reaches ``end_ns`` (``time.time_ns()``; None = no end). Returns
+    how many it took out but left unwritten: received at or after ``end_ns`` (a writer that
+    fell behind still holds them when the time is up)."""
+    while not stop.is_set():
+        left_s = None if end_ns is None else (end_ns - time.time_ns()) / 1e9
+        if left_s is not None and left_s <= 0:
+            return 0
+        try:
+            item = inbox.get(timeout=0.1 if left_s is None else min(0.1, left_s))
+        except queue.Empty:
+            continue
+        if end_ns is not None and item[2] >= end_ns:
+            return 1
+        writer.write(*item)
+    return 0
+
+
+def drain(inbox: queue.Queue, writer, end_ns: int | None) -> int:
+    """Once the session is closed: write what it delivered before ``end_ns``; returns how many
+    items came after it (left out, as ``--duration`` asks)."""
+    late = 0
+    while True:
+        try:
+            item = inbox.get_nowait()
+        except queue.Empty:
+            return late
+        if end_ns is not None and item[2] >= end_ns:
+            late += 1
+        else:
+            writer.write(*item)
+
+
+def format_summary(stats, out: Path, seconds: float, dropped: int, late: int = 0) -> str:
     """What was recorded: messages per key, view messages per topic, what was left out."""
     total = sum(stats.messages.values())
     lines = [
@@ -96,6 +130,8 @@ def format_summary(stats, out: Path, seconds: float, dropped: int) -> str:
         )
     if dropped:
         lines.append(f"  dropped {dropped} messages: the writer fell behind the stream")
+    if late:
+        lines.append(f"  left out {late} messages received after --duration")
     if stats.view_errors:
         lines.append(f"  {stats.view_errors} frames had no view image (RGB did not decode)")
     return "\n".join(lines)
@@ -139,28 +175,25 @@ def run(args: argparse.Namespace) -> int:
                 compression=args.compression,
             )
             start = time.monotonic()
+            late = 0
             try:
                 t.subscribe_raw(what, on_sample)
+                # the end on the clock that stamps each message as it is received
+                end_ns = (
+                    None if args.duration is None else time.time_ns() + int(args.duration * 1e9)
+                )
                 print(f"wastedepth record: recording {what} into {args.out} (Ctrl-C stops)")
                 sys.stdout.flush()
-                while not stop.is_set():
-                    if args.duration is not None and time.monotonic() - start >= args.duration:
-                        break
-                    try:
-                        writer.write(*inbox.get(timeout=0.1))
-                    except queue.Empty:
-                        continue
+                late = write_until(inbox, writer, stop, end_ns)
                 t.close()
-                while True:  # the session is closed: write what it delivered before that
-                    try:
-                        writer.write(*inbox.get_nowait())
-                    except queue.Empty:
-                        break
+                late += drain(inbox, writer, end_ns)  # what the session delivered before closing
             finally:  # whatever happened, leave a finished file
                 stats = writer.finish()
             seconds = time.monotonic() - start
+            if args.duration is not None:
+                seconds = min(seconds, args.duration)
     finally:
         t.close()
-    print(format_summary(stats, args.out, seconds, dropped[0]), flush=True)
+    print(format_summary(stats, args.out, seconds, dropped[0], late), flush=True)
     sys.stdout.flush()
     return 0
