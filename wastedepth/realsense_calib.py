@@ -23,7 +23,8 @@ coefficients forward, exactly as for ``modified_brown_conrady`` (librealsense is
 the colour streams that report non-zero inverse coefficients (D455; the L515 until 2021, whose
 label librealsense PR #8523 called a mislabel of forward Brown-Conrady) are used that way by the
 SDK's own alignment. wastedepth projects LiDAR points onto the colour image, so it follows the
-SDK's projection: the LiDAR lands where ``rs.align`` puts the camera's own depth. The D435's colour stream reports it with all-zero coefficients: no distortion either way.
+SDK's projection: the LiDAR lands where ``rs.align`` puts the camera's own depth. The D435's
+colour stream reports it with all-zero coefficients: no distortion either way.
 
 Pure numpy: the caller reads the fields from pyrealsense2 and passes them as plain values.
 """
