@@ -285,6 +285,19 @@ def test_real_epvelasco_pcd(shared_data):
     assert clean_scan(scan)[1] == 0
 
 
+def test_real_nebula_pcd_rings_from_its_channel_field(shared_data):
+    """nebula names the laser ``channel``; the PCD reader and the PointCloud2 conversion take
+    the same ring names (one table), so both read it."""
+    from wastedepth import rosmsg
+    from wastedepth.io._common import RING_NAMES
+
+    scan = read_lidar(shared_data / "velodyne_vlp16_rosbag2_nebula/1673400472138016708.pcd")
+    assert len(scan) == 14_831 and scan.ring is not None
+    rings = set(np.unique(scan.ring).tolist())
+    assert rings <= set(range(16)) and len(rings) == 15  # laser 0 sees nothing indoors
+    assert "channel" in RING_NAMES and rosmsg.RING_NAMES is RING_NAMES
+
+
 def test_real_kitti_bin(shared_data):
     scan = read_lidar(shared_data / "kitti_object_samples/training/velodyne/000001.bin")
     assert len(scan) == 120_268 and scan.intensity.max() <= 1.0

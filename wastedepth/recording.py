@@ -47,6 +47,8 @@ from wastedepth.schemas.messages import (
     Message,
 )
 
+# The bytes an MCAP file begins and ends with.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 METADATA_NAME = "wastedepth.recording"
 FORMAT_VERSION = "1"
 MESSAGE_ENCODING = "msgpack"

@@ -35,6 +35,7 @@ from wastedepth import __version__, foxglove
 from wastedepth.errors import InputError
 from wastedepth.recording import (
     FORMAT_VERSION,
+    MCAP_MAGIC,
     MESSAGE_ENCODING,
     METADATA_NAME,
     SCHEMA_ENCODING,
@@ -58,8 +59,6 @@ COMPRESSIONS = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
-# The bytes an MCAP file begins and ends with.
-MAGIC = b"\x89MCAP0\r\n"
 
 # What the mcap library raises on a damaged or truncated file: it reads with struct and slices,
 # so not everything is an McapError; zstandard raises ZstdError and lz4 RuntimeError for a chunk
@@ -282,11 +281,11 @@ def open_recording(path: str | os.PathLike) -> Recording:
     path = Path(path)
     with _open(path) as f:
         size = os.fstat(f.fileno()).st_size
-        head = f.read(len(MAGIC))
-        if head != MAGIC:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
             raise RecordingError(f"{path}: not an MCAP file (it does not begin with MCAP's magic)")
-        f.seek(max(0, size - len(MAGIC)))
-        if size < 2 * len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
+        f.seek(max(0, size - len(MCAP_MAGIC)))
+        if size < 2 * len(MCAP_MAGIC) or f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise RecordingError(
                 f"{path}: truncated or unfinished MCAP file ({size} bytes, no footer at its end); "
                 "was the recorder stopped before it could finish, or the copy cut short?"

@@ -33,6 +33,7 @@ from wastedepth.calib import CameraIntrinsics
 from wastedepth.calib_formats.opencv import intrinsics_from_opencv_dict
 from wastedepth.errors import CalibrationError, InputError
 from wastedepth.io import depth_m_to_z16
+from wastedepth.io._common import INTENSITY_NAMES, RING_NAMES
 from wastedepth.realsense_calib import MODELS as RS_MODELS
 from wastedepth.realsense_calib import camera_from_rs, model_name
 from wastedepth.types import LidarScan
@@ -50,10 +51,8 @@ _DEPTH_ENCODINGS = {"16uc1": "u2", "mono16": "u2", "32fc1": "f4"}
 
 # sensor_msgs/PointField datatypes -> numpy type codes (without byte order).
 _POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-# PointCloud2 field names accepted for the optional channels (first match wins); the same
-# names the PCD reader accepts.
-_INTENSITY_NAMES = ("intensity", "reflectivity", "i")
-_RING_NAMES = ("ring", "laser_id", "line", "channel")
+# PointCloud2 field names accepted for the time channel (first match wins); intensity and ring
+# take the point readers' names (wastedepth.io._common).
 _TIME_NAMES = ("time", "t", "time_stamp", "timestamp")
 # sensor_msgs/distortion_models.h names (and the empty one of an uncalibrated driver): read as
 # OpenCV documents; any other name the RealSense SDK uses is its own (rs2_distortion).
@@ -339,8 +338,8 @@ def _cloud_dtype(msg: Any) -> tuple[np.dtype, dict[str, str]]:
         )
     roles = {"x": "x", "y": "y", "z": "z"}
     for role, accepted in (
-        ("intensity", _INTENSITY_NAMES),
-        ("ring", _RING_NAMES),
+        ("intensity", INTENSITY_NAMES),
+        ("ring", RING_NAMES),
         ("time", _TIME_NAMES),
     ):
         name = next((n for n in accepted if n in fields), None)

@@ -7,9 +7,10 @@ from pathlib import Path
 from wastedepth.errors import InputError
 from wastedepth.types import LidarScan
 
-# Field names accepted for the optional channels (first match wins).
+# Field names accepted for a point cloud's optional channels (first match wins), by the point
+# readers and by the PointCloud2 conversion (wastedepth.rosmsg) alike; nebula writes "channel".
 INTENSITY_NAMES = ("intensity", "reflectivity", "i")
-RING_NAMES = ("ring", "laser_id", "line")
+RING_NAMES = ("ring", "laser_id", "line", "channel")
 
 
 def source_name(src) -> str:

@@ -41,21 +41,20 @@ import numpy as np
 
 from wastedepth import rosmsg
 from wastedepth.errors import InputError, WastedepthError
+from wastedepth.recording import MCAP_MAGIC, MESSAGE_ENCODING
 from wastedepth.sensors import VLP16
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
+from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
 from wastedepth.types import LidarScan
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
-VELODYNE_SCAN = "velodyne_msgs/msg/VelodyneScan"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 TF_STATIC_TOPIC = "/tf_static"
 
 _TRANSPORTS = ("compressed", "compressedDepth", "theora", "zstd")
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_WIRE_ENCODING = "msgpack"
 _DEFAULT_PAIR_TOLERANCE_NS = 1_000_000_000 // 30  # half a 15 FPS frame period
 _PERIOD_SAMPLES = 8  # colour stamps read at construction to measure the frame period
 _MAX_HELD_FRAMES = 8  # colour frames held waiting for depth before the depth counts as missing
@@ -74,12 +73,12 @@ def is_wire_recording(path: str | Path) -> bool:
     if not path.is_file():
         return False
     with open(path, "rb") as f:
-        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             return False
     from wastedepth.recording_mcap import is_recording  # the wire replay's own test
 
     return is_recording(path) or any(
-        enc == _WIRE_ENCODING or topic.startswith("wastedepth/")
+        enc == MESSAGE_ENCODING or topic.startswith("wastedepth/")
         for topic, enc in _mcap_channels(path)
     )
 
@@ -162,9 +161,7 @@ def _complete_typestore(reader: Any) -> None:
         return
     store = get_typestore(Stores.ROS2_HUMBLE if reader.is2 else Stores.ROS1_NOETIC)
     if VELODYNE_SCAN in needed:
-        from wastedepth.sources import rosbag_types
-
-        rosbag_types.register_velodyne_msgs(store)
+        register_velodyne_msgs(store)
     reader.typestore.register({k: v for k, v in store.fielddefs.items() if k not in have})
 
 

@@ -9,8 +9,6 @@ deserialising a ``velodyne_msgs/msg/VelodyneScan``; each packet's ``data`` then 
 
 from __future__ import annotations
 
-from rosbags.typesys import get_types_from_msg
-
 VELODYNE_PACKET = "velodyne_msgs/msg/VelodynePacket"
 VELODYNE_SCAN = "velodyne_msgs/msg/VelodyneScan"
 
@@ -23,6 +21,8 @@ VELODYNE_MSGS = {
 def register_velodyne_msgs(typestore) -> None:
     """Add ``velodyne_msgs/msg/VelodynePacket`` and ``VelodyneScan`` to a rosbags ``typestore``
     (from ``rosbags.typesys.get_typestore``); a no-op for the types it already knows."""
+    from rosbags.typesys import get_types_from_msg  # the optional bags extra: imported on use
+
     types = {}
     for name, text in VELODYNE_MSGS.items():
         if name not in typestore.fielddefs:
