@@ -18,6 +18,18 @@ from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths
 from wastedepth.errors import InputError
 
 QUERY_PARAMETERS = ("method", "shrink", "min_score", "max_age", "format")
+# At most this many characters of a sent key or value appear in an error text.
+QUOTE = 80
+# The longest value any parameter takes (a method name, a number, a format).
+MAX_VALUE = 64
+# Numeric parameters: (lowest, highest, whether the highest is allowed).
+RANGES = {"shrink": (0.0, 1.0, False), "min_score": (0.0, 1.0, True), "max_age": (0.0, 1e9, True)}
+
+
+def quote(text: str, limit: int = QUOTE) -> str:
+    """``repr(text)``, cut to ``limit`` characters (ending in ``...``) when longer."""
+    r = repr(text)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
 
 
 @dataclass(eq=False)
@@ -113,29 +125,47 @@ def stale_copy(msg: ObjectDepths, now_ns: int) -> ObjectDepths:
 
 
 def parse_query_params(req_params: dict[str, str]) -> dict:
-    """Parse and check query parameters; InputError (-> reply error) on a bad one."""
+    """The query's parameters, parsed; the one check of them (fusion's queryable and its
+    query process alike), before anything is computed: InputError (-> reply error) naming the
+    first that is unknown, longer than :data:`MAX_VALUE`, not a finite number or out of its
+    range (``shrink`` in [0, 1), ``min_score`` in [0, 1], ``max_age`` >= 0 s), an unknown method
+    or format. The error quotes at most :data:`QUOTE` characters of what was sent (an error text
+    echoing 10 kB of a selector helps nobody)."""
     from wastedepth.estimate import canonical_method
 
     out: dict = {}
     for k, v in req_params.items():
+        if k not in QUERY_PARAMETERS:
+            raise InputError(
+                f"unknown query parameter {quote(k)} (known: {', '.join(QUERY_PARAMETERS)})"
+            )
+        if len(v) > MAX_VALUE:
+            raise InputError(f"query parameter {k}={quote(v)}: longer than {MAX_VALUE} characters")
         try:
-            if k == "method":
+            if k in RANGES:
+                out[k] = _number(v, *RANGES[k])
+            elif k == "method":
                 out[k] = canonical_method(v)
-            elif k == "shrink":
-                out[k] = float(v)
-                if not 0 <= out[k] < 1:
-                    raise ValueError("must be in [0, 1)")
-            elif k in ("min_score", "max_age"):
-                out[k] = float(v)
-            elif k == "format":
-                if v not in ("json", "msgpack"):
-                    raise ValueError("expected json or msgpack")
+            elif v in ("json", "msgpack"):  # format
                 out[k] = v
             else:
-                raise ValueError(f"unknown parameter (known: {', '.join(QUERY_PARAMETERS)})")
+                raise ValueError("expected json or msgpack")
         except ValueError as e:
-            raise InputError(f"query parameter {k}={v!r}: {e}") from None
+            raise InputError(f"query parameter {k}={quote(v)}: {e}") from None
     return out
+
+
+def _number(text: str, lo: float, hi: float, hi_ok: bool) -> float:
+    """``text`` as a finite float in ``[lo, hi]`` (``[lo, hi)`` unless ``hi_ok``)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise ValueError("not a number") from None
+    if not math.isfinite(x):
+        raise ValueError("must be a finite number")
+    if x < lo or x > hi or (x == hi and not hi_ok):
+        raise ValueError(f"must be in [{lo:g}, {hi:g}{']' if hi_ok else ')'}")
+    return x
 
 
 def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str]:

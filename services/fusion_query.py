@@ -1,8 +1,5 @@
 """The fusion service's query endpoint, without Zenoh: what a query may ask, and who answers.
 
-- :func:`check_query_params`: refuse a parameter that is unknown, NaN, infinite, negative or out
-  of range before anything is computed; the error quotes at most :data:`QUOTE` characters of
-  what was sent (an error text echoing 10 kB of a selector helps nobody).
 - :func:`needs_recompute`: whether a query asks for another method or shrink than published.
 - :class:`AnswerCache`: the answers given for the latest objects, by their exact parameters, so
   that a thousand clients asking for the same method recompute it once per frame (answers are
@@ -22,7 +19,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import threading
 import time
@@ -30,49 +26,11 @@ from collections import OrderedDict
 from collections.abc import Callable
 
 from wastedepth.schemas import keys
-from wastedepth.services.fusion_objects import QUERY_PARAMETERS, parse_query_params, query_answer
+from wastedepth.services.fusion_objects import parse_query_params, query_answer
 
 from wastedepth.errors import InputError, WastedepthError
 
 log = logging.getLogger(__name__)
-
-# At most this many characters of a sent key or value appear in an error text.
-QUOTE = 80
-# The longest value any parameter takes (a method name, a number, a format).
-MAX_VALUE = 64
-# Numeric parameters: (lowest, highest, whether the highest is allowed).
-RANGES = {"shrink": (0.0, 1.0, False), "min_score": (0.0, 1.0, True), "max_age": (0.0, 1e9, True)}
-
-
-def quote(text: str, limit: int = QUOTE) -> str:
-    """``repr(text)``, cut to ``limit`` characters (ending in ``...``) when longer."""
-    r = repr(text)
-    return r if len(r) <= limit else r[: limit - 3] + "..."
-
-
-def check_query_params(params: dict[str, str]) -> None:
-    """Raise InputError naming the first parameter that is unknown, too long, not a finite
-    number or out of its range (``shrink`` in [0, 1), ``min_score`` in [0, 1], ``max_age``
-    >= 0 s); the parameters' meaning is then :func:`fusion_objects.parse_query_params`'."""
-    for k, v in params.items():
-        if k not in QUERY_PARAMETERS:
-            raise InputError(
-                f"unknown query parameter {quote(k)} (known: {', '.join(QUERY_PARAMETERS)})"
-            )
-        if len(v) > MAX_VALUE:
-            raise InputError(f"query parameter {k}={quote(v)}: longer than {MAX_VALUE} characters")
-        if k not in RANGES:
-            continue
-        lo, hi, hi_ok = RANGES[k]
-        try:
-            x = float(v)
-        except ValueError:
-            raise InputError(f"query parameter {k}={quote(v)}: not a number") from None
-        if not math.isfinite(x):
-            raise InputError(f"query parameter {k}={quote(v)}: must be a finite number")
-        if x < lo or x > hi or (x == hi and not hi_ok):
-            rng = f"[{lo:g}, {hi:g}{']' if hi_ok else ')'}"
-            raise InputError(f"query parameter {k}={quote(v)}: must be in {rng}")
 
 
 def needs_recompute(msg, p: dict) -> bool:
@@ -442,7 +400,6 @@ class QueryEndpoint:
     def on_query(self, req) -> list[tuple[str, bytes, str]] | None:
         """The replies of ``req`` (a transport Request), or None: answered later by whoever
         recomputes; InputError (a reply error) for a bad parameter or no objects yet."""
-        check_query_params(req.params)
         p = parse_query_params(req.params)
         latest = self.latest
         if latest is None:

@@ -105,6 +105,8 @@ def test_parse_query_params():
         ({"shrink": "1.0"}, "[0, 1)"),
         ({"shrink": "lots"}, "shrink"),
         ({"min_score": "x"}, "min_score"),
+        ({"min_score": "nan"}, "finite"),  # the one check: parsing alone used to take these
+        ({"max_age": "-1"}, "must be in [0, 1e+09]"),
         ({"format": "xml"}, "json or msgpack"),
         ({"colour": "red"}, "known: method"),
     ]:

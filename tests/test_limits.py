@@ -16,7 +16,7 @@ from wastedepth.schemas.convert import calibration_to_msg
 from wastedepth.schemas.limits import DEFAULT_LIMITS, Limits, parse_limit
 from wastedepth.schemas.messages import CameraCalibration, CameraFrame, Detections
 from wastedepth.services.fusion_history import FrameEntry, FrameHistory
-from wastedepth.services.fusion_query import check_query_params, quote
+from wastedepth.services.fusion_objects import parse_query_params, quote
 from wastedepth.services.fusion_state import DetectionQueue, StampWindow, choose_calibration
 
 from wastedepth.errors import ConfigError, InputError
@@ -140,12 +140,12 @@ def test_image_headers_are_read_before_decoding():
 )
 def test_query_parameters_are_refused_quoting_at_most_80_characters(params, match):
     with pytest.raises(InputError, match=match) as e:
-        check_query_params(params)
+        parse_query_params(params)
     for text in (*params, *params.values()):
         assert text[:81] not in str(e.value) or len(text) <= 80
     assert len(str(e.value)) < 250
     assert len(quote("z" * 1000)) == 80
-    check_query_params({"shrink": "0.3", "min_score": "1", "max_age": "0", "method": "median"})
+    parse_query_params({"shrink": "0.3", "min_score": "1", "max_age": "0", "method": "median"})
 
 
 def test_stamp_window():
