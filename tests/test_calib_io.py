@@ -400,13 +400,33 @@ def test_rs2_json(tmp_path):
     assert (cam.fx, cam.cy, cam.has_distortion) == (615.0, 240.5, False)
     doc.update(coeffs=[0.1, 0, 0, 0, 0], model="Brown Conrady")
     assert load_intrinsics(_write(tmp_path, "rs.json", doc)).has_distortion
-    doc.update(model="Inverse Brown Conrady")
-    with pytest.raises(CalibrationError, match="not supported") as e:
+    doc.update(model="Inverse Brown Conrady")  # accepted as the live camera is (it was refused)
+    assert load_intrinsics(_write(tmp_path, "rs.json", doc)).has_distortion
+    doc.update(model="rational")
+    with pytest.raises(CalibrationError, match="unknown distortion model 'rational'") as e:
         load_intrinsics(_write(tmp_path, "rs.json", doc))
     assert e.value.field == "model"
     doc.update(model="none", serial="123")
     with pytest.raises(CalibrationError, match="unknown keys"):
         load_intrinsics(_write(tmp_path, "rs.json", doc))
+
+
+@pytest.mark.parametrize(
+    "model", ["brown_conrady", "modified_brown_conrady", "inverse_brown_conrady", "ftheta"]
+)
+def test_rs2_json_gives_the_intrinsics_of_the_live_camera(tmp_path, model):
+    """One conversion: an rs2_intrinsics file saved from a camera loads as that camera's own
+    intrinsics (realsense_calib.camera_from_rs), whatever its distortion model."""
+    from wastedepth.realsense_calib import camera_from_rs
+
+    c = {"ftheta": [0.02, 0, 0, 0, 0]}.get(model, [-0.0557, 0.0659, -0.0005, 0.0009, -0.0208])
+    rs = dict(width=640, height=480, fx=615.3, fy=615.9, ppx=321.2, ppy=239.4)
+    doc = {**rs, "model": "distortion." + model, "coeffs": c}
+    cam = load_intrinsics(_write(tmp_path, "rs.json", doc))
+    live = camera_from_rs(**rs, model=model, coeffs=c)
+    np.testing.assert_array_equal(cam.K, live.K)
+    np.testing.assert_array_equal(cam.dist, live.dist)
+    assert cam.has_distortion and cam.size == (640, 480)
 
 
 def test_unknown_json_intrinsics(tmp_path):

@@ -36,6 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
+from wastedepth.calib_formats.checks import make_camera
 from wastedepth.errors import CalibrationError
 
 #: the SDK's distortion model names (``rs.distortion.<name>``).
@@ -160,7 +161,8 @@ def camera_from_rs(
     source: str | None = None,
     tol_px: float = FIT_TOL_PX,
 ) -> CameraIntrinsics:
-    """OpenCV-convention intrinsics of a RealSense stream (see the module docstring).
+    """OpenCV-convention intrinsics of a RealSense stream (see the module docstring): the one
+    conversion of a live camera's, a recording's and an ``rs2_intrinsics`` JSON file's.
 
     Args:
         width, height, fx, fy, ppx, ppy: the ``rs2_intrinsics`` fields (pixels).
@@ -170,7 +172,9 @@ def camera_from_rs(
         tol_px: the largest error accepted when OpenCV's model is fitted to another model.
 
     Raises:
-        CalibrationError: an unknown model, or one OpenCV's model cannot follow within ``tol_px``.
+        CalibrationError: an unknown model, one OpenCV's model cannot follow within ``tol_px``,
+            or intrinsics :func:`~wastedepth.calib_formats.checks.make_camera` refuses (a
+            principal point outside the image).
     """
     name = model_name(model)
     if name not in MODELS:
@@ -197,4 +201,4 @@ def camera_from_rs(
                 source=source,
                 field="model",
             )
-    return CameraIntrinsics(K=K, width=width, height=height, dist=dist)
+    return make_camera(K, width, height, dist, source=source, field="fx/fy/ppx/ppy")

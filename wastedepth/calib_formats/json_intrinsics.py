@@ -9,19 +9,20 @@ import numpy as np
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.calib_formats.checks import make_camera, num_array, positive_int
 from wastedepth.errors import CalibrationError
+from wastedepth.realsense_calib import camera_from_rs
 
 _O3D_KEYS = {"width", "height", "intrinsic_matrix"}
 _RS2_KEYS = {"width", "height", "fx", "fy", "ppx", "ppy", "coeffs", "model"}
-_RS2_FORWARD_MODELS = ("brown_conrady", "modified_brown_conrady", "none")
 
 
 def intrinsics_from_json_dict(doc: Any, *, source: str | None = None) -> CameraIntrinsics:
     """Intrinsics from an Open3D ``PinholeCameraIntrinsic`` or RealSense ``rs2_intrinsics`` dict.
 
     Open3D writes ``intrinsic_matrix`` column-major (``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``).
-    RealSense ``model`` must be a forward model (Brown-Conrady, taken as OpenCV k1 k2 p1 p2 k3;
-    RealSense's "modified" variant differs slightly in the tangential term) or carry all-zero
-    coefficients (the D400 colour stream's "Inverse Brown Conrady" usually does).
+    RealSense intrinsics (any ``rs2_distortion`` name: ``"Inverse Brown Conrady"``,
+    ``"distortion.brown_conrady"``, ...) are converted as a live camera's are
+    (:func:`~wastedepth.realsense_calib.camera_from_rs`), so a file and the camera it was saved
+    from give the same intrinsics.
     """
     src = source
     if not isinstance(doc, dict):
@@ -52,27 +53,14 @@ def intrinsics_from_json_dict(doc: Any, *, source: str | None = None) -> CameraI
         if missing:
             raise CalibrationError(f"missing {missing}", source=src)
         v = {k: float(num_array(doc[k], (), src, k)) for k in ("fx", "fy", "ppx", "ppy")}
-        K = np.array([[v["fx"], 0, v["ppx"]], [0, v["fy"], v["ppy"]], [0, 0, 1]])
         coeffs = doc.get("coeffs") or []
-        dist = num_array(coeffs, (len(coeffs),), src, "coeffs") if coeffs else np.zeros(0)
-        model = str(doc.get("model", "none")).lower().replace(" ", "_").replace("distortion.", "")
-        if np.any(dist) and model not in _RS2_FORWARD_MODELS:
-            raise CalibrationError(
-                f"distortion model {doc.get('model')!r} with non-zero coefficients is not "
-                "supported "
-                f"(expected one of {_RS2_FORWARD_MODELS})",
-                source=src,
-                field="model",
-            )
-        if not np.any(dist):
-            dist = np.zeros(0)
-        return make_camera(
-            K,
-            positive_int(doc["width"], src, "width"),
-            positive_int(doc["height"], src, "height"),
-            dist,
+        return camera_from_rs(
+            width=positive_int(doc["width"], src, "width"),
+            height=positive_int(doc["height"], src, "height"),
+            **v,
+            model=str(doc.get("model", "none")),
+            coeffs=num_array(coeffs, (len(coeffs),), src, "coeffs") if coeffs else np.zeros(0),
             source=src,
-            field="fx/fy/ppx/ppy",
         )
     raise CalibrationError(
         "not a known intrinsics JSON: expected Open3D (width, height, intrinsic_matrix) "
