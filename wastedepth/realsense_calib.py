@@ -15,6 +15,17 @@ top-left pixel's centre as in OpenCV). The distortion maps as follows:
   refused with a :class:`CalibrationError` when it is off by more than ``tol_px`` anywhere in the
   image (fisheye lenses), rather than passing on a model that puts points in the wrong place.
 
+What "Inverse Brown Conrady" means, and why it is accepted: ``rs2_distortion`` documents it as
+Brown-Conrady that "undistorts image instead of distorting it", i.e. coefficients of the closed
+form from distorted to undistorted coordinates (``rs2_deproject_pixel_to_point``; the SR300's
+depth streams). Yet the SDK's projection, ``rs2_project_point_to_pixel``, applies those same
+coefficients forward, exactly as for ``modified_brown_conrady`` (librealsense issue #6382), and
+the colour streams that report non-zero inverse coefficients (D455; the L515 until 2021, whose
+label librealsense PR #8523 called a mislabel of forward Brown-Conrady) are used that way by the
+SDK's own alignment. wastedepth projects LiDAR points onto the colour image, so it follows the
+SDK's projection: the LiDAR lands where ``rs.align`` puts the camera's own depth. The D435's
+colour stream reports it with all-zero coefficients: no distortion either way.
+
 Pure numpy: the caller reads the fields from pyrealsense2 and passes them as plain values.
 """
 
@@ -25,6 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
+from wastedepth.calib_formats.checks import make_camera
 from wastedepth.errors import CalibrationError
 
 #: the SDK's distortion model names (``rs.distortion.<name>``).
@@ -149,7 +161,8 @@ def camera_from_rs(
     source: str | None = None,
     tol_px: float = FIT_TOL_PX,
 ) -> CameraIntrinsics:
-    """OpenCV-convention intrinsics of a RealSense stream (see the module docstring).
+    """OpenCV-convention intrinsics of a RealSense stream (see the module docstring): the one
+    conversion of a live camera's, a recording's and an ``rs2_intrinsics`` JSON file's.
 
     Args:
         width, height, fx, fy, ppx, ppy: the ``rs2_intrinsics`` fields (pixels).
@@ -159,7 +172,9 @@ def camera_from_rs(
         tol_px: the largest error accepted when OpenCV's model is fitted to another model.
 
     Raises:
-        CalibrationError: an unknown model, or one OpenCV's model cannot follow within ``tol_px``.
+        CalibrationError: an unknown model, one OpenCV's model cannot follow within ``tol_px``,
+            or intrinsics :func:`~wastedepth.calib_formats.checks.make_camera` refuses (a
+            principal point outside the image).
     """
     name = model_name(model)
     if name not in MODELS:
@@ -186,4 +201,4 @@ def camera_from_rs(
                 source=source,
                 field="model",
             )
-    return CameraIntrinsics(K=K, width=width, height=height, dist=dist)
+    return make_camera(K, width, height, dist, source=source, field="fx/fy/ppx/ppy")

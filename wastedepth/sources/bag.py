@@ -41,21 +41,20 @@ import numpy as np
 
 from wastedepth import rosmsg
 from wastedepth.errors import InputError, WastedepthError
+from wastedepth.recording import MCAP_MAGIC, MESSAGE_ENCODING
 from wastedepth.sensors import VLP16
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
+from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
 from wastedepth.types import LidarScan
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
-VELODYNE_SCAN = "velodyne_msgs/msg/VelodyneScan"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 TF_STATIC_TOPIC = "/tf_static"
 
 _TRANSPORTS = ("compressed", "compressedDepth", "theora", "zstd")
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_WIRE_ENCODING = "msgpack"
 _DEFAULT_PAIR_TOLERANCE_NS = 1_000_000_000 // 30  # half a 15 FPS frame period
 _PERIOD_SAMPLES = 8  # colour stamps read at construction to measure the frame period
 _MAX_HELD_FRAMES = 8  # colour frames held waiting for depth before the depth counts as missing
@@ -74,12 +73,12 @@ def is_wire_recording(path: str | Path) -> bool:
     if not path.is_file():
         return False
     with open(path, "rb") as f:
-        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             return False
     from wastedepth.recording_mcap import is_recording  # the wire replay's own test
 
     return is_recording(path) or any(
-        enc == _WIRE_ENCODING or topic.startswith("wastedepth/")
+        enc == MESSAGE_ENCODING or topic.startswith("wastedepth/")
         for topic, enc in _mcap_channels(path)
     )
 
@@ -162,9 +161,7 @@ def _complete_typestore(reader: Any) -> None:
         return
     store = get_typestore(Stores.ROS2_HUMBLE if reader.is2 else Stores.ROS1_NOETIC)
     if VELODYNE_SCAN in needed:
-        from wastedepth.sources import rosbag_types
-
-        rosbag_types.register_velodyne_msgs(store)
+        register_velodyne_msgs(store)
     reader.typestore.register({k: v for k, v in store.fielddefs.items() if k not in have})
 
 
@@ -311,7 +308,7 @@ class BagSource(Source):
         self.rgb_topic = self._pick(
             bag, "colour image", rgb_topic, true_colour or colour, images, want=colour
         )
-        self.depth_topic = self.info_topic = self._camera = None
+        self.depth_topic = self.info_topic = self._camera = self._image_size = None
         if self.rgb_topic is None:
             if depth_topic is not None:
                 raise self._fail(f"--depth-topic {depth_topic} needs a colour image topic too")
@@ -319,6 +316,7 @@ class BagSource(Source):
         rgb_msg = firsts[self.rgb_topic]
         rgb = self._convert(self.rgb_topic, rosmsg.to_rgb, rgb_msg)
         rgb_frame = rosmsg.frame_name(rgb_msg.header.frame_id)
+        self._image_size = (rgb.shape[1], rgb.shape[0])
 
         # depth is aligned to colour: prefer the one that shares the colour image's frame
         same_frame = [t for t in depth if rosmsg.frame_name(firsts[t].header.frame_id) == rgb_frame]
@@ -350,6 +348,7 @@ class BagSource(Source):
         self.lidar_topic = self._pick(
             bag, "LiDAR", lidar_topic, [t for t in clouds if bag.counts[t]], clouds
         )
+        self._lidar = None
         if self.lidar_topic is None:
             return ""
         first = bag.first(self.lidar_topic)
@@ -360,6 +359,8 @@ class BagSource(Source):
             raise self._fail(
                 f"{self.lidar_topic}: no packet of the first VelodyneScan decodes ({counts})"
             )
+        # the packets' model (their factory byte, or --lidar-model); a PointCloud2 tells none
+        self._lidar = None if decoder is None else decoder.lidar_model
         return rosmsg.frame_name(first.header.frame_id)
 
     def _pick(self, bag, role, asked, candidates, of_type, want=None) -> str | None:
@@ -392,11 +393,8 @@ class BagSource(Source):
 
     def _camera_info(self, bag, rgb):
         msg = bag.first(self.info_topic)
-        cam = self._convert(
-            self.info_topic,
-            lambda m: rosmsg.camera_info_to_intrinsics(m, source=self.info_topic),
-            msg,
-        )
+        # _convert names the topic: the conversion's own errors carry only the field.
+        cam = self._convert(self.info_topic, rosmsg.camera_info_to_intrinsics, msg)
         size = (int(msg.width), int(msg.height))
         if size != (rgb.shape[1], rgb.shape[0]):
             raise self._fail(
@@ -446,13 +444,16 @@ class BagSource(Source):
 
     def calib_parts(self) -> CalibParts:
         """Intrinsics from the CameraInfo topic, T_cam_lidar from /tf_static, each None when the
-        bag lacks it; VLP-16's beam model when ``lidar_model`` names it; depth in millimetres."""
+        bag lacks it; VLP-16's beam model when ``lidar_model`` names it, else the model that
+        the VelodyneScan packets name (None for PointCloud2); depth in millimetres; the first
+        colour image's size."""
         forced_vlp16 = (self._lidar_model or "").replace("-", "").lower() == "vlp16"
         return CalibParts(
             camera=self._camera,
             T_cam_lidar=None if self._T is None else self._T.copy(),
-            lidar=VLP16 if forced_vlp16 else None,
+            lidar=VLP16 if forced_vlp16 else self._lidar,
             depth_scale_m=rosmsg.DEPTH_SCALE_M if self.depth_topic else None,
+            image_size=self._image_size,
         )
 
     def stats(self) -> dict[str, int]:
