@@ -2,9 +2,17 @@
 
 A COCO detector knows ``bottle``, ``cup``, ``wine glass`` but not ``plastic`` or ``carton``: with
 ``--class-map bottle=plastic,cup=carton,wine glass=glass,can=metal`` it reports the waste classes,
-and its detections of any class the map does not name (people, chairs) are dropped, so that the
-rest of the pipeline sees only what the user asked for. Several model classes may map to one
-class; the output names are the map's targets in the order they first appear.
+and what the map does not name (people, chairs) is dropped, so that the rest of the pipeline sees
+only what the user asked for. Several model classes may map to one class; the output names are
+the map's targets in the order they first appear.
+
+The map acts on a box's class *scores*, before its top class is taken and before NMS
+(:class:`ScoreMap`, which the decoders of :mod:`wastedepth.detect.decode` apply): each output
+class scores the max (or the sum, clipped to 1) of its model classes' scores, and the unmapped
+classes' scores are left out. So a COCO model's box on a bottle lying in grass, whose top class
+is ``bird`` at 0.5 but whose ``bottle`` score is 0.3, is kept as ``plastic`` at 0.3, where
+renaming the top class (:meth:`ClassMap.apply`, what an NMS-free model's one class per box
+allows) drops it.
 """
 
 from __future__ import annotations
@@ -29,9 +37,14 @@ class ClassMap:
     """
 
     pairs: tuple[tuple[str, str], ...]
+    combine: str = "max"
+
+    def __post_init__(self):
+        if self.combine not in COMBINE:
+            raise ConfigError(f"class map combine: expected one of {COMBINE}, got {self.combine!r}")
 
     @classmethod
-    def parse(cls, text: str) -> ClassMap:
+    def parse(cls, text: str, combine: str = "max") -> ClassMap:
         """``"a=x,b=y"`` (spaces around names ignored; a name may hold spaces) -> ClassMap."""
         pairs = []
         for item in str(text).split(","):
@@ -45,7 +58,7 @@ class ClassMap:
             if any(s == src for s, _ in pairs):
                 raise ConfigError(f"--class-map: {src!r} is mapped twice")
             pairs.append((src, dst))
-        return cls(tuple(pairs))
+        return cls(tuple(pairs), combine)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -68,9 +81,60 @@ class ClassMap:
                 f"(its classes: {shown})"
             )
 
+    def score_map(self, model_names: tuple[str, ...]) -> ScoreMap:
+        """The map over the scores of a model with classes ``model_names``."""
+        return ScoreMap(self.lookup(model_names), len(self.names), self.combine)
+
     def apply(self, dets: Detections) -> Detections:
-        """The detections of mapped classes, renamed; the others dropped (masks follow)."""
+        """The detections of mapped classes, renamed; the others dropped (masks follow).
+
+        This renames each box's top class, so a box whose top class is unmapped is lost: the
+        decoders use :meth:`score_map` instead, and this is for outputs that hold one class a box
+        (NMS-free models) and for measuring what the score map changes."""
         ids = self.lookup(dets.names)[dets.class_id] if len(dets) else np.zeros(0, np.int32)
         keep = ids >= 0
         kept = dets[keep]
         return Detections(kept.xyxy, kept.score, ids[keep], self.names, kept.masks)
+
+
+COMBINE = ("max", "sum")
+
+
+@dataclass(frozen=True, eq=False)
+class ScoreMap:
+    """Class scores of a model's C classes -> scores of a class map's K classes.
+
+    Attributes:
+        ids: (C,) int32 output class of each model class, -1 = left out.
+        num_out: K.
+        combine: ``"max"`` (an output class scores its best model class) or ``"sum"`` (the sum
+            of its model classes' scores, clipped to 1: for classes a model splits one kind of
+            object between, each with part of the score).
+
+    >>> m = ClassMap.parse("bottle=plastic,cup=plastic,can=metal").score_map(
+    ...     ("bird", "bottle", "cup", "can"))
+    >>> m.reduce(np.array([[0.9, 0.3, 0.2, 0.1]], np.float32), axis=1).tolist()
+    [[0.30000001192092896, 0.10000000149011612]]
+    """
+
+    ids: np.ndarray
+    num_out: int
+    combine: str = "max"
+
+    def reduce(self, scores: np.ndarray, axis: int) -> np.ndarray:
+        """``scores`` with its C classes along ``axis`` -> the same array with K classes there
+        (float32)."""
+        out = []
+        for k in range(self.num_out):
+            g = np.take(scores, np.flatnonzero(self.ids == k), axis)
+            if g.shape[axis] == 0:  # none of its classes in this model: it never scores
+                out.append(np.zeros_like(np.take(scores, [0], axis)))
+            elif self.combine == "sum":
+                out.append(np.minimum(g.sum(axis, keepdims=True), 1.0))
+            else:
+                out.append(g.max(axis, keepdims=True))
+        return np.concatenate(out, axis).astype(np.float32, copy=False)
+
+    def classes(self, class_id: np.ndarray) -> np.ndarray:
+        """(N,) model class ids -> (N,) output class ids (-1 = left out)."""
+        return self.ids[class_id] if len(class_id) else np.zeros(0, np.int32)

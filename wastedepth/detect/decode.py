@@ -17,6 +17,11 @@ Layouts (C = number of classes, N = number of anchors / grid cells):
   applied); cells row-major per stride 8, 16, 32.
 - NanoDet-m: per stride s, class scores (N_s, C) (sigmoid applied) and distances (N_s, 4 * (R + 1))
   as logits over R + 1 bins per side (l, t, r, b).
+
+Given a :class:`~wastedepth.detect.classmap.ScoreMap` (``score_map``), every decoder first turns
+the C class scores into the map's K classes' scores, so the top class, the threshold and then
+NMS are taken over the mapped classes and the class ids it returns are the map's; an NMS-free
+(end-to-end) model's boxes have one class each, which is renamed (unmapped ones dropped).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from wastedepth.detect.classmap import ScoreMap
 from wastedepth.detect.preprocess import Transform
 from wastedepth.types import Detections
 
@@ -89,6 +95,11 @@ def n_cells(input_hw: tuple[int, int], strides=STRIDES) -> int:
     return sum(-(-h // s) * -(-w // s) for s in strides)
 
 
+def _mapped(scores: np.ndarray, score_map: ScoreMap | None, axis: int = 1) -> np.ndarray:
+    """Class scores (C along ``axis``) -> the score map's K classes' (unchanged without one)."""
+    return scores if score_map is None else score_map.reduce(scores, axis)
+
+
 def _best_class(
     scores: np.ndarray, conf_threshold: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,28 +114,37 @@ def _best_class(
     return keep, best[keep].astype(np.float32), cls[keep]
 
 
-def decode_yolov5(out: np.ndarray, num_classes: int, conf_threshold: float) -> Candidates:
+def decode_yolov5(
+    out: np.ndarray, num_classes: int, conf_threshold: float, score_map: ScoreMap | None = None
+) -> Candidates:
     """YOLOv5 (N, 5 + C [+ nm]) -> candidates; columns after the classes are mask coefficients."""
     rows = np.flatnonzero(out[:, 4] > conf_threshold)  # obj * cls <= obj: a cheap pre-filter
-    return _yolov5_rows(out, rows, num_classes, conf_threshold)
+    return _yolov5_rows(out, rows, num_classes, conf_threshold, score_map)
 
 
-def decode_yolov5_batch(out: np.ndarray, num_classes: int, conf_threshold: float):
+def decode_yolov5_batch(
+    out: np.ndarray, num_classes: int, conf_threshold: float, score_map: ScoreMap | None = None
+):
     """YOLOv5 (B, N, 5 + C [+ nm]) -> B candidates: the objectness pre-filter over the whole
     batch in one pass, then :func:`decode_yolov5`'s selection per image (the same values)."""
     above = out[:, :, 4] > conf_threshold  # (B, N)
     return [
-        _yolov5_rows(out[b], np.flatnonzero(above[b]), num_classes, conf_threshold)
+        _yolov5_rows(out[b], np.flatnonzero(above[b]), num_classes, conf_threshold, score_map)
         for b in range(len(out))
     ]
 
 
 def _yolov5_rows(
-    out: np.ndarray, rows: np.ndarray, num_classes: int, conf_threshold: float
+    out: np.ndarray,
+    rows: np.ndarray,
+    num_classes: int,
+    conf_threshold: float,
+    score_map: ScoreMap | None = None,
 ) -> Candidates:
     """Candidates from the rows ``rows`` of one image's (N, 5 + C [+ nm]) YOLOv5 output."""
     sub = out[rows]
-    keep, score, cls = _best_class(sub[:, 5 : 5 + num_classes] * sub[:, 4:5], conf_threshold)
+    scores = _mapped(sub[:, 5 : 5 + num_classes], score_map) * sub[:, 4:5]  # mapped <= 1: obj
+    keep, score, cls = _best_class(scores, conf_threshold)
     sub = sub[keep]
     coeffs = sub[:, 5 + num_classes :] if out.shape[1] > 5 + num_classes else None
     return Candidates(
@@ -132,29 +152,38 @@ def _yolov5_rows(
     )
 
 
-def decode_yolov8(out: np.ndarray, num_classes: int, conf_threshold: float) -> Candidates:
+def decode_yolov8(
+    out: np.ndarray, num_classes: int, conf_threshold: float, score_map: ScoreMap | None = None
+) -> Candidates:
     """YOLOv8 / YOLO11 (4 + C [+ nm], N) -> candidates; rows after the classes are mask coeffs."""
-    best = out[4 : 4 + num_classes].max(0)
-    return _yolov8_columns(out, np.flatnonzero(best > conf_threshold), num_classes, conf_threshold)
+    best = _mapped(out[4 : 4 + num_classes], score_map, axis=0).max(0)
+    cols = np.flatnonzero(best > conf_threshold)
+    return _yolov8_columns(out, cols, num_classes, conf_threshold, score_map)
 
 
-def decode_yolov8_batch(out: np.ndarray, num_classes: int, conf_threshold: float):
+def decode_yolov8_batch(
+    out: np.ndarray, num_classes: int, conf_threshold: float, score_map: ScoreMap | None = None
+):
     """YOLOv8 (B, 4 + C [+ nm], N) -> B candidates: the best-class pre-filter over the whole
     batch in one pass, then :func:`decode_yolov8`'s selection per image (the same values)."""
-    best = out[:, 4 : 4 + num_classes].max(1)  # (B, N)
+    best = _mapped(out[:, 4 : 4 + num_classes], score_map, axis=1).max(1)  # (B, N)
     above = best > conf_threshold
     return [
-        _yolov8_columns(out[b], np.flatnonzero(above[b]), num_classes, conf_threshold)
+        _yolov8_columns(out[b], np.flatnonzero(above[b]), num_classes, conf_threshold, score_map)
         for b in range(len(out))
     ]
 
 
 def _yolov8_columns(
-    out: np.ndarray, cols: np.ndarray, num_classes: int, conf_threshold: float
+    out: np.ndarray,
+    cols: np.ndarray,
+    num_classes: int,
+    conf_threshold: float,
+    score_map: ScoreMap | None = None,
 ) -> Candidates:
     """Candidates from the columns ``cols`` of one image's (4 + C [+ nm], N) YOLOv8 output."""
     sub = out[:, cols].T  # (M, 4 + C [+ nm])
-    keep, score, cls = _best_class(sub[:, 4 : 4 + num_classes], conf_threshold)
+    keep, score, cls = _best_class(_mapped(sub[:, 4 : 4 + num_classes], score_map), conf_threshold)
     sub = sub[keep]
     coeffs = sub[:, 4 + num_classes :] if out.shape[0] > 4 + num_classes else None
     return Candidates(
@@ -168,12 +197,14 @@ def decode_yolox(
     conf_threshold: float,
     input_hw: tuple[int, int],
     strides=STRIDES,
+    score_map: ScoreMap | None = None,
 ) -> Candidates:
     """YOLOX raw (N, 5 + C): cx = (tx + gx) * s, w = exp(tw) * s; score = obj * cls."""
     obj = out[:, 4]
     rows = np.flatnonzero(obj > conf_threshold)
     sub = out[rows]
-    keep, score, cls = _best_class(sub[:, 5 : 5 + num_classes] * sub[:, 4:5], conf_threshold)
+    scores = _mapped(sub[:, 5 : 5 + num_classes], score_map) * sub[:, 4:5]
+    keep, score, cls = _best_class(scores, conf_threshold)
     rows, sub = rows[keep], sub[keep]
     cells, svec = grid_cells(input_hw, strides)
     s = svec[rows, None]
@@ -188,6 +219,7 @@ def decode_nanodet(
     conf_threshold: float,
     input_hw: tuple[int, int],
     strides=STRIDES,
+    score_map: ScoreMap | None = None,
 ) -> Candidates:
     """NanoDet per-stride (N_s, C) scores and (N_s, 4 * (R + 1)) distance logits -> candidates.
 
@@ -197,7 +229,7 @@ def decode_nanodet(
     h, w = input_hw
     boxes, scores, classes = [], [], []
     for s, cls_p, dis_p in zip(strides, cls_preds, dis_preds, strict=True):
-        keep, score, cls = _best_class(cls_p, conf_threshold)
+        keep, score, cls = _best_class(_mapped(cls_p, score_map), conf_threshold)
         if not len(keep):
             continue
         gw = -(-w // s)
@@ -217,15 +249,23 @@ def decode_nanodet(
     return Candidates(np.concatenate(boxes), np.concatenate(scores), np.concatenate(classes))
 
 
-def decode_end2end(out: np.ndarray, num_classes: int, conf_threshold: float) -> Candidates:
+def decode_end2end(
+    out: np.ndarray, num_classes: int, conf_threshold: float, score_map: ScoreMap | None = None
+) -> Candidates:
     """NMS-free (K, 6) x1, y1, x2, y2 (input pixels), score, class -> candidates above threshold.
 
-    Rows whose class is not in [0, num_classes) (padding of some exports) are dropped.
+    Rows whose class is not in [0, num_classes) (padding of some exports) are dropped. Such a
+    model chose each box's one class itself, so a ``score_map`` can only rename it (boxes of
+    unmapped classes dropped).
     """
     cls = out[:, 5].round()
     keep = np.flatnonzero((out[:, 4] > conf_threshold) & (cls >= 0) & (cls < num_classes))
     sub = out[keep].astype(np.float32, copy=False)
-    return Candidates(sub[:, :4].copy(), sub[:, 4].copy(), cls[keep].astype(np.int64))
+    ids = cls[keep].astype(np.int64)
+    if score_map is not None:
+        mapped = score_map.classes(ids).astype(np.int64)
+        sub, ids = sub[mapped >= 0], mapped[mapped >= 0]
+    return Candidates(sub[:, :4].copy(), sub[:, 4].copy(), ids)
 
 
 def nms(

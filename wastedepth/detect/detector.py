@@ -124,7 +124,7 @@ class Detector:
     Attributes:
         model_id: ``<file stem>@<sha256 prefix>``.
         names: the model's class names (index = class id); with a ``class_map`` the detections
-            carry the map's names instead.
+            carry the map's names instead (:attr:`output_names`).
         family: the model family (``"yolov5"``, ``"yolov8"``, ``"yolov8-seg"``, ``"yolox"``, ...).
         provider: the onnxruntime execution provider actually used.
         precision: ``"fp32"`` or ``"fp16"`` as really computed (``precision_note``: why not fp16).
@@ -152,7 +152,8 @@ class Detector:
         self.iou_threshold = float(iou_threshold)
         self.max_det = int(max_det)
         self.last_timing_ms: dict[str, float] = {}
-        self.class_map: ClassMap | None = None
+        self._class_map: ClassMap | None = None
+        self._score_map = None
         # Batch tensors, reused (each grown to the largest batch it held): a fresh 3.7 MB an
         # image costs its page faults on every call (pre-processing 2.9-4.0 ms an image at
         # batch 8 fresh against 2.2-2.7 reused, measured here). A pool, not one tensor, so
@@ -191,7 +192,8 @@ class Detector:
             input_size: (h, w) for models with a dynamic input size and no ``imgsz`` metadata.
             intra_op_threads: onnxruntime threads per operator (default: onnxruntime's choice).
             class_map: rename the model's classes (``"bottle=plastic,cup=carton"`` or a
-                :class:`ClassMap`) and drop the classes it does not name.
+                :class:`ClassMap`) and drop the classes it does not name; it acts on each box's
+                class scores before its top class and NMS (:mod:`wastedepth.detect.classmap`).
         """
         # onnxruntime (under runtime) loads with the first model, not with wastedepth.detect:
         # decoding, names and the CLI's parser need none of it.
@@ -231,6 +233,21 @@ class Detector:
         )
         det.class_map = class_map
         return det
+
+    @property
+    def class_map(self) -> ClassMap | None:
+        """The class map acting on the scores (None: the model's own classes)."""
+        return self._class_map
+
+    @class_map.setter
+    def class_map(self, class_map: ClassMap | None) -> None:
+        self._class_map = class_map
+        self._score_map = None if class_map is None else class_map.score_map(self.names)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """The class names of the detections: the class map's, else the model's."""
+        return self.names if self._class_map is None else self._class_map.names
 
     @property
     def family(self) -> str:
@@ -370,7 +387,7 @@ class Detector:
     def finish(self, batch: PreparedBatch, outs: Sequence[np.ndarray]) -> list[Detections]:
         """Decode :meth:`infer` 's outputs into each image's detections, boxes in its pixels."""
         t0 = time.perf_counter()
-        decoded = self.layout.decode_batch(list(outs), self.conf_threshold)
+        decoded = self.layout.decode_batch(list(outs), self.conf_threshold, self._score_map)
         results = [
             self._postprocess(cands, protos, tf)
             for (cands, protos), tf in zip(decoded, batch.transforms, strict=True)
@@ -399,5 +416,4 @@ class Detector:
 
     def _postprocess(self, cands, protos, tf: Transform) -> Detections:
         kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms)
-        dets = decode.to_detections(kept, tf, self.names, protos)
-        return dets if self.class_map is None else self.class_map.apply(dets)
+        return decode.to_detections(kept, tf, self.output_names, protos)

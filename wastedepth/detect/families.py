@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wastedepth.detect import decode
+from wastedepth.detect.classmap import ScoreMap
 from wastedepth.detect.preprocess import LETTERBOX_CENTRE, LETTERBOX_TOPLEFT, RESIZE, PreprocessSpec
 from wastedepth.errors import ModelError
 
@@ -65,36 +66,47 @@ class Layout:
     def has_masks(self) -> bool:
         return self.proto_output >= 0
 
-    def decode(self, outs: Sequence[np.ndarray], conf_threshold: float):
-        """One image's outputs (batch dimension removed) -> (Candidates, prototypes or None)."""
-        f, c = self.family, self.num_classes
+    def decode(
+        self,
+        outs: Sequence[np.ndarray],
+        conf_threshold: float,
+        score_map: ScoreMap | None = None,
+    ):
+        """One image's outputs (batch dimension removed) -> (Candidates, prototypes or None);
+        with a ``score_map``, candidates of the map's classes (see :mod:`decode`)."""
+        f, c, m = self.family, self.num_classes, score_map
         protos = outs[self.proto_output] if self.has_masks else None
         if f in ("yolov5", "yolov5-seg"):
-            return decode.decode_yolov5(outs[self.det_output], c, conf_threshold), protos
+            return decode.decode_yolov5(outs[self.det_output], c, conf_threshold, m), protos
         if f in ("yolov8", "yolov8-seg"):
-            return decode.decode_yolov8(outs[self.det_output], c, conf_threshold), protos
+            return decode.decode_yolov8(outs[self.det_output], c, conf_threshold, m), protos
         if f == "yolo-end2end":
-            return decode.decode_end2end(outs[self.det_output], c, conf_threshold), None
+            return decode.decode_end2end(outs[self.det_output], c, conf_threshold, m), None
         if f == "yolox":
             return decode.decode_yolox(
-                outs[self.det_output], c, conf_threshold, self.input_hw, self.strides
+                outs[self.det_output], c, conf_threshold, self.input_hw, self.strides, m
             ), None
         cls = [outs[i] for i in self.cls_outputs]
         dis = [outs[i] for i in self.dis_outputs]
-        return decode.decode_nanodet(cls, dis, conf_threshold, self.input_hw, self.strides), None
+        return decode.decode_nanodet(cls, dis, conf_threshold, self.input_hw, self.strides, m), None
 
-    def decode_batch(self, outs: Sequence[np.ndarray], conf_threshold: float) -> list:
+    def decode_batch(
+        self,
+        outs: Sequence[np.ndarray],
+        conf_threshold: float,
+        score_map: ScoreMap | None = None,
+    ) -> list:
         """A batch's outputs (batch dimension first) -> per image (Candidates, prototypes or
         None), as :meth:`decode` gives image by image; the YOLO layouts' score pre-filter runs
         over the whole batch at once."""
-        f, c, n = self.family, self.num_classes, len(outs[0])
+        f, c, n, m = self.family, self.num_classes, len(outs[0]), score_map
         protos = outs[self.proto_output] if self.has_masks else [None] * n
         if f in ("yolov5", "yolov5-seg"):
-            cands = decode.decode_yolov5_batch(outs[self.det_output], c, conf_threshold)
+            cands = decode.decode_yolov5_batch(outs[self.det_output], c, conf_threshold, m)
         elif f in ("yolov8", "yolov8-seg"):
-            cands = decode.decode_yolov8_batch(outs[self.det_output], c, conf_threshold)
+            cands = decode.decode_yolov8_batch(outs[self.det_output], c, conf_threshold, m)
         else:
-            return [self.decode([o[b] for o in outs], conf_threshold) for b in range(n)]
+            return [self.decode([o[b] for o in outs], conf_threshold, m) for b in range(n)]
         return list(zip(cands, protos, strict=True))
 
 
