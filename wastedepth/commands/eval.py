@@ -1,7 +1,11 @@
-"""``wastedepth eval``: the paper's experiments in simulation and depth accuracy on real data.
+"""``wastedepth eval``: the paper's experiments in simulation, depth accuracy on real data, and
+the detector's COCO metrics on real labelled images.
 
 Writes a results folder (CSV/JSON tables, PNG plots) and prints a summary table; with
 ``--report`` also writes the results page (Markdown) and copies its pictures next to it.
+``--part detector --data DATA.yaml`` measures a detector (``--model``, default the bundled one)
+on a user's own labelled images (YOLO data.yaml or COCO json): ``detector.json``, the
+precision-recall plot and an overlay contact sheet in the results folder.
 """
 
 from __future__ import annotations
@@ -10,20 +14,24 @@ import argparse
 import os
 from pathlib import Path
 
+from wastedepth.errors import WastedepthError
+
 NAME = "eval"
 HELP = (
-    "evaluate depth accuracy: the paper's experiments in simulation, KITTI, the litter frame, "
-    "the real RGB-D frames"
+    "evaluate depth accuracy (the paper's experiments in simulation, KITTI, the litter frame, "
+    "the real RGB-D frames) and the detector on labelled images (--part detector)"
 )
 ORDER = 60
 SUITES = {
-    "all": ("paper", "kitti", "litter", "rgbd"),
+    "all": ("paper", "kitti", "litter", "rgbd", "detector"),
     "paper": ("paper",),
     "kitti": ("kitti",),
     "litter": ("litter",),
     "rgbd": ("rgbd",),
-    "real": ("kitti", "litter", "rgbd"),
+    "detector": ("detector",),
+    "real": ("kitti", "litter", "rgbd", "detector"),
 }
+SPLITS = ("train", "val", "valid", "test")
 
 
 def _default_data() -> Path:
@@ -35,7 +43,12 @@ def _default_data() -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--suite", choices=sorted(SUITES), default="all", help="which parts to run (default: all)"
+        "--part",
+        "--suite",
+        dest="suite",
+        choices=sorted(SUITES),
+        default="all",
+        help="which parts to run (default: all)",
     )
     parser.add_argument(
         "--out", type=Path, default=Path("results"), help="results folder (default: results/)"
@@ -45,7 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="shared data folder with kitti_object_samples/ and vlp16_camera_epvelasco/ "
-        "(default: $WASTEDEPTH_SHARED_DATA or ../shared/data beside the checkout)",
+        "(default: $WASTEDEPTH_SHARED_DATA or ../shared/data beside the checkout); with "
+        "--part detector: the labelled images, a data.yaml (YOLO layout) or a COCO .json "
+        "(default: the litter photos of the shared data folder)",
     )
     parser.add_argument(
         "--quick",
@@ -71,6 +86,96 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write the results page here, its pictures in an img/ folder beside it",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    det = parser.add_argument_group("detector part (--part detector)")
+    det.add_argument(
+        "--split",
+        default="test,val",
+        help="the splits measured together, comma-separated (default: test,val)",
+    )
+    det.add_argument(
+        "--conf",
+        type=float,
+        default=0.25,
+        help="operating confidence of recall, precision and false boxes per image (default "
+        "0.25); the AP uses every detection down to 0.001",
+    )
+    det.add_argument(
+        "--class-map",
+        default=None,
+        metavar="DATA_CLASS=MODEL_CLASS,...",
+        help="the data set's classes renamed into the model's, for the per-class numbers "
+        "(default for the litter photos: the map of wastedepth.eval.detector; else the classes "
+        "both name; class-agnostic numbers need none)",
+    )
+    det.add_argument(
+        "--names", default=None, help="the model's class names, where its file has none"
+    )
+    det.add_argument(
+        "--model-class-map",
+        default=None,
+        metavar="MODEL_CLASS=CLASS,...",
+        help="the detector's own class map, as `wastedepth detect --class-map` (a COCO model's "
+        "classes renamed into waste classes, acting on the scores)",
+    )
+    det.add_argument(
+        "--combine",
+        choices=("max", "sum"),
+        default="max",
+        help="how --model-class-map combines the scores of classes mapped together (default max)",
+    )
+
+
+def detector_config(args: argparse.Namespace, shared: Path, data: Path | None):
+    """The detector part's :class:`~wastedepth.eval.detector.DetectorEvalConfig` from the flags,
+    each checked before any work (InputError / ConfigError naming the flag): on ``data``, else
+    the litter photos of the ``shared`` folder (None when they are not there and the part runs
+    with others: it is skipped with a note)."""
+    from wastedepth.detect.classmap import ClassMap
+    from wastedepth.detect.detector import resolve_model_path
+    from wastedepth.errors import InputError
+    from wastedepth.eval import detector as deteval
+
+    if not 0.0 < args.conf <= 1.0:
+        raise InputError(f"--conf: expected a confidence in (0, 1], got {args.conf:g}")
+    splits = tuple(s.strip() for s in args.split.split(",") if s.strip())
+    bad = [s for s in splits if s not in SPLITS]
+    if not splits or bad:
+        raise InputError(f"--split: expected splits of {', '.join(SPLITS)}, got {args.split!r}")
+    for flag, text in (
+        ("--class-map", args.class_map),
+        ("--model-class-map", args.model_class_map),
+    ):
+        if text is not None:
+            try:
+                ClassMap.parse(text)
+            except WastedepthError as e:
+                raise type(e)(str(e).replace("--class-map", flag)) from None
+    if args.model is not None:
+        resolve_model_path(args.model)
+    if data is None:
+        if not (shared / deteval.LITTER_FOLDER).is_dir():
+            if args.suite != "detector":
+                return None
+            raise InputError(
+                f"--data: no data.yaml given and {shared / deteval.LITTER_FOLDER} is not there"
+            )
+        data = deteval.litter_data_yaml(shared, args.out)
+        class_map = args.class_map or (None if args.model_class_map else deteval.LITTER_CLASS_MAP)
+    else:
+        if not data.exists():
+            raise InputError(f"--data: {data}: no such file")
+        class_map = args.class_map
+    return deteval.DetectorEvalConfig(
+        data=data,
+        model=args.model,
+        splits=splits,
+        conf=args.conf,
+        class_map=class_map,
+        names=args.names,
+        model_class_map=args.model_class_map,
+        combine=args.combine,
+        limit=deteval.QUICK_IMAGES if args.quick else None,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,14 +184,20 @@ def run(args: argparse.Namespace) -> int:
     from wastedepth.eval.suite import EvalConfig
     from wastedepth.eval.suite import run as run_suite
 
+    detector_only = args.suite == "detector"
+    shared = _default_data() if detector_only else (args.data or _default_data())
+    detector = None
+    if "detector" in SUITES[args.suite]:
+        detector = detector_config(args, shared, args.data if detector_only else None)
     cfg = EvalConfig(
         out=args.out,
-        data=args.data or _default_data(),
+        data=shared,
         parts=SUITES[args.suite],
         quick=args.quick,
         progress=not args.no_progress,
         use_detector=not args.no_detector,
         model=args.model,
+        detector=detector,
     )
     res = run_suite(cfg)
     print_summary(res)

@@ -71,6 +71,41 @@ def cocoeval_stats(
     """pycocotools' 12 summary numbers (AP, AP50, AP75, AP small/medium/large, AR@1/10/100, AR
     small/medium/large), class-agnostic, over every class, or for one ``category`` id alone.
     NaN where there is no object to measure (pycocotools' -1)."""
+    ev = _cocoeval(truths, dets, num_classes, agnostic, category, max_dets)
+    stats = np.asarray(ev.stats, float)
+    stats[stats < 0] = np.nan
+    return stats
+
+
+def pr_curve(
+    truths: Sequence[ImageTruth],
+    dets: Sequence[ImageDetections],
+    num_classes: int,
+    agnostic: bool = True,
+    category: int | None = None,
+    iou: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """pycocotools' interpolated precision at its 101 recall points, at IoU ``iou`` (one of
+    0.50, 0.55, ..., 0.95), all areas, 100 detections an image, averaged over the classes as its
+    AP is: ``(recall (101,), precision (101,), score (101,))``, precision NaN past the highest
+    recall reached and ``score`` the detection score at which each recall is reached (NaN there
+    too). The mean of ``precision`` (NaN as 0) is the AP at that IoU."""
+    ev = _cocoeval(truths, dets, num_classes, agnostic, category, 100)
+    t = int(np.argmin(np.abs(ev.params.iouThrs - iou)))
+    prec = ev.eval["precision"][t, :, :, 0, -1]  # (R, K): all areas, the largest maxDets
+    score = ev.eval["scores"][t, :, :, 0, -1]
+    valid = prec > -1
+    with np.errstate(invalid="ignore"):
+        p = np.where(valid, prec, 0).sum(1) / np.maximum(valid.sum(1), 1)
+        s = np.where(valid, score, 0).sum(1) / np.maximum(valid.sum(1), 1)
+    # pycocotools fills precision past the highest recall with 0; it is "not reached" here
+    reached = (prec > 0).any(1)
+    p[~reached], s[~reached] = np.nan, np.nan
+    return np.asarray(ev.params.recThrs, float), p, s
+
+
+def _cocoeval(truths, dets, num_classes: int, agnostic: bool, category: int | None, max_dets):
+    """A COCOeval run over the images (evaluated, accumulated and summarised, quietly)."""
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
@@ -93,9 +128,7 @@ def cocoeval_stats(
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
-    stats = np.asarray(ev.stats, float)
-    stats[stats < 0] = np.nan
-    return stats
+    return ev
 
 
 def operating_point(

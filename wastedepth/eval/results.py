@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from wastedepth.eval.metrics import write_csv
 from wastedepth.eval.plots import save_png
 
-PARTS = ("paper", "kitti", "litter", "rgbd")
+PARTS = ("paper", "kitti", "litter", "rgbd", "detector")
 PAPER_AVERAGE_40 = 0.0298  # the paper's Table 3: average of the 40%-shrunk box, 0.0298 +- 0.0544 m
 SIM_GOAL_M = 0.02
 KITTI_GOAL_RATIO = 5.0
@@ -37,6 +38,9 @@ class EvalConfig:
     progress: bool = True
     use_detector: bool = True
     model: Path | None = None  # detector for the simulation (default: the bundled model)
+    # the detector part's evaluation (a DetectorEvalConfig; default: the litter set's test +
+    # valid under ``data`` with ``model``)
+    detector: Any = None
 
 
 @dataclass

@@ -9,11 +9,13 @@ The results folder (``results/`` by default) holds:
 
 Parts: ``paper`` (experiments 1-3 and the overall Table 3 in simulation), ``kitti`` (real
 LiDAR on KITTI), ``litter`` (the real VLP-16 litter frame), ``rgbd`` (camera-only depth on the
-real RealSense and TUM frames, hand-labelled boxes, no ground truth). ``--quick`` runs every
+real RealSense and TUM frames, hand-labelled boxes, no ground truth), ``detector`` (the
+detector's COCO metrics on real labelled photos). ``--quick`` runs every
 code path on a tiny subset (for the tests); its numbers are not meant to be quoted.
 
 The parts live in :mod:`~wastedepth.eval.suite_paper`, :mod:`~wastedepth.eval.suite_kitti`,
-:mod:`~wastedepth.eval.suite_litter` and :mod:`~wastedepth.eval.suite_rgbd`: each runs its
+:mod:`~wastedepth.eval.suite_litter`, :mod:`~wastedepth.eval.suite_rgbd` and
+:mod:`~wastedepth.eval.suite_detector`: each runs its
 experiment and adds its tables, figures and headline numbers to the :class:`Results`.
 """
 
@@ -26,6 +28,7 @@ from collections.abc import Callable
 from wastedepth.eval.metrics import write_json
 from wastedepth.eval.results import PARTS, EvalConfig, Results
 from wastedepth.eval.runner import methods_available
+from wastedepth.eval.suite_detector import detector_part
 from wastedepth.eval.suite_kitti import kitti_part
 from wastedepth.eval.suite_litter import litter_part
 from wastedepth.eval.suite_paper import paper_part, start_paper
@@ -51,6 +54,7 @@ def run(cfg: EvalConfig) -> Results:
         "kitti": kitti_part,
         "litter": litter_part,
         "rgbd": rgbd_part,
+        "detector": detector_part,
     }
     started = start_paper(cfg, methods) if "paper" in cfg.parts else None
     by_part: dict[str, Results] = {}
