@@ -150,6 +150,7 @@ def _size_of(boxes: np.ndarray) -> np.ndarray:
 def _numbers(truths, dets, num_classes: int, conf: float, agnostic: bool, category=None) -> dict:
     s = cocoeval_stats(truths, dets, num_classes, agnostic, category)
     op = operating_point(truths, dets, conf, agnostic, category)
+    op["objects"] = int(op["objects"])
     return {
         "AP50": s[1],
         "AP50_95": s[0],

@@ -6,7 +6,8 @@ depend on numbers (which method is best where, whether the paper's 40 % finding 
 recommended default) are computed here from those numbers rather than typed in. This module
 writes the frame of the page (summary, recommendation, definitions, limits);
 :mod:`~wastedepth.eval.report_sim` and :mod:`~wastedepth.eval.report_real` write the sections
-of the simulated and the real data.
+of the simulated and the real data, :mod:`~wastedepth.eval.report_detector` the detector's on
+real images.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from wastedepth.eval.bootstrap import ci_text
 from wastedepth.eval.metrics import as_float
 from wastedepth.eval.plot_draw import PNG_COMPRESSION
 from wastedepth.eval.report_account import account, rgbd_section
+from wastedepth.eval.report_detector import detector_section
 from wastedepth.eval.report_format import md_table, table_rows
 from wastedepth.eval.report_real import real_data_sections
 from wastedepth.eval.report_sim import simulation_sections
@@ -50,6 +52,9 @@ PAGE_FIGURES = (
     ("litter_overlay", 700),
     ("rgbd_rgbd_realsense_6dposeannotator", 640),
     ("rgbd_rgbd_open3d_testdata", 640),
+    ("detector_pr", 760),
+    ("detector_sheet", 1000),
+    ("detector_rgbd", 640),
 )
 
 
@@ -259,6 +264,7 @@ def render(res: Results, copied: dict) -> str:
     L += simulation_sections(res, copied, methods, sb)
     L += real_data_sections(res, copied, methods, best)
     L += rgbd_section(res, copied, default)
+    L += detector_section(res, copied)
     add("## Limits\n")
     add(
         "- The simulator is not the world: its depth noise, dropout and LiDAR model follow datasheets, and its "

@@ -48,8 +48,9 @@ def detector_part(cfg: EvalConfig, res: Results, methods, default) -> None:
     res.data["detector"] = [out]
     res.table("detector_per_class", out["per_class"])
     res.figure("detector_pr", deteval.pr_figure([(out["model_id"], out)], dcfg.conf))
-    res.figure("detector_sheet", deteval.contact_sheet(frames, dcfg.conf))
-    real = rgbd_overlays(cfg, dcfg)
+    width = 200 if cfg.quick else 320  # --quick: the code path, small pictures
+    res.figure("detector_sheet", deteval.contact_sheet(frames, dcfg.conf, width=width))
+    real = rgbd_overlays(cfg, dcfg, 2 * width)
     if real is not None:
         res.figure("detector_rgbd", real)
     a = out["agnostic"]
@@ -74,7 +75,9 @@ def detector_part(cfg: EvalConfig, res: Results, methods, default) -> None:
         )
 
 
-def rgbd_overlays(cfg: EvalConfig, dcfg: deteval.DetectorEvalConfig) -> np.ndarray | None:
+def rgbd_overlays(
+    cfg: EvalConfig, dcfg: deteval.DetectorEvalConfig, width: int = 640
+) -> np.ndarray | None:
     """The detector's boxes at ``dcfg.conf`` on the real RGB-D frames, the hand-labelled boxes
     of ``tests/data/real_rgbd_boxes.json`` in green (None without the frames)."""
     from wastedepth.detect import Detector
@@ -101,5 +104,5 @@ def rgbd_overlays(cfg: EvalConfig, dcfg: deteval.DetectorEvalConfig) -> np.ndarr
     for name, path in paths.items():
         rgb = read_image_rgb(path)
         truth = np.array([b["xyxy"] for b in boxes.get(name, [])], float).reshape(-1, 4)
-        imgs.append(deteval.overlay(rgb, truth, det.detect(rgb), dcfg.conf, width=640))
+        imgs.append(deteval.overlay(rgb, truth, det.detect(rgb), dcfg.conf, width))
     return stack(imgs)
