@@ -299,6 +299,10 @@ def test_eval_quick_end_to_end(tmp_path, shared_data):
         assert col in header, col
     text = page.read_text()
     assert "Table 3" in text and "img/eval_" in text
+    # The detector part on real photos: its JSON, and the page's section read from it.
+    det = json.loads((out / "detector.json").read_text())
+    assert det["images"] == 6 and "## Real images" in text
+    assert f"`{det['model_id']}`" in text and "img/eval_detector_sheet.png" in text
     assert text.index("What holds on real data") < text.index("## Summary")
     assert all((page.parent / p).exists() for p in _linked_images(text))
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 from wastedepth.eval.detector import GOALS, SIZES
 from wastedepth.eval.report_format import image, md_table
@@ -46,7 +47,8 @@ def detector_section(res: Results, copied: dict) -> list[str]:
     add("## Real images: the detector on real litter photos\n")
     add(
         f"`{d['model_id']}` ({d['family']}, classes {', '.join(d['model_classes'])}) through the "
-        f"runtime the services use, on the {' + '.join(d['splits'])} splits of `{d['data']}` "
+        f"runtime the services use, on the {' + '.join(d['splits'])} splits of "
+        f"`{Path(d['data']).name}` "
         f"({d['images']} images, {d['objects']} objects). {d['metric']}: detections down to conf "
         f"{d['ap_conf']:g} for the AP; recall, precision and false boxes per image (detections "
         f"matching no object at IoU 0.5) at the operating conf {conf:g}. Class-agnostic is the "
