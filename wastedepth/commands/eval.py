@@ -160,7 +160,7 @@ def detector_config(args: argparse.Namespace, shared: Path, data: Path | None):
                 f"--data: no data.yaml given and {shared / deteval.LITTER_FOLDER} is not there"
             )
         data = deteval.litter_data_yaml(shared, args.out)
-        class_map = args.class_map or (None if args.model_class_map else deteval.LITTER_CLASS_MAP)
+        class_map = args.class_map or deteval.LITTER_CLASS_MAP
     else:
         if not data.exists():
             raise InputError(f"--data: {data}: no such file")
@@ -175,6 +175,7 @@ def detector_config(args: argparse.Namespace, shared: Path, data: Path | None):
         model_class_map=args.model_class_map,
         combine=args.combine,
         limit=deteval.QUICK_IMAGES if args.quick else None,
+        class_map_default=args.class_map is None,
     )
 
 

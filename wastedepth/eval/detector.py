@@ -89,6 +89,8 @@ class DetectorEvalConfig:
     combine: str = "max"
     limit: int | None = None
     sheet: int = 12
+    class_map_default: bool = False  # class_map is the data set's default: no per-class
+    # numbers (rather than an error) for a model without its classes
 
 
 def litter_data_yaml(shared: Path, out: Path) -> Path:
@@ -239,7 +241,11 @@ def evaluate(cfg: DetectorEvalConfig, progress: bool = False) -> dict:
         else ClassMap.parse(cfg.model_class_map, cfg.combine),
     )
     names = det.output_names
-    lut = label_lookup(data.names, names, cfg.class_map)
+    class_map = cfg.class_map
+    if cfg.class_map_default and class_map is not None:
+        if not set(ClassMap.parse(class_map).names) <= set(names):
+            class_map = None
+    lut = label_lookup(data.names, names, class_map)
     truths, dets, frames = [], [], []
     pick = set(np.linspace(0, len(items) - 1, min(cfg.sheet, len(items))).round().astype(int))
     with Progress(len(items), f"detector on {len(items)} images", enabled=progress) as bar:
@@ -263,7 +269,7 @@ def evaluate(cfg: DetectorEvalConfig, progress: bool = False) -> dict:
             "data": str(cfg.data),
             "dataset_classes": list(data.names),
             "splits": list(cfg.splits),
-            "class_map": cfg.class_map,
+            "class_map": class_map,
             "images": len(items),
             "objects": n_obj,
             "conf": cfg.conf,
