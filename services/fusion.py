@@ -34,7 +34,10 @@ On a network it does not trust (issue 11): what a message may cost is capped bef
 ``--history-mb``); a frame id is taken once (the first wins: ``duplicate_frame``), so is a
 detector's detection of one frame (``duplicate_detection``); a stamp outside
 ``--max-stamp-ahead`` / ``--max-stamp-behind`` of this host's clock is refused (``stamp_skew``);
-a detection naming a frame it does not match is refused (``frame_mismatch``); a calibration is
+a detection naming a frame it does not match is refused (``frame_mismatch``), one with a
+non-finite, empty or outside box or a score outside [0, 1] is refused before it takes its frame
+(``invalid``), and of one message at most ``--max-boxes`` boxes are fused, the best scored (the
+rest counted in ``boxes_capped``); a calibration is
 taken only from the calibration queryable of the robot's ingest (pinned by its Zenoh id), at
 most once per ``--calib-min-period``: a published one that differs only prompts that query
 (a robot with no calibration queryable: a published calibration once it has been the only one
@@ -98,7 +101,9 @@ from wastedepth.services.fusion_state import (
     Pending,
     StampWindow,
     WaitRules,
+    cap_boxes,
     choose_calibration,
+    detections_problem,
     plan_all,
     same_calibration,
     scan_wait_met,
@@ -160,6 +165,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=0.5,
         metavar="S",
         help="detections older than this mark objects stale (> 0; default 0.5 s)",
+    )
+    p.add_argument(
+        "--max-boxes",
+        type=int,
+        default=100,
+        metavar="N",
+        help="fuse at most the N best-scored boxes of a detection message; the rest are dropped "
+        "and counted (boxes_capped): a frame's cost stays bounded (default 100)",
     )
     p.add_argument(
         "--densify",
@@ -463,6 +476,17 @@ class FusionService:
             return
         if self.refuse_stamp(key, msg.stamp_ns):
             return
+        # Fully checked before it takes its frame or its detector's freshness: found invalid
+        # only when fused, it would have refused the real detections of that frame.
+        try:
+            why = detections_problem(
+                msg.boxes.to_numpy(), msg.scores.to_numpy(), msg.image_width, msg.image_height
+            )
+        except ValueError as e:
+            why = str(e)
+        if why is not None:
+            rt.rejects.count("invalid", f"{key}: frame {msg.frame_id!r}: {why}")
+            return
         entry = self.frames.get(msg.frame_id)
         if entry is not None and entry.stamp_ns != msg.stamp_ns:
             rt.rejects.count(
@@ -581,6 +605,10 @@ class FusionService:
         fused, has_depth = self.fused_for(pipe, entry, scan)
         t1 = time.perf_counter()
         dets = msg_to_detections(det)
+        ids = cap_boxes(dets.score, self.args.max_boxes)
+        if len(ids) < len(dets):
+            self.rt.count("boxes_capped", len(dets) - len(ids))
+            dets = dets[ids]
         est = pipe.estimate(
             fused, dets, masks=dets.masks, method=self.args.method, shrink=self.args.shrink
         )
@@ -596,6 +624,7 @@ class FusionService:
             scan=scan,
             times=times,
             now_ns=time.time_ns(),
+            ids=ids,
         )
         self.publish(msg, fused, dets)
 
@@ -759,6 +788,7 @@ def check_arguments(args: argparse.Namespace) -> None:
             raise ConfigError(f"{flag}: expected a finite number > 0, got {v}")
     for flag, n in (
         ("--history", args.history),
+        ("--max-boxes", args.max_boxes),
         ("--query-workers", args.query_workers),
         ("--query-backlog", args.query_backlog),
     ):

@@ -44,9 +44,12 @@ def _num(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def objects_from_estimate(est, dets, stale: bool = False) -> list[ObjectDepth]:
-    """One ObjectDepth per detection from the pipeline's ObjectDepths (NaN -> None)."""
+def objects_from_estimate(est, dets, stale: bool = False, ids=None) -> list[ObjectDepth]:
+    """One ObjectDepth per detection from the pipeline's ObjectDepths (NaN -> None); ``ids``
+    (one per detection) the indices of ``dets`` in their message, when fusion kept only some
+    (default: 0..N-1)."""
     labels = dets.labels
+    ids = range(len(dets)) if ids is None else [int(k) for k in ids]
     valid = np.asarray(est.valid)
     out = []
     for i in range(len(dets)):
@@ -54,7 +57,7 @@ def objects_from_estimate(est, dets, stale: bool = False) -> list[ObjectDepth]:
         xyz = est.xyz_m[i]
         out.append(
             ObjectDepth(
-                id=i,
+                id=ids[i],
                 class_id=int(dets.class_id[i]),
                 class_name=labels[i],
                 score=round(float(dets.score[i]), 4),
@@ -75,11 +78,22 @@ def objects_from_estimate(est, dets, stale: bool = False) -> list[ObjectDepth]:
 
 
 def objects_message(
-    robot: str, det, entry, est, dets, *, camera_depth: bool, scan, times: tuple, now_ns: int
+    robot: str,
+    det,
+    entry,
+    est,
+    dets,
+    *,
+    camera_depth: bool,
+    scan,
+    times: tuple,
+    now_ns: int,
+    ids=None,
 ) -> ObjectDepths:
     """The ObjectDepths of detections ``det`` (wire) / ``dets`` (arrays) fused with their frame
     ``entry`` and ``scan`` ((seq, scan) or None), estimated as ``est``; ``times`` is (received
-    ns, fusion ms, estimation ms) and ``now_ns`` the publication time."""
+    ns, fusion ms, estimation ms) and ``now_ns`` the publication time; ``ids``: the indices in
+    ``det`` of the boxes of ``dets`` (None: all of them)."""
     recv_ns, fusion_ms, estimate_ms = times
     return ObjectDepths(
         robot=robot,
@@ -90,7 +104,7 @@ def objects_message(
         model_id=det.model_id,
         method=est.method,
         shrink=float(est.shrink),
-        objects=objects_from_estimate(est, dets),
+        objects=objects_from_estimate(est, dets, ids=ids),
         camera_depth=camera_depth,
         lidar=scan is not None,
         lidar_seq=None if scan is None else scan[0],
@@ -159,7 +173,9 @@ def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str
             update={
                 "method": est.method,
                 "shrink": float(shrink),
-                "objects": objects_from_estimate(est, latest.dets, stale=msg.stale),
+                "objects": objects_from_estimate(
+                    est, latest.dets, stale=msg.stale, ids=[o.id for o in msg.objects]
+                ),
             }
         )
     objs = msg.objects

@@ -9,6 +9,9 @@
   per detector, so that a flood under one detector's id cannot push out its real detections,
   and taking one detection per detector and frame (the first).
 - :class:`StampWindow`: how far from the robot's clock a stamp may be before it is refused.
+- :func:`detections_problem`: why a detection message cannot be fused, found before it takes
+  its frame; :func:`cap_boxes`: the boxes of one message that fusion reads (the best
+  ``--max-boxes``), so that a message's cost is bounded whatever its box count.
 - :func:`choose_calibration`: which of the calibrations that the robot's ingest queryable (or
   anyone else) answered to take.
 
@@ -24,6 +27,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 from wastedepth.services.fusion_history import FrameEntry, FrameHistory, ScanHistory
 
 # How long after its arrival a detection waits for a camera frame that has not come yet.
@@ -72,6 +76,57 @@ class StampWindow:
         if -d > self.behind_ns:
             return f"stamp {-d / 1e9:.3f} s behind this clock (at most {self.behind_ns / 1e9:g})"
         return None
+
+
+def detections_problem(
+    boxes: np.ndarray, scores: np.ndarray, width: int, height: int
+) -> str | None:
+    """Why boxes (N, 4) xyxy and scores (N,) of an image ``width`` x ``height`` cannot be fused
+    (None when they can): a non-finite value, a score outside [0, 1], a box that is empty or
+    reaches outside the image (a detector clips its boxes to the image and drops empty ones).
+
+    Fusion asks this before a message takes its frame or makes its detector the current one:
+    a message found invalid only when fused would have refused the real one of that frame as a
+    duplicate (issue 24: 225 NaN-box messages blacked out objects for 14.6 s).
+    """
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    s = np.asarray(scores, np.float64).reshape(-1)
+    if not np.isfinite(b).all():
+        i = int(np.flatnonzero(~np.isfinite(b).all(axis=1))[0])
+        return f"box {i} has non-finite coordinates {b[i].tolist()}"
+    if not np.isfinite(s).all() or ((s < 0) | (s > 1)).any():
+        i = int(np.flatnonzero(~(np.isfinite(s) & (s >= 0) & (s <= 1)))[0])
+        return f"score {i} is {s[i]}: expected a number in [0, 1]"
+    bad = (
+        (b[:, 0] < 0)
+        | (b[:, 1] < 0)
+        | (b[:, 2] > width)
+        | (b[:, 3] > height)
+        | (b[:, 2] <= b[:, 0])
+        | (b[:, 3] <= b[:, 1])
+    )
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        return (
+            f"box {i} {b[i].tolist()}: expected 0 <= x1 < x2 <= {width}, "
+            f"0 <= y1 < y2 <= {height} (the image)"
+        )
+    return None
+
+
+def cap_boxes(scores: np.ndarray, max_boxes: int) -> np.ndarray:
+    """The indices (ascending) of the boxes fusion reads of a message with ``scores`` (N,): all
+    of them up to ``max_boxes``, else the ``max_boxes`` best scores (ties: the earlier box).
+
+    The per-frame work grows with the boxes (and the occlusion step with their overlaps); a
+    message of 1000 boxes, a buggy model's or an attacker's, must not cost what 1000 do. The
+    schema's ``max_boxes`` limit refuses more than that; this cap is below it.
+    """
+    n = len(scores)
+    if n <= max_boxes:
+        return np.arange(n)
+    best = np.argsort(-np.asarray(scores, np.float64), kind="stable")[:max_boxes]
+    return np.sort(best)
 
 
 @dataclass(eq=False)

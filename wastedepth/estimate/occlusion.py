@@ -64,6 +64,12 @@ OWN_SHARE = 0.5  # of those that j's cluster must hold for it to be j's own
 # AP75): which of two objects so boxed is in front, and owns a surface both read, is unknown.
 SAME_BOX_IOU = 0.75
 RING = 0.25  # of a box's width/height: the band around it that tells its surface from background
+# Bounds on one frame's work, far above a real frame (a handful of objects, each overlapping a
+# few): an object is read against at most MAX_OTHERS overlapping objects, the nearest, and a
+# round reads at most MAX_PAIRS (object, other) pairs (one pair costs a few array passes over
+# two regions); see refine.
+MAX_OTHERS = 8
+MAX_PAIRS = 48
 
 
 def _overlaps(box: np.ndarray, region: tuple[int, int, int, int]) -> bool:
@@ -81,6 +87,12 @@ def refine(
 ) -> tuple[list[Support | Status], np.ndarray]:
     """Each object's estimate without the pixels of the overlapping objects' own clusters.
 
+    Only overlapping pairs are read (:func:`overlapping`), each object against at most
+    :data:`MAX_OTHERS` of them (the nearest), and at most :data:`MAX_PAIRS` pairs per round
+    and frame: an object past that budget keeps its reading of the round before (and its
+    ``occluded`` is NaN, not assessed). A frame of a few objects never reaches either bound;
+    a message of hundreds of overlapping boxes costs a bounded time instead of minutes.
+
     Args:
         boxes: (N, 4) xyxy boxes of the frame's objects, pixels.
         pixels: each object's region pixels (or the Status of why it has none).
@@ -93,32 +105,42 @@ def refine(
     Returns:
         (estimates, occluded): the refined estimates (N,) and (N,) float64 fraction of each
         object's depth pixels that belong to nearer overlapping objects, NaN where the object
-        has no depth.
+        has no depth or was past the budget.
     """
     n = len(boxes)
     cur = list(first)
     occluded = np.full(n, np.nan)
-    for i, px in enumerate(pixels):
-        if isinstance(px, Pixels) and len(px.vals):
-            occluded[i] = 0.0
+    live = [isinstance(px, Pixels) and len(px.vals) > 0 for px in pixels]
+    near = overlapping(
+        np.asarray(boxes, np.float64).reshape(-1, 4),
+        [px.region if ok else None for px, ok in zip(pixels, live, strict=True)],
+    )
     for _ in range(ROUNDS):
         nxt = list(cur)
+        budget = MAX_PAIRS
         for i in range(n):
-            px = pixels[i]
-            if not isinstance(px, Pixels) or not len(px.vals):
+            if not live[i]:
                 continue
-            others = [
-                j
-                for j in range(n)
-                if j != i and isinstance(cur[j], Support) and _overlaps(boxes[j], px.region)
-            ]
+            px = pixels[i]
+            others = _nearest(
+                [
+                    j
+                    for j in near[i]
+                    if j != i
+                    and isinstance(cur[j], Support)
+                    and _not_behind(first[i], cur[j], params)
+                ],
+                cur,
+            )
             if not others:
                 continue
+            budget -= len(others)
+            if budget < 0:
+                break
             others = [
                 j
                 for j in others
-                if _not_behind(first[i], cur[j], params)
-                and _owns_its_cluster(pixels[j], cur[j], boxes[i], params)
+                if _owns_its_cluster(pixels[j], cur[j], boxes[i], params)
                 and not _keeps_shared(depth_m, boxes, i, j, cur, params)
             ]
             if not others:
@@ -128,10 +150,50 @@ def refine(
                 i, px, first[i], others, boxes, cur, support, params, depth_m, nested
             )
         cur = nxt
-    for i, px in enumerate(pixels):
-        if isinstance(px, Pixels) and len(px.vals) and isinstance(cur[i], Support):
-            occluded[i] = _hidden_share(i, px, cur, pixels, boxes, params)
+    budget = MAX_PAIRS
+    for i in range(n):
+        if not live[i]:
+            continue
+        if not isinstance(cur[i], Support):
+            occluded[i] = 0.0
+            continue
+        d = cur[i].depth_m
+        others = _nearest(
+            [j for j in near[i] if j != i and isinstance(cur[j], Support) and cur[j].depth_m < d],
+            cur,
+        )
+        budget -= len(others)
+        if budget < 0:
+            break
+        occluded[i] = _hidden_share(i, pixels[i], cur, pixels, boxes, params, others)
     return cur, occluded
+
+
+def overlapping(boxes: np.ndarray, regions: Sequence[tuple[int, int, int, int] | None]) -> list:
+    """For each region (None: none), the indices (ascending) of the ``boxes`` (N, 4) xyxy that
+    overlap it. The boxes are sorted by left edge once, and each region reads only those that
+    start left of its right edge: O(N log N) and the candidates, not N x N box tests."""
+    order = np.argsort(boxes[:, 0], kind="stable")
+    left = boxes[order, 0]
+    out = []
+    for r in regions:
+        if r is None:
+            out.append([])
+            continue
+        x0, y0, x1, y1 = r
+        c = order[: int(np.searchsorted(left, x1, side="left"))]
+        b = boxes[c]
+        out.append(np.sort(c[(b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0)]).tolist())
+    return out
+
+
+def _nearest(js: list[int], cur: list) -> list[int]:
+    """``js`` (ascending) cut to its :data:`MAX_OTHERS` nearest by current depth, in the same
+    order (ties keep the lower index, as the exclusions' nearest-first order does)."""
+    if len(js) <= MAX_OTHERS:
+        return js
+    keep = sorted(js, key=lambda k: cur[k].depth_m)[:MAX_OTHERS]
+    return sorted(keep)
 
 
 def _tol(p: RobustParams, depth_m: float) -> float:
@@ -161,15 +223,18 @@ def _hidden_share(
     pixels: Sequence[Pixels | Status],
     boxes: np.ndarray,
     p: RobustParams,
+    others: Sequence[int] | None = None,
 ) -> float:
     """The fraction of ``i``'s depth pixels that belong to a nearer overlapping object: inside
-    its box, in its depth cluster, and in front of ``i``'s (final) depth."""
+    its box, in its depth cluster, and in front of ``i``'s (final) depth. ``others``: the
+    objects to read (None: all of them)."""
     xs, ys = px.coords()
     vals = px.vals
     si: Support = cur[i]
     front = vals < si.depth_m - _tol(p, si.depth_m)
     hidden = np.zeros(len(vals), bool)
-    for j, sj in enumerate(cur):
+    for j in range(len(cur)) if others is None else others:
+        sj = cur[j]
         if j == i or not isinstance(sj, Support) or sj.depth_m >= si.depth_m:
             continue
         bx = boxes[j]

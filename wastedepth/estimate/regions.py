@@ -15,6 +15,7 @@ frame: x right, y down, z forward, metres.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -134,9 +135,16 @@ class Pixels:
     centroid: np.ndarray
 
     def coords(self) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) image columns and (n,) rows of ``vals``."""
+        """(n,) image columns and (n,) rows of ``vals`` (read-only; computed once: the
+        occlusion step asks for them once per pair of overlapping objects)."""
+        return self._coords
+
+    @cached_property
+    def _coords(self) -> tuple[np.ndarray, np.ndarray]:
         ys, xs = np.nonzero(self.sel)
-        return xs + self.region[0], ys + self.region[1]
+        xs, ys = xs + self.region[0], ys + self.region[1]
+        xs.flags.writeable = ys.flags.writeable = False
+        return xs, ys
 
     def without(self, drop: np.ndarray) -> Pixels:
         """The same region less the pixels ``drop`` (n,) bool marks."""
