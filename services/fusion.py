@@ -62,7 +62,7 @@ import threading
 import time
 
 from wastedepth.schemas import keys
-from wastedepth.schemas.convert import msg_to_calibration, msg_to_detections, msg_to_scan
+from wastedepth.schemas.convert import msg_to_calibration, msg_to_scan
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
@@ -86,7 +86,12 @@ from wastedepth.services.fusion_history import (
     ScanHistory,
     retained_bytes,
 )
-from wastedepth.services.fusion_objects import Latest, objects_message, stale_copy
+from wastedepth.services.fusion_objects import (
+    Latest,
+    estimate_detections,
+    objects_message,
+    stale_copy,
+)
 from wastedepth.services.fusion_query import (
     BoundedWorker,
     HotParams,
@@ -101,7 +106,6 @@ from wastedepth.services.fusion_state import (
     Pending,
     StampWindow,
     WaitRules,
-    cap_boxes,
     choose_calibration,
     detections_problem,
     plan_all,
@@ -604,14 +608,12 @@ class FusionService:
         t0 = time.perf_counter()
         fused, has_depth = self.fused_for(pipe, entry, scan)
         t1 = time.perf_counter()
-        dets = msg_to_detections(det)
-        ids = cap_boxes(dets.score, self.args.max_boxes)
-        if len(ids) < len(dets):
-            self.rt.count("boxes_capped", len(dets) - len(ids))
-            dets = dets[ids]
-        est = pipe.estimate(
-            fused, dets, masks=dets.masks, method=self.args.method, shrink=self.args.shrink
+        a = self.args
+        est, dets, ids = estimate_detections(
+            pipe, fused, det, max_boxes=a.max_boxes, method=a.method, shrink=a.shrink
         )
+        if len(ids) < det.boxes.shape[0]:
+            self.rt.count("boxes_capped", det.boxes.shape[0] - len(ids))
         t2 = time.perf_counter()
         times = (recv_ns, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
         msg = objects_message(

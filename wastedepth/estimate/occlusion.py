@@ -65,11 +65,13 @@ OWN_SHARE = 0.5  # of those that j's cluster must hold for it to be j's own
 SAME_BOX_IOU = 0.75
 RING = 0.25  # of a box's width/height: the band around it that tells its surface from background
 # Bounds on one frame's work, far above a real frame (a handful of objects, each overlapping a
-# few): an object is read against at most MAX_OTHERS overlapping objects, the nearest, and a
-# round reads at most MAX_PAIRS (object, other) pairs (one pair costs a few array passes over
-# two regions); see refine.
+# few; simulated scenes of up to 12 objects read at most 13 pairs of boxes of 10,000 pixels in
+# all): an object is read against at most MAX_OTHERS overlapping objects, the nearest, and a
+# round reads at most MAX_PAIRS (object, other) pairs, whose boxes hold at most
+# MAX_PAIR_PIXELS pixels in all (a pair costs a few array passes over its two boxes); see refine.
 MAX_OTHERS = 8
 MAX_PAIRS = 48
+MAX_PAIR_PIXELS = 2**20
 
 
 def _overlaps(box: np.ndarray, region: tuple[int, int, int, int]) -> bool:
@@ -88,9 +90,10 @@ def refine(
     """Each object's estimate without the pixels of the overlapping objects' own clusters.
 
     Only overlapping pairs are read (:func:`overlapping`), each object against at most
-    :data:`MAX_OTHERS` of them (the nearest), and at most :data:`MAX_PAIRS` pairs per round
-    and frame: an object past that budget keeps its reading of the round before (and its
-    ``occluded`` is NaN, not assessed). A frame of a few objects never reaches either bound;
+    :data:`MAX_OTHERS` of them (the nearest), and at most :data:`MAX_PAIRS` pairs of
+    :data:`MAX_PAIR_PIXELS` box pixels per round and frame (:class:`_Budget`): an object past
+    that budget keeps its reading of the round before (and its ``occluded`` is NaN, not
+    assessed). A frame of a few objects never reaches either bound;
     a message of hundreds of overlapping boxes costs a bounded time instead of minutes.
 
     Args:
@@ -115,9 +118,10 @@ def refine(
         np.asarray(boxes, np.float64).reshape(-1, 4),
         [px.region if ok else None for px, ok in zip(pixels, live, strict=True)],
     )
+    area = _areas(boxes, depth_m)
     for _ in range(ROUNDS):
         nxt = list(cur)
-        budget = MAX_PAIRS
+        budget = _Budget(area)
         for i in range(n):
             if not live[i]:
                 continue
@@ -134,8 +138,7 @@ def refine(
             )
             if not others:
                 continue
-            budget -= len(others)
-            if budget < 0:
+            if not budget.take(i, others):
                 break
             others = [
                 j
@@ -150,7 +153,7 @@ def refine(
                 i, px, first[i], others, boxes, cur, support, params, depth_m, nested
             )
         cur = nxt
-    budget = MAX_PAIRS
+    budget = _Budget(area)
     for i in range(n):
         if not live[i]:
             continue
@@ -162,8 +165,7 @@ def refine(
             [j for j in near[i] if j != i and isinstance(cur[j], Support) and cur[j].depth_m < d],
             cur,
         )
-        budget -= len(others)
-        if budget < 0:
+        if not budget.take(i, others):
             break
         occluded[i] = _hidden_share(i, pixels[i], cur, pixels, boxes, params, others)
     return cur, occluded
@@ -185,6 +187,32 @@ def overlapping(boxes: np.ndarray, regions: Sequence[tuple[int, int, int, int] |
         b = boxes[c]
         out.append(np.sort(c[(b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0)]).tolist())
     return out
+
+
+def _areas(boxes: np.ndarray, depth_m: np.ndarray | None) -> np.ndarray:
+    """(N,) pixels of each box, clipped to the image when its size is known."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    if depth_m is not None:
+        H, W = depth_m.shape
+        b = np.clip(b, 0, [W, H, W, H])
+    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+
+
+class _Budget:
+    """What is left of a round's :data:`MAX_PAIRS` pairs and :data:`MAX_PAIR_PIXELS` pixels."""
+
+    def __init__(self, area: np.ndarray):
+        self.area, self.pairs, self.pixels = area, MAX_PAIRS, float(MAX_PAIR_PIXELS)
+
+    def take(self, i: int, others: list[int]) -> bool:
+        """Spend the pairs of object ``i`` with ``others``; False (nothing spent) when they
+        exceed what is left: the round reads no more pairs."""
+        px = len(others) * self.area[i] + float(self.area[others].sum())
+        if len(others) > self.pairs or px > self.pixels:
+            return False
+        self.pairs -= len(others)
+        self.pixels -= px
+        return True
 
 
 def _nearest(js: list[int], cur: list) -> list[int]:
