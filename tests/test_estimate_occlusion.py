@@ -196,3 +196,135 @@ def test_half_occluded_can_of_paper_exp3(exp3, frame):
     # The carton in front keeps its own depth.
     carton = int(idx[3])
     assert abs(r.depth_m[carton] - fr.truth[3].depth_m) <= 0.05
+
+
+def _reference_refine(boxes, pixels, first, support, params, depth_m=None):
+    """The occlusion step as it was before its work was bounded (issue 24): every object
+    against every other, no budget. The reference the bounded one must equal on real frames."""
+    from wastedepth.estimate import occlusion as occ
+    from wastedepth.estimate.paper import Support
+    from wastedepth.estimate.regions import Pixels
+
+    n = len(boxes)
+    cur = list(first)
+    occluded = np.full(n, np.nan)
+    for i, px in enumerate(pixels):
+        if isinstance(px, Pixels) and len(px.vals):
+            occluded[i] = 0.0
+    for _ in range(occ.ROUNDS):
+        nxt = list(cur)
+        for i in range(n):
+            px = pixels[i]
+            if not isinstance(px, Pixels) or not len(px.vals):
+                continue
+            others = [
+                j
+                for j in range(n)
+                if j != i and isinstance(cur[j], Support) and occ._overlaps(boxes[j], px.region)
+            ]
+            others = [
+                j
+                for j in others
+                if occ._not_behind(first[i], cur[j], params)
+                and occ._owns_its_cluster(pixels[j], cur[j], boxes[i], params)
+                and not occ._keeps_shared(depth_m, boxes, i, j, cur, params)
+            ]
+            if not others:
+                continue
+            nested = {j for j in others if occ._region_inside(pixels[j], boxes[i], params)}
+            nxt[i] = occ._without_nearer(
+                i, px, first[i], others, boxes, cur, support, params, depth_m, nested
+            )
+        cur = nxt
+    for i, px in enumerate(pixels):
+        if isinstance(px, Pixels) and len(px.vals) and isinstance(cur[i], Support):
+            occluded[i] = occ._hidden_share(i, px, cur, pixels, boxes, params)
+    return cur, occluded
+
+
+def _random_frame(rng: np.random.Generator):
+    """A wall 8-12 m away before which 2-6 objects (20-120 px a side) stand at 1-7 m, each
+    detected by a box drawn a few pixels off; most objects after the first stand partly in
+    front of an earlier one, over its centre (the case the occlusion step is for). Half the
+    frames are read mostly by the LiDAR (the frustum method's 3D path), half by the camera."""
+    from wastedepth.types import SOURCE_LIDAR
+
+    d = np.full((480, 640), rng.uniform(8, 12), np.float32)
+    boxes, depths = [], []
+    for k in range(rng.integers(2, 7)):
+        w, h = rng.uniform(20, 120, 2)
+        if k and rng.random() < 0.7:  # in front of an earlier object, over its centre
+            j = int(rng.integers(k))
+            cx, cy = (boxes[j][0] + boxes[j][2]) / 2, (boxes[j][1] + boxes[j][3]) / 2
+            x0, y0 = cx - rng.uniform(0.1, 0.9) * w, cy - rng.uniform(0.1, 0.9) * h
+            z = depths[j] - rng.uniform(0.5, 2.0)
+        else:
+            x0, y0, z = rng.uniform(0, 560), rng.uniform(0, 400), rng.uniform(3, 7)
+        x0, y0 = max(x0, 0.0), max(y0, 0.0)
+        x1, y1, z = min(x0 + w, 640), min(y0 + h, 480), max(z, 0.8)
+        r = d[int(y0) : int(y1), int(x0) : int(x1)]
+        np.minimum(r, z, out=r)
+        boxes.append([x0, y0, x1, y1])
+        depths.append(z)
+    seen = np.clip(np.array(boxes) + rng.normal(0, 3, (len(boxes), 4)), 0, [640, 480, 640, 480])
+    d += rng.normal(0, 0.02, d.shape).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] = 0.0
+    src = np.full(d.shape, SOURCE_CAMERA, np.uint8)
+    if rng.random() < 0.5:
+        src[rng.random(d.shape) < 0.8] = SOURCE_LIDAR
+    src[d == 0] = 0
+    return FusedDepth(d, src), seen
+
+
+def test_bounded_occlusion_step_equals_the_reference_on_random_frames(monkeypatch):
+    """On frames of a few objects (what a detector sees) the bounded step never reaches its
+    bounds: every project method gives exactly what the unbounded reference gives."""
+    import wastedepth.estimate.core as core
+
+    rng = np.random.default_rng(24)
+    frames = [_random_frame(rng) for _ in range(16)]
+    fast = [estimate_methods(f, b, CAM, methods=ROBUST_METHODS) for f, b in frames]
+    monkeypatch.setattr(core, "refine", _reference_refine)
+    ref = [estimate_methods(f, b, CAM, methods=ROBUST_METHODS) for f, b in frames]
+    monkeypatch.setattr(core, "refine", lambda b, px, first, *a: (list(first), np.zeros(len(b))))
+    alone = [estimate_methods(f, b, CAM, methods=ROBUST_METHODS) for f, b in frames]
+    moved = 0
+    for got, want, unrefined in zip(fast, ref, alone, strict=True):
+        for m in ROBUST_METHODS:
+            for field in ("depth_m", "status", "n_points", "spread_m", "occluded", "confidence"):
+                np.testing.assert_array_equal(getattr(got[m], field), getattr(want[m], field))
+            moved += int(np.sum(np.abs(want[m].depth_m - unrefined[m].depth_m) > 0.1))
+    assert moved >= 10, f"the step moved only {moved} depths: the frames must test it"
+
+
+def test_occlusion_work_is_bounded_whatever_the_box_count():
+    """1000 overlapping boxes (a buggy model's or an attacker's): the step reads at most its
+    budget of pairs, each reading at most one re-estimate, instead of growing with N^2."""
+    from wastedepth.estimate import occlusion as occ
+    from wastedepth.estimate.regions import object_pixels, shrink_boxes
+
+    rng = np.random.default_rng(1)
+    fused, _ = _random_frame(rng)
+    xy = rng.uniform(0, 400, (1000, 2))
+    boxes = np.hstack([xy, xy + rng.uniform(60, 240, (1000, 2))]).clip(0, [640, 480, 640, 480])
+    regions = shrink_boxes(boxes, 0.4, 640, 480)
+    pixels = [object_pixels(fused, boxes[i], regions[i], None, True) for i in range(len(boxes))]
+    from wastedepth.estimate.robust import RobustParams, robust_support
+
+    params = RobustParams()
+    calls = [0]
+
+    def support(i, px):
+        calls[0] += 1
+        return robust_support("centre_cluster", px.vs, px.vals, px.srcs, params, box=boxes[i],
+                              region=px.region, sel=px.sel)  # fmt: skip
+
+    first = [support(i, px) for i, px in enumerate(pixels)]
+    calls[0] = 0
+    est, occluded = occ.refine(boxes, pixels, first, support, params, fused.depth_m)
+    assert calls[0] <= occ.ROUNDS * occ.MAX_PAIRS, calls[0]
+    assert len(est) == 1000 and np.isnan(occluded).sum() > 900  # past the budget: not assessed
+    assert occ.overlapping(boxes[:3], [None, regions[0]]) == [
+        [],
+        [j for j in range(3) if occ._overlaps(boxes[j], tuple(regions[0]))],
+    ]

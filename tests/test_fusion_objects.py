@@ -12,6 +12,7 @@ from wastedepth.schemas.messages import ObjectDepths
 from wastedepth.services.fusion_history import FrameEntry
 from wastedepth.services.fusion_objects import (
     Latest,
+    estimate_detections,
     objects_from_estimate,
     objects_message,
     parse_query_params,
@@ -136,3 +137,28 @@ def test_query_answer_reuses_recomputes_and_filters(fused):
     assert old.objects == [] and old.frame_id == msg.frame_id
     with pytest.raises(InputError, match="calibration"):
         query_answer(latest, {"method": "average"}, None, T0)
+
+
+def test_estimate_detections_fuses_the_best_boxes_and_keeps_their_ids(fused):
+    """A message over ``max_boxes`` is fused for its best-scored boxes only; each object keeps
+    the index of its box in the message, in what is published and in a recomputed answer."""
+    pipe, det, dets, f, full = fused
+    est, kept, ids = estimate_detections(pipe, f, det, max_boxes=2, method="median", shrink=0.4)
+    assert ids.tolist() == [0, 1] and len(kept) == 2
+    np.testing.assert_array_equal(est.depth_m, full.depth_m[:2])
+    flipped = det.model_copy(
+        update={"scores": det.scores.from_numpy(np.array([0.2, 0.5, 1.0], np.float32))}
+    )
+    est, kept, ids = estimate_detections(pipe, f, flipped, max_boxes=2, method="median", shrink=0.4)
+    assert ids.tolist() == [1, 2]
+    np.testing.assert_array_equal(kept.xyxy, dets.xyxy[1:])
+    entry = FrameEntry("f-0", 0, T0, None, 0.001)
+    msg = objects_message(
+        "r1", flipped, entry, est, kept, camera_depth=True, scan=None, times=(T0, 0.0, 0.0),
+        now_ns=T0, ids=ids,
+    )  # fmt: skip
+    assert [o.id for o in msg.objects] == [1, 2]
+    assert [o.box for o in msg.objects] == [tuple(map(float, b)) for b in dets.xyxy[1:]]
+    latest = Latest(msg, f, kept, 0.0)
+    again = decode(query_answer(latest, {"method": "average"}, pipe, T0)[0], ObjectDepths)
+    assert [o.id for o in again.objects] == [1, 2]

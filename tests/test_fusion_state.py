@@ -19,6 +19,8 @@ from wastedepth.services.fusion_state import (
     Hold,
     Pending,
     WaitRules,
+    cap_boxes,
+    detections_problem,
     nearer_scan_may_come,
     plan,
     plan_all,
@@ -331,3 +333,49 @@ def test_queue_hold_keeps_when_the_wait_began_and_is_bounded():
     assert q.hold(items[1], Hold("scan", T0 + 10**9)) is None
     assert q.hold(items[2], Hold("frame", T0 + 10**9)) is items[0]
     assert q.held() == 2
+
+
+@pytest.mark.parametrize(
+    "box, score, problem",
+    [
+        ([10, 10, np.nan, 50], 0.9, "non-finite"),
+        ([10, 10, np.inf, 50], 0.9, "non-finite"),
+        ([10, 10, 50, 50], np.nan, "score 1"),
+        ([10, 10, 50, 50], 1.5, "score 1"),
+        ([10, 10, 50, 50], -0.1, "score 1"),
+        ([-1, 10, 50, 50], 0.9, "box 1"),
+        ([10, 10, 641, 50], 0.9, "box 1"),
+        ([10, 10, 50, 481], 0.9, "box 1"),
+        ([50, 10, 50, 60], 0.9, "box 1"),  # empty
+        ([50, 60, 80, 10], 0.9, "box 1"),  # upside down
+    ],
+)
+def test_detections_problem_names_the_bad_box_or_score(box, score, problem):
+    boxes = np.array([[0, 0, 640, 480], box], np.float32)
+    why = detections_problem(boxes, np.array([0.5, score], np.float32), 640, 480)
+    assert why is not None and problem in why, why
+
+
+def test_detections_problem_accepts_boxes_in_the_image_and_the_empty_message():
+    boxes = np.array([[0, 0, 640, 480], [10.5, 20.25, 11, 21]], np.float32)
+    assert detections_problem(boxes, np.array([0.0, 1.0], np.float32), 640, 480) is None
+    assert detections_problem(np.zeros((0, 4), np.float32), np.zeros(0), 640, 480) is None
+
+
+def test_cap_boxes_keeps_the_best_scores_in_message_order():
+    scores = np.array([0.1, 0.9, 0.5, 0.9, 0.3], np.float32)
+    assert cap_boxes(scores, 5).tolist() == [0, 1, 2, 3, 4]
+    assert cap_boxes(scores, 10).tolist() == [0, 1, 2, 3, 4]
+    assert cap_boxes(scores, 3).tolist() == [1, 2, 3]
+    assert cap_boxes(scores, 1).tolist() == [1]  # a tie: the earlier box
+    assert cap_boxes(np.zeros(0, np.float32), 3).tolist() == []
+
+
+def test_a_queue_claims_a_frame_per_detector_not_for_every_detector():
+    """Detections of one frame are keyed by detector: another id's message (a flood of forged
+    ones under a made-up id) cannot take the frame from the real detector."""
+    q = DetectionQueue()
+    assert q.put(detections_message("f1", 1, detector_id="evil"), 1) is None
+    assert q.put(detections_message("f1", 1, detector_id="det"), 2) is None
+    assert q.put(detections_message("f1", 1, detector_id="det"), 3) == "duplicate"
+    assert sorted(p.det.detector_id for p in q.take(0)) == ["det", "evil"]
