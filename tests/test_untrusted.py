@@ -325,6 +325,108 @@ def test_frames_stamped_a_day_ahead_or_an_hour_behind_are_never_published(atk):
     assert r["stamp_skew"] >= 4, r
 
 
+def _status_of(atk: Attack, instance: str, since: float, field: str) -> dict:
+    last = [s for s in atk.status.since(since) if s.instance == instance]
+    return getattr(last[-1], field) if last else {}
+
+
+def _next_frames(atk: Attack, since: float, seen: set) -> list[CameraFrame]:
+    """The camera frames come after ``since`` (monotonic s) that are not in ``seen`` (frame
+    ids), waited for until there is one; they join ``seen``."""
+    got = atk.frames.wait(
+        lambda items: [m for t, m in items if t >= since and m.frame_id not in seen],
+        5,
+        "a new camera frame",
+        atk.p.logs,
+    )
+    seen.update(m.frame_id for m in got)
+    return got
+
+
+def test_a_1000_box_message_does_not_stall_fusion(atk, calm):
+    """Issue 24: one message of 1000 boxes (the schema's limit) held fusion for over 4 min and
+    grew it by 1 GB, 50 boxes for 13 s: the occlusion step read every pair of boxes. Now the
+    best --max-boxes (100) are fused, the rest counted, and the step's work is bounded."""
+    base_gap = atk.max_gap(*calm)
+    rng = np.random.default_rng(24)
+    t0 = time.monotonic()
+    seen: set[str] = set()
+    for _ in range(6):
+        frame = _next_frames(atk, t0, seen)[-1]
+        # Large boxes all over the image (most overlap most), random scores, under the
+        # detector's id on the newest frames, ahead of the detector's own (it infers first).
+        xy = rng.uniform(0, [W - 80, H - 80], (1000, 2))
+        boxes = np.hstack([xy, np.minimum(xy + rng.uniform(40, 400, (1000, 2)), [W, H])])
+        det = detections_message(frame.frame_id, frame.stamp_ns, boxes, robot=R, detector_id=DET)
+        det = det.model_copy(
+            update={"scores": det.scores.from_numpy(rng.uniform(0, 1, 1000).astype(np.float32))}
+        )
+        atk.put(keys.detections(R, DET), det)
+    capped = wait_for(
+        lambda: (
+            _status_of(atk, "fusion", t0, "counters").get("boxes_capped", 0) >= 900
+            and _status_of(atk, "fusion", t0, "counters")["boxes_capped"]
+        ),
+        30,
+        "a 1000-box message fused (boxes_capped counted)",
+        atk.p.logs,
+    )
+    t1 = time.monotonic()
+    atk.objects.wait(
+        lambda items: len([m for t, m in items if t > t1 and m.objects and not m.stale]) >= 5,
+        10,
+        "fresh objects after the attack",
+        atk.p.logs,
+    )
+    gap = atk.max_gap(t0, time.monotonic())
+    big = [m for m in atk.objects.since(t0) if len(m.objects) == 100]
+    est_ms = [round(m.latency.estimate_ms) for m in big]
+    print(f"1000 boxes: gap {gap:.2f} s ({base_gap:.2f} before), {capped} capped, {est_ms} ms")
+    limit = max(scaled(1.0), 3 * base_gap)
+    assert gap < limit, f"objects stopped for {gap:.1f} s (was minutes), limit {limit:.1f}"
+    assert big and all(0 <= o.id < 1000 for o in big[0].objects), "the capped message published"
+
+
+def test_a_nan_box_flood_does_not_black_out_objects(atk, calm):
+    """Issue 24: a detection with a NaN box took its frame before it was found invalid, so the
+    detector's own detections of that frame were refused as duplicate_detection (225 bad
+    messages in 15 s: no objects for 14.6 s). Each new frame gets NaN-box detections under the
+    detector's id and under another id, ahead of the detector's: all are refused as invalid
+    before they claim anything, and objects keep coming."""
+    base_gap = atk.max_gap(*calm)
+    before = len(atk.fresh(*calm)) / (calm[1] - calm[0])
+    t0 = time.monotonic()
+    dup0 = _status_of(atk, "fusion", calm[0], "rejected").get("duplicate_detection", 0)
+    nan = np.array([[10, 10, np.nan, 50], [100, 100, 200, np.inf]], np.float32)
+    sent, seen = 0, set()
+    deadline = t0 + 1.5
+    while time.monotonic() < deadline:
+        for f in _next_frames(atk, t0, seen):
+            for det_id in (DET, "evil"):
+                msg = detections_message(f.frame_id, f.stamp_ns, nan, robot=R, detector_id=det_id)
+                atk.put(keys.detections(R, det_id), msg)
+                sent += 1
+    t1 = time.monotonic()
+    during = len(atk.fresh(t0, t1)) / (t1 - t0)
+    gap = atk.max_gap(t0, t1)
+    # What fusion counted by then: its first status after the flood.
+    st = atk.status.wait(
+        lambda items: [m for t, m in items if t > t1 + 0.3 and m.instance == "fusion"],
+        10,
+        "fusion's status after the flood",
+        atk.p.logs,
+    )[-1]
+    dup = st.rejected.get("duplicate_detection", 0) - dup0
+    print(
+        f"NaN flood: {sent} sent, {before:.1f} -> {during:.1f} objects/s, longest gap {gap:.2f} s"
+    )
+    assert sent >= 12, sent
+    assert dup <= 2, f"{dup} real detections refused as duplicates (the bad ones took frames)"
+    assert during >= 0.5 * before, f"{during:.1f} objects/s under the flood, {before:.1f} before"
+    assert gap < max(scaled(1.0), 3 * base_gap), f"objects stopped for {gap:.1f} s (was 14.6)"
+    atk.wait_rejected("fusion", "invalid", sent, t0)  # each refused, before its frame
+
+
 def test_a_forged_second_queryable_is_warned_about(atk):
     forged = atk.p.client.session.declare_queryable(
         keys.query_objects(R),
