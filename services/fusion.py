@@ -296,6 +296,7 @@ class FusionService:
             busy_text=self.busy_text(),
             pipeline=self.current_pipeline,
             answer_before=self.answer_before(),
+            stale_after=args.stale_after,
         )
         self.answers = self.endpoint.answers
         self.query_worker = BoundedWorker(

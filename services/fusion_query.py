@@ -30,7 +30,13 @@ from collections import OrderedDict
 from collections.abc import Callable
 
 from wastedepth.schemas import keys
-from wastedepth.services.fusion_objects import QUERY_PARAMETERS, parse_query_params, query_answer
+from wastedepth.services.fusion_objects import (
+    QUERY_PARAMETERS,
+    Latest,
+    parse_query_params,
+    query_answer,
+    stale_copy,
+)
 
 from wastedepth.errors import InputError, WastedepthError
 
@@ -400,6 +406,11 @@ class QueryEndpoint:
     under way: usually one frame behind (67 ms at 15 FPS), rather than tens of ms more wait on
     a loaded machine.
 
+    With ``stale_after`` > 0 s (fusion: its ``--stale-after``), a query finding the latest
+    served that long ago, and not marked stale, is answered from its stale copy (``stale``
+    set), which is served from then on: the fusion worker that marks it stale may itself be
+    what is stuck (issue 24: one message held it for minutes while queries said fresh).
+
     ``pipeline()`` is the DepthPipeline that recomputes (None where there is none: fusion's
     query process only filters and encodes). ``count(name, n)`` counts ``queries``,
     ``recompute_cached``, ``recompute_before`` and ``queries_busy``.
@@ -415,18 +426,24 @@ class QueryEndpoint:
         busy_text: str,
         pipeline: Callable[[], object] = lambda: None,
         answer_before: float = 0.0,
+        stale_after: float = 0.0,
     ):
         self.robot, self.key = robot, keys.query_objects(robot)
         self._recompute, self._asked, self._count = recompute, asked, count
         self.busy_text, self._pipeline = busy_text, pipeline
-        self.answer_before = answer_before
+        self.answer_before, self.stale_after = answer_before, stale_after
         self.answers = AnswerCache()
         self.latest = None
+        self._serving = threading.Lock()  # serve() against the stale copy's swap
         # params_key -> (replies, when their latest stopped being the newest): earlier frames'.
         self._before: dict[tuple, tuple[list, float]] = {}
 
     def serve(self, latest) -> None:
         """Queries are answered from ``latest`` (a :class:`fusion_objects.Latest`) from now on."""
+        with self._serving:
+            self._serve(latest)
+
+    def _serve(self, latest) -> None:
         old = self.latest
         if self.answer_before and old is not None and not old.msg.stale:
             t = time.monotonic()  # when ``old`` stops being the newest
@@ -444,7 +461,7 @@ class QueryEndpoint:
         recomputes; InputError (a reply error) for a bad parameter or no objects yet."""
         check_query_params(req.params)
         p = parse_query_params(req.params)
-        latest = self.latest
+        latest = self.current()
         if latest is None:
             raise InputError(f"{self.robot}: no objects yet")
         self._count("queries", 1)
@@ -467,6 +484,29 @@ class QueryEndpoint:
             self._count("queries_busy", 1)
             raise QueryBusy(self.busy_text)
         return None
+
+    def current(self, now: float | None = None):
+        """The latest to answer from at ``now`` (monotonic s): the one served, or its stale
+        copy once it was served ``stale_after`` ago (see the class docstring)."""
+        latest = self.latest
+        if latest is None or not self.stale_after or latest.msg.stale:
+            return latest
+        now = time.monotonic() if now is None else now
+        if now - latest.published_mono <= self.stale_after:
+            return latest
+        with self._serving:
+            if self.latest is latest:  # else a newer one came meanwhile: answer from it
+                old = latest
+                self._serve(
+                    Latest(
+                        stale_copy(old.msg, time.time_ns()),
+                        old.fused,
+                        old.dets,
+                        old.published_mono,
+                        token=old.token,
+                    )
+                )
+            return self.latest
 
     def answer(self, latest, p: dict) -> list[tuple[str, bytes, str]]:
         """The replies answering ``p`` from ``latest`` (recomputed with :meth:`pipeline` when

@@ -17,7 +17,8 @@ fusion's status. It exits when the link closes: fusion stopped or was killed (``
 included); fusion restarts a process that died, after a backoff (``query_process_restarts``,
 logged).
 
-Messages, fusion -> process: ``("init", flags, robot, busy_text, answer_before, verbose)``,
+Messages, fusion -> process: ``("init", flags, robot, busy_text, answer_before, verbose,
+stale_after)``,
 ``("latest", token, payload)``, ``("answer", token, p, replies)``, ``("done", rid, replies,
 error, busy)``, ``("sync", n)``. Process -> fusion: ``("ready", zid)``, ``("asked", p)``,
 ``("recompute", rid, token, p)``, ``("counters", counters)``, ``("synced", n, counters)``.
@@ -147,7 +148,14 @@ class QueryServer:
     """The query process's state: the latest handed over, the answer cache, the counters, and
     the messages from fusion (:meth:`handle`)."""
 
-    def __init__(self, link: Link, robot: str, busy_text: str, answer_before: float = 0.0):
+    def __init__(
+        self,
+        link: Link,
+        robot: str,
+        busy_text: str,
+        answer_before: float = 0.0,
+        stale_after: float = 0.0,
+    ):
         self.link = link
         self.counters: Counter[str] = Counter()
         self._lock = threading.Lock()
@@ -159,6 +167,7 @@ class QueryServer:
             count=self.count,
             busy_text=busy_text,
             answer_before=answer_before,
+            stale_after=stale_after,
         )
         self.forwarder = Forwarder(link, self.endpoint.answers, self.count)
 
@@ -206,13 +215,20 @@ class QueryServer:
                 return
 
 
-def serve(link: Link, flags: dict, robot: str, busy_text: str, answer_before: float) -> int:
+def serve(
+    link: Link,
+    flags: dict,
+    robot: str,
+    busy_text: str,
+    answer_before: float,
+    stale_after: float = 0.0,
+) -> int:
     """Open the session (fusion's flags, listening nowhere), serve the queryable, and handle
     fusion's messages until the link closes. They are read from the start, so that the end of
     the link ends the process even while it waits for the router to take its session."""
     ns = argparse.Namespace(**flags)
     ns.cfg = [*(ns.cfg or []), "listen/endpoints:[]"]
-    server = QueryServer(link, robot, busy_text, answer_before)
+    server = QueryServer(link, robot, busy_text, answer_before, stale_after)
     gone = threading.Event()
     session_open = threading.Event()
 
@@ -248,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     link = Link(socket.socket(fileno=args.fd))
     try:
-        kind, flags, robot, busy_text, answer_before, verbose = link.recv()
+        kind, flags, robot, busy_text, answer_before, verbose, stale_after = link.recv()
     except EOFError:
         return 0
     setup_logging(verbose)
@@ -256,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("query process: expected init from fusion, got %r", kind)
         return 2
     try:
-        return serve(link, flags, robot, busy_text, answer_before)
+        return serve(link, flags, robot, busy_text, answer_before, stale_after)
     except WastedepthError as e:
         log.error("query process: %s", e)
         return 2
@@ -319,7 +335,10 @@ class QueryProcess:
         info: dict[str, str] | None = None,
     ):
         flags = {k: getattr(args, k, None) for k in TRANSPORT_FLAGS}
-        self._init = ("init", flags, args.robot, busy_text, answer_before, args.verbose)
+        stale_after = getattr(args, "stale_after", 0.0)
+        self._init = (
+            "init", flags, args.robot, busy_text, answer_before, args.verbose, stale_after
+        )  # fmt: skip
         self._info = info if info is not None else {}
         self.busy_text = busy_text
         self._recompute, self._answers, self._latest, self._count = (

@@ -162,3 +162,39 @@ def test_estimate_detections_fuses_the_best_boxes_and_keeps_their_ids(fused):
     latest = Latest(msg, f, kept, 0.0)
     again = decode(query_answer(latest, {"method": "average"}, pipe, T0)[0], ObjectDepths)
     assert [o.id for o in again.objects] == [1, 2]
+
+
+def test_a_query_finding_the_latest_old_answers_stale(fused):
+    """The fusion worker that republishes old objects as stale may be what is stuck (one
+    message held it for minutes while queries said ``stale: false``): the query endpoint, in
+    fusion or its query process, marks them stale itself once served ``stale_after`` ago."""
+    import time
+    from types import SimpleNamespace
+
+    from wastedepth.services.fusion_query import QueryEndpoint
+
+    msg = _message(fused)
+    ep = QueryEndpoint(
+        "r1",
+        recompute=lambda *a: False,
+        asked=lambda p: None,
+        count=lambda name, n: None,
+        busy_text="busy",
+        stale_after=0.5,
+    )
+    plain, as_json = SimpleNamespace(params={}), SimpleNamespace(params={"format": "json"})
+    now = time.monotonic()
+    ep.serve(Latest(msg, None, None, now))
+    assert decode(ep.on_query(plain)[0][1], ObjectDepths).stale is False
+    ep.serve(Latest(msg, None, None, now - 0.6))
+    old = decode(ep.on_query(plain)[0][1], ObjectDepths)
+    assert old.stale and all(o.stale for o in old.objects) and old.frame_id == msg.frame_id
+    assert decode_json(ep.on_query(as_json)[0][1], ObjectDepths).stale
+    ep.serve(Latest(msg, None, None, time.monotonic()))  # a new one: fresh again
+    assert decode(ep.on_query(plain)[0][1], ObjectDepths).stale is False
+    never = QueryEndpoint(
+        "r1", recompute=lambda *a: False, asked=lambda p: None, count=lambda name, n: None,
+        busy_text="busy",
+    )  # fmt: skip
+    never.serve(Latest(msg, None, None, now - 60))
+    assert decode(never.on_query(plain)[0][1], ObjectDepths).stale is False
