@@ -559,3 +559,23 @@ def test_clients_end_quietly_when_their_reader_goes(atk, cmd):
     assert out.returncode == 0, out.stderr
     assert "Traceback" not in out.stderr and "BrokenPipe" not in out.stderr, out.stderr
     assert out.stdout.count("\n") == 1 and out.stdout.startswith("{"), out.stdout
+
+
+def test_query_json_says_one_line_for_a_reply_it_cannot_decode(atk):
+    """Issue 24: ``query --json`` crashed with a UnicodeDecodeError traceback on a reply that
+    is not UTF-8; now it is one line naming the byte, as the table's bad replies are, exit 1."""
+    from harness import cli
+
+    robot = "forged"  # a robot no fusion serves: the forged queryable is its only answerer
+    forged = atk.p.client.session.declare_queryable(
+        keys.query_objects(robot), lambda q: q.reply(keys.query_objects(robot), b"\xff\xfe{}")
+    )
+    try:
+        out = cli("query", "--connect", atk.p.endpoint, "--robot", robot, "--json")
+    finally:
+        forged.undeclare()
+    assert out.returncode == 1 and out.stdout == "", out
+    assert out.stderr.strip().splitlines() == [
+        f"{keys.query_objects(robot)}: bad reply: msgpack: not UTF-8 JSON: byte 0xff at offset 0 "
+        "of 4"
+    ], out.stderr

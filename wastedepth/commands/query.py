@@ -163,6 +163,19 @@ def run(args: argparse.Namespace) -> int:
     return 0  # stdout's reader went away: nothing more to say
 
 
+def _reply_text(payload: bytes) -> str:
+    """A JSON reply's text; RejectedMessage naming the first bad byte when it is not UTF-8."""
+    from wastedepth.schemas.codec import RejectedMessage
+
+    try:
+        return bytes(payload).decode("utf-8")
+    except UnicodeDecodeError as e:
+        bad = bytes(payload)[e.start : e.start + 1].hex()
+        raise RejectedMessage(
+            "msgpack", f"not UTF-8 JSON: byte 0x{bad} at offset {e.start} of {len(payload)}"
+        ) from None
+
+
 def _run(args: argparse.Namespace) -> int:
     from wastedepth.schemas import keys
     from wastedepth.schemas.codec import RejectedMessage, decode_json
@@ -198,14 +211,16 @@ def _run(args: argparse.Namespace) -> int:
                     print(f"{r.key}: error: {r.error}", file=sys.stderr)
                     status = 1
                     continue
-                if args.json:
-                    print(r.payload.decode())
-                    continue
                 try:
-                    print(format_table(decode_json(r.payload, ObjectDepths)) + "\n")
+                    # Checked as the table is, so that --json never prints what is no
+                    # ObjectDepths, nor fails on a reply that is not UTF-8 (a forged one).
+                    text = _reply_text(r.payload)
+                    msg = decode_json(text, ObjectDepths)
                 except RejectedMessage as e:
                     print(f"{r.key}: bad reply: {e}", file=sys.stderr)
                     status = 1
+                    continue
+                print(text if args.json else format_table(msg) + "\n")
             sys.stdout.flush()
             if args.watch is None:
                 return status
