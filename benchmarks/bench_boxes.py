@@ -10,9 +10,11 @@ its occlusion step), the ObjectDepths message built and encoded. The fused depth
 once: fusion caches it per frame, whatever the box count.
 
 Messages: the scene's 10 ground-truth boxes (the baseline), and those 10 among 990 random boxes
-(random scores; 10-200 px, or up to the whole image with ``big``, overlapping), and 1000 copies
-of one box. Each message kind is timed in turn within a round, so machine load hits them alike;
-prints min / median / p99 and the difference of the medians to the baseline.
+(random scores; 10-200 px, or up to the whole image with ``big``, overlapping), 1000 copies
+of one box, and 1000 boxes of the whole image (the most pixels a box can cost). Each message
+kind is timed in turn within a round, so machine load hits them alike; prints min / median /
+p99 of the wall time, the difference of the medians to the baseline, and the median CPU time
+of the process (the wall time on a busy machine is stretched by the load).
 
     .venv/bin/python benchmarks/bench_boxes.py [--rounds 30] [--max-boxes 100]
 """
@@ -20,6 +22,7 @@ prints min / median / p99 and the difference of the medians to the baseline.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -71,6 +74,8 @@ def _messages(truth: np.ndarray, W: int, H: int) -> dict[str, bytes]:
         out[name] = _message(b, s, (W, H))
     one = np.repeat(truth[:1], 1000, axis=0)
     out["1000 same box"] = _message(one, np.ones(1000), (W, H))
+    whole = np.repeat([[0.0, 0.0, W, H]], 1000, axis=0)
+    out["1000 whole image"] = _message(whole, np.ones(1000), (W, H))
     return out
 
 
@@ -110,20 +115,24 @@ def main(rounds: int, max_boxes: int) -> None:
     truth[:, [1, 3]] = truth[:, [1, 3]].clip(0, H)
     entry = FrameEntry("f0", 0, 1, None, 0.001)
     msgs = _messages(truth, W, H)
-    times = {k: [] for k in msgs}
+    times: dict[str, list[float]] = {k: [] for k in msgs}
+    cpu: dict[str, list[float]] = {k: [] for k in msgs}
     kept = {k: _fusion_cost(p, pipe, fused, entry, max_boxes) for k, p in msgs.items()}  # warm-up
     for _ in range(rounds):
         for k, p in msgs.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             _fusion_cost(p, pipe, fused, entry, max_boxes)
             times[k].append((time.perf_counter() - t0) * 1e3)
+            cpu[k].append((time.process_time() - c0) * 1e3)
     base = float(np.median(times["10 (truth)"]))
+    base_cpu = float(np.median(cpu["10 (truth)"]))
     print(f"one detection message through fusion, --max-boxes {max_boxes}, {rounds} rounds")
+    print(f"  (load average {os.getloadavg()[0]:.1f}; CPU time is less stretched by load)")
     for k, t in times.items():
-        a = np.array(t)
+        a, c = np.array(t), np.median(cpu[k])
         print(
-            f"  {k:<16} ({kept[k]:>3} fused) {_stats(a)}   median - baseline "
-            f"{np.median(a) - base:+7.2f} ms"
+            f"  {k:<17} ({kept[k]:>3} fused) {_stats(a)}   median - baseline "
+            f"{np.median(a) - base:+7.2f} ms, CPU {c:6.2f} ms ({c - base_cpu:+7.2f})"
         )
 
 

@@ -175,8 +175,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=100,
         metavar="N",
-        help="fuse at most the N best-scored boxes of a detection message; the rest are dropped "
-        "and counted (boxes_capped): a frame's cost stays bounded (default 100)",
+        help="fuse at most the N best-scored boxes of a detection message (and at most 4 "
+        "images' pixels of boxes); the rest are dropped and counted (boxes_capped): a frame's "
+        "cost stays bounded (default 100)",
     )
     p.add_argument(
         "--densify",

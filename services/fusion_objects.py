@@ -15,7 +15,7 @@ import numpy as np
 from wastedepth.schemas.codec import encode, encode_json
 from wastedepth.schemas.convert import msg_to_detections
 from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths
-from wastedepth.services.fusion_state import cap_boxes
+from wastedepth.services.fusion_state import BOX_IMAGES, cap_boxes
 
 from wastedepth.errors import InputError
 
@@ -81,11 +81,13 @@ def objects_from_estimate(est, dets, stale: bool = False, ids=None) -> list[Obje
 
 def estimate_detections(pipe, fused, det, *, max_boxes: int, method: str, shrink: float):
     """``(est, dets, ids)``: the depths of the wire Detections ``det`` on the fused depth
-    ``fused`` by ``pipe`` (a DepthPipeline), of its ``max_boxes`` best-scored boxes at most
-    (:func:`fusion_state.cap_boxes`, so that a message of any box count costs a bounded time);
-    ``dets`` the arrays of those boxes, ``ids`` (K,) their indices in ``det``."""
+    ``fused`` by ``pipe`` (a DepthPipeline), of its ``max_boxes`` best-scored boxes at most,
+    of :data:`fusion_state.BOX_IMAGES` images' pixels at most (:func:`fusion_state.cap_boxes`,
+    so that a message of any box count costs a bounded time); ``dets`` the arrays of those
+    boxes, ``ids`` (K,) their indices in ``det``."""
     dets = msg_to_detections(det)
-    ids = cap_boxes(dets.score, max_boxes)
+    max_pixels = BOX_IMAGES * det.image_width * det.image_height
+    ids = cap_boxes(dets.xyxy, dets.score, max_boxes, max_pixels)
     if len(ids) < len(dets):
         dets = dets[ids]
     est = pipe.estimate(fused, dets, masks=dets.masks, method=method, shrink=shrink)

@@ -30,6 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from wastedepth.services.fusion_history import FrameEntry, FrameHistory, ScanHistory
 
+# The boxes of one message fused hold at most this many images' pixels (see cap_boxes): a
+# real frame's boxes, a few objects, hold well under one image; a whole-image box costs 1-3 ms.
+BOX_IMAGES = 4
 # How long after its arrival a detection waits for a camera frame that has not come yet.
 FRAME_WAIT_NS = 300_000_000
 # How far behind the last published frame the newest frame may be before the clock counts as
@@ -114,19 +117,26 @@ def detections_problem(
     return None
 
 
-def cap_boxes(scores: np.ndarray, max_boxes: int) -> np.ndarray:
-    """The indices (ascending) of the boxes fusion reads of a message with ``scores`` (N,): all
-    of them up to ``max_boxes``, else the ``max_boxes`` best scores (ties: the earlier box).
+def cap_boxes(
+    boxes: np.ndarray, scores: np.ndarray, max_boxes: int, max_pixels: float = np.inf
+) -> np.ndarray:
+    """The indices (ascending) of the boxes (N, 4) xyxy with ``scores`` (N,) that fusion reads
+    of one message: all of them when they are at most ``max_boxes`` and hold at most
+    ``max_pixels`` pixels in all, else the best-scored ones (ties: the earlier box) as many
+    as both allow.
 
-    The per-frame work grows with the boxes (and the occlusion step with their overlaps); a
-    message of 1000 boxes, a buggy model's or an attacker's, must not cost what 1000 do. The
-    schema's ``max_boxes`` limit refuses more than that; this cap is below it.
+    The per-frame work grows with the boxes and their pixels (each box's region is read, and
+    the occlusion step reads pairs of them); a message of 1000 boxes, a buggy model's or an
+    attacker's, must not cost what 1000 do. The schema's ``max_boxes`` limit refuses more
+    than that; this cap is below it. Fusion caps the pixels at :data:`BOX_IMAGES` images.
     """
-    n = len(scores)
-    if n <= max_boxes:
-        return np.arange(n)
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    area = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    if len(b) <= max_boxes and area.sum() <= max_pixels:
+        return np.arange(len(b))
     best = np.argsort(-np.asarray(scores, np.float64), kind="stable")[:max_boxes]
-    return np.sort(best)
+    fits = int(np.searchsorted(np.cumsum(area[best]), max_pixels, side="right"))
+    return np.sort(best[:fits])
 
 
 @dataclass(eq=False)

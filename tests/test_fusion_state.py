@@ -364,11 +364,13 @@ def test_detections_problem_accepts_boxes_in_the_image_and_the_empty_message():
 
 def test_cap_boxes_keeps_the_best_scores_in_message_order():
     scores = np.array([0.1, 0.9, 0.5, 0.9, 0.3], np.float32)
-    assert cap_boxes(scores, 5).tolist() == [0, 1, 2, 3, 4]
-    assert cap_boxes(scores, 10).tolist() == [0, 1, 2, 3, 4]
-    assert cap_boxes(scores, 3).tolist() == [1, 2, 3]
-    assert cap_boxes(scores, 1).tolist() == [1]  # a tie: the earlier box
-    assert cap_boxes(np.zeros(0, np.float32), 3).tolist() == []
+    boxes = np.array([[0, 0, 10, 10]] * 5, np.float32)  # 100 pixels each
+    assert cap_boxes(boxes, scores, 5).tolist() == [0, 1, 2, 3, 4]
+    assert cap_boxes(boxes, scores, 10, max_pixels=500).tolist() == [0, 1, 2, 3, 4]
+    assert cap_boxes(boxes, scores, 3).tolist() == [1, 2, 3]
+    assert cap_boxes(boxes, scores, 1).tolist() == [1]  # a tie: the earlier box
+    assert cap_boxes(boxes, scores, 5, max_pixels=250).tolist() == [1, 3]  # as many as fit
+    assert cap_boxes(np.zeros((0, 4)), np.zeros(0, np.float32), 3).tolist() == []
 
 
 def test_a_queue_claims_a_frame_per_detector_not_for_every_detector():

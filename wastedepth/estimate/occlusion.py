@@ -64,11 +64,12 @@ OWN_SHARE = 0.5  # of those that j's cluster must hold for it to be j's own
 # AP75): which of two objects so boxed is in front, and owns a surface both read, is unknown.
 SAME_BOX_IOU = 0.75
 RING = 0.25  # of a box's width/height: the band around it that tells its surface from background
-# Bounds on one frame's work, far above a real frame (a handful of objects, each overlapping a
-# few; simulated scenes of up to 12 objects read at most 13 pairs of boxes of 10,000 pixels in
-# all): an object is read against at most MAX_OTHERS overlapping objects, the nearest, and a
-# round reads at most MAX_PAIRS (object, other) pairs, whose boxes hold at most
-# MAX_PAIR_PIXELS pixels in all (a pair costs a few array passes over its two boxes); see refine.
+# Bounds on one frame's work, above what a real frame needs (the shipped and 10 random simulated
+# scenes with the bundled detector at conf 0.1, up to 17 boxes: at most 25 pairs and 141,000
+# box pixels a round, 5 others an object): an object is read against at most MAX_OTHERS
+# overlapping objects, the nearest, and a round reads at most MAX_PAIRS (object, other) pairs,
+# whose boxes hold at most MAX_PAIR_PIXELS pixels in all (a pair costs a few array passes over
+# its two boxes); see refine. 1000 boxes then cost fusion tens of ms (benchmarks/bench_boxes.py).
 MAX_OTHERS = 8
 MAX_PAIRS = 48
 MAX_PAIR_PIXELS = 2**20
