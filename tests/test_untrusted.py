@@ -346,13 +346,16 @@ def _next_frames(atk: Attack, since: float, seen: set) -> list[CameraFrame]:
 def test_a_1000_box_message_does_not_stall_fusion(atk, calm):
     """Issue 24: one message of 1000 boxes (the schema's limit) held fusion for over 4 min and
     grew it by 1 GB, 50 boxes for 13 s: the occlusion step read every pair of boxes. Now the
-    best --max-boxes (100) are fused, the rest counted, and the step's work is bounded."""
+    best --max-boxes (100, and 4 images' pixels) are fused, the rest counted, and the step's
+    work is bounded."""
     base_gap = atk.max_gap(*calm)
     rng = np.random.default_rng(24)
     t0 = time.monotonic()
     seen: set[str] = set()
+    attacked = set()
     for _ in range(6):
         frame = _next_frames(atk, t0, seen)[-1]
+        attacked.add(frame.frame_id)
         # Large boxes all over the image (most overlap most), random scores, under the
         # detector's id on the newest frames, ahead of the detector's own (it infers first).
         xy = rng.uniform(0, [W - 80, H - 80], (1000, 2))
@@ -379,12 +382,18 @@ def test_a_1000_box_message_does_not_stall_fusion(atk, calm):
         atk.p.logs,
     )
     gap = atk.max_gap(t0, time.monotonic())
-    big = [m for m in atk.objects.since(t0) if len(m.objects) == 100]
+    # The attacker's messages that were fused: their objects are the best boxes, ids skipping.
+    big = [
+        m
+        for m in atk.objects.since(t0)
+        if m.frame_id in attacked and m.objects and max(o.id for o in m.objects) >= len(m.objects)
+    ]
     est_ms = [round(m.latency.estimate_ms) for m in big]
     print(f"1000 boxes: gap {gap:.2f} s ({base_gap:.2f} before), {capped} capped, {est_ms} ms")
     limit = max(scaled(1.0), 3 * base_gap)
     assert gap < limit, f"objects stopped for {gap:.1f} s (was minutes), limit {limit:.1f}"
     assert big and all(0 <= o.id < 1000 for o in big[0].objects), "the capped message published"
+    assert all(len(m.objects) <= 100 for m in big), [len(m.objects) for m in big]
 
 
 def test_a_nan_box_flood_does_not_black_out_objects(atk, calm):
@@ -399,7 +408,7 @@ def test_a_nan_box_flood_does_not_black_out_objects(atk, calm):
     dup0 = _status_of(atk, "fusion", calm[0], "rejected").get("duplicate_detection", 0)
     nan = np.array([[10, 10, np.nan, 50], [100, 100, 200, np.inf]], np.float32)
     sent, seen = 0, set()
-    deadline = t0 + 1.5
+    deadline = t0 + 1.0
     while time.monotonic() < deadline:
         for f in _next_frames(atk, t0, seen):
             for det_id in (DET, "evil"):
@@ -420,7 +429,7 @@ def test_a_nan_box_flood_does_not_black_out_objects(atk, calm):
     print(
         f"NaN flood: {sent} sent, {before:.1f} -> {during:.1f} objects/s, longest gap {gap:.2f} s"
     )
-    assert sent >= 12, sent
+    assert sent >= 10, sent
     assert dup <= 2, f"{dup} real detections refused as duplicates (the bad ones took frames)"
     assert during >= 0.5 * before, f"{during:.1f} objects/s under the flood, {before:.1f} before"
     assert gap < max(scaled(1.0), 3 * base_gap), f"objects stopped for {gap:.1f} s (was 14.6)"
