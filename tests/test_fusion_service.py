@@ -177,3 +177,51 @@ def test_scan_waits_are_met_or_missed_even_when_dropped():
 def test_stale_after_must_be_positive(value, capsys):
     assert main(["--robot", ROBOT, f"--stale-after={value}"]) == 2
     assert "--stale-after" in capsys.readouterr().err
+
+
+def test_a_bad_detection_is_refused_before_it_takes_its_frame():
+    """Issue 24: a NaN box was found invalid only when fused, after its message had taken the
+    frame, so the detector's own detections of that frame were refused as duplicates. Checked
+    whole first, a bad message (under the detector's id or another) claims nothing."""
+    with service() as svc:
+        t0 = time.time_ns()
+        _frame(svc, 0, t0)
+        for det_id, box in (
+            ("evil", [10, 10, 50, np.inf]),  # first: would have made "evil" the detector used
+            ("det", [10, 10, np.nan, 50]),
+            ("det", [-5, 10, 50, 50]),  # outside the image
+            ("det", [50, 10, 50, 60]),  # empty
+        ):
+            bad = detections_message("w-0", t0, [box], robot=ROBOT, size=(W, H), detector_id=det_id)
+            svc.on_detections(keys.detections(ROBOT, det_id), bad)
+        _detect(svc, 0, t0)
+        svc.step(0.0)
+        rejected = svc.rt.rejects.snapshot()
+        assert rejected.get("invalid") == 4 and "duplicate_detection" not in rejected, rejected
+        assert [(m.frame_id, m.detector_id) for m in svc.pub.msgs] == [("w-0", "det")]
+        assert svc.policy.current == "det"  # the bad messages made no detector current
+
+
+def test_a_message_of_many_boxes_is_fused_for_its_best_boxes_only():
+    with service("--max-boxes", "3") as svc:
+        t0 = time.time_ns()
+        _frame(svc, 0, t0)
+        boxes = [[4 * i, 30, 4 * i + 30, 60] for i in range(8)]
+        det = detections_message("w-0", t0, boxes, robot=ROBOT, size=(W, H))
+        scores = np.array([0.1, 0.2, 0.9, 0.3, 0.8, 0.4, 0.7, 0.5], np.float32)
+        det = det.model_copy(update={"scores": det.scores.from_numpy(scores)})
+        svc.on_detections(keys.detections(ROBOT, "det"), det)
+        svc.step(0.0)
+        (msg,) = svc.pub.msgs
+        assert [o.id for o in msg.objects] == [2, 4, 6]  # the best three, in message order
+        assert [o.box for o in msg.objects] == [tuple(map(float, boxes[i])) for i in (2, 4, 6)]
+        assert svc.rt.counters["boxes_capped"] == 5
+
+
+def test_max_boxes_must_be_positive():
+    from wastedepth.services.fusion import check_arguments
+
+    from wastedepth.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--max-boxes"):
+        check_arguments(build_parser().parse_args(["--robot", ROBOT, "--max-boxes", "0"]))
