@@ -94,8 +94,9 @@ def refine(
     :data:`MAX_OTHERS` of them (the nearest), and at most :data:`MAX_PAIRS` pairs of
     :data:`MAX_PAIR_PIXELS` box pixels per round and frame (:class:`_Budget`): an object past
     that budget keeps its reading of the round before (and its ``occluded`` is NaN, not
-    assessed). A frame of a few objects never reaches either bound;
-    a message of hundreds of overlapping boxes costs a bounded time instead of minutes.
+    assessed). A frame of a few objects never reaches either bound (the result is the same as
+    reading every pair); a message of hundreds of overlapping boxes costs a bounded time
+    instead of minutes.
 
     Args:
         boxes: (N, 4) xyxy boxes of the frame's objects, pixels.
