@@ -34,7 +34,10 @@ On a network it does not trust (issue 11): what a message may cost is capped bef
 ``--history-mb``); a frame id is taken once (the first wins: ``duplicate_frame``), so is a
 detector's detection of one frame (``duplicate_detection``); a stamp outside
 ``--max-stamp-ahead`` / ``--max-stamp-behind`` of this host's clock is refused (``stamp_skew``);
-a detection naming a frame it does not match is refused (``frame_mismatch``); a calibration is
+a detection naming a frame it does not match is refused (``frame_mismatch``), one with a
+non-finite, empty or outside box or a score outside [0, 1] is refused before it takes its frame
+(``invalid``), and of one message at most ``--max-boxes`` boxes are fused, the best scored (the
+rest counted in ``boxes_capped``); a calibration is
 taken only from the calibration queryable of the robot's ingest (pinned by its Zenoh id), at
 most once per ``--calib-min-period``: a published one that differs only prompts that query
 (a robot with no calibration queryable: a published calibration once it has been the only one
@@ -59,7 +62,7 @@ import threading
 import time
 
 from wastedepth.schemas import keys
-from wastedepth.schemas.convert import msg_to_calibration, msg_to_detections, msg_to_scan
+from wastedepth.schemas.convert import msg_to_calibration, msg_to_scan
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
@@ -83,7 +86,12 @@ from wastedepth.services.fusion_history import (
     ScanHistory,
     retained_bytes,
 )
-from wastedepth.services.fusion_objects import Latest, objects_message, stale_copy
+from wastedepth.services.fusion_objects import (
+    Latest,
+    estimate_detections,
+    objects_message,
+    stale_copy,
+)
 from wastedepth.services.fusion_query import (
     BoundedWorker,
     HotParams,
@@ -99,6 +107,7 @@ from wastedepth.services.fusion_state import (
     StampWindow,
     WaitRules,
     choose_calibration,
+    detections_problem,
     plan_all,
     same_calibration,
     scan_wait_met,
@@ -160,6 +169,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=0.5,
         metavar="S",
         help="detections older than this mark objects stale (> 0; default 0.5 s)",
+    )
+    p.add_argument(
+        "--max-boxes",
+        type=int,
+        default=100,
+        metavar="N",
+        help="fuse at most the N best-scored boxes of a detection message (and at most 4 "
+        "images' pixels of boxes); the rest are dropped and counted (boxes_capped): a frame's "
+        "cost stays bounded (default 100)",
     )
     p.add_argument(
         "--densify",
@@ -279,6 +297,7 @@ class FusionService:
             busy_text=self.busy_text(),
             pipeline=self.current_pipeline,
             answer_before=self.answer_before(),
+            stale_after=args.stale_after,
         )
         self.answers = self.endpoint.answers
         self.query_worker = BoundedWorker(
@@ -463,6 +482,17 @@ class FusionService:
             return
         if self.refuse_stamp(key, msg.stamp_ns):
             return
+        # Fully checked before it takes its frame or its detector's freshness: found invalid
+        # only when fused, it would have refused the real detections of that frame.
+        try:
+            why = detections_problem(
+                msg.boxes.to_numpy(), msg.scores.to_numpy(), msg.image_width, msg.image_height
+            )
+        except ValueError as e:
+            why = str(e)
+        if why is not None:
+            rt.rejects.count("invalid", f"{key}: frame {msg.frame_id!r}: {why}")
+            return
         entry = self.frames.get(msg.frame_id)
         if entry is not None and entry.stamp_ns != msg.stamp_ns:
             rt.rejects.count(
@@ -580,10 +610,12 @@ class FusionService:
         t0 = time.perf_counter()
         fused, has_depth = self.fused_for(pipe, entry, scan)
         t1 = time.perf_counter()
-        dets = msg_to_detections(det)
-        est = pipe.estimate(
-            fused, dets, masks=dets.masks, method=self.args.method, shrink=self.args.shrink
+        a = self.args
+        est, dets, ids = estimate_detections(
+            pipe, fused, det, max_boxes=a.max_boxes, method=a.method, shrink=a.shrink
         )
+        if len(ids) < det.boxes.shape[0]:
+            self.rt.count("boxes_capped", det.boxes.shape[0] - len(ids))
         t2 = time.perf_counter()
         times = (recv_ns, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
         msg = objects_message(
@@ -596,6 +628,7 @@ class FusionService:
             scan=scan,
             times=times,
             now_ns=time.time_ns(),
+            ids=ids,
         )
         self.publish(msg, fused, dets)
 
@@ -759,6 +792,7 @@ def check_arguments(args: argparse.Namespace) -> None:
             raise ConfigError(f"{flag}: expected a finite number > 0, got {v}")
     for flag, n in (
         ("--history", args.history),
+        ("--max-boxes", args.max_boxes),
         ("--query-workers", args.query_workers),
         ("--query-backlog", args.query_backlog),
     ):

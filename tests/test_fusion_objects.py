@@ -12,6 +12,7 @@ from wastedepth.schemas.messages import ObjectDepths
 from wastedepth.services.fusion_history import FrameEntry
 from wastedepth.services.fusion_objects import (
     Latest,
+    estimate_detections,
     objects_from_estimate,
     objects_message,
     parse_query_params,
@@ -138,3 +139,64 @@ def test_query_answer_reuses_recomputes_and_filters(fused):
     assert old.objects == [] and old.frame_id == msg.frame_id
     with pytest.raises(InputError, match="calibration"):
         query_answer(latest, {"method": "average"}, None, T0)
+
+
+def test_estimate_detections_fuses_the_best_boxes_and_keeps_their_ids(fused):
+    """A message over ``max_boxes`` is fused for its best-scored boxes only; each object keeps
+    the index of its box in the message, in what is published and in a recomputed answer."""
+    pipe, det, dets, f, full = fused
+    est, kept, ids = estimate_detections(pipe, f, det, max_boxes=2, method="median", shrink=0.4)
+    assert ids.tolist() == [0, 1] and len(kept) == 2
+    np.testing.assert_array_equal(est.depth_m, full.depth_m[:2])
+    flipped = det.model_copy(
+        update={"scores": det.scores.from_numpy(np.array([0.2, 0.5, 1.0], np.float32))}
+    )
+    est, kept, ids = estimate_detections(pipe, f, flipped, max_boxes=2, method="median", shrink=0.4)
+    assert ids.tolist() == [1, 2]
+    np.testing.assert_array_equal(kept.xyxy, dets.xyxy[1:])
+    entry = FrameEntry("f-0", 0, T0, None, 0.001)
+    msg = objects_message(
+        "r1", flipped, entry, est, kept, camera_depth=True, scan=None, times=(T0, 0.0, 0.0),
+        now_ns=T0, ids=ids,
+    )  # fmt: skip
+    assert [o.id for o in msg.objects] == [1, 2]
+    assert [o.box for o in msg.objects] == [tuple(map(float, b)) for b in dets.xyxy[1:]]
+    latest = Latest(msg, f, kept, 0.0)
+    again = decode(query_answer(latest, {"method": "average"}, pipe, T0)[0], ObjectDepths)
+    assert [o.id for o in again.objects] == [1, 2]
+
+
+def test_a_query_finding_the_latest_old_answers_stale(fused):
+    """The fusion worker that republishes old objects as stale may be what is stuck (one
+    message held it for minutes while queries said ``stale: false``): the query endpoint, in
+    fusion or its query process, marks them stale itself once served ``stale_after`` ago."""
+    import time
+    from types import SimpleNamespace
+
+    from wastedepth.services.fusion_query import QueryEndpoint
+
+    msg = _message(fused)
+    ep = QueryEndpoint(
+        "r1",
+        recompute=lambda *a: False,
+        asked=lambda p: None,
+        count=lambda name, n: None,
+        busy_text="busy",
+        stale_after=0.5,
+    )
+    plain, as_json = SimpleNamespace(params={}), SimpleNamespace(params={"format": "json"})
+    now = time.monotonic()
+    ep.serve(Latest(msg, None, None, now))
+    assert decode(ep.on_query(plain)[0][1], ObjectDepths).stale is False
+    ep.serve(Latest(msg, None, None, now - 0.6))
+    old = decode(ep.on_query(plain)[0][1], ObjectDepths)
+    assert old.stale and all(o.stale for o in old.objects) and old.frame_id == msg.frame_id
+    assert decode_json(ep.on_query(as_json)[0][1], ObjectDepths).stale
+    ep.serve(Latest(msg, None, None, time.monotonic()))  # a new one: fresh again
+    assert decode(ep.on_query(plain)[0][1], ObjectDepths).stale is False
+    never = QueryEndpoint(
+        "r1", recompute=lambda *a: False, asked=lambda p: None, count=lambda name, n: None,
+        busy_text="busy",
+    )  # fmt: skip
+    never.serve(Latest(msg, None, None, now - 60))
+    assert decode(never.on_query(plain)[0][1], ObjectDepths).stale is False
