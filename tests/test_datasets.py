@@ -35,6 +35,24 @@ def small_yolo_set(shared: Path, tmp: Path, n_train: int = 3, n_val: int = 2) ->
     return tmp / "data.yaml"
 
 
+def coco_json(items, first_category: int) -> dict:
+    """A COCO json of ``items`` (LabelledImage), categories numbered from ``first_category``."""
+    anns = []
+    for k, i in enumerate(items):
+        for b, c in zip(i.boxes.tolist(), i.labels.tolist(), strict=True):
+            anns.append({"id": len(anns) + 1, "image_id": k, "iscrowd": 0,
+                         "category_id": c + first_category,
+                         "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]]})  # fmt: skip
+    return {
+        "images": [
+            {"id": k, "file_name": str(i.path), "width": i.width, "height": i.height}
+            for k, i in enumerate(items)
+        ],  # fmt: skip
+        "annotations": anns,
+        "categories": [{"id": k + first_category, "name": n} for k, n in enumerate(NAMES)],
+    }
+
+
 def test_the_real_litter_test_split_reads_as_its_source_says(shared_data, tmp_path):
     root = shared_data / LITTER
     (tmp_path / "data.yaml").write_text(
@@ -85,16 +103,7 @@ def test_a_broken_label_line_names_the_file_and_line(shared_data, tmp_path, line
 def test_coco_json_reads_as_the_same_boxes(shared_data, tmp_path):
     yolo = load_labelled(small_yolo_set(shared_data, tmp_path))
     items = yolo.split("val")
-    coco = {
-        "images": [{"id": k, "file_name": str(i.path), "width": i.width, "height": i.height}
-                   for k, i in enumerate(items)],
-        "annotations": [
-            {"id": 100 * k + j, "image_id": k, "category_id": int(c) + 1, "iscrowd": 0,
-             "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])]}
-            for k, i in enumerate(items) for j, (b, c) in enumerate(zip(i.boxes, i.labels))
-        ],
-        "categories": [{"id": k + 1, "name": n} for k, n in enumerate(NAMES)],
-    }  # fmt: skip
+    coco = coco_json(items, first_category=1)
     (tmp_path / "instances_val.json").write_text(json.dumps(coco))
     s = load_labelled(tmp_path / "instances_val.json")
     assert s.names == tuple(NAMES) and list(s.splits) == ["val"]

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 from harness import YOLOX, cli
-from test_datasets import NAMES, small_yolo_set
+from test_datasets import coco_json, small_yolo_set
 
 torch = pytest.importorskip("torch", reason="training tests need torch (pip install -e '.[train]')")
 pytest.importorskip("onnx")
@@ -121,15 +121,7 @@ def test_train_on_a_yolo_folder_exports_a_model_the_runtime_loads_with_its_names
 def test_train_on_a_coco_json(yolox, shared_data, tmp_path):
     yolo = load_labelled(small_yolo_set(shared_data, tmp_path / "data", n_train=3, n_val=0))
     items = yolo.split("train")
-    coco = {
-        "images": [{"id": k, "file_name": str(i.path)} for k, i in enumerate(items)],
-        "annotations": [
-            {"id": 100 * k + j, "image_id": k, "category_id": int(c),
-             "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])]}
-            for k, i in enumerate(items) for j, (b, c) in enumerate(zip(i.boxes, i.labels))
-        ],
-        "categories": [{"id": k, "name": n} for k, n in enumerate(NAMES)],
-    }  # fmt: skip
+    coco = coco_json(items, first_category=0)
     (tmp_path / "train.json").write_text(json.dumps(coco))
     out = _train(tmp_path / "train.json", tmp_path)
     assert Detector.load(out / "model.onnx").names == WASTE

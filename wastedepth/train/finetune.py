@@ -372,7 +372,7 @@ def choose_score_power(
             best = (float(t), op)
         if best_f1 is None or f1 > best_f1[2]:
             best_f1 = (float(t), op, f1)
-    t, op = (best if best is not None else best_f1[:2])
+    t, op = best if best is not None else best_f1[:2]
     return float(np.log(0.25) / np.log(t)), {"raw_threshold": t, **op}
 
 
