@@ -43,8 +43,12 @@ def export_onnx(
     description: str = "WasteDet: tiny anchor-free waste detector trained on simulator scenes",
     extra_meta: dict[str, str] | None = None,
     score_power: float = 1.0,
+    dynamic_batch: bool = False,
 ) -> Path:
     """Write ``model`` as an opset-17 ONNX graph at ``out``; check it (onnx.checker, onnxruntime).
+
+    ``dynamic_batch``: the batch axis of ``images`` and ``output0`` is symbolic (``batch``), so
+    the fleet detector runs several frames in one session call (metadata ``batch`` = dynamic).
 
     Returns ``out``. Raises AssertionError if onnxruntime's output differs from torch's.
     """
@@ -61,6 +65,7 @@ def export_onnx(
         opset_version=17,
         do_constant_folding=True,
         dynamo=False,
+        dynamic_axes={"images": {0: "batch"}, "output0": {0: "batch"}} if dynamic_batch else None,
     )
     proto = onnx.load_from_string(buf.getvalue())
     meta = {
@@ -71,7 +76,7 @@ def export_onnx(
         "description": description,
         "license": LICENSE,
         "author": AUTHOR,
-        "batch": "1",
+        "batch": "dynamic" if dynamic_batch else "1",
         "score_power": f"{score_power:.4f}",
     }
     meta.update(extra_meta or {})

@@ -377,9 +377,11 @@ def choose_score_power(
 
 
 def export_checkpoint(ckpt_path: str | Path, out: str | Path, val_items=None,
-                      description: str | None = None) -> Path:  # fmt: skip
-    """Export a checkpoint's EMA weights to ``out`` (ONNX, YOLOv8 layout, ``names``/``imgsz``/
-    ``arch`` metadata), with the score calibration chosen on ``val_items`` where given."""
+                      description: str | None = None, imgsz: tuple[int, int] | None = None,
+                      score_power: float | None = None) -> Path:  # fmt: skip
+    """Export a checkpoint's EMA weights to ``out`` (ONNX, YOLOv8 layout, a dynamic batch axis,
+    ``names``/``imgsz``/``arch`` metadata) at ``imgsz`` (default: the training's), with the score
+    calibration chosen on ``val_items`` where given (or ``score_power`` as given)."""
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     cfg = FinetuneConfig(**{k: (tuple(v) if k in ("names", "imgsz") else v)
                             for k, v in ck["config"].items()})  # fmt: skip
@@ -388,13 +390,14 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, val_items=None,
     meta = {"arch": "wastedetx", "train_steps": str(ck["total_steps"]),
             "train_epochs": str(ck["state"]["epoch"]),
             "train_init": Path(cfg.init).name if cfg.init else "scratch"}  # fmt: skip
-    gamma = 1.0
-    if val_items:
+    gamma = 1.0 if score_power is None else float(score_power)
+    if val_items and score_power is None:
         gamma, op = choose_score_power(model, cfg, val_items)
         meta["score_calibration"] = (
             f"raw threshold {op['raw_threshold']:.2f} (validation recall {op['recall']:.3f}, "
             f"{op['false_per_image']:.2f} false boxes/image) moved to 0.25"
         )
     desc = description or "WasteDetX: YOLOX-Nano fine-tuned on labelled waste images"
-    return export_onnx(model.eval(), tuple(ck["names"]), Path(out), tuple(cfg.imgsz),
-                       description=desc, extra_meta=meta, score_power=gamma)  # fmt: skip
+    return export_onnx(model.eval(), tuple(ck["names"]), Path(out), tuple(imgsz or cfg.imgsz),
+                       description=desc, extra_meta=meta, score_power=gamma,
+                       dynamic_batch=True)  # fmt: skip
