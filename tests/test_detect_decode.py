@@ -237,3 +237,15 @@ def test_names_files(tmp_path):
     assert names.find_sidecar(tmp_path / "m.onnx") == tmp_path / "coco_classes.txt"
     (tmp_path / "m.names").write_text("b\n")
     assert names.find_sidecar(tmp_path / "m.onnx") == tmp_path / "m.names"
+
+
+def test_agnostic_nms_keeps_one_box_of_an_object_seen_as_two_classes():
+    c = decode.Candidates(
+        np.array([[10, 10, 50, 80], [11, 9, 51, 82], [100, 100, 120, 130]], np.float32),
+        np.array([0.8, 0.6, 0.5], np.float32),
+        np.array([0, 2, 2], np.int64),
+    )
+    aware = decode.select(c, 0.45, 100)
+    assert sorted(aware.score.tolist()) == pytest.approx([0.5, 0.6, 0.8])
+    one = decode.select(c, 0.45, 100, agnostic=True)
+    assert one.score.tolist() == pytest.approx([0.8, 0.5]) and one.class_id.tolist() == [0, 2]

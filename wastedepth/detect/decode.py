@@ -314,14 +314,24 @@ def batched_nms(
 
 
 def select(
-    c: Candidates, iou_threshold: float, max_det: int, max_nms: int = MAX_NMS, nms: bool = True
+    c: Candidates,
+    iou_threshold: float,
+    max_det: int,
+    max_nms: int = MAX_NMS,
+    nms: bool = True,
+    agnostic: bool = False,
 ) -> Candidates:
-    """Class-aware NMS over candidates (unless ``nms`` is false), keeping the best ``max_det``."""
+    """Class-aware NMS over candidates (unless ``nms`` is false), keeping the best ``max_det``.
+
+    ``agnostic``: boxes of different classes suppress each other too, so that one object seen
+    as two classes (a bottle scored both plastic and glass) is one detection, as a robot that
+    picks objects up needs."""
     if not nms:
         return c.take(np.argsort(-c.score, kind="stable")[:max_det])
     if len(c) > max_nms:
         c = c.take(np.argsort(-c.score, kind="stable")[:max_nms])
-    return c.take(batched_nms(c.xyxy, c.score, c.class_id, iou_threshold, max_det))
+    cls = np.zeros_like(c.class_id) if agnostic else c.class_id
+    return c.take(batched_nms(c.xyxy, c.score, cls, iou_threshold, max_det))
 
 
 def masks_from_protos(

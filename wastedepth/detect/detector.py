@@ -154,6 +154,9 @@ class Detector:
         self.last_timing_ms: dict[str, float] = {}
         self._class_map: ClassMap | None = None
         self._score_map = None
+        # One box an object whatever its class (the model's ``agnostic_nms`` metadata, or
+        # ``load(agnostic_nms=...)``): see decode.select.
+        self.agnostic_nms = False
         # Batch tensors, reused (each grown to the largest batch it held): a fresh 3.7 MB an
         # image costs its page faults on every call (pre-processing 2.9-4.0 ms an image at
         # batch 8 fresh against 2.2-2.7 reused, measured here). A pool, not one tensor, so
@@ -179,6 +182,7 @@ class Detector:
         input_size=None,
         intra_op_threads: int | None = None,
         class_map: ClassMap | str | None = None,
+        agnostic_nms: bool | None = None,
     ) -> Detector:
         """Open an ONNX detector.
 
@@ -232,6 +236,9 @@ class Detector:
             max_det=max_det,
         )
         det.class_map = class_map
+        if agnostic_nms is None:
+            agnostic_nms = model.metadata.get("agnostic_nms", "").lower() in ("1", "true")
+        det.agnostic_nms = bool(agnostic_nms)
         return det
 
     @property
@@ -415,5 +422,6 @@ class Detector:
         return buf[:n]
 
     def _postprocess(self, cands, protos, tf: Transform) -> Detections:
-        kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms)
+        kept = decode.select(cands, self.iou_threshold, self.max_det, nms=self.layout.nms,
+                             agnostic=self.agnostic_nms)  # fmt: skip
         return decode.to_detections(kept, tf, self.output_names, protos)

@@ -194,7 +194,8 @@ def validate(model: WasteDetX, cfg: FinetuneConfig, val_items, val_names) -> dic
 
     with tempfile.TemporaryDirectory() as tmp:
         path = export_onnx(model.eval(), tuple(cfg.names), Path(tmp) / "val.onnx",
-                           tuple(cfg.imgsz), description="validation")  # fmt: skip
+                           tuple(cfg.imgsz), description="validation",
+                           extra_meta={"agnostic_nms": "true"})  # fmt: skip
         det = Detector.load(path, conf_threshold=0.01, intra_op_threads=cfg.threads)
         truths, dets = [], []
         for item, img in val_items:
@@ -355,7 +356,8 @@ def choose_score_power(
 
     with tempfile.TemporaryDirectory() as tmp:
         path = export_onnx(model.eval(), tuple(cfg.names), Path(tmp) / "cal.onnx",
-                           tuple(cfg.imgsz), description="calibration")  # fmt: skip
+                           tuple(cfg.imgsz), description="calibration",
+                           extra_meta={"agnostic_nms": "true"})  # fmt: skip
         det = Detector.load(path, conf_threshold=0.01, intra_op_threads=cfg.threads)
         truths, dets = [], []
         for item, img in val_items:
@@ -387,7 +389,7 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, val_items=None,
                             for k, v in ck["config"].items()})  # fmt: skip
     model = WasteDetX(len(ck["names"]))
     model.load_state_dict(ck["ema"])
-    meta = {"arch": "wastedetx", "train_steps": str(ck["total_steps"]),
+    meta = {"arch": "wastedetx", "agnostic_nms": "true", "train_steps": str(ck["total_steps"]),
             "train_epochs": str(ck["state"]["epoch"]),
             "train_init": Path(cfg.init).name if cfg.init else "scratch"}  # fmt: skip
     gamma = 1.0 if score_power is None else float(score_power)
