@@ -56,6 +56,9 @@ class FusionConfig:
         max_range_jump_m: densification rejects interpolated points between two beams whose
             ranges differ by more than this plus 10% (a depth discontinuity, unless one plane).
         crop_to_camera: crop the scan to the camera's azimuth window before densifying.
+        fit_ground: fit each scan's ground (:func:`wastedepth.estimate.ground.fit_ground`, on
+            the points that reach the image) and attach it to the fused depth, for
+            ``segment3d``.
     """
 
     camera_min_m: float = 0.3
@@ -66,6 +69,7 @@ class FusionConfig:
     densify_factor: int = 2
     max_range_jump_m: float = 0.3
     crop_to_camera: bool = True
+    fit_ground: bool = True
 
     def __post_init__(self) -> None:
         for name in (

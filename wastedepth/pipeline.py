@@ -24,6 +24,7 @@ from wastedepth.estimate import (
     canonical_method,
     estimate_methods,
 )
+from wastedepth.estimate.ground import fit_ground
 from wastedepth.fusion import Fuser, FusionConfig
 from wastedepth.projection import project_to_pixels, zbuffer
 from wastedepth.sensors import VLP16, LidarModel
@@ -76,6 +77,7 @@ class DepthPipeline:
         self._fuser = Fuser(cam.width, cam.height, self.config)
         self._lidar = np.zeros((cam.height, cam.width), np.float32)
         self._azimuth = camera_azimuth_window(calib) if self.config.crop_to_camera else None
+        self._in_image = np.zeros((0, 3), np.float32)  # the latest scan's points in the image
         self.stats = PipelineStats()
 
     @property
@@ -117,7 +119,11 @@ class DepthPipeline:
         """The z-buffered LiDAR depth image (reused buffer) and the flat pixel index of each hit."""
         pts = self.lidar_points(scan)
         self.stats.points_projected += len(pts)
-        flat, z, _ = project_to_pixels(pts, self.calib, min_depth_m=self.config.lidar_min_depth_m)
+        flat, z, index = project_to_pixels(
+            pts, self.calib, min_depth_m=self.config.lidar_min_depth_m
+        )
+        if self.config.fit_ground:
+            self._in_image = pts[index]
         return zbuffer(flat, z, self._lidar), flat
 
     def fuse(
@@ -136,7 +142,8 @@ class DepthPipeline:
                 (camera-only); an empty scan is fine.
 
         Returns:
-            FusedDepth viewing the pipeline's buffers (valid until the next call).
+            FusedDepth viewing the pipeline's buffers (valid until the next call), with the
+            scan's ground (``config.fit_ground``; None without a scan or too little ground).
         """
         w, h = self.image_size
         if depth_raw is not None:
@@ -160,7 +167,11 @@ class DepthPipeline:
             self._lidar.fill(0.0)
         if depth_raw is not None:
             self.stats.camera_frames += 1
-        return self._fuser.fuse(depth_raw, depth_scale, lid, lidar_flat=flat)
+        out = self._fuser.fuse(depth_raw, depth_scale, lid, lidar_flat=flat)
+        if scan is None or not self.config.fit_ground:
+            return out
+        ground = fit_ground(self._in_image, T_cam_lidar=self.calib.T_cam_lidar)
+        return FusedDepth(out.depth_m, out.source, ground)
 
     @property
     def last_lidar_depth(self) -> np.ndarray:

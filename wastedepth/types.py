@@ -139,10 +139,13 @@ class FusedDepth:
     Attributes:
         depth_m: (H, W) float32 metres along the optical axis (camera-frame Z); 0 = no data.
         source: (H, W) uint8, ``SOURCE_NONE`` / ``SOURCE_CAMERA`` / ``SOURCE_LIDAR`` per pixel.
+        ground: the frame's LiDAR ground (:class:`wastedepth.estimate.ground.GroundModel`,
+            immutable), or None; ``segment3d`` reads it to drop ground returns.
     """
 
     depth_m: np.ndarray
     source: np.ndarray = field(default=None)  # type: ignore[assignment]
+    ground: object | None = None
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth_m)
@@ -162,4 +165,4 @@ class FusedDepth:
 
     def copy(self) -> FusedDepth:
         """A copy owning its arrays (a fuser's output views buffers it reuses on the next frame)."""
-        return FusedDepth(self.depth_m.copy(), self.source.copy())
+        return FusedDepth(self.depth_m.copy(), self.source.copy(), self.ground)

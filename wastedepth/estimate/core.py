@@ -35,13 +35,14 @@ from wastedepth.estimate.regions import (
     shrink_boxes,
 )
 from wastedepth.estimate.result import ObjectDepths, Status
+from wastedepth.estimate.segment import class_height, segment_support
 from wastedepth.estimate.robust import (
     DEFAULT_METHOD,
     ROBUST_METHODS,
     RobustParams,
     robust_support,
 )
-from wastedepth.types import SOURCE_LIDAR, FusedDepth
+from wastedepth.types import SOURCE_LIDAR, Detections, FusedDepth
 
 METHODS = PAPER_METHODS + ROBUST_METHODS
 _ALIASES = {
@@ -51,7 +52,7 @@ _ALIASES = {
     "min": "nearest",
     "center_cluster": "centre_cluster",
 }
-_RANGE_METHODS = frozenset(ROBUST_METHODS) - {"frustum"}
+_RANGE_METHODS = frozenset(ROBUST_METHODS) - {"frustum", "segment3d"}
 # The project's methods read a frame's objects together (see estimate.occlusion); the paper's
 # four read each box alone, as the paper does, and stay the baseline they are compared with.
 OCCLUSION_METHODS = frozenset(ROBUST_METHODS)
@@ -76,6 +77,7 @@ class _Request:
     shrink: float  # the shrink applied (0 with masks)
     regions: np.ndarray  # (N, 4) int32 pixel regions, exclusive ends
     params: RobustParams
+    heights: tuple[float | None, ...]  # each object's expected height (m) from its class
 
 
 def _request(fused: FusedDepth, boxes, camera, methods, masks, shrink, params) -> _Request:
@@ -91,15 +93,19 @@ def _request(fused: FusedDepth, boxes, camera, methods, masks, shrink, params) -
         )
     used = 0.0 if m is not None else float(shrink)
     regions = shrink_boxes(xyxy, used, W, H)
-    return _Request(names, camera, xyxy, m, used, regions, params or RobustParams())
+    labels = boxes.labels if isinstance(boxes, Detections) and boxes.names else []
+    heights = tuple(class_height(lb) for lb in labels) or (None,) * len(xyxy)
+    return _Request(names, camera, xyxy, m, used, regions, params or RobustParams(), heights)
 
 
 def _support_of(
-    method: str, fused: FusedDepth, req: _Request, i: int, px: Pixels, stats: list
+    method: str, fused: FusedDepth, req: _Request, i: int, px: Pixels, stats: list, wide=False
 ) -> Support | Status:
     """``method``'s depth of object ``i`` from its pixels, or the Status of why it has none.
 
     ``stats`` is a one-slot cache of the region's statistics, shared by the paper's methods.
+    ``wide``: ``segment3d`` reads the box shrunk by at most ``params.seg_shrink`` rather than
+    ``px`` (its first reading of an object; the occlusion step's rereadings keep ``px``).
     """
     if method == "centre":
         H, W = fused.depth_m.shape
@@ -111,10 +117,23 @@ def _support_of(
         return Status.CENTRE_NO_DEPTH if sup is None else sup
     if len(px.vals) == 0:
         return Status.NO_DEPTH
-    if method == "frustum":
-        if np.count_nonzero(px.srcs == SOURCE_LIDAR) * 2 > len(px.srcs):
+    if method in ("frustum", "segment3d"):
+        if np.count_nonzero(px.srcs == SOURCE_LIDAR) * 2 <= len(px.srcs):
+            method = "centre_cluster"  # camera-dominated: see estimate.frustum
+        elif method == "frustum":
             return frustum_support(px, req.xyxy[i], req.camera, req.params)
-        method = "centre_cluster"  # camera-dominated: see estimate.frustum
+        else:
+            if wide and req.masks is None and req.shrink > req.params.seg_shrink:
+                px = _wide_pixels(fused, req, i, px)
+            return segment_support(
+                px,
+                req.xyxy[i],
+                req.camera,
+                req.params,
+                ground=fused.ground,
+                height_m=req.heights[i],
+                masked=req.masks is not None,
+            )
     if method in _RANGE_METHODS:
         return robust_support(
             method,
@@ -129,6 +148,14 @@ def _support_of(
     if not stats:
         stats.append(region_stats(px.vals, px.srcs))
     return region_support(method, px.vals, px.vs, stats[0])
+
+
+def _wide_pixels(fused: FusedDepth, req: _Request, i: int, px: Pixels) -> Pixels:
+    """Object ``i``'s pixels in its box shrunk by ``params.seg_shrink`` (``px`` if none)."""
+    H, W = fused.depth_m.shape
+    region = shrink_boxes(req.xyxy[i : i + 1], req.params.seg_shrink, W, H)[0]
+    wide = object_pixels(fused, req.xyxy[i], region, None, False)
+    return wide if isinstance(wide, Pixels) and len(wide.vals) else px
 
 
 class _Columns:
@@ -237,7 +264,7 @@ def _method_result(
     the paper's methods of one call share them."""
     n = len(pixels)
     first = [
-        px if isinstance(px, Status) else _support_of(method, fused, req, i, px, stats[i])
+        px if isinstance(px, Status) else _support_of(method, fused, req, i, px, stats[i], True)
         for i, px in enumerate(pixels)
     ]
     cols = _Columns(n)

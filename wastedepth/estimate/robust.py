@@ -22,6 +22,9 @@ Background or ground inside the box, thin objects, a few occluding or flying pix
   the way a gap rule can.
 - ``frustum``: the region's points clustered in 3D rather than along depth alone; see
   :mod:`~wastedepth.estimate.frustum` (it lives there, its parameters here).
+- ``segment3d``: ``frustum`` with the scan's ground taken out first and the cluster chosen by
+  its centre weight and its depth against the class's expected size; see
+  :mod:`~wastedepth.estimate.segment`.
 - ``trimmed``: the mean between the ``trim_lo`` and ``trim_hi`` quantiles (10-90% by default):
   robust to a *minority* of outliers on either side, not to a background majority.
 
@@ -39,7 +42,14 @@ import numpy as np
 from wastedepth.errors import InputError
 from wastedepth.estimate.paper import Support, median_sorted, source_fractions, std
 
-ROBUST_METHODS = ("centre_cluster", "nearest_cluster", "histogram_peak", "trimmed", "frustum")
+ROBUST_METHODS = (
+    "centre_cluster",
+    "nearest_cluster",
+    "histogram_peak",
+    "trimmed",
+    "frustum",
+    "segment3d",
+)
 # Measured by the evaluation (docs/results.md: 200+ simulated scenes and KITTI thinned to 16
 # beams): frustum keeps centre_cluster's centre weighting (immunity to background behind a thin
 # object and to an occluder in front) and on sparse LiDAR separates the object from the ground
@@ -64,6 +74,11 @@ class RobustParams:
     frustum_cell_abs_m: float = 0.10
     frustum_cell_rel: float = 0.02
     frustum_max_points: int = 4000
+    seg_shrink: float = 0.2
+    seg_ground_m: float = 0.1
+    seg_ground_rel: float = 0.25
+    seg_cell_rel: float = 0.02
+    seg_size_sigma: float = 0.7
 
     def __post_init__(self) -> None:
         if not (self.gap_abs_m >= 0 and self.gap_rel >= 0 and self.hist_bin_rel > 0):
@@ -74,6 +89,12 @@ class RobustParams:
             raise InputError(f"RobustParams: frustum cells must be > 0 m, got {self}")
         if self.frustum_max_points < 1:
             raise InputError(f"RobustParams: frustum_max_points must be >= 1, got {self}")
+        if not (self.seg_ground_m >= 0 and self.seg_ground_rel >= 0 and self.seg_cell_rel >= 0):
+            raise InputError(f"RobustParams: segment3d margins and cells must be >= 0, got {self}")
+        if not 0 <= self.seg_shrink < 1:
+            raise InputError(f"RobustParams: seg_shrink must lie in [0, 1), got {self.seg_shrink}")
+        if not self.seg_size_sigma > 0:
+            raise InputError(f"RobustParams: seg_size_sigma must be > 0, got {self.seg_size_sigma}")
         if not self.centre_sigma > 0:
             raise InputError(f"RobustParams: centre_sigma must be > 0, got {self.centre_sigma}")
         if not 0 <= self.trim_lo < self.trim_hi <= 1:
