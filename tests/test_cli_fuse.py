@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from harness import cli
 
+from wastedepth.estimate import DEFAULT_METHOD
+
 
 def fuse(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -90,7 +92,7 @@ def test_kitti_json_in_order_with_null_for_no_data(kitti, tmp_path):
         # The label's z is the 3D box centre; the visible surface lies up to a half car in front.
         assert z_label - 2.5 < rec["depth_m"] < z_label + 0.3
         assert rec["frac_lidar"] == 1.0 and rec["frac_camera"] == 0.0
-        assert rec["n_points"] >= 5 and rec["method"] == "frustum"
+        assert rec["n_points"] >= 5 and rec["method"] == DEFAULT_METHOD
         assert 0 <= rec["occluded"] <= 1 and 0 <= rec["confidence"] <= 1
         assert len(rec["xyz_m"]) == 3 and rec["xyz_m"][2] == pytest.approx(rec["depth_m"])
     # KITTI's scan has no ring field: the beams were inferred, and the user was told.

@@ -35,13 +35,13 @@ from wastedepth.estimate.regions import (
     shrink_boxes,
 )
 from wastedepth.estimate.result import ObjectDepths, Status
-from wastedepth.estimate.segment import class_height, segment_support
 from wastedepth.estimate.robust import (
     DEFAULT_METHOD,
     ROBUST_METHODS,
     RobustParams,
     robust_support,
 )
+from wastedepth.estimate.segment import class_height, segment_support
 from wastedepth.types import SOURCE_LIDAR, Detections, FusedDepth
 
 METHODS = PAPER_METHODS + ROBUST_METHODS

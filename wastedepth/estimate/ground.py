@@ -17,7 +17,8 @@ models the ground of one scan so that an estimator can drop them (:mod:`.segment
    the heights within ``band_m`` of it, where a patch holds ``patch_min_points`` such points.
 
 :class:`GroundModel` answers the height above the ground of any point, in the LiDAR frame or
-(through ``T_lidar_cam``) in the camera frame. Pure numpy: a VLP-16 scan's camera window
+(through ``T_lidar_cam``) in the camera frame. Clouds of more than ``max_points`` points are
+fitted on a regular subsample of them. Pure numpy: a VLP-16 scan's camera window
 (~10 k points) costs a few tenths of a millisecond.
 """
 
@@ -45,6 +46,7 @@ class GroundParams:
     patch_q: float = 0.3
     patch_min_points: int = 6
     max_range_m: float = 80.0
+    max_points: int = 4000
 
     def __post_init__(self) -> None:
         if not (self.cell_m > 0 and self.patch_m > 0 and self.inlier_m > 0 and self.band_m > 0):
@@ -95,14 +97,22 @@ class GroundModel:
 
 
 def _column_keys(xy: np.ndarray, cell: float) -> np.ndarray:
-    c = np.floor(xy / cell).astype(np.int64) + (1 << 20)
+    """(n,) int64 key of each point's ``cell`` x ``cell`` column (|x|, |y| < 2^20 cells)."""
+    c = np.clip(np.floor(xy / cell).astype(np.int64) + (1 << 20), 0, (1 << 21) - 1)
     return c[:, 0] * (1 << 21) + c[:, 1]
+
+
+def _sorted_by_key_then(key: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Order sorting by ``key`` (int64 >= 0, < 2^42), then by ``v`` (metres, |v| < 500) at
+    millimetres: one int64 argsort, a few times faster than ``np.lexsort``."""
+    vq = np.clip(np.rint((v + 500.0) * 1000.0), 0, (1 << 20) - 1).astype(np.int64)
+    return np.argsort(key * (1 << 20) + vq, kind="stable")
 
 
 def _lowest_per_column(xyz: np.ndarray, cell: float) -> np.ndarray:
     """Indices of the lowest point of each occupied ``cell`` x ``cell`` column."""
     key = _column_keys(xyz[:, :2], cell)
-    order = np.lexsort((xyz[:, 2], key))
+    order = _sorted_by_key_then(key, xyz[:, 2])
     ks = key[order]
     first = np.ones(len(ks), bool)
     first[1:] = ks[1:] != ks[:-1]
@@ -211,6 +221,10 @@ def fit_ground(
     if ring is not None:
         ring = np.asarray(ring)[ok]
     p = p[ok]
+    step = max(1, -(-len(p) // prm.max_points))
+    if step > 1:  # a regular subsample: the ground is a few parameters, not every point
+        p = p[::step]
+        ring = None if ring is None else ring[::step]
     if len(p) < 10:
         return None
     cand = p
@@ -236,7 +250,7 @@ def fit_ground(
         gx, gy = ij.max(axis=0) + 1
         key = ij[:, 0] * gy + ij[:, 1]
         hn = h[near]
-        order = np.lexsort((hn, key))
+        order = _sorted_by_key_then(key, hn)
         ks, hs = key[order], hn[order]
         starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
         counts = np.diff(np.r_[starts, len(ks)])

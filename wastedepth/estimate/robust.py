@@ -50,13 +50,13 @@ ROBUST_METHODS = (
     "frustum",
     "segment3d",
 )
-# Measured by the evaluation (docs/results.md: 200+ simulated scenes and KITTI thinned to 16
-# beams): frustum keeps centre_cluster's centre weighting (immunity to background behind a thin
-# object and to an occluder in front) and on sparse LiDAR separates the object from the ground
-# and the clutter at its range, which a cluster along depth alone chains to it; in simulation
-# (camera-dominated) the two agree to 0.1 mm at every percentile. Rerun ``wastedepth eval``
-# before changing it.
-DEFAULT_METHOD = "frustum"
+# Measured by the evaluation: segment3d is frustum with the scan's ground taken out first and
+# the class's size in the choice. Out of sample on KITTI (parameters chosen leave-one-frame-out,
+# wastedepth.eval.kitti_cv; 29 objects, 8 frames) its median |error| is 0.035 m at 16 beams
+# (frustum 0.059, plain median 0.096, the 3D-box limit 0.036) and 0.026 m at 64 (frustum
+# 0.049, plain median 0.070); in simulation (camera-dominated) it reads every box as frustum
+# does. Rerun ``wastedepth eval`` before changing it.
+DEFAULT_METHOD = "segment3d"
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,10 @@ segmentation). This method reads a box in four steps, each one rule:
    loses the road). If that leaves fewer than ``min_support_points``, the ground stays (a flat
    object lying on the ground is still an object).
 2. **3D connectivity**: the rest are clustered on a voxel grid (26-neighbourhood, cells of
-   ``max(frustum_cell_abs_m, seg_cell_rel * z)``; :func:`~wastedepth.estimate.frustum.cell_clusters`).
+   ``max(frustum_cell_abs_m, seg_cell_rel * z)``;
+   :func:`~wastedepth.estimate.frustum.cell_clusters`), read in the box shrunk by at most
+   ``seg_shrink`` (0.2: on sparse LiDAR the 40 % box leaves too few of the object's points,
+   and the ground and clutter the wider box takes in are what steps 1 and 3 remove).
 3. **Choice**: each cluster scores the sum of its points' centre weights (a Gaussian of the
    distance from the box centre, ``centre_sigma`` box half-sizes: a post at the side of the box
    loses to the object at its centre), times, where the detection's class has an expected

@@ -126,30 +126,36 @@ class CrossValidation:
     in_sample_index: int
 
 
+def error_table(cases: Sequence[Case], method: str, grid: Sequence[RobustParams]) -> list:
+    """``table[i][g]``: the (n_i,) |errors| of case ``i``'s objects with grid entry ``g``."""
+    return [[errors([c], method, p) for p in grid] for c in cases]
+
+
+def choose_out_of_frame(table: list, names: Sequence[str]) -> dict[str, int]:
+    """{frame: the grid entry with the lowest median |error| over the cases of every *other*
+    frame} (ties to the earlier entry); ``names[i]`` is case ``i``'s frame. A frame alone
+    (nothing to train on) takes entry 0, the defaults."""
+    n_grid = len(table[0]) if table else 0
+    chosen = {}
+    for f in dict.fromkeys(names):
+        train = [i for i, n in enumerate(names) if n != f]
+        if not train:
+            chosen[f] = 0
+            continue
+        scores = [_med(np.concatenate([table[i][g] for i in train])) for g in range(n_grid)]
+        chosen[f] = int(np.argmin(scores))
+    return chosen
+
+
 def leave_one_frame_out(
     cases: Sequence[Case], method: str, grid: Sequence[RobustParams]
 ) -> CrossValidation:
     """Each frame scored with the grid entry best on the other frames (see the module)."""
-    per = np.array(
-        [[_errs for _errs in [errors([c], method, p)]][0] for c in cases for p in grid],
-        dtype=object,
-    ).reshape(len(cases), len(grid))
+    table = error_table(cases, method, grid)
     names = [c.frame for c in cases]
-    frames = np.concatenate([[c.frame] * len(c.true_m) for c in cases]) if cases else np.zeros(0)
-    out = np.full(len(frames), np.nan)
-    chosen: dict[str, int] = {}
-    starts = np.cumsum([0] + [len(c.true_m) for c in cases])
-    for f in dict.fromkeys(names):
-        train = [i for i, n in enumerate(names) if n != f]
-        scores = [
-            _med(np.concatenate([per[i, g] for i in train])) if train else 0.0
-            for g in range(len(grid))
-        ]
-        g = int(np.argmin(scores))
-        chosen[f] = g
-        for i, n in enumerate(names):
-            if n == f:
-                out[starts[i] : starts[i + 1]] = per[i, g]
-    all_scores = [_med(np.concatenate(list(per[:, g]))) for g in range(len(grid))]
-    gi = int(np.argmin(all_scores))
-    return CrossValidation(out, frames, chosen, np.concatenate(list(per[:, gi])), gi)
+    chosen = choose_out_of_frame(table, names)
+    out = np.concatenate([table[i][chosen[n]] for i, n in enumerate(names)])
+    frames = np.concatenate([[n] * len(table[i][0]) for i, n in enumerate(names)])
+    scores = [_med(np.concatenate([row[g] for row in table])) for g in range(len(grid))]
+    gi = int(np.argmin(scores))
+    return CrossValidation(out, frames, chosen, np.concatenate([row[gi] for row in table]), gi)
