@@ -3,7 +3,8 @@
 Runs :func:`wastedepth.eval.kitti.evaluate` on the KITTI samples and adds to the results: the
 records, the statistics per setting and per class, every object's signed error per method, the
 Fig. 6-style heatmap and the shrink curves, the headline (the default method against the paper's
-average at 16 beams) and annotated frames.
+average at 16 beams), the out-of-sample numbers (:mod:`~wastedepth.eval.suite_kitti_cv`)
+and annotated frames.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from wastedepth.eval.results import (
     Results,
 )
 from wastedepth.eval.runner import Modality, estimate_sweep, fuse
+from wastedepth.eval.suite_kitti_cv import kitti_out_of_sample
 from wastedepth.io import read_image_rgb
 
 
@@ -112,6 +114,7 @@ def kitti_part(cfg: EvalConfig, res: Results, methods, default) -> None:
             ),
         )
     _kitti_headlines(res, recs, by, default)
+    kitti_out_of_sample(cfg, res, frames)
     _kitti_pictures(cfg, res, frames, default)
 
 
