@@ -123,8 +123,9 @@ def test_post_beside_loses_on_the_centre():
 
 def test_ringless_cloud_fits_the_same_ground():
     scene = [_box3d(6.0, 0.0, 0.6, 0.4, 0.6), _box3d(9.0, 0.0, 6.0, 0.2, 3.0)]
-    a = fit_ground(_scan(scene).xyz, _scan(scene).ring)
-    b = fit_ground(_scan(scene, ring=False).xyz, None)
+    scan = _scan(scene)
+    a = fit_ground(scan.xyz, scan.ring)
+    b = fit_ground(scan.xyz, None)
     for g in (a, b):
         assert g is not None
         assert abs(g.plane[3] / g.plane[2] - HEIGHT_M) < 0.02  # ground 0.8 m below
@@ -147,7 +148,7 @@ def test_kitti_box_with_more_ground_than_object(shared_data):
     root = shared_data / "kitti_object_samples"
     if not root.is_dir():
         pytest.skip(f"{root} not found")
-    frames, _ = kitti.load_frames(root)
+    frames, _ = kitti.load_frames(root, limit=5)  # training/000000 to 000004
     (case,) = prepare([f for f in frames if f.name == "training/000004"], beams=(16,))
     H, W = case.fused.depth_m.shape
     x0, y0, x1, y1 = shrink_boxes(case.dets.xyxy[:1].astype(float), 0.4, W, H)[0]
@@ -157,6 +158,20 @@ def test_kitti_box_with_more_ground_than_object(shared_data):
     assert np.mean(case.fused.ground.height_cam(pts) < 0.15) > 0.5  # mostly ground
     est = estimate_depths(case.fused, case.dets[:1], case.camera, method="segment3d")
     assert abs(est.depth_m[0] - case.true_m[0]) < 0.5
+
+
+def test_chessboard_real_ground_truth(shared_data):
+    """ACFR's VLP-16 frames of a chessboard at measured positions: segment3d reads the board
+    to within 2 cm of its own points' median depth (1.493 m tilted before a wall, 2.962 m)."""
+    from wastedepth.eval import chessboard
+
+    folder = shared_data / chessboard.FOLDER
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not found")
+    recs = chessboard.evaluate(folder, ("segment3d",))
+    assert [r["frame"] for r in recs] == ["pose1", "pose40"]
+    for r in recs:
+        assert abs(r["err_points_m"]) < 0.02, r
 
 
 def test_out_of_sample_choice_never_uses_the_scored_frame():

@@ -268,6 +268,8 @@ def test_eval_quick_end_to_end(tmp_path, shared_data):
         "kitti_shrink_16beams.png",
         "litter_overlay.png",
         "sim_fig2_sources.png",
+        "kitti_out_of_sample.csv",
+        "chessboard.csv",
     ):
         assert (out / f).stat().st_size > 0, f
     # The simulated estimates are real numbers close to the truth (a smoke check, not the goal).
@@ -279,6 +281,8 @@ def test_eval_quick_end_to_end(tmp_path, shared_data):
     for stat in ("p95", "p99"):
         assert any(n.startswith(f"simulation 0.3-6 m: {default} {stat} |error|") for n in names)
     assert any(n.startswith("KITTI 16 beams: 3D-box bound") for n in names)
+    assert any(n.startswith("KITTI 16 beams, out of sample: segment3d") for n in names)
+    assert any(n.startswith("chessboard pose40") for n in names)
     assert any(n.startswith("real RGB-D (no ground truth)") for n in names)
     # overall_records.csv keeps the columns others recompute from.
     with (out / "overall_records.csv").open() as f:

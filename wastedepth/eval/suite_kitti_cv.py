@@ -35,10 +35,12 @@ def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> None:
         err = {
             "plain median": kitti_cv.errors(cs, "median"),
             "frustum": kitti_cv.errors(cs, "frustum"),
-            "defaults": kitti_cv.errors(cs, METHOD),
+            f"{METHOD} with its defaults": kitti_cv.errors(cs, METHOD),
         }
         bound = kitti_cv.bound_errors(cs)
-        objects = [(c.frame, o, lb) for c in cs for o, lb in zip(c.objects, c.dets.labels)]
+        objects = [
+            (c.frame, o, lb) for c in cs for o, lb in zip(c.objects, c.dets.labels, strict=True)
+        ]
         for k, (frame, obj, label) in enumerate(objects):
             rows.append(
                 {
@@ -49,7 +51,7 @@ def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> None:
                     "grid_entry": cv.chosen[frame],
                     "err_out_of_sample": cv.errors[k],
                     "err_in_sample": cv.in_sample[k],
-                    "err_defaults": err["defaults"][k],
+                    "err_defaults": err[f"{METHOD} with its defaults"][k],
                     "err_frustum": err["frustum"][k],
                     "err_median": err["plain median"][k],
                     "err_bound": bound[k],

@@ -1,7 +1,9 @@
-"""The ``litter`` part of ``wastedepth eval``: the real VLP-16 litter frame.
+"""The ``litter`` part of ``wastedepth eval``: the real VLP-16 frames.
 
 Runs :func:`wastedepth.eval.litter.evaluate` and adds its records, the overlay of the most
-densified LiDAR image with the default method's depths, and how many items got a depth.
+densified LiDAR image with the default method's depths, and how many items got a depth; then
+the chessboard frames (:mod:`~wastedepth.eval.chessboard`, a measured ground truth): every
+method's depth of the board and the default's error.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import numpy as np
 
 from wastedepth import viz
 from wastedepth.estimate import estimate_depths
-from wastedepth.eval import litter
+from wastedepth.eval import chessboard, litter
 from wastedepth.eval.lidar_rings import lidar_model_from_scan
 from wastedepth.eval.results import EvalConfig, Results
 from wastedepth.eval.runner import Modality, fuse
@@ -48,3 +50,23 @@ def litter_part(cfg: EvalConfig, res: Results, methods, default) -> None:
         n_ok,
         unit=f"of {len(boxes)}",
     )
+    chessboard_part(cfg, res, methods, default)
+
+
+def chessboard_part(cfg: EvalConfig, res: Results, methods, default) -> None:
+    """The ACFR chessboard frames (skipped, with a note, when their folder is not there)."""
+    folder = cfg.data / chessboard.FOLDER
+    if not folder.is_dir():
+        res.notes.append(f"chessboard frames skipped: {folder} not found")
+        return
+    recs = chessboard.evaluate(folder, tuple(dict.fromkeys((*methods, default))))
+    res.table("chessboard", recs)
+    for r in recs:
+        if r["method"] != default:
+            continue
+        res.headline(
+            f"chessboard {r['frame']} (real VLP-16, LiDAR only): {default} |error|",
+            abs(r["err_points_m"]),
+            detail=f"depth {r['est_m']:.3f} m; board points {r['board_points_m']:.3f} m, "
+            f"measured board centre {r['board_centre_m']:.3f} m (error {r['err_centre_m']:+.3f})",
+        )
