@@ -8,7 +8,7 @@ import pytest
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
 from wastedepth.estimate import RobustParams, estimate_depths
-from wastedepth.estimate.ground import fit_ground
+from wastedepth.estimate.ground import fit_ground, ground_model
 from wastedepth.eval.kitti_cv import choose_out_of_frame
 from wastedepth.fusion import FusionConfig
 from wastedepth.pipeline import DepthPipeline
@@ -155,7 +155,7 @@ def test_kitti_box_with_more_ground_than_object(shared_data):
     d = case.fused.depth_m[y0:y1, x0:x1]
     v, u = np.nonzero(d > 0)
     pts = back_project_pixels(u + x0.astype(float), v + y0.astype(float), d[v, u], case.camera)
-    assert np.mean(case.fused.ground.height_cam(pts) < 0.15) > 0.5  # mostly ground
+    assert np.mean(ground_model(case.fused.ground).height_cam(pts) < 0.15) > 0.5  # mostly ground
     est = estimate_depths(case.fused, case.dets[:1], case.camera, method="segment3d")
     assert abs(est.depth_m[0] - case.true_m[0]) < 0.5
 

@@ -24,7 +24,7 @@ from wastedepth.estimate import (
     canonical_method,
     estimate_methods,
 )
-from wastedepth.estimate.ground import fit_ground
+from wastedepth.estimate.ground import LazyGround
 from wastedepth.fusion import Fuser, FusionConfig
 from wastedepth.projection import project_to_pixels, zbuffer
 from wastedepth.sensors import VLP16, LidarModel
@@ -143,7 +143,8 @@ class DepthPipeline:
 
         Returns:
             FusedDepth viewing the pipeline's buffers (valid until the next call), with the
-            scan's ground (``config.fit_ground``; None without a scan or too little ground).
+            scan's ground (``config.fit_ground``: a :class:`LazyGround`, fitted when an
+            estimator first asks; None without a scan).
         """
         w, h = self.image_size
         if depth_raw is not None:
@@ -170,8 +171,9 @@ class DepthPipeline:
         out = self._fuser.fuse(depth_raw, depth_scale, lid, lidar_flat=flat)
         if scan is None or not self.config.fit_ground:
             return out
-        ground = fit_ground(self._in_image, T_cam_lidar=self.calib.T_cam_lidar)
-        return FusedDepth(out.depth_m, out.source, ground)
+        return FusedDepth(
+            out.depth_m, out.source, LazyGround(self._in_image, self.calib.T_cam_lidar)
+        )
 
     @property
     def last_lidar_depth(self) -> np.ndarray:

@@ -139,8 +139,9 @@ class FusedDepth:
     Attributes:
         depth_m: (H, W) float32 metres along the optical axis (camera-frame Z); 0 = no data.
         source: (H, W) uint8, ``SOURCE_NONE`` / ``SOURCE_CAMERA`` / ``SOURCE_LIDAR`` per pixel.
-        ground: the frame's LiDAR ground (:class:`wastedepth.estimate.ground.GroundModel`,
-            immutable), or None; ``segment3d`` reads it to drop ground returns.
+        ground: the frame's LiDAR ground (a :class:`wastedepth.estimate.ground.GroundModel`
+            or the ``LazyGround`` that fits it on first use), or None; ``segment3d`` reads it
+            to drop ground returns.
     """
 
     depth_m: np.ndarray

@@ -17,6 +17,7 @@ import numpy as np
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.errors import InputError
 from wastedepth.estimate.frustum import frustum_support
+from wastedepth.estimate.ground import ground_model
 from wastedepth.estimate.occlusion import confidence, refine
 from wastedepth.estimate.paper import (
     PAPER_METHODS,
@@ -130,7 +131,7 @@ def _support_of(
                 req.xyxy[i],
                 req.camera,
                 req.params,
-                ground=fused.ground,
+                ground=ground_model(fused.ground),
                 height_m=req.heights[i],
                 masked=req.masks is not None,
             )

@@ -214,17 +214,18 @@ def fit_ground(
         params: the fit's parameters.
     """
     prm = params or GroundParams()
-    p = np.asarray(xyz, np.float64).reshape(-1, 3)
+    p = np.asarray(xyz).reshape(-1, 3)
+    step = max(1, -(-len(p) // prm.max_points))
+    if step > 1:  # a regular subsample: the ground is a few parameters, not every point
+        p = p[::step]
+        ring = None if ring is None else np.asarray(ring)[::step]
+    p = p.astype(np.float64)
     ok = np.isfinite(p).all(axis=1)
     r_h = np.hypot(p[:, 0], p[:, 1])
     ok &= (r_h > 0.3) & (r_h < prm.max_range_m)
     if ring is not None:
         ring = np.asarray(ring)[ok]
     p = p[ok]
-    step = max(1, -(-len(p) // prm.max_points))
-    if step > 1:  # a regular subsample: the ground is a few parameters, not every point
-        p = p[::step]
-        ring = None if ring is None else ring[::step]
     if len(p) < 10:
         return None
     cand = p
@@ -260,3 +261,36 @@ def fit_ground(
         offsets[ks[starts[good]]] = hs[q_idx[good]]
         offsets = offsets.reshape(gx, gy)
     return GroundModel(plane, lo, prm.patch_m, offsets, T_lidar_cam, int(np.count_nonzero(inl)))
+
+
+class LazyGround:
+    """The ground of one scan, fitted on first use and kept: most frames never need it (the
+    method is not ``segment3d``, or every box is read from the camera's depth), and a frame's
+    boxes that do share one fit. ``xyz`` is kept, not copied: pass an array nothing rewrites.
+
+    >>> LazyGround(np.zeros((0, 3)), np.eye(4)).get() is None
+    True
+    """
+
+    __slots__ = ("_xyz", "_T", "_params", "_model", "_done")
+
+    def __init__(
+        self, xyz: np.ndarray, T_cam_lidar: np.ndarray, params: GroundParams | None = None
+    ):
+        self._xyz, self._T, self._params = xyz, T_cam_lidar, params
+        self._model: GroundModel | None = None
+        self._done = False
+
+    def get(self) -> GroundModel | None:
+        """The :class:`GroundModel` (:func:`fit_ground`), or None when the scan shows too
+        little ground."""
+        if not self._done:
+            self._model = fit_ground(self._xyz, T_cam_lidar=self._T, params=self._params)
+            self._done = True
+        return self._model
+
+
+def ground_model(ground) -> GroundModel | None:
+    """A fused depth's ``ground`` (None, a :class:`GroundModel` or a :class:`LazyGround`) as
+    the model itself."""
+    return ground.get() if isinstance(ground, LazyGround) else ground
