@@ -9,8 +9,11 @@ the method names and the defaults. The pieces, one job each:
 - :mod:`~wastedepth.estimate.paper`: the paper's ``average``, ``median``, ``nearest``,
   ``centre`` (eq. 3-7), zero pixels ignored;
 - :mod:`~wastedepth.estimate.robust`: the project's ``centre_cluster``,
-  ``nearest_cluster``, ``histogram_peak``, ``trimmed`` and ``frustum`` (the default; its
-  3D clustering in :mod:`~wastedepth.estimate.frustum`), and their :class:`RobustParams`;
+  ``nearest_cluster``, ``histogram_peak``, ``trimmed``, ``frustum`` (its 3D clustering in
+  :mod:`~wastedepth.estimate.frustum`) and ``segment3d`` (the default: ground out, then 3D
+  clusters, :mod:`~wastedepth.estimate.segment`), and their :class:`RobustParams`;
+- :mod:`~wastedepth.estimate.ground`: a scan's ground (robust plane + patches, LiDAR frame),
+  which the pipeline attaches to the fused depth;
 - :mod:`~wastedepth.estimate.occlusion`: how the project's methods read a frame's objects
   together (``occluded``, ``confidence``);
 - :mod:`~wastedepth.estimate.result`: :class:`ObjectDepths` and the :class:`Status` codes;
