@@ -77,7 +77,7 @@ class DepthPipeline:
         self._fuser = Fuser(cam.width, cam.height, self.config)
         self._lidar = np.zeros((cam.height, cam.width), np.float32)
         self._azimuth = camera_azimuth_window(calib) if self.config.crop_to_camera else None
-        self._in_image = np.zeros((0, 3), np.float32)  # the latest scan's points in the image
+        self._in_image = None  # the latest scan's points in the image, until fuse hands them on
         self.stats = PipelineStats()
 
     @property
@@ -171,9 +171,12 @@ class DepthPipeline:
         out = self._fuser.fuse(depth_raw, depth_scale, lid, lidar_flat=flat)
         if scan is None or not self.config.fit_ground:
             return out
-        return FusedDepth(
-            out.depth_m, out.source, LazyGround(self._in_image, self.calib.T_cam_lidar)
-        )
+        # The points go with this frame's fused depth, not the pipeline: a frame kept
+        # (``fused.copy()``) keeps its own ground, and the pipeline keeps nothing per frame.
+        pts, self._in_image = self._in_image, None
+        if pts is None:
+            return out
+        return FusedDepth(out.depth_m, out.source, LazyGround(pts, self.calib.T_cam_lidar))
 
     @property
     def last_lidar_depth(self) -> np.ndarray:
