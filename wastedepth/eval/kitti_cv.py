@@ -77,12 +77,21 @@ def prepare(frames: Sequence[KittiFrame], beams: Sequence[int] = (16, 64)) -> li
     return out
 
 
-def errors(cases: Sequence[Case], method: str, params: RobustParams | None = None) -> np.ndarray:
-    """(n,) |estimate - truth| of every object of ``cases`` in order (NaN = no depth)."""
+def errors(
+    cases: Sequence[Case],
+    method: str,
+    params: RobustParams | None = None,
+    *,
+    shrink: float = SHRINK,
+    ground: bool = True,
+) -> np.ndarray:
+    """(n,) |estimate - truth| of every object of ``cases`` in order (NaN = no depth);
+    ``ground=False`` reads the fused depth without its ground (the rule switched off)."""
     out = []
     for c in cases:
+        fused = c.fused if ground else replace(c.fused, ground=None)
         r = estimate_methods(
-            c.fused, c.dets, c.camera, methods=(method,), shrink=SHRINK, params=params
+            fused, c.dets, c.camera, methods=(method,), shrink=shrink, params=params
         )[method]
         est = np.where(r.valid, r.depth_m, np.nan)
         out.append(np.abs(est - c.true_m))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wastedepth.estimate import RobustParams
 from wastedepth.eval import kitti_cv
 from wastedepth.eval.bootstrap import bootstrap_ci, bootstrap_ratio_ci
 from wastedepth.eval.results import EvalConfig, Results
@@ -26,7 +27,7 @@ def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> None:
     grid_spec = {k: v[:2] for k, v in kitti_cv.GRID.items()} if cfg.quick else kitti_cv.GRID
     grid = kitti_cv.grid_params(grid_spec)
     cases = kitti_cv.prepare(frames)
-    rows = []
+    rows, ablation = [], []
     for nb in (16, 64):
         cs = [c for c in cases if c.beams == nb]
         if not cs:
@@ -58,7 +59,43 @@ def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> None:
                 }
             )
         _headlines(res, nb, cv, err, bound, grid)
+        ablation += _ablation(nb, cs)
     res.table("kitti_out_of_sample", rows)
+    res.table("kitti_segment3d_ablation", ablation)
+
+
+def _ablation(nb: int, cs) -> list[dict]:
+    """segment3d with each rule off, and frustum on the same regions (the parameters are the
+    defaults here: an in-sample table, to say which rule the margin comes from)."""
+    inf = float("inf")
+    variants = (
+        ("segment3d", "defaults (box shrunk 20 %, ground out, size rule)", {}),
+        ("segment3d", "no ground", {"ground": False}),
+        ("segment3d", "no size rule", {"params": RobustParams(seg_size_sigma=inf)}),
+        ("segment3d", "40 % box", {"params": RobustParams(seg_shrink=0.4)}),
+        ("segment3d", "whole box", {"shrink": 0.0}),
+        ("segment3d", "whole box, no ground", {"shrink": 0.0, "ground": False}),
+        ("frustum", "40 % box", {}),
+        ("frustum", "box shrunk 20 %", {"shrink": 0.2}),
+        ("frustum", "whole box", {"shrink": 0.0}),
+    )
+    rows = []
+    for method, label, kw in variants:
+        e = kitti_cv.errors(cs, method, **kw)
+        lo, hi = bootstrap_ci(e, "median")
+        rows.append(
+            {
+                "beams": nb,
+                "method": method,
+                "variant": label,
+                "median_m": _med(e),
+                "ci_lo": lo,
+                "ci_hi": hi,
+                "mean_m": float(np.nanmean(e)),
+                "n": int(np.isfinite(e).sum()),
+            }
+        )
+    return rows
 
 
 def _med(e: np.ndarray) -> float:
