@@ -123,7 +123,7 @@ def _headlines(res: Results, nb: int, cv, err: dict, bound: np.ndarray, grid) ->
         ratio = _med(e) / _med(oos) if _med(oos) > 0 else float("inf")
         goal = name == "plain median"
         res.headline(
-            f"KITTI {nb} beams, out of sample: {METHOD} over {name}",
+            f"KITTI {nb} beams, out of sample: improvement of {METHOD} over {name}",
             ratio,
             unit="x",
             goal=f">= {RATIO_GOAL:g}x" if goal else "",
