@@ -72,6 +72,12 @@ def class_height(name: str | None) -> float | None:
     return None if name is None else CLASS_HEIGHT_M.get(name.lower())
 
 
+def _mid(v: np.ndarray) -> float:
+    """The upper median of ``v`` (n > 0): one partition, none of ``np.median``'s overhead."""
+    k = len(v) // 2
+    return float(np.partition(v, k)[k])
+
+
 def segment_support(
     px: Pixels,
     box: np.ndarray,
@@ -95,7 +101,7 @@ def segment_support(
     pts = back_project_pixels(xs.astype(np.float64), ys.astype(np.float64), z, camera)
     fy = float(camera.K[1, 1])
     box_h_px = max(float(box[3] - box[1]), 1.0)
-    z_ref = float(np.median(z))
+    z_ref = _mid(z)
     keep = np.ones(len(z), bool)
     if ground is not None:
         margin = min(p.seg_ground_m, p.seg_ground_rel * box_h_px * z_ref / fy)
@@ -104,7 +110,7 @@ def segment_support(
             keep = above
     idx = np.flatnonzero(keep)
     sub = pts[idx]
-    z_ref = float(np.median(sub[:, 2]))
+    z_ref = _mid(sub[:, 2])
     cell = max(p.frustum_cell_abs_m, p.seg_cell_rel * z_ref)
     step = max(1, math.ceil(len(idx) / p.frustum_max_points))
     labels = cell_clusters(sub, cell) if step == 1 else _labels_by_cell(sub, cell, step)
