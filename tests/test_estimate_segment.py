@@ -61,15 +61,18 @@ def _image_box(lo, hi, calib: Calibration) -> np.ndarray:
     return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
 
 
-def _depth(scene, box, *, names=None, fit=True, params=None, ring=True, step_deg=0.4) -> float:
+def _depth(
+    scene, box, *, names=None, fit=True, params=None, ring=True, step_deg=0.4, mask=None
+) -> float:
     """segment3d's depth of ``box`` in the LiDAR-only fused depth of ``scene``."""
     calib = _calib()
     pipe = DepthPipeline(calib, None, FusionConfig(densify_factor=1, fit_ground=fit))
     fused = pipe.fuse(None, 0.001, _scan(scene, ring=ring, step_deg=step_deg))
-    boxes = np.asarray(box, np.float32)[None]
+    boxes = None if box is None else np.asarray(box, np.float32)[None]
     if names is not None:
         boxes = Detections(boxes, np.ones(1), np.zeros(1, np.int32), names)
-    est = estimate_depths(fused, boxes, CAM, method="segment3d", params=params)
+    masks = None if mask is None else mask[None]
+    est = estimate_depths(fused, boxes, CAM, method="segment3d", params=params, masks=masks)
     return float(est.depth_m[0])
 
 
@@ -119,6 +122,19 @@ def test_post_beside_loses_on_the_centre():
     assert abs(_depth([obj, post], box) - 7.0) < 0.05
     flat = RobustParams(centre_sigma=1e6)  # rule off: every point weighs the same
     assert _depth([obj, post], box, params=flat) > 7.3
+
+
+def test_a_mask_leads():
+    # The post-beside scene with a mask: the mask's pixels are the object, whatever the centre.
+    obj = _box3d(7.0, 0.0, 0.4, 0.4, 0.4)
+    post = _box3d(7.6, -0.65, 0.3, 0.3, 2.0)
+    calib = _calib()
+    mask = np.zeros((480, 640), bool)
+    x0, y0, x1, y1 = np.round(_image_box(*post, calib)).astype(int)
+    mask[y0:y1, x0:x1] = True
+    b_obj = _image_box(*obj, calib)
+    assert abs(_depth([obj, post], b_obj) - 7.0) < 0.05
+    assert abs(_depth([obj, post], None, mask=mask) - 7.6) < 0.05  # the mask holds the post
 
 
 def test_ringless_cloud_fits_the_same_ground():
