@@ -3,15 +3,21 @@
 The frame (issue 2): a VLP-16 scan of 28,800 points (16 rings x 1800 azimuth bins, ray-cast on
 a ground plane, a ring of walls, a wall ahead and ten boxes, 3 cm range noise), x2
 densification, a 640x480 z16 camera depth image (ray-cast on the same scene, noise growing
-with the square of distance), ten objects, the paper's four methods.
+with the square of distance), ten objects.
 
-Printed: min / median / p99 of the frame time and of its stages; a lower bound for the same
-work measured in the same run (one numpy pass over the same bytes: a copy of the depth image
-and of the scan); their ratio; with ``--frames N`` the RSS and tracemalloc growth over N
-frames and the peak a single frame allocates. Timings are noisy on a shared 2-core machine:
-compare the ratio, and rerun.
+The frame is what the fusion service runs: fusion, then its default method at its default
+shrink, both read from the service's own flags (``wastedepth.services.fusion``'s ``--method``
+and ``--shrink``), so that a change of default changes what is timed. Beside it, in the same
+run, each method alone on the same fused frame (labelled), the paper's four methods in one
+call (the number this benchmark printed before the default changed), and a lower bound for the
+frame's work: one numpy pass over the same bytes (a copy of the depth image and of the scan).
 
-    python benchmarks/bench_fusion.py [--repeat 300] [--frames 10000]
+Printed: min / median / p99 of each, the ratio frame / copy (the ``result`` lines of
+``benchlib``); with ``--frames N`` the RSS and tracemalloc growth over N frames and the peak a
+single frame allocates. Timings are noisy on a shared 2-core machine: compare the ratio, and
+rerun.
+
+    python benchmarks/bench_fusion.py [--repeat 300] [--frames 10000] [--quick]
 """
 
 from __future__ import annotations
@@ -23,9 +29,11 @@ import time
 import tracemalloc
 
 import numpy as np
+from benchlib import add_quick, load, result
+from wastedepth.services.fusion import build_parser as fusion_parser
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
-from wastedepth.estimate import PAPER_METHODS
+from wastedepth.estimate import METHODS, PAPER_METHODS
 from wastedepth.fusion import FusionConfig
 from wastedepth.pipeline import DepthPipeline
 from wastedepth.sensors import VLP16
@@ -136,21 +144,33 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def main(repeat: int = 300, frames: int = 0) -> None:
+def service_default() -> tuple[str, float]:
+    """(method, shrink) the fusion service estimates with when given no flags."""
+    p = fusion_parser()
+    return p.get_default("method"), p.get_default("shrink")
+
+
+def main(repeat: int = 300, frames: int = 0, warmup: int = 20) -> None:
     calib, scan, depth_raw, scale, boxes = synthetic_frame()
     pipe = DepthPipeline(calib, VLP16, FusionConfig(densify_factor=2))
+    default, shrink = service_default()
     print(
         f"scan {len(scan)} points, depth {depth_raw.shape[1]}x{depth_raw.shape[0]} z16, "
-        f"{len(boxes)} objects, methods {', '.join(PAPER_METHODS)}, densify x2"
+        f"{len(boxes)} objects, densify x2; the service's default: method {default}, "
+        f"shrink {shrink}; {repeat} frames, {load()}"
     )
 
     def frame():
         fused = pipe.fuse(depth_raw, scale, scan)
-        return pipe.estimate_methods(fused, boxes, methods=PAPER_METHODS)
+        return pipe.estimate_methods(fused, boxes, methods=(default,), shrink=shrink)
 
-    for _ in range(20):
+    def paper(fused):
+        return pipe.estimate_methods(fused, boxes, methods=PAPER_METHODS, shrink=shrink)
+
+    for _ in range(warmup):
         frame()
-    t_frame, t_lidar, t_fuse, t_est, t_base = [], [], [], [], []
+    t_frame, t_lidar, t_fuse, t_paper, t_base = [], [], [], [], []
+    t_method: dict[str, list[float]] = {m: [] for m in METHODS}
     buf_d = np.empty_like(depth_raw)
     buf_s = np.empty_like(scan.xyz)
     gc.disable()
@@ -162,30 +182,64 @@ def main(repeat: int = 300, frames: int = 0) -> None:
         t2 = time.perf_counter()
         fused = pipe._fuser.fuse(depth_raw, scale, lid, lidar_flat=flat)
         t3 = time.perf_counter()
-        pipe.estimate_methods(fused, boxes, methods=PAPER_METHODS)
+        for m, ts in t_method.items():
+            s0 = time.perf_counter()
+            pipe.estimate_methods(fused, boxes, methods=(m,), shrink=shrink)
+            ts.append(time.perf_counter() - s0)
         t4 = time.perf_counter()
+        paper(fused)
+        t5 = time.perf_counter()
         np.copyto(buf_d, depth_raw)
         np.copyto(buf_s, scan.xyz)
-        t5 = time.perf_counter()
+        t6 = time.perf_counter()
         t_frame.append(t1 - t0)
         t_lidar.append(t2 - t1)
         t_fuse.append(t3 - t2)
-        t_est.append(t4 - t3)
-        t_base.append(t5 - t4)
+        t_paper.append(t5 - t4)
+        t_base.append(t6 - t5)
     gc.enable()
-    res = frame()
-    n_ok = int(sum(r.valid.sum() for r in res.values()))
+    fused = pipe.fuse(depth_raw, scale, scan)
+    res_all = pipe.estimate_methods(fused, boxes, methods=METHODS, shrink=shrink)
     print(
-        f"points projected per frame: {len(pipe.lidar_points(scan))}; "
-        f"objects with depth: {n_ok} of {len(boxes) * len(res)}"
+        f"points projected per frame: {len(pipe.lidar_points(scan))}; objects with depth: "
+        + ", ".join(f"{m} {int(r.valid.sum())}" for m, r in res_all.items())
+        + f" of {len(boxes)}"
     )
-    print(f"frame (fuse + estimate)      {_stats(t_frame)}")
-    print(f"  LiDAR densify + project    {_stats(t_lidar)}")
-    print(f"  fusion                     {_stats(t_fuse)}")
-    print(f"  estimation (10 x 4)        {_stats(t_est)}")
-    print(f"baseline (copy depth + scan) {_stats(t_base)}")
-    ratio = float(np.median(t_frame) / np.median(t_base))
-    print(f"ratio frame / baseline (medians): {ratio:.1f}x   target: median <= 3 ms")
+    n = len(boxes)
+    print(f"frame: fusion + {default} (default)  {_stats(t_frame)}")
+    print(f"  LiDAR densify + project        {_stats(t_lidar)}")
+    print(f"  fusion                         {_stats(t_fuse)}")
+    for m, ts in t_method.items():
+        label = f"{m} (default)" if m == default else m
+        print(f"  estimation {label:<19} {_stats(ts)}   ({n} objects)")
+    print(f"  estimation, paper's 4 at once  {_stats(t_paper)}   ({', '.join(PAPER_METHODS)})")
+    print(f"baseline (copy depth + scan)     {_stats(t_base)}")
+    base = float(np.median(t_base))
+    ms = lambda ts: [t * 1e3 for t in ts]  # noqa: E731
+    result(
+        f"fusion_frame_{default}",
+        ms(t_frame),
+        "ms",
+        float(np.median(t_frame)) / base,
+        f"fusion + the default method {default} / copy of depth + scan, medians; target 3 ms",
+    )
+    result(
+        "fusion_frame_paper4",
+        ms([a + b + c for a, b, c in zip(t_lidar, t_fuse, t_paper, strict=True)]),
+        "ms",
+        float(np.median(t_lidar) + np.median(t_fuse) + np.median(t_paper)) / base,
+        "fusion + the paper's four methods at once / copy, medians (estimation added)",
+    )
+    for m, ts in t_method.items():
+        label = "default method " if m == default else "method "
+        result(
+            f"estimate_{m}",
+            ms(ts),
+            "ms",
+            float(np.median(ts)) / base,
+            f"{label}{m} alone, {n} objects / copy, medians",
+        )
+    print(load())
 
     if frames:
         for _ in range(200):
@@ -229,5 +283,9 @@ if __name__ == "__main__":
     ap.add_argument(
         "--frames", type=int, default=0, help="also run N frames for the memory check (e.g. 10000)"
     )
+    add_quick(ap)
     a = ap.parse_args()
-    main(a.repeat, a.frames)
+    if a.quick:
+        main(repeat=15, frames=min(a.frames, 20), warmup=3)
+    else:
+        main(a.repeat, a.frames)
