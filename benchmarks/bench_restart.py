@@ -19,10 +19,17 @@ after the kill before the next. For every kill it records, in seconds after the 
 Min / median / max over the rounds per service and step; the machine's load average before and
 after. ``--python`` runs ``up`` with another interpreter (another checkout's venv), and
 ``--baseline PYTHON`` alternates rounds between that one and this one, so that a change is
-measured against its baseline in the same run and load.
+measured against its baseline in the same run and load. The published numbers (``result``
+lines, see ``benchlib``): kill -> objects per service, and its ratio to the gap between objects
+before the kill, measured in the same rounds (the frame period: how many frames the kill cost).
+
+``up`` is the benchmark's subject: if it exits, or a round does not get what it waits for, the
+benchmark stops at once with a non-zero status and up's last lines. ``--quick``: one round,
+fusion killed only, 0.5 s of settling.
 
     python benchmarks/bench_restart.py --rounds 5
     python benchmarks/bench_restart.py --rounds 4 --baseline /work/main/.venv/bin/python
+    python benchmarks/bench_restart.py --quick
 """
 
 from __future__ import annotations
@@ -32,7 +39,6 @@ import os
 import re
 import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -41,6 +47,7 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+from benchlib import Subjects, TimedOut, add_quick, result, run_main
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import Detections, GroundTruth, ObjectDepths
 
@@ -166,17 +173,17 @@ class Watch:
             with self.lock:
                 self.alive[service].append(time.time())
 
-    def first_objects_after(self, t_kill: float, timeout: float) -> float | None:
-        """Arrival of the first fresh objects of a frame captured after ``t_kill``."""
+    def objects_after(self, t_kill: float) -> float | None:
+        """Arrival of the first fresh objects of a frame captured after ``t_kill``, if any yet."""
         k = int(t_kill * 1e9)
-        deadline = time.monotonic() + timeout
         with self.lock:
-            while True:
-                hit = next((a for a, stamp, ok in self.objects if ok and stamp > k), None)
-                left = deadline - time.monotonic()
-                if hit is not None or left <= 0:
-                    return hit
-                self.lock.wait(min(left, 0.5))
+            return next((a for a, stamp, ok in self.objects if ok and stamp > k), None)
+
+    def gap_before(self, t: float, window_s: float = 2.0) -> float | None:
+        """Median gap (s) between fresh objects that arrived in the ``window_s`` before ``t``."""
+        with self.lock:
+            a = [x for x, _, ok in self.objects if ok and t - window_s <= x <= t]
+        return float(np.median(np.diff(a))) if len(a) > 2 else None
 
     def first(self, series: list[float], after: float) -> float | None:
         with self.lock:
@@ -200,49 +207,71 @@ def log_steps(text: str, service: str, after: float, pid: int | None = None) -> 
     return out
 
 
-class RoundFailed(Exception):
-    """A round that could not go on (its logs are kept and named)."""
-
-    def __init__(self, what: str, log_dir: Path):
-        super().__init__(f"{what} (logs in {log_dir})")
-
-
 def one_round(
-    python: str, extra: list[str], standby: bool, work: Path, settle_s: float
-) -> dict[str, dict[str, float]]:
-    """Start up, kill each service once (after its spare is ready when ``standby``), return
-    {service: {step: s after its kill}}."""
+    python: str,
+    extra: list[str],
+    standby: bool,
+    work: Path,
+    settle_s: float,
+    services: tuple[str, ...] = SERVICES,
+) -> tuple[dict[str, dict[str, float]], list[float]]:
+    """Start up, kill each of ``services`` once (after its spare is ready when ``standby``);
+    return ({service: {step: s after its kill}}, [gap s between objects before each kill]).
+    Raises :class:`benchlib.SubjectExited` if up exits, :class:`benchlib.TimedOut` if what a
+    step waits for does not come."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     log_dir = Path(tempfile.mkdtemp(dir=work))
-    # -v for each service: its "imports done" step is logged at debug level.
+    # -v for each service: its "imports done" step is logged at debug level. A value that
+    # starts with "-" and has no space must be joined to its flag ("--ingest-args=-v"), or
+    # argparse takes it for a flag of its own and up exits with "expected one argument".
     argv = [python, "-m", "wastedepth", "up", "--no-tty", "--listen", endpoint,
-            "--log-dir", str(log_dir), "--detector-args", "--threads 1 -v",
-            "--ingest-args", "-v", "--fusion-args", "-v", *extra]  # fmt: skip
-    out = open(log_dir / "up.out", "wb")  # noqa: SIM115
+            "--log-dir", str(log_dir), "--detector-args=--threads 1 -v",
+            "--ingest-args=-v", "--fusion-args=-v", *extra]  # fmt: skip
+    subjects = Subjects(log_dir)
     # Run from the log folder: a checkout's folder as the working directory would put its
     # wastedepth package before the interpreter's own install.
-    up = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=log_dir,
-                          env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    up = subjects.start("up", argv, cwd=log_dir, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     watch = Watch(endpoint)
     result: dict[str, dict[str, float]] = {}
+    gaps: list[float] = []
     try:
-        if watch.first_objects_after(time.time(), 180) is None:
-            raise RoundFailed("up never delivered objects", log_dir)
+        now = time.time()
+        subjects.wait_for(lambda: watch.objects_after(now), 180, "up's first objects")
         for service in SERVICES:
-            time.sleep(settle_s)  # let the last restart's start-up transients pass
-            if watch.first_objects_after(time.time(), 30) is None:
-                raise RoundFailed(f"no objects before killing {service}", log_dir)
+            if service not in services:
+                continue
+            subjects.sleep(settle_s)  # let the last restart's start-up transients pass
+            now = time.time()
+            subjects.wait_for(
+                lambda now=now: watch.objects_after(now), 30, f"objects before killing {service}"
+            )
             log = log_dir / f"{service}.log"
-            deadline = time.monotonic() + 90
-            while standby and not spare_ready(up.pid, service, log):
-                if time.monotonic() > deadline:
-                    raise RoundFailed(f"no spare of {service} got ready", log_dir)
-                time.sleep(0.2)
-            old = next(p for p, m in children(up.pid).items() if m == service)
+            if standby:
+                subjects.wait_for(
+                    lambda log=log, service=service: spare_ready(up.pid, service, log),
+                    90,
+                    f"a ready spare of {service}",
+                    period=0.2,
+                )
+            old = subjects.wait_for(
+                lambda service=service: next(
+                    (p for p, m in children(up.pid).items() if m == service), None
+                ),
+                30,
+                f"up's {service} process",
+            )
             t_kill = time.time()
+            gap = watch.gap_before(t_kill)
+            if gap is not None:
+                gaps.append(gap)
             os.kill(old, signal.SIGKILL)
-            t_objects = watch.first_objects_after(t_kill, 60)
+            try:
+                t_objects = subjects.wait_for(
+                    lambda t_kill=t_kill: watch.objects_after(t_kill), 60, "objects after the kill"
+                )
+            except TimedOut:
+                t_objects = None  # reported as missing: "objects within 3 s: 0 of 1"
             # The process now serving: the spare that took over (the first started) or anew.
             new = sorted(
                 (started_at(p), p) for p, m in children(up.pid, standby).items() if m == service
@@ -263,20 +292,15 @@ def one_round(
             result[service] = {k: v - t_kill for k, v in steps.items()}
     finally:
         watch.close()
-        if up.poll() is None:
-            up.send_signal(signal.SIGINT)
-        try:
-            up.wait(30)
-        except subprocess.TimeoutExpired:
-            up.kill()
-            up.wait()
-        out.close()
-    return result
+        subjects.close(30)
+    return result, gaps
 
 
-def report(label: str, rounds: list[dict[str, dict[str, float]]]) -> None:
+def report(
+    label: str, rounds: list[dict[str, dict[str, float]]], services: tuple[str, ...] = SERVICES
+) -> None:
     print(f"\n{label}: seconds after kill -9, min / median / max over {len(rounds)} rounds")
-    for service in SERVICES:
+    for service in services:
         print(f"  {service}")
         for step in ORDER:
             v = [r[service][step] for r in rounds if step in r.get(service, {})]
@@ -288,7 +312,7 @@ def report(label: str, rounds: list[dict[str, dict[str, float]]]) -> None:
         print(f"    objects within 3 s: {within} of {len(obj)}")
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5, help="fresh up runs (default 5)")
     ap.add_argument("--python", default=sys.executable, help="the interpreter that runs up")
@@ -296,27 +320,41 @@ def main() -> None:
     ap.add_argument("--cold", action="store_true",
                     help="also rounds of this checkout with up --no-standby")  # fmt: skip
     ap.add_argument("--settle", type=float, default=2.0, help="seconds between kills (default 2)")
+    ap.add_argument(
+        "--services",
+        default=",".join(SERVICES),
+        help=f"the services to kill, of {','.join(SERVICES)} (default all)",
+    )
+    ap.add_argument(
+        "--up-flag",
+        action="append",
+        default=[],
+        metavar="FLAG",
+        help="a flag for every up run (repeatable; --up-flag=--x when it starts with -)",
+    )
     ap.add_argument("-v", "--verbose", action="store_true", help="every kill's steps")
+    add_quick(ap)
     args = ap.parse_args()
+    if args.quick:
+        args.rounds, args.settle, args.services = 1, 0.5, "fusion"
+    services = tuple(s for s in SERVICES if s in args.services.split(","))
     # label -> (interpreter, up's extra flags, whether spares are waited for)
-    runs = {"this": (args.python, ["--standby-after", "3"], True)}
+    runs = {"this": (args.python, ["--standby-after", "3", *args.up_flag], True)}
     if args.cold:
-        runs["this, --no-standby"] = (args.python, ["--no-standby"], False)
+        runs["this, --no-standby"] = (args.python, ["--no-standby", *args.up_flag], False)
     if args.baseline:
-        runs["baseline"] = (args.baseline, [], False)
+        runs["baseline"] = (args.baseline, list(args.up_flag), False)
     results: dict[str, list] = {k: [] for k in runs}
+    gaps: dict[str, list[float]] = {k: [] for k in runs}
     print(load())
     work = Path(tempfile.mkdtemp(prefix="bench-restart-"))
     for i in range(args.rounds):
         order = list(runs.items())
         k = i % len(order)  # each variant first in turn
         for label, (python, extra, standby) in order[k:] + order[:k]:
-            try:
-                r = one_round(python, extra, standby, work, args.settle)
-            except RoundFailed as e:
-                print(f"round {i + 1} {label}: failed: {e}", flush=True)
-                continue
+            r, g = one_round(python, extra, standby, work, args.settle, services)
             results[label].append(r)
+            gaps[label] += g
             print(f"round {i + 1} {label}: " + "; ".join(
                 f"{s} {r[s].get('objects', float('nan')):.2f} s" for s in SERVICES if s in r
             ) + f"  ({load()})", flush=True)  # fmt: skip
@@ -326,9 +364,24 @@ def main() -> None:
                     print(f"    {s}: " + ", ".join(f"{k} {v:.2f}" for k, v in steps))
     for label, rounds in results.items():
         python, extra, _ = runs[label]
-        report(f"{label} ({python} up {' '.join(extra)})", rounds)
+        report(f"{label} ({python} up {' '.join(extra)})", rounds, services)
+    print()
+    for label, rounds in results.items():
+        gap = float(np.median(gaps[label])) if gaps[label] else float("nan")
+        tag = re.sub(r"\W+", "_", label).strip("_")
+        for s in services:
+            v = [r[s]["objects"] for r in rounds if "objects" in r.get(s, {})]
+            result(
+                f"restart_{tag}_{s}",
+                v,
+                "s",
+                float(np.median(v)) / gap if v else float("nan"),
+                f"kill -9 of {s} -> objects / the gap between objects before the kill "
+                f"({gap * 1e3:.0f} ms), medians over {len(rounds)} rounds",
+            )
     print(f"\n{load()}\nlogs in {work}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_main(main))

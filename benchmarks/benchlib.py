@@ -73,6 +73,10 @@ class BenchFailed(RuntimeError):
     """The benchmark could not measure what it measures; the message says why."""
 
 
+class TimedOut(BenchFailed):
+    """What a benchmark waited for did not come in time (every subject still running)."""
+
+
 class SubjectExited(BenchFailed):
     """A process the benchmark measures ended while the benchmark still needed it."""
 
@@ -151,8 +155,8 @@ class Subjects:
         self, predicate: Callable[[], object], timeout: float, what: str, period: float = 0.05
     ):
         """Poll ``predicate`` until truthy (returned); raise :class:`SubjectExited` when a
-        subject ends first, :class:`BenchFailed` naming ``what`` (and every subject's last
-        lines) after ``timeout`` s."""
+        subject ends first, :class:`TimedOut` naming ``what`` (and every subject's last lines)
+        after ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while True:
             v = predicate()
@@ -162,7 +166,7 @@ class Subjects:
             left = deadline - time.monotonic()
             if left <= 0:
                 logs = "\n".join(f"  {n}:\n{tail(path, 6)}" for n, _, path in self._procs)
-                raise BenchFailed(f"timed out after {timeout:.0f} s waiting for {what}\n{logs}")
+                raise TimedOut(f"timed out after {timeout:.0f} s waiting for {what}\n{logs}")
             time.sleep(min(period, left))
 
     def sleep(self, seconds: float) -> None:
