@@ -4,6 +4,8 @@ Prints min / median / p99 of ``Detector.detect`` (pre-processing + inference + p
 on ``rgbd_open3d_testdata/TUM_color.png``, the bare ``session.run`` on a ready tensor as a
 baseline for each model (what the runtime adds on top of onnxruntime), and images/s for a batch
 of 8 frames through ``detect_batch``. Issue 3's target: bundled model median <= 15 ms on this CPU.
+A ``result`` line per model (see ``benchlib``): ``detect()``, its ratio to the bare session.run.
+``--quick``: 10 runs, a batch of 2.
 
     python benchmarks/bench_detect.py [--threads N] [--runs 200] [--data DIR] [--bundled MODEL]
 """
@@ -17,12 +19,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from benchlib import DATA, add_quick, load, result
 
 from wastedepth.detect import Detector, default_model_path
 from wastedepth.detect.preprocess import prepare
-
-REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("WASTEDEPTH_SHARED_DATA", REPO.parent / "shared" / "data"))
 
 
 def stats_ms(times_s: list[float]) -> str:
@@ -68,6 +68,13 @@ def bench(
     print(f"  detect()      {stats_ms(full)}")
     print(f"  session.run   {stats_ms(bare)}   (baseline: inference only)")
     print(f"  overhead      median {(np.median(full) - np.median(bare)) * 1e3:.2f} ms pre + post")
+    result(
+        f"detect_{label.lower().replace('-', '_')}",
+        [t * 1e3 for t in full],
+        "ms",
+        float(np.median(full) / np.median(bare)),
+        "detect() / session.run on a ready tensor, medians",
+    )
     frames = [rgb] * batch
     reps = max(3, runs // (4 * batch))
     bt = time_calls(lambda: det.detect_batch(frames), reps)
@@ -91,7 +98,10 @@ def main() -> int:
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--data", type=Path, default=DATA)
     p.add_argument("--bundled", type=Path, help="benchmark this file as the bundled model")
+    add_quick(p)
     args = p.parse_args()
+    if args.quick:
+        args.runs, args.batch = 10, 2
     bgr = cv2.imread(str(args.data / "rgbd_open3d_testdata/TUM_color.png"), cv2.IMREAD_COLOR)
     if bgr is None:
         raise SystemExit(f"cannot read {args.data}/rgbd_open3d_testdata/TUM_color.png (set --data)")
@@ -99,7 +109,7 @@ def main() -> int:
     print(
         f"frame {rgb.shape[1]}x{rgb.shape[0]}, {args.runs} runs, "
         f"threads {args.threads or 'default'}, "
-        f"{os.cpu_count()} CPUs"
+        f"{os.cpu_count()} CPUs, {load()}"
     )
     bundled = args.bundled or default_model_path(must_exist=False)
     if bundled.is_file():

@@ -45,7 +45,6 @@ from wastedepth.sources.velodyne import VelodyneUdpSource
 from wastedepth.transport import Transport, make_config
 from wastedepth.velodyne import PAYLOAD_BYTES
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 ROBOT = "bench"
 FPS = 15.0
 PACKET_S = 24 * 55.296e-6  # VLP-16 single return: 1327.104 us a packet, 753.5 packets/s

@@ -31,7 +31,6 @@ from wastedepth.schemas.messages import CameraFrame, LidarScan
 
 from wastedepth.recording_mcap import COMPRESSIONS, RecordingWriter
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 ROBOT = "bench"
 
 

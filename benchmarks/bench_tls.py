@@ -65,7 +65,6 @@ from wastedepth.transport import Rejects, Transport, make_config
 ROBOT = "bench"
 WARMUP = 10
 POOLS = ("app", "acc", "tx", "rx", "net")
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 JPEG_QUALITY = 80  # zenoh-runtime's pools, named in their threads
 
 

@@ -31,6 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+# The project's real data beside the checkout (../shared/data), or where WASTEDEPTH_SHARED_DATA
+# says (as for the tests: tests/conftest.py).
+_BESIDE = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = Path(os.environ.get("WASTEDEPTH_SHARED_DATA", _BESIDE))
+
 RESULT_LINE = re.compile(
     r"^result (?P<name>\S+): min (?P<min>\S+)  median (?P<median>\S+)  p99 (?P<p99>\S+) "
     r"(?P<unit>\S+)  ratio (?P<ratio>\S+)x \((?P<what>.*)\)$",
