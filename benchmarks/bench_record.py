@@ -9,7 +9,9 @@ that no two frames are the same bytes, and its own stamp, as on the wire.
 Printed per compression (zstd, lz4, none; and zstd with ``--view``): min / median / p99 of the CPU
 seconds spent per second of stream (``time.process_time``, so another process's load does not
 count), the MB written per second of stream, and in the same run two baselines: decoding the
-same payloads (what any subscriber pays) and writing the same bytes to a file unframed.
+same payloads (what any subscriber pays) and writing the same bytes to a file unframed. A
+``result`` line (see ``benchlib``): zstd's CPU, its ratio to writing the same bytes plain.
+``--quick``: 3 seconds of stream per case.
 
     python benchmarks/bench_record.py [--repeat 15]
 """
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from benchlib import DATA, add_quick, load, result
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
 from wastedepth.schemas.codec import decode_any, encode
@@ -74,7 +77,8 @@ def stats(v: list[float]) -> str:
 def run(repeat: int) -> None:
     second = one_second()
     mb = sum(len(p) for _, p in second) / 1e6
-    print(f"one second of stream: {len(second)} messages, {mb:.1f} MB of payload")
+    print(f"one second of stream: {len(second)} messages, {mb:.1f} MB of payload; {load()}")
+    cpu_of: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.mcap"
         cases = [(c, False) for c in COMPRESSIONS] + [("zstd", True)]
@@ -90,6 +94,7 @@ def run(repeat: int) -> None:
                 w.finish()
             size = path.stat().st_size / 1e6 / repeat
             name = compression + (" + view" if view else "")
+            cpu_of[name] = cpu
             print(f"{name:<12} CPU s per s of stream: {stats(cpu)}   {size:.1f} MB/s written")
         dec = []
         for _ in range(repeat):
@@ -108,9 +113,19 @@ def run(repeat: int) -> None:
                 os.fsync(f.fileno())
                 raw.append(time.process_time() - c0)
         print(f"{'baseline':<12} writing the same bytes plain: {stats(raw)}")
+    result(
+        "record_zstd",
+        cpu_of["zstd"],
+        "cpu_s/s",
+        float(np.median(cpu_of["zstd"]) / np.median(raw)),
+        "CPU s per s of stream recording zstd / writing the same bytes plain, medians",
+    )
+    print(load())
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=15, help="seconds of stream to write per case")
-    run(p.parse_args().repeat)
+    add_quick(p)
+    a = p.parse_args()
+    run(3 if a.quick else a.repeat)
