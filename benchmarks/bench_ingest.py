@@ -15,10 +15,14 @@ continuing timestamps, over loopback UDP). This process then, in alternating win
   arrives.
 
 Cost = this process's CPU time (all threads, Zenoh's included) / sensor seconds in the window,
-in % of one core; min / median / p99 over the windows. Goal (issue 10): ingest <= 15 %.
+in % of one core; min / median / p99 over the windows. Goal (issue 10): ingest <= 15 %. A
+``result`` line (see ``benchlib``): ingest's cost, its ratio to receive's. The sender and the
+subscriber are watched: if either exits, the benchmark stops at once, non-zero, with its last
+lines. ``--quick``: one window of 1 s per mode.
 
     python benchmarks/bench_ingest.py                  # 8 windows of 3 s per mode
     python benchmarks/bench_ingest.py --repeats 4 --window 2 --rgb-jpeg 80
+    python benchmarks/bench_ingest.py --quick
 """
 
 from __future__ import annotations
@@ -30,12 +34,14 @@ import socket
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+from benchlib import DATA, BenchFailed, Subjects, add_quick, load, result, run_main
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.convert import scan_to_msg
@@ -231,19 +237,32 @@ def main(args: argparse.Namespace) -> int:
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     me = [sys.executable, str(Path(__file__).resolve())]
     conf = make_config(mode="peer", listen=[endpoint], multicast_scouting=False)
-    with Transport.open(conf) as transport:
-        sub = subprocess.Popen(
+    log_dir = Path(tempfile.mkdtemp(prefix="bench-ingest-"))
+    with Transport.open(conf) as transport, Subjects(log_dir) as subjects:
+        sub = subjects.start(
+            "subscriber",
             me + ["--role", "subscriber", "--endpoint", endpoint],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
         )
-        assert sub.stdout.readline().strip() == "ready"
+        if sub.stdout.readline().strip() != "ready":
+            subjects.wait_for(lambda: False, 10, "the subscriber's exit after no 'ready'")
         server = socket.create_server(("127.0.0.1", tcp_port))
-        sender = subprocess.Popen(
-            me + ["--role", "sender", "--udp-port", str(udp_port), "--tcp-port", str(tcp_port)]
+        server.settimeout(0.1)
+        sender = subjects.start(
+            "sender",
+            me + ["--role", "sender", "--udp-port", str(udp_port), "--tcp-port", str(tcp_port)],
         )
-        conn, _ = server.accept()
+
+        def accept():
+            try:
+                return server.accept()[0]
+            except TimeoutError:
+                return None
+
+        conn = subjects.wait_for(accept, 60, "the sender's camera connection")
+        conn.settimeout(None)
         camera = Camera(conn, transport, args.rgb_jpeg)
         costs: dict[str, list[float]] = {"receive": [], "ingest": []}
         rates: dict[str, list[tuple[float, float]]] = {"receive": [], "ingest": []}
@@ -254,10 +273,10 @@ def main(args: argparse.Namespace) -> int:
                 for mode in ("receive", "ingest"):
                     lidar = Lidar(udp_port, transport, ingest=mode == "ingest")
                     camera.ingest = mode == "ingest"
-                    time.sleep(args.warmup)  # let the mode settle (first scan, first frames)
+                    subjects.sleep(args.warmup)  # let the mode settle (first scan, first frames)
                     c0, t0 = time.process_time(), time.monotonic()
                     p0, f0 = lidar.count(), camera.frames
-                    time.sleep(args.window)
+                    subjects.sleep(args.window)
                     c1, t1 = time.process_time(), time.monotonic()
                     p1, f1 = lidar.count(), camera.frames
                     camera.ingest = False
@@ -269,11 +288,15 @@ def main(args: argparse.Namespace) -> int:
                         for k, v in stats.items():
                             decoder_stats[k] = decoder_stats.get(k, 0) + v
         finally:
+            subjects.release(sender)
+            subjects.release(sub)
             sender.kill()
             sender.wait()
             sub.stdin.close()
             received = json.loads(sub.stdout.readline() or "{}")
             sub.wait(10)
+    if not all(r[1] > 0 for rs in rates.values() for r in rs):
+        raise BenchFailed(f"a window received no camera frames: {rates}")
     print(f"sensor data: VLP-16 {1 / PACKET_S:.1f} packets/s + 640x480 RGB + z16 at {FPS:g} FPS")
     for mode in ("receive", "ingest"):
         r = np.asarray(rates[mode])
@@ -285,6 +308,13 @@ def main(args: argparse.Namespace) -> int:
     print(summary("ingest", costs["ingest"]))
     extra = np.median(costs["ingest"]) - np.median(costs["receive"])
     print(f"ingest - receive (median): {100 * extra:.1f} % of one core; goal: ingest <= 15 %")
+    result(
+        "ingest_cpu",
+        [100 * c for c in costs["ingest"]],
+        "%core",
+        float(np.median(costs["ingest"]) / np.median(costs["receive"])),
+        "ingest's CPU per sensor second / merely receiving the same bytes, medians",
+    )
     print(
         f"published {scans} scans ({points / max(scans, 1):.0f} points each); decoder "
         + ", ".join(f"{k} {v}" for k, v in decoder_stats.items() if v)
@@ -293,6 +323,7 @@ def main(args: argparse.Namespace) -> int:
         "subscriber received: "
         + ", ".join(f"{k} {n} ({b / 1e6:.0f} MB)" for k, (n, b) in received.items())
     )
+    print(load())
     return 0
 
 
@@ -306,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--udp-port", type=int)
     p.add_argument("--tcp-port", type=int)
     p.add_argument("--endpoint")
+    add_quick(p)
     return p
 
 
@@ -316,4 +348,6 @@ if __name__ == "__main__":
     elif a.role == "subscriber":
         run_subscriber(a.endpoint)
     else:
-        raise SystemExit(main(a))
+        if a.quick:
+            a.repeats, a.window, a.warmup = 1, 1.0, 0.5
+        raise SystemExit(run_main(lambda: main(a)))
