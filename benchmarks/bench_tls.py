@@ -33,7 +33,11 @@ every process) is seen to take effect.
 (a detector on the GPU host): the RGB image alone as a 40 KB JPEG. ``--shm`` keeps Zenoh's
 shared memory on, as on one host (``up --secure``), where the frame's bytes go beside the link.
 
+A ``result`` line (see ``benchlib``): the TLS + mTLS + ACL hop, its ratio to plain TCP. A child
+process that ends stops the benchmark at once, non-zero. ``--quick``: 15 frames at 30 Hz.
+
     python benchmarks/bench_tls.py --frames 200 --rate 15 [--layout inprocess] [--shm]
+    python benchmarks/bench_tls.py --quick
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from benchlib import DATA, SubjectExited, add_quick, result, run_main
 from cryptography.hazmat.primitives.ciphers.aead import AESGCM, ChaCha20Poly1305
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
@@ -261,13 +266,18 @@ class Child:
             try:
                 msg = self.conn.recv()
             except EOFError:
-                raise RuntimeError(f"the {self.role} process ended (see its error above)") from None
+                self.proc.join(5)
+                raise SubjectExited(
+                    self.role, self.proc.exitcode, "    (its traceback, if any, is above)"
+                ) from None
             if msg[0] == kind and (seq is None or msg[1] == seq):
                 return msg
             if msg[0] == "got":
                 self.late += 1
         if not self.proc.is_alive():
-            raise RuntimeError(f"the {self.role} process died (exit {self.proc.exitcode})")
+            raise SubjectExited(
+                self.role, self.proc.exitcode, "    (its traceback, if any, is above)"
+            )
         return None
 
     def cpu_delta_ms(self) -> float:
@@ -551,6 +561,14 @@ def main(
     )
     if layout == "processes":
         print_measured_floor(variants["tcp"], variants["tls + mTLS + ACL"])
+    tls = np.asarray(variants["tls + mTLS + ACL"].samples[WARMUP:])
+    result(
+        "tls_hop",
+        tls,
+        "ms",
+        float(np.median(tls) / tcp_med),
+        f"one hop of {payload.title} over TLS + mTLS + ACL / plain TCP, medians, layout {layout}",
+    )
 
 
 def print_measured_floor(tcp: ProcHop, tls: ProcHop) -> None:
@@ -611,8 +629,13 @@ if __name__ == "__main__":
         default=[],
         help="a zenoh config change for the TLS variants' sessions only (repeatable)",
     )
+    add_quick(p)
     a = p.parse_args()
+    if a.quick:
+        a.frames, a.rate = 15, 30.0
     try:
-        main(a.frames, a.rate, a.layout, a.payload, a.shm, a.cfg, a.tls_cfg)
+        raise SystemExit(
+            run_main(lambda: main(a.frames, a.rate, a.layout, a.payload, a.shm, a.cfg, a.tls_cfg))
+        )
     except ConfigError as e:
         p.exit(2, f"bench_tls: {e}\n")
