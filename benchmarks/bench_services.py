@@ -19,9 +19,16 @@
    every 10th slot beside fusion by the same clients. ``--no-query-process`` (fusion answers
    queries itself) and ``--fusion-flag=--no-query-before`` compare with the earlier paths.
 
+The published numbers are its ``result`` lines (see ``benchlib``): the pipeline's stamp ->
+objects published (ratio: p99 / median, its tail), the hop against bare zenoh-python, and with
+``--query-rate-only`` the answered queries against the floor's. The services are watched
+subjects: if one exits, the benchmark stops at once, non-zero, with its last log lines.
+``--quick``: 4 s of pipeline, 1 s of queries, 20 hops (part 4: 1 s at 200/s).
+
     python benchmarks/bench_services.py --minutes 5
     python benchmarks/bench_services.py --seconds 30      # a short run
     python benchmarks/bench_services.py --query-rate-only --query-seconds 10
+    python benchmarks/bench_services.py --quick
 """
 
 from __future__ import annotations
@@ -29,7 +36,6 @@ from __future__ import annotations
 import argparse
 import collections
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -38,6 +44,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from benchlib import BenchFailed, SubjectExited, Subjects, add_quick, load, result, run_main, tail
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode
@@ -64,12 +71,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subprocess.Popen]:
+def start_services(endpoint: str, robot: str, args, subjects: Subjects) -> None:
     common = ["--connect", endpoint, "--no-multicast-scouting", "--robot", robot]
     det = ["--model", args.model] if args.model else []
     if args.names:
         det += ["--names", args.names]
-    procs = []
     for name, extra in (
         (
             "fusion",
@@ -83,15 +89,7 @@ def start_services(endpoint: str, robot: str, args, log_dir: Path) -> list[subpr
         ("detector", det),
         ("ingest", ["--scenario", args.scenario]),
     ):
-        log = open(log_dir / f"{name}.log", "wb")
-        procs.append(
-            subprocess.Popen(
-                [sys.executable, "-m", f"wastedepth.services.{name}", *common, *extra],
-                stdout=log,
-                stderr=subprocess.STDOUT,
-            )
-        )
-    return procs
+        subjects.start(name, [sys.executable, "-m", f"wastedepth.services.{name}", *common, *extra])
 
 
 def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> tuple[list, list, list, list]:
@@ -354,22 +352,28 @@ def query_rate_benchmark(
     return lat, outcome, late_ms.tolist()
 
 
-def query_rate_procs(endpoint, robot, seconds, rate, recompute, procs: int):
+def query_rate_procs(endpoint, robot, seconds, rate, recompute, procs: int, subjects: Subjects):
     """:func:`query_rate_benchmark` from ``procs`` client processes at ``rate / procs`` each
-    (one Python client cannot send 2,000 queries/s on a loaded 2-core machine); merged."""
+    (one Python client cannot send 2,000 queries/s on a loaded 2-core machine); merged. A
+    client that fails raises :class:`benchlib.SubjectExited`."""
     import json
 
     cmd = [sys.executable, __file__, "--_query-worker", endpoint, robot, str(seconds)]
+    each = str(rate / procs)
     ps = [
-        subprocess.Popen([*cmd, str(rate / procs), str(recompute), str(i)], stdout=subprocess.PIPE)
+        subjects.start("query-client", [*cmd, each, str(recompute), str(i)], stdout=subprocess.PIPE)
         for i in range(procs)
     ]
+    for pr in ps:
+        subjects.release(pr)  # they end by themselves; their status is checked below
     lat: dict[str, list[float]] = {"plain": [], "recompute": [], "floor": []}
     outcome: collections.Counter = collections.Counter()
     late: list[float] = []
     rates, walls = [], []
     for pr in ps:
         out, _ = pr.communicate(timeout=seconds + 60)
+        if pr.returncode != 0 or not out.strip():
+            raise SubjectExited("a query client", pr.returncode, tail(subjects.log_of(pr)))
         got = json.loads(out.decode().strip().splitlines()[-1])
         for k, v in got["lat"].items():
             lat[k] += v
@@ -451,7 +455,11 @@ def main() -> int:
     )
     p.add_argument("--_query-worker", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--_floor", nargs=2, help=argparse.SUPPRESS)
+    add_quick(p)
     args = p.parse_args()
+    if args.quick:
+        args.seconds, args.hop_frames, args.query_seconds = 4.0, 20, 1.0
+        args.query_rate, args.query_procs = 200.0, 1
     if args._query_worker:
         import json
 
@@ -469,6 +477,7 @@ def main() -> int:
         router = open_router([endpoint])
         try:
             print_hop(*hop_benchmark(endpoint, args.hop_frames, 30.0))
+            print(load())
         finally:
             router.close()
         return 0
@@ -478,8 +487,9 @@ def main() -> int:
     router = open_router([endpoint])
     log_dir = Path(tempfile.mkdtemp(prefix="bench-services-"))
     robot = "bench"
-    print(f"router {endpoint}; logs in {log_dir}; {os.cpu_count()} CPUs", flush=True)
-    procs = start_services(endpoint, robot, args, log_dir)
+    print(f"router {endpoint}; logs in {log_dir}; {os.cpu_count()} CPUs; {load()}", flush=True)
+    subjects = Subjects(log_dir)
+    start_services(endpoint, robot, args, subjects)
     client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     got: list[tuple[float, float, float]] = []  # (mono, total_ms, received_ms)
 
@@ -491,30 +501,34 @@ def main() -> int:
 
     client.subscribe(keys.objects(robot), ObjectDepths, on_objects, Rejects())
     try:
-        t0 = time.monotonic()
-        while not got and time.monotonic() - t0 < 120:
-            time.sleep(0.2)
-        if not got:
-            print("no objects within 120 s; see the logs", file=sys.stderr)
-            return 1
+        subjects.wait_for(lambda: got, 120, "the pipeline's first objects", period=0.2)
         got.clear()
         if args.query_rate_only:
-            floor = subprocess.Popen(
+            floor = subjects.start(
+                "floor",
                 [sys.executable, __file__, "--_floor", endpoint, robot],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
             )
-            procs.append(floor)
             if floor.stdout.readline().strip() != b"ready":
-                print("the floor's queryable did not start", file=sys.stderr)
-                return 1
+                subjects.wait_for(lambda: False, 10, "the floor's exit after no 'ready'")
+            floor_lat, answered = [], []
             for name, frac in (
                 ("baseline, no recomputing", 0.0),
                 (f"{args.recompute:.0%} recomputing", args.recompute),
             ):
                 lat, outcome, late = query_rate_procs(
-                    endpoint, robot, args.query_seconds, args.query_rate, frac, args.query_procs
+                    endpoint,
+                    robot,
+                    args.query_seconds,
+                    args.query_rate,
+                    frac,
+                    args.query_procs,
+                    subjects,
                 )
+                subjects.check()
+                floor_lat += lat["floor"]
+                answered = [*lat["plain"], *lat["recompute"]]
                 print_query_rate(
                     f"== 4. query endpoint at {args.query_rate:.0f}/s, {name}",
                     lat,
@@ -554,27 +568,30 @@ def main() -> int:
                         f"  fusion (--query-ahead {args.query_ahead} {qp}): {c}, "
                         f"rejected {st.rejected}"
                     )
+            result(
+                "services_query_rate",
+                answered,
+                "ms",
+                float(np.median(answered) / np.median(floor_lat)) if answered else float("nan"),
+                f"answered queries at {args.query_rate:.0f}/s, {args.recompute:.0%} recomputing "
+                "/ a bare queryable asked beside them, medians",
+            )
             return 0
         print(f"pipeline streaming; measuring for {run_s:.0f} s", flush=True)
         start = time.monotonic()
         # Half-way through, the query endpoint is hammered while the pipeline streams.
-        time.sleep(max(0.0, run_s / 2 - args.query_seconds / 2))
+        subjects.sleep(max(0.0, run_s / 2 - args.query_seconds / 2))
         q_lat, q_err = query_benchmark(endpoint, robot, args.query_seconds, args.query_threads)
-        time.sleep(max(0.0, start + run_s - time.monotonic()))
+        subjects.sleep(max(0.0, start + run_s - time.monotonic()))
         samples = list(got)
         status_raw: dict = {}
         client.subscribe_raw(keys.status(robot), lambda k, pl: status_raw.__setitem__(k, pl))
-        time.sleep(1.5)
+        subjects.sleep(1.5)
         hop_ours, hop_wire, hop_bare, hop_floor = hop_benchmark(endpoint, args.hop_frames, 30.0)
+        subjects.check()
     finally:
         client.close()
-        for pr in procs:
-            pr.send_signal(signal.SIGINT)
-        for pr in procs:
-            try:
-                pr.wait(10)
-            except subprocess.TimeoutExpired:
-                pr.kill()
+        subjects.close(10)
         router.close()
 
     total = [s[1] for s in samples]
@@ -612,8 +629,26 @@ def main() -> int:
         "   (target >= 1000)"
     )
     print(stats("query latency", q_lat) + "   (target p99 <= 10)")
+    print()
+    if not total:
+        raise BenchFailed(f"no objects while measuring (logs in {log_dir})")
+    result(
+        "services_stamp_to_objects",
+        total,
+        "ms",
+        float(np.percentile(total, 99) / np.median(total)),
+        "sensor stamp -> objects published, p99 / median (the tail); targets median 40, p99 80",
+    )
+    result(
+        "services_hop",
+        hop_ours,
+        "ms",
+        float(np.median(hop_ours) / np.median(hop_bare)) if hop_bare else float("nan"),
+        "one hop of a 640x480 RGB + z16 frame, services' transport / bare zenoh-python, medians",
+    )
+    print(load())
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_main(main))
