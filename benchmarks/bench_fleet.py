@@ -26,9 +26,14 @@
    the remote is killed (SIGKILL): kill -> first fallback detection; the remote restarted:
    its first detection -> the fallback's last one.
 
-The machine's load average is printed with every number (the CPU is shared).
+The machine's load average is printed with every number (the CPU is shared). The published
+numbers are the ``result`` lines (see ``benchlib``): in-process batching, batched / unbatched
+detections/s per fleet size, network / SHM hop. The detectors, services and the feeder are
+watched subjects: if one exits, the benchmark stops at once, non-zero, with its last lines.
+``--quick``: sections 0, 1 (one robot, one pair of 1 s runs) and 3 (20 hops), unless ``--only``.
 
     python benchmarks/bench_fleet.py --seconds 6 --rounds 2
+    python benchmarks/bench_fleet.py --quick
     python benchmarks/bench_fleet.py --only robots --robots 4,8
     python benchmarks/bench_fleet.py --only robots --robots 8 --batched-args '--sessions 1'
 """
@@ -47,6 +52,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from benchlib import Subjects, add_quick, load, result, run_main
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode, encode
@@ -62,10 +68,6 @@ FPS = 15.0
 
 def pct(v, q) -> float:
     return float(np.percentile(np.asarray(v, float), q)) if len(v) else float("nan")
-
-
-def load() -> str:
-    return "load " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def free_port() -> int:
@@ -90,13 +92,13 @@ def sim_rgbs(n: int) -> list[np.ndarray]:
 
 
 class Bed:
-    """A router in this process, a client session, service processes."""
+    """A router in this process, a client session, service processes (watched subjects)."""
 
     def __init__(self, log_dir: Path):
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.router = open_router([self.endpoint])
         self.client = Transport.open(make_config(connect=[self.endpoint], multicast_scouting=False))
-        self.log_dir, self.procs = log_dir, []
+        self.subjects = Subjects(log_dir)
 
     def service(self, name: str, robot: str, *args: str) -> subprocess.Popen:
         cmd = [
@@ -110,10 +112,7 @@ class Bed:
             robot,
             *args,
         ]
-        log = open(self.log_dir / f"{name}-{len(self.procs)}.log", "wb")  # noqa: SIM115
-        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        self.procs.append(p)
-        return p
+        return self.subjects.start(name, cmd)
 
     def detector(self, robot: str, *args: str) -> subprocess.Popen:
         return self.service("detector", robot, *args)
@@ -121,19 +120,16 @@ class Bed:
     def feeder(self, robots: list[str]) -> subprocess.Popen:
         """This file as the light feeder process (see :func:`feed`) for ``robots``."""
         cmd = [sys.executable, __file__, "--feed", ",".join(robots), "--connect", self.endpoint]
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL)
-        self.procs.append(p)
-        return p
+        return self.subjects.start("feeder", cmd, stdout=subprocess.PIPE)
+
+    def stop_feeder(self, feeder: subprocess.Popen) -> None:
+        """End a feeder (SIGINT: it prints its counts and exits)."""
+        self.subjects.release(feeder)
+        feeder.send_signal(signal.SIGINT)
+        feeder.communicate(timeout=20)
 
     def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        self.subjects.close()
         self.client.close()
         self.router.close()
 
@@ -240,6 +236,14 @@ def in_process(rgbs, rounds: int) -> None:
             f"{pct([a for a, _, _ in res[m]], 50) / base:.2f}x"
         )
     print(f"  ({load()})")
+    best = [a for a, _, _ in res[f"calls of {chosen}"]]
+    result(
+        "fleet_inprocess_batch",
+        best,
+        "images/s",
+        pct(best, 50) / base,
+        f"detect_batch of 8 in the session calls chosen ({chosen}) / one at a time, medians",
+    )
 
 
 # ---------------------------------------------------------------------- 1. robots
@@ -250,19 +254,18 @@ def robots_run(bed: Bed, det: subprocess.Popen, names: list[str], arr: Arrivals,
     (and a first detection)."""
     feeder = bed.feeder(names)
     t_start = time.monotonic()
-    deadline = t_start + 60
-    while not [x for x in arr.since(t_start) if x[2].robot in names]:
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"no detections of {names} within 60 s")
-        time.sleep(0.05)
-    time.sleep(warm)
+    bed.subjects.wait_for(
+        lambda: [x for x in arr.since(t_start) if x[2].robot in names],
+        60,
+        f"detections of {names}",
+    )
+    bed.subjects.sleep(warm)
     c0 = (cpu_s(det.pid), cpu_s(feeder.pid), cpu_s())
     t0 = time.monotonic()
-    time.sleep(seconds)
+    bed.subjects.sleep(seconds)
     t1 = time.monotonic()
     c1 = (cpu_s(det.pid), cpu_s(feeder.pid), cpu_s())
-    feeder.send_signal(signal.SIGINT)
-    feeder.communicate(timeout=20)
+    bed.stop_feeder(feeder)
     got = [x for x in arr.since(t0) if x[0] < t1 and x[2].robot in names]
     missed = 0
     lat = {r: [] for r in names}
@@ -272,7 +275,7 @@ def robots_run(bed: Bed, det: subprocess.Popen, names: list[str], arr: Arrivals,
             missed += (seqs[-1] - seqs[0] + 1) - len(seqs)
         lat[r] = [(w - m.stamp_ns) / 1e6 for _, w, m in got if m.robot == r]
     cores = [(b - a) / (t1 - t0) for a, b in zip(c0, c1, strict=True)]
-    time.sleep(1.2)  # the detector forgets these robots (detector_state.ACTIVE_S) before the next
+    bed.subjects.sleep(1.2)  # the detector forgets these robots (detector_state.ACTIVE_S)
     return {
         "fps": len(got) / (t1 - t0),
         "detected": len(got),
@@ -341,6 +344,13 @@ def robots_section(
             f"{batched_extra})",
             flush=True,
         )
+        result(
+            f"fleet_batched_{n}_robots",
+            [r["fps"] for r in res["batched"]],
+            "det/s",
+            ratio,
+            f"{n} robots at 15 FPS, batched / unbatched detector's detections/s, medians",
+        )
 
 
 # ------------------------------------------------------------------- 2. the pipeline's CPU
@@ -355,15 +365,15 @@ def pipeline_section(bed: Bed, seconds: float) -> None:
         "ingest": bed.service("ingest", r, "--scenario", "paper_exp1", "--camera-fps", "15"),
     }
     t_start = time.monotonic()
-    while not arr.since(t_start) and time.monotonic() < t_start + 90:
-        time.sleep(0.1)
-    time.sleep(2.0)
+    bed.subjects.wait_for(lambda: arr.since(t_start), 90, "the pipeline's detections", 0.1)
+    bed.subjects.sleep(2.0)
     c0, t0 = {k: cpu_s(p.pid) for k, p in procs.items()}, time.monotonic()
-    time.sleep(seconds)
+    bed.subjects.sleep(seconds)
     c1, t1 = {k: cpu_s(p.pid) for k, p in procs.items()}, time.monotonic()
     n = len([x for x in arr.since(t0) if x[0] < t1])
     cores = {k: (c1[k] - c0[k]) / (t1 - t0) for k in procs}
     for p in procs.values():
+        bed.subjects.release(p)
         p.send_signal(signal.SIGINT)
     for p in procs.values():
         p.wait(20)
@@ -476,24 +486,23 @@ def fallback_run(bed: Bed, rounds: int) -> dict:
         "500",
     )
     takeover, handback = [], []
+    sub = bed.subjects
     for _ in range(rounds):
         remote = bed.detector(r, "--detector-id", "remote")
         t_start = time.monotonic()
-        while not remote_d.since(t_start):
-            time.sleep(0.01)
+        sub.wait_for(lambda t=t_start: remote_d.since(t), 90, "the remote's detections", 0.01)
         first_remote = remote_d.since(t_start)[0][0]
-        time.sleep(1.5)
+        sub.sleep(1.5)
         last_fb = [x[0] for x in onboard_d.since(t_start)]
         handback.append(max(last_fb) - first_remote if last_fb else float("nan"))
+        sub.release(remote)  # killed on purpose
         remote.kill()
         remote.wait()
         t_kill = time.monotonic()
-        while not onboard_d.since(t_kill):
-            time.sleep(0.01)
+        sub.wait_for(lambda t=t_kill: onboard_d.since(t), 30, "the fallback's detections", 0.01)
         takeover.append(onboard_d.since(t_kill)[0][0] - t_kill)
-        time.sleep(0.5)
-    feeder.send_signal(signal.SIGINT)
-    feeder.communicate(timeout=20)
+        sub.sleep(0.5)
+    bed.stop_feeder(feeder)
     return {"takeover": takeover, "handback": handback}
 
 
@@ -516,9 +525,15 @@ def main() -> int:
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections of {SECTIONS}")
     ap.add_argument("--feed", help=argparse.SUPPRESS)  # the feeder process: its robots
     ap.add_argument("--connect", help=argparse.SUPPRESS)
+    add_quick(ap)
     args = ap.parse_args()
     if args.feed:
         return feed(args.feed.split(","), args.connect, FPS)
+    if args.quick:
+        args.seconds, args.warm, args.robots, args.rounds = 1.0, 0.5, "1", 1
+        args.hops, args.inprocess_rounds, args.fallback_rounds = 20, 2, 1
+        if args.only == ",".join(SECTIONS):
+            args.only = "inprocess,robots,shm"
     only = set(args.only.split(","))
     import onnxruntime as ort
 
@@ -565,6 +580,13 @@ def main() -> int:
                     f"  paid by both paths in Python (median ms): encode {fx['encode']:.3f}, "
                     f"to_bytes {fx['to_bytes']:.3f}, decode {fx['decode']:.3f}  ({load()})"
                 )
+                result(
+                    "fleet_shm_hop",
+                    h["out"]["shm"],
+                    "ms",
+                    ratio,
+                    "same-host hop of a 1.5 MB CameraFrame, network path / shared memory, medians",
+                )
             if "fallback" in only:
                 print("\n4. fallback switch (remote killed, remote restarted), 15 FPS")
                 f = fallback_run(bed, args.fallback_rounds)
@@ -585,4 +607,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_main(main))
