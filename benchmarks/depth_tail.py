@@ -11,18 +11,24 @@ with a changed estimator then takes seconds a method.
 
 Prints median, p95, p99 and std of |error| with scene-bootstrap 95 % intervals, per half of the
 random scenes (``even``/``odd`` seeds, to tune on one and check on the other) and overall, and
-the worst objects.
+the worst objects. The ``result`` line (see ``benchlib``): |error| of the first method (default:
+the fusion service's), its ratio to the paper's median on the same objects (scored beside it).
+``--quick``: two random scenes, no scenarios, in a temporary cache unless ``--cache``.
 
     .venv/bin/python benchmarks/depth_tail.py --cache /tmp/depth_tail --methods frustum median
+    .venv/bin/python benchmarks/depth_tail.py --quick
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from benchlib import add_quick, load, result, run_main
+from wastedepth.services.fusion import build_parser as fusion_parser
 
 from wastedepth import simulate
 from wastedepth.calib import CameraIntrinsics
@@ -36,6 +42,7 @@ from wastedepth.eval.viewpoints import moved
 from wastedepth.types import FusedDepth
 
 SCENARIOS = ("paper_exp1", "paper_exp2", "paper_exp3")
+BASELINE = "median"  # the paper's, scored beside the methods for the result line
 STATS = ("median", "p95", "p99", "std")
 
 
@@ -181,27 +188,66 @@ def report(recs: list[dict], method: str, worst: int) -> None:
         )
 
 
-def main() -> None:
+def headline_errors(recs: list[dict], method: str) -> np.ndarray:
+    """|error| (m) of ``method`` over the objects in the paper's range that it estimated."""
+    lo, hi = PAPER_RANGE_M
+    return np.array(
+        [
+            abs(r["est_m"] - r["true_m"])
+            for r in recs
+            if r["method"] == method and lo <= r["true_m"] <= hi and np.isfinite(r["est_m"])
+        ]
+    )
+
+
+def main() -> int:
+    default = fusion_parser().get_default("method")
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cache", type=Path, required=True, help="folder of the rendered frames")
-    ap.add_argument("--methods", nargs="+", default=["frustum"])
+    ap.add_argument("--cache", type=Path, help="folder of the rendered frames (required)")
+    ap.add_argument(
+        "--methods", nargs="+", default=[default], help=f"(default: the service's, {default})"
+    )
     ap.add_argument("--worst", type=int, default=12, help="worst objects to list per method")
     ap.add_argument("--first-seed", type=int, default=1000, help="the first random scene")
     ap.add_argument("--random-scenes", type=int, default=200)
     ap.add_argument("--no-scenarios", action="store_true", help="random scenes only")
     ap.add_argument("--gt-boxes", action="store_true", help="ground-truth boxes, not detections")
+    add_quick(ap)
     a = ap.parse_args()
+    if a.quick:
+        a.random_scenes, a.no_scenarios, a.worst = 2, True, 3
+        if a.cache is None:
+            with tempfile.TemporaryDirectory(prefix="depth-tail-") as tmp:
+                return run(a, Path(tmp))
+    if a.cache is None:
+        ap.error("--cache is required (or --quick)")
+    return run(a, a.cache)
+
+
+def run(a: argparse.Namespace, cache: Path) -> int:
     t0 = time.perf_counter()
-    build_cache(a.cache, a.first_seed, a.random_scenes, () if a.no_scenarios else SCENARIOS)
+    build_cache(cache, a.first_seed, a.random_scenes, () if a.no_scenarios else SCENARIOS)
     t1 = time.perf_counter()
     c0 = time.process_time()
-    recs = score(a.cache, tuple(a.methods), a.gt_boxes)
+    scored = tuple(dict.fromkeys([*a.methods, BASELINE]))
+    recs = score(cache, scored, a.gt_boxes)
     c1 = time.process_time()
     for m in a.methods:
         report(recs, m, a.worst)
     wall = time.perf_counter() - t1
-    print(f"cache {t1 - t0:.1f} s; scoring {wall:.1f} s wall, {c1 - c0:.1f} s CPU")
+    print(f"cache {t1 - t0:.1f} s; scoring {wall:.1f} s wall, {c1 - c0:.1f} s CPU; {load()}")
+    first, base = headline_errors(recs, a.methods[0]), headline_errors(recs, BASELINE)
+    result(
+        f"depth_error_{a.methods[0]}",
+        first,
+        "m",
+        float(np.median(first) / np.median(base)) if first.size and base.size else float("nan"),
+        f"|error| of {a.methods[0]} / the paper's {BASELINE}, medians, objects "
+        f"{PAPER_RANGE_M[0]}-{PAPER_RANGE_M[1]} m, {'ground-truth' if a.gt_boxes else 'detector'} "
+        "boxes",
+    )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_main(main))
