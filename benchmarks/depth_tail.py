@@ -242,7 +242,7 @@ def run(a: argparse.Namespace, cache: Path) -> int:
         first,
         "m",
         float(np.median(first) / np.median(base)) if first.size and base.size else float("nan"),
-        f"|error| of {a.methods[0]} / the paper's {BASELINE}, medians, objects "
+        f"absolute error of {a.methods[0]} / the paper's {BASELINE}, medians, objects "
         f"{PAPER_RANGE_M[0]}-{PAPER_RANGE_M[1]} m, {'ground-truth' if a.gt_boxes else 'detector'} "
         "boxes",
     )
