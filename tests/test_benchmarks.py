@@ -32,8 +32,10 @@ def _benchlib():
     return mod
 
 
-def _run(argv: list[str], data: Path, timeout: float) -> subprocess.CompletedProcess:
-    env = dict(os.environ, WASTEDEPTH_SHARED_DATA=str(data), PYTHONUNBUFFERED="1")
+def _run(argv: list[str], data: Path | None, timeout: float) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if data is not None:
+        env["WASTEDEPTH_SHARED_DATA"] = str(data)
     return subprocess.run(
         [sys.executable, *argv], capture_output=True, text=True, timeout=timeout, env=env
     )
@@ -60,11 +62,11 @@ def test_a_subject_that_exits_fails_the_wait_at_once_naming_its_last_lines(tmp_p
     assert e.value.returncode == 3 and "boom: bad flag" in str(e.value)
 
 
-def test_bench_restart_fails_fast_when_up_exits_on_a_bad_flag(shared_data):
+def test_bench_restart_fails_fast_when_up_exits_on_a_bad_flag():
     """The bug of issue 25: up exited at once and the benchmark waited 180 s per round."""
     p = _run(
         [str(BENCH_DIR / "bench_restart.py"), "--quick", "--up-flag=--no-such-flag"],
-        shared_data,
+        None,
         timeout=scaled(60),
     )
     assert p.returncode == 3, p.stderr
