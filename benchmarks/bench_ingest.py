@@ -237,8 +237,12 @@ def main(args: argparse.Namespace) -> int:
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     me = [sys.executable, str(Path(__file__).resolve())]
     conf = make_config(mode="peer", listen=[endpoint], multicast_scouting=False)
-    log_dir = Path(tempfile.mkdtemp(prefix="bench-ingest-"))
-    with Transport.open(conf) as transport, Subjects(log_dir) as subjects:
+    # The subjects' logs only matter when one fails, and then their last lines are printed.
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-ingest-") as log_dir,
+        Transport.open(conf) as transport,
+        Subjects(Path(log_dir)) as subjects,
+    ):
         sub = subjects.start(
             "subscriber",
             me + ["--role", "subscriber", "--endpoint", endpoint],
