@@ -175,6 +175,13 @@ def print_hop(hop_ours, hop_wire, hop_bare, hop_floor) -> None:
             "   (target <= 1.5)"
         )
         print(f"latency ratio vs floor (median) {np.median(hop_ours) / np.median(hop_floor):.2f}")
+    result(
+        "services_hop",
+        hop_ours,
+        "ms",
+        float(np.median(hop_ours) / np.median(hop_bare)) if hop_bare else float("nan"),
+        "one hop of a 640x480 RGB + z16 frame, services' transport / bare zenoh-python, medians",
+    )
 
 
 def query_benchmark(
@@ -638,13 +645,6 @@ def main() -> int:
         "ms",
         float(np.percentile(total, 99) / np.median(total)),
         "sensor stamp -> objects published, p99 / median (the tail); targets median 40, p99 80",
-    )
-    result(
-        "services_hop",
-        hop_ours,
-        "ms",
-        float(np.median(hop_ours) / np.median(hop_bare)) if hop_bare else float("nan"),
-        "one hop of a 640x480 RGB + z16 frame, services' transport / bare zenoh-python, medians",
     )
     print(load())
     return 0
