@@ -78,7 +78,9 @@ def test_eval_on_the_real_test_split_gives_pycocotools_ap(tmp_path, shared_data)
     # the PR curve's mean precision is the AP50 (COCO's 101-point interpolation)
     prec = np.nan_to_num(np.array(got["pr_curve"]["precision"], float))
     assert prec.mean() == pytest.approx(ref[1], abs=1e-9)
-    assert got["class_map"] is None and got["per_class"] == []  # litter names != waste names
+    # per class: the data.yaml's own class map renames the litter classes into the model's
+    assert got["class_map"] == load_labelled(data).class_map is not None
+    assert {c["class"] for c in got["per_class"]} <= set(det.output_names)
     json.dumps(got)  # JSON-ready (NaN aside, which write_json turns into null)
 
 
@@ -152,7 +154,7 @@ def test_a_bad_label_file_is_one_line_naming_it_and_exit_2(tmp_path, shared_data
         (["--model-class-map", "=x"], "--model-class-map"),
         (["--model", "no_such_model.onnx"], "no_such_model.onnx"),
         (["--class-map", "bottel=plastic"], "the data set has no class 'bottel'"),
-        (["--class-map", "bottle=plasticc"], "the model has no class 'plasticc'"),
+        (["--class-map", "bottle=plasticc"], "'plasticc' is not a waste class"),
     ],
 )
 def test_bad_flags_are_one_line_and_exit_2(tmp_path, shared_data, flags, message):

@@ -160,11 +160,9 @@ def detector_config(args: argparse.Namespace, shared: Path, data: Path | None):
                 f"--data: no data.yaml given and {shared / deteval.LITTER_FOLDER} is not there"
             )
         data = deteval.litter_data_yaml(shared, args.out)
-        class_map = args.class_map or deteval.LITTER_CLASS_MAP
-    else:
-        if not data.exists():
-            raise InputError(f"--data: {data}: no such file")
-        class_map = args.class_map
+    elif not data.exists():
+        raise InputError(f"--data: {data}: no such file")
+    class_map = args.class_map  # None: the data set's own (its data.yaml's class_map)
     return deteval.DetectorEvalConfig(
         data=data,
         model=args.model,

@@ -157,6 +157,8 @@ def run(a: argparse.Namespace) -> int:
     init_names = None
     if init.endswith(".onnx"):
         init_names = Detector.load(init).names
+    if a.class_map is None:
+        a.class_map = data.class_map  # the data set's own, where its data.yaml has one
     names, cmap = model_names(a, data.names, init_names)
     cfg = FinetuneConfig(
         out=a.out,

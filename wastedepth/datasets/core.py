@@ -5,7 +5,9 @@ Two layouts are read (``load_labelled`` picks by the path):
 - **Ultralytics / YOLO**: a ``data.yaml`` with ``names`` (a list or ``{index: name}``), optional
   ``path`` (the root the split paths are relative to; default the file's folder) and ``train``,
   ``val`` (or ``valid``), ``test``, each a folder of images (or a list of folders, or a ``.txt``
-  list of image paths); each image's labels are the ``.txt`` of the same stem in the sibling
+  list of image paths), optional ``class_map`` (a wastedepth key: the set's classes in the waste
+  classes, ``bottle=plastic,cups=carton``, the default of ``train`` and ``eval``); each image's
+  labels are the ``.txt`` of the same stem in the sibling
   ``labels/`` folder (``.../images/x.jpg`` -> ``.../labels/x.txt``), one box a line,
   ``class cx cy w h`` normalised to [0, 1] (a segment's polygon, ``class x1 y1 x2 y2 ...``, is
   read as its bounding box). An image without a label file has no objects.
@@ -71,6 +73,7 @@ class LabelledSet:
     names: tuple[str, ...]
     splits: dict[str, tuple[LabelledImage, ...]] = field(default_factory=dict)
     source: Path | None = None
+    class_map: str | None = None  # the set's own classes in the waste classes, where it says
 
     def split(self, *names: str) -> tuple[LabelledImage, ...]:
         """The images of the splits ``names`` together (``"test", "val"``); an unknown or empty
@@ -235,7 +238,10 @@ def _load_yolo(path: Path, only: tuple[str, ...] | None) -> LabelledSet:
         splits[split] = tuple(items)
     if not splits:
         raise DatasetError("names no split: expected train, val or test", source=path)
-    return LabelledSet(names, splits, path)
+    cmap = obj.get("class_map")
+    if cmap is not None and not isinstance(cmap, str):
+        raise DatasetError("class_map: expected DATA_CLASS=CLASS pairs in one string", source=path)
+    return LabelledSet(names, splits, path, cmap)
 
 
 # -- COCO json --------------------------------------------------------------------------------

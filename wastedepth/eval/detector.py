@@ -9,8 +9,9 @@ pycocotools (:mod:`wastedepth.eval.coco_metrics`):
   AP by COCO object size (small < 32^2 px^2 <= medium < 96^2 <= large), and at the operating
   confidence ``conf`` the recall (also by size), precision and false boxes per image;
 - **per class**, in the model's classes, once the data set's classes are renamed into them by a
-  class map (``bottle=plastic,cups=plastic,drink-cans=metal``; data set classes it leaves out
-  are not counted); without one, the classes both have by name.
+  class map (``bottle=plastic,cups=carton,drink-cans=metal``; by default the data.yaml's own
+  ``class_map``; data set classes it leaves out are not counted); without one, the classes both
+  have by name.
 
 :func:`measure` is pure (truths and detections in, a JSON-ready dict out); :func:`evaluate`
 loads, detects and measures; the figures are :func:`pr_figure` and :func:`contact_sheet`.
@@ -38,13 +39,6 @@ from wastedepth.eval.coco_metrics import (
 from wastedepth.eval.progress import Progress
 from wastedepth.types import Detections
 
-# The litter set's classes in the paper's four (data set class -> waste class), for the
-# per-class numbers: bottles, cups, foam and wrappers there are plastic, drink packets are
-# cartons (Tetra Pak), drink cans metal; no glass class exists in the set.
-LITTER_CLASS_MAP = (
-    "bottle=plastic,cups=plastic,drink-cans=metal,drink-packets=carton,"
-    "styrofoam=plastic,wrappers=plastic,plastic-trash=plastic"
-)
 QUICK_IMAGES = 6  # --quick: a smoke test of every code path
 AP_CONF = 0.001  # detections kept for the AP (COCO practice), as low as the decoders go
 DEFAULT_SPLITS = ("test", "val")
@@ -241,7 +235,7 @@ def evaluate(cfg: DetectorEvalConfig, progress: bool = False) -> dict:
         else ClassMap.parse(cfg.model_class_map, cfg.combine),
     )
     names = det.output_names
-    class_map = cfg.class_map
+    class_map = cfg.class_map if cfg.class_map is not None else data.class_map
     if cfg.class_map_default and class_map is not None:
         if not set(ClassMap.parse(class_map).names) <= set(names):
             class_map = None

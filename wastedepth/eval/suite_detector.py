@@ -31,7 +31,7 @@ def detector_config(cfg: EvalConfig) -> deteval.DetectorEvalConfig | None:
     return deteval.DetectorEvalConfig(
         data=data,
         model=cfg.model,
-        class_map=deteval.LITTER_CLASS_MAP,
+        class_map=None,  # the data.yaml's own
         class_map_default=True,
         limit=deteval.QUICK_IMAGES if cfg.quick else None,
     )

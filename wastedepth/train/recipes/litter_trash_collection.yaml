@@ -9,3 +9,8 @@ train: train_subset/images
 val: valid/images
 test: test/images
 names: [bottle, cups, drink-cans, drink-packets, styrofoam, wrappers, plastic-trash]
+# The set's classes in the paper's four (a wastedepth key, the default of `wastedepth train` and
+# `wastedepth eval --part detector`): drink bottles are PET, the cups paper (as looked at in
+# crops of the valid split), styrofoam, wrappers and plastic-trash plastic, drink packets Tetra
+# Pak cartons, drink cans metal. The set has no glass: that class comes from the simulator only.
+class_map: bottle=plastic,cups=carton,drink-cans=metal,drink-packets=carton,styrofoam=plastic,wrappers=plastic,plastic-trash=plastic
