@@ -687,3 +687,10 @@ def _describe(e: BaseException) -> str:
 
 def _listing(bag: _Bag) -> str:
     return ", ".join(f"{t} ({ty})" for t, ty in sorted(bag.types.items())) or "no topics"
+
+
+# The pieces the live ROS 2 source (:mod:`wastedepth.sources.ros2`) shares with the bag source,
+# so that a message converts the same way whichever way it came.
+Pairer = _Pairer
+camera_namespace = _camera_namespace
+message_to_scan = BagSource._to_scan

@@ -1,0 +1,388 @@
+"""``--ros2``: a ROS 2 robot's sensor topics, live over rmw_zenoh, with no ROS installed.
+
+The robot's nodes (realsense2_camera, a Velodyne driver, robot_state_publisher) run with
+``RMW_IMPLEMENTATION=rmw_zenoh_cpp``; this source joins their Zenoh network (the ingest's own
+``--connect``/``--config``), finds their publishers from rmw_zenoh's liveliness tokens and
+subscribes their data keys (:mod:`wastedepth.ros2.wire`). Payloads are CDR, deserialized by
+rosbags' typestore (:mod:`wastedepth.ros2.types`) and converted exactly as ``--bag`` converts a
+bag's messages (:mod:`wastedepth.rosmsg`, the bag source's scan conversion and colour-depth
+pairing): one decoder for both.
+
+Topics: the realsense2_camera and velodyne driver defaults when the robot publishes them
+(:data:`DEFAULT_TOPICS`), else the one publisher of the role's type (images named ``depth`` are
+depth, ``infra`` ones are left out), else a topic flag (``--rgb-topic`` ...); two candidates for
+one role is an error listing them, and so is a flag naming a topic nobody publishes (with what
+was seen). CameraInfo and ``/tf_static`` (transient local: its publisher's cache answers late
+subscribers) are awaited at construction, up to ``wait_s``.
+
+Live: events carry their arrival time, so ingest maps the robot's header stamps to this host's
+clock as for the other live sources. A sample that cannot be used is counted in :meth:`stats`
+and dropped, never raised: no or a malformed attachment (``bad_attachment``, which rmw_zenoh
+drops too), a type hash other than ours (``type_hash_mismatch``; Humble's
+``TypeHashNotSupported`` is accepted), CDR that does not deserialize (a sequence length past the
+payload included) or a message that does not convert (``decode_errors``), and samples that
+arrived faster than they decode (``queue_drops``).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+from collections.abc import Iterator
+
+from wastedepth import rosmsg
+from wastedepth.errors import InputError, WastedepthError
+from wastedepth.ros2 import types as rt
+from wastedepth.ros2 import wire
+from wastedepth.sensors import VLP16
+from wastedepth.sources.bag import Pairer, camera_namespace, message_to_scan
+from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
+
+#: realsense2_camera (namespace ``camera``, node ``camera``, aligned depth on) and the velodyne
+#: driver's default topics, in order of preference per role.
+DEFAULT_TOPICS = {
+    "rgb": ("/camera/camera/color/image_raw", "/camera/color/image_raw"),
+    "depth": (
+        "/camera/camera/aligned_depth_to_color/image_raw",
+        "/camera/aligned_depth_to_color/image_raw",
+    ),
+    "info": ("/camera/camera/color/camera_info", "/camera/color/camera_info"),
+    "lidar": ("/velodyne_points", "/velodyne_packets"),
+}
+ROLE_TYPES = {
+    "rgb": (rt.IMAGE, rt.COMPRESSED),
+    "depth": (rt.IMAGE, rt.COMPRESSED),
+    "info": (rt.CAMERA_INFO,),
+    "lidar": (rt.POINTCLOUD2, rt.VELODYNE_SCAN),
+}
+TF_STATIC = "/tf_static"
+QUEUE_SIZE = 64  # samples waiting to decode: ~2 s of camera + LiDAR
+_ROLE_NAMES = {"rgb": "colour image", "depth": "depth image", "info": "CameraInfo",
+               "lidar": "LiDAR"}  # fmt: skip
+
+
+def domain_from_env() -> int:
+    """``$ROS_DOMAIN_ID`` as ROS reads it (0 when unset)."""
+    text = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    return int(text) if text.isdigit() else 0
+
+
+def publishers(token_keys: list[str], domain: int) -> dict[str, tuple[str, str]]:
+    """``{topic: (ros type, hash)}`` of the publisher (``MP``) tokens among ``token_keys``."""
+    out = {}
+    for key in token_keys:
+        try:
+            e = wire.parse_token(key)
+        except wire.WireError:
+            continue
+        if e.kind == wire.PUBLISHER and e.domain == domain:
+            out[wire.topic_name(e.topic)] = (e.msgtype, e.type_hash)
+    return out
+
+
+def choose_topics(seen: dict[str, tuple[str, str]], asked: dict[str, str | None]) -> dict:
+    """The topic of each role (rgb, depth, info, lidar; None where there is none) from the
+    publishers ``seen`` and the flags ``asked``; InputError for a flag nobody publishes, a topic
+    of the wrong type or two candidates (listed)."""
+    chosen: dict[str, str | None] = {}
+    for role in ("rgb", "depth", "lidar", "info"):
+        of_type = sorted(t for t, (ty, _) in seen.items() if ty in ROLE_TYPES[role])
+        flag = f"--{role}-topic"
+        if asked.get(role) is not None:
+            topic = wire.topic_name(asked[role])
+            if topic not in seen:
+                raise InputError(f"{flag} {topic}: no publisher of it seen ({_listing(seen)})")
+            if seen[topic][0] not in ROLE_TYPES[role]:
+                raise InputError(f"{flag} {topic}: is {seen[topic][0]}, not a {_ROLE_NAMES[role]}")
+            chosen[role] = topic
+            continue
+        candidates = _candidates(role, of_type, chosen)
+        default = next((t for t in DEFAULT_TOPICS[role] if t in candidates), None)
+        if default is not None:
+            chosen[role] = default
+        elif len(candidates) > 1:
+            raise InputError(
+                f"{len(candidates)} {_ROLE_NAMES[role]} topics: {', '.join(candidates)}; "
+                f"choose one with {flag}"
+            )
+        else:
+            chosen[role] = candidates[0] if candidates else None
+    return chosen
+
+
+def _candidates(role: str, of_type: list[str], chosen: dict) -> list[str]:
+    if role in ("rgb", "depth"):
+        images = [t for t in of_type if "infra" not in t and "/ir/" not in t]
+        is_depth = [t for t in images if "depth" in t]
+        return is_depth if role == "depth" else [t for t in images if t not in is_depth]
+    if role == "info" and chosen.get("rgb"):
+        sibling = camera_namespace(chosen["rgb"]) + "/camera_info"
+        if sibling in of_type:
+            return [sibling]
+    return of_type
+
+
+def _listing(seen: dict[str, tuple[str, str]]) -> str:
+    return "publishers seen: " + (", ".join(f"{t} ({ty})" for t, (ty, _) in sorted(seen.items()))
+                                  or "none")  # fmt: skip
+
+
+class Ros2Source(Source):
+    """Camera and LiDAR events from a ROS 2 robot over rmw_zenoh (live).
+
+    Args:
+        transport: an open :class:`wastedepth.transport.Transport` on the robot's Zenoh network
+            (the source closes it).
+        domain: the ROS domain id (``ROS_DOMAIN_ID``).
+        rgb_topic, depth_topic, info_topic, lidar_topic: topics; None = chosen as the module
+            docstring says.
+        camera_frame, lidar_frame: tf frames of ``T_cam_lidar`` (as for ``--bag``).
+        lidar_model, lidar_calib: VelodyneScan decoding (as for ``--bag``).
+        wait_s: how long to look for publishers, the CameraInfo and ``/tf_static``.
+
+    Raises:
+        InputError: no publisher at all, a topic flag nobody publishes, an ambiguous choice, or
+            no CameraInfo within ``wait_s`` (one line naming what was seen).
+    """
+
+    live = True
+
+    def __init__(self, transport, *, domain: int = 0, rgb_topic=None, depth_topic=None,
+                 info_topic=None, lidar_topic=None, camera_frame=None, lidar_frame=None,
+                 lidar_model=None, lidar_calib=None, wait_s: float = 5.0):  # fmt: skip
+        from wastedepth.transport import rmw
+
+        self._t = transport
+        self.domain = int(domain)
+        self.store = rt.typestore()
+        self._lidar_model, self._lidar_calib = lidar_model, lidar_calib
+        self._closed = threading.Event()
+        self._queue: queue.Queue = queue.Queue(QUEUE_SIZE)
+        self._stats = dict.fromkeys(
+            ("decode_errors", "type_hash_mismatch", "bad_attachment", "queue_drops",
+             "rgb_without_depth", "unpaired_depth"), 0)  # fmt: skip
+        self._lock = threading.Lock()
+        self._first: dict[str, object] = {}  # CameraInfo, /tf_static: the first message of each
+        self._got = threading.Condition(self._lock)
+        asked = dict(rgb=rgb_topic, depth=depth_topic, info=info_topic, lidar=lidar_topic)
+        seen = self._discover(asked, wait_s)
+        self.topics = choose_topics(seen, asked)
+        self.types = {t: seen[t][0] for t in self.topics.values() if t}
+        if not (self.topics["rgb"] or self.topics["lidar"]):
+            raise InputError(
+                f"ROS 2 domain {self.domain}: no colour image or LiDAR publisher ({_listing(seen)})"
+            )
+        self.name = "ros2:" + "+".join(t for t in self.topics.values() if t)
+        self.kinds = frozenset(k for k, r in (("camera", "rgb"), ("lidar", "lidar"))
+                               if self.topics[r])  # fmt: skip
+        self._hashes = {t: rt.type_hash(self.store, ty) for t, ty in self.types.items()}
+        self._decoder = None
+        if self.types.get(self.topics["lidar"]) == rt.VELODYNE_SCAN:
+            from wastedepth.velodyne import PacketDecoder
+
+            self._decoder = PacketDecoder(model=lidar_model, calib_file=lidar_calib)
+        for topic in (self.topics["rgb"], self.topics["depth"], self.topics["lidar"]):
+            if topic:
+                key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
+                rmw.subscribe(self._t, key, self._on_stream)
+        want = [self.topics["info"]] if self.topics["info"] else []
+        if self.topics["rgb"] and self.topics["lidar"] and TF_STATIC in seen:
+            want.append(TF_STATIC)
+            self.types[TF_STATIC] = rt.TF_MESSAGE
+            self._hashes[TF_STATIC] = rt.type_hash(self.store, rt.TF_MESSAGE)
+        for topic in want:
+            key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
+            rmw.subscribe_with_history(self._t, key, self._on_latched)
+        self._await_first(want, wait_s)
+        self._camera = self._intrinsics()
+        self._T, self.camera_frame, self.lidar_frame = self._tf(camera_frame, lidar_frame)
+        self._tolerance_ns = 1_000_000_000 // 30 if self.topics["depth"] else None
+
+    # ---- construction ----------------------------------------------------------------------
+
+    def _discover(self, asked: dict, wait_s: float) -> dict[str, tuple[str, str]]:
+        """The publishers seen, polled until every asked topic (or, without flags, any sensor
+        topic) is there or ``wait_s`` passes."""
+        deadline = time.monotonic() + wait_s
+        prefix = f"{wire.ADMIN_SPACE}/{self.domain}/**"
+        while True:
+            seen = publishers(self._t.alive_keys(prefix, timeout=1.0), self.domain)
+            wanted = [wire.topic_name(t) for t in asked.values() if t]
+            done = (
+                all(t in seen for t in wanted)
+                if wanted
+                else any(ty in rt.SENSOR_TYPES for ty, _ in seen.values())
+            )
+            if done or time.monotonic() >= deadline:
+                return seen
+            self._closed.wait(0.2)
+
+    def _await_first(self, topics: list[str], wait_s: float) -> None:
+        deadline = time.monotonic() + wait_s
+        with self._got:
+            while not all(t in self._first for t in topics):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._got.wait(left)
+        if self.topics["info"] and self.topics["info"] not in self._first:
+            raise InputError(
+                f"{self.topics['info']}: no CameraInfo received within {wait_s:g} s "
+                "(--ros-wait to wait longer, --info-topic to name another)"
+            )
+
+    def _intrinsics(self):
+        msg = self._first.get(self.topics["info"]) if self.topics["info"] else None
+        if msg is None:
+            return None
+        try:
+            return rosmsg.camera_info_to_intrinsics(msg)
+        except (WastedepthError, ValueError, ArithmeticError) as e:
+            raise InputError(f"{self.topics['info']}: {e}") from None
+
+    def _tf(self, cam_frame, lid_frame):
+        msg = self._first.get(TF_STATIC)
+        if msg is None:
+            return None, None, None
+        edges = rosmsg.tf_edges([msg])
+        frames = rosmsg.tf_frames(edges)
+        picked = []
+        wanted = (
+            ("--camera-frame", cam_frame, rosmsg.DEFAULT_CAMERA_FRAME),
+            ("--lidar-frame", lid_frame, rosmsg.DEFAULT_LIDAR_FRAME),
+        )
+        for flag, given, default in wanted:
+            name = rosmsg.frame_name(given) if given is not None else default
+            if given is not None and name not in frames:
+                raise InputError(f"{flag} {given}: no such frame in {TF_STATIC} "
+                                 f"(frames: {', '.join(sorted(frames))})")  # fmt: skip
+            picked.append(name)
+        return rosmsg.transform_between(edges, *picked), *picked
+
+    # ---- zenoh's threads ---------------------------------------------------------------------
+
+    def _admit(self, key: str, attachment: bytes | None) -> str | None:
+        """The topic of a sample worth decoding; None (counted) otherwise."""
+        try:
+            _, topic, _, hash_ = wire.split_topic_key(key)
+        except wire.WireError:
+            return None
+        if attachment is None:
+            self._count("bad_attachment")
+            return None
+        try:
+            wire.Attachment.from_bytes(attachment)
+        except wire.WireError:
+            self._count("bad_attachment")
+            return None
+        if hash_ not in (self._hashes.get(topic), wire.HASH_NOT_SUPPORTED):
+            self._count("type_hash_mismatch")
+            return None
+        return topic
+
+    def _on_stream(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        arrival = time.time_ns()
+        topic = self._admit(key, attachment)
+        if topic is None or self._closed.is_set():
+            return
+        try:
+            self._queue.put_nowait((topic, payload, arrival))
+        except queue.Full:
+            self._count("queue_drops")
+
+    def _on_latched(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        topic = self._admit(key, attachment)
+        if topic is None:
+            return
+        msg = self._deserialize(topic, payload)
+        if msg is not None:
+            with self._got:
+                self._first.setdefault(topic, msg)
+                self._got.notify_all()
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._stats[name] += n
+
+    def _deserialize(self, topic: str, payload: bytes):
+        """The message, or None (counted) when its CDR does not deserialize."""
+        try:
+            return self.store.deserialize_cdr(payload, self.types[topic])
+        except Exception:  # rosbags raises SerdeError, struct.error, ValueError, IndexError...
+            self._count("decode_errors")
+            return None
+
+    # ---- streaming ---------------------------------------------------------------------------
+
+    def calib_parts(self) -> CalibParts:
+        """Intrinsics from the CameraInfo, T_cam_lidar from /tf_static (each None when the robot
+        publishes none), the VelodyneScan packets' model once known, depth in millimetres."""
+        forced = (self._lidar_model or "").replace("-", "").lower() == "vlp16"
+        lidar = self._decoder.lidar_model if self._decoder is not None else None
+        return CalibParts(
+            camera=self._camera,
+            T_cam_lidar=None if self._T is None else self._T.copy(),
+            lidar=VLP16 if forced else lidar,
+            depth_scale_m=rosmsg.DEPTH_SCALE_M if self.topics["depth"] else None,
+            image_size=None if self._camera is None else self._camera.size,
+        )
+
+    def stats(self) -> dict[str, int]:
+        with self._lock:
+            out = dict(self._stats)
+        if self._decoder is not None:
+            out.update({f"velodyne_{k}": v for k, v in self._decoder.stats.items()})
+        return out
+
+    def close(self) -> None:
+        if not self._closed.is_set():
+            self._closed.set()
+            self._t.close()
+
+    def events(self) -> Iterator[Event]:
+        """Events as samples arrive and decode, until :meth:`close`."""
+        pairer = Pairer(self._tolerance_ns, self._stats)
+        while not self._closed.is_set():
+            try:
+                topic, payload, arrival = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            msg = self._deserialize(topic, payload)
+            if msg is None:
+                continue
+            if topic == self.topics["lidar"]:
+                event = self._scan(msg, arrival)
+                if event is not None:
+                    pairer.push_other(event)
+            elif topic == self.topics["depth"]:
+                pairer.push_depth(rosmsg.header_stamp_ns(msg), msg)
+            else:
+                pairer.push_colour(rosmsg.header_stamp_ns(msg), msg)
+            for ev in pairer.ready():
+                yield _arrived(ev, arrival)
+
+    def _scan(self, msg, arrival: int) -> ScanEvent | None:
+        try:
+            scan = message_to_scan(msg, self._decoder)
+            if self._decoder is not None and len(scan) == 0:
+                raise rosmsg.RosMessageError("no packet of this VelodyneScan decodes")
+        except (WastedepthError, ValueError, ArithmeticError, AttributeError, IndexError):
+            self._count("decode_errors")
+            return None
+        return ScanEvent(scan, arrival_ns=arrival)
+
+    def __repr__(self) -> str:
+        return f"Ros2Source(domain={self.domain}, topics={self.topics})"
+
+
+def _arrived(ev: Event, arrival: int) -> Event:
+    """``ev`` with its host arrival time (a colour frame leaves once its depth is in)."""
+    if ev.arrival_ns is not None:
+        return ev
+    if isinstance(ev, CameraEvent):
+        from dataclasses import replace
+
+        return replace(ev, arrival_ns=int(arrival))
+    return ev
