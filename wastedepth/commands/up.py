@@ -311,6 +311,12 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         rec = open_recording(ingest_args.bag)
         Replayer(rec, robot=ingest_args.robot, rate=ingest_args.rate, loop=ingest_args.loop)
         return Sources([], None, VLP16, 0.001, notes=[f"replay of {rec.path}"])
+    if ingest_args.ros2 and not ingest_args.ros_connect:
+        # the robot's topics are on up's own router, which is not started yet: ingest finds them
+        from wastedepth.sources.options import check_source_arguments
+
+        check_source_arguments(ingest_args)
+        return Sources([], None, VLP16, 0.001, notes=["ROS 2 topics over rmw_zenoh"])
     sources = open_sources(ingest_args)
     sources.close()
     return sources

@@ -8,6 +8,8 @@ on ``wastedepth serve ingest`` and ``wastedepth up`` (which passes them on to it
 - LiDAR: ``--velodyne-udp HOST:PORT`` or ``--pcap FILE`` (``--lidar-model``, ``--lidar-calib``,
   ``--cut-azimuth``);
 - both: ``--bag PATH`` (ROS 1 ``.bag``, ROS 2 bag folder, ``.mcap``; topics and frame names),
+  ``--ros2`` (a ROS 2 robot's topics, live over rmw_zenoh: ``--ros-domain``, ``--ros-connect``,
+  ``--ros-wait``, and the bag's topic and frame flags),
   ``--scenario`` (the simulator), ``--recording DIR``;
 - recordings: ``--rate X`` (0 = as fast as possible) and ``--loop``;
 - ``--calib FILE``: what the sources do not know (intrinsics, ``T_cam_lidar``).
@@ -72,16 +74,45 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
             help="live/pcap LiDAR azimuth where revolutions are cut (default: opposite the camera)",
         ),
         add("--bag", metavar="PATH", help="ROS 1 .bag, ROS 2 bag folder, or .mcap file"),
-        add("--rgb-topic", metavar="TOPIC", help="bag: colour image topic (default: by type)"),
-        add("--depth-topic", metavar="TOPIC", help="bag: depth image topic"),
-        add("--info-topic", metavar="TOPIC", help="bag: CameraInfo topic"),
-        add("--lidar-topic", metavar="TOPIC", help="bag: PointCloud2 or VelodyneScan topic"),
+        add(
+            "--ros2",
+            action="store_true",
+            help="a ROS 2 robot's sensor topics, live over rmw_zenoh (no ROS needed here)",
+        ),
+        add(
+            "--ros-domain",
+            type=int,
+            metavar="N",
+            help="--ros2: the ROS domain id (default: $ROS_DOMAIN_ID, else 0)",
+        ),
+        add(
+            "--ros-connect",
+            metavar="ENDPOINT",
+            action="append",
+            help="--ros2: the robot's rmw_zenohd, e.g. tcp/127.0.0.1:7447 (repeatable; default: "
+            "this service's own zenoh session settings)",
+        ),
+        add(
+            "--ros-wait",
+            type=float,
+            default=5.0,
+            metavar="S",
+            help="--ros2: how long to look for publishers, CameraInfo and /tf_static (5)",
+        ),
+        add(
+            "--rgb-topic",
+            metavar="TOPIC",
+            help="bag, ros2: colour image topic (default: by type)",
+        ),
+        add("--depth-topic", metavar="TOPIC", help="bag, ros2: depth image topic"),
+        add("--info-topic", metavar="TOPIC", help="bag, ros2: CameraInfo topic"),
+        add("--lidar-topic", metavar="TOPIC", help="bag, ros2: PointCloud2 or VelodyneScan topic"),
         add(
             "--camera-frame",
             metavar="FRAME",
-            help="bag: tf frame of the colour camera (camera_color_optical_frame)",
+            help="bag, ros2: tf frame of the colour camera (camera_color_optical_frame)",
         ),
-        add("--lidar-frame", metavar="FRAME", help="bag: tf frame of the LiDAR (velodyne)"),
+        add("--lidar-frame", metavar="FRAME", help="bag, ros2: tf frame of the LiDAR (velodyne)"),
         add(
             "--rate",
             type=float,
@@ -109,6 +140,8 @@ def forward_arguments(actions: list[argparse.Action], args: argparse.Namespace) 
             argv.append(flag)
         elif a.nargs == "?" and v == a.const:
             argv.append(flag)
+        elif isinstance(a, argparse._AppendAction):
+            argv += [f"{flag}={x}" for x in v]
         else:
             argv.append(f"{flag}={v}")
     return argv
@@ -149,14 +182,18 @@ def check_source_arguments(args: argparse.Namespace) -> None:
     """Flags that contradict each other or cannot be right, before anything is opened."""
     sim = [f for f in ("scenario", "recording") if getattr(args, f, None) is not None]
     real = [f for f in ("realsense", "velodyne_udp", "pcap", "bag") if getattr(args, f) is not None]
+    if getattr(args, "ros2", False):
+        real.append("ros2")
     flag = lambda d: "--" + d.replace("_", "-")  # noqa: E731
     if len(sim) > 1:
         raise ConfigError("--scenario and --recording: give one simulated source")
     if sim and real:
         raise ConfigError(f"{flag(sim[0])} and {flag(real[0])}: a simulated source runs alone")
-    if args.bag is not None and len(real) > 1:
-        others = ", ".join(flag(f) for f in real if f != "bag")
-        raise ConfigError(f"--bag and {others}: a bag brings its own camera and LiDAR")
+    for whole in ("bag", "ros2"):
+        if whole in real and len(real) > 1:
+            others = ", ".join(flag(f) for f in real if f != whole)
+            raise ConfigError(f"{flag(whole)} and {others}: it brings its own camera and LiDAR")
+    _check_ros2_flags(args)
     if args.velodyne_udp is not None and args.pcap is not None:
         raise ConfigError("--velodyne-udp and --pcap: give one LiDAR source")
     if not (math.isfinite(args.rate) and args.rate >= 0):
@@ -191,14 +228,15 @@ def _check_flags_apply(args: argparse.Namespace, sim: list[str], real: list[str]
     """A flag of one kind of source given with none of that kind is a mistake, not a no-op."""
     flag = lambda d: "--" + d.replace("_", "-")  # noqa: E731
     given = lambda d: getattr(args, d) is not None  # noqa: E731
+    ros2 = getattr(args, "ros2", False)
     for d in _BAG_ONLY:
-        if given(d) and args.bag is None:
-            raise ConfigError(f"{flag(d)} {getattr(args, d)}: only for --bag")
+        if given(d) and args.bag is None and not ros2:
+            raise ConfigError(f"{flag(d)} {getattr(args, d)}: only for --bag and --ros2")
     for d in _PACKETS_ONLY:
-        if given(d) and not (args.velodyne_udp or args.pcap or args.bag):
+        if given(d) and not (args.velodyne_udp or args.pcap or args.bag or ros2):
             raise ConfigError(f"{flag(d)}: only with a Velodyne source (--velodyne-udp, --pcap, "
                               "--bag)")  # fmt: skip
-    if args.cut_azimuth is not None and args.bag is not None:
+    if args.cut_azimuth is not None and (args.bag is not None or ros2):
         raise ConfigError("--cut-azimuth: only for --velodyne-udp and --pcap (a bag's VelodyneScan "
                           "messages are revolutions its driver already cut)")  # fmt: skip
     if args.pcap_port != 2368 and args.pcap is None:
@@ -213,6 +251,21 @@ def _check_flags_apply(args: argparse.Namespace, sim: list[str], real: list[str]
     if (args.rate != 1.0 or args.loop) and not recorded:
         raise ConfigError("--rate and --loop: only for recordings (--recording, --pcap, --bag, "
                           "--realsense FILE)")  # fmt: skip
+
+
+def _check_ros2_flags(args: argparse.Namespace) -> None:
+    """``--ros-*`` flags: only with ``--ros2``, and in range."""
+    if not getattr(args, "ros2", False):
+        for d in ("ros_domain", "ros_connect"):
+            if getattr(args, d, None) is not None:
+                raise ConfigError(f"--{d.replace('_', '-')}: only with --ros2")
+        if getattr(args, "ros_wait", 5.0) != 5.0:
+            raise ConfigError("--ros-wait: only with --ros2")
+        return
+    if args.ros_domain is not None and not 0 <= args.ros_domain <= 232:
+        raise ConfigError(f"--ros-domain: expected a ROS domain id 0-232, got {args.ros_domain}")
+    if not (math.isfinite(args.ros_wait) and 0 < args.ros_wait <= 600):
+        raise ConfigError(f"--ros-wait: expected seconds in (0, 600], got {args.ros_wait}")
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
@@ -274,7 +327,41 @@ def _cut_azimuth(args, file_calib: CalibFile | None) -> float | None:
     return (camera_azimuth_deg(file_calib.calib.T_cam_lidar) + 180.0) % 360.0
 
 
+def _open_ros2(args) -> Source:
+    """The ``--ros2`` source on its own Zenoh session: the robot's router (``--ros-connect``, in
+    peer mode as rmw_zenoh's nodes are) or this service's own session settings."""
+    from wastedepth.sources.ros2 import Ros2Source, domain_from_env
+    from wastedepth.transport import Transport, config_from_args, make_config
+
+    if args.ros_connect:
+        # as rmw_zenoh's own sessions: timestamping on (transient-local caches need it)
+        conf = make_config(mode="peer", connect=args.ros_connect, cfg=["timestamping/enabled:true"])
+    else:
+        conf = config_from_args(args)
+    t = Transport.open(conf)
+    try:
+        return Ros2Source(
+            t,
+            domain=domain_from_env() if args.ros_domain is None else args.ros_domain,
+            rgb_topic=args.rgb_topic,
+            depth_topic=args.depth_topic,
+            info_topic=args.info_topic,
+            lidar_topic=args.lidar_topic,
+            camera_frame=args.camera_frame,
+            lidar_frame=args.lidar_frame,
+            lidar_model=args.lidar_model,
+            lidar_calib=args.lidar_calib,
+            wait_s=args.ros_wait,
+        )
+    except BaseException:
+        t.close()
+        raise
+
+
 def _open_real(args, opened: list[Source], file_calib: CalibFile | None) -> bool:
+    if getattr(args, "ros2", False):
+        opened.append(_open_ros2(args))
+        return True
     if args.bag is not None:
         from wastedepth.sources.bag import BagSource
 

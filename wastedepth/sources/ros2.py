@@ -203,20 +203,21 @@ class Ros2Source(Source):
     # ---- construction ----------------------------------------------------------------------
 
     def _discover(self, asked: dict, wait_s: float) -> dict[str, tuple[str, str]]:
-        """The publishers seen, polled until every asked topic (or, without flags, any sensor
-        topic) is there or ``wait_s`` passes."""
+        """The publishers seen, polled until every asked topic (or, without flags, some sensor
+        topic) is there and one more look finds nothing new, or ``wait_s`` passes."""
         deadline = time.monotonic() + wait_s
         prefix = f"{wire.ADMIN_SPACE}/{self.domain}/**"
+        wanted = [wire.topic_name(t) for t in asked.values() if t]
+        last = None
         while True:
             seen = publishers(self._t.alive_keys(prefix, timeout=1.0), self.domain)
-            wanted = [wire.topic_name(t) for t in asked.values() if t]
-            done = (
-                all(t in seen for t in wanted)
-                if wanted
-                else any(ty in rt.SENSOR_TYPES for ty, _ in seen.values())
-            )
+            if wanted:
+                done = all(t in seen for t in wanted)
+            else:
+                done = any(ty in rt.SENSOR_TYPES for ty, _ in seen.values()) and seen == last
             if done or time.monotonic() >= deadline:
                 return seen
+            last = seen
             self._closed.wait(0.2)
 
     def _await_first(self, topics: list[str], wait_s: float) -> None:

@@ -12,6 +12,7 @@ publisher's cache.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 
 import zenoh
@@ -79,3 +80,62 @@ class AttachedPublisher:
         """Publish; returns the payload size in bytes."""
         self._pub.put(payload, attachment=attachment)
         return len(payload)
+
+
+class RmwNode:
+    """A ROS 2 node as rmw_zenoh announces one: its ``NN`` token now, an ``MP`` token per
+    publisher, so that ``ros2 node list`` / ``ros2 topic list`` on the robot see them. Ids count
+    from 0 per session, the node's own first, as rmw_zenoh's context does."""
+
+    def __init__(self, t: Transport, domain: int, name: str, namespace: str = "/"):
+        from wastedepth.ros2 import wire
+
+        self._t, self.domain, self.name, self.namespace = t, int(domain), name, namespace
+        self._next_id = 0
+        self.node_id = self._new_id()
+        self.entity = wire.Entity(
+            domain=self.domain, zid=t.zid, node_id=self.node_id, entity_id=self.node_id,
+            kind=wire.NODE, enclave="", namespace=namespace, node=name,
+        )  # fmt: skip
+        t.alive_token(self.entity.key())
+
+    def _new_id(self) -> int:
+        n, self._next_id = self._next_id, self._next_id + 1
+        return n
+
+    def publisher(
+        self, topic: str, msgtype: str, type_hash: str, *, depth: int = 10, latched: bool = False
+    ) -> RmwPublisher:
+        """A reliable keep-last publisher of ``msgtype`` on ``topic``; ``latched``: transient
+        local (the last ``depth`` samples cached for late subscribers, as ``/tf_static``)."""
+        from wastedepth.ros2 import wire
+
+        e = wire.Entity(
+            domain=self.domain, zid=self._t.zid, node_id=self.node_id,
+            entity_id=self._new_id(), kind=wire.PUBLISHER, enclave="",
+            namespace=self.namespace, node=self.name, topic=wire.topic_name(topic),
+            msgtype=msgtype, type_hash=type_hash,
+            qos=wire.qos_chunk(depth, transient_local=latched),
+        )  # fmt: skip
+        key = wire.topic_key(self.domain, topic, msgtype, type_hash)
+        pub = AttachedPublisher(self._t, key, cache=depth if latched else 0)
+        self._t.alive_token(e.key())
+        return RmwPublisher(pub, wire.gid_of(e.key()), e)
+
+
+class RmwPublisher:
+    """Publishes serialized CDR messages with rmw_zenoh's attachment (seq from 1, source time,
+    GID)."""
+
+    def __init__(self, pub: AttachedPublisher, gid: bytes, entity):
+        self._pub, self.gid, self.entity = pub, gid, entity
+        self.key = pub.key
+        self.seq = 0
+
+    def publish(self, cdr: bytes, stamp_ns: int | None = None) -> int:
+        """Publish one CDR payload (with its encapsulation header); returns its size."""
+        from wastedepth.ros2 import wire
+
+        self.seq += 1
+        att = wire.Attachment(self.seq, time.time_ns() if stamp_ns is None else stamp_ns, self.gid)
+        return self._pub.put(bytes(cdr), att.to_bytes())
