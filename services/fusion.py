@@ -70,6 +70,7 @@ from wastedepth.schemas.messages import (
     LidarScan,
     ObjectDepths,
 )
+from wastedepth.services import ros2_out
 from wastedepth.services.common import (
     ServiceRuntime,
     add_limit_arguments,
@@ -127,6 +128,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from wastedepth.estimate import DEFAULT_METHOD, DEFAULT_SHRINK
 
     add_service_arguments(p, instance_default="fusion")
+    ros2_out.add_arguments(p)
     p.add_argument(
         "--method", default=DEFAULT_METHOD, help=f"depth method (default {DEFAULT_METHOD})"
     )
@@ -814,6 +816,7 @@ def connects_somewhere(args: argparse.Namespace) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
+    ros2_out.check_arguments(args)
     limits = limits_from_args(args)
     with open_transport(args, logging.getLogger("wastedepth.fusion")) as t:
         rt = ServiceRuntime(
@@ -843,6 +846,10 @@ def run(args: argparse.Namespace) -> int:
             **{f"{k}_payloads": v for k, v in t.paths.items()},
             **svc.query_process_counters(),
         }
+        if args.ros2_out:  # a subscriber of the objects above, on the same session
+            out = ros2_out.start(t, args, rt.rejects)
+            counters = rt.extra_counters
+            rt.extra_counters = lambda: {**counters(), **out.counters}
         rt.start()
         calib = threading.Thread(target=svc.calibration_loop, name="calibration", daemon=True)
         calib.start()

@@ -96,6 +96,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", help="depth method (default: fusion's)")
     parser.add_argument("--shrink", type=float, help="box shrink (default: fusion's)")
     parser.add_argument(
+        "--ros2-out",
+        action="store_true",
+        help="fusion also publishes the objects as ROS 2 messages on rmw_zenoh (vision_msgs "
+        "Detection3DArray / Detection2DArray, visualization_msgs MarkerArray)",
+    )
+    parser.add_argument(
+        "--ros2-domain", type=int, metavar="N", help="--ros2-out: ROS domain id (default 0)"
+    )
+    parser.add_argument(
         "--secure",
         metavar="DIR",
         type=Path,
@@ -170,6 +179,10 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
         fusion += ["--method", args.method]
     if args.shrink is not None:
         fusion += ["--shrink", str(args.shrink)]
+    if args.ros2_out:
+        fusion += ["--ros2-out"]
+    if args.ros2_domain is not None:
+        fusion += ["--ros2-domain", str(args.ros2_domain)]
     extra = lambda s: tuple(shlex.split(s))  # noqa: E731
     fallback = []
     if args.fallback or args.fallback_model:
