@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import math
 import re
 import shlex
@@ -51,6 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="ENDPOINT",
         help="router endpoint(s) (default tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument(
+        "--ros-router",
+        metavar="ENDPOINT",
+        help="a ROS 2 robot's rmw_zenohd, e.g. tcp/127.0.0.1:7447: up's router connects to it, "
+        "so that --ros2 and --ros2-out reach the robot's nodes (give up another --listen port)",
     )
     parser.add_argument("--robot", default="r1", help="robot name (default r1)")
     parser.add_argument(
@@ -401,6 +408,11 @@ def run(args: argparse.Namespace) -> int:
         listen = args.listen or [DEFAULT_ROUTER]
         endpoint = connect_endpoint(listen[0])
         common = ["--connect", endpoint, "--no-multicast-scouting"]
+    if args.ros_router is not None:  # router to router: the robot's ROS graph joins up's
+        if args.ros_router in listen:
+            raise ConfigError(f"--ros-router {args.ros_router}: up listens there itself; give "
+                              "up another --listen port")  # fmt: skip
+        router_cfg = [*router_cfg, "connect/endpoints:" + json.dumps([args.ros_router])]
     sources = preflight(args, specs, common)
     if sources.real_camera and not args.model:
         from wastedepth.services.ingest import REAL_CAMERA_NOTE
