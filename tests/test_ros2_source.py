@@ -9,6 +9,7 @@ from __future__ import annotations
 import queue
 import struct
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -205,3 +206,61 @@ def test_no_publisher_at_all_is_one_line(router):
     with pytest.raises(InputError, match=r"ROS 2 domain 7: no colour image or LiDAR publisher "
                                          r"\(publishers seen: none\)"):  # fmt: skip
         Ros2Source(open_peer(router), domain=7, wait_s=0.3)
+
+
+def _sdk_publishers(port: int, store, topics: dict[str, str]):
+    """zenoh-ros2-sdk publishers of ``{topic: type}``, or a skip where it is not installed. Its
+    typestore gets this package's definitions (it would fetch them from GitHub otherwise)."""
+    sdk = pytest.importorskip("zenoh_ros2_sdk", reason="zenoh-ros2-sdk (the dev extra) absent")
+    s = sdk.ZenohSession.get_instance("127.0.0.1", port)
+    s.store.register({k: v for k, v in store.fielddefs.items() if k not in s.store.fielddefs})
+    s._registered_types.update({k: k for k in store.fielddefs})
+    return s, {t: sdk.ROS2Publisher(topic=t, msg_type=ty, router_port=port, node_name="sdk_robot",
+                                    type_hash=rt.type_hash(store, ty))
+               for t, ty in topics.items()}  # fmt: skip
+
+
+@pytest.mark.slow  # an independent implementation of the same path as the KITTI test above
+def test_kitti_frame_from_zenoh_ros2_sdk_publishers(kitti):
+    from dataclasses import fields
+
+    from ros2_robot import restamped
+
+    (rgb, scan), calib = kitti[0][0], kitti[1]
+    latched, stream = kitti_frame(kitti)
+    msgs = [*latched, *stream]
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    r = open_router([endpoint])
+    store = rt.typestore()
+    session, pubs = _sdk_publishers(port, store, {t: m.__msgtype__ for t, m in msgs})
+    stop = threading.Event()
+
+    def publish():  # the SDK's publishers are volatile: everything again each 0.2 s
+        while not stop.is_set():
+            now = time.time_ns()
+            for t, m in msgs:
+                m = m if t == "/tf_static" else restamped(m, now)
+                pubs[t].publish(**{f.name: getattr(m, f.name) for f in fields(m)})
+            stop.wait(0.2)
+
+    th = threading.Thread(target=publish, daemon=True)
+    th.start()
+    try:
+        src = Ros2Source(open_peer(endpoint), wait_s=scaled(10))
+        np.testing.assert_allclose(src.calib_parts().T_cam_lidar, calib.T_cam_lidar, atol=1e-9)
+        pump = Pump(src)
+        try:
+            np.testing.assert_array_equal(pump.next(CameraEvent).rgb, rgb)
+            got = pump.next(ScanEvent).scan
+            np.testing.assert_array_equal(got.xyz[np.lexsort(got.xyz.T)],
+                                          scan.xyz[np.lexsort(scan.xyz.T)])  # fmt: skip
+            assert src.stats()["bad_attachment"] == src.stats()["type_hash_mismatch"] == 0
+        finally:
+            pump.close()
+    finally:
+        stop.set()
+        th.join(5)
+        session.close()
+        type(session)._instance = None
+        r.close()
