@@ -384,7 +384,8 @@ def opens_device(args: argparse.Namespace) -> bool:
     live_camera = (
         args.realsense == "" or bool(args.realsense) and not is_recording_path(args.realsense)
     )
-    return live_camera or args.velodyne_udp is not None
+    # --ros2 subscribes a robot's camera streams: a spare would decode them all while it waits
+    return live_camera or args.velodyne_udp is not None or bool(getattr(args, "ros2", False))
 
 
 def run(args: argparse.Namespace) -> int:

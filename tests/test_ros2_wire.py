@@ -130,6 +130,7 @@ def test_empty_frames_give_empty_arrays():
     (["serve", "ingest", "--ros2", "--cut-azimuth", "10"], "--cut-azimuth: only for"),
     (["serve", "fusion", "--ros2-depth", "5"], "only with --ros2-out"),
     (["serve", "fusion", "--ros2-out", "--ros2-depth", "0"], "--ros2-depth: expected 1-1000"),
+    (["up", "--ros-router", "tcp/127.0.0.1:7447"], "up listens there itself"),
 ])  # fmt: skip
 def test_bad_ros2_flags_exit_2_with_one_line(argv, words):
     out = cli(*argv)
