@@ -125,3 +125,54 @@ def test_kitti_frame_from_an_rmw_zenoh_robot_through_the_services_equals_fuse(
         streamer.close()
         robot.close()
         p.close()
+
+
+def test_up_beside_a_robots_router_reads_its_topics_and_publishes_markers_back(
+    tmp_path, shared_data
+):
+    """``up --ros2 --ros2-out --ros-router``: up's own router linked to a stand-in rmw_zenohd
+    (another router, where the robot's node is); the bundled detector on the KITTI frame, so
+    only that objects come back as ROS 2 messages on the robot's router is checked."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from harness import free_port
+
+    from wastedepth.transport import open_router
+
+    robot_ep = f"tcp/127.0.0.1:{free_port()}"
+    rmw_zenohd = open_router([robot_ep])
+    robot = Robot(robot_ep, name="kitti_player")
+    streamer = Streamer(robot, *kitti_frame(load_kitti(shared_data)), period_s=0.2)
+    store = rt.typestore()
+    got: list = []
+    key = wire.topic_key(0, "/wastedepth/r1/markers", rt.MARKER_ARRAY,
+                         rt.type_hash(store, rt.MARKER_ARRAY))  # fmt: skip
+    rmw.subscribe(
+        robot.t, key, lambda k, p, a: got.append(store.deserialize_cdr(p, rt.MARKER_ARRAY))
+    )
+    log = tmp_path / "up.out"
+    with open(log, "wb") as f:
+        up = subprocess.Popen(
+            [sys.executable, "-m", "wastedepth", "up", "--no-tty", "--no-standby",
+             "--listen", f"tcp/127.0.0.1:{free_port()}", "--ros-router", robot_ep, "--ros2",
+             "--ros2-out", "--detector-args", "--threads 1 --conf 0.05"],
+            stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )  # fmt: skip
+    try:
+        wait_for(lambda: got, 120, "a MarkerArray on the robot's router", log.read_text)
+        tokens = robot.t.alive_keys("@ros2_lv/0/**")
+        names = {wire.parse_token(k).topic for k in tokens if "/MP/" in k}
+        assert {"/wastedepth/r1/detections_3d", "/wastedepth/r1/markers"} <= names
+        assert any("/NN/" in k and k.endswith("/wastedepth_r1") for k in tokens)
+    finally:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+        streamer.close()
+        robot.close()
+        rmw_zenohd.close()

@@ -131,6 +131,7 @@ def test_empty_frames_give_empty_arrays():
     (["serve", "fusion", "--ros2-depth", "5"], "only with --ros2-out"),
     (["serve", "fusion", "--ros2-out", "--ros2-depth", "0"], "--ros2-depth: expected 1-1000"),
     (["up", "--ros-router", "tcp/127.0.0.1:7447"], "up listens there itself"),
+    (["up", "--ros2", "--ros-wait", "-1"], "--ros-wait: expected seconds"),
 ])  # fmt: skip
 def test_bad_ros2_flags_exit_2_with_one_line(argv, words):
     out = cli(*argv)
