@@ -74,7 +74,8 @@ def test_rihs01_hashes_equal_the_rosidl_json_of_the_sensor_msgs_wheel(name):
     share = _rosidl_share()
     if share is None:
         pytest.skip("the ros-sensor-msgs wheel is not installed (its rosidl JSON is the "
-                    "reference): pip install --no-deps ros-sensor-msgs==5.5.1")  # fmt: skip
+                    "reference; .ci/run installs it): pip install --no-deps "
+                    "ros-sensor-msgs==5.5.1")  # fmt: skip
     doc = json.loads((share / f"{name}.json").read_text())
     want = {h["type_name"]: h["hash_string"] for h in doc["type_hashes"]}
     store = rt.typestore()
