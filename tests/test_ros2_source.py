@@ -61,6 +61,7 @@ class Pump:
         self.th.join(5)
 
 
+@pytest.mark.slow  # 2-7 s on a busy machine; the default run's live path: the bad-samples test
 def test_kitti_frame_over_rmw_zenoh_converts_as_the_bag_does(router, kitti):
     (rgb, scan), calib = kitti[0][0], kitti[1]
     robot = Robot(router)
