@@ -109,7 +109,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "Detection3DArray / Detection2DArray, visualization_msgs MarkerArray)",
     )
     parser.add_argument(
-        "--ros2-domain", type=int, metavar="N", help="--ros2-out: ROS domain id (default 0)"
+        "--ros2-domain",
+        type=int,
+        metavar="N",
+        help="--ros2-out: ROS domain id (default: --ros-domain's, else $ROS_DOMAIN_ID, else 0)",
     )
     parser.add_argument(
         "--secure",
@@ -188,7 +191,10 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
         fusion += ["--shrink", str(args.shrink)]
     if args.ros2_out:
         fusion += ["--ros2-out"]
-    if args.ros2_domain is not None:
+    domain = args.ros2_domain if args.ros2_domain is not None else args.ros_domain
+    if args.ros2_out and domain is not None:  # out in the domain the robot's topics come from
+        fusion += ["--ros2-domain", str(domain)]
+    elif args.ros2_domain is not None:
         fusion += ["--ros2-domain", str(args.ros2_domain)]
     extra = lambda s: tuple(shlex.split(s))  # noqa: E731
     fallback = []
