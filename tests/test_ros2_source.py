@@ -265,3 +265,36 @@ def test_kitti_frame_from_zenoh_ros2_sdk_publishers(kitti):
         session.close()
         type(session)._instance = None
         r.close()
+
+
+def test_tf_static_of_two_nodes_composes_and_the_camera_frame_is_camera_infos(router):
+    """robot_state_publisher and a static_transform_publisher each latch their own /tf_static
+    message; T_cam_lidar needs both. The camera frame is the CameraInfo's frame_id."""
+    from test_rosmsg import ROS2, camera_info_msg, cloud_msg, rigid, tf_msg
+
+    from wastedepth.calib import CameraIntrinsics
+    from wastedepth.types import LidarScan
+
+    T_base_velo = rigid([0.0, 0.02, 0.01], [0.1, 0.0, 1.7])
+    T_base_cam = rigid([-1.2, 1.2, -1.2], [0.2, 0.05, 1.5])
+    cam = CameraIntrinsics(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), 640, 480)
+    nodes = [Robot(router, name="robot_state_publisher"), Robot(router, name="static_tf")]
+    robot = nodes[0]
+    nodes[1].put("/tf_static", tf_msg(ROS2, [("base_link", "front_cam", T_base_cam)]))
+    scan = LidarScan(np.ones((4, 3), np.float32), None, None, None, 0)
+    latched = [("/tf_static", tf_msg(ROS2, [("base_link", "velodyne", T_base_velo)]))]
+    info = camera_info_msg(ROS2, cam, frame="front_cam")
+    stream = [("/camera/camera/color/camera_info", info),
+              ("/velodyne_points", cloud_msg(ROS2, scan)),
+              ("/camera/camera/color/image_raw", _image(robot.store))]  # fmt: skip
+    streamer = Streamer(robot, latched, stream)
+    nodes.append(streamer)
+    try:
+        src = Ros2Source(open_peer(router), wait_s=scaled(10))
+        assert (src.camera_frame, src.lidar_frame) == ("front_cam", "velodyne")
+        want = np.linalg.inv(T_base_cam) @ T_base_velo
+        np.testing.assert_allclose(src.calib_parts().T_cam_lidar, want, atol=1e-9)
+        src.close()
+    finally:
+        for n in reversed(nodes):
+            n.close()

@@ -59,6 +59,7 @@ ROLE_TYPES = {
 }
 TF_STATIC = "/tf_static"
 QUEUE_SIZE = 64  # samples waiting to decode: ~2 s of camera + LiDAR
+_MAX_TF_MESSAGES = 256  # /tf_static messages kept: one per static publisher, and repeats
 _ROLE_NAMES = {"rgb": "colour image", "depth": "depth image", "info": "CameraInfo",
                "lidar": "LiDAR"}  # fmt: skip
 
@@ -164,7 +165,8 @@ class Ros2Source(Source):
             ("decode_errors", "type_hash_mismatch", "bad_attachment", "queue_drops",
              "rgb_without_depth", "unpaired_depth"), 0)  # fmt: skip
         self._lock = threading.Lock()
-        self._first: dict[str, object] = {}  # CameraInfo, /tf_static: the first message of each
+        self._first: dict[str, object] = {}  # the first CameraInfo
+        self._tf_msgs: list = []  # every /tf_static message (one per publishing node)
         self._got = threading.Condition(self._lock)
         asked = dict(rgb=rgb_topic, depth=depth_topic, info=info_topic, lidar=lidar_topic)
         seen = self._discover(asked, wait_s)
@@ -195,6 +197,7 @@ class Ros2Source(Source):
         for topic in want:
             key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
             rmw.subscribe_with_history(self._t, key, self._on_latched)
+        self._frames = (camera_frame, lidar_frame)
         self._await_first(want, wait_s)
         self._camera = self._intrinsics()
         self._T, self.camera_frame, self.lidar_frame = self._tf(camera_frame, lidar_frame)
@@ -221,9 +224,18 @@ class Ros2Source(Source):
             self._closed.wait(0.2)
 
     def _await_first(self, topics: list[str], wait_s: float) -> None:
+        """Wait for the first CameraInfo and, with ``/tf_static`` in ``topics``, for its
+        messages (one per publishing node) to connect the camera and LiDAR frames."""
         deadline = time.monotonic() + wait_s
+
+        def ready() -> bool:
+            info = self.topics["info"]
+            if info in topics and info not in self._first:
+                return False
+            return TF_STATIC not in topics or self._tf_path() is not None
+
         with self._got:
-            while not all(t in self._first for t in topics):
+            while not ready():
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
@@ -233,6 +245,25 @@ class Ros2Source(Source):
                 f"{self.topics['info']}: no CameraInfo received within {wait_s:g} s "
                 "(--ros-wait to wait longer, --info-topic to name another)"
             )
+
+    def _frame_names(self) -> tuple[str, str]:
+        """The camera and LiDAR frames: the flags, else the CameraInfo's frame_id, else the
+        driver defaults."""
+        cam, lid = self._frames
+        info = self._first.get(self.topics["info"]) if self.topics["info"] else None
+        seen = rosmsg.frame_name(info.header.frame_id) if info is not None else ""
+        cam = rosmsg.frame_name(cam) if cam is not None else seen or rosmsg.DEFAULT_CAMERA_FRAME
+        lid = rosmsg.frame_name(lid) if lid is not None else rosmsg.DEFAULT_LIDAR_FRAME
+        return cam, lid
+
+    def _tf_path(self):
+        """T_cam_lidar from the /tf_static messages so far, None while they do not connect."""
+        if not self._tf_msgs:
+            return None
+        try:
+            return rosmsg.transform_between(rosmsg.tf_edges(self._tf_msgs), *self._frame_names())
+        except (WastedepthError, ValueError, ArithmeticError):
+            return None
 
     def _intrinsics(self):
         msg = self._first.get(self.topics["info"]) if self.topics["info"] else None
@@ -244,23 +275,23 @@ class Ros2Source(Source):
             raise InputError(f"{self.topics['info']}: {e}") from None
 
     def _tf(self, cam_frame, lid_frame):
-        msg = self._first.get(TF_STATIC)
-        if msg is None:
+        """(T_cam_lidar, camera frame, LiDAR frame); T None without a path in /tf_static. A
+        frame flag naming a frame /tf_static lacks is an InputError listing its frames."""
+        with self._lock:
+            msgs = list(self._tf_msgs)
+        if not msgs:
             return None, None, None
-        edges = rosmsg.tf_edges([msg])
+        try:
+            edges = rosmsg.tf_edges(msgs)
+        except (WastedepthError, ValueError, ArithmeticError) as e:
+            raise InputError(f"{TF_STATIC}: {e}") from None
         frames = rosmsg.tf_frames(edges)
-        picked = []
-        wanted = (
-            ("--camera-frame", cam_frame, rosmsg.DEFAULT_CAMERA_FRAME),
-            ("--lidar-frame", lid_frame, rosmsg.DEFAULT_LIDAR_FRAME),
-        )
-        for flag, given, default in wanted:
-            name = rosmsg.frame_name(given) if given is not None else default
-            if given is not None and name not in frames:
+        for flag, given in (("--camera-frame", cam_frame), ("--lidar-frame", lid_frame)):
+            if given is not None and rosmsg.frame_name(given) not in frames:
                 raise InputError(f"{flag} {given}: no such frame in {TF_STATIC} "
                                  f"(frames: {', '.join(sorted(frames))})")  # fmt: skip
-            picked.append(name)
-        return rosmsg.transform_between(edges, *picked), *picked
+        cam, lid = self._frame_names()
+        return rosmsg.transform_between(edges, cam, lid), cam, lid
 
     # ---- zenoh's threads ---------------------------------------------------------------------
 
@@ -300,7 +331,11 @@ class Ros2Source(Source):
         msg = self._deserialize(topic, payload)
         if msg is not None:
             with self._got:
-                self._first.setdefault(topic, msg)
+                if topic == TF_STATIC:
+                    if len(self._tf_msgs) < _MAX_TF_MESSAGES:  # a volatile /tf_static repeats
+                        self._tf_msgs.append(msg)
+                else:
+                    self._first.setdefault(topic, msg)
                 self._got.notify_all()
 
     def _count(self, name: str, n: int = 1) -> None:
