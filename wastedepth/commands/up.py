@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import math
 import re
 import shlex
@@ -51,6 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="ENDPOINT",
         help="router endpoint(s) (default tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument(
+        "--ros-router",
+        metavar="ENDPOINT",
+        help="a ROS 2 robot's rmw_zenohd, e.g. tcp/127.0.0.1:7447: up's router connects to it, "
+        "so that --ros2 and --ros2-out reach the robot's nodes (give up another --listen port)",
     )
     parser.add_argument("--robot", default="r1", help="robot name (default r1)")
     parser.add_argument(
@@ -95,6 +102,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--method", help="depth method (default: fusion's)")
     parser.add_argument("--shrink", type=float, help="box shrink (default: fusion's)")
+    parser.add_argument(
+        "--ros2-out",
+        action="store_true",
+        help="fusion also publishes the objects as ROS 2 messages on rmw_zenoh (vision_msgs "
+        "Detection3DArray / Detection2DArray, visualization_msgs MarkerArray)",
+    )
+    parser.add_argument(
+        "--ros2-domain",
+        type=int,
+        metavar="N",
+        help="--ros2-out: ROS domain id (default: --ros-domain's, else $ROS_DOMAIN_ID, else 0)",
+    )
     parser.add_argument(
         "--secure",
         metavar="DIR",
@@ -170,6 +189,13 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
         fusion += ["--method", args.method]
     if args.shrink is not None:
         fusion += ["--shrink", str(args.shrink)]
+    if args.ros2_out:
+        fusion += ["--ros2-out"]
+    domain = args.ros2_domain if args.ros2_domain is not None else args.ros_domain
+    if args.ros2_out and domain is not None:  # out in the domain the robot's topics come from
+        fusion += ["--ros2-domain", str(domain)]
+    elif args.ros2_domain is not None:
+        fusion += ["--ros2-domain", str(args.ros2_domain)]
     extra = lambda s: tuple(shlex.split(s))  # noqa: E731
     fallback = []
     if args.fallback or args.fallback_model:
@@ -311,6 +337,12 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         rec = open_recording(ingest_args.bag)
         Replayer(rec, robot=ingest_args.robot, rate=ingest_args.rate, loop=ingest_args.loop)
         return Sources([], None, VLP16, 0.001, notes=[f"replay of {rec.path}"])
+    if ingest_args.ros2 and not ingest_args.ros_connect:
+        # the robot's topics are on up's own router, which is not started yet: ingest finds them
+        from wastedepth.sources.options import check_source_arguments
+
+        check_source_arguments(ingest_args)
+        return Sources([], None, VLP16, 0.001, notes=["ROS 2 topics over rmw_zenoh"])
     sources = open_sources(ingest_args)
     sources.close()
     return sources
@@ -382,6 +414,11 @@ def run(args: argparse.Namespace) -> int:
         listen = args.listen or [DEFAULT_ROUTER]
         endpoint = connect_endpoint(listen[0])
         common = ["--connect", endpoint, "--no-multicast-scouting"]
+    if args.ros_router is not None:  # router to router: the robot's ROS graph joins up's
+        if args.ros_router in listen:
+            raise ConfigError(f"--ros-router {args.ros_router}: up listens there itself; give "
+                              "up another --listen port")  # fmt: skip
+        router_cfg = [*router_cfg, "connect/endpoints:" + json.dumps([args.ros_router])]
     sources = preflight(args, specs, common)
     if sources.real_camera and not args.model:
         from wastedepth.services.ingest import REAL_CAMERA_NOTE
