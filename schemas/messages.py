@@ -328,7 +328,9 @@ class ServiceStatus(Message):
     host: str
     pid: int
     model_id: str | None = None
-    state: Literal["starting", "running", "stopping"] = "running"
+    state: Literal["starting", "running", "stuck", "stopping"] = Field(
+        "running", description="stuck: its work loop made no progress for its --stuck-after"
+    )
     stamp_ns: int = Stamp
     uptime_s: float = Field(ge=0)
     rates_hz: dict[str, float] = Field(default_factory=dict)

@@ -31,7 +31,8 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.limits import DEFAULT_LIMITS, NAMES, Limits, parse_limit
 from wastedepth.schemas.messages import LatencySummary, ServiceStatus
 
-from wastedepth.errors import WastedepthError
+from wastedepth.errors import ConfigError, WastedepthError
+from wastedepth.lifeline import Heartbeat, bind_to_supervisor
 from wastedepth.transport import Rejects, Transport, add_config_arguments
 
 # The robot segment under which a service serving every robot (--robot '*') reports itself.
@@ -65,7 +66,16 @@ def add_service_arguments(parser: argparse.ArgumentParser, instance_default: str
         help="(for a supervisor) a spare: prepare what opens no connection (imports, flags, "
         "model, scene, recordings), then wait for a line on stdin before opening the session",
     )
+    parser.add_argument(
+        "--stuck-after",
+        type=float,
+        default=1.5,
+        metavar="S",
+        help="status says 'stuck' when the work loop has made no progress for S s (default "
+        "1.5; a supervisor restarts the service after its --stall-after)",
+    )
     parser.add_argument("-v", "--verbose", action="count", default=0)
+    parser.set_defaults(heartbeat=None)  # run_main's: the beat to a supervisor (lifeline.py)
 
 
 def process_age_s() -> float:
@@ -170,6 +180,7 @@ class ServiceRuntime:
         status_period_s: float = 1.0,
         logger: logging.Logger | None = None,
         limits: Limits = DEFAULT_LIMITS,
+        heartbeat: Heartbeat | None = None,
     ):
         self.transport = transport
         self.service = service
@@ -178,6 +189,8 @@ class ServiceRuntime:
         self.instance = keys.check_name(instance, "instance")
         self.log = logger or logging.getLogger(f"wastedepth.{service}")
         self.stop = threading.Event()
+        self.heartbeat = heartbeat or Heartbeat()
+        self.heartbeat.stops_with(self.stop.is_set)
         self.limits = limits
         self.rejects = Rejects(self.log, limits)
         self.counters: Counter[str] = Counter()
@@ -217,6 +230,11 @@ class ServiceRuntime:
             meter = self.latencies.setdefault(name, LatencyMeter())
         meter.add(ms)
 
+    def beat(self) -> None:
+        """The work loop made progress (once a round): the heartbeat that tells a supervisor,
+        and the status, that this service is not stuck (``wastedepth/lifeline.py``)."""
+        self.heartbeat.progress()
+
     # status ---------------------------------------------------------------------------------
     def status_message(self, state: str = "running") -> ServiceStatus:
         with self._lock:
@@ -251,8 +269,9 @@ class ServiceRuntime:
         self._status_pub.put(self.status_message(state))
 
     def _status_loop(self) -> None:
+        # A thread of its own: it goes on while the work loop is stuck, and says so.
         while not self.stop.wait(self._period):
-            self.publish_status()
+            self.publish_status("stuck" if self.heartbeat.stuck() else "running")
 
     def start(self) -> None:
         """Declare the liveliness token, install signal handlers, start publishing status."""
@@ -339,6 +358,7 @@ def run_main(
     """Parse flags, set up logging, run; a WastedepthError at start-up exits 2 with its message."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    bind_to_supervisor()  # ends with `wastedepth up`, kill -9 included (spares too)
     setup_logging(args.verbose)
     if args.print_config:
         from wastedepth.transport import config_from_args, config_text
@@ -350,6 +370,9 @@ def run_main(
         "start-up: imports done %.2f s after the process started", process_age_s()
     )
     try:
+        if not args.stuck_after > 0:
+            raise ConfigError(f"--stuck-after: expected seconds > 0, got {args.stuck_after}")
+        args.heartbeat = Heartbeat.from_environment(args.stuck_after)
         return int(run(args) or 0)
     except WastedepthError as e:
         print(f"{parser.prog}: error: {e}", file=sys.stderr)

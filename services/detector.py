@@ -268,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
             instance=instance,
             status_period_s=args.status_period,
             limits=limits,
+            heartbeat=args.heartbeat,
         )
         rt.model_id = det.model_id
         rt.info.update(
@@ -299,6 +300,7 @@ def run(args: argparse.Namespace) -> int:
             t.alive_token(keys.detector_replica(detector_id, replicas.me))
 
         def gather(n: int) -> list[tuple]:
+            rt.beat()  # each round of gathering, idle ones too (at most 0.2 s apart)
             items = gatherer.take_batch(n, args.max_wait_ms / 1e3, timeout=0.2)
             frames = _usable(rt, items, gates, replicas)
             rt.info["robots"] = ",".join(gatherer.active())

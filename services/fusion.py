@@ -532,6 +532,7 @@ class FusionService:
         """One round of the worker: take what there is to do, do it, check staleness. Nothing
         raised here ends the service: a bug or a failing publication is counted and logged
         (rejected ``internal``), and the next round goes on."""
+        self.rt.beat()
         items = self.queue.take(max_wait_s)
         try:
             self.handle(items)
@@ -823,6 +824,7 @@ def run(args: argparse.Namespace) -> int:
             instance=args.instance,
             status_period_s=args.status_period,
             limits=limits,
+            heartbeat=args.heartbeat,
         )
         svc = FusionService(rt, args)
         svc.transport = t

@@ -420,7 +420,7 @@ def _serve(args: argparse.Namespace, sources: Sources, log: logging.Logger) -> i
     with open_transport(args, log) as t:
         rt = ServiceRuntime(
             t, service="ingest", robot=args.robot, instance=args.instance,
-            status_period_s=args.status_period,
+            status_period_s=args.status_period, heartbeat=args.heartbeat,
         )  # fmt: skip
         ingest = Ingest(rt, sources, args)
         rt.info.update(source=sources.name, run_id=ingest.run_id)
@@ -442,6 +442,7 @@ def _serve(args: argparse.Namespace, sources: Sources, log: logging.Logger) -> i
         next_calib = time.monotonic()
         try:
             while not rt.stop.is_set() and any(th.is_alive() for th in threads):
+                rt.beat()
                 now = time.monotonic()
                 if now >= next_calib:
                     ingest.publish_calibration()

@@ -220,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
             robot=replayer.status_robot,
             instance=args.instance,
             status_period_s=args.status_period,
+            heartbeat=args.heartbeat,
         )
         rt.info.update(source=f"replay:{recording.path}", rate=str(args.rate))
         rt.start()

@@ -89,10 +89,17 @@ def match_truth(msg, truth, min_iou: float = 0.3):
     ]
 
 
-def render(fleet: Fleet, robots: list[str], restarts: dict[str, int] | None = None) -> str:
+def render(
+    fleet: Fleet,
+    robots: list[str],
+    restarts: dict[str, int] | None = None,
+    stuck: set[str] = frozenset(),
+) -> str:
     """The table for ``robots``: every object of one robot, or a line per robot for several;
-    then a line per service (rates, drops, rejections, restarts). ``restarts`` is keyed by
-    ``robot/service`` (``_shared/detector`` for a detector serving all)."""
+    then a line per service (alive, stuck or gone; rates, drops, rejections, restarts).
+    ``restarts`` and ``stuck`` (the services whose heartbeat the supervisor finds stalled: a
+    stopped one publishes no status to say it) are keyed by ``robot/service``
+    (``_shared/detector`` for a detector serving all)."""
     restarts = restarts or {}
     with fleet.lock:
         statuses = dict(fleet.status)
@@ -106,8 +113,11 @@ def render(fleet: Fleet, robots: list[str], restarts: dict[str, int] | None = No
     for name, s in sorted(statuses.items()):
         rates = " ".join(f"{k} {v:.1f}/s" for k, v in sorted(s.rates_hz.items()))
         again = restarts.get(f"{s.robot}/{s.service}", 0)
+        state = "alive" if name in alive else "GONE"
+        if s.state == "stuck" or f"{s.robot}/{s.service}" in stuck:
+            state = "STUCK"
         services.append(
-            f"  {name:<26} {'alive' if name in alive else 'GONE ':<5} {rates}"
+            f"  {name:<26} {state:<5} {rates}"
             f"  drops {sum(s.dropped.values())}  rejected {sum(s.rejected.values())}"
             + (f"  restarts {again}" if again else "")
         )

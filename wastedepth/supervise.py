@@ -24,20 +24,38 @@ it): the services are several processes on one host, and numpy's pool of one thr
 each of them oversubscribes the cores; on 2 loaded cores it made the simulator's scene render
 (ingest's start) about twice as slow, in wall time and in CPU time (its threads spin).
 
+A service that stops making progress is restarted too: each process writes a heartbeat to a
+pipe of its own (:mod:`wastedepth.lifeline`: the time its work loop last made progress), read
+by a thread of the supervisor; one whose last reported progress is ``stall_after_s`` old
+(SIGSTOP, an endless loop, a step that never returns) is reported ``stuck``, killed, and
+restarted as a death is (its spare takes over). A process that has not written its first
+heartbeat yet (still importing) is not judged.
+
+Every process is started by one thread of the supervisor that lives until :meth:`Supervisor.stop`
+has ended them all: the services ask Linux for SIGKILL when the thread that started them ends
+(``PR_SET_PDEATHSIG``, :func:`wastedepth.lifeline.bind_to_supervisor`), so that they end with
+the supervisor (``kill -9`` of ``up`` included) and not when a watch thread that restarted one
+returns.
+
 The restart decision is the pure :func:`restart_delay`, tested without processes.
 """
 
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from wastedepth.lifeline import HEARTBEAT_FD_ENV, SUPERVISOR_PID_ENV, BeatReader, stalled_for
 
 RESTART_POLICIES = ("on-failure", "never")
 EXIT_USAGE = 2  # a service refused its flags, config or input at start-up
@@ -118,6 +136,7 @@ class Managed:
     restart_at: float | None = None  # monotonic time of the pending restart
     finished: bool = False  # exited 0: done, not restarted
     last_code: int | None = None
+    stalled: bool = False  # ``proc`` was killed for its stopped heartbeat
 
     @property
     def running(self) -> bool:
@@ -139,6 +158,7 @@ class Supervisor:
         window_s: float = 60.0,
         standby: bool = True,
         standby_after_s: float = 10.0,
+        stall_after_s: float | None = 3.0,
     ):
         if policy not in RESTART_POLICIES:
             raise ValueError(f"restart policy {policy!r}: expected one of {RESTART_POLICIES}")
@@ -156,23 +176,99 @@ class Supervisor:
         self._lock = threading.Lock()  # the services' state, shared with the watch threads
         self._stopping = threading.Event()
         self._events: list[str] = []  # what the watch threads did, for the next poll
+        self.stall_after_s = stall_after_s  # None: heartbeats are not judged
+        # The one thread that starts every process (see the module's docstring).
+        self._spawner = ThreadPoolExecutor(1, thread_name_prefix="spawn")
+        self._beats: dict[int, tuple[subprocess.Popen, BeatReader]] = {}  # read fd -> process
+        self._monitor: threading.Thread | None = None
 
     def start(self, spec: ServiceSpec) -> None:
         with self._lock:
             self._start(spec)
+            if self._monitor is None:
+                self._monitor = threading.Thread(target=self._heartbeats, name="heartbeats",
+                                                 daemon=True)  # fmt: skip
+                self._monitor.start()
 
     def _spawn(self, m: Managed, standby: bool) -> subprocess.Popen:
+        """Start ``m``'s service (a spare with ``standby``) from the spawning thread, with a
+        heartbeat pipe of its own."""
         spec = m.spec
         argv = [*spec.command[:3], *self.common, *spec.command[3:]]
-        with open(m.log, "ab") as f:
-            return subprocess.Popen(
-                [*argv, STANDBY_FLAG] if standby else argv,
-                stdout=f,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
-                start_new_session=True,
-                env=self.env,
-            )
+        r, w = os.pipe()
+        env = {**self.env, HEARTBEAT_FD_ENV: str(w), SUPERVISOR_PID_ENV: str(os.getpid())}
+
+        def popen() -> subprocess.Popen:
+            with open(m.log, "ab") as f:
+                return subprocess.Popen(
+                    [*argv, STANDBY_FLAG] if standby else argv,
+                    stdout=f,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
+                    start_new_session=True,
+                    env=env,
+                    pass_fds=(w,),
+                )
+
+        try:
+            proc = self._spawner.submit(popen).result()
+        except BaseException:
+            os.close(r)
+            raise
+        finally:
+            os.close(w)  # the child's now: its end closes the pipe
+        os.set_blocking(r, False)
+        self._beats[r] = (proc, BeatReader())
+        return proc
+
+    def _heartbeats(self) -> None:
+        """Read every process's heartbeat (a thread); kill the running service whose heartbeat
+        reports no progress for ``stall_after_s`` (its watch thread then restarts it)."""
+        while not self._stopping.is_set():
+            fds = list(self._beats)
+            ready = select.select(fds, [], [], 0.1)[0] if fds else []
+            if not fds:
+                self._stopping.wait(0.1)
+            for fd in ready:
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    data = b""
+                if data:
+                    self._beats[fd][1].feed(data)
+                else:  # the process and its write end are gone
+                    del self._beats[fd]
+                    os.close(fd)
+            if self.stall_after_s is not None:
+                with self._lock:
+                    self._events += self._judge(time.monotonic())
+
+    def _judge(self, now: float) -> list[str]:
+        """Kill the running services stalled ``stall_after_s`` (reported ``stuck``)."""
+        events = []
+        for m in self.services.values():
+            age = self.stalled_s(m.spec.name, now)
+            if age > self.stall_after_s and m.running and not m.stalled:
+                m.stalled = True
+                m.proc.kill()
+                events.append(f"service {m.spec.name} stuck: its heartbeat reports no progress "
+                              f"for {age:.1f} s (stopped, or a loop that does not end); "
+                              "killing it")  # fmt: skip
+        return events
+
+    def stalled_s(self, name: str, now: float | None = None) -> float:
+        """Seconds since service ``name``'s running process last reported progress (0 before
+        its first heartbeat, or when not running)."""
+        m = self.services.get(name)
+        if m is None or not m.running:
+            return 0.0
+        now = time.monotonic() if now is None else now
+        for proc, reader in list(self._beats.values()):
+            if proc is m.proc:
+                return stalled_for(reader.last, now)
+        return 0.0
 
     def _start(self, spec: ServiceSpec) -> bool:
         """Start ``spec``'s service: its spare takes over when it has one (True), else a new
@@ -182,6 +278,7 @@ class Supervisor:
         spare, m.spare = m.spare, None
         took_over = spare is not None and _release(spare, TAKE_OVER)
         m.proc = spare if took_over else self._spawn(m, standby=False)
+        m.stalled = False
         m.started = time.monotonic()
         m.restart_at = None
         threading.Thread(
@@ -239,7 +336,7 @@ class Supervisor:
                 window_s=self.window_s,
             )
         )
-        what = describe_exit(code)
+        what = describe_exit(code) + (" (stuck)" if m.stalled else "")
         if delay is None:
             self.gave_up = f"service {name} {what}" + (
                 f", its {self.max_failures}th failure within {self.window_s:g} s"
@@ -342,6 +439,14 @@ class Supervisor:
                 codes[name] = _wait(m.proc, deadline)
         for spare in spares:
             _wait(spare, deadline)
+        # Only now: the services end when the thread that started them does (PDEATHSIG).
+        self._spawner.shutdown(wait=False)
+        if self._monitor is not None:
+            self._monitor.join(timeout=1.0)
+        for fd in list(self._beats):
+            del self._beats[fd]
+            with suppress(OSError):  # closed by a monitor that outlived its join
+                os.close(fd)
         return codes
 
 

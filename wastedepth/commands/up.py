@@ -124,6 +124,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="start each service's spare once the service has run S s (default 10)",
     )
+    parser.add_argument(
+        "--stall-after",
+        type=float,
+        default=3.0,
+        metavar="S",
+        help="restart a service whose heartbeat reports no progress for S s: stopped "
+        "(SIGSTOP) or stuck in its work (default 3; its status says 'stuck' after S/2; 0: never)",
+    )
     parser.add_argument("--ingest-args", default="", help="extra flags for ingest (one string)")
     parser.add_argument("--detector-args", default="", help="extra flags for the detector")
     parser.add_argument("--fusion-args", default="", help="extra flags for fusion")
@@ -297,6 +305,8 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         raise ConfigError(f"--period: expected seconds > 0, got {args.period}")
     if not (math.isfinite(args.standby_after) and args.standby_after >= 0):
         raise ConfigError(f"--standby-after: expected seconds >= 0, got {args.standby_after}")
+    if not (math.isfinite(args.stall_after) and args.stall_after >= 0):
+        raise ConfigError(f"--stall-after: expected seconds >= 0, got {args.stall_after}")
     checked = {spec.name: check_service(spec, common) for spec in specs}
     from wastedepth.services.detector import load_detector
 
@@ -382,6 +392,8 @@ def run(args: argparse.Namespace) -> int:
         listen = args.listen or [DEFAULT_ROUTER]
         endpoint = connect_endpoint(listen[0])
         common = ["--connect", endpoint, "--no-multicast-scouting"]
+    if args.stall_after > 0:
+        common += ["--stuck-after", f"{args.stall_after / 2:g}"]
     sources = preflight(args, specs, common)
     if sources.real_camera and not args.model:
         from wastedepth.services.ingest import REAL_CAMERA_NOTE
@@ -415,6 +427,7 @@ class _Up:
             policy=args.restart,
             standby=not args.no_standby,
             standby_after_s=args.standby_after,
+            stall_after_s=args.stall_after or None,
         )
         self.stop = threading.Event()
         self.interrupted = False
@@ -504,7 +517,13 @@ class _Up:
             for spec, n in ((self.sup.services[name].spec, n) for name, n in
                             self.sup.restarts().items())
         }  # fmt: skip
-        text = render(view, robot_names(self.args), restarts)
+        half = self.args.stall_after / 2
+        stuck = {
+            f"{SHARED_ROBOT if m.spec.robot == '*' else m.spec.robot}/{m.spec.kind or m.spec.name}"
+            for name, m in self.sup.services.items()
+            if half and self.sup.stalled_s(name) > half
+        }
+        text = render(view, robot_names(self.args), restarts, stuck)
         with suppress(BrokenPipeError):
             if final:
                 print(("\n" if self.tty else "") + "final:\n" + text, flush=True)
