@@ -1,6 +1,7 @@
 """The supervisor's spares (``--standby``) with real service processes and a real router: a
-spare opens nothing until told, takes over at once when its service dies, and a spare lost
-unasked leaves that service's restarts cold, with the backoff."""
+spare opens nothing until told, takes over at once when its service stalls (SIGSTOP: its
+heartbeat stops) or dies, and a spare lost unasked leaves that service's restarts cold, with the
+backoff."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -55,13 +57,18 @@ class _Events:
         return self.sup.spare_pids().get("fusion")
 
 
-def test_a_spare_takes_over_at_once_and_one_lost_unasked_leaves_restarts_cold(tmp_path):
+def test_a_spare_takes_over_a_stalled_service_and_one_lost_unasked_leaves_restarts_cold(
+    tmp_path,
+):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_router([endpoint])
     client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     status = Collector(client, keys.status("sv"), ServiceStatus)
     sup = Supervisor(
-        tmp_path, ["--connect", endpoint, "--no-multicast-scouting"], standby_after_s=0.0
+        tmp_path,
+        ["--connect", endpoint, "--no-multicast-scouting"],
+        standby_after_s=0.0,
+        stall_after_s=1.0,
     )
     ev = _Events(sup)
     log = tmp_path / "fusion.log"
@@ -77,9 +84,14 @@ def test_a_spare_takes_over_at_once_and_one_lost_unasked_leaves_restarts_cold(tm
         assert _sockets(spare) == [], "a spare opened a connection before it was told to"
         assert STANDBY_FLAG.encode() in Path(f"/proc/{spare}/cmdline").read_bytes()
 
-        os.kill(first, signal.SIGKILL)
+        # Stopped, it writes no heartbeat: stuck after 1 s, killed, its spare takes over.
+        os.kill(first, signal.SIGSTOP)
+        stopped = time.monotonic()
         wait_for(ev.seen("restarted (restart 1: its standby took over)"), 30, "takeover", logs)
-        assert "service fusion was killed by SIGKILL; restarting now" in ev.lines
+        print(f"SIGSTOP -> its spare took over in {time.monotonic() - stopped:.2f} s")
+        assert any(line.startswith("service fusion stuck: its heartbeat reports no progress "
+                                   "for 1.") for line in ev.lines), ev.lines  # fmt: skip
+        assert "service fusion was killed by SIGKILL (stuck); restarting now" in ev.lines
         assert sup.pids() == [spare]
         status.wait(lambda items: any(m.pid == spare for _, m in items), 30, "the spare serving")
 

@@ -61,6 +61,7 @@ class Heartbeat:
         self._last: float | None = None  # None: no loop watched yet
         self._ended: Callable[[], bool] = lambda: False
         self._thread: threading.Thread | None = None
+        self._closed = threading.Event()
 
     @classmethod
     def from_environment(cls, stuck_after_s: float = 1.5) -> Heartbeat:
@@ -99,15 +100,21 @@ class Heartbeat:
         """Whether the watched loop has made no progress for ``stuck_after_s``."""
         return self.age_s() > self.stuck_after_s
 
+    def close(self) -> None:
+        """Stop writing (the process then ends; a test's heartbeat)."""
+        self._closed.set()
+        if self._thread is not None:
+            self._thread.join()
+
     def _run(self) -> None:
-        while True:
+        while not self._closed.is_set():
             try:
                 os.write(self.fd, RECORD.pack(self.progress_time()))
             except BlockingIOError:  # the supervisor is behind reading: this beat is skipped
                 pass
             except OSError:  # the read end is closed: the supervisor is gone
                 _end_orphan()
-            time.sleep(self.period_s)
+            self._closed.wait(self.period_s)
 
 
 class BeatReader:

@@ -180,6 +180,7 @@ class Supervisor:
         # The one thread that starts every process (see the module's docstring).
         self._spawner = ThreadPoolExecutor(1, thread_name_prefix="spawn")
         self._beats: dict[int, tuple[subprocess.Popen, BeatReader]] = {}  # read fd -> process
+        self.spawned: set[int] = set()  # the pid of every process started, spares included
         self._monitor: threading.Thread | None = None
 
     def start(self, spec: ServiceSpec) -> None:
@@ -217,6 +218,7 @@ class Supervisor:
             raise
         finally:
             os.close(w)  # the child's now: its end closes the pipe
+        self.spawned.add(proc.pid)
         os.set_blocking(r, False)
         self._beats[r] = (proc, BeatReader())
         return proc

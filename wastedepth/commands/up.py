@@ -40,6 +40,7 @@ ORDER = 10
 SERVICES = ("ingest", "detector", "fusion")
 EXIT_INTERRUPTED = 130  # a shell's code for a command ended by Ctrl-C (128 + SIGINT)
 DRAIN_S = 2.0  # after a recording ends: how long to wait for its last objects
+EXIT_RIVALS = 2  # another pipeline's services serve a robot of this run
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -440,6 +441,7 @@ class _Up:
 
     def run(self) -> int:
         from wastedepth.live_table import Fleet
+        from wastedepth.rivals import RivalWatch, alive_rivals, guarded_instances
         from wastedepth.schemas import keys
         from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
         from wastedepth.transport import Rejects, open_router
@@ -461,10 +463,17 @@ class _Up:
         # The table watches through the router's own session (in this process: no extra link,
         # and under --secure no access-control subject of its own).
         client = router
+        guarded = guarded_instances(self.specs)
+        self.rivals = RivalWatch(guarded, self.sup.spawned)
         try:
+            rivals = alive_rivals(client, guarded, timeout_s=0.5)
+            if rivals:
+                self.refuse(rivals)
+                return EXIT_RIVALS
+            rejects = Rejects()
+            client.subscribe(keys.status(robot), ServiceStatus, self.rivals.on_status, rejects)
             for spec in self.specs:
                 self.sup.start(spec)
-            rejects = Rejects()
             client.subscribe(keys.objects(robot), ObjectDepths, view.on_objects, rejects)
             client.subscribe(keys.sim_truth(robot), GroundTruth, view.on_truth, rejects)
             client.subscribe(keys.status(robot), ServiceStatus, view.on_status, rejects)
@@ -494,6 +503,9 @@ class _Up:
                 return 0
             for line in self.sup.poll(now):
                 self.say(line, err=True)
+            if self.rivals.found:
+                self.refuse(self.rivals.found)
+                return EXIT_RIVALS
             if self.sup.gave_up:
                 name = self.sup.gave_up.split()[1]
                 self.say(f"giving up: {self.sup.gave_up}; last log lines of {name}:", err=True)
@@ -508,6 +520,12 @@ class _Up:
             self.show(view)
             self.stop.wait(self.args.period if self.tty else max(self.args.period, 2.0))
         return 0
+
+    def refuse(self, rivals: list[str]) -> None:
+        """Say which services of another pipeline serve this run's robots (rivals.py)."""
+        self.say(f"not running a second pipeline: {', '.join(rivals)} alive already (another "
+                 "up, or services started by hand); stop them first, or use another --robot",
+                 err=True)  # fmt: skip
 
     def show(self, view, final: bool = False) -> None:
         from wastedepth.live_table import render
