@@ -13,7 +13,7 @@ from collections import deque
 from pathlib import Path
 
 import pytest
-from harness import Collector, cli, free_port, wait_for
+from harness import Collector, cli, free_port, scaled, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ObjectDepths
 
@@ -160,6 +160,88 @@ def test_a_killed_service_is_restarted_and_objects_flow_again(tmp_path, standby)
             up.kill()
     text = log.read_text()
     assert "was killed by SIGKILL; restarting" in text and "giving up" not in text
+
+
+@pytest.mark.slow
+def test_a_stopped_detector_is_restarted_and_kill_9_of_up_leaves_no_service(tmp_path):
+    """SIGSTOP of the detector: its heartbeat stops, up reports it stuck and its spare takes
+    over; objects of frames captured after the stop flow again within --stall-after (3 s) and
+    the restart. Then kill -9 of up: every service and spare ends with it (PDEATHSIG)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    up, log = _up(tmp_path, "--standby-after", "1", listen=endpoint)
+    client = None
+    try:
+        wait_for(lambda: _frames_seen(log) >= 0, 120, "objects", lambda: log.read_text())
+        client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+        objects = Collector(client, keys.objects("r1"), ObjectDepths)
+        wait_for(lambda: _spare_ready(up.pid, "detector", tmp_path / "detector.log"), 90,
+                 "a spare of the detector ready", lambda: log.read_text()[-3000:])  # fmt: skip
+        victim = next(p for p, m in _children(up.pid).items() if m == "detector")
+        stopped_ns, stopped = time.time_ns(), time.monotonic()
+        os.kill(victim, signal.SIGSTOP)
+        first = objects.wait(
+            lambda items: next(
+                (t for t, m in items if m.stamp_ns > stopped_ns and m.objects and not m.stale),
+                None,
+            ),
+            3.0 + 10.0,
+            "objects of a frame captured after the detector was stopped",
+        )
+        print(f"SIGSTOP of the detector -> objects of a new frame in {first - stopped:.2f} s")
+        for line in (
+            "service detector stuck: its heartbeat reports no progress for 3.",
+            "service detector restarted (restart 1: its standby took over)",
+        ):
+            wait_for(lambda s=line: s in log.read_text(), 5, line,
+                     lambda: log.read_text()[-3000:])  # fmt: skip
+
+        kids = {**_children(up.pid), **_children(up.pid, spares=True)}
+        assert {"ingest", "detector", "fusion"} <= set(kids.values()), kids
+        os.kill(up.pid, signal.SIGKILL)
+        up.wait(10)
+        killed = time.monotonic()
+        wait_for(lambda: not [k for k in kids if _running(k)], 2.0, "no service left",
+                 lambda: str({k: m for k, m in kids.items() if _running(k)}))  # fmt: skip
+        print(f"kill -9 of up -> no service left in {time.monotonic() - killed:.2f} s")
+    finally:
+        if client is not None:
+            client.close()
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+
+
+@pytest.mark.slow
+def test_up_refuses_to_run_beside_a_fusion_alive_for_its_robot(tmp_path):
+    """A fusion of robot r1 started by hand (or left from an earlier run) reaches up's router:
+    up stops its own services and exits 2 naming it; the other fusion is not touched."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open(tmp_path / "other.log", "wb") as f:
+        other = subprocess.Popen(
+            [sys.executable, "-m", "wastedepth.services.fusion", "--robot", "r1", "--connect",
+             endpoint, "--no-multicast-scouting"],
+            stdout=f, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    up, log = _up(tmp_path, "--no-standby", listen=endpoint)
+    try:
+        assert up.wait(scaled(150)) == 2, log.read_text()[-3000:]
+        text = log.read_text()
+        assert "wastedepth up: not running a second pipeline: r1/fusion" in text, text
+        assert f"(pid {other.pid} on " in text or "r1/fusion alive already" in text, text
+        assert other.poll() is None
+    finally:
+        for p in (up, other):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` runs (not a zombie left for init to reap)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def test_up_gives_up_at_once_on_a_start_up_error(tmp_path):
