@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from harness import Collector, free_port, wait_for
+from harness import Collector, free_port, scaled, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ServiceStatus
 from wastedepth.services import ingest
@@ -112,7 +112,7 @@ def test_a_spare_takes_over_a_stalled_service_and_one_lost_unasked_leaves_restar
         assert cold not in (first, spare, second)
         status.wait(lambda items: any(m.pid == cold for _, m in items), 60, "the cold restart")
     finally:
-        codes = sup.stop()
+        codes = sup.stop(grace_s=scaled(5))  # fusion's clean exit took 4-7 s at load 12 on 2 cores
         client.close()
         router.close()
     assert codes == {"fusion": 0}, logs()

@@ -250,6 +250,8 @@ class Supervisor:
     def _judge(self, now: float) -> list[str]:
         """Kill the running services stalled ``stall_after_s`` (reported ``stuck``)."""
         events = []
+        if self._stopping.is_set():  # stop() ends them all: none is judged meanwhile
+            return events
         for m in self.services.values():
             age = self.stalled_s(m.spec.name, now)
             if age > self.stall_after_s and m.running and not m.stalled:
