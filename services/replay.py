@@ -210,9 +210,11 @@ class Replayer:
 def run(args: argparse.Namespace) -> int:
     from wastedepth.recording_mcap import open_recording  # mcap: the record extra
 
-    recording = open_recording(args.bag)
+    recording = open_recording(args.bag, salvage=True)
     replayer = Replayer(recording, robot=args.robot, rate=args.rate, loop=args.loop)
     log = logging.getLogger("wastedepth.replay")
+    if recording.salvaged is not None:
+        log.warning("%s", recording.salvaged)
     with open_transport(args, log) as t:
         rt = ServiceRuntime(
             t,

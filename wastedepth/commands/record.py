@@ -7,6 +7,10 @@ with a finished file (summary and indexes written) and prints the messages recor
 ``--view`` adds channels that Foxglove opens without plugins: the camera image, the objects'
 boxes with their depth labels, the LiDAR points. Replay a recording with
 ``python -m wastedepth.services.replay --bag OUT.mcap`` (and ``--bag`` on ``up``).
+
+A write error (a full disk, above all) ends it with one line and exit 1, leaving a file valid up
+to its last complete chunk: finished (summary and indexes) when there is room for them once the
+chunk that failed is dropped, else without a summary, which replay salvages with a warning.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 NAME = "record"
 HELP = "record a robot's messages into an MCAP file (Foxglove views with --view)"
 ORDER = 45
+EXIT_WRITE_ERROR = 1
 
 # Messages waiting for the writer (about 250 MB of 640x480 frames at most); beyond this (a disk
 # slower than the stream) they are dropped and counted, so that Zenoh's threads never block.
@@ -137,6 +142,25 @@ def format_summary(stats, out: Path, seconds: float, dropped: int, late: int = 0
     return "\n".join(lines)
 
 
+def _write_failed(out: Path, writer, e: Exception) -> int:
+    """One line for a recording that could not be written (exit 1): why, and what the file holds
+    after the writer salvaged it."""
+    why = getattr(e, "cause", e)
+    why = why.strerror or str(why) if isinstance(why, OSError) else str(why)
+    if writer is None:
+        kept = "nothing was recorded"
+    elif writer.salvage():
+        kept = (
+            f"{out} is finished with the {sum(writer.stats.messages.values())} messages before it"
+        )
+    else:
+        kept = (f"{out} holds what it had up to its last complete chunk, without a summary "
+                "(replay salvages it)")  # fmt: skip
+    print(f"wastedepth record: error: writing {out}: {why}; stopped; {kept}", file=sys.stderr,
+          flush=True)  # fmt: skip
+    return EXIT_WRITE_ERROR
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.commands.query import default_connect
     from wastedepth.errors import ConfigError
@@ -145,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_args(args)
     try:
-        from wastedepth.recording_mcap import RecordingWriter
+        from wastedepth.recording_mcap import RecordingWriteError, RecordingWriter
     except ImportError as e:
         raise ConfigError(
             f"recording needs the mcap library ({e}); pip install 'wastedepth[record]'"
@@ -165,18 +189,20 @@ def run(args: argparse.Namespace) -> int:
 
     what = keys.everything(args.robot)
     t = Transport.open(config_from_args(args))  # an unreachable endpoint fails before OUT exists
+    writer = None
     try:
-        with open(args.out, "wb") as f:
-            writer = RecordingWriter(
-                f,
-                robot=args.robot,
-                view=args.view,
-                jpeg_quality=args.jpeg_quality,
-                compression=args.compression,
-            )
-            start = time.monotonic()
-            late = 0
+        # Unbuffered: a write error is seen at the write that failed, and cut back from there.
+        with open(args.out, "wb", buffering=0) as f:
             try:
+                writer = RecordingWriter(
+                    f,
+                    robot=args.robot,
+                    view=args.view,
+                    jpeg_quality=args.jpeg_quality,
+                    compression=args.compression,
+                )
+                start = time.monotonic()
+                late = 0
                 t.subscribe_raw(what, on_sample)
                 # the end on the clock that stamps each message as it is received
                 end_ns = (
@@ -184,14 +210,23 @@ def run(args: argparse.Namespace) -> int:
                 )
                 print(f"wastedepth record: recording {what} into {args.out} (Ctrl-C stops)")
                 sys.stdout.flush()
-                late = write_until(inbox, writer, stop, end_ns)
-                t.close()
-                late += drain(inbox, writer, end_ns)  # what the session delivered before closing
-            finally:  # whatever happened, leave a finished file
+                try:
+                    late = write_until(inbox, writer, stop, end_ns)
+                    t.close()
+                    late += drain(inbox, writer, end_ns)  # what the session delivered
+                except RecordingWriteError:
+                    raise
+                except BaseException:  # whatever else happened, leave a finished file
+                    writer.finish()
+                    raise
                 stats = writer.finish()
+            except RecordingWriteError as e:
+                return _write_failed(args.out, writer, e)
             seconds = time.monotonic() - start
             if args.duration is not None:
                 seconds = min(seconds, args.duration)
+    except OSError as e:  # OUT could not be opened (or closed)
+        return _write_failed(args.out, None, e)
     finally:
         t.close()
     print(format_summary(stats, args.out, seconds, dropped[0], late), flush=True)

@@ -322,8 +322,10 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         from wastedepth.recording_mcap import open_recording
         from wastedepth.services.replay import Replayer
 
-        rec = open_recording(ingest_args.bag)
+        rec = open_recording(ingest_args.bag, salvage=True)
         Replayer(rec, robot=ingest_args.robot, rate=ingest_args.rate, loop=ingest_args.loop)
+        if rec.salvaged is not None:
+            print(f"wastedepth up: warning: {rec.salvaged}", file=sys.stderr)
         return Sources([], None, VLP16, 0.001, notes=[f"replay of {rec.path}"])
     sources = open_sources(ingest_args)
     sources.close()
