@@ -48,3 +48,15 @@ def test_no_clients_no_client_subject():
     assert [s["id"] for s in acl["subjects"]] == ["robot:r1"]
     assert not any(r["id"].startswith("client:") for r in acl["rules"])
     assert access_control([])["rules"] == []
+
+
+def test_a_recorder_receives_every_robot_and_sends_nothing():
+    from wastedepth.acl import recorder_rules
+
+    rules = recorder_rules()
+    assert {k for r in rules for k in r["key_exprs"]} == {"wastedepth/*/**"}
+    ingress = {m for r in rules if r["flows"] == ["ingress"] for m in r["messages"]}
+    assert ingress == {"declare_subscriber"}  # no put, query, token or queryable
+    acl = access_control([Identity("recorder", "rec"), Identity("client", "a")])
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subjects == {"clients": ["client:a"], "recorders": ["recorder:rec"]}

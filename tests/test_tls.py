@@ -47,6 +47,7 @@ IDENTITIES = [
     Identity("detector", "gpu"),
     Identity("detector", "cpu"),
     Identity("client", "client"),
+    Identity("recorder", "rec"),
 ]
 
 
@@ -279,6 +280,26 @@ def test_client_cannot_read_the_camera(net):
 
     wait_for(frame_then_objects, 30, "objects at the client")
     assert frames.snapshot() == [], "the client received camera frames"
+
+
+def test_a_recorder_receives_the_camera_detections_and_objects(net):
+    """What ``wastedepth record`` records under --secure: its own role receives every key."""
+    robot = net.open("robot", "r1")
+    detector = net.open("detector", "gpu")
+    recorder = net.open("recorder", "rec")
+    got: set[str] = set()
+    recorder.subscribe_raw(keys.everything(keys.ANY), lambda key, _payload: got.add(str(key)))
+    want = {keys.camera_frame("r1"), keys.detections("r1", "gpu"), keys.objects("r1")}
+    pubs = [robot.publisher(keys.camera_frame("r1")), robot.publisher(keys.objects("r1")),
+            detector.publisher(keys.detections("r1", "gpu"))]  # fmt: skip
+
+    def publish():
+        pubs[0].put(_frame("r1", 1, fill=1))
+        pubs[1].put(_objects())
+        pubs[2].put(detections_message("f-1", 1, detector_id="gpu"))
+        return want <= got
+
+    wait_for(publish, 30, "every key at the recorder", lambda: str(got))
 
 
 def test_detector_cannot_publish_under_another_detector_id(net):

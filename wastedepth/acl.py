@@ -16,6 +16,9 @@ router forwards to it. Per role:
   instance ``detector-D`` (the detector service's default instance name).
 - **client**: queries ``query/objects`` and receives objects, statuses and liveliness (what
   ``wastedepth query`` and ``wastedepth status`` need) of any robot; publishes nothing.
+- **recorder** (``wastedepth record``): receives every message of any robot (what it records:
+  frames, RGB, scans, calibration, detections, objects, statuses, truth); publishes, queries and
+  declares nothing else.
 
 Every node is a Zenoh *client* of the router (:mod:`wastedepth.secure`), so all its traffic
 crosses the router and meets these rules. A declared publisher sends only when it knows of a
@@ -136,10 +139,22 @@ def client_rules() -> list[dict]:
     ]
 
 
+def recorder_rules() -> list[dict]:
+    """What a recorder (``wastedepth record``) may send and receive: it subscribes to and
+    receives every robot's keys, and nothing more."""
+    recorded = [keys.everything(ANY)]
+    p = "recorder:"
+    return [
+        _rule(p + "subscribe", ["declare_subscriber"], IN, recorded),
+        _rule(p + "receive", ["put", "delete"], OUT, recorded),
+    ]
+
+
 def access_control(identities: Iterable[Identity]) -> dict:
     """The router's ``access_control`` config for these identities (JSON-ready, deny by default).
 
-    One subject per robot and per detector (their rules name them), one for all clients.
+    One subject per robot and per detector (their rules name them), one for all clients, one
+    for all recorders.
     Deterministic: the same identities in any order give the same config.
     """
     idents = sorted(set(identities), key=lambda i: (i.role, i.name))
@@ -162,6 +177,9 @@ def access_control(identities: Iterable[Identity]) -> dict:
     clients = [i.common_name for i in idents if i.role == "client"]
     if clients:
         add("clients", clients, client_rules())
+    recorders = [i.common_name for i in idents if i.role == "recorder"]
+    if recorders:
+        add("recorders", recorders, recorder_rules())
     return {
         "enabled": True,
         "default_permission": "deny",

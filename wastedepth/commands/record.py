@@ -113,8 +113,11 @@ def drain(inbox: queue.Queue, writer, end_ns: int | None) -> int:
             writer.write(*item)
 
 
-def format_summary(stats, out: Path, seconds: float, dropped: int, late: int = 0) -> str:
-    """What was recorded: messages per key, view messages per topic, what was left out."""
+def format_summary(
+    stats, out: Path, seconds: float, dropped: int, late: int = 0, tls: bool = False
+) -> str:
+    """What was recorded: messages per key, view messages per topic, what was left out; for
+    nothing received over ``tls``, the likely reason (a certificate whose role records nothing)."""
     total = sum(stats.messages.values())
     lines = [
         f"wastedepth record: {total} messages ({stats.bytes / 1e6:.1f} MB) in {seconds:.1f} s "
@@ -126,7 +129,12 @@ def format_summary(stats, out: Path, seconds: float, dropped: int, late: int = 0
         lines.append(f"  {key:<{width}}  {n}")
     for topic, n in sorted(stats.view.items()):
         lines.append(f"  {topic:<{width}}  {n}  (Foxglove view)")
-    if not total:
+    if not total and tls:
+        lines.append(
+            "  (nothing received: over TLS only a recorder's certificate receives what is "
+            "recorded: wastedepth certs config DIR --role recorder --name recorder)"
+        )
+    elif not total:
         lines.append("  (nothing received: is the robot publishing, and the endpoint right?)")
     if stats.rejected:
         lines.append(
@@ -229,6 +237,7 @@ def run(args: argparse.Namespace) -> int:
         return _write_failed(args.out, None, e)
     finally:
         t.close()
-    print(format_summary(stats, args.out, seconds, dropped[0], late), flush=True)
+    tls = "tls/" in (config_from_args(args).get_json("connect/endpoints") or "")
+    print(format_summary(stats, args.out, seconds, dropped[0], late, tls), flush=True)
     sys.stdout.flush()
     return 0

@@ -104,7 +104,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         type=Path,
         help="mutual TLS on tls/127.0.0.1:7447 with access control by role; certificates in DIR "
-        "(created where missing, a client's as DIR/client.pem + .key); plain TCP is refused",
+        "(created where missing, a client's as DIR/client.pem + .key, a recorder's as "
+        "DIR/recorder.pem + .key); plain TCP is refused",
     )
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--no-tty", action="store_true", help="plain log lines, no live table")
@@ -367,7 +368,7 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     det = detector_id_of(args)
     robots = robot_names(args)
     ids = [*(Identity("robot", r) for r in robots), Identity("detector", det),
-           Identity("client", "client")]  # fmt: skip
+           Identity("client", "client"), Identity("recorder", "recorder")]  # fmt: skip
     flags = lambda o: tuple(f"--cfg={k}:{json.dumps(v)}" for k, v in o.items())  # noqa: E731
     d = args.secure
     router = [f"{k}:{json.dumps(v)}" for k, v in tls_overrides(
@@ -375,6 +376,7 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     det_flags = flags(tls_overrides(d, "detector", det, endpoint=endpoint))
     robot_flags = {r: flags(tls_overrides(d, "robot", r, endpoint=endpoint)) for r in robots}
     tls_overrides(d, "client", "client", endpoint=endpoint)
+    tls_overrides(d, "recorder", "recorder", endpoint=endpoint)
     secured = []
     for sp in specs:
         kind = sp.kind or sp.name
@@ -462,7 +464,9 @@ class _Up:
             d = self.args.secure
             self.say(f"mutual TLS with access control; certificates in {d}; a client: "
                      f"wastedepth certs config {d} --role client --name client > client.json5 && "
-                     "wastedepth query --config client.json5")  # fmt: skip
+                     "wastedepth query --config client.json5; a recorder: wastedepth certs config "
+                     f"{d} --role recorder --name recorder > recorder.json5 && wastedepth record "
+                     "run.mcap --config recorder.json5")  # fmt: skip
         view = Fleet()
         code = 0
         # The table watches through the router's own session (in this process: no extra link,
