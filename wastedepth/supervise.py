@@ -29,7 +29,10 @@ pipe of its own (:mod:`wastedepth.lifeline`: the time its work loop last made pr
 by a thread of the supervisor; one whose last reported progress is ``stall_after_s`` old
 (SIGSTOP, an endless loop, a step that never returns) is reported ``stuck``, killed, and
 restarted as a death is (its spare takes over). A process that has not written its first
-heartbeat yet (still importing) is not judged.
+heartbeat yet (still importing) is not judged. A stopped process (SIGSTOP: Linux says so, state
+``T``) is judged on ``stall_after_s`` itself; any other on ``stall_after_s`` stretched by the
+load per core (never shortened), since on a machine loaded beyond its cores a heartbeat thread
+can wait seconds for a core (load 12-32 on 2 cores while this was written).
 
 Every process is started by one thread of the supervisor that lives until :meth:`Supervisor.stop`
 has ended them all: the services ask Linux for SIGKILL when the thread that started them ends
@@ -248,13 +251,17 @@ class Supervisor:
                     self._events += self._judge(time.monotonic())
 
     def _judge(self, now: float) -> list[str]:
-        """Kill the running services stalled ``stall_after_s`` (reported ``stuck``)."""
+        """Kill the running services stalled ``stall_after_s`` when stopped, else that
+        stretched by the load per core (reported ``stuck``)."""
         events = []
         if self._stopping.is_set():  # stop() ends them all: none is judged meanwhile
             return events
+        stretch = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
         for m in self.services.values():
             age = self.stalled_s(m.spec.name, now)
-            if age > self.stall_after_s and m.running and not m.stalled:
+            if age <= self.stall_after_s or not m.running or m.stalled:
+                continue
+            if age > self.stall_after_s * stretch or _stopped(m.proc.pid):
                 m.stalled = True
                 m.proc.kill()
                 events.append(f"service {m.spec.name} stuck: its heartbeat reports no progress "
@@ -452,6 +459,15 @@ class Supervisor:
             with suppress(OSError):  # closed by a monitor that outlived its join
                 os.close(fd)
         return codes
+
+
+def _stopped(pid: int) -> bool:
+    """Whether process ``pid`` is stopped (SIGSTOP, a debugger: Linux's state ``T``/``t``)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state in ("T", "t")
 
 
 def _release(proc: subprocess.Popen, line: bytes) -> bool:

@@ -135,7 +135,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=3.0,
         metavar="S",
         help="restart a service whose heartbeat reports no progress for S s: stopped "
-        "(SIGSTOP) or stuck in its work (default 3; its status says 'stuck' after S/2; 0: never)",
+        "(SIGSTOP) or stuck in its work (default 3; stretched by the load per core unless "
+        "stopped; its status says 'stuck' after S/2; 0: never)",
     )
     parser.add_argument("--ingest-args", default="", help="extra flags for ingest (one string)")
     parser.add_argument("--detector-args", default="", help="extra flags for the detector")
