@@ -8,7 +8,10 @@ on scenario ``paper_exp1`` unless a sensor, recording or bag is named: the same 
 the sources opened once, before anything starts. A service that dies is restarted at once, then
 with backoff (``--restart on-failure``), by a prepared spare of it when it has one (started
 ``--standby-after`` s after it; ``--no-standby``: none); one that dies 5 times in a minute stops
-everything, with the reason.
+everything, with the reason. One whose heartbeat reports no progress for ``--stall-after`` s is
+reported stuck, killed and restarted the same way (``lifeline.py``); the services end with this
+process, ``kill -9`` included. Ingest or fusion instances of its robots alive from another run,
+before it starts or whenever they connect, make it stop with exit 2, naming them (``rivals.py``).
 It prints a live table of the objects (class, depth, error against the simulator's ground truth,
 stale flag, latency), refreshed in place on a terminal and as log lines otherwise (``--no-tty``).
 Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything cleanly.
@@ -41,6 +44,7 @@ ORDER = 10
 SERVICES = ("ingest", "detector", "fusion")
 EXIT_INTERRUPTED = 130  # a shell's code for a command ended by Ctrl-C (128 + SIGINT)
 DRAIN_S = 2.0  # after a recording ends: how long to wait for its last objects
+EXIT_RIVALS = 2  # another pipeline's services serve a robot of this run
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -119,7 +123,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         type=Path,
         help="mutual TLS on tls/127.0.0.1:7447 with access control by role; certificates in DIR "
-        "(created where missing, a client's as DIR/client.pem + .key); plain TCP is refused",
+        "(created where missing, a client's as DIR/client.pem + .key, a recorder's as "
+        "DIR/recorder.pem + .key); plain TCP is refused",
     )
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--no-tty", action="store_true", help="plain log lines, no live table")
@@ -142,6 +147,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=10.0,
         metavar="S",
         help="start each service's spare once the service has run S s (default 10)",
+    )
+    parser.add_argument(
+        "--stall-after",
+        type=float,
+        default=3.0,
+        metavar="S",
+        help="restart a service whose heartbeat reports no progress for S s: stopped "
+        "(SIGSTOP) or stuck in its work (default 3; stretched by the load per core unless "
+        "stopped; its status says 'stuck' after S/2; 0: never)",
     )
     parser.add_argument("--ingest-args", default="", help="extra flags for ingest (one string)")
     parser.add_argument("--detector-args", default="", help="extra flags for the detector")
@@ -323,6 +337,8 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         raise ConfigError(f"--period: expected seconds > 0, got {args.period}")
     if not (math.isfinite(args.standby_after) and args.standby_after >= 0):
         raise ConfigError(f"--standby-after: expected seconds >= 0, got {args.standby_after}")
+    if not (math.isfinite(args.stall_after) and args.stall_after >= 0):
+        raise ConfigError(f"--stall-after: expected seconds >= 0, got {args.stall_after}")
     checked = {spec.name: check_service(spec, common) for spec in specs}
     from wastedepth.services.detector import load_detector
 
@@ -334,8 +350,10 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         from wastedepth.recording_mcap import open_recording
         from wastedepth.services.replay import Replayer
 
-        rec = open_recording(ingest_args.bag)
+        rec = open_recording(ingest_args.bag, salvage=True)
         Replayer(rec, robot=ingest_args.robot, rate=ingest_args.rate, loop=ingest_args.loop)
+        if rec.salvaged is not None:
+            print(f"wastedepth up: warning: {rec.salvaged}", file=sys.stderr)
         return Sources([], None, VLP16, 0.001, notes=[f"replay of {rec.path}"])
     if ingest_args.ros2 and not ingest_args.ros_connect:
         # the robot's topics are on up's own router, which is not started yet: ingest finds them
@@ -383,7 +401,7 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     det = detector_id_of(args)
     robots = robot_names(args)
     ids = [*(Identity("robot", r) for r in robots), Identity("detector", det),
-           Identity("client", "client")]  # fmt: skip
+           Identity("client", "client"), Identity("recorder", "recorder")]  # fmt: skip
     flags = lambda o: tuple(f"--cfg={k}:{json.dumps(v)}" for k, v in o.items())  # noqa: E731
     d = args.secure
     router = [f"{k}:{json.dumps(v)}" for k, v in tls_overrides(
@@ -391,6 +409,7 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     det_flags = flags(tls_overrides(d, "detector", det, endpoint=endpoint))
     robot_flags = {r: flags(tls_overrides(d, "robot", r, endpoint=endpoint)) for r in robots}
     tls_overrides(d, "client", "client", endpoint=endpoint)
+    tls_overrides(d, "recorder", "recorder", endpoint=endpoint)
     secured = []
     for sp in specs:
         kind = sp.kind or sp.name
@@ -419,6 +438,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--ros-router {args.ros_router}: up listens there itself; give "
                               "up another --listen port")  # fmt: skip
         router_cfg = [*router_cfg, "connect/endpoints:" + json.dumps([args.ros_router])]
+    if args.stall_after > 0:
+        common += ["--stuck-after", f"{args.stall_after / 2:g}"]
     sources = preflight(args, specs, common)
     if sources.real_camera and not args.model:
         from wastedepth.services.ingest import REAL_CAMERA_NOTE
@@ -452,6 +473,7 @@ class _Up:
             policy=args.restart,
             standby=not args.no_standby,
             standby_after_s=args.standby_after,
+            stall_after_s=args.stall_after or None,
         )
         self.stop = threading.Event()
         self.interrupted = False
@@ -464,6 +486,7 @@ class _Up:
 
     def run(self) -> int:
         from wastedepth.live_table import Fleet
+        from wastedepth.rivals import RivalWatch, alive_rivals, guarded_instances
         from wastedepth.schemas import keys
         from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
         from wastedepth.transport import Rejects, open_router
@@ -479,16 +502,25 @@ class _Up:
             d = self.args.secure
             self.say(f"mutual TLS with access control; certificates in {d}; a client: "
                      f"wastedepth certs config {d} --role client --name client > client.json5 && "
-                     "wastedepth query --config client.json5")  # fmt: skip
+                     "wastedepth query --config client.json5; a recorder: wastedepth certs config "
+                     f"{d} --role recorder --name recorder > recorder.json5 && wastedepth record "
+                     "run.mcap --config recorder.json5")  # fmt: skip
         view = Fleet()
         code = 0
         # The table watches through the router's own session (in this process: no extra link,
         # and under --secure no access-control subject of its own).
         client = router
+        guarded = guarded_instances(self.specs)
+        self.rivals = RivalWatch(guarded, self.sup.spawned)
         try:
+            rivals = alive_rivals(client, guarded, timeout_s=0.5)
+            if rivals:
+                self.refuse(rivals)
+                return EXIT_RIVALS
+            rejects = Rejects()
+            client.subscribe(keys.status(robot), ServiceStatus, self.rivals.on_status, rejects)
             for spec in self.specs:
                 self.sup.start(spec)
-            rejects = Rejects()
             client.subscribe(keys.objects(robot), ObjectDepths, view.on_objects, rejects)
             client.subscribe(keys.sim_truth(robot), GroundTruth, view.on_truth, rejects)
             client.subscribe(keys.status(robot), ServiceStatus, view.on_status, rejects)
@@ -518,6 +550,9 @@ class _Up:
                 return 0
             for line in self.sup.poll(now):
                 self.say(line, err=True)
+            if self.rivals.found:
+                self.refuse(self.rivals.found)
+                return EXIT_RIVALS
             if self.sup.gave_up:
                 name = self.sup.gave_up.split()[1]
                 self.say(f"giving up: {self.sup.gave_up}; last log lines of {name}:", err=True)
@@ -533,6 +568,12 @@ class _Up:
             self.stop.wait(self.args.period if self.tty else max(self.args.period, 2.0))
         return 0
 
+    def refuse(self, rivals: list[str]) -> None:
+        """Say which services of another pipeline serve this run's robots (rivals.py)."""
+        self.say(f"not running a second pipeline: {', '.join(rivals)} alive already (another "
+                 "up, or services started by hand); stop them first, or use another --robot",
+                 err=True)  # fmt: skip
+
     def show(self, view, final: bool = False) -> None:
         from wastedepth.live_table import render
 
@@ -541,7 +582,13 @@ class _Up:
             for spec, n in ((self.sup.services[name].spec, n) for name, n in
                             self.sup.restarts().items())
         }  # fmt: skip
-        text = render(view, robot_names(self.args), restarts)
+        half = self.args.stall_after / 2
+        stuck = {
+            f"{SHARED_ROBOT if m.spec.robot == '*' else m.spec.robot}/{m.spec.kind or m.spec.name}"
+            for name, m in self.sup.services.items()
+            if half and self.sup.stalled_s(name) > half
+        }
+        text = render(view, robot_names(self.args), restarts, stuck)
         with suppress(BrokenPipeError):
             if final:
                 print(("\n" if self.tty else "") + "final:\n" + text, flush=True)
