@@ -1,0 +1,7 @@
+"""Tracking and the waste map: each fused object keeps one ``track_id`` while it is seen
+(:mod:`.tracker`), and tracks go into a map in a fixed frame that outlives the view
+(:mod:`.wastemap`). Pure: arrays in, arrays out; the fusion service wires them."""
+
+from wastedepth.track.tracker import Track, Tracker, TrackerConfig, TrackFrame, measurement_cov
+
+__all__ = ["Track", "TrackFrame", "Tracker", "TrackerConfig", "measurement_cov"]

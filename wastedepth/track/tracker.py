@@ -1,0 +1,332 @@
+"""Multi-object tracking of a frame's fused objects: one ``track_id`` per object while it is seen.
+
+Each frame's objects (boxes, classes, camera-frame positions from the depth estimate) are
+associated with the live tracks by image overlap and depth: a track's box is predicted into the
+frame (moved with the robot when its pose ``T_world_cam`` is known: the track's 3D position is
+re-projected and the box scaled with its range), pairs whose IoU is below ``min_iou`` or whose
+3D distance is beyond the gate (``gate_m + gate_frac * depth``) are refused, and the rest matched
+greedily, most similar first (:func:`wastedepth.boxes.greedy_match`). An unmatched object starts
+a track; a track unmatched for ``max_missed_s`` ends, so a short occlusion keeps the id.
+
+Each track carries a constant-position Kalman filter of the object's 3D position (waste lies
+still): in the world frame when the pose is known (the filter then averages the views of a
+moving robot), in the camera frame when not (with a larger process noise, since the camera may
+move). A measurement whose Mahalanobis distance is beyond ``outlier_chi2`` is left out (a depth
+caught on an occluder); ``reset_after`` such in a row restart the filter (the object moved).
+
+Why our own: the candidates (ByteTrack of ``trackers``, norfair, motpy) associate in the image
+only, pull opencv-python (which conflicts with opencv-python-headless) or scipy into the
+service, and none uses the depth or the robot's pose; this one is ~250 lines of numpy, costs
+tens of microseconds per frame (``benchmarks/bench_tracking.py``) and is measured with
+motmetrics on simulated drives (``wastedepth.eval.tracking``). Greedy rather than Hungarian
+assignment: with gating a frame's few objects (at most tens) rarely compete for one track, and
+greedy needs no scipy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wastedepth.boxes import box_iou, greedy_match
+from wastedepth.errors import InputError
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Association gates and filter noises (metres, seconds).
+
+    Attributes:
+        min_iou: least IoU of a detection with a track's predicted box to be associated.
+        gate_m, gate_frac: a pair's 3D distance must be within ``gate_m + gate_frac * depth``.
+        class_penalty: subtracted from the similarity of a pair of different classes (a
+            detector's class may flip between frames; the object stays the same).
+        max_missed_s: a track unseen for longer ends.
+        sigma_xy_m, sigma_xy_frac: lateral measurement noise, ``a + b * depth`` (1 sigma).
+        sigma_z_m, sigma_z_sq: depth measurement noise, ``a + b * depth**2`` (stereo-like).
+        process_world_m: random walk of a still object in the world frame, m per sqrt(s).
+        process_camera_m: the same in the camera frame, without a pose (the camera moves).
+        outlier_chi2: squared Mahalanobis distance beyond which a measurement is left out
+            (16.3: 3 degrees of freedom at 0.999).
+        reset_after: consecutive outliers that restart the filter at the measurement.
+    """
+
+    min_iou: float = 0.1
+    gate_m: float = 0.3
+    gate_frac: float = 0.15
+    class_penalty: float = 0.2
+    max_missed_s: float = 1.0
+    sigma_xy_m: float = 0.01
+    sigma_xy_frac: float = 0.005
+    sigma_z_m: float = 0.01
+    sigma_z_sq: float = 0.01
+    process_world_m: float = 0.005
+    process_camera_m: float = 0.5
+    outlier_chi2: float = 16.3
+    reset_after: int = 3
+
+
+@dataclass(eq=False)
+class Track:
+    """One tracked object. ``x`` (3,) and ``P`` (3, 3) are its filtered position and covariance
+    in the reference frame (``world`` when the pose was known at its start, else ``camera``)."""
+
+    track_id: int
+    class_votes: dict[int, int]
+    box: np.ndarray  # (4,) the last observed box, xyxy pixels
+    box_z: float  # depth of the box's object when it was observed (NaN: unknown)
+    first_ns: int
+    last_ns: int
+    frames_seen: int = 1
+    x: np.ndarray | None = None
+    P: np.ndarray | None = None
+    outliers: int = 0
+    stamp_ns: int = 0  # time of the filter's state
+    world: bool = False
+    last_uv: np.ndarray | None = None  # (2,) where its position projected when last observed
+
+    @property
+    def class_id(self) -> int:
+        """The class seen most often (ties: the lowest id)."""
+        return max(sorted(self.class_votes), key=lambda c: self.class_votes[c])
+
+
+@dataclass(frozen=True)
+class TrackFrame:
+    """The tracker's answer for one frame's N detections (row i = detection i).
+
+    Attributes:
+        track_id: (N,) int64.
+        depth_m: (N,) float64 smoothed camera-frame Z; NaN when the track has no depth yet.
+        depth_sigma_m: (N,) its 1-sigma uncertainty along the camera's Z.
+        xyz_cam: (N, 3) smoothed position, camera frame (NaN rows: no depth).
+        xyz_ref: (N, 3) the same in the reference frame (the world frame with a pose).
+        cov_ref: (N, 3, 3) its covariance, m^2.
+        sigma_m: (N,) 1-sigma along the least certain axis (sqrt of cov's largest eigenvalue).
+        frames_seen: (N,) int64; first_ns, last_ns: (N,) int64 when the track was first/last seen.
+        world: True when ``xyz_ref`` is in the world frame (the pose was given).
+    """
+
+    track_id: np.ndarray
+    depth_m: np.ndarray
+    depth_sigma_m: np.ndarray
+    xyz_cam: np.ndarray
+    xyz_ref: np.ndarray
+    cov_ref: np.ndarray
+    sigma_m: np.ndarray
+    frames_seen: np.ndarray
+    first_ns: np.ndarray
+    last_ns: np.ndarray
+    world: bool
+
+
+def measurement_cov(xyz_cam: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """(3, 3) camera-frame covariance of one measured position (3,) (diagonal: x, y, z)."""
+    z = abs(float(xyz_cam[2]))
+    sxy = cfg.sigma_xy_m + cfg.sigma_xy_frac * z
+    sz = cfg.sigma_z_m + cfg.sigma_z_sq * z * z
+    return np.diag([sxy * sxy, sxy * sxy, sz * sz])
+
+
+def _check(boxes, class_ids, xyz_cam) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    n = len(b)
+    c = np.asarray(class_ids, np.int64).reshape(-1)
+    x = np.asarray(xyz_cam, np.float64)
+    if c.shape != (n,) or x.shape != (n, 3):
+        raise InputError(
+            f"tracker: expected boxes (N, 4), class_ids (N,), xyz_cam (N, 3); got {b.shape}, "
+            f"{c.shape}, {x.shape}"
+        )
+    return b, c, x
+
+
+@dataclass(eq=False)
+class Tracker:
+    """Tracks across the frames of one camera (see the module docstring). ``update`` once per
+    frame, in stamp order; a frame older than the last is refused (InputError)."""
+
+    config: TrackerConfig = field(default_factory=TrackerConfig)
+    K: np.ndarray | None = None  # (3, 3) intrinsics: with a pose, boxes move with the robot
+    tracks: list[Track] = field(default_factory=list)
+    next_id: int = 1
+    last_ns: int | None = None
+    ended: list[Track] = field(default_factory=list)  # tracks ended by the last update
+
+    def update(
+        self,
+        stamp_ns: int,
+        boxes,
+        class_ids,
+        xyz_cam,
+        T_world_cam: np.ndarray | None = None,
+    ) -> TrackFrame:
+        """Associate one frame's detections: ``boxes`` (N, 4) xyxy px, ``class_ids`` (N,),
+        ``xyz_cam`` (N, 3) camera-frame positions in metres (NaN rows: no depth),
+        ``T_world_cam`` (4, 4) the camera's pose, or None. Returns their :class:`TrackFrame`."""
+        b, c, meas = _check(boxes, class_ids, xyz_cam)
+        if self.last_ns is not None and stamp_ns < self.last_ns:
+            raise InputError(f"tracker: frame at {stamp_ns} ns is older than the last one")
+        cfg = self.config
+        T = None if T_world_cam is None else np.asarray(T_world_cam, np.float64)
+        self.ended = [t for t in self.tracks if (stamp_ns - t.last_ns) / 1e9 > cfg.max_missed_s]
+        if self.ended:
+            self.tracks = [t for t in self.tracks if t not in self.ended]
+        self.last_ns = stamp_ns
+        assigned = self._associate(b, c, meas, T)
+        out_tracks = []
+        for i in range(len(b)):
+            t = self.tracks[assigned[i]] if assigned[i] >= 0 else self._start(stamp_ns, T)
+            self._observe(t, stamp_ns, b[i], int(c[i]), meas[i], T)
+            out_tracks.append(t)
+        return self._frame(out_tracks, T)
+
+    # ------------------------------------------------------------------ association
+
+    def _cam_position(self, t: Track, T: np.ndarray | None) -> np.ndarray | None:
+        """The track's position in the current camera frame, or None."""
+        if t.x is None:
+            return None
+        if not t.world:
+            return t.x
+        if T is None:
+            return None
+        R, p = T[:3, :3], T[:3, 3]
+        return R.T @ (t.x - p)
+
+    def _predicted_box(self, t: Track, cam: np.ndarray | None, T: np.ndarray | None) -> np.ndarray:
+        """The track's box moved to where its position projects now (with pose and K)."""
+        if cam is None or T is None or self.K is None or not t.world or cam[2] <= 0.05:
+            return t.box
+        if t.last_uv is None:
+            return t.box
+        K = self.K
+        u = K[0, 0] * cam[0] / cam[2] + K[0, 2]
+        v = K[1, 1] * cam[1] / cam[2] + K[1, 2]
+        scale = t.box_z / cam[2] if np.isfinite(t.box_z) and t.box_z > 0 else 1.0
+        half = 0.5 * (t.box[2:] - t.box[:2]) * scale
+        # The box's centre is not the projected position (the box spans the visible part):
+        # keep the offset it had, scaled.
+        off = 0.5 * (t.box[:2] + t.box[2:]) - t.last_uv
+        centre = np.array([u, v]) + off * scale
+        return np.concatenate([centre - half, centre + half])
+
+    def _associate(self, b, c, meas, T) -> np.ndarray:
+        """(N,) index into ``self.tracks`` per detection, or -1."""
+        n, m = len(b), len(self.tracks)
+        if n == 0 or m == 0:
+            return np.full(n, -1, np.int64)
+        cfg = self.config
+        cams = [self._cam_position(t, T) for t in self.tracks]
+        pred = np.stack([self._predicted_box(t, cam, T) for t, cam in zip(self.tracks, cams)])
+        sim = box_iou(b, pred)
+        tc = np.array([t.class_id for t in self.tracks])
+        sim = sim - cfg.class_penalty * (c[:, None] != tc[None, :])
+        tcam = np.array([np.full(3, np.nan) if p is None else p for p in cams])
+        d = np.linalg.norm(meas[:, None, :] - tcam[None, :, :], axis=2)  # NaN: unknown
+        gate = cfg.gate_m + cfg.gate_frac * np.abs(meas[:, 2])[:, None]
+        sim[d > gate] = -1.0  # NaN compares False: no depth, no depth gate
+        sim[box_iou(b, pred) < cfg.min_iou] = -1.0
+        cols = greedy_match(sim.T, 0.0)  # rows = tracks; best pair first
+        out = np.full(n, -1, np.int64)
+        for j, i in enumerate(cols):
+            if i >= 0:
+                out[i] = j
+        return out
+
+    # ------------------------------------------------------------------ filter
+
+    def _start(self, stamp_ns: int, T) -> Track:
+        t = Track(self.next_id, {}, np.zeros(4), np.nan, stamp_ns, stamp_ns, frames_seen=0)
+        t.world = T is not None
+        self.next_id += 1
+        self.tracks.append(t)
+        return t
+
+    def _observe(self, t: Track, stamp_ns: int, box, cls: int, z_cam, T) -> None:
+        t.class_votes[cls] = t.class_votes.get(cls, 0) + 1
+        t.box = box.copy()
+        t.last_ns = stamp_ns
+        t.frames_seen += 1
+        if t.world and T is None:  # the pose stopped: carry on in the camera frame
+            t.world, t.x, t.P = False, None, None
+        if not np.all(np.isfinite(z_cam)):
+            t.box_z = np.nan
+            t.last_uv = 0.5 * (box[:2] + box[2:])
+            return
+        t.box_z = float(z_cam[2])
+        if self.K is not None and z_cam[2] > 0.05:
+            K = self.K
+            t.last_uv = np.array(
+                [K[0, 0] * z_cam[0] / z_cam[2] + K[0, 2], K[1, 1] * z_cam[1] / z_cam[2] + K[1, 2]]
+            )
+        else:
+            t.last_uv = 0.5 * (box[:2] + box[2:])
+        Rc = measurement_cov(z_cam, self.config)
+        if t.world:
+            R, p = T[:3, :3], T[:3, 3]
+            z, Rm = R @ z_cam + p, R @ Rc @ R.T
+        else:
+            z, Rm = z_cam, Rc
+        self._kalman(t, stamp_ns, z, Rm)
+
+    def _kalman(self, t: Track, stamp_ns: int, z: np.ndarray, Rm: np.ndarray) -> None:
+        cfg = self.config
+        if t.x is None:
+            t.x, t.P, t.stamp_ns, t.outliers = z.copy(), Rm.copy(), stamp_ns, 0
+            return
+        dt = max((stamp_ns - t.stamp_ns) / 1e9, 0.0)
+        q = cfg.process_world_m if t.world else cfg.process_camera_m
+        P = t.P + np.eye(3) * (q * q * dt)
+        S = P + Rm
+        y = z - t.x
+        Si = np.linalg.inv(S)
+        if float(y @ Si @ y) > cfg.outlier_chi2:
+            t.outliers += 1
+            if t.outliers >= cfg.reset_after:
+                t.x, t.P, t.stamp_ns, t.outliers = z.copy(), Rm.copy(), stamp_ns, 0
+            else:
+                t.P, t.stamp_ns = P, stamp_ns
+            return
+        G = P @ Si
+        t.x = t.x + G @ y
+        t.P = (np.eye(3) - G) @ P
+        t.stamp_ns, t.outliers = stamp_ns, 0
+
+    # ------------------------------------------------------------------ answer
+
+    def _frame(self, tracks: list[Track], T) -> TrackFrame:
+        n = len(tracks)
+        xyz_cam = np.full((n, 3), np.nan)
+        xyz_ref = np.full((n, 3), np.nan)
+        cov = np.full((n, 3, 3), np.nan)
+        depth_sd = np.full(n, np.nan)
+        for i, t in enumerate(tracks):
+            if t.x is None:
+                continue
+            xyz_ref[i], cov[i] = t.x, t.P
+            if t.world:
+                R = T[:3, :3]
+                xyz_cam[i] = R.T @ (t.x - T[:3, 3])
+                depth_sd[i] = np.sqrt(R[:, 2] @ t.P @ R[:, 2])
+            else:
+                xyz_cam[i] = t.x
+                depth_sd[i] = np.sqrt(t.P[2, 2])
+        sigma = np.full(n, np.nan)
+        ok = np.isfinite(xyz_ref[:, 0])
+        if ok.any():
+            sigma[ok] = np.sqrt(np.linalg.eigvalsh(cov[ok])[:, -1])
+        return TrackFrame(
+            track_id=np.array([t.track_id for t in tracks], np.int64),
+            depth_m=xyz_cam[:, 2].copy(),
+            depth_sigma_m=depth_sd,
+            xyz_cam=xyz_cam,
+            xyz_ref=xyz_ref,
+            cov_ref=cov,
+            sigma_m=sigma,
+            frames_seen=np.array([t.frames_seen for t in tracks], np.int64),
+            first_ns=np.array([t.first_ns for t in tracks], np.int64),
+            last_ns=np.array([t.last_ns for t in tracks], np.int64),
+            world=T is not None,
+        )
