@@ -31,6 +31,7 @@ from wastedepth.schemas.messages import (
     ObjectDepth,
     ObjectDepths,
     ServiceStatus,
+    TrackState,
     TruthObject,
 )
 
@@ -57,6 +58,7 @@ __all__ = [
     "MaskBits",
     "Message",
     "ObjectDepth",
+    "TrackState",
     "ObjectDepths",
     "ServiceStatus",
     "TruthObject",

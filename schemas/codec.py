@@ -34,7 +34,7 @@ M = TypeVar("M", bound=Message)
 # Schema versions this code reads: its own and every older one whose messages still validate (the
 # fields added since are optional), such as recordings written by version 1. A newer version is
 # rejected with reason "version".
-COMPATIBLE_VERSIONS = frozenset({1, SCHEMA_VERSION})
+COMPATIBLE_VERSIONS = frozenset({1, 2, SCHEMA_VERSION})
 
 # Rejection reasons (the keys of ServiceStatus.rejected).
 REASONS = ("too_large", "msgpack", "limit", "not_a_map", "wrong_type", "version", "invalid")

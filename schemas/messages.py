@@ -24,7 +24,8 @@ from wastedepth.schemas.limits import limits_of, over_limit
 
 # 2: ObjectDepth gained ``occluded`` and ``confidence`` (optional). Readers refuse fields they do
 # not know, so a version-1 reader must see "version" rather than an "invalid" message.
-SCHEMA_VERSION = 2
+# 3: ObjectDepth gained ``track_id`` and ``track`` (optional), fusion's tracker's answer.
+SCHEMA_VERSION = 3
 
 Name = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")
 Stamp = Field(ge=0, lt=2**63)
@@ -236,6 +237,33 @@ class Detections(Message):
         return self
 
 
+class TrackState(BaseModel):
+    """What fusion's tracker knows of one tracked object (see ``wastedepth.track``): its depth
+    and position smoothed over the frames it was seen in, with their uncertainty."""
+
+    model_config = WIRE_CONFIG
+
+    depth_m: float | None = Field(
+        description="smoothed camera-frame Z of this frame; null = no depth measured yet"
+    )
+    depth_sigma_m: float | None = Field(None, ge=0, description="its 1-sigma uncertainty")
+    xyz_m: Vec3 | None = Field(None, description="smoothed position, camera frame")
+    ref_xyz_m: Vec3 | None = Field(
+        None, description="smoothed position in the frame named by ref_frame"
+    )
+    ref_frame: Literal["world", "camera"] = Field(
+        "camera",
+        description="world: the robot's pose was known (ref_xyz_m is fixed in the world); "
+        "camera: no pose, ref_xyz_m is the camera-frame position",
+    )
+    sigma_m: float | None = Field(
+        None, ge=0, description="1-sigma position uncertainty along its least certain axis"
+    )
+    frames_seen: int = Field(ge=1)
+    first_seen_ns: int = Stamp
+    last_seen_ns: int = Stamp
+
+
 class ObjectDepth(BaseModel):
     """One detected object with its estimated depth (camera frame: x right, y down, z forward)."""
 
@@ -269,6 +297,10 @@ class ObjectDepth(BaseModel):
         "depth pixels the estimate rests on x how tight they are x the unoccluded fraction; "
         "null = not assessed",
     )
+    track_id: int | None = Field(
+        None, ge=1, lt=2**63, description="the object's id while it is seen; null = untracked"
+    )
+    track: TrackState | None = None
     stale: bool = False
 
 

@@ -91,6 +91,7 @@ from wastedepth.services.fusion_objects import (
     estimate_detections,
     objects_message,
     stale_copy,
+    track_states,
 )
 from wastedepth.services.fusion_query import (
     BoundedWorker,
@@ -115,6 +116,7 @@ from wastedepth.services.fusion_state import (
 from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
+from wastedepth.track import new_tracker, valid_xyz
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -253,6 +255,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="serve the query endpoint from a process of its own, so that queries never wait "
         "behind fusion's work for Python's lock (default; --no-query-process: in this one)",
     )
+    p.add_argument(
+        "--track",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="give every object a track_id kept while it is seen, with a smoothed depth "
+        "(wastedepth.track; default; positions in the camera frame: no robot pose is read)",
+    )
+    p.add_argument(
+        "--track-max-missed",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="a track unseen for longer than S seconds ends (default 1.0)",
+    )
     add_limit_arguments(p)
 
 
@@ -286,6 +302,7 @@ class FusionService:
         self.candidate_since = 0.0
         self.candidate_changes = 0
         self.pipe_lock = threading.Lock()
+        self.tracker = None  # a wastedepth.track.Tracker, made with the calibration
         self.latest: Latest | None = None
         self.last_accept = 0.0
         self.fused_cache = FusedCache()
@@ -423,6 +440,8 @@ class FusionService:
         with self.pipe_lock:
             self.pipeline, self.calib_msg = pipe, msg
             self.fused_cache.reset(pipe)
+        if self.args.track:
+            self.tracker = new_tracker(self.tracker, calib.camera.K, self.args.track_max_missed)
         self.rt.count("calibrations")
         self.rt.log.info("calibration: %dx%d, LiDAR %s", msg.width, msg.height, msg.lidar.name)
 
@@ -616,6 +635,7 @@ class FusionService:
         )
         if len(ids) < det.boxes.shape[0]:
             self.rt.count("boxes_capped", det.boxes.shape[0] - len(ids))
+        tracks = self.track(entry, est, dets)
         t2 = time.perf_counter()
         times = (recv_ns, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
         msg = objects_message(
@@ -629,8 +649,24 @@ class FusionService:
             times=times,
             now_ns=time.time_ns(),
             ids=ids,
+            tracks=tracks,
         )
         self.publish(msg, fused, dets)
+
+    def track(self, entry: FrameEntry, est, dets):
+        """The (track_id, TrackState) of each object of ``entry``, or None (``--no-track``, no
+        calibration yet, or a frame older than the last tracked: counted)."""
+        tracker = self.tracker
+        if tracker is None:
+            return None
+        if tracker.last_ns is not None and entry.stamp_ns < tracker.last_ns:
+            self.rt.count("untracked_out_of_order")
+            return None
+        t0 = time.perf_counter()
+        tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est))
+        out = track_states(tf)
+        self.rt.latency("track", (time.perf_counter() - t0) * 1e3)
+        return out
 
     def fused_for(self, pipe, entry: FrameEntry, scan) -> tuple:
         """(fused depth, has camera depth) of ``entry`` with ``scan`` ((seq, scan) or None)."""

@@ -3,7 +3,8 @@ from the pipeline's estimates, and the query endpoint's parameters and answers.
 
 The query endpoint (``wastedepth/<robot>/query/objects``, see ``schemas/README.md``) serves the
 latest ObjectDepths; ``method`` and ``shrink`` are recomputed on the stored fused depth of that
-frame, ``min_score`` and ``max_age`` (s) filter, ``format=json`` switches the encoding.
+frame, ``min_score``, ``max_age`` (s) and ``track_id`` filter, ``format=json`` switches the
+encoding.
 """
 
 from __future__ import annotations
@@ -14,12 +15,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from wastedepth.schemas.codec import encode, encode_json
 from wastedepth.schemas.convert import msg_to_detections
-from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths
+from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths, TrackState
 from wastedepth.services.fusion_state import BOX_IMAGES, cap_boxes
 
 from wastedepth.errors import InputError
 
-QUERY_PARAMETERS = ("method", "shrink", "min_score", "max_age", "format")
+QUERY_PARAMETERS = ("method", "shrink", "min_score", "max_age", "track_id", "format")
+# The parameters that filter the objects of the latest message.
+FILTERS = frozenset({"min_score", "max_age", "track_id"})
 # At most this many characters of a sent key or value appear in an error text.
 QUOTE = 80
 # The longest value any parameter takes (a method name, a number, a format).
@@ -58,15 +61,44 @@ def _num(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def objects_from_estimate(est, dets, stale: bool = False, ids=None) -> list[ObjectDepth]:
+def _vec(v) -> tuple | None:
+    return tuple(float(x) for x in v) if np.all(np.isfinite(v)) else None
+
+
+def track_states(tf) -> list[tuple[int, TrackState]]:
+    """(track_id, TrackState) per detection of a tracker's ``TrackFrame`` (NaN -> None)."""
+    ref = "world" if tf.world else "camera"
+    return [
+        (
+            int(tf.track_id[i]),
+            TrackState(
+                depth_m=_num(tf.depth_m[i]),
+                depth_sigma_m=_num(tf.depth_sigma_m[i]),
+                xyz_m=_vec(tf.xyz_cam[i]),
+                ref_xyz_m=_vec(tf.xyz_ref[i]),
+                ref_frame=ref,
+                sigma_m=_num(tf.sigma_m[i]),
+                frames_seen=int(tf.frames_seen[i]),
+                first_seen_ns=int(tf.first_ns[i]),
+                last_seen_ns=int(tf.last_ns[i]),
+            ),
+        )
+        for i in range(len(tf.track_id))
+    ]
+
+
+def objects_from_estimate(
+    est, dets, stale: bool = False, ids=None, tracks=None
+) -> list[ObjectDepth]:
     """One ObjectDepth per detection from the pipeline's ObjectDepths (NaN -> None); ``ids``
     (one per detection) the indices of ``dets`` in their message, when fusion kept only some
-    (default: 0..N-1)."""
+    (default: 0..N-1); ``tracks`` one (track_id, TrackState) per detection (None: untracked)."""
     labels = dets.labels
     ids = range(len(dets)) if ids is None else [int(k) for k in ids]
     valid = np.asarray(est.valid)
     out = []
     for i in range(len(dets)):
+        track_id, track = (None, None) if tracks is None else tracks[i]
         ok = bool(valid[i])
         xyz = est.xyz_m[i]
         out.append(
@@ -85,6 +117,8 @@ def objects_from_estimate(est, dets, stale: bool = False, ids=None) -> list[Obje
                 frac_lidar=_num(est.frac_lidar[i]) or 0.0,
                 occluded=_num(est.occluded[i]) if ok else None,
                 confidence=_num(est.confidence[i]) if ok else None,
+                track_id=track_id,
+                track=track,
                 stale=stale,
             )
         )
@@ -118,11 +152,13 @@ def objects_message(
     times: tuple,
     now_ns: int,
     ids=None,
+    tracks=None,
 ) -> ObjectDepths:
     """The ObjectDepths of detections ``det`` (wire) / ``dets`` (arrays) fused with their frame
     ``entry`` and ``scan`` ((seq, scan) or None), estimated as ``est``; ``times`` is (received
     ns, fusion ms, estimation ms) and ``now_ns`` the publication time; ``ids``: the indices in
-    ``det`` of the boxes of ``dets`` (None: all of them)."""
+    ``det`` of the boxes of ``dets`` (None: all of them); ``tracks`` as for
+    :func:`objects_from_estimate`."""
     recv_ns, fusion_ms, estimate_ms = times
     return ObjectDepths(
         robot=robot,
@@ -133,7 +169,7 @@ def objects_message(
         model_id=det.model_id,
         method=est.method,
         shrink=float(est.shrink),
-        objects=objects_from_estimate(est, dets, ids=ids),
+        objects=objects_from_estimate(est, dets, ids=ids, tracks=tracks),
         camera_depth=camera_depth,
         lidar=scan is not None,
         lidar_seq=None if scan is None else scan[0],
@@ -175,6 +211,8 @@ def parse_query_params(req_params: dict[str, str]) -> dict:
         try:
             if k in RANGES:
                 out[k] = _number(v, *RANGES[k])
+            elif k == "track_id":
+                out[k] = _track_id(v)
             elif k == "method":
                 out[k] = canonical_method(v)
             elif v in ("json", "msgpack"):  # format
@@ -184,6 +222,13 @@ def parse_query_params(req_params: dict[str, str]) -> dict:
         except ValueError as e:
             raise InputError(f"query parameter {k}={quote(v)}: {e}") from None
     return out
+
+
+def _track_id(text: str) -> int:
+    """``text`` as a track id: a decimal integer >= 1."""
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError("expected a track id, an integer >= 1")
+    return int(text)
 
 
 def _number(text: str, lo: float, hi: float, hi_ok: bool) -> float:
@@ -208,7 +253,7 @@ def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str
     method = p.get("method", msg.method)
     shrink = p.get("shrink", msg.shrink)
     recompute = method != msg.method or shrink != msg.shrink
-    if not recompute and "min_score" not in p and "max_age" not in p:
+    if not recompute and not FILTERS.intersection(p):
         return latest.encoded(fmt), enc
     if recompute:
         if pipe is None:
@@ -221,13 +266,19 @@ def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str
                 "method": est.method,
                 "shrink": float(shrink),
                 "objects": objects_from_estimate(
-                    est, latest.dets, stale=msg.stale, ids=[o.id for o in msg.objects]
+                    est,
+                    latest.dets,
+                    stale=msg.stale,
+                    ids=[o.id for o in msg.objects],
+                    tracks=[(o.track_id, o.track) for o in msg.objects],
                 ),
             }
         )
     objs = msg.objects
     if "min_score" in p:
         objs = [o for o in objs if o.score >= p["min_score"]]
+    if "track_id" in p:
+        objs = [o for o in objs if o.track_id == p["track_id"]]
     if "max_age" in p and (now_ns - msg.stamp_ns) / 1e9 > p["max_age"]:
         objs = []
     msg = msg.model_copy(update={"objects": objs})

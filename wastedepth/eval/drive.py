@@ -53,9 +53,7 @@ def seen_from(scene: Scene, pose: Pose) -> Scene:
     cam = replace(
         scene.camera, height_m=pose.height_m, pitch_deg=pose.pitch_deg, roll_deg=pose.roll_deg
     )
-    light = replace(
-        scene.lighting, sun_azimuth_deg=scene.lighting.sun_azimuth_deg - pose.yaw_deg
-    )
+    light = replace(scene.lighting, sun_azimuth_deg=scene.lighting.sun_azimuth_deg - pose.yaw_deg)
     return replace(
         scene,
         camera=cam,
@@ -81,8 +79,14 @@ def waste_field(seed: int, n_sets: int = 2) -> Scene:
     return replace(base, name=f"field_{seed}", objects=tuple(objects))
 
 
-def drive_poses(scene: Scene, n_frames: int, fps: float = 15.0, speed_mps: float = 0.5,
-                sweep_deg: float = 35.0, sweep_period_s: float = 6.0) -> list[Pose]:
+def drive_poses(
+    scene: Scene,
+    n_frames: int,
+    fps: float = 15.0,
+    speed_mps: float = 0.5,
+    sweep_deg: float = 35.0,
+    sweep_period_s: float = 6.0,
+) -> list[Pose]:
     """``n_frames`` poses along a straight drive at ``speed_mps``, the heading swinging
     ``+-sweep_deg`` with period ``sweep_period_s``, the camera bobbing a little (seeded)."""
     rng = np.random.default_rng([scene.seed, 0xD41])
@@ -91,7 +95,8 @@ def drive_poses(scene: Scene, n_frames: int, fps: float = 15.0, speed_mps: float
     out = []
     for k in range(n_frames):
         t = k / fps
-        yaw = sweep_deg * math.sin(2 * math.pi * t / sweep_period_s + phase) - sweep_deg * math.sin(phase)
+        w = 2 * math.pi / sweep_period_s
+        yaw = sweep_deg * (math.sin(w * t + phase) - math.sin(phase))
         out.append(
             Pose(
                 x_m=0.0,

@@ -2,6 +2,22 @@
 (:mod:`.tracker`), and tracks go into a map in a fixed frame that outlives the view
 (:mod:`.wastemap`). Pure: arrays in, arrays out; the fusion service wires them."""
 
-from wastedepth.track.tracker import Track, Tracker, TrackerConfig, TrackFrame, measurement_cov
+from wastedepth.track.tracker import (
+    Track,
+    Tracker,
+    TrackerConfig,
+    TrackFrame,
+    measurement_cov,
+    new_tracker,
+    valid_xyz,
+)
 
-__all__ = ["Track", "TrackFrame", "Tracker", "TrackerConfig", "measurement_cov"]
+__all__ = [
+    "Track",
+    "TrackFrame",
+    "Tracker",
+    "TrackerConfig",
+    "measurement_cov",
+    "new_tracker",
+    "valid_xyz",
+]

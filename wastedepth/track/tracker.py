@@ -219,7 +219,8 @@ class Tracker:
             return np.full(n, -1, np.int64)
         cfg = self.config
         cams = [self._cam_position(t, T) for t in self.tracks]
-        pred = np.stack([self._predicted_box(t, cam, T) for t, cam in zip(self.tracks, cams)])
+        pairs = zip(self.tracks, cams, strict=True)
+        pred = np.stack([self._predicted_box(t, cam, T) for t, cam in pairs])
         sim = box_iou(b, pred)
         tc = np.array([t.class_id for t in self.tracks])
         sim = sim - cfg.class_penalty * (c[:, None] != tc[None, :])
@@ -330,3 +331,19 @@ class Tracker:
             last_ns=np.array([t.last_ns for t in tracks], np.int64),
             world=T is not None,
         )
+
+
+def valid_xyz(est) -> np.ndarray:
+    """(N, 3) the camera-frame positions of an estimate's objects, NaN rows where it found no
+    depth (what :meth:`Tracker.update` takes)."""
+    return np.where(np.asarray(est.valid, bool)[:, None], est.xyz_m, np.nan)
+
+
+def new_tracker(old: Tracker | None, K, max_missed_s: float = 1.0) -> Tracker:
+    """A tracker for a camera of intrinsics ``K`` (3, 3); after ``old`` (a calibration that
+    changed), its ids go on where ``old``'s stopped, so that no id is given twice."""
+    cfg = TrackerConfig(max_missed_s=float(max_missed_s))
+    t = Tracker(cfg, K=np.asarray(K, np.float64))
+    if old is not None:
+        t.next_id = old.next_id
+    return t
