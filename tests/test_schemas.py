@@ -253,10 +253,10 @@ def test_object_depths_json_round_trip_and_decode_any():
     # A version-1 payload (no occluded/confidence: what a recording of version 1 holds) still
     # reads; a version-2 one, which a version-1 reader would refuse, carries the new fields.
     v1 = msgpack.unpackb(encode(msg))
-    assert v1["schema_version"] == SCHEMA_VERSION == 2 and "occluded" in v1["objects"][0]
+    assert v1["schema_version"] == SCHEMA_VERSION == 3 and "occluded" in v1["objects"][0]
     v1["schema_version"] = 1
     for obj in v1["objects"]:
-        del obj["occluded"], obj["confidence"]
+        del obj["occluded"], obj["confidence"], obj["track_id"], obj["track"]
     old = decode(msgpack.packb(v1), ObjectDepths)
     assert old.objects[0].occluded is None and old.model_dump(exclude={"schema_version"}) == (
         msg.model_dump(exclude={"schema_version"})

@@ -3,7 +3,8 @@
 Each frame's objects (boxes, classes, camera-frame positions from the depth estimate) are
 associated with the live tracks by image overlap and depth: a track's box is predicted into the
 frame (moved with the robot when its pose ``T_world_cam`` is known: the track's 3D position is
-re-projected and the box scaled with its range), pairs whose IoU is below ``min_iou`` or whose
+re-projected and the box scaled with its range; without a pose it moves with its image velocity),
+pairs whose IoU is below ``min_iou`` or whose
 3D distance is beyond the gate (``gate_m + gate_frac * depth``) are refused, and the rest matched
 greedily, most similar first (:func:`wastedepth.boxes.greedy_match`). An unmatched object starts
 a track; a track unmatched for ``max_missed_s`` ends, so a short occlusion keeps the id.
@@ -85,6 +86,7 @@ class Track:
     stamp_ns: int = 0  # time of the filter's state
     world: bool = False
     last_uv: np.ndarray | None = None  # (2,) where its position projected when last observed
+    velocity: np.ndarray | None = None  # (2,) the box's image motion, px/s (without a pose)
 
     @property
     def class_id(self) -> int:
@@ -174,7 +176,7 @@ class Tracker:
         if self.ended:
             self.tracks = [t for t in self.tracks if t not in self.ended]
         self.last_ns = stamp_ns
-        assigned = self._associate(b, c, meas, T)
+        assigned = self._associate(stamp_ns, b, c, meas, T)
         out_tracks = []
         for i in range(len(b)):
             t = self.tracks[assigned[i]] if assigned[i] >= 0 else self._start(stamp_ns, T)
@@ -195,10 +197,14 @@ class Tracker:
         R, p = T[:3, :3], T[:3, 3]
         return R.T @ (t.x - p)
 
-    def _predicted_box(self, t: Track, cam: np.ndarray | None, T: np.ndarray | None) -> np.ndarray:
-        """The track's box moved to where its position projects now (with pose and K)."""
+    def _predicted_box(self, t: Track, cam, T, stamp_ns: int) -> np.ndarray:
+        """The track's box moved to where its position projects now (with pose and K), else
+        moved by its image velocity since it was last seen."""
         if cam is None or T is None or self.K is None or not t.world or cam[2] <= 0.05:
-            return t.box
+            if t.velocity is None:
+                return t.box
+            dt = (stamp_ns - t.last_ns) / 1e9
+            return t.box + np.tile(t.velocity * dt, 2)
         if t.last_uv is None:
             return t.box
         K = self.K
@@ -212,7 +218,7 @@ class Tracker:
         centre = np.array([u, v]) + off * scale
         return np.concatenate([centre - half, centre + half])
 
-    def _associate(self, b, c, meas, T) -> np.ndarray:
+    def _associate(self, stamp_ns: int, b, c, meas, T) -> np.ndarray:
         """(N,) index into ``self.tracks`` per detection, or -1."""
         n, m = len(b), len(self.tracks)
         if n == 0 or m == 0:
@@ -220,7 +226,7 @@ class Tracker:
         cfg = self.config
         cams = [self._cam_position(t, T) for t in self.tracks]
         pairs = zip(self.tracks, cams, strict=True)
-        pred = np.stack([self._predicted_box(t, cam, T) for t, cam in pairs])
+        pred = np.stack([self._predicted_box(t, cam, T, stamp_ns) for t, cam in pairs])
         sim = box_iou(b, pred)
         tc = np.array([t.class_id for t in self.tracks])
         sim = sim - cfg.class_penalty * (c[:, None] != tc[None, :])
@@ -247,6 +253,10 @@ class Tracker:
 
     def _observe(self, t: Track, stamp_ns: int, box, cls: int, z_cam, T) -> None:
         t.class_votes[cls] = t.class_votes.get(cls, 0) + 1
+        dt = (stamp_ns - t.last_ns) / 1e9
+        if t.frames_seen and dt > 0:
+            v = (0.5 * (box[:2] + box[2:] - t.box[:2] - t.box[2:])) / dt
+            t.velocity = v if t.velocity is None else 0.5 * (t.velocity + v)
         t.box = box.copy()
         t.last_ns = stamp_ns
         t.frames_seen += 1

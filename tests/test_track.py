@@ -1,0 +1,220 @@
+"""Tracking (wastedepth.track): ids kept through motion and a short occlusion, the depth
+smoothed, the wire's version 3 (and version 2 payloads still read), the map's merging and its
+bad input; the simulated drive measured with motmetrics (slow)."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from wastedepth.schemas.codec import decode, encode
+from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.services.fusion_objects import (
+    Latest,
+    parse_query_params,
+    query_answer,
+    track_states,
+)
+
+from wastedepth.errors import InputError
+from wastedepth.track import Tracker, TrackerConfig
+from wastedepth.track.wastemap import WasteMap
+
+K = np.array([[615.0, 0, 320], [0, 615.0, 240], [0, 0, 1]])
+# Still objects on the ground (world = first camera frame, y down): x, y, z metres, half size.
+OBJECTS = np.array([[-0.6, 0.5, 2.0], [0.0, 0.5, 3.0], [0.5, 0.5, 2.5], [0.25, 0.5, 2.6]])
+HALF_M = 0.08
+
+
+def pose(k: int, speed: float = 0.03, yaw_deg: float = 0.4) -> np.ndarray:
+    """(4, 4) T_world_cam of frame k: forward ``speed`` m and ``yaw_deg`` per frame."""
+    a = math.radians(yaw_deg * k)
+    c, s = math.cos(a), math.sin(a)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T[:3, 3] = [0, 0, speed * k]
+    return T
+
+
+def observe(k: int, rng, hidden=(), noise_m: float = 0.03):
+    """Boxes (N, 4), classes (N,), noisy camera positions (N, 3) and object ids of frame k."""
+    T = pose(k)
+    cam = (OBJECTS - T[:3, 3]) @ T[:3, :3]
+    boxes, xyz, ids = [], [], []
+    for i, p in enumerate(cam):
+        if i in hidden or p[2] < 0.5:
+            continue
+        u, v = K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]
+        h = K[0, 0] * HALF_M / p[2]
+        boxes.append([u - h, v - h, u + h, v + h] + rng.normal(0, 1.0, 4))
+        xyz.append(p + rng.normal(0, [0.01, 0.01, noise_m]))
+        ids.append(i)
+    n = len(ids)
+    return (
+        np.array(boxes).reshape(n, 4),
+        np.array(ids, np.int64) % 2,
+        np.array(xyz).reshape(n, 3),
+        ids,
+    )
+
+
+@pytest.mark.parametrize("with_pose", [True, False])
+def test_ids_kept_through_motion_and_a_short_occlusion(with_pose):
+    rng = np.random.default_rng(1)
+    tr = Tracker(TrackerConfig(max_missed_s=1.0), K=K)
+    seen: dict[int, set[int]] = {}
+    for k in range(40):
+        hidden = (1,) if 15 <= k < 22 else ()  # object 1 hidden for 7 frames (0.47 s)
+        boxes, cls, xyz, ids = observe(k, rng, hidden)
+        tf = tr.update(k * 66_666_667, boxes, cls, xyz, pose(k) if with_pose else None)
+        assert tf.world is with_pose
+        for g, t in zip(ids, tf.track_id, strict=True):
+            seen.setdefault(g, set()).add(int(t))
+    assert all(len(v) == 1 for v in seen.values()), seen  # one id per object, none shared
+    assert len({next(iter(v)) for v in seen.values()}) == len(OBJECTS)
+    assert tf.frames_seen.min() >= 33 and np.all(tf.first_ns == 0)
+
+
+def test_track_ends_after_max_missed_and_a_new_id_follows():
+    rng = np.random.default_rng(2)
+    tr = Tracker(TrackerConfig(max_missed_s=0.2), K=K)
+    b, c, x, _ = observe(0, rng)
+    first = tr.update(0, b, c, x).track_id
+    tr.update(int(0.5e9), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 3)))
+    assert {t.track_id for t in tr.ended} == set(first.tolist()) and tr.tracks == []
+    again = tr.update(int(0.6e9), b, c, x).track_id
+    assert set(again.tolist()).isdisjoint(first.tolist())
+    with pytest.raises(InputError, match="older"):
+        tr.update(0, b, c, x)
+    with pytest.raises(InputError, match="expected boxes"):
+        tr.update(int(1e9), b, c[:1], x)
+
+
+def test_smoothed_depth_beats_single_frames_with_a_pose():
+    rng = np.random.default_rng(3)
+    tr = Tracker(K=K)
+    e1, et = [], []
+    for k in range(60):
+        boxes, cls, xyz, ids = observe(k, rng, noise_m=0.05)
+        T = pose(k)
+        truth = ((OBJECTS - T[:3, 3]) @ T[:3, :3])[ids, 2]
+        tf = tr.update(k * 66_666_667, boxes, cls, xyz, T)
+        if k >= 5:
+            e1 += list(np.abs(xyz[:, 2] - truth))
+            et += list(np.abs(tf.depth_m - truth))
+    assert np.percentile(et, 95) <= 0.5 * np.percentile(e1, 95)
+    assert np.all(tf.sigma_m < 0.05) and np.all(tf.depth_sigma_m <= tf.sigma_m + 1e-12)
+
+
+def test_an_outlier_depth_is_left_out_and_a_moved_object_reset():
+    tr = Tracker(K=K)
+    box = np.array([[300.0, 200, 340, 240]])
+    p = np.array([[0.0, 0.2, 2.0]])
+    for k in range(10):
+        tf = tr.update(k, box, [0], p)
+    tf = tr.update(10, box, [0], p + [0, 0, -0.25])  # caught on an occluder in front
+    assert abs(tf.depth_m[0] - 2.0) < 0.01
+    for k in range(11, 14):  # it really moved: after reset_after outliers the filter follows
+        tf = tr.update(k, box, [0], p + [0, 0, 0.6])
+    assert abs(tf.depth_m[0] - 2.6) < 0.05 and tf.track_id[0] == 1
+
+
+def test_empty_frames_and_no_depth():
+    tr = Tracker()
+    tf = tr.update(0, np.zeros((0, 4)), [], np.zeros((0, 3)))
+    assert tf.track_id.shape == (0,) and tf.xyz_cam.shape == (0, 3)
+    tf = tr.update(1, [[0, 0, 10, 10]], [2], [[np.nan] * 3])
+    assert tf.track_id.tolist() == [1] and np.isnan(tf.depth_m[0]) and np.isnan(tf.sigma_m[0])
+    tf = tr.update(2, [[1, 0, 11, 10]], [2], [[0.0, 0.0, 1.0]])  # no depth gate without depth
+    assert tf.track_id.tolist() == [1] and tf.depth_m[0] == 1.0
+
+
+def _objects_msg(tracks=None) -> ObjectDepths:
+    from wastedepth.schemas.messages import Latencies, ObjectDepth
+
+    objs = [
+        ObjectDepth(
+            id=i,
+            class_id=0,
+            class_name="plastic",
+            score=0.9,
+            box=(0, 0, 10, 10),
+            depth_m=2.0,
+            method="frustum",
+            n_points=5,
+            frac_camera=1.0,
+            frac_lidar=0.0,
+            track_id=None if tracks is None else tracks[i][0],
+            track=None if tracks is None else tracks[i][1],
+        )
+        for i in range(2)
+    ]
+    lat = Latencies(inference_ms=1, detection_ms=1, fusion_ms=1, estimate_ms=1, total_ms=1)
+    return ObjectDepths(
+        robot="r",
+        frame_id="f",
+        seq=1,
+        stamp_ns=5,
+        detector_id="d",
+        model_id="m",
+        method="frustum",
+        shrink=0.4,
+        objects=objs,
+        camera_depth=True,
+        lidar=False,
+        latency=lat,
+        published_ns=6,
+    )
+
+
+def test_version_3_carries_tracks_and_version_2_payloads_still_decode():
+    tr = Tracker(K=K)
+    tf = tr.update(5, [[0, 0, 10, 10], [50, 50, 60, 60]], [0, 0], [[0, 0, 2.0], [1, 1, 3.0]])
+    msg = _objects_msg(track_states(tf))
+    back = decode(encode(msg), ObjectDepths)
+    assert back == msg and [o.track_id for o in back.objects] == [1, 2]
+    assert back.objects[1].track.ref_frame == "camera" and back.objects[1].track.depth_m == 3.0
+    v2 = msgpack.unpackb(encode(msg))
+    v2["schema_version"] = 2
+    for o in v2["objects"]:
+        del o["track_id"], o["track"]
+    old = decode(msgpack.packb(v2), ObjectDepths)
+    assert old.schema_version == 2 and old.objects[0].track_id is None
+    v4 = dict(v2, schema_version=4)
+    with pytest.raises(Exception, match="version"):
+        decode(msgpack.packb(v4), ObjectDepths)
+
+
+def test_query_filters_by_track_id():
+    tr = Tracker(K=K)
+    tf = tr.update(5, [[0, 0, 10, 10], [50, 50, 60, 60]], [0, 0], [[0, 0, 2.0], [1, 1, 3.0]])
+    latest = Latest(_objects_msg(track_states(tf)), None, None, 0.0)
+    p = parse_query_params({"track_id": "2"})
+    payload, _ = query_answer(latest, p, None, now_ns=10)
+    assert [o.track_id for o in decode(payload, ObjectDepths).objects] == [2]
+    payload, _ = query_answer(latest, parse_query_params({"track_id": "9"}), None, now_ns=10)
+    assert decode(payload, ObjectDepths).objects == []
+    for bad in ("0", "-1", "1.5", "nan", "x" * 100):
+        with pytest.raises(InputError, match="track_id"):
+            parse_query_params({"track_id": bad})
+
+
+def test_map_merges_an_object_seen_again_under_a_new_track():
+    m = WasteMap(frame="world")
+    P = np.eye(3) * 0.02**2
+    a, b = np.array([1.0, 0.5, 3.0]), np.array([1.5, 0.5, 3.0])
+    m.update(1, [1, 2], [0, 0], [a, b], [P, P], [5, 5], names={0: "plastic"})
+    assert len(m.entries) == 2  # two objects of one frame stay two, however close
+    m.update(2, [7], [0], [a + 0.03], [P], [1])  # track 1's object, back in view as track 7
+    m.update(3, [8], [1], [a], [P], [1])  # another class at the same place: another object
+    objs = m.objects(now_ns=3)
+    assert [o.track_ids for o in objs] == [(1, 7), (2,), (8,)]
+    assert np.allclose(objs[0].xyz_m, a + 0.015) and objs[0].observations == 2
+    assert objs[0].sigma_m < 0.02 and objs[0].class_name == "plastic"
+    near = m.objects(now_ns=3, centre=a, radius_m=0.1)
+    assert [o.map_id for o in near] == [objs[0].map_id, objs[2].map_id]
+    assert m.remove(objs[0].map_id) and not m.remove(objs[0].map_id)
+    with pytest.raises(InputError, match="no map entry"):
+        m.objects(now_ns=3, map_id=objs[0].map_id)
