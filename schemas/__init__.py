@@ -33,6 +33,7 @@ from wastedepth.schemas.messages import (
     ServiceStatus,
     TrackState,
     TruthObject,
+    WasteMap,
 )
 
 __all__ = [
@@ -59,6 +60,7 @@ __all__ = [
     "Message",
     "ObjectDepth",
     "TrackState",
+    "WasteMap",
     "ObjectDepths",
     "ServiceStatus",
     "TruthObject",

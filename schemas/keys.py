@@ -68,6 +68,16 @@ def query_objects(robot: str) -> str:
     return f"{_robot(robot)}/query/objects"
 
 
+def query_map(robot: str) -> str:
+    """The waste map endpoint (queryable) returning the robot's WasteMap."""
+    return f"{_robot(robot)}/query/map"
+
+
+def map_remove(robot: str) -> str:
+    """The endpoint (queryable) that removes one entry from the robot's waste map."""
+    return f"{_robot(robot)}/map/remove"
+
+
 def status(robot: str, instance: str = ANY) -> str:
     """ServiceStatus of one service instance (``*`` = all)."""
     return f"{_robot(robot)}/status/{check_name(instance, 'service instance', wildcard=True)}"

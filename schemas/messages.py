@@ -374,6 +374,35 @@ class ServiceStatus(Message):
     info: dict[str, str] = Field(default_factory=dict)
 
 
+class WasteEntry(BaseModel):
+    """One piece of waste in a robot's map (see ``wastedepth.track.wastemap``)."""
+
+    model_config = WIRE_CONFIG
+
+    id: int = Field(ge=1, description="the map entry's id (stable; ``wastedepth map remove``)")
+    class_id: int
+    class_name: str = Field(max_length=256)
+    xyz_m: Vec3 = Field(description="position in the map's frame (WasteMap.frame)")
+    sigma_m: float = Field(ge=0, description="1-sigma along its least certain axis")
+    observations: int = Field(ge=1, description="object-frames it was seen in")
+    first_seen_ns: int = Stamp
+    last_seen_ns: int = Stamp
+    track_ids: list[int] = Field(max_length=4096, description="the tracks that saw it")
+
+
+class WasteMap(Message):
+    """Every piece of waste a robot has seen, in one frame: what ``query/map`` returns."""
+
+    type: Literal["WasteMap"] = "WasteMap"
+    robot: str = Name
+    frame: Literal["world", "camera"] = Field(
+        description="world: positions fixed in the robot's odometry frame; camera: no pose is "
+        "known, positions are in the camera frame (right only while the camera stands still)"
+    )
+    stamp_ns: int = Stamp
+    entries: list[WasteEntry]
+
+
 class TruthObject(BaseModel):
     """Simulator ground truth of one object (see ``wastedepth.simulate``)."""
 
@@ -407,4 +436,5 @@ MESSAGES: tuple[type[Message], ...] = (
     ObjectDepths,
     ServiceStatus,
     GroundTruth,
+    WasteMap,
 )

@@ -86,6 +86,7 @@ from wastedepth.services.fusion_history import (
     ScanHistory,
     retained_bytes,
 )
+from wastedepth.services.fusion_map import map_answer, remove_answer
 from wastedepth.services.fusion_objects import (
     Latest,
     estimate_detections,
@@ -116,7 +117,7 @@ from wastedepth.services.fusion_state import (
 from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
-from wastedepth.track import new_tracker, valid_xyz
+from wastedepth.track import WasteMap, new_tracker, valid_xyz
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -303,6 +304,9 @@ class FusionService:
         self.candidate_changes = 0
         self.pipe_lock = threading.Lock()
         self.tracker = None  # a wastedepth.track.Tracker, made with the calibration
+        # The tracks' map (camera frame: fusion reads no pose), served on query/map.
+        self.waste_map = WasteMap(frame="camera")
+        self.map_lock = threading.Lock()
         self.latest: Latest | None = None
         self.last_accept = 0.0
         self.fused_cache = FusedCache()
@@ -665,8 +669,33 @@ class FusionService:
         t0 = time.perf_counter()
         tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est))
         out = track_states(tf)
+        names = dict(enumerate(dets.names))
+        with self.map_lock:
+            self.waste_map.update(
+                entry.stamp_ns,
+                tf.track_id,
+                dets.class_id,
+                tf.xyz_ref,
+                tf.cov_ref,
+                tf.frames_seen,
+                names,
+            )
         self.rt.latency("track", (time.perf_counter() - t0) * 1e3)
         return out
+
+    def on_map_query(self, req) -> list[tuple[str, bytes, str]]:
+        """``query/map``: the waste map, filtered (:mod:`fusion_map`); bad input -> InputError."""
+        with self.map_lock:
+            payload, enc = map_answer(self.robot, self.waste_map, req.params, time.time_ns())
+        self.rt.count("map_queries")
+        return [(keys.query_map(self.robot), payload, enc)]
+
+    def on_map_remove(self, req) -> list[tuple[str, bytes, str]]:
+        """``map/remove?id=N``: forget entry N (picked up); answers the map left."""
+        with self.map_lock:
+            payload, enc = remove_answer(self.robot, self.waste_map, req.params, time.time_ns())
+        self.rt.count("map_removed")
+        return [(keys.map_remove(self.robot), payload, enc)]
 
     def fused_for(self, pipe, entry: FrameEntry, scan) -> tuple:
         """(fused depth, has camera depth) of ``entry`` with ``scan`` ((seq, scan) or None)."""
@@ -875,6 +904,10 @@ def run(args: argparse.Namespace) -> int:
             if args.query_process:  # the process would reach nobody: it listens nowhere
                 rt.log.info("no connect endpoint: the query endpoint is served by this process")
             t.queryable(keys.query_objects(r), svc.on_query)
+        if args.track:
+            # Small answers from a snapshot under a short lock: served by fusion itself.
+            t.queryable(keys.query_map(r), svc.on_map_query)
+            t.queryable(keys.map_remove(r), svc.on_map_remove)
         rt.extra_counters = lambda: {
             **{f"{k}_payloads": v for k, v in t.paths.items()},
             **svc.query_process_counters(),

@@ -11,8 +11,11 @@ from wastedepth.track.tracker import (
     new_tracker,
     valid_xyz,
 )
+from wastedepth.track.wastemap import MapObject, WasteMap
 
 __all__ = [
+    "MapObject",
+    "WasteMap",
     "Track",
     "TrackFrame",
     "Tracker",
