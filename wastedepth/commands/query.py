@@ -1,7 +1,8 @@
 """``wastedepth query``: ask the fusion services for the latest objects and their depths.
 
 Queries ``wastedepth/<robot>/query/objects`` (``--robot '*'``, the default, asks every robot) with
-the selector parameters ``method``, ``shrink``, ``min_score``, ``max_age`` and prints one table
+the selector parameters ``method``, ``shrink``, ``min_score``, ``max_age``, ``track_id``, or with
+``--map`` the waste map ``wastedepth/<robot>/query/map``, and prints one table
 per robot, or JSON (one ObjectDepths object per line) with ``--json``. ``--watch`` repeats.
 
 It tells apart a router it cannot reach ("router not reachable at X") from a router with no
@@ -33,6 +34,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shrink", type=float, help="box shrink to recompute with")
     parser.add_argument("--min-score", type=float, help="only objects scoring at least this")
     parser.add_argument("--max-age", type=float, metavar="S", help="only frames younger than S s")
+    parser.add_argument("--track-id", type=int, help="only the object of this track id")
+    parser.add_argument(
+        "--map",
+        action="store_true",
+        help="ask query/map: every piece of waste seen (id, class, position +- sigma, "
+        "observations, last seen); filters --near X,Y,Z --radius M, --class, --max-age, --id",
+    )
+    parser.add_argument("--near", metavar="X,Y,Z", help="with --map: centre of --radius (m)")
+    parser.add_argument("--radius", type=float, help="with --map: only entries within M metres")
+    parser.add_argument("--class", dest="class_name", help="with --map: only this class")
+    parser.add_argument("--id", type=int, dest="map_id", help="with --map: only this entry")
     parser.add_argument("--json", action="store_true", help="JSON lines instead of tables")
     parser.add_argument(
         "--watch",
@@ -130,19 +142,39 @@ def format_table(msg, now_ns: int | None = None) -> str:
         f"robot {msg.robot}  frame {msg.seq}  detector {msg.detector_id} ({msg.model_id})  "
         f"method {msg.method} shrink {msg.shrink:g}  age {age:.0f} ms  "
         f"latency {msg.latency.total_ms:.1f} ms" + (f"  [{', '.join(flags)}]" if flags else ""),
-        f"{'id':>3} {'class':<12} {'score':>5} {'depth m':>8} {'x m':>7} {'y m':>7} "
+        f"{'id':>3} {'track':>5} {'class':<12} {'score':>5} {'depth m':>8} {'x m':>7} {'y m':>7} "
         f"{'points':>7} {'cam%':>5} {'lid%':>5}",
     ]
     for o in msg.objects:
         d = "none" if o.depth_m is None else f"{o.depth_m:.3f}"
         x, y = ("", "") if o.xyz_m is None else (f"{o.xyz_m[0]:.2f}", f"{o.xyz_m[1]:.2f}")
         lines.append(
-            f"{o.id:>3} {o.class_name:<12.12} {o.score:>5.2f} {d:>8} {x:>7} {y:>7} "
+            f"{o.id:>3} {'-' if o.track_id is None else o.track_id:>5} {o.class_name:<12.12} "
+            f"{o.score:>5.2f} {d:>8} {x:>7} {y:>7} "
             f"{o.n_points:>7} {o.frac_camera * 100:>5.0f} {o.frac_lidar * 100:>5.0f}"
             + ("  stale" if o.stale else "")
         )
     if not msg.objects:
         lines.append("    (no objects)")
+    return "\n".join(lines)
+
+
+def format_map(msg, now_ns: int | None = None) -> str:
+    """A text table of one WasteMap."""
+    now_ns = now_ns or time.time_ns()
+    lines = [
+        f"robot {msg.robot}  map frame {msg.frame}  {len(msg.entries)} entries",
+        f"{'id':>4} {'class':<12} {'x m':>8} {'y m':>8} {'z m':>8} {'+- m':>6} {'seen':>6} "
+        f"{'last s ago':>10}",
+    ]
+    for e in msg.entries:
+        x, y, z = e.xyz_m
+        lines.append(
+            f"{e.id:>4} {e.class_name:<12.12} {x:>8.3f} {y:>8.3f} {z:>8.3f} {e.sigma_m:>6.3f} "
+            f"{e.observations:>6} {(now_ns - e.last_seen_ns) / 1e9:>10.1f}"
+        )
+    if not msg.entries:
+        lines.append("    (no entries)")
     return "\n".join(lines)
 
 
@@ -179,25 +211,38 @@ def _reply_text(payload: bytes) -> str:
 def _run(args: argparse.Namespace) -> int:
     from wastedepth.schemas import keys
     from wastedepth.schemas.codec import RejectedMessage, decode_json
-    from wastedepth.schemas.messages import ObjectDepths
+    from wastedepth.schemas.messages import ObjectDepths, WasteMap
 
-    params = {
-        "method": args.method,
-        "shrink": args.shrink,
-        "min_score": args.min_score,
-        "max_age": args.max_age,
-        "format": "json",
-    }
+    if args.map:
+        params = {
+            "near": args.near,
+            "radius": args.radius,
+            "class": args.class_name,
+            "max_age": args.max_age,
+            "id": args.map_id,
+            "format": "json",
+        }
+        key, model, table = keys.query_map(args.robot), WasteMap, format_map
+    else:
+        params = {
+            "method": args.method,
+            "shrink": args.shrink,
+            "min_score": args.min_score,
+            "max_age": args.max_age,
+            "track_id": args.track_id,
+            "format": "json",
+        }
+        key, model, table = keys.query_objects(args.robot), ObjectDepths, format_table
     t = open_client(args)
     if t is None:
         return 1
     status = 0
     with t:
         while True:
-            replies = ask(t, keys.query_objects(args.robot), params, args.timeout)
+            replies = ask(t, key, params, args.timeout)
             if not replies:
                 print(
-                    f"no fusion answered on {keys.query_objects(args.robot)} within "
+                    f"no fusion answered on {key} within "
                     f"{args.timeout:g} s (the router at {endpoints_text(args)} is reachable; "
                     "is fusion running?)",
                     file=sys.stderr,
@@ -215,12 +260,12 @@ def _run(args: argparse.Namespace) -> int:
                     # Checked as the table is, so that --json never prints what is no
                     # ObjectDepths, nor fails on a reply that is not UTF-8 (a forged one).
                     text = _reply_text(r.payload)
-                    msg = decode_json(text, ObjectDepths)
+                    msg = decode_json(text, model)
                 except RejectedMessage as e:
                     print(f"{r.key}: bad reply: {e}", file=sys.stderr)
                     status = 1
                     continue
-                print(text if args.json else format_table(msg) + "\n")
+                print(text if args.json else table(msg) + "\n")
             sys.stdout.flush()
             if args.watch is None:
                 return status
