@@ -62,28 +62,34 @@ def _num(x) -> float | None:
 
 
 def _vec(v) -> tuple | None:
-    return tuple(float(x) for x in v) if np.all(np.isfinite(v)) else None
+    t = tuple(float(x) for x in v)
+    return t if all(map(math.isfinite, t)) else None
 
 
 def track_states(tf) -> list[tuple[int, TrackState]]:
     """(track_id, TrackState) per detection of a tracker's ``TrackFrame`` (NaN -> None)."""
     ref = "world" if tf.world else "camera"
+    # Plain Python numbers first: one tolist() per array, not a numpy scalar per field.
+    depth, dsd, sig = tf.depth_m.tolist(), tf.depth_sigma_m.tolist(), tf.sigma_m.tolist()
+    cam, xref = tf.xyz_cam.tolist(), tf.xyz_ref.tolist()
+    ids, seen = tf.track_id.tolist(), tf.frames_seen.tolist()
+    first, last = tf.first_ns.tolist(), tf.last_ns.tolist()
     return [
         (
-            int(tf.track_id[i]),
+            ids[i],
             TrackState(
-                depth_m=_num(tf.depth_m[i]),
-                depth_sigma_m=_num(tf.depth_sigma_m[i]),
-                xyz_m=_vec(tf.xyz_cam[i]),
-                ref_xyz_m=_vec(tf.xyz_ref[i]),
+                depth_m=_num(depth[i]),
+                depth_sigma_m=_num(dsd[i]),
+                xyz_m=_vec(cam[i]),
+                ref_xyz_m=_vec(xref[i]),
                 ref_frame=ref,
-                sigma_m=_num(tf.sigma_m[i]),
-                frames_seen=int(tf.frames_seen[i]),
-                first_seen_ns=int(tf.first_ns[i]),
-                last_seen_ns=int(tf.last_ns[i]),
+                sigma_m=_num(sig[i]),
+                frames_seen=seen[i],
+                first_seen_ns=first[i],
+                last_seen_ns=last[i],
             ),
         )
-        for i in range(len(tf.track_id))
+        for i in range(len(ids))
     ]
 
 

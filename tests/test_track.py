@@ -218,3 +218,42 @@ def test_map_merges_an_object_seen_again_under_a_new_track():
     assert m.remove(objs[0].map_id) and not m.remove(objs[0].map_id)
     with pytest.raises(InputError, match="no map entry"):
         m.objects(now_ns=3, map_id=objs[0].map_id)
+
+
+def test_map_endpoint_bad_input_is_one_clear_error_and_export_writes_every_entry():
+    import json as _json
+
+    from wastedepth.schemas.codec import decode_json
+    from wastedepth.schemas.messages import WasteMap as WasteMapMsg
+    from wastedepth.services.fusion_map import map_answer, remove_answer
+    from wastedepth.track.export import to_csv, to_geojson
+
+    m = WasteMap(frame="world")
+    P = np.eye(3) * 0.02**2
+    m.update(1, [1, 2], [0, 1], [[1.0, 0.5, 3.0], [-1, 0.5, 2]], [P, P], [5, 5], {0: "a", 1: "b"})
+    for params, text in [
+        ({"radius": "1e12", "near": "0,0,0"}, "radius"),
+        ({"radius": "nan", "near": "0,0,0"}, "finite"),
+        ({"near": "0,0"}, "x,y,z"),
+        ({"radius": "1"}, "together"),
+        ({"id": "99"}, "no map entry with id 99"),
+        ({"id": "-3"}, "integer"),
+        ({"max_age": "-1"}, ">= 0"),
+        ({"bogus": "1"}, "unknown map parameter"),
+        ({"format": "xml"}, "json or msgpack"),
+    ]:
+        with pytest.raises(InputError, match=text):
+            map_answer("r", m, params, now_ns=2)
+    payload, enc = map_answer("r", m, {"near": "1,0.5,3", "radius": "0.5", "format": "json"}, 2)
+    msg = decode_json(payload, WasteMapMsg)
+    assert enc == "application/json" and [e.class_name for e in msg.entries] == ["a"]
+    full = decode_json(map_answer("r", m, {"format": "json"}, 2)[0], WasteMapMsg)
+    gj = _json.loads(to_geojson(full))
+    assert [f["properties"]["class"] for f in gj["features"]] == ["a", "b"]
+    assert gj["features"][0]["geometry"]["coordinates"] == [1.0, 3.0, -0.5]
+    assert to_csv(full).splitlines()[0].startswith("id,class_name,x_m")
+    assert len(to_csv(full).splitlines()) == 3
+    left = decode_json(remove_answer("r", m, {"id": "1"}, 3)[0], WasteMapMsg)
+    assert [e.id for e in left.entries] == [2]
+    with pytest.raises(InputError, match="no map entry with id 1"):
+        remove_answer("r", m, {"id": "1"}, 3)

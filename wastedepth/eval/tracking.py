@@ -17,7 +17,7 @@ import numpy as np
 
 from wastedepth.eval.drive import DriveFrame
 from wastedepth.pipeline import DepthPipeline
-from wastedepth.track import Tracker, TrackerConfig
+from wastedepth.track import Tracker, TrackerConfig, WasteMap
 from wastedepth.types import Detections
 
 
@@ -63,7 +63,8 @@ class DriveLog:
 
     rows: list = field(default_factory=list)
     track_ms: list = field(default_factory=list)
-    frames: list = field(default_factory=list)  # (k, truth ids, track ids, iou distances)
+    frames: list = field(default_factory=list)  # (k, visible truth ids, detected ids, tracks)
+    waste_map: WasteMap | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         cols = ("k", "gt", "track", "depth_true", "depth_single", "depth_track", "sigma")
@@ -83,7 +84,7 @@ def track_drive(
     import time
 
     detector = detector or SimDetector()
-    log = DriveLog()
+    log = DriveLog(waste_map=WasteMap(frame="world" if use_pose else "camera"))
     pipe = tracker = None
     for d in frames:
         d: DriveFrame
@@ -100,6 +101,9 @@ def track_drive(
             d.stamp_ns, dets.xyxy, dets.class_id, xyz, d.T_world_cam if use_pose else None
         )
         log.track_ms.append((time.perf_counter() - t0) * 1e3)
+        log.waste_map.update(
+            d.stamp_ns, tf.track_id, dets.class_id, tf.xyz_ref, tf.cov_ref, tf.frames_seen
+        )
         truth = {t.id: t for t in f.truth}
         for i, g in enumerate(ids):
             log.rows.append(
@@ -158,3 +162,79 @@ def depth_p95(log: DriveLog, min_frames: int = 5) -> dict[str, float]:
     et = np.abs(a["depth_track"][ok] - a["depth_true"][ok])
     p1, pt = float(np.percentile(e1, 95)), float(np.percentile(et, 95))
     return {"n": int(ok.sum()), "single_p95_m": p1, "tracked_p95_m": pt, "ratio": pt / p1}
+
+
+def map_summary(log: DriveLog, centres: dict[int, np.ndarray], min_detected: int = 3) -> dict:
+    """The map against the truth: each entry stands for the object most of its object-frames
+    were (by the simulator's identity); ``duplicates`` objects with more than one entry,
+    ``missing`` objects detected ``min_detected`` times or more with none, ``error_m`` each
+    entry's distance to its object's centre (world frame)."""
+    a = log.arrays()
+    gt_of_track: dict[int, list[int]] = {}
+    for t, g in zip(a["track"], a["gt"], strict=True):
+        gt_of_track.setdefault(int(t), []).append(int(g))
+    detected = {
+        int(g): int(n) for g, n in zip(*np.unique(a["gt"], return_counts=True), strict=True)
+    }
+    by_gt: dict[int, list] = {}
+    for o in log.waste_map.objects(now_ns=0):
+        votes = [g for t in o.track_ids for g in gt_of_track.get(t, [])]
+        if not votes:
+            continue
+        g = max(set(votes), key=votes.count)
+        by_gt.setdefault(g, []).append(o)
+    errors = [
+        float(np.linalg.norm(np.asarray(os_[0].xyz_m) - centres[g])) for g, os_ in by_gt.items()
+    ]
+    want = {g for g, n in detected.items() if n >= min_detected}
+    return {
+        "objects_detected": len(want),
+        "entries": len(log.waste_map.entries),
+        "duplicates": sum(len(v) - 1 for v in by_gt.values()),
+        "missing": len(want - set(by_gt)),
+        "median_error_m": float(np.median(errors)) if errors else float("nan"),
+        "p90_error_m": float(np.percentile(errors, 90)) if errors else float("nan"),
+    }
+
+
+def measure(seeds=(3, 4, 5), n_frames: int = 90, width: int = 640) -> None:
+    """Print tracking (motmetrics), depth and map numbers over drives of ``seeds``."""
+    from wastedepth.calib import Calibration, CameraIntrinsics
+    from wastedepth.eval.drive import drive, drive_poses, waste_field, world_centres
+    from wastedepth.simulate import SimRig
+
+    s = width / 640
+    cam = CameraIntrinsics(
+        K=np.array([[615.0 * s, 0, 320.0 * s], [0, 615.0 * s, 240.0 * s], [0, 0, 1]]),
+        width=width,
+        height=int(480 * s),
+    )
+    rig = SimRig.default(calib=Calibration(cam, SimRig.lidar_mount()))
+    for seed in seeds:
+        scene = waste_field(seed)
+        frames = list(drive(scene, drive_poses(scene, n_frames), rig))
+        centres = world_centres(scene, frames)
+        for use_pose in (True, False):
+            log = track_drive(frames, SimDetector(seed=seed), use_pose=use_pose)
+            mot = mot_summary(log)
+            dep = depth_p95(log)
+            ms = np.asarray(log.track_ms)
+            line = (
+                f"seed {seed} pose {use_pose!s:5} objects {len(scene.objects)}: "
+                f"IDF1 {mot['idf1']:.4f} switches {mot['switches']} / {mot['object_frames']} "
+                f"object-frames; depth p95 {dep['single_p95_m']:.3f} -> {dep['tracked_p95_m']:.3f}"
+                f" m (x{dep['ratio']:.2f}); track ms min {ms.min():.3f} median "
+                f"{np.median(ms):.3f} p99 {np.percentile(ms, 99):.3f}"
+            )
+            if use_pose:
+                line += f"; map {map_summary(log, centres)}"
+            print(line, flush=True)
+
+
+if __name__ == "__main__":
+    import sys
+
+    measure(
+        n_frames=int(sys.argv[1]) if len(sys.argv) > 1 else 90,
+        width=int(sys.argv[2]) if len(sys.argv) > 2 else 640,
+    )

@@ -7,7 +7,6 @@ from wastedepth.track.tracker import (
     Tracker,
     TrackerConfig,
     TrackFrame,
-    measurement_cov,
     new_tracker,
     valid_xyz,
 )
@@ -20,7 +19,6 @@ __all__ = [
     "TrackFrame",
     "Tracker",
     "TrackerConfig",
-    "measurement_cov",
     "new_tracker",
     "valid_xyz",
 ]

@@ -123,14 +123,6 @@ class TrackFrame:
     world: bool
 
 
-def measurement_cov(xyz_cam: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
-    """(3, 3) camera-frame covariance of one measured position (3,) (diagonal: x, y, z)."""
-    z = abs(float(xyz_cam[2]))
-    sxy = cfg.sigma_xy_m + cfg.sigma_xy_frac * z
-    sz = cfg.sigma_z_m + cfg.sigma_z_sq * z * z
-    return np.diag([sxy * sxy, sxy * sxy, sz * sz])
-
-
 def _check(boxes, class_ids, xyz_cam) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     b = np.asarray(boxes, np.float64).reshape(-1, 4)
     n = len(b)
@@ -177,46 +169,43 @@ class Tracker:
             self.tracks = [t for t in self.tracks if t not in self.ended]
         self.last_ns = stamp_ns
         assigned = self._associate(stamp_ns, b, c, meas, T)
-        out_tracks = []
-        for i in range(len(b)):
-            t = self.tracks[assigned[i]] if assigned[i] >= 0 else self._start(stamp_ns, T)
-            self._observe(t, stamp_ns, b[i], int(c[i]), meas[i], T)
-            out_tracks.append(t)
-        return self._frame(out_tracks, T)
+        live = list(self.tracks)
+        out = [live[j] if j >= 0 else self._start(stamp_ns, T) for j in assigned]
+        self._observe(out, stamp_ns, b, c, meas, T)
+        return self._frame(out, T)
 
     # ------------------------------------------------------------------ association
 
-    def _cam_position(self, t: Track, T: np.ndarray | None) -> np.ndarray | None:
-        """The track's position in the current camera frame, or None."""
-        if t.x is None:
-            return None
-        if not t.world:
-            return t.x
-        if T is None:
-            return None
-        R, p = T[:3, :3], T[:3, 3]
-        return R.T @ (t.x - p)
-
-    def _predicted_box(self, t: Track, cam, T, stamp_ns: int) -> np.ndarray:
-        """The track's box moved to where its position projects now (with pose and K), else
-        moved by its image velocity since it was last seen."""
-        if cam is None or T is None or self.K is None or not t.world or cam[2] <= 0.05:
-            if t.velocity is None:
-                return t.box
-            dt = (stamp_ns - t.last_ns) / 1e9
-            return t.box + np.tile(t.velocity * dt, 2)
-        if t.last_uv is None:
-            return t.box
-        K = self.K
-        u = K[0, 0] * cam[0] / cam[2] + K[0, 2]
-        v = K[1, 1] * cam[1] / cam[2] + K[1, 2]
-        scale = t.box_z / cam[2] if np.isfinite(t.box_z) and t.box_z > 0 else 1.0
-        half = 0.5 * (t.box[2:] - t.box[:2]) * scale
-        # The box's centre is not the projected position (the box spans the visible part):
-        # keep the offset it had, scaled.
-        off = 0.5 * (t.box[:2] + t.box[2:]) - t.last_uv
-        centre = np.array([u, v]) + off * scale
-        return np.concatenate([centre - half, centre + half])
+    def _predict(self, stamp_ns: int, T) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 4) each live track's box predicted into this frame and (M, 3) its position in
+        the camera frame (NaN: unknown). With a pose and K a world track's position is
+        re-projected, its box moved there (keeping the box's offset from the projection) and
+        scaled with the range; otherwise the box moves with its image velocity."""
+        ts = self.tracks
+        nan3 = np.full(3, np.nan)
+        box = np.stack([t.box for t in ts])
+        x = np.stack([nan3 if t.x is None else t.x for t in ts])
+        world = np.array([t.world for t in ts])
+        cam = np.where(world[:, None], np.nan, x)
+        if T is not None and world.any():
+            cam[world] = (x[world] - T[:3, 3]) @ T[:3, :3]
+        pose = world & (cam[:, 2] > 0.05) if self.K is not None else np.zeros(len(ts), bool)
+        pose &= np.array([t.last_uv is not None for t in ts])
+        vel = np.stack([np.zeros(2) if t.velocity is None else t.velocity for t in ts])
+        dt = np.array([(stamp_ns - t.last_ns) / 1e9 for t in ts])
+        pred = box + np.tile(vel * dt[:, None], 2)
+        if pose.any():
+            K = self.K
+            c = cam[pose]
+            uv = c[:, :2] / c[:, 2:] * K[[0, 1], [0, 1]] + K[:2, 2]
+            bz = np.array([t.box_z for t in ts])[pose]
+            scale = np.where(np.isfinite(bz) & (bz > 0), bz / c[:, 2], 1.0)[:, None]
+            bb = box[pose]
+            last_uv = np.stack([t.last_uv for t, p in zip(ts, pose, strict=True) if p])
+            centre = uv + (0.5 * (bb[:, :2] + bb[:, 2:]) - last_uv) * scale
+            half = 0.5 * (bb[:, 2:] - bb[:, :2]) * scale
+            pred[pose] = np.concatenate([centre - half, centre + half], axis=1)
+        return pred, cam
 
     def _associate(self, stamp_ns: int, b, c, meas, T) -> np.ndarray:
         """(N,) index into ``self.tracks`` per detection, or -1."""
@@ -224,17 +213,14 @@ class Tracker:
         if n == 0 or m == 0:
             return np.full(n, -1, np.int64)
         cfg = self.config
-        cams = [self._cam_position(t, T) for t in self.tracks]
-        pairs = zip(self.tracks, cams, strict=True)
-        pred = np.stack([self._predicted_box(t, cam, T, stamp_ns) for t, cam in pairs])
-        sim = box_iou(b, pred)
+        pred, tcam = self._predict(stamp_ns, T)
+        iou = box_iou(b, pred)
         tc = np.array([t.class_id for t in self.tracks])
-        sim = sim - cfg.class_penalty * (c[:, None] != tc[None, :])
-        tcam = np.array([np.full(3, np.nan) if p is None else p for p in cams])
+        sim = iou - cfg.class_penalty * (c[:, None] != tc[None, :])
         d = np.linalg.norm(meas[:, None, :] - tcam[None, :, :], axis=2)  # NaN: unknown
         gate = cfg.gate_m + cfg.gate_frac * np.abs(meas[:, 2])[:, None]
         sim[d > gate] = -1.0  # NaN compares False: no depth, no depth gate
-        sim[box_iou(b, pred) < cfg.min_iou] = -1.0
+        sim[iou < cfg.min_iou] = -1.0
         cols = greedy_match(sim.T, 0.0)  # rows = tracks; best pair first
         out = np.full(n, -1, np.int64)
         for j, i in enumerate(cols):
@@ -251,79 +237,94 @@ class Tracker:
         self.tracks.append(t)
         return t
 
-    def _observe(self, t: Track, stamp_ns: int, box, cls: int, z_cam, T) -> None:
-        t.class_votes[cls] = t.class_votes.get(cls, 0) + 1
-        dt = (stamp_ns - t.last_ns) / 1e9
-        if t.frames_seen and dt > 0:
-            v = (0.5 * (box[:2] + box[2:] - t.box[:2] - t.box[2:])) / dt
-            t.velocity = v if t.velocity is None else 0.5 * (t.velocity + v)
-        t.box = box.copy()
-        t.last_ns = stamp_ns
-        t.frames_seen += 1
-        if t.world and T is None:  # the pose stopped: carry on in the camera frame
-            t.world, t.x, t.P = False, None, None
-        if not np.all(np.isfinite(z_cam)):
-            t.box_z = np.nan
-            t.last_uv = 0.5 * (box[:2] + box[2:])
-            return
-        t.box_z = float(z_cam[2])
-        if self.K is not None and z_cam[2] > 0.05:
-            K = self.K
-            t.last_uv = np.array(
-                [K[0, 0] * z_cam[0] / z_cam[2] + K[0, 2], K[1, 1] * z_cam[1] / z_cam[2] + K[1, 2]]
-            )
-        else:
-            t.last_uv = 0.5 * (box[:2] + box[2:])
-        Rc = measurement_cov(z_cam, self.config)
-        if t.world:
-            R, p = T[:3, :3], T[:3, 3]
-            z, Rm = R @ z_cam + p, R @ Rc @ R.T
-        else:
-            z, Rm = z_cam, Rc
-        self._kalman(t, stamp_ns, z, Rm)
+    def _observe(self, tracks: list[Track], stamp_ns: int, b, c, meas, T) -> None:
+        """Book-keep each detection's track, then one batched Kalman step for all."""
+        K = self.K
+        has = np.isfinite(meas).all(axis=1)
+        z = meas[:, 2]
+        if K is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uv = meas[:, :2] / z[:, None] * K[[0, 1], [0, 1]] + K[:2, 2]
+        centres = 0.5 * (b[:, :2] + b[:, 2:])
+        for i, t in enumerate(tracks):
+            cls = int(c[i])
+            t.class_votes[cls] = t.class_votes.get(cls, 0) + 1
+            dt = (stamp_ns - t.last_ns) / 1e9
+            if t.frames_seen and dt > 0:
+                v = (centres[i] - 0.5 * (t.box[:2] + t.box[2:])) / dt
+                t.velocity = v if t.velocity is None else 0.5 * (t.velocity + v)
+            t.box = b[i]
+            t.last_ns = stamp_ns
+            t.frames_seen += 1
+            if t.world != (T is not None):  # the pose came or went: restart in the new frame
+                t.world, t.x, t.P = T is not None, None, None
+            ok = has[i] and z[i] > 0.05
+            t.box_z = float(z[i]) if has[i] else np.nan
+            t.last_uv = uv[i] if ok and K is not None else centres[i]
+        idx = np.flatnonzero(has)
+        if len(idx):
+            self._kalman([tracks[i] for i in idx], stamp_ns, meas[idx], T)
 
-    def _kalman(self, t: Track, stamp_ns: int, z: np.ndarray, Rm: np.ndarray) -> None:
+    def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T) -> None:
+        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3)."""
         cfg = self.config
-        if t.x is None:
-            t.x, t.P, t.stamp_ns, t.outliers = z.copy(), Rm.copy(), stamp_ns, 0
+        d = np.abs(meas[:, 2])
+        sxy = cfg.sigma_xy_m + cfg.sigma_xy_frac * d
+        sz = cfg.sigma_z_m + cfg.sigma_z_sq * d * d
+        var = np.stack([sxy * sxy, sxy * sxy, sz * sz], axis=1)  # (M, 3) camera-frame diagonal
+        if T is not None:
+            R = T[:3, :3]
+            z = meas @ R.T + T[:3, 3]
+            Rm = np.einsum("ij,mj,kj->mik", R, var, R)
+        else:
+            z = meas
+            Rm = var[:, :, None] * np.eye(3)
+        fresh = np.array([t.x is None for t in tracks])
+        for i in np.flatnonzero(fresh):
+            t = tracks[i]
+            t.x, t.P, t.stamp_ns, t.outliers = z[i].copy(), Rm[i].copy(), stamp_ns, 0
+        old = np.flatnonzero(~fresh)
+        if not len(old):
             return
-        dt = max((stamp_ns - t.stamp_ns) / 1e9, 0.0)
-        q = cfg.process_world_m if t.world else cfg.process_camera_m
-        P = t.P + np.eye(3) * (q * q * dt)
-        S = P + Rm
-        y = z - t.x
-        Si = np.linalg.inv(S)
-        if float(y @ Si @ y) > cfg.outlier_chi2:
-            t.outliers += 1
-            if t.outliers >= cfg.reset_after:
-                t.x, t.P, t.stamp_ns, t.outliers = z.copy(), Rm.copy(), stamp_ns, 0
-            else:
-                t.P, t.stamp_ns = P, stamp_ns
-            return
+        ts = [tracks[i] for i in old]
+        x = np.stack([t.x for t in ts])
+        P = np.stack([t.P for t in ts])
+        q = cfg.process_world_m if T is not None else cfg.process_camera_m
+        dt = np.array([max((stamp_ns - t.stamp_ns) / 1e9, 0.0) for t in ts])
+        P = P + (q * q * dt)[:, None, None] * np.eye(3)
+        Si = np.linalg.inv(P + Rm[old])
+        y = z[old] - x
+        d2 = np.einsum("mi,mij,mj->m", y, Si, y)
         G = P @ Si
-        t.x = t.x + G @ y
-        t.P = (np.eye(3) - G) @ P
-        t.stamp_ns, t.outliers = stamp_ns, 0
+        xn = x + np.einsum("mij,mj->mi", G, y)
+        Pn = P - G @ P
+        for j, t in enumerate(ts):
+            t.stamp_ns = stamp_ns
+            if d2[j] <= cfg.outlier_chi2:
+                t.x, t.P, t.outliers = xn[j], Pn[j], 0
+                continue
+            t.outliers += 1
+            if t.outliers >= cfg.reset_after:  # it moved: start again from the measurement
+                t.x, t.P, t.outliers = z[old[j]].copy(), Rm[old[j]].copy(), 0
+            else:  # left out; the prediction's uncertainty stays
+                t.P = P[j]
 
     # ------------------------------------------------------------------ answer
 
     def _frame(self, tracks: list[Track], T) -> TrackFrame:
         n = len(tracks)
-        xyz_cam = np.full((n, 3), np.nan)
         xyz_ref = np.full((n, 3), np.nan)
         cov = np.full((n, 3, 3), np.nan)
-        depth_sd = np.full(n, np.nan)
         for i, t in enumerate(tracks):
-            if t.x is None:
-                continue
-            xyz_ref[i], cov[i] = t.x, t.P
-            if t.world:
-                R = T[:3, :3]
-                xyz_cam[i] = R.T @ (t.x - T[:3, 3])
-                depth_sd[i] = np.sqrt(R[:, 2] @ t.P @ R[:, 2])
-            else:
-                xyz_cam[i] = t.x
-                depth_sd[i] = np.sqrt(t.P[2, 2])
+            if t.x is not None:
+                xyz_ref[i], cov[i] = t.x, t.P
+        if T is not None:
+            R = T[:3, :3]
+            xyz_cam = (xyz_ref - T[:3, 3]) @ R
+            depth_var = np.einsum("i,mij,j->m", R[:, 2], cov, R[:, 2])
+        else:
+            xyz_cam = xyz_ref.copy()
+            depth_var = cov[:, 2, 2]
         sigma = np.full(n, np.nan)
         ok = np.isfinite(xyz_ref[:, 0])
         if ok.any():
@@ -331,7 +332,7 @@ class Tracker:
         return TrackFrame(
             track_id=np.array([t.track_id for t in tracks], np.int64),
             depth_m=xyz_cam[:, 2].copy(),
-            depth_sigma_m=depth_sd,
+            depth_sigma_m=np.sqrt(depth_var),
             xyz_cam=xyz_cam,
             xyz_ref=xyz_ref,
             cov_ref=cov,

@@ -89,10 +89,10 @@ class WasteMap:
         if names:
             self.names.update(names)
         here: set[int] = set()
-        for i in range(len(track_ids)):
-            x, P = np.asarray(xyz[i], np.float64), np.asarray(cov[i], np.float64)
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                continue
+        xyz, cov = np.asarray(xyz, np.float64), np.asarray(cov, np.float64)
+        ok = np.isfinite(xyz).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+        for i in np.flatnonzero(ok):
+            x, P = xyz[i], cov[i]
             tid, cls = int(track_ids[i]), int(class_ids[i])
             mid = self.by_track.get(tid)
             e = self.entries.get(mid) if mid is not None else None
