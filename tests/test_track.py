@@ -257,3 +257,32 @@ def test_map_endpoint_bad_input_is_one_clear_error_and_export_writes_every_entry
     assert [e.id for e in left.entries] == [2]
     with pytest.raises(InputError, match="no map entry with id 1"):
         remove_answer("r", m, {"id": "1"}, 3)
+
+
+@pytest.mark.slow
+def test_tracks_on_a_simulated_drive_keep_their_ids_through_a_short_occlusion():
+    """The rendered drive (a waste field, the head swinging): one object's detections are
+    dropped for 6 frames (0.4 s) mid-sight; every object keeps one id, the map has each once."""
+    from wastedepth.eval.drive import drive, drive_poses, waste_field, world_centres
+    from wastedepth.eval.tracking import SimDetector, map_summary, mot_summary, track_drive
+
+    scene = waste_field(5, n_sets=1)
+    frames = list(drive(scene, drive_poses(scene, 24, sweep_deg=10.0)))
+    detector = SimDetector(seed=5, miss=0.0)
+    hide = next(t.id for t in frames[0].frame.truth if t.n_pixels > 2000)
+
+    def occluding(frame, k):
+        dets, ids = detector(frame, k)
+        if 8 <= k < 14:
+            keep = ids != hide
+            dets, ids = dets[np.flatnonzero(keep)], ids[keep]
+        return dets, ids
+
+    log = track_drive(frames, occluding)
+    a = log.arrays()
+    ids_of = {int(g): set(a["track"][a["gt"] == g].tolist()) for g in np.unique(a["gt"])}
+    assert all(len(v) == 1 for v in ids_of.values()), ids_of
+    assert 14 in set(a["k"][a["gt"] == hide].tolist())  # seen again after the occlusion
+    assert mot_summary(log)["switches"] == 0
+    m = map_summary(log, world_centres(scene, frames))
+    assert m["duplicates"] == 0 and m["missing"] == 0 and m["median_error_m"] < 0.1, m
