@@ -180,7 +180,7 @@ def test_scan_and_calibration_round_trip():
         (b"\xc1", "msgpack"),
         (msgpack.packb([1, 2]), "not_a_map"),
         (msgpack.packb({"type": "LidarScan", "schema_version": 1}), "wrong_type"),
-        (msgpack.packb({"type": "CameraFrame", "schema_version": 3}), "version"),
+        (msgpack.packb({"type": "CameraFrame", "schema_version": 4}), "version"),
         (msgpack.packb({"type": "CameraFrame"}), "version"),
         (msgpack.packb({"type": "CameraFrame", "schema_version": 1, "robot": "r1"}), "invalid"),
     ],

@@ -43,7 +43,11 @@ class TrackerConfig:
         gate_m, gate_frac: a pair's 3D distance must be within ``gate_m + gate_frac * depth``.
         class_penalty: subtracted from the similarity of a pair of different classes (a
             detector's class may flip between frames; the object stays the same).
-        max_missed_s: a track unseen for longer ends.
+        max_missed_s: a track unseen for longer ends, while it should be seen (with a pose and
+            K: while its position projects into the image, in front of the camera).
+        max_lost_s: with a pose, a track whose position is out of the view ends after this
+            long unseen (the robot turned away; it keeps its id when it turns back).
+        image_size: (width, height) px for that test (None: every track is "in view").
         sigma_xy_m, sigma_xy_frac: lateral measurement noise, ``a + b * depth`` (1 sigma).
         sigma_z_m, sigma_z_sq: depth measurement noise, ``a + b * depth**2`` (stereo-like).
         process_world_m: random walk of a still object in the world frame, m per sqrt(s).
@@ -58,11 +62,13 @@ class TrackerConfig:
     gate_frac: float = 0.15
     class_penalty: float = 0.2
     max_missed_s: float = 1.0
+    max_lost_s: float = 30.0
+    image_size: tuple[int, int] | None = None
     sigma_xy_m: float = 0.01
     sigma_xy_frac: float = 0.005
-    sigma_z_m: float = 0.01
-    sigma_z_sq: float = 0.01
-    process_world_m: float = 0.005
+    sigma_z_m: float = 0.005
+    sigma_z_sq: float = 0.002
+    process_world_m: float = 0.05
     process_camera_m: float = 0.5
     outlier_chi2: float = 16.3
     reset_after: int = 3
@@ -147,6 +153,9 @@ class Tracker:
     next_id: int = 1
     last_ns: int | None = None
     ended: list[Track] = field(default_factory=list)  # tracks ended by the last update
+    # The median image velocity (2,) px/s of the tracks seen in the last frame: the camera's
+    # own turn, lent to tracks with no velocity of their own yet (without a pose).
+    scene_velocity: np.ndarray | None = None
 
     def update(
         self,
@@ -162,9 +171,8 @@ class Tracker:
         b, c, meas = _check(boxes, class_ids, xyz_cam)
         if self.last_ns is not None and stamp_ns < self.last_ns:
             raise InputError(f"tracker: frame at {stamp_ns} ns is older than the last one")
-        cfg = self.config
         T = None if T_world_cam is None else np.asarray(T_world_cam, np.float64)
-        self.ended = [t for t in self.tracks if (stamp_ns - t.last_ns) / 1e9 > cfg.max_missed_s]
+        self.ended = [t for t in self.tracks if self._expired(t, stamp_ns, T)]
         if self.ended:
             self.tracks = [t for t in self.tracks if t not in self.ended]
         self.last_ns = stamp_ns
@@ -175,6 +183,23 @@ class Tracker:
         return self._frame(out, T)
 
     # ------------------------------------------------------------------ association
+
+    def _expired(self, t: Track, stamp_ns: int, T) -> bool:
+        """Whether ``t`` ends: unseen for ``max_missed_s`` while in view, ``max_lost_s`` out."""
+        cfg = self.config
+        unseen = (stamp_ns - t.last_ns) / 1e9
+        if unseen <= cfg.max_missed_s:
+            return False
+        if T is None or not t.world or t.x is None or self.K is None or cfg.image_size is None:
+            return True
+        c = (t.x - T[:3, 3]) @ T[:3, :3]
+        w, h = cfg.image_size
+        if c[2] > 0.05:
+            u = self.K[0, 0] * c[0] / c[2] + self.K[0, 2]
+            v = self.K[1, 1] * c[1] / c[2] + self.K[1, 2]
+            if 0 <= u < w and 0 <= v < h:
+                return True  # it should have been seen: gone (picked up, or never there)
+        return unseen > cfg.max_lost_s
 
     def _predict(self, stamp_ns: int, T) -> tuple[np.ndarray, np.ndarray]:
         """(M, 4) each live track's box predicted into this frame and (M, 3) its position in
@@ -191,7 +216,8 @@ class Tracker:
             cam[world] = (x[world] - T[:3, 3]) @ T[:3, :3]
         pose = world & (cam[:, 2] > 0.05) if self.K is not None else np.zeros(len(ts), bool)
         pose &= np.array([t.last_uv is not None for t in ts])
-        vel = np.stack([np.zeros(2) if t.velocity is None else t.velocity for t in ts])
+        v0 = np.zeros(2) if self.scene_velocity is None else self.scene_velocity
+        vel = np.stack([v0 if t.velocity is None else t.velocity for t in ts])
         dt = np.array([(stamp_ns - t.last_ns) / 1e9 for t in ts])
         pred = box + np.tile(vel * dt[:, None], 2)
         if pose.any():
@@ -217,10 +243,18 @@ class Tracker:
         iou = box_iou(b, pred)
         tc = np.array([t.class_id for t in self.tracks])
         sim = iou - cfg.class_penalty * (c[:, None] != tc[None, :])
-        d = np.linalg.norm(meas[:, None, :] - tcam[None, :, :], axis=2)  # NaN: unknown
+        world = np.array([t.world for t in self.tracks]) & (T is not None)
+        # World tracks: the 3D distance (their position is known in this camera); others:
+        # the depth only (the camera may move sideways), against the last measured one.
+        d3 = np.linalg.norm(meas[:, None, :] - tcam[None, :, :], axis=2)  # NaN: unknown
+        bz = np.array([t.box_z for t in self.tracks])
+        d = np.where(world[None, :], d3, np.abs(meas[:, 2][:, None] - bz[None, :]))
         gate = cfg.gate_m + cfg.gate_frac * np.abs(meas[:, 2])[:, None]
+        near = d <= 0.5 * gate
+        # A world track close in 3D needs no overlap (a box cut by the image border moves).
+        sim = np.where(world[None, :] & near, sim + 0.5 * (1 - d / gate), sim)
         sim[d > gate] = -1.0  # NaN compares False: no depth, no depth gate
-        sim[iou < cfg.min_iou] = -1.0
+        sim[(iou < cfg.min_iou) & ~(world[None, :] & near)] = -1.0
         cols = greedy_match(sim.T, 0.0)  # rows = tracks; best pair first
         out = np.full(n, -1, np.int64)
         for j, i in enumerate(cols):
@@ -264,6 +298,8 @@ class Tracker:
         idx = np.flatnonzero(has)
         if len(idx):
             self._kalman([tracks[i] for i in idx], stamp_ns, meas[idx], T)
+        moving = [t.velocity for t in tracks if t.velocity is not None and t.last_ns == stamp_ns]
+        self.scene_velocity = np.median(moving, axis=0) if moving else None
 
     def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T) -> None:
         """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3)."""
