@@ -445,7 +445,8 @@ class FusionService:
             self.pipeline, self.calib_msg = pipe, msg
             self.fused_cache.reset(pipe)
         if self.args.track:
-            self.tracker = new_tracker(self.tracker, calib.camera.K, self.args.track_max_missed)
+            cam = calib.camera
+            self.tracker = new_tracker(self.tracker, cam.K, cam.size, self.args.track_max_missed)
         self.rt.count("calibrations")
         self.rt.log.info("calibration: %dx%d, LiDAR %s", msg.width, msg.height, msg.lidar.name)
 

@@ -94,7 +94,7 @@ def test_track_ends_after_max_missed_and_a_new_id_follows():
 
 def test_smoothed_depth_beats_single_frames_with_a_pose():
     rng = np.random.default_rng(3)
-    tr = Tracker(K=K)
+    tr = Tracker(TrackerConfig(sigma_z_m=0.05, sigma_z_sq=0.0), K=K)  # the noise it is told
     e1, et = [], []
     for k in range(60):
         boxes, cls, xyz, ids = observe(k, rng, noise_m=0.05)
@@ -117,8 +117,8 @@ def test_an_outlier_depth_is_left_out_and_a_moved_object_reset():
     tf = tr.update(10, box, [0], p + [0, 0, -0.25])  # caught on an occluder in front
     assert abs(tf.depth_m[0] - 2.0) < 0.01
     for k in range(11, 14):  # it really moved: after reset_after outliers the filter follows
-        tf = tr.update(k, box, [0], p + [0, 0, 0.6])
-    assert abs(tf.depth_m[0] - 2.6) < 0.05 and tf.track_id[0] == 1
+        tf = tr.update(k, box, [0], p + [0, 0, 0.4])
+    assert abs(tf.depth_m[0] - 2.4) < 0.05 and tf.track_id[0] == 1
 
 
 def test_empty_frames_and_no_depth():

@@ -91,7 +91,8 @@ def track_drive(
         f = d.frame
         if pipe is None:
             pipe = DepthPipeline(f.calib)
-            tracker = Tracker(config or TrackerConfig(), K=f.calib.camera.K)
+            cam = f.calib.camera
+            tracker = Tracker(config or TrackerConfig(image_size=cam.size), K=cam.K)
         dets, ids = detector(f, d.k)
         fused = pipe.fuse(f.depth_raw, f.depth_scale, f.scan)
         est = pipe.estimate(fused, dets)

@@ -386,10 +386,12 @@ def valid_xyz(est) -> np.ndarray:
     return np.where(np.asarray(est.valid, bool)[:, None], est.xyz_m, np.nan)
 
 
-def new_tracker(old: Tracker | None, K, max_missed_s: float = 1.0) -> Tracker:
-    """A tracker for a camera of intrinsics ``K`` (3, 3); after ``old`` (a calibration that
-    changed), its ids go on where ``old``'s stopped, so that no id is given twice."""
-    cfg = TrackerConfig(max_missed_s=float(max_missed_s))
+def new_tracker(old: Tracker | None, K, image_size=None, max_missed_s: float = 1.0) -> Tracker:
+    """A tracker for a camera of intrinsics ``K`` (3, 3) and ``image_size`` (width, height);
+    after ``old`` (a calibration that changed), its ids go on where ``old``'s stopped, so that
+    no id is given twice."""
+    size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+    cfg = TrackerConfig(max_missed_s=float(max_missed_s), image_size=size)
     t = Tracker(cfg, K=np.asarray(K, np.float64))
     if old is not None:
         t.next_id = old.next_id
