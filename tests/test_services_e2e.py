@@ -17,10 +17,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from harness import Collector, Pipeline, wait_for
+from harness import Collector, Pipeline, cli, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode, decode_json
-from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
+from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus, WasteMap
 
 from wastedepth.boxes import box_iou, greedy_match
 
@@ -107,6 +107,40 @@ def test_query_parameters_recompute_and_filter(pipe):
     assert bad.payload is None and "nonsense" in bad.error
     bad = _query(pipe, shrink=1.5)[0]
     assert bad.error and "shrink" in bad.error
+
+
+def test_objects_keep_their_track_ids_and_the_map_has_each_once(pipe, tmp_path):
+    # A still camera on a still scene: every object keeps one id from frame to frame.
+    def tracked():
+        msgs = [m for m in pipe.objects.snapshot() if m.robot == "e2e" and len(m.objects) == 6]
+        return msgs if len(msgs) >= 6 else None
+
+    msgs = wait_for(tracked, 60, "six tracked frames of robot e2e", pipe.logs)
+    ids = [sorted(o.track_id for o in m.objects) for m in msgs[-5:]]
+    assert all(i == ids[0] for i in ids) and None not in ids[0], ids
+    last = msgs[-1].objects[0]
+    assert last.track.frames_seen >= 5 and last.track.ref_frame == "camera"
+    assert abs(last.track.depth_m - last.depth_m) < 0.05
+    one = decode(_query(pipe, track_id=last.track_id)[0].payload, ObjectDepths)
+    assert [o.track_id for o in one.objects] == [last.track_id]
+    rep = pipe.client.get(keys.query_map("e2e"), timeout=3.0)
+    wmap = decode(rep[0].payload, WasteMap)
+    assert wmap.frame == "camera" and len(wmap.entries) == 6, wmap
+    for params, text in [
+        ({"near": "0,0,0", "radius": "1e12"}, "radius"),
+        ({"near": "nan,0,0", "radius": "1"}, "finite"),
+        ({"id": "987654"}, "no map entry"),
+    ]:
+        (bad,) = pipe.client.get(keys.query_map("e2e"), params, timeout=3.0)
+        assert bad.payload is None and text in bad.error, (params, bad.error)
+    out = cli("query", "--connect", pipe.endpoint, "--robot", "e2e", "--map")
+    assert out.returncode == 0 and "map frame camera" in out.stdout, out.stderr
+    geo = tmp_path / "map.geojson"
+    out = cli("map", "--connect", pipe.endpoint, "--robot", "e2e", "export", str(geo))
+    assert out.returncode == 0, out.stderr
+    assert len(json.loads(geo.read_text())["features"]) == 6
+    out = cli("map", "--connect", pipe.endpoint, "--robot", "e2e", "remove", "987654")
+    assert out.returncode == 1 and "no map entry with id 987654" in out.stderr
 
 
 def test_wildcard_query_across_robots(pipe):

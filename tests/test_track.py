@@ -226,6 +226,7 @@ def test_map_endpoint_bad_input_is_one_clear_error_and_export_writes_every_entry
     from wastedepth.schemas.codec import decode_json
     from wastedepth.schemas.messages import WasteMap as WasteMapMsg
     from wastedepth.services.fusion_map import map_answer, remove_answer
+
     from wastedepth.track.export import to_csv, to_geojson
 
     m = WasteMap(frame="world")
