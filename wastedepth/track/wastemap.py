@@ -36,6 +36,11 @@ class MapEntry:
     observations: int
     first_ns: int
     last_ns: int
+    cached: tuple[np.ndarray, np.ndarray] | None = None  # estimate() until a track changes
+
+    def set_track(self, track_id: int, x: np.ndarray, P: np.ndarray) -> None:
+        self.tracks[track_id] = (x, P)
+        self.cached = None
 
     @property
     def class_id(self) -> int:
@@ -43,6 +48,11 @@ class MapEntry:
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(x (3,), P (3, 3)): the information-weighted mean of the tracks' estimates."""
+        if self.cached is not None:
+            return self.cached
+        if len(self.tracks) == 1:
+            self.cached = next(iter(self.tracks.values()))
+            return self.cached
         info = np.zeros((3, 3))
         vec = np.zeros(3)
         for x, P in self.tracks.values():
@@ -50,7 +60,8 @@ class MapEntry:
             info += Pi
             vec += Pi @ x
         P = np.linalg.inv(info)
-        return P @ vec, P
+        self.cached = (P @ vec, P)
+        return self.cached
 
 
 @dataclass(frozen=True)
@@ -77,6 +88,7 @@ class WasteMap:
     gate_chi2: float = 16.3
     floor_m: float = 0.05
     relink_frames: int = 10
+    max_entries: int = 2000  # beyond, the entry seen longest ago is forgotten
     entries: dict[int, MapEntry] = field(default_factory=dict)
     by_track: dict[int, int] = field(default_factory=dict)
     next_id: int = 1
@@ -104,13 +116,15 @@ class WasteMap:
                 if better is not None:
                     self._merge(e, better)
                     e = better
-            e.tracks[tid] = (x, P)
+            e.set_track(tid, x, P)
             e.class_votes[cls] = e.class_votes.get(cls, 0) + 1
             e.observations += 1
             e.last_ns = max(e.last_ns, stamp_ns)
             here.add(e.map_id)
 
     def _new(self, stamp_ns: int, cls: int) -> MapEntry:
+        if len(self.entries) >= self.max_entries:
+            self.remove(min(self.entries.values(), key=lambda e: e.last_ns).map_id)
         e = MapEntry(self.next_id, {}, {}, 0, stamp_ns, stamp_ns)
         self.entries[e.map_id] = e
         self.next_id += 1
@@ -126,6 +140,9 @@ class WasteMap:
                 continue
             ex, eP = e.estimate()
             y = x - ex
+            # |y|^2 <= chi2 * trace(S) bounds y' S^-1 y <= chi2: beyond it, no solve needed.
+            if float(y @ y) > self.gate_chi2 * (np.trace(P + eP) + 3 * self.floor_m**2):
+                continue
             d = float(y @ np.linalg.solve(P + eP + floor, y))
             if d <= best_d:
                 best, best_d = e, d
@@ -134,6 +151,7 @@ class WasteMap:
     def _merge(self, src: MapEntry, dst: MapEntry) -> None:
         """Fold ``src`` into ``dst`` and drop ``src``."""
         dst.tracks.update(src.tracks)
+        dst.cached = None
         for c, n in src.class_votes.items():
             dst.class_votes[c] = dst.class_votes.get(c, 0) + n
         dst.observations += src.observations
