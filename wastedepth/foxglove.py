@@ -180,10 +180,14 @@ def compressed_image(frame: CameraFrame, jpeg_quality: int = 80) -> dict | None:
     }
 
 
-def depth_label(class_name: str, score: float, depth_m: float | None) -> str:
-    """The text shown by a box: ``bottle 0.87 2.41 m`` (``no depth`` when there is none)."""
+def depth_label(
+    class_name: str, score: float, depth_m: float | None, track_id: int | None = None
+) -> str:
+    """The text shown by a box: ``bottle #17 0.87 2.41 m`` (``#17``: its track id, when it has
+    one; ``no depth`` when there is none)."""
     depth = "no depth" if depth_m is None else f"{depth_m:.2f} m"
-    return f"{class_name} {score:.2f} {depth}"
+    track = "" if track_id is None else f" #{track_id}"
+    return f"{class_name}{track} {score:.2f} {depth}"
 
 
 def image_annotations(msg: ObjectDepths) -> dict:
@@ -209,7 +213,7 @@ def image_annotations(msg: ObjectDepths) -> dict:
             {
                 "timestamp": ts,
                 "position": {"x": x1, "y": max(y1 - 4.0, 12.0)},
-                "text": depth_label(o.class_name, o.score, o.depth_m),
+                "text": depth_label(o.class_name, o.score, o.depth_m, o.track_id),
                 "font_size": 12.0,
                 "text_color": _rgba((1.0, 1.0, 1.0, 1.0)),
                 "background_color": _rgba((0.0, 0.0, 0.0, 0.6)),
