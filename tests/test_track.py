@@ -287,3 +287,11 @@ def test_tracks_on_a_simulated_drive_keep_their_ids_through_a_short_occlusion():
     assert mot_summary(log)["switches"] == 0
     m = map_summary(log, world_centres(scene, frames))
     assert m["duplicates"] == 0 and m["missing"] == 0 and m["median_error_m"] < 0.1, m
+
+
+def test_map_keeps_at_most_max_entries_forgetting_the_one_seen_longest_ago():
+    m = WasteMap(max_entries=3)
+    P = np.eye(3) * 0.01**2
+    for k in range(5):
+        m.update(k, [k + 1], [0], [[float(k), 0.0, 2.0]], [P], [1])
+    assert sorted(m.entries) == [3, 4, 5] and sorted(m.by_track) == [3, 4, 5]
