@@ -241,6 +241,17 @@ class Tracker:
         cfg = self.config
         pred, tcam = self._predict(stamp_ns, T)
         iou = box_iou(b, pred)
+        # A box of a few pixels (a far sliver) loses all overlap to a pixel of jitter: a centre
+        # within 8 px (or half the predicted box's diagonal) counts as the least overlap.
+        dc = (
+            np.linalg.norm(
+                (b[:, None, :2] + b[:, None, 2:]) - (pred[None, :, :2] + pred[None, :, 2:]), axis=2
+            )
+            / 2
+        )
+        diag = np.linalg.norm(pred[:, 2:] - pred[:, :2], axis=1)
+        close = dc <= np.maximum(8.0, 0.5 * diag)[None, :]
+        iou = np.where(close, np.maximum(iou, cfg.min_iou), iou)
         tc = np.array([t.class_id for t in self.tracks])
         sim = iou - cfg.class_penalty * (c[:, None] != tc[None, :])
         world = np.array([t.world for t in self.tracks]) & (T is not None)
