@@ -74,53 +74,108 @@ class DriveLog:
         return a
 
 
-def track_drive(
-    frames,
-    detector: SimDetector | None = None,
-    config: TrackerConfig | None = None,
-    use_pose: bool = True,
-) -> DriveLog:
-    """Run the pipeline and a :class:`Tracker` over a drive's :class:`DriveFrame` s."""
-    import time
+@dataclass(frozen=True, eq=False)
+class FrameInput:
+    """What the tracker is given for one frame of a drive, and the truth to score it: the
+    detections' boxes (N, 4), classes (N,), estimated camera-frame positions (N, 3) (NaN: no
+    depth) and single-frame depths (N,), their object ids (N,), the pose, and the truth
+    (object id -> (depth m, (3,) world-frame centre)). Picklable: a drive is rendered once."""
 
+    k: int
+    stamp_ns: int
+    boxes: np.ndarray
+    class_ids: np.ndarray
+    xyz_cam: np.ndarray
+    depth_m: np.ndarray
+    ids: np.ndarray
+    T_world_cam: np.ndarray
+    truth: dict
+    K: np.ndarray
+    image_size: tuple[int, int]
+
+
+def drive_inputs(frames, detector=None) -> list[FrameInput]:
+    """The pipeline run over a drive's :class:`DriveFrame` s: detections (``detector(frame, k)
+    -> (Detections, ids)``, default :class:`SimDetector`) and their estimated depths."""
     detector = detector or SimDetector()
-    log = DriveLog(waste_map=WasteMap(frame="world" if use_pose else "camera"))
-    pipe = tracker = None
+    out, pipe = [], None
     for d in frames:
         d: DriveFrame
         f = d.frame
-        if pipe is None:
-            pipe = DepthPipeline(f.calib)
-            cam = f.calib.camera
-            tracker = Tracker(config or TrackerConfig(image_size=cam.size), K=cam.K)
+        pipe = pipe or DepthPipeline(f.calib)
         dets, ids = detector(f, d.k)
-        fused = pipe.fuse(f.depth_raw, f.depth_scale, f.scan)
-        est = pipe.estimate(fused, dets)
-        xyz = np.where(np.asarray(est.valid)[:, None], est.xyz_m, np.nan)
+        est = pipe.estimate(pipe.fuse(f.depth_raw, f.depth_scale, f.scan), dets)
+        valid = np.asarray(est.valid, bool)
+        T = d.T_world_cam
+        truth = {
+            t.id: (t.depth_m, T[:3, :3] @ np.asarray(t.center_cam) + T[:3, 3]) for t in f.truth
+        }
+        out.append(
+            FrameInput(
+                d.k,
+                d.stamp_ns,
+                dets.xyxy.astype(np.float64),
+                dets.class_id.astype(np.int64),
+                np.where(valid[:, None], est.xyz_m, np.nan),
+                np.where(valid, est.depth_m, np.nan),
+                np.asarray(ids, np.int64),
+                T,
+                truth,
+                f.calib.camera.K,
+                f.calib.camera.size,
+            )
+        )
+    return out
+
+
+def track_drive(
+    frames,
+    detector=None,
+    config: TrackerConfig | None = None,
+    use_pose: bool = True,
+) -> DriveLog:
+    """Run the pipeline and a :class:`Tracker` over a drive's :class:`DriveFrame` s (or its
+    :class:`FrameInput` s, already estimated)."""
+    frames = list(frames)
+    if frames and not isinstance(frames[0], FrameInput):
+        frames = drive_inputs(frames, detector)
+    return track_inputs(frames, config, use_pose)
+
+
+def track_inputs(
+    inputs: list[FrameInput], config: TrackerConfig | None = None, use_pose: bool = True
+) -> DriveLog:
+    """A :class:`Tracker` and a map over a drive's :class:`FrameInput` s."""
+    import time
+
+    log = DriveLog(waste_map=WasteMap(frame="world" if use_pose else "camera"))
+    tracker = None
+    for d in inputs:
+        if tracker is None:
+            tracker = Tracker(config or TrackerConfig(image_size=d.image_size), K=d.K)
         t0 = time.perf_counter()
         tf = tracker.update(
-            d.stamp_ns, dets.xyxy, dets.class_id, xyz, d.T_world_cam if use_pose else None
+            d.stamp_ns, d.boxes, d.class_ids, d.xyz_cam, d.T_world_cam if use_pose else None
         )
         log.track_ms.append((time.perf_counter() - t0) * 1e3)
         log.waste_map.update(
-            d.stamp_ns, tf.track_id, dets.class_id, tf.xyz_ref, tf.cov_ref, tf.frames_seen
+            d.stamp_ns, tf.track_id, d.class_ids, tf.xyz_ref, tf.cov_ref, tf.frames_seen
         )
-        truth = {t.id: t for t in f.truth}
-        for i, g in enumerate(ids):
+        for i, g in enumerate(d.ids):
             log.rows.append(
                 (
                     d.k,
                     int(g),
                     int(tf.track_id[i]),
-                    truth[int(g)].depth_m,
-                    float(est.depth_m[i]) if est.valid[i] else np.nan,
+                    d.truth[int(g)][0],
+                    float(d.depth_m[i]),
                     float(tf.depth_m[i]),
                     float(tf.sigma_m[i]),
                     tf.xyz_ref[i],
-                    int(dets.class_id[i]),
+                    int(d.class_ids[i]),
                 )
             )
-        log.frames.append((d.k, [t.id for t in f.truth], ids, tf.track_id))
+        log.frames.append((d.k, list(d.truth), d.ids, tf.track_id))
     return log
 
 
@@ -198,10 +253,24 @@ def map_summary(log: DriveLog, centres: dict[int, np.ndarray], min_detected: int
     }
 
 
-def measure(seeds=(3, 4, 5), n_frames: int = 90, width: int = 640) -> None:
-    """Print tracking (motmetrics), depth and map numbers over drives of ``seeds``."""
+def world_centres_of(inputs: list[FrameInput]) -> dict[int, np.ndarray]:
+    """Object id -> (3,) world-frame centre, from the inputs' truth."""
+    out: dict[int, np.ndarray] = {}
+    for d in inputs:
+        for g, (_, c) in d.truth.items():
+            out.setdefault(g, c)
+    return out
+
+
+def measure(seeds=(3, 4, 5), n_frames: int = 90, width: int = 640, cache=None) -> None:
+    """Print tracking (motmetrics), depth and map numbers over drives of ``seeds``; ``cache``
+    (a folder) keeps each drive's :class:`FrameInput` s, so that a change of the tracker is
+    measured again without rendering."""
+    import pickle
+    from pathlib import Path
+
     from wastedepth.calib import Calibration, CameraIntrinsics
-    from wastedepth.eval.drive import drive, drive_poses, waste_field, world_centres
+    from wastedepth.eval.drive import drive, drive_poses, waste_field
     from wastedepth.simulate import SimRig
 
     s = width / 640
@@ -213,10 +282,17 @@ def measure(seeds=(3, 4, 5), n_frames: int = 90, width: int = 640) -> None:
     rig = SimRig.default(calib=Calibration(cam, SimRig.lidar_mount()))
     for seed in seeds:
         scene = waste_field(seed)
-        frames = list(drive(scene, drive_poses(scene, n_frames), rig))
-        centres = world_centres(scene, frames)
+        path = None if cache is None else Path(cache) / f"drive_{seed}_{n_frames}_{width}.pkl"
+        if path is not None and path.exists():
+            inputs = pickle.loads(path.read_bytes())
+        else:
+            frames = drive(scene, drive_poses(scene, n_frames), rig)
+            inputs = drive_inputs(frames, SimDetector(seed=seed))
+            if path is not None:
+                path.write_bytes(pickle.dumps(inputs))
+        centres = world_centres_of(inputs)
         for use_pose in (True, False):
-            log = track_drive(frames, SimDetector(seed=seed), use_pose=use_pose)
+            log = track_inputs(inputs, use_pose=use_pose)
             mot = mot_summary(log)
             dep = depth_p95(log)
             ms = np.asarray(log.track_ms)

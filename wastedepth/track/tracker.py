@@ -43,8 +43,10 @@ class TrackerConfig:
         gate_m, gate_frac: a pair's 3D distance must be within ``gate_m + gate_frac * depth``.
         class_penalty: subtracted from the similarity of a pair of different classes (a
             detector's class may flip between frames; the object stays the same).
+        occluded_gate: the gate's factor for a measured depth nearer than the track's (an
+            occluder's depth caught in the box).
         max_missed_s: a track unseen for longer ends, while it should be seen (with a pose and
-            K: while its position projects into the image, in front of the camera).
+            K: while its position projects into the image, a box's size from the border).
         max_lost_s: with a pose, a track whose position is out of the view ends after this
             long unseen (the robot turned away; it keeps its id when it turns back).
         image_size: (width, height) px for that test (None: every track is "in view").
@@ -60,7 +62,8 @@ class TrackerConfig:
     min_iou: float = 0.1
     gate_m: float = 0.3
     gate_frac: float = 0.15
-    class_penalty: float = 0.2
+    class_penalty: float = 0.5
+    occluded_gate: float = 3.0
     max_missed_s: float = 1.0
     max_lost_s: float = 30.0
     image_size: tuple[int, int] | None = None
@@ -197,7 +200,11 @@ class Tracker:
         if c[2] > 0.05:
             u = self.K[0, 0] * c[0] / c[2] + self.K[0, 2]
             v = self.K[1, 1] * c[1] / c[2] + self.K[1, 2]
-            if 0 <= u < w and 0 <= v < h:
+            # Wholly inside, its box's size away from the border (a box cut by the border
+            # may be too small a part of it for the detector).
+            scale = t.box_z / c[2] if np.isfinite(t.box_z) and t.box_z > 0 else 1.0
+            m = float(np.max(t.box[2:] - t.box[:2])) * scale
+            if m <= u < w - m and m <= v < h - m:
                 return True  # it should have been seen: gone (picked up, or never there)
         return unseen > cfg.max_lost_s
 
@@ -262,6 +269,10 @@ class Tracker:
         d = np.where(world[None, :], d3, np.abs(meas[:, 2][:, None] - bz[None, :]))
         gate = cfg.gate_m + cfg.gate_frac * np.abs(meas[:, 2])[:, None]
         near = d <= 0.5 * gate
+        # A depth nearer than the track's may be an occluder's (the box's pixels are a nearer
+        # object's): such a pair keeps a wider gate; the filter leaves that depth out.
+        tz = np.where(world, tcam[:, 2], bz)
+        gate = np.where(meas[:, 2][:, None] < tz[None, :], cfg.occluded_gate * gate, gate)
         # A world track close in 3D needs no overlap (a box cut by the image border moves).
         sim = np.where(world[None, :] & near, sim + 0.5 * (1 - d / gate), sim)
         sim[d > gate] = -1.0  # NaN compares False: no depth, no depth gate
