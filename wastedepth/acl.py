@@ -10,12 +10,14 @@ router forwards to it. Per role:
 - **robot** ``R`` (ingest, fusion and the router on the robot): publishes its camera frames and
   RGB, LiDAR scans, calibration, objects, statuses, liveliness tokens and simulator truth under
   ``wastedepth/R/``; receives its own frames, scans, calibration and every detector's
-  detections for ``R`` (fusion); serves ``query/objects`` and ``camera/calibration``.
+  detections for ``R`` (fusion); serves ``query/objects``, ``query/map``, ``map/remove`` and
+  ``camera/calibration``; only it may ask its own ``map/remove`` (its picker).
 - **detector** ``D``: receives ``camera/rgb`` of any robot; publishes only
   ``wastedepth/*/detections/D`` (its own detector id), and its status and liveliness token as
   instance ``detector-D`` (the detector service's default instance name).
-- **client**: queries ``query/objects`` and receives objects, statuses and liveliness (what
-  ``wastedepth query`` and ``wastedepth status`` need) of any robot; publishes nothing.
+- **client**: queries ``query/objects`` and ``query/map`` and receives objects, statuses and
+  liveliness (what ``wastedepth query`` and ``wastedepth status`` need) of any robot; publishes
+  nothing.
 
 Every node is a Zenoh *client* of the router (:mod:`wastedepth.secure`), so all its traffic
 crosses the router and meets these rules. A declared publisher sends only when it knows of a
@@ -72,7 +74,12 @@ def robot_rules(robot: str) -> list[dict]:
         keys.lidar_scan(r),
         keys.detections(r, ANY),
     ]
-    served = [keys.query_objects(r), keys.camera_calibration(r)]
+    served = [
+        keys.query_objects(r),
+        keys.query_map(r),
+        keys.map_remove(r),
+        keys.camera_calibration(r),
+    ]
     # whoever subscribes to what it publishes, on any robot chunk (see the module docstring)
     interest = [k.replace(f"{keys.ROOT}/{r}/", f"{keys.ROOT}/{ANY}/", 1) for k in published]
     p = f"robot:{r}:"
@@ -86,10 +93,16 @@ def robot_rules(robot: str) -> list[dict]:
             p + "queried",
             ["query"],
             OUT,
-            [keys.query_objects(ANY), keys.camera_calibration(r)],
+            [
+                keys.query_objects(ANY),
+                keys.query_map(ANY),
+                keys.map_remove(r),
+                keys.camera_calibration(r),
+            ],
         ),
-        _rule(p + "ask", ["query"], IN, [keys.camera_calibration(r)]),
-        _rule(p + "answered", ["reply"], OUT, [keys.camera_calibration(r)]),
+        # The robot's own picker (its certificate) removes what it picked up: no other role.
+        _rule(p + "ask", ["query"], IN, [keys.camera_calibration(r), keys.map_remove(r)]),
+        _rule(p + "answered", ["reply"], OUT, [keys.camera_calibration(r), keys.map_remove(r)]),
         _rule(p + "interest", ["declare_subscriber"], OUT, interest),
     ]
 
@@ -122,8 +135,13 @@ def client_rules() -> list[dict]:
     watched = [keys.objects(ANY), keys.status(ANY, ANY)]
     p = "client:"
     return [
-        _rule(p + "ask", ["query"], IN, [keys.query_objects(ANY)]),
-        _rule(p + "answered", ["reply"], OUT, [keys.query_objects(ANY), keys.alive(ANY, ANY)]),
+        _rule(p + "ask", ["query"], IN, [keys.query_objects(ANY), keys.query_map(ANY)]),
+        _rule(
+            p + "answered",
+            ["reply"],
+            OUT,
+            [keys.query_objects(ANY), keys.query_map(ANY), keys.alive(ANY, ANY)],
+        ),
         _rule(p + "subscribe", ["declare_subscriber"], IN, watched),
         _rule(p + "receive", ["put", "delete"], OUT, watched),
         _rule(
