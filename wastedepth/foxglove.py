@@ -269,3 +269,22 @@ def frame_transform(calib: CameraCalibration, lidar_frame: str = LIDAR_FRAME) ->
         "translation": dict(zip("xyz", (float(v) for v in T[:3, 3]), strict=True)),
         "rotation": quaternion(T[:3, :3]),
     }
+
+
+def view_message(key: str, msg, jpeg_quality: int = 80) -> tuple[str, str, dict] | None:
+    """``(channel name, Foxglove schema name, message)`` of wire message ``msg`` received on
+    ``key``, or None when it has no view: the one mapping of the recorded ``--view`` channels
+    and the live server (``wastedepth view``). ValueError for RGB that does not decode."""
+    from wastedepth.schemas import keys
+
+    robot = keys.robot_of(key)
+    if isinstance(msg, CameraFrame) and key == keys.camera_rgb(robot):
+        out = compressed_image(msg, jpeg_quality)
+        return None if out is None else ("camera", COMPRESSED_IMAGE, out)
+    if isinstance(msg, LidarScan):
+        return "lidar", POINT_CLOUD, point_cloud(msg)
+    if isinstance(msg, CameraCalibration):
+        return "tf", FRAME_TRANSFORM, frame_transform(msg)
+    if isinstance(msg, ObjectDepths) and not msg.stale:
+        return "annotations", IMAGE_ANNOTATIONS, image_annotations(msg)
+    return None

@@ -50,7 +50,6 @@ from wastedepth.recording import (
 )
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import RejectedMessage, decode_any
-from wastedepth.schemas.messages import CameraCalibration, CameraFrame, LidarScan, ObjectDepths
 
 PROFILE = "wastedepth"
 # Chunk compressions (``zstd`` smallest; ``lz4`` cheapest in CPU; ``none``).
@@ -169,25 +168,13 @@ class RecordingWriter:
     def _write_view(self, key: str, msg, received_ns: int) -> None:
         robot = keys.robot_of(key)
         try:
-            if isinstance(msg, CameraFrame) and key == keys.camera_rgb(robot):
-                out = foxglove.compressed_image(msg, self.jpeg_quality)
-                name, schema = "camera", foxglove.COMPRESSED_IMAGE
-            elif isinstance(msg, LidarScan):
-                out = foxglove.point_cloud(msg)
-                name, schema = "lidar", foxglove.POINT_CLOUD
-            elif isinstance(msg, CameraCalibration):
-                out = foxglove.frame_transform(msg)
-                name, schema = "tf", foxglove.FRAME_TRANSFORM
-            elif isinstance(msg, ObjectDepths) and not msg.stale:
-                out = foxglove.image_annotations(msg)
-                name, schema = "annotations", foxglove.IMAGE_ANNOTATIONS
-            else:
-                return
+            view = foxglove.view_message(key, msg, self.jpeg_quality)
         except ValueError:  # a frame whose RGB does not decode or encode: no picture of it
             self.stats.view_errors += 1
             return
-        if out is None:
+        if view is None:
             return
+        name, schema, out = view
         topic = view_topic(robot, name)
         cid = self._channel(topic, schema, VIEW_ENCODING, lambda: foxglove.schema_text(schema))
         self._add(cid, received_ns, json.dumps(out).encode(), msg.stamp_ns)
