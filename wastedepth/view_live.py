@@ -1,0 +1,102 @@
+"""The live view: wire messages logged to a Foxglove WebSocket server (``wastedepth view``).
+
+The channels are the recorded ``--view`` ones (:func:`wastedepth.foxglove.view_message`, one
+mapping for both): ``wastedepth/<robot>/view/camera`` (``foxglove.CompressedImage``),
+``.../annotations`` (``foxglove.ImageAnnotations``: each box with its class, track id and
+depth), ``.../lidar`` (``foxglove.PointCloud``), ``.../tf`` (``foxglove.FrameTransform`` camera
+<- LiDAR), JSON-encoded with the JSON Schemas of :mod:`wastedepth.foxglove`; and
+``.../status`` (``foxglove.Log``, the services' statuses). Only this module imports
+foxglove-sdk (the ``view`` extra).
+
+The viewer is one more subscriber: messages arrive through a latest-wins slot
+(:class:`~wastedepth.transport.LatestSlot`), so a viewer that falls behind drops frames
+(counted: ``overwritten``) and never slows fusion; the SDK in turn queues per browser and
+drops for a slow one.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+from wastedepth import foxglove as views
+from wastedepth.recording import view_topic
+from wastedepth.schemas import keys
+from wastedepth.schemas.messages import ServiceStatus
+
+LOG = "foxglove.Log"
+# foxglove.LogLevel: INFO, WARNING.
+INFO, WARNING = 2, 3
+_LOG_SCHEMA = {
+    "title": LOG,
+    "type": "object",
+    "properties": {
+        "timestamp": views.SCHEMAS[views.COMPRESSED_IMAGE]["properties"]["timestamp"],
+        "level": {"type": "integer"},
+        "message": {"type": "string"},
+        "name": {"type": "string"},
+        "file": {"type": "string"},
+        "line": {"type": "integer"},
+    },
+}
+
+
+def status_log(msg: ServiceStatus) -> dict:
+    """A ``foxglove.Log`` line of one service status: state, rates, rejections."""
+    rates = " ".join(f"{k}={v:.1f}/s" for k, v in sorted(msg.rates_hz.items()))
+    rejected = sum(msg.rejected.values())
+    dropped = sum(msg.dropped.values())
+    return {
+        "timestamp": views.timestamp(msg.stamp_ns),
+        "level": WARNING if rejected or dropped else INFO,
+        "message": f"{msg.state} {rates} dropped={dropped} rejected={rejected}".strip(),
+        "name": f"{msg.robot}/{msg.instance}",
+        "file": "",
+        "line": 0,
+    }
+
+
+class LiveView:
+    """Channels created as their first message comes; ``log(key, msg)`` from one thread."""
+
+    def __init__(self, context=None, jpeg_quality: int = 80):
+        self.context = context
+        self.jpeg_quality = jpeg_quality
+        self.channels: dict[str, object] = {}
+        self.logged: Counter = Counter()
+        self.errors = 0
+
+    def _channel(self, topic: str, schema: str, data: bytes):
+        import foxglove
+
+        ch = self.channels.get(topic)
+        if ch is None:
+            ch = foxglove.Channel(
+                topic,
+                schema=foxglove.Schema(name=schema, encoding="jsonschema", data=data),
+                message_encoding="json",
+                context=self.context,
+            )
+            self.channels[topic] = ch
+        return ch
+
+    def log(self, key: str, msg) -> str | None:
+        """Log wire message ``msg`` of ``key`` on its view channel; returns the topic or None."""
+        robot = keys.robot_of(key)
+        if isinstance(msg, ServiceStatus):
+            topic, schema, data = view_topic(robot, "status"), LOG, json.dumps(_LOG_SCHEMA)
+            out = status_log(msg)
+        else:
+            try:
+                view = views.view_message(key, msg, self.jpeg_quality)
+            except ValueError:
+                self.errors += 1
+                return None
+            if view is None:
+                return None
+            name, schema, out = view
+            topic, data = view_topic(robot, name), views.schema_text(schema).decode()
+        ch = self._channel(topic, schema, data.encode() if isinstance(data, str) else data)
+        ch.log(json.dumps(out), log_time=int(msg.stamp_ns))
+        self.logged[topic] += 1
+        return topic
