@@ -112,3 +112,59 @@ def test_a_foxglove_client_sees_the_channels_and_decodes_the_live_messages():
     pts = np.frombuffer(base64.b64decode(cloud["data"]), "<f4").reshape(-1, 4)
     assert np.allclose(pts[:, :3], [[1, 0, 0], [2, 1, 0.5]])
     assert got[v + "tf"]["child_frame_id"] == "lidar"
+
+
+def test_serve_view_relays_what_zenoh_delivers_and_bad_flags_exit_2():
+    """``serve_view`` (what ``wastedepth view`` and ``up --view`` run) on a router's session
+    logs the robot's messages that a publisher sends over real Zenoh to a real client."""
+    import re
+    import threading
+
+    from harness import cli, free_port
+
+    from wastedepth.transport import Transport, make_config, open_router
+    from wastedepth.view_live import serve_view
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([endpoint])
+    pub = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
+    stop, said = threading.Event(), []
+    th = threading.Thread(
+        target=serve_view, args=(router, ROBOT, "127.0.0.1", 0, stop, said.append)
+    )
+    th.start()
+    try:
+        msgs = _messages()
+        pubs = {key: pub.publisher(key) for key, _ in msgs}
+
+        async def client():
+            while not said:
+                await asyncio.sleep(0.05)
+            port = int(re.search(r":(\d+) ", said[0]).group(1))
+            async with websockets.connect(
+                f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]
+            ) as ws:
+                for _ in range(200):
+                    for key, msg in msgs:
+                        pubs[key].put(msg)
+                    try:
+                        m = await asyncio.wait_for(ws.recv(), 0.2)
+                    except TimeoutError:
+                        continue
+                    if isinstance(m, str) and json.loads(m)["op"] == "advertise":
+                        topics = {c["topic"] for c in json.loads(m)["channels"]}
+                        if f"wastedepth/{ROBOT}/view/annotations" in topics:
+                            return topics
+                raise AssertionError("no annotations channel advertised")
+
+        topics = asyncio.run(asyncio.wait_for(client(), 60))
+        assert f"wastedepth/{ROBOT}/view/annotations" in topics
+    finally:
+        stop.set()
+        th.join(10)
+        pub.close()
+        router.close()
+    out = cli("view", "--port", "70000")
+    assert out.returncode == 2 and "--port" in out.stderr
+    out = cli("up", "--secure", "certs", "--view", "--view-host", "0.0.0.0")
+    assert out.returncode == 2 and "--view-beyond-loopback" in out.stderr

@@ -100,3 +100,45 @@ class LiveView:
         ch.log(json.dumps(out), log_time=int(msg.stamp_ns))
         self.logged[topic] += 1
         return topic
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) names only this machine."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def serve_view(transport, robot: str, host: str, port: int, stop, say=print) -> dict[str, int]:
+    """Serve the live view of ``robot`` (``*``: all) from ``transport``'s subscriptions on a
+    foxglove-sdk server at ``host:port`` until ``stop`` (a threading.Event) is set; returns
+    the counts (logged, dropped: superseded before the viewer took them, bad)."""
+    import foxglove
+
+    from wastedepth.schemas.codec import RejectedMessage, decode_any
+    from wastedepth.transport import LatestSlot
+
+    server = foxglove.start_server(host=host, port=port, name="wastedepth")
+    say(f"viewer on ws://{host}:{server.port} (the Foxglove app: open a WebSocket connection)")
+    live = LiveView()
+    slot = LatestSlot(max_keys=256)
+    try:
+        transport.subscribe_latest(keys.everything(robot), None, None, slot)
+        while not stop.is_set():
+            item = slot.take(timeout=0.2)
+            if item is None:
+                continue
+            try:
+                msg = decode_any(item.value)
+            except RejectedMessage:
+                live.errors += 1
+                continue
+            live.log(item.key, msg)
+    finally:
+        server.stop()
+    return {"logged": sum(live.logged.values()), "dropped": slot.overwritten, "bad": live.errors}

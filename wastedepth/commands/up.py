@@ -54,6 +54,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--robot", default="r1", help="robot name (default r1)")
     parser.add_argument(
+        "--view",
+        action="store_true",
+        help="also serve the live view for the Foxglove app (wastedepth view) on "
+        "ws://--view-host:--view-port",
+    )
+    parser.add_argument("--view-host", default="127.0.0.1", help="(default loopback)")
+    parser.add_argument("--view-port", type=int, default=8765, help="(default 8765)")
+    parser.add_argument(
+        "--view-beyond-loopback",
+        action="store_true",
+        help="under --secure, let --view-host be other than loopback (the viewer's WebSocket "
+        "is not behind the mutual TLS)",
+    )
+    parser.add_argument(
         "--robots",
         type=int,
         default=1,
@@ -369,9 +383,35 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     return endpoint, router, secured
 
 
+def check_view(args: argparse.Namespace) -> None:
+    """``--view``'s flags, before anything starts: foxglove-sdk installed, a port, and under
+    ``--secure`` a loopback host unless ``--view-beyond-loopback`` says otherwise."""
+    from wastedepth.errors import ConfigError
+    from wastedepth.view_live import is_loopback
+
+    if not args.view:
+        return
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        raise ConfigError("--view needs foxglove-sdk: pip install 'wastedepth[view]'") from None
+    if not 0 < args.view_port < 65536:
+        raise ConfigError(f"--view-port: expected 1-65535, got {args.view_port}")
+    if (
+        args.secure is not None
+        and not is_loopback(args.view_host)
+        and not args.view_beyond_loopback
+    ):
+        raise ConfigError(
+            f"--view-host {args.view_host}: under --secure the viewer binds loopback only (its "
+            "WebSocket has no TLS); add --view-beyond-loopback to bind it anyway"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.transport import DEFAULT_ROUTER
 
+    check_view(args)
     specs = graph(args)
     router_cfg: list[str] = []
     if args.secure is not None:
@@ -460,6 +500,16 @@ class _Up:
                 shared = SHARED_ROBOT
                 client.subscribe(keys.status(shared), ServiceStatus, view.on_status, rejects)
                 client.on_alive(keys.alive(shared), view.on_alive)
+            if self.args.view:
+                from wastedepth.view_live import serve_view
+
+                a = self.args
+                threading.Thread(
+                    target=serve_view,
+                    args=(client, robot, a.view_host, a.view_port, self.stop, self.say),
+                    name="view",
+                    daemon=True,
+                ).start()
             code = self.watch(view)
         finally:
             codes = self.sup.stop()

@@ -11,8 +11,7 @@ SDK's to accept). It subscribes like any client: a slow viewer drops frames, fus
 from __future__ import annotations
 
 import argparse
-import sys
-import time
+import threading
 
 NAME = "view"
 HELP = "live view of a robot in the Foxglove app (WebSocket server, loopback by default)"
@@ -37,48 +36,34 @@ def run(args: argparse.Namespace) -> int:
     from wastedepth.commands.query import default_connect, open_client
     from wastedepth.errors import ConfigError
     from wastedepth.schemas import keys
-    from wastedepth.schemas.codec import RejectedMessage, decode_any
-    from wastedepth.transport import LatestSlot
-    from wastedepth.view_live import LiveView
+    from wastedepth.view_live import serve_view
 
     try:
-        import foxglove
+        import foxglove  # noqa: F401
     except ImportError:
         raise ConfigError(
             "wastedepth view needs foxglove-sdk: pip install 'wastedepth[view]'"
         ) from None
-    if not 0 < args.port < 65536:
-        raise ConfigError(f"--port: expected 1-65535, got {args.port}")
+    if not 0 <= args.port < 65536:
+        raise ConfigError(f"--port: expected 0-65535 (0: any free port), got {args.port}")
     keys.check_name(args.robot, "robot", wildcard=True)
     default_connect(args)
     t = open_client(args)
     if t is None:
         return 1
-    server = foxglove.start_server(host=args.host, port=args.port, name="wastedepth")
-    print(f"viewer on ws://{args.host}:{server.port} (Foxglove: open a WebSocket connection)")
-    sys.stdout.flush()
-    live = LiveView()
-    slot = LatestSlot(max_keys=256)
-    deadline = None if args.duration is None else time.monotonic() + args.duration
+    stop = threading.Event()
+    if args.duration is not None:
+        timer = threading.Timer(args.duration, stop.set)
+        timer.daemon = True
+        timer.start()
     try:
         with t:
-            t.subscribe_latest(keys.everything(args.robot), None, None, slot)
-            while deadline is None or time.monotonic() < deadline:
-                item = slot.take(timeout=0.2)
-                if item is None:
-                    continue
-                try:
-                    msg = decode_any(item.value)
-                except RejectedMessage:
-                    live.errors += 1
-                    continue
-                live.log(item.key, msg)
+            counts = serve_view(t, args.robot, args.host, args.port, stop)
     except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
-    logged = sum(live.logged.values())
+        stop.set()
+        return 130
     print(
-        f"logged {logged} messages, dropped {slot.overwritten} (viewer behind), {live.errors} bad"
+        f"logged {counts['logged']} messages, dropped {counts['dropped']} (viewer behind), "
+        f"{counts['bad']} bad"
     )
     return 0
