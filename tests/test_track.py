@@ -270,7 +270,7 @@ def test_tracks_on_a_simulated_drive_keep_their_ids_through_a_short_occlusion():
     scene = waste_field(5, n_sets=1)
     frames = list(drive(scene, drive_poses(scene, 24, sweep_deg=10.0)))
     detector = SimDetector(seed=5, miss=0.0)
-    hide = next(t.id for t in frames[0].frame.truth if t.n_pixels > 2000)
+    hide = max(frames[0].frame.truth, key=lambda t: t.n_pixels).id  # the best seen
 
     def occluding(frame, k):
         dets, ids = detector(frame, k)
