@@ -45,6 +45,7 @@ class TrackerConfig:
             detector's class may flip between frames; the object stays the same).
         occluded_gate: the gate's factor for a measured depth nearer than the track's (an
             occluder's depth caught in the box).
+        max_shift_px: without a pose, the farthest a frame's common image shift is looked for.
         max_missed_s: a track unseen for longer ends, while it should be seen (with a pose and
             K: while its position projects into the image, a box's size from the border).
         max_lost_s: with a pose, a track whose position is out of the view ends after this
@@ -64,6 +65,7 @@ class TrackerConfig:
     gate_frac: float = 0.15
     class_penalty: float = 0.5
     occluded_gate: float = 3.0
+    max_shift_px: float = 80.0
     max_missed_s: float = 1.0
     max_lost_s: float = 30.0
     image_size: tuple[int, int] | None = None
@@ -240,6 +242,31 @@ class Tracker:
             pred[pose] = np.concatenate([centre - half, centre + half], axis=1)
         return pred, cam
 
+    def _shift_to_scene(self, b, meas, pred, free) -> np.ndarray:
+        """``pred`` with the ``free`` (camera-frame) tracks' boxes moved by the frame's common
+        image shift: the median offset of each detection from its nearest such box of a
+        similar depth, when two or more agree (the camera turned, which no track's own velocity
+        knows on its first frames). Unchanged otherwise."""
+        if free.sum() < 2 or len(b) < 2:
+            return pred
+        cfg = self.config
+        cb = 0.5 * (b[:, :2] + b[:, 2:])
+        cp = 0.5 * (pred[free, :2] + pred[free, 2:])
+        off = cb[:, None, :] - cp[None, :, :]
+        dist = np.linalg.norm(off, axis=2)
+        bz = np.array([t.box_z for t, f in zip(self.tracks, free, strict=True) if f])
+        dz = np.abs(meas[:, 2][:, None] - bz[None, :])
+        gate = cfg.gate_m + cfg.gate_frac * np.abs(meas[:, 2])[:, None]
+        dist = np.where(dz > gate, np.inf, dist)  # NaN depth compares False: kept
+        j = np.argmin(dist, axis=1)
+        ok = dist[np.arange(len(b)), j] <= cfg.max_shift_px
+        if ok.sum() < 2:
+            return pred
+        shift = np.median(off[np.arange(len(b))[ok], j[ok]], axis=0)
+        out = pred.copy()
+        out[free] += np.tile(shift, 2)
+        return out
+
     def _associate(self, stamp_ns: int, b, c, meas, T) -> np.ndarray:
         """(N,) index into ``self.tracks`` per detection, or -1."""
         n, m = len(b), len(self.tracks)
@@ -247,6 +274,8 @@ class Tracker:
             return np.full(n, -1, np.int64)
         cfg = self.config
         pred, tcam = self._predict(stamp_ns, T)
+        world = np.array([t.world for t in self.tracks]) & (T is not None)
+        pred = self._shift_to_scene(b, meas, pred, ~world)
         iou = box_iou(b, pred)
         # A box of a few pixels (a far sliver) loses all overlap to a pixel of jitter: a centre
         # within 8 px (or half the predicted box's diagonal) counts as the least overlap.
@@ -261,7 +290,6 @@ class Tracker:
         iou = np.where(close, np.maximum(iou, cfg.min_iou), iou)
         tc = np.array([t.class_id for t in self.tracks])
         sim = iou - cfg.class_penalty * (c[:, None] != tc[None, :])
-        world = np.array([t.world for t in self.tracks]) & (T is not None)
         # World tracks: the 3D distance (their position is known in this camera); others:
         # the depth only (the camera may move sideways), against the last measured one.
         d3 = np.linalg.norm(meas[:, None, :] - tcam[None, :, :], axis=2)  # NaN: unknown
