@@ -83,6 +83,9 @@ def test_track_ends_after_max_missed_and_a_new_id_follows():
     b, c, x, _ = observe(0, rng)
     first = tr.update(0, b, c, x).track_id
     tr.update(int(0.5e9), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 3)))
+    assert tr.ended == []  # late, but missed in one frame only (a fusion skipping frames)
+    for k in range(3):
+        tr.update(int(0.51e9) + k, np.zeros((0, 4)), np.zeros(0), np.zeros((0, 3)))
     assert {t.track_id for t in tr.ended} == set(first.tolist()) and tr.tracks == []
     again = tr.update(int(0.6e9), b, c, x).track_id
     assert set(again.tolist()).isdisjoint(first.tolist())

@@ -48,6 +48,8 @@ class TrackerConfig:
         max_shift_px: without a pose, the farthest a frame's common image shift is looked for.
         max_missed_s: a track unseen for longer ends, while it should be seen (with a pose and
             K: while its position projects into the image, a box's size from the border).
+        min_missed_frames: ... and missed in more than this many frames (a fusion that skips
+            frames under load does not end its tracks).
         max_lost_s: with a pose, a track whose position is out of the view ends after this
             long unseen (the robot turned away; it keeps its id when it turns back).
         image_size: (width, height) px for that test (None: every track is "in view").
@@ -68,6 +70,7 @@ class TrackerConfig:
     max_shift_px: float = 80.0
     max_missed_s: float = 1.0
     max_lost_s: float = 30.0
+    min_missed_frames: int = 3
     image_size: tuple[int, int] | None = None
     sigma_xy_m: float = 0.01
     sigma_xy_frac: float = 0.005
@@ -97,6 +100,7 @@ class Track:
     stamp_ns: int = 0  # time of the filter's state
     world: bool = False
     last_uv: np.ndarray | None = None  # (2,) where its position projected when last observed
+    last_frame: int = 0  # the tracker's frame count when it was last seen
     velocity: np.ndarray | None = None  # (2,) the box's image motion, px/s (without a pose)
 
     @property
@@ -157,6 +161,7 @@ class Tracker:
     tracks: list[Track] = field(default_factory=list)
     next_id: int = 1
     last_ns: int | None = None
+    frames: int = 0  # updates so far
     ended: list[Track] = field(default_factory=list)  # tracks ended by the last update
     # The median image velocity (2,) px/s of the tracks seen in the last frame: the camera's
     # own turn, lent to tracks with no velocity of their own yet (without a pose).
@@ -177,6 +182,7 @@ class Tracker:
         if self.last_ns is not None and stamp_ns < self.last_ns:
             raise InputError(f"tracker: frame at {stamp_ns} ns is older than the last one")
         T = None if T_world_cam is None else np.asarray(T_world_cam, np.float64)
+        self.frames += 1
         self.ended = [t for t in self.tracks if self._expired(t, stamp_ns, T)]
         if self.ended:
             self.tracks = [t for t in self.tracks if t not in self.ended]
@@ -193,7 +199,8 @@ class Tracker:
         """Whether ``t`` ends: unseen for ``max_missed_s`` while in view, ``max_lost_s`` out."""
         cfg = self.config
         unseen = (stamp_ns - t.last_ns) / 1e9
-        if unseen <= cfg.max_missed_s:
+        # Time and frames both: an overloaded fusion that skips frames does not end tracks.
+        if unseen <= cfg.max_missed_s or self.frames - t.last_frame <= cfg.min_missed_frames:
             return False
         if T is None or not t.world or t.x is None or self.K is None or cfg.image_size is None:
             return True
@@ -339,6 +346,7 @@ class Tracker:
                 t.velocity = v if t.velocity is None else 0.5 * (t.velocity + v)
             t.box = b[i]
             t.last_ns = stamp_ns
+            t.last_frame = self.frames
             t.frames_seen += 1
             if t.world != (T is not None):  # the pose came or went: restart in the new frame
                 t.world, t.x, t.P = T is not None, None, None
