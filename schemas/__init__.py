@@ -31,7 +31,9 @@ from wastedepth.schemas.messages import (
     ObjectDepth,
     ObjectDepths,
     ServiceStatus,
+    TrackState,
     TruthObject,
+    WasteMap,
 )
 
 __all__ = [
@@ -57,6 +59,8 @@ __all__ = [
     "MaskBits",
     "Message",
     "ObjectDepth",
+    "TrackState",
+    "WasteMap",
     "ObjectDepths",
     "ServiceStatus",
     "TruthObject",

@@ -87,11 +87,13 @@ from wastedepth.services.fusion_history import (
     ScanHistory,
     retained_bytes,
 )
+from wastedepth.services.fusion_map import map_answer, remove_answer
 from wastedepth.services.fusion_objects import (
     Latest,
     estimate_detections,
     objects_message,
     stale_copy,
+    track_states,
 )
 from wastedepth.services.fusion_query import (
     BoundedWorker,
@@ -116,6 +118,7 @@ from wastedepth.services.fusion_state import (
 from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
+from wastedepth.track import WasteMap, new_tracker, valid_xyz
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -255,6 +258,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="serve the query endpoint from a process of its own, so that queries never wait "
         "behind fusion's work for Python's lock (default; --no-query-process: in this one)",
     )
+    p.add_argument(
+        "--track",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="give every object a track_id kept while it is seen, with a smoothed depth "
+        "(wastedepth.track; default; positions in the camera frame: no robot pose is read)",
+    )
+    p.add_argument(
+        "--track-max-missed",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="a track unseen for longer than S seconds ends (default 1.0)",
+    )
     add_limit_arguments(p)
 
 
@@ -288,6 +305,10 @@ class FusionService:
         self.candidate_since = 0.0
         self.candidate_changes = 0
         self.pipe_lock = threading.Lock()
+        self.tracker = None  # a wastedepth.track.Tracker, made with the calibration
+        # The tracks' map (camera frame: fusion reads no pose), served on query/map.
+        self.waste_map = WasteMap(frame="camera")
+        self.map_lock = threading.Lock()
         self.latest: Latest | None = None
         self.last_accept = 0.0
         self.fused_cache = FusedCache()
@@ -425,6 +446,9 @@ class FusionService:
         with self.pipe_lock:
             self.pipeline, self.calib_msg = pipe, msg
             self.fused_cache.reset(pipe)
+        if self.args.track:
+            cam = calib.camera
+            self.tracker = new_tracker(self.tracker, cam.K, cam.size, self.args.track_max_missed)
         self.rt.count("calibrations")
         self.rt.log.info("calibration: %dx%d, LiDAR %s", msg.width, msg.height, msg.lidar.name)
 
@@ -619,6 +643,7 @@ class FusionService:
         )
         if len(ids) < det.boxes.shape[0]:
             self.rt.count("boxes_capped", det.boxes.shape[0] - len(ids))
+        tracks = self.track(entry, est, dets)
         t2 = time.perf_counter()
         times = (recv_ns, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
         msg = objects_message(
@@ -632,8 +657,49 @@ class FusionService:
             times=times,
             now_ns=time.time_ns(),
             ids=ids,
+            tracks=tracks,
         )
         self.publish(msg, fused, dets)
+
+    def track(self, entry: FrameEntry, est, dets):
+        """The (track_id, TrackState) of each object of ``entry``, or None (``--no-track``, no
+        calibration yet, or a frame older than the last tracked: counted)."""
+        tracker = self.tracker
+        if tracker is None:
+            return None
+        if tracker.last_ns is not None and entry.stamp_ns < tracker.last_ns:
+            self.rt.count("untracked_out_of_order")
+            return None
+        t0 = time.perf_counter()
+        tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est))
+        out = track_states(tf)
+        names = dict(enumerate(dets.names))
+        with self.map_lock:
+            self.waste_map.update(
+                entry.stamp_ns,
+                tf.track_id,
+                dets.class_id,
+                tf.xyz_ref,
+                tf.cov_ref,
+                tf.frames_seen,
+                names,
+            )
+        self.rt.latency("track", (time.perf_counter() - t0) * 1e3)
+        return out
+
+    def on_map_query(self, req) -> list[tuple[str, bytes, str]]:
+        """``query/map``: the waste map, filtered (:mod:`fusion_map`); bad input -> InputError."""
+        with self.map_lock:
+            payload, enc = map_answer(self.robot, self.waste_map, req.params, time.time_ns())
+        self.rt.count("map_queries")
+        return [(keys.query_map(self.robot), payload, enc)]
+
+    def on_map_remove(self, req) -> list[tuple[str, bytes, str]]:
+        """``map/remove?id=N``: forget entry N (picked up); answers the map left."""
+        with self.map_lock:
+            payload, enc = remove_answer(self.robot, self.waste_map, req.params, time.time_ns())
+        self.rt.count("map_removed")
+        return [(keys.map_remove(self.robot), payload, enc)]
 
     def fused_for(self, pipe, entry: FrameEntry, scan) -> tuple:
         """(fused depth, has camera depth) of ``entry`` with ``scan`` ((seq, scan) or None)."""
@@ -844,6 +910,10 @@ def run(args: argparse.Namespace) -> int:
             if args.query_process:  # the process would reach nobody: it listens nowhere
                 rt.log.info("no connect endpoint: the query endpoint is served by this process")
             t.queryable(keys.query_objects(r), svc.on_query)
+        if args.track:
+            # Small answers from a snapshot under a short lock: served by fusion itself.
+            t.queryable(keys.query_map(r), svc.on_map_query)
+            t.queryable(keys.map_remove(r), svc.on_map_remove)
         rt.extra_counters = lambda: {
             **{f"{k}_payloads": v for k, v in t.paths.items()},
             **svc.query_process_counters(),

@@ -180,10 +180,14 @@ def compressed_image(frame: CameraFrame, jpeg_quality: int = 80) -> dict | None:
     }
 
 
-def depth_label(class_name: str, score: float, depth_m: float | None) -> str:
-    """The text shown by a box: ``bottle 0.87 2.41 m`` (``no depth`` when there is none)."""
+def depth_label(
+    class_name: str, score: float, depth_m: float | None, track_id: int | None = None
+) -> str:
+    """The text shown by a box: ``bottle #17 0.87 2.41 m`` (``#17``: its track id, when it has
+    one; ``no depth`` when there is none)."""
     depth = "no depth" if depth_m is None else f"{depth_m:.2f} m"
-    return f"{class_name} {score:.2f} {depth}"
+    track = "" if track_id is None else f" #{track_id}"
+    return f"{class_name}{track} {score:.2f} {depth}"
 
 
 def image_annotations(msg: ObjectDepths) -> dict:
@@ -209,7 +213,7 @@ def image_annotations(msg: ObjectDepths) -> dict:
             {
                 "timestamp": ts,
                 "position": {"x": x1, "y": max(y1 - 4.0, 12.0)},
-                "text": depth_label(o.class_name, o.score, o.depth_m),
+                "text": depth_label(o.class_name, o.score, o.depth_m, o.track_id),
                 "font_size": 12.0,
                 "text_color": _rgba((1.0, 1.0, 1.0, 1.0)),
                 "background_color": _rgba((0.0, 0.0, 0.0, 0.6)),
@@ -265,3 +269,22 @@ def frame_transform(calib: CameraCalibration, lidar_frame: str = LIDAR_FRAME) ->
         "translation": dict(zip("xyz", (float(v) for v in T[:3, 3]), strict=True)),
         "rotation": quaternion(T[:3, :3]),
     }
+
+
+def view_message(key: str, msg, jpeg_quality: int = 80) -> tuple[str, str, dict] | None:
+    """``(channel name, Foxglove schema name, message)`` of wire message ``msg`` received on
+    ``key``, or None when it has no view: the one mapping of the recorded ``--view`` channels
+    and the live server (``wastedepth view``). ValueError for RGB that does not decode."""
+    from wastedepth.schemas import keys
+
+    robot = keys.robot_of(key)
+    if isinstance(msg, CameraFrame) and key == keys.camera_rgb(robot):
+        out = compressed_image(msg, jpeg_quality)
+        return None if out is None else ("camera", COMPRESSED_IMAGE, out)
+    if isinstance(msg, LidarScan):
+        return "lidar", POINT_CLOUD, point_cloud(msg)
+    if isinstance(msg, CameraCalibration):
+        return "tf", FRAME_TRANSFORM, frame_transform(msg)
+    if isinstance(msg, ObjectDepths) and not msg.stale:
+        return "annotations", IMAGE_ANNOTATIONS, image_annotations(msg)
+    return None
