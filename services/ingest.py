@@ -64,13 +64,6 @@ from wastedepth.sources.options import (
 )
 from wastedepth.sources.realsense import is_recording_path
 
-REAL_CAMERA_NOTE = (
-    "the camera source is real, and the bundled detector was trained on simulated scenes only: "
-    "for real images use a real-image model, e.g. a COCO detector with a class map "
-    "(--model yolox_nano.onnx --names coco_classes.txt --class-map "
-    "'bottle=plastic,cup=carton,wine glass=glass')"
-)
-
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wastedepth-ingest", description=__doc__.splitlines()[0])
@@ -416,8 +409,6 @@ def _serve(args: argparse.Namespace, sources: Sources, log: logging.Logger) -> i
         )
     elif LIDAR in sources.kinds:
         log.info("LiDAR: model not known before its first scan; %s assumed", sources.lidar.name)
-    if sources.real_camera:
-        log.warning(REAL_CAMERA_NOTE)
     with open_transport(args, log) as t:
         rt = ServiceRuntime(
             t, service="ingest", robot=args.robot, instance=args.instance,

@@ -5,8 +5,8 @@ The recording is written here with pyrealsense2's software device from the real 
 and the calibration ingest publishes equal the source files, then acts as the detector: it
 publishes two boxes (the carton and the mallet of the frame) on the frames it hears, and
 fusion's depths of those boxes must equal ``wastedepth fuse`` on rgb.png, depth.png and
-realsense_intrinsic.json within 1 mm. The detector is left out on purpose: the bundled model is
-trained on simulated scenes only, and what is tested here is the camera path, not recall.
+realsense_intrinsic.json within 1 mm: the camera path, exactly. A second test runs the bundled
+detector too, which has seen real litter photos: it must find the carton.
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ from wastedepth.schemas.messages import (
     ObjectDepths,
     ServiceStatus,
 )
+
+from wastedepth.boxes import box_iou
 
 pytestmark = pytest.mark.timeout(240)
 ROBOT = "rs"
@@ -132,3 +134,31 @@ def test_a_missing_camera_or_a_bad_recording_is_one_line_and_exit_2(tmp_path, co
     assert p.returncode == 2, (p.stdout, p.stderr)
     (err,) = p.stderr.strip().splitlines()  # one line, before any service starts
     assert err.startswith(f"wastedepth {command[0]}: error: {line.format(junk=junk)}"), err
+
+
+def test_the_bundled_detector_finds_the_carton_of_a_real_recording(tmp_path, real):
+    """The whole chain on a real frame with waste in it: a RealSense recording of the D435
+    frame (a tissue box, i.e. a carton, on carpet) through ingest, the bundled detector and
+    fusion; an object must cover the carton, with its depth from the camera."""
+    rgb, depth, cam = real
+    rec = write_recording(tmp_path / "d435.db3", [Frame(n, T0_MS + 66.7 * (n - 1), rgb, depth)
+                                                  for n in (1, 2, 3)], cam)  # fmt: skip
+    p = Pipeline(tmp_path)
+    try:
+        objects = Collector(p.client, keys.objects(ROBOT), ObjectDepths)
+        p.start("fusion", ROBOT)
+        p.start("detector", ROBOT, "--threads", "1")
+        p.start("ingest", ROBOT, "--realsense", rec, "--loop")
+
+        def carton():
+            for m in objects.snapshot()[-5:]:
+                for o in m.objects:
+                    # measured 0.55: the box also takes in the mallet in front of the carton
+                    if box_iou(np.array([o.box]), np.array([BOXES[0]]))[0, 0] >= 0.4:
+                        return o
+            return None
+
+        o = wait_for(carton, 120, "an object on the carton from the bundled detector", p.logs)
+    finally:
+        p.close()
+    assert o.depth_m is not None and 0.4 < o.depth_m < 1.6, o

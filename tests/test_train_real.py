@@ -134,3 +134,19 @@ def test_a_class_map_typo_is_one_line_and_exit_2(yolox, shared_data, tmp_path):
     r = cli("train", "--data", str(data), "--init", str(yolox), "--class-map", "bottle=plastik",
             "--names", ",".join(WASTE))  # fmt: skip
     assert r.returncode == 2 and "'plastik' is not one of the model's classes" in r.stderr
+
+
+def test_a_stopped_run_resumes_where_it_stopped(yolox, shared_data, tmp_path):
+    data = small_yolo_set(shared_data, tmp_path / "data", n_train=3, n_val=1)
+    out = _train(data, tmp_path)
+    first = [json.loads(s) for s in (out / "log.jsonl").read_text().splitlines()]
+    ck = torch.load(out / "last.pt", map_location="cpu", weights_only=False)
+    assert ck["state"]["epoch"] == 1
+    steps = ck["state"]["step"]
+    r = cli("train", "--data", str(data), "--resume", str(out / "last.pt"), "--init", str(yolox),
+            "--names", ",".join(WASTE), "--imgsz", "128", "160", "--batch", "2", "--epochs", "2",
+            "--out", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    ck2 = torch.load(out / "last.pt", map_location="cpu", weights_only=False)
+    assert ck2["state"]["epoch"] == 2 and ck2["state"]["step"] == 2 * steps
+    assert ck2["state"]["history"][0] == first[-1]  # the first epoch's record carried over

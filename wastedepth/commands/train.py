@@ -27,7 +27,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--init", metavar="MODEL.onnx|last.pt", help="the start (default: the bundled model)"
     )
-    p.add_argument("--resume", metavar="RUN/last.pt", help="continue a stopped run exactly")
+    p.add_argument(
+        "--resume",
+        metavar="RUN/last.pt",
+        help="continue a stopped run exactly, with its own settings (--epochs, "
+        "--time-budget-min and --threads may extend it)",
+    )
     p.add_argument(
         "--class-map",
         metavar="DATA=MODEL,...",
@@ -75,9 +80,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--out",
-        default="runs/train",
+        default=None,
         metavar="DIR",
-        help="checkpoints, log.jsonl and the exported model (runs/train)",
+        help="checkpoints, log.jsonl and the exported model (runs/train; with --resume, the "
+        "resumed run's folder)",
     )
     p.add_argument(
         "--export", metavar="MODEL.onnx", help="the exported model (default: OUT/model.onnx)"
@@ -137,45 +143,74 @@ def model_names(a, data_names, init_names) -> tuple[tuple[str, ...], str | None]
     return names, a.class_map
 
 
+def resumed_config(a: argparse.Namespace):
+    """A stopped run's own settings (classes, class map, data mix, sizes, learning rate: what
+    its weights and optimiser state were made with), extended by this call's --epochs,
+    --time-budget-min and --threads, and written to --out."""
+    import dataclasses
+
+    import torch
+
+    from wastedepth.train.finetune import FinetuneConfig
+
+    try:
+        ck = torch.load(a.resume, map_location="cpu", weights_only=False)
+        saved = dict(ck["config"])
+    except (OSError, RuntimeError, KeyError, TypeError) as e:
+        raise InputError(f"--resume {a.resume}: not a checkpoint of wastedepth train ({e})") from e
+    known = {f.name for f in dataclasses.fields(FinetuneConfig)}
+    cfg = FinetuneConfig(**{k: v for k, v in saved.items() if k in known})
+    return dataclasses.replace(
+        cfg, names=tuple(cfg.names), imgsz=tuple(cfg.imgsz), out=a.out, epochs=a.epochs,
+        time_budget_min=a.time_budget_min, threads=a.threads,
+    )  # fmt: skip
+
+
 def run(a: argparse.Namespace) -> int:
     _check(a)
+    if a.out is None:
+        a.out = str(Path(a.resume).parent) if a.resume else "runs/train"
+    from wastedepth.datasets import load_labelled
+
+    data = load_labelled(a.data)  # a broken data set is reported before torch is looked for
+    if not data.splits.get("train"):
+        raise InputError(f"{a.data}: no train images")
     try:
         import torch  # noqa: F401
     except ImportError:
         raise ConfigError(
             "wastedepth train needs the train extra: pip install 'wastedepth[train]'"
         ) from None
-    from wastedepth.datasets import load_labelled
     from wastedepth.detect import Detector
     from wastedepth.detect.detector import default_model_path
     from wastedepth.train.finetune import FinetuneConfig, export_checkpoint, finetune
 
-    data = load_labelled(a.data)
-    if not data.splits.get("train"):
-        raise InputError(f"{a.data}: no train images")
-    init = a.init or str(default_model_path())
-    init_names = None
-    if init.endswith(".onnx"):
-        init_names = Detector.load(init).names
-    if a.class_map is None:
-        a.class_map = data.class_map  # the data set's own, where its data.yaml has one
-    names, cmap = model_names(a, data.names, init_names)
-    cfg = FinetuneConfig(
-        out=a.out,
-        init=init,
-        names=names,
-        class_map=cmap,
-        sim_cache=a.sim_cache,
-        real_fraction=a.real_fraction,
-        imgsz=tuple(a.imgsz),
-        batch=a.batch,
-        epochs=a.epochs,
-        time_budget_min=a.time_budget_min,
-        lr=a.lr,
-        val_every=a.val_every,
-        threads=a.threads,
-        seed=a.seed,
-    )
+    if a.resume:
+        cfg = resumed_config(a)
+        names = cfg.names
+    else:
+        init = a.init or str(default_model_path())
+        init_names = Detector.load(init).names if init.endswith(".onnx") else None
+        if a.class_map is None:
+            a.class_map = data.class_map  # the data set's own, where its data.yaml has one
+        names, cmap = model_names(a, data.names, init_names)
+        cfg = FinetuneConfig(
+            out=a.out,
+            init=init,
+            names=names,
+            class_map=cmap,
+            sim_cache=a.sim_cache,
+            real_fraction=a.real_fraction,
+            imgsz=tuple(a.imgsz),
+            batch=a.batch,
+            epochs=a.epochs,
+            time_budget_min=a.time_budget_min,
+            lr=a.lr,
+            val_every=a.val_every,
+            threads=a.threads,
+            seed=a.seed,
+        )
+    init = cfg.init
     print(
         f"training {', '.join(names)} on {len(data.splits['train'])} images of {a.data}"
         f" (val: {len(data.splits.get('val', ()))}), from {init}, into {a.out}"

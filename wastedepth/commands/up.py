@@ -481,10 +481,6 @@ def run(args: argparse.Namespace) -> int:
     if args.stall_after > 0:
         common += ["--stuck-after", f"{args.stall_after / 2:g}"]
     sources = preflight(args, specs, common)
-    if sources.real_camera and not args.model:
-        from wastedepth.services.ingest import REAL_CAMERA_NOTE
-
-        print(f"wastedepth up: note: {REAL_CAMERA_NOTE}", file=sys.stderr)
     temp = args.log_dir is None
     log_dir = Path(tempfile.mkdtemp(prefix="wastedepth-up-")) if temp else args.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
