@@ -172,15 +172,20 @@ def test_to_dicts_carries_occluded_and_confidence():
 
 @pytest.fixture(scope="module")
 def exp3():
-    detector, note = load_detector()
+    # The simulation-only model's boxes: it finds this half-hidden can at 3.6 m, which the
+    # bundled real-image model (simulated recall 0.76 at 3-4.5 m) misses at 0.25; what is tested
+    # is the estimator reading a detector's boxes together, not the detector.
+    from wastedepth.detect import default_model_path
+
+    detector, note = load_detector(default_model_path().with_name("wastedet_sim.onnx"))
     assert detector is not None, note
     return Simulator(load_scenario("paper_exp3")), detector
 
 
 @pytest.mark.parametrize("frame", [0, 1, 2])
 def test_half_occluded_can_of_paper_exp3(exp3, frame):
-    """Object 4 (a tall can 47 % visible behind a carton, 3.57 m) with the bundled detector's
-    boxes: read at its occluder (0.44 m short) before the frame's objects informed each other."""
+    """Object 4 (a tall can 47 % visible behind a carton, 3.57 m) with a detector's boxes: read
+    at its occluder (0.44 m short) before the frame's objects informed each other."""
     sim, detector = exp3
     fr = sim.frame(frame)
     fused = fuse_frame(FUSED, fr, sim.rig.lidar)
@@ -188,7 +193,7 @@ def test_half_occluded_can_of_paper_exp3(exp3, frame):
     assert can.class_name == "metal" and can.visible_fraction < 0.5
     dets = run_detector(detector, fr.rgb, OperatingPoint("conf 0.25", conf=0.25))
     idx = match(np.array([t.xyxy for t in fr.truth]), dets.xyxy, dets.score)
-    assert idx[4] >= 0, "the bundled detector finds the can"
+    assert idx[4] >= 0, "the simulation-only detector finds the can"
     r = estimate_depths(fused, dets, fr.calib.camera)
     k = int(idx[4])
     assert abs(r.depth_m[k] - can.depth_m) <= 0.05

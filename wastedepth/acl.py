@@ -85,6 +85,9 @@ def robot_rules(robot: str) -> list[dict]:
     ]
     # whoever subscribes to what it publishes, on any robot chunk (see the module docstring)
     interest = [k.replace(f"{keys.ROOT}/{r}/", f"{keys.ROOT}/{ANY}/", 1) for k in published]
+    # ... and a recorder's one subscription to everything: it only tells the robot that someone
+    # listens; what reaches the recorder is still its own receive rule's to decide
+    interest.append(keys.everything(ANY))
     p = f"robot:{r}:"
     return [
         _rule(p + "publish", ["put", "delete"], IN, published),
