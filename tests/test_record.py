@@ -292,7 +292,10 @@ def test_replay_recomputes_the_same_objects_frame_for_frame(recording, tmp_path)
     for f in same_scan:
         a, b = rec_objects[f], new[f]
         assert b.lidar_offset_ms == pytest.approx(a.lidar_offset_ms, abs=1e-6)
-        assert [o.model_dump() for o in b.objects] == [o.model_dump() for o in a.objects], f
+        # Each frame's estimate, exactly; not the tracks (track_id, track): those carry every
+        # frame fusion saw before, and the live fusion and the replay's saw different ones.
+        per_frame = lambda m: [o.model_dump(exclude={"track_id", "track"}) for o in m.objects]  # noqa: E731
+        assert per_frame(b) == per_frame(a), f
 
 
 def test_replay_loops_as_another_robot_without_repeating_ids(tmp_path, shared_data):
