@@ -131,7 +131,8 @@ def detector_rules(detector_id: str) -> list[dict]:
             p + "interest",
             ["declare_subscriber"],
             OUT,
-            [keys.detections(ANY, ANY), keys.status(ANY, ANY)],
+            # a recorder's subscription to everything too (see robot_rules)
+            [keys.detections(ANY, ANY), keys.status(ANY, ANY), keys.everything(ANY)],
         ),
     ]
 
