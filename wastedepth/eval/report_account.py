@@ -73,9 +73,16 @@ def account(res: Results, default: str) -> list[str]:
             f"- **The litter frame (VLP-16)**: {int(lit['value'])} of 4 items get a depth; its only "
             "reference is a fitted ground plane."
         )
+    det = _h(res, "real images: detector class-agnostic AP50")
+    if det is not None:
+        L.append(
+            f"- **The detector on real litter photos**: class-agnostic AP50 {det['value']:.3f} "
+            f"({det.get('detail', '')}); see Real images below."
+        )
     L.append(
         "- **Not measured on real data**: occlusion between detected objects (no real frame here "
-        "has it labelled), the detector on real images, and any error of the depth camera itself."
+        "has it labelled), the detector on real robot footage with labels, and any error of the "
+        "depth camera itself."
     )
     sim = _h(res, f"simulation 0.3-6 m: {default}, 40% box, detector")
     p99 = _h(res, f"simulation 0.3-6 m: {default} p99")

@@ -23,7 +23,6 @@ This is what ``wastedepth train`` runs, and the recipe of the bundled model (see
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import sys
@@ -42,6 +41,7 @@ from wastedepth.train.data import CachedSet, augment, collate
 from wastedepth.train.export import export_onnx
 from wastedepth.train.loss import DetectionLoss
 from wastedepth.train.model import flatten, make_anchors
+from wastedepth.train.train import EMA, lr_at
 from wastedepth.train.yolox import WasteDetX, from_onnx
 
 WASTE_CLASSES = ("plastic", "carton", "glass", "metal")
@@ -72,33 +72,6 @@ class FinetuneConfig:
     seed: int = 0
     log_every: int = 10
     extra: dict = field(default_factory=dict)
-
-
-class EMA:
-    """Exponential moving average of the weights, with a warm-up of the decay."""
-
-    def __init__(self, model: torch.nn.Module, decay: float = 0.999, tau: float = 200.0):
-        self.model = copy.deepcopy(model).eval()
-        self.decay, self.tau, self.updates = decay, tau, 0
-        for p in self.model.parameters():
-            p.requires_grad_(False)
-
-    @torch.no_grad()
-    def update(self, model: torch.nn.Module) -> None:
-        self.updates += 1
-        d = self.decay * (1 - math.exp(-self.updates / self.tau))
-        msd = model.state_dict()
-        for k, v in self.model.state_dict().items():
-            if v.dtype.is_floating_point:
-                v.mul_(d).add_(msd[k].detach(), alpha=1 - d)
-
-
-def lr_at(progress: float, base: float, warmup: float = 0.05, final: float = 0.05) -> float:
-    """Linear warm-up, then cosine decay to ``final`` x ``base``."""
-    if progress < warmup:
-        return base * (0.1 + 0.9 * progress / warmup)
-    p = min(1.0, (progress - warmup) / (1 - warmup))
-    return base * (final + (1 - final) * 0.5 * (1 + math.cos(math.pi * p)))
 
 
 class RealSamples:
@@ -187,21 +160,30 @@ def load_init(init: str | None, names: tuple[str, ...]) -> tuple[WasteDetX, int]
 
 
 @torch.no_grad()
-def validate(model: WasteDetX, cfg: FinetuneConfig, val_items, val_names) -> dict:
-    """Export ``model`` and measure it through the runtime on the validation images."""
+def detect_on(model: WasteDetX, cfg: FinetuneConfig, items, purpose: str):
+    """``model`` exported (as it will be, class-agnostic NMS) and run through the runtime on
+    ``items`` ((LabelledImage, rgb) pairs) down to conf 0.01: their truths and detections."""
     from wastedepth.detect import Detector
-    from wastedepth.eval.coco_metrics import ImageDetections, ImageTruth, detection_metrics
+    from wastedepth.eval.coco_metrics import ImageDetections, ImageTruth
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = export_onnx(model.eval(), tuple(cfg.names), Path(tmp) / "val.onnx",
-                           tuple(cfg.imgsz), description="validation",
+        path = export_onnx(model.eval(), tuple(cfg.names), Path(tmp) / f"{purpose}.onnx",
+                           tuple(cfg.imgsz), description=purpose,
                            extra_meta={"agnostic_nms": "true"})  # fmt: skip
         det = Detector.load(path, conf_threshold=0.01, intra_op_threads=cfg.threads)
         truths, dets = [], []
-        for item, img in val_items:
+        for item, img in items:
             d = det.detect(img)
             truths.append(ImageTruth(item.boxes, item.labels, item.width, item.height))
             dets.append(ImageDetections(d.xyxy, d.score, d.class_id))
+    return truths, dets
+
+
+def validate(model: WasteDetX, cfg: FinetuneConfig, val_items, val_names) -> dict:
+    """``model`` measured through the runtime on the validation images (class-agnostic)."""
+    from wastedepth.eval.coco_metrics import detection_metrics
+
+    truths, dets = detect_on(model, cfg, val_items, "validation")
     return detection_metrics(truths, dets, len(val_names), conf=cfg.conf, agnostic=True)
 
 
@@ -246,7 +228,7 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
     if "val" in data.splits:
         val_items = [(item, item.read_rgb()) for item in data.split("val")]
     model, steps_before = load_init(cfg.init, tuple(cfg.names))
-    ema = EMA(model)
+    ema = EMA(model, tau=200.0)
     decay, no_decay = [], []
     for p in model.parameters():
         (no_decay if p.ndim <= 1 else decay).append(p)
@@ -288,7 +270,7 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
                 done = True
                 break
             for g in opt.param_groups:
-                g["lr"] = lr_at(frac, cfg.lr)
+                g["lr"] = lr_at(frac, cfg.lr, warmup=0.05)
             items = [real_sample(real, rng, cfg) for _ in range(n_real)]
             if sim is not None:
                 items += [sim_sample(sim, rng, cfg) for _ in range(cfg.batch - n_real)]
@@ -351,19 +333,9 @@ def choose_score_power(
 
     A monotonic recalibration (no ranking, AP or NMS result changes); returns gamma and the
     chosen raw operating point's numbers."""
-    from wastedepth.detect import Detector
-    from wastedepth.eval.coco_metrics import ImageDetections, ImageTruth, operating_point
+    from wastedepth.eval.coco_metrics import operating_point
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = export_onnx(model.eval(), tuple(cfg.names), Path(tmp) / "cal.onnx",
-                           tuple(cfg.imgsz), description="calibration",
-                           extra_meta={"agnostic_nms": "true"})  # fmt: skip
-        det = Detector.load(path, conf_threshold=0.01, intra_op_threads=cfg.threads)
-        truths, dets = [], []
-        for item, img in val_items:
-            d = det.detect(img)
-            truths.append(ImageTruth(item.boxes, item.labels, item.width, item.height))
-            dets.append(ImageDetections(d.xyxy, d.score, d.class_id))
+    truths, dets = detect_on(model, cfg, val_items, "calibration")
     best, best_f1 = None, None
     for t in np.arange(0.05, 0.951, 0.01):
         op = operating_point(truths, dets, float(t))
