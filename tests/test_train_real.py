@@ -149,4 +149,7 @@ def test_a_stopped_run_resumes_where_it_stopped(yolox, shared_data, tmp_path):
     assert r.returncode == 0, r.stderr
     ck2 = torch.load(out / "last.pt", map_location="cpu", weights_only=False)
     assert ck2["state"]["epoch"] == 2 and ck2["state"]["step"] == 2 * steps
-    assert ck2["state"]["history"][0] == first[-1]  # the first epoch's record carried over
+    # the first epoch's record carried over (as JSON: a NaN metric equals itself there)
+    assert json.dumps(ck2["state"]["history"][0], sort_keys=True) == json.dumps(
+        first[-1], sort_keys=True
+    )
