@@ -143,3 +143,10 @@ def test_a_bad_data_yaml_is_one_line_and_exit_2(tmp_path, text, problem):
 def test_train_checks_its_flags_before_it_starts(tmp_path, flags, problem):
     r = cli("train", "--data", str(tmp_path / "data.yaml"), *flags)
     assert r.returncode == 2 and problem in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_split_paths_are_relative_to_a_relative_data_yaml(shared_data, tmp_path, monkeypatch):
+    small_yolo_set(shared_data, tmp_path / "set")
+    monkeypatch.chdir(tmp_path)  # data.yaml given as set/data.yaml, no path: key
+    s = load_labelled(Path("set") / "data.yaml")
+    assert len(s.split("train")) == 3 and len(s.split("val")) == 2

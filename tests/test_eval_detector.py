@@ -126,20 +126,14 @@ def _litter_copy(tmp_path, shared_data, label_text: str):
     return yaml
 
 
+def _eval_test_split(data, tmp_path, *flags):
+    return cli("eval", "--part", "detector", "--data", str(data), "--split", "test",
+               "--no-progress", "--out", str(tmp_path / "out"), *flags)  # fmt: skip
+
+
 def test_a_bad_label_file_is_one_line_naming_it_and_exit_2(tmp_path, shared_data):
     data = _litter_copy(tmp_path, shared_data, "0 0.5 0.5 0.2 0.2\n1 0.5 0.5 0.2\n")
-    r = cli(
-        "eval",
-        "--part",
-        "detector",
-        "--data",
-        str(data),
-        "--split",
-        "test",
-        "--no-progress",
-        "--out",
-        str(tmp_path / "out"),
-    )
+    r = _eval_test_split(data, tmp_path)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "a.txt:2:" in lines[0] and "expected 5 numbers" in lines[0], lines
@@ -159,19 +153,7 @@ def test_a_bad_label_file_is_one_line_naming_it_and_exit_2(tmp_path, shared_data
 )
 def test_bad_flags_are_one_line_and_exit_2(tmp_path, shared_data, flags, message):
     data = _litter_copy(tmp_path, shared_data, "0 0.5 0.5 0.2 0.2\n")
-    r = cli(
-        "eval",
-        "--part",
-        "detector",
-        "--data",
-        str(data),
-        "--split",
-        "test",
-        "--no-progress",
-        "--out",
-        str(tmp_path / "out"),
-        *flags,
-    )
+    r = _eval_test_split(data, tmp_path, *flags)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
 

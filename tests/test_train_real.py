@@ -153,3 +153,12 @@ def test_a_stopped_run_resumes_where_it_stopped(yolox, shared_data, tmp_path):
     assert json.dumps(ck2["state"]["history"][0], sort_keys=True) == json.dumps(
         first[-1], sort_keys=True
     )
+
+
+@pytest.mark.parametrize("flag", ["--init", "--resume"])
+def test_a_file_that_is_no_checkpoint_is_one_line_and_exit_2(shared_data, tmp_path, flag):
+    junk = tmp_path / "x.pt"
+    junk.write_bytes(b"not a checkpoint " * 64)
+    r = cli("train", "--data", str(small_yolo_set(shared_data, tmp_path / "d")), flag, str(junk))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert f"{flag} {junk}: not a checkpoint of wastedepth train" in r.stderr

@@ -149,15 +149,9 @@ def resumed_config(a: argparse.Namespace):
     --time-budget-min and --threads, and written to --out."""
     import dataclasses
 
-    import torch
+    from wastedepth.train.finetune import FinetuneConfig, read_checkpoint
 
-    from wastedepth.train.finetune import FinetuneConfig
-
-    try:
-        ck = torch.load(a.resume, map_location="cpu", weights_only=False)
-        saved = dict(ck["config"])
-    except (OSError, RuntimeError, KeyError, TypeError) as e:
-        raise InputError(f"--resume {a.resume}: not a checkpoint of wastedepth train ({e})") from e
+    saved = dict(read_checkpoint(a.resume, "--resume")["config"])
     known = {f.name for f in dataclasses.fields(FinetuneConfig)}
     cfg = FinetuneConfig(**{k: v for k, v in saved.items() if k in known})
     return dataclasses.replace(

@@ -220,9 +220,9 @@ def _load_yolo(path: Path, only: tuple[str, ...] | None) -> LabelledSet:
     if not isinstance(obj, dict):
         raise DatasetError("expected a mapping with names and train/val/test", source=path)
     names = _yolo_names(obj, path)
-    root = Path(obj["path"]) if isinstance(obj.get("path"), str) else path.parent
-    if not root.is_absolute():
-        root = path.parent / root
+    root = path.parent  # split paths are relative to ``path:`` (itself relative to the file)
+    if isinstance(obj.get("path"), str):
+        root = root / obj["path"]  # an absolute ``path:`` replaces the folder
     splits: dict[str, tuple[LabelledImage, ...]] = {}
     for split, keys in SPLIT_KEYS.items():
         key = next((k for k in keys if obj.get(k)), None)

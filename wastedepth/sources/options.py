@@ -343,19 +343,19 @@ def _open_ros2(args) -> Source:
         return Ros2Source(
             t,
             domain=domain_from_env() if args.ros_domain is None else args.ros_domain,
-            rgb_topic=args.rgb_topic,
-            depth_topic=args.depth_topic,
-            info_topic=args.info_topic,
-            lidar_topic=args.lidar_topic,
-            camera_frame=args.camera_frame,
-            lidar_frame=args.lidar_frame,
-            lidar_model=args.lidar_model,
-            lidar_calib=args.lidar_calib,
+            **_topic_arguments(args),
             wait_s=args.ros_wait,
         )
     except BaseException:
         t.close()
         raise
+
+
+def _topic_arguments(args) -> dict:
+    """The topic, frame and LiDAR flags that a bag and a ROS 2 robot are read with alike."""
+    names = ("rgb_topic", "depth_topic", "info_topic", "lidar_topic", "camera_frame",
+             "lidar_frame", "lidar_model", "lidar_calib")  # fmt: skip
+    return {n: getattr(args, n) for n in names}
 
 
 def _open_real(args, opened: list[Source], file_calib: CalibFile | None) -> bool:
@@ -368,14 +368,7 @@ def _open_real(args, opened: list[Source], file_calib: CalibFile | None) -> bool
         opened.append(
             BagSource(
                 args.bag,
-                rgb_topic=args.rgb_topic,
-                depth_topic=args.depth_topic,
-                info_topic=args.info_topic,
-                lidar_topic=args.lidar_topic,
-                camera_frame=args.camera_frame,
-                lidar_frame=args.lidar_frame,
-                lidar_model=args.lidar_model,
-                lidar_calib=args.lidar_calib,
+                **_topic_arguments(args),
             )
         )
         return True

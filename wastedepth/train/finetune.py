@@ -37,11 +37,12 @@ import torch
 
 from wastedepth.datasets import LabelledSet
 from wastedepth.detect.classmap import ClassMap
+from wastedepth.errors import InputError
 from wastedepth.train.data import CachedSet, augment, collate
 from wastedepth.train.export import export_onnx
 from wastedepth.train.loss import DetectionLoss
 from wastedepth.train.model import flatten, make_anchors
-from wastedepth.train.train import EMA, lr_at
+from wastedepth.train.train import EMA, adamw, lr_at
 from wastedepth.train.yolox import WasteDetX, from_onnx
 
 WASTE_CLASSES = ("plastic", "carton", "glass", "metal")
@@ -141,6 +142,19 @@ def sim_sample(sim: CachedSet, rng, cfg: FinetuneConfig):
     return img, b, lab
 
 
+def read_checkpoint(path: str | Path, flag: str) -> dict:
+    """A ``.pt`` of this trainer, or an InputError naming ``flag`` and the file."""
+    import pickle
+
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        if not isinstance(ck, dict) or not {"config", "ema", "names"} <= set(ck):
+            raise ValueError("not a dict with config, ema and names")
+    except (OSError, EOFError, RuntimeError, ValueError, pickle.UnpicklingError) as e:
+        raise InputError(f"{flag} {path}: not a checkpoint of wastedepth train ({e})") from None
+    return ck
+
+
 def load_init(init: str | None, names: tuple[str, ...]) -> tuple[WasteDetX, int]:
     """The start: an ONNX file (a YOLOX-Nano COCO export, or an exported WasteDetX such as the
     bundled model) or a ``.pt`` checkpoint of this trainer; the class layers are fresh unless the
@@ -148,7 +162,7 @@ def load_init(init: str | None, names: tuple[str, ...]) -> tuple[WasteDetX, int]
     if init is None:
         return WasteDetX(len(names)), 0
     if str(init).endswith(".pt"):
-        ck = torch.load(init, map_location="cpu", weights_only=False)
+        ck = read_checkpoint(init, "--init")
         model = WasteDetX(len(ck["names"]))
         model.load_state_dict(ck["ema"])
         have, steps = tuple(ck["names"]), int(ck.get("total_steps", 0))
@@ -214,6 +228,50 @@ class Progress:
                          + f" ({rec['t_s']:.0f} s)\n")  # fmt: skip
 
 
+def _resume(path: str, model, ema: EMA, opt, rng) -> tuple[dict, int]:
+    """Restore a stopped run into ``model``, ``ema``, ``opt`` and ``rng``; its state and the
+    steps behind its start."""
+    ck = read_checkpoint(path, "--resume")
+    model.load_state_dict(ck["model"])
+    ema.model.load_state_dict(ck["ema"])
+    ema.updates = ck["ema_updates"]
+    opt.load_state_dict(ck["opt"])
+    rng.bit_generator.state = ck["rng"]
+    torch.set_rng_state(ck["torch_rng"])
+    return ck["state"], ck["steps_before"]
+
+
+def _optimise(model, ema: EMA, opt, crit, anchors, items) -> tuple[float, dict]:
+    """One step on the augmented ``items``: the loss and its parts."""
+    points, stride = anchors
+    x, gb, gl, gv = collate(items)
+    cls, raw, _ = flatten(model(x))
+    loss, parts = crit(cls, model.decode(raw, points, stride), points, stride, gb, gl, gv)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+    opt.step()
+    ema.update(model)
+    return float(loss.detach()), parts
+
+
+def _checkpoint(model, ema: EMA, opt, rng, state: dict, steps_before: int, cfg) -> dict:
+    """Everything ``--resume`` needs to go on exactly, and what export and ``--init`` read."""
+    return {"model": model.state_dict(), "ema": ema.model.state_dict(),
+            "ema_updates": ema.updates, "opt": opt.state_dict(),
+            "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "state": state, "steps_before": steps_before,
+            "total_steps": steps_before + state["step"], "names": list(cfg.names),
+            "config": asdict(cfg), "arch": "wastedetx"}  # fmt: skip
+
+
+def _save(out: Path, ck: dict, is_best: bool) -> None:
+    torch.save(ck, out / "last.pt.tmp")
+    (out / "last.pt.tmp").replace(out / "last.pt")  # never a half-written last.pt
+    if is_best:
+        torch.save(ck, out / "best.pt")
+
+
 def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) -> Path:
     """Train as configured; returns the path of ``best.pt`` (or ``last.pt`` without a ``val``)."""
     torch.set_num_threads(cfg.threads)
@@ -222,35 +280,19 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
     cmap = ClassMap.parse(cfg.class_map) if cfg.class_map else None
     real = RealSamples(data.split("train"), data.names, list(cfg.names), cmap)
     sim = CachedSet(Path(cfg.sim_cache)) if cfg.sim_cache else None
-    if sim is not None and len(sim) == 0:
-        sim = None
-    val_items = []
-    if "val" in data.splits:
-        val_items = [(item, item.read_rgb()) for item in data.split("val")]
+    sim = sim if sim is not None and len(sim) else None
+    val_items = [(item, item.read_rgb()) for item in data.splits.get("val", ())]
     model, steps_before = load_init(cfg.init, tuple(cfg.names))
     ema = EMA(model, tau=200.0)
-    decay, no_decay = [], []
-    for p in model.parameters():
-        (no_decay if p.ndim <= 1 else decay).append(p)
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.wd},
-                             {"params": no_decay, "weight_decay": 0.0}],
-                            lr=cfg.lr, betas=(0.9, 0.99))  # fmt: skip
+    opt = adamw(model, cfg)
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     state = {"epoch": 0, "step": 0, "train_s": 0.0, "best": -1.0, "history": []}
     if resume:
-        ck = torch.load(resume, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
-        ema.model.load_state_dict(ck["ema"])
-        ema.updates = ck["ema_updates"]
-        opt.load_state_dict(ck["opt"])
-        rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
-        state = ck["state"]
-        steps_before = ck["steps_before"]
+        state, steps_before = _resume(resume, model, ema, opt, rng)
     crit = DetectionLoss(w_cls=1.0, w_box=5.0)
     c = _crop(cfg)
-    points, stride = make_anchors([(c // s, c // s) for s in model.strides], model.strides)
+    anchors = make_anchors([(c // s, c // s) for s in model.strides], model.strides)
     n_real = max(1, round(cfg.batch * cfg.real_fraction)) if sim is not None else cfg.batch
     spe = cfg.steps_per_epoch or max(1, math.ceil(len(real) / n_real))
     budget_s = cfg.time_budget_min * 60 if cfg.time_budget_min else None
@@ -258,69 +300,53 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
     progress = Progress(None if budget_s else cfg.epochs)
     last_ap = state["history"][-1].get("val_AP50") if state["history"] else None
     t_start = time.time() - state["train_s"]
-    log = open(out / "log.jsonl", "a")
     done = False
-    while not done:
-        if sim is not None:
-            sim.refresh()  # a cache still being rendered grows
-        ep_loss, t_ep = [], time.time()
-        for i in range(spe):
-            frac = (time.time() - t_start) / budget_s if budget_s else state["step"] / total
-            if frac >= 1.0:
-                done = True
-                break
-            for g in opt.param_groups:
-                g["lr"] = lr_at(frac, cfg.lr, warmup=0.05)
-            items = [real_sample(real, rng, cfg) for _ in range(n_real)]
+    with open(out / "log.jsonl", "a") as log:
+        while not done:
             if sim is not None:
-                items += [sim_sample(sim, rng, cfg) for _ in range(cfg.batch - n_real)]
-            x, gb, gl, gv = collate(items)
-            cls, raw, _ = flatten(model(x))
-            loss, parts = crit(cls, model.decode(raw, points, stride), points, stride, gb, gl, gv)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            ema.update(model)
-            state["step"] += 1
-            ep_loss.append(float(loss.detach()))
-            progress.step(state["epoch"], i, spe, ep_loss[-1], last_ap)
-            if state["step"] % cfg.log_every == 0:
-                log.write(json.dumps({"step": state["step"], "lr": opt.param_groups[0]["lr"],
-                                      "loss": ep_loss[-1], **parts,
-                                      "t_s": round(time.time() - t_start, 1)}) + "\n")  # fmt: skip
-                log.flush()
-        if not ep_loss:
-            break
-        state["epoch"] += 1
-        state["train_s"] = time.time() - t_start
-        rec = {"epoch": state["epoch"], "steps": state["step"],
-               "mean_loss": float(np.mean(ep_loss)), "epoch_s": round(time.time() - t_ep, 1),
-               "t_s": round(state["train_s"], 1)}  # fmt: skip
-        is_best = False
-        if val_items and (state["epoch"] % cfg.val_every == 0 or done):
-            m = validate(ema.model, cfg, val_items, data.names)
-            rec.update({f"val_{k}": float(v) for k, v in m.items()})
-            last_ap = rec["val_AP50"]
-            is_best = rec["val_AP50"] > state["best"]
-            state["best"] = max(state["best"], rec["val_AP50"])
-        state["history"].append(rec)
-        log.write(json.dumps(rec) + "\n")
-        log.flush()
-        progress.epoch(rec)
-        ck = {"model": model.state_dict(), "ema": ema.model.state_dict(),
-              "ema_updates": ema.updates, "opt": opt.state_dict(),
-              "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-              "state": state, "steps_before": steps_before,
-              "total_steps": steps_before + state["step"], "names": list(cfg.names),
-              "config": asdict(cfg), "arch": "wastedetx"}  # fmt: skip
-        torch.save(ck, out / "last.pt.tmp")
-        Path(out / "last.pt.tmp").replace(out / "last.pt")
-        if is_best:
-            torch.save(ck, out / "best.pt")
-        if not budget_s and state["step"] >= total:
-            done = True
-    log.close()
+                sim.refresh()  # a cache still being rendered grows
+            ep_loss, t_ep = [], time.time()
+            for i in range(spe):
+                frac = (time.time() - t_start) / budget_s if budget_s else state["step"] / total
+                if frac >= 1.0:
+                    done = True
+                    break
+                for g in opt.param_groups:
+                    g["lr"] = lr_at(frac, cfg.lr, warmup=0.05)
+                items = [real_sample(real, rng, cfg) for _ in range(n_real)]
+                if sim is not None:
+                    items += [sim_sample(sim, rng, cfg) for _ in range(cfg.batch - n_real)]
+                loss, parts = _optimise(model, ema, opt, crit, anchors, items)
+                state["step"] += 1
+                ep_loss.append(loss)
+                progress.step(state["epoch"], i, spe, loss, last_ap)
+                if state["step"] % cfg.log_every == 0:
+                    t_s = round(time.time() - t_start, 1)
+                    lr = opt.param_groups[0]["lr"]
+                    row = {"step": state["step"], "lr": lr, "loss": loss, **parts, "t_s": t_s}
+                    log.write(json.dumps(row) + "\n")
+                    log.flush()
+            if not ep_loss:
+                break
+            state["epoch"] += 1
+            state["train_s"] = time.time() - t_start
+            rec = {"epoch": state["epoch"], "steps": state["step"],
+                   "mean_loss": float(np.mean(ep_loss)), "epoch_s": round(time.time() - t_ep, 1),
+                   "t_s": round(state["train_s"], 1)}  # fmt: skip
+            is_best = False
+            if val_items and (state["epoch"] % cfg.val_every == 0 or done):
+                m = validate(ema.model, cfg, val_items, data.names)
+                rec.update({f"val_{k}": float(v) for k, v in m.items()})
+                last_ap = rec["val_AP50"]
+                is_best = rec["val_AP50"] > state["best"]
+                state["best"] = max(state["best"], rec["val_AP50"])
+            state["history"].append(rec)
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            progress.epoch(rec)
+            _save(out, _checkpoint(model, ema, opt, rng, state, steps_before, cfg), is_best)
+            if not budget_s and state["step"] >= total:
+                done = True
     return out / ("best.pt" if (out / "best.pt").exists() else "last.pt")
 
 

@@ -89,8 +89,9 @@ def _initial_model(args: argparse.Namespace) -> tuple[WasteDet, int]:
     return model, steps_before
 
 
-def _optimizer(model: WasteDet, args: argparse.Namespace) -> torch.optim.Optimizer:
-    """AdamW with weight decay on the weights only (not on biases and norm parameters)."""
+def adamw(model: torch.nn.Module, args) -> torch.optim.Optimizer:
+    """AdamW at ``args.lr`` with weight decay ``args.wd`` on the weights only (not on biases and
+    norm parameters); ``args`` is this trainer's flags or a ``finetune.FinetuneConfig``."""
     decay, no_decay = [], []
     for p in model.parameters():
         (no_decay if p.ndim <= 1 else decay).append(p)
@@ -142,7 +143,7 @@ def train(args: argparse.Namespace) -> Path:
     data = _training_data(args)
     model, steps_before = _initial_model(args)
     ema = EMA(model)
-    opt = _optimizer(model, args)
+    opt = adamw(model, args)
     crit = DetectionLoss(w_cls=1.0, w_box=args.w_box)
     crop = tuple(args.crop)
     anchors = make_anchors([(crop[0] // s, crop[1] // s) for s in model.strides], model.strides)
