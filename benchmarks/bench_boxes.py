@@ -29,7 +29,7 @@ import numpy as np
 from wastedepth.schemas.array import Array
 from wastedepth.schemas.codec import decode, encode
 from wastedepth.schemas.limits import DEFAULT_LIMITS
-from wastedepth.schemas.messages import Detections
+from wastedepth.schemas.messages import DetectionsMsg
 from wastedepth.services.fusion_history import FrameEntry
 from wastedepth.services.fusion_objects import estimate_detections, objects_message
 from wastedepth.services.fusion_state import detections_problem
@@ -39,7 +39,7 @@ from wastedepth.simulate import Simulator, random_scene
 
 
 def _message(boxes: np.ndarray, scores: np.ndarray, size: tuple[int, int]) -> bytes:
-    det = Detections(
+    det = DetectionsMsg(
         robot="r1",
         frame_id="f0",
         seq=0,
@@ -81,7 +81,7 @@ def _messages(truth: np.ndarray, W: int, H: int) -> dict[str, bytes]:
 
 def _fusion_cost(payload: bytes, pipe, fused, entry, max_boxes: int) -> int:
     """The fusion service's work for one detection message (see the module docstring)."""
-    det = decode(payload, Detections, limits=DEFAULT_LIMITS)
+    det = decode(payload, DetectionsMsg, limits=DEFAULT_LIMITS)
     why = detections_problem(
         det.boxes.to_numpy(), det.scores.to_numpy(), det.image_width, det.image_height
     )

@@ -56,7 +56,7 @@ from benchlib import Subjects, add_quick, load, result, run_main
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode, encode
-from wastedepth.schemas.messages import CameraFrame, Detections, ServiceStatus
+from wastedepth.schemas.messages import CameraFrame, DetectionsMsg, ServiceStatus
 
 import wastedepth
 from wastedepth.simulate import SimRig, Simulator, random_scene
@@ -139,7 +139,7 @@ class Arrivals:
 
     def __init__(self, t: Transport, key: str):
         self.items, self.lock = [], threading.Lock()
-        t.subscribe(key, Detections, self._on, Rejects())
+        t.subscribe(key, DetectionsMsg, self._on, Rejects())
 
     def _on(self, _k, m) -> None:
         with self.lock:

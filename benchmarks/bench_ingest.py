@@ -48,8 +48,8 @@ from wastedepth.schemas.convert import scan_to_msg
 from wastedepth.schemas.messages import CameraFrame
 
 from wastedepth.sources.velodyne import VelodyneUdpSource
+from wastedepth.sources.velodyne_packets import PAYLOAD_BYTES
 from wastedepth.transport import Transport, make_config
-from wastedepth.velodyne import PAYLOAD_BYTES
 
 ROBOT = "bench"
 FPS = 15.0

@@ -30,9 +30,9 @@ from benchlib import DATA, add_quick, load, result
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
 from wastedepth.schemas.codec import decode_any, encode
-from wastedepth.schemas.messages import CameraFrame, LidarScan
+from wastedepth.schemas.messages import CameraFrame, LidarScanMsg
 
-from wastedepth.recording_mcap import COMPRESSIONS, RecordingWriter
+from wastedepth.recording.mcap_file import COMPRESSIONS, RecordingWriter
 
 ROBOT = "bench"
 
@@ -57,7 +57,7 @@ def one_second() -> list[tuple[str, bytes]]:
         out.append((keys.camera_frame(ROBOT), encode(frame)))
         out.append((keys.camera_rgb(ROBOT), encode(CameraFrame(**common, rgb=Image.rgb(rgb_i)))))
         if i % 3 != 2:  # 10 of 15
-            scan = LidarScan(
+            scan = LidarScanMsg(
                 robot=ROBOT,
                 seq=i,
                 stamp_ns=stamp + 10_000_000,

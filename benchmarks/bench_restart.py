@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 from benchlib import Subjects, TimedOut, add_quick, result, run_main
 from wastedepth.schemas import keys
-from wastedepth.schemas.messages import Detections, GroundTruth, ObjectDepths
+from wastedepth.schemas.messages import DetectionsMsg, GroundTruth, ObjectDepthsMsg
 
 from wastedepth.transport import Rejects, Transport, make_config
 
@@ -148,12 +148,12 @@ class Watch:
         self.outputs: dict[str, list[float]] = {s: [] for s in SERVICES}
         self.alive: dict[str, list[float]] = {s: [] for s in SERVICES}
         rejects = Rejects()
-        self.t.subscribe(keys.objects(ROBOT), ObjectDepths, self._on_objects, rejects)
+        self.t.subscribe(keys.objects(ROBOT), ObjectDepthsMsg, self._on_objects, rejects)
         self.t.subscribe(keys.sim_truth(ROBOT), GroundTruth, self._on("ingest"), rejects)
-        self.t.subscribe(keys.detections(ROBOT), Detections, self._on("detector"), rejects)
+        self.t.subscribe(keys.detections(ROBOT), DetectionsMsg, self._on("detector"), rejects)
         self.t.on_alive(keys.alive(ROBOT), self._on_alive)
 
-    def _on_objects(self, _key, msg: ObjectDepths) -> None:
+    def _on_objects(self, _key, msg: ObjectDepthsMsg) -> None:
         now = time.time()
         with self.lock:
             self.objects.append((now, msg.stamp_ns, bool(msg.objects) and not msg.stale))

@@ -30,11 +30,17 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode, encode
 from wastedepth.schemas.convert import scan_to_msg
-from wastedepth.schemas.messages import CameraFrame, Latencies, LidarScan, ObjectDepth, ObjectDepths
+from wastedepth.schemas.messages import (
+    CameraFrame,
+    Latencies,
+    LidarScanMsg,
+    ObjectDepth,
+    ObjectDepthsMsg,
+)
 
-from wastedepth import rosmsg
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import vision, wire
+from wastedepth.sources import rosmsg
 from wastedepth.transport import Rejects, Transport, make_config, open_router, rmw
 from wastedepth.types import LidarScan as ScanArrays
 
@@ -82,12 +88,12 @@ def cloud_msg(store, scan: ScanArrays, stamp_ns: int):
     )  # fmt: skip
 
 
-def objects_msg(n: int = 10) -> ObjectDepths:
+def objects_msg(n: int = 10) -> ObjectDepthsMsg:
     objs = [ObjectDepth(id=i, class_id=0, class_name="plastic", score=0.8,
                         box=(10.0 * i, 20.0, 10.0 * i + 40, 80.0), depth_m=1.0 + i,
                         xyz_m=(0.1, 0.2, 1.0 + i), method="frustum", n_points=50, spread_m=0.01,
                         frac_camera=0.5, frac_lidar=0.5) for i in range(n)]  # fmt: skip
-    return ObjectDepths(robot="bench", frame_id="f", seq=1, stamp_ns=time.time_ns(),
+    return ObjectDepthsMsg(robot="bench", frame_id="f", seq=1, stamp_ns=time.time_ns(),
                         detector_id="d", model_id="m", method="frustum", shrink=0.4, objects=objs,
                         camera_depth=True, lidar=True,
                         latency=Latencies(**{k: 0.0 for k in Latencies.model_fields}),
@@ -115,7 +121,7 @@ def decode_benchmark(store, rgb, scan, n: int) -> None:
         )
     )
     print(stats("  baseline: LidarScan msgpack -> arrays (project's own)",
-                timed(lambda: decode(own_scan, LidarScan), n)))  # fmt: skip
+                timed(lambda: decode(own_scan, LidarScanMsg), n)))  # fmt: skip
 
 
 def hop_benchmark(endpoint: str, store, rgb, scan, n: int) -> None:
@@ -149,7 +155,9 @@ def hop_benchmark(endpoint: str, store, rgb, scan, n: int) -> None:
         rmw.subscribe(rx, wire.topic_key_any_hash(0, f"/bench/{ty.rsplit('/', 1)[1]}", ty), on_ros)
     rx.subscribe(keys.camera_frame("bench"), CameraFrame,
                  lambda k, m: (m.rgb.to_numpy(), arrived("own img")), Rejects())  # fmt: skip
-    rx.subscribe(keys.lidar_scan("bench"), LidarScan, lambda k, m: arrived("own scan"), Rejects())
+    rx.subscribe(
+        keys.lidar_scan("bench"), LidarScanMsg, lambda k, m: arrived("own scan"), Rejects()
+    )
     time.sleep(1.0)  # routes settle (a benchmark may wait; tests may not)
     sends = {
         "ros img": lambda: ros_pub[rt.IMAGE].publish(

@@ -48,7 +48,7 @@ from benchlib import BenchFailed, SubjectExited, Subjects, add_quick, load, resu
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths
+from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg
 
 from wastedepth.transport import Rejects, Transport, make_config, open_router
 
@@ -500,13 +500,13 @@ def main() -> int:
     client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     got: list[tuple[float, float, float]] = []  # (mono, total_ms, received_ms)
 
-    def on_objects(key, msg: ObjectDepths) -> None:
+    def on_objects(key, msg: ObjectDepthsMsg) -> None:
         if not msg.stale:
             got.append(
                 (time.monotonic(), msg.latency.total_ms, (time.time_ns() - msg.stamp_ns) / 1e6)
             )
 
-    client.subscribe(keys.objects(robot), ObjectDepths, on_objects, Rejects())
+    client.subscribe(keys.objects(robot), ObjectDepthsMsg, on_objects, Rejects())
     try:
         subjects.wait_for(lambda: got, 120, "the pipeline's first objects", period=0.2)
         got.clear()

@@ -62,10 +62,10 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.messages import CameraFrame
 
-from wastedepth.certs import Identity
 from wastedepth.errors import ConfigError
-from wastedepth.secure import tls_overrides
 from wastedepth.transport import Rejects, Transport, make_config
+from wastedepth.trust.certs import Identity
+from wastedepth.trust.secure import tls_overrides
 
 ROBOT = "bench"
 WARMUP = 10

@@ -39,7 +39,7 @@ COMPATIBLE_VERSIONS = frozenset({1, 2, SCHEMA_VERSION})
 # Rejection reasons (the keys of ServiceStatus.rejected).
 REASONS = ("too_large", "msgpack", "limit", "not_a_map", "wrong_type", "version", "invalid")
 
-BY_TYPE: dict[str, type[Message]] = {m.__name__: m for m in MESSAGES}
+BY_TYPE: dict[str, type[Message]] = {m.wire_type(): m for m in MESSAGES}
 
 # Payloads at least this big are decoded with zero-copy views of their byte strings.
 VIEWS_FROM = 32 * 1024
@@ -106,7 +106,7 @@ def _unpack(payload: bytes | bytearray | memoryview, limits: Limits) -> dict:
 
 def check_header(obj: dict, expected: type[Message]) -> None:
     """Raise :class:`RejectedMessage` unless ``obj`` is an ``expected`` at a version we read."""
-    want = expected.__name__
+    want = expected.wire_type()
     got = obj.get("type")
     if got != want:
         raise RejectedMessage("wrong_type", f"expected a {want} message, got type={got!r}")
@@ -126,10 +126,10 @@ def _validate(obj: dict, expected: type[M], limits: Limits) -> M:
     except ValidationError as e:
         errors = e.errors(include_url=False, include_input=False)
         first = next((x for x in errors if x["type"] == "limit"), errors[0])
-        where = ".".join(str(p) for p in first["loc"]) or expected.__name__
+        where = ".".join(str(p) for p in first["loc"]) or expected.wire_type()
         raise RejectedMessage(
             "limit" if first["type"] == "limit" else "invalid",
-            f"{expected.__name__}.{where}: {first['msg']} ({e.error_count()} errors)",
+            f"{expected.wire_type()}.{where}: {first['msg']} ({e.error_count()} errors)",
         ) from None
 
 
@@ -159,7 +159,7 @@ def decode_json(payload: bytes | str, expected: type[M], limits: Limits = DEFAUL
         first = e.errors(include_url=False, include_input=False)[0]
         where = ".".join(str(p) for p in first["loc"])
         reason = "limit" if first["type"] == "limit" else "invalid"
-        raise RejectedMessage(reason, f"{expected.__name__}.{where}: {first['msg']}") from None
+        raise RejectedMessage(reason, f"{expected.wire_type()}.{where}: {first['msg']}") from None
 
 
 def decode_any(payload: bytes | bytearray | memoryview, limits: Limits = DEFAULT_LIMITS) -> Message:

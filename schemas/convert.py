@@ -11,8 +11,8 @@ from wastedepth.schemas.array import Array
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
-    Detections,
-    LidarScan,
+    DetectionsMsg,
+    LidarScanMsg,
     LidarSpec,
     MaskBits,
 )
@@ -70,8 +70,8 @@ def _opt(a: np.ndarray | None) -> Array | None:
     return None if a is None else Array.from_numpy(a)
 
 
-def scan_to_msg(robot: str, seq: int, scan: ScanArrays, published_ns: int = 0) -> LidarScan:
-    return LidarScan(
+def scan_to_msg(robot: str, seq: int, scan: ScanArrays, published_ns: int = 0) -> LidarScanMsg:
+    return LidarScanMsg(
         robot=robot,
         seq=seq,
         stamp_ns=int(scan.stamp_ns),
@@ -83,7 +83,7 @@ def scan_to_msg(robot: str, seq: int, scan: ScanArrays, published_ns: int = 0) -
     )
 
 
-def msg_to_scan(msg: LidarScan) -> ScanArrays:
+def msg_to_scan(msg: LidarScanMsg) -> ScanArrays:
     arr = lambda a: None if a is None else a.to_numpy()  # noqa: E731
     return ScanArrays(
         msg.points.to_numpy(), arr(msg.intensity), arr(msg.ring), arr(msg.time_s), msg.stamp_ns
@@ -99,10 +99,10 @@ def detections_to_msg(
     inference_ms: float,
     received_ns: int,
     published_ns: int = 0,
-) -> Detections:
+) -> DetectionsMsg:
     """Detections computed on ``frame``, tagged with its robot, frame id, sequence and stamp."""
     img = frame.rgb
-    return Detections(
+    return DetectionsMsg(
         robot=frame.robot,
         frame_id=frame.frame_id,
         seq=frame.seq,
@@ -122,7 +122,7 @@ def detections_to_msg(
     )
 
 
-def msg_to_detections(msg: Detections) -> DetectionsArrays:
+def msg_to_detections(msg: DetectionsMsg) -> DetectionsArrays:
     return DetectionsArrays(
         msg.boxes.to_numpy(),
         msg.scores.to_numpy(),

@@ -21,9 +21,10 @@ def schema_texts() -> dict[str, str]:
     texts = {}
     for model in MESSAGES:
         schema = model.model_json_schema(mode="validation")
-        schema["$id"] = f"wastedepth/{model.__name__}/v{SCHEMA_VERSION}"
+        schema["title"] = model.wire_type()  # DetectionsMsg is "Detections" on the wire
+        schema["$id"] = f"wastedepth/{model.wire_type()}/v{SCHEMA_VERSION}"
         schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
-        texts[f"{model.__name__}.json"] = json.dumps(schema, indent=2, sort_keys=True) + "\n"
+        texts[f"{model.wire_type()}.json"] = json.dumps(schema, indent=2, sort_keys=True) + "\n"
     return texts
 
 

@@ -51,6 +51,12 @@ class Message(BaseModel):
 
     schema_version: int = SCHEMA_VERSION
 
+    @classmethod
+    def wire_type(cls) -> str:
+        """The message's ``type`` on the wire (``"Detections"`` for :class:`DetectionsMsg`): the
+        name in payloads, JSON Schema files and recordings, independent of the Python class name."""
+        return cls.model_fields["type"].default
+
 
 def _check_vector(a: Array | None, name: str, n: int, dtype: str) -> None:
     if a is None:
@@ -121,7 +127,7 @@ class CameraCalibration(Message):
     lidar: LidarSpec
 
 
-class LidarScan(Message):
+class LidarScanMsg(Message):
     """One LiDAR revolution in the LiDAR frame (x forward, y left, z up)."""
 
     type: Literal["LidarScan"] = "LidarScan"
@@ -136,7 +142,7 @@ class LidarScan(Message):
     published_ns: int = Stamp
 
     @model_validator(mode="after")
-    def _check_shapes(self, info: ValidationInfo) -> LidarScan:
+    def _check_shapes(self, info: ValidationInfo) -> LidarScanMsg:
         p = self.points
         if len(p.shape) != 2 or p.shape[1] != 3 or p.dtype != "<f4":
             raise ValueError(f"points: expected (N, 3) <f4, got {list(p.shape)} {p.dtype}")
@@ -186,7 +192,7 @@ class MaskBits(BaseModel):
         return np.unpackbits(packed, axis=-1, count=self.width).astype(bool)
 
 
-class Detections(Message):
+class DetectionsMsg(Message):
     """A detector's output on one camera frame, tagged with that frame."""
 
     type: Literal["Detections"] = "Detections"
@@ -210,7 +216,7 @@ class Detections(Message):
     published_ns: int = Stamp
 
     @model_validator(mode="after")
-    def _check_shapes(self, info: ValidationInfo) -> Detections:
+    def _check_shapes(self, info: ValidationInfo) -> DetectionsMsg:
         b = self.boxes
         if len(b.shape) != 2 or b.shape[1] != 4 or b.dtype != "<f4":
             raise ValueError(f"boxes: expected (N, 4) <f4, got {list(b.shape)} {b.dtype}")
@@ -316,7 +322,7 @@ class Latencies(BaseModel):
     total_ms: float = Field(description="capture stamp -> objects published")
 
 
-class ObjectDepths(Message):
+class ObjectDepthsMsg(Message):
     """The objects of one camera frame with their depths: what fusion publishes and the query
     endpoint returns."""
 
@@ -433,9 +439,9 @@ class GroundTruth(Message):
 MESSAGES: tuple[type[Message], ...] = (
     CameraFrame,
     CameraCalibration,
-    LidarScan,
-    Detections,
-    ObjectDepths,
+    LidarScanMsg,
+    DetectionsMsg,
+    ObjectDepthsMsg,
     ServiceStatus,
     GroundTruth,
     WasteMap,

@@ -44,7 +44,7 @@ from collections import deque
 
 from wastedepth.schemas import keys
 from wastedepth.schemas.convert import detections_to_msg
-from wastedepth.schemas.messages import CameraFrame, Detections
+from wastedepth.schemas.messages import CameraFrame, DetectionsMsg
 from wastedepth.services.common import (
     ServiceRuntime,
     add_limit_arguments,
@@ -343,7 +343,7 @@ class _Deliver:
         self.t, self.rt, self.delay = t, rt, delay
         self.model_id, self.detector_id = model_id, detector_id
         self.pubs: dict[str, object] = {}
-        self.held: deque[Detections] = deque()
+        self.held: deque[DetectionsMsg] = deque()
 
     def __call__(self, tags: list[tuple], dets: list, timing_ms: dict[str, float]) -> None:
         """``tags``: (sample, CameraFrame) per frame; ``dets`` their detections; ``timing_ms``
@@ -364,7 +364,7 @@ class _Deliver:
         while len(self.held) > self.delay:
             self._publish(self.held.popleft())
 
-    def _publish(self, msg: Detections) -> None:
+    def _publish(self, msg: DetectionsMsg) -> None:
         now = time.time_ns()
         msg = msg.model_copy(update={"published_ns": now})
         pub = self.pubs.get(msg.robot)
@@ -460,7 +460,7 @@ def _watch_remote(t, rt: ServiceRuntime, robots: list[str], detector_id: str, ar
             gates[r] = FallbackGate(gates.after_s, now)
     wanted = None if args.fallback_for.strip() == keys.ANY else set(args.fallback_for.split(","))
 
-    def on_detections(key: str, msg: Detections) -> None:
+    def on_detections(key: str, msg: DetectionsMsg) -> None:
         d = keys.last_chunk(key)
         if d == detector_id or (wanted is not None and d not in wanted):
             return
@@ -472,7 +472,7 @@ def _watch_remote(t, rt: ServiceRuntime, robots: list[str], detector_id: str, ar
         gates.gate(robot, now).remote_delivered(now)
 
     for r in robots:
-        t.subscribe(keys.detections(r), Detections, on_detections, rt.rejects)
+        t.subscribe(keys.detections(r), DetectionsMsg, on_detections, rt.rejects)
     rt.info["fallback_for"] = args.fallback_for
     return gates
 

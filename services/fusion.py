@@ -66,9 +66,9 @@ from wastedepth.schemas.convert import msg_to_calibration, msg_to_scan
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
-    Detections,
-    LidarScan,
-    ObjectDepths,
+    DetectionsMsg,
+    LidarScanMsg,
+    ObjectDepthsMsg,
 )
 from wastedepth.services import ros2_out
 from wastedepth.services.common import (
@@ -480,7 +480,7 @@ class FusionService:
         self.rt.tick("frames")
         self.queue.frame_arrived(msg.frame_id)
 
-    def on_scan(self, key: str, msg: LidarScan) -> None:
+    def on_scan(self, key: str, msg: LidarScanMsg) -> None:
         if msg.robot != self.robot:
             self.rt.rejects.count("key_mismatch", f"{key}: robot {msg.robot!r}")
             return
@@ -495,7 +495,7 @@ class FusionService:
         self.rt.count("scans")
         self.queue.scan_arrived()
 
-    def on_detections(self, key: str, msg: Detections) -> None:
+    def on_detections(self, key: str, msg: DetectionsMsg) -> None:
         """Queue a detection, unless refused: another robot's or detector's key, a stamp out of
         the window, a stamp that is not its frame's, a second one of that detector and frame.
         The detector policy is applied here, so that detections of detectors not selected
@@ -633,7 +633,7 @@ class FusionService:
             latest.msg.frame_id,
         )
 
-    def fuse_one(self, pipe, det: Detections, recv_ns: int, entry: FrameEntry, scan) -> None:
+    def fuse_one(self, pipe, det: DetectionsMsg, recv_ns: int, entry: FrameEntry, scan) -> None:
         t0 = time.perf_counter()
         fused, has_depth = self.fused_for(pipe, entry, scan)
         t1 = time.perf_counter()
@@ -719,7 +719,7 @@ class FusionService:
         self.fused_cache.put(pipe, key, out)
         return out
 
-    def publish(self, msg: ObjectDepths, fused, dets) -> None:
+    def publish(self, msg: ObjectDepthsMsg, fused, dets) -> None:
         self.pub.put(msg)
         self.last_accept = time.monotonic()  # objects are fresh while they are being published
         self.serve(Latest(msg, fused, dets, self.last_accept))
@@ -902,8 +902,8 @@ def run(args: argparse.Namespace) -> int:
         r = args.robot
         t.subscribe(keys.camera_calibration(r), CameraCalibration, svc.on_calibration, rt.rejects)
         t.subscribe(keys.camera_frame(r), CameraFrame, svc.on_frame, rt.rejects)
-        t.subscribe(keys.lidar_scan(r), LidarScan, svc.on_scan, rt.rejects)
-        t.subscribe(keys.detections(r), Detections, svc.on_detections, rt.rejects)
+        t.subscribe(keys.lidar_scan(r), LidarScanMsg, svc.on_scan, rt.rejects)
+        t.subscribe(keys.detections(r), DetectionsMsg, svc.on_detections, rt.rejects)
         if args.query_process and connects_somewhere(args):
             svc.start_query_process()
         else:

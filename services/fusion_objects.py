@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from wastedepth.schemas.codec import encode, encode_json
 from wastedepth.schemas.convert import msg_to_detections
-from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths, TrackState
+from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepthsMsg, TrackState
 from wastedepth.services.fusion_state import BOX_IMAGES, cap_boxes
 
 from wastedepth.errors import InputError
@@ -41,7 +41,7 @@ def quote(text: str, limit: int = QUOTE) -> str:
 class Latest:
     """What the query endpoint serves: the last published message, its inputs and encodings."""
 
-    msg: ObjectDepths
+    msg: ObjectDepthsMsg
     fused: object  # FusedDepth
     dets: object  # types.Detections
     published_mono: float
@@ -159,14 +159,14 @@ def objects_message(
     now_ns: int,
     ids=None,
     tracks=None,
-) -> ObjectDepths:
+) -> ObjectDepthsMsg:
     """The ObjectDepths of detections ``det`` (wire) / ``dets`` (arrays) fused with their frame
     ``entry`` and ``scan`` ((seq, scan) or None), estimated as ``est``; ``times`` is (received
     ns, fusion ms, estimation ms) and ``now_ns`` the publication time; ``ids``: the indices in
     ``det`` of the boxes of ``dets`` (None: all of them); ``tracks`` as for
     :func:`objects_from_estimate`."""
     recv_ns, fusion_ms, estimate_ms = times
-    return ObjectDepths(
+    return ObjectDepthsMsg(
         robot=robot,
         frame_id=entry.frame_id,
         seq=entry.seq,
@@ -191,7 +191,7 @@ def objects_message(
     )
 
 
-def stale_copy(msg: ObjectDepths, now_ns: int) -> ObjectDepths:
+def stale_copy(msg: ObjectDepthsMsg, now_ns: int) -> ObjectDepthsMsg:
     """``msg`` republished as the last known objects: ``stale`` set on it and every object."""
     objs = [o.model_copy(update={"stale": True}) for o in msg.objects]
     return msg.model_copy(update={"stale": True, "objects": objs, "published_ns": now_ns})

@@ -143,7 +143,7 @@ def cap_boxes(
 class Pending:
     """A detection on its way to fusion: the message, when it arrived, what it waits for."""
 
-    det: object  # schemas.Detections: frame_id, stamp_ns, detector_id
+    det: object  # schemas.DetectionsMsg: frame_id, stamp_ns, detector_id
     recv_ns: int
     waits_for: str | None = None  # None (new), "frame" or "scan"
     held_since_ns: int = 0

@@ -45,7 +45,6 @@ from wastedepth.services.common import (
     run_main,
 )
 
-from wastedepth.clock import ClockMapper, StreamMonitor
 from wastedepth.errors import ConfigError
 from wastedepth.sources.base import (
     CAMERA,
@@ -56,6 +55,7 @@ from wastedepth.sources.base import (
     ScanEvent,
     Source,
 )
+from wastedepth.sources.clock import ClockMapper, StreamMonitor
 from wastedepth.sources.options import (
     Sources,
     add_source_arguments,
@@ -365,7 +365,7 @@ def wire_recording(args: argparse.Namespace) -> bool:
     if args.bag is None:
         return False
     try:
-        from wastedepth.recording_mcap import is_recording
+        from wastedepth.recording.mcap_file import is_recording
     except ImportError as e:  # mcap: the bags and record extras
         raise ConfigError(f"--bag: {e}; pip install 'wastedepth[bags]'") from None
     return is_recording(args.bag)

@@ -43,7 +43,7 @@ from multiprocessing.connection import Connection
 
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 from wastedepth.services.common import open_transport, setup_logging
 from wastedepth.services.fusion_objects import Latest
 from wastedepth.services.fusion_query import Coalescer, QueryEndpoint, params_key
@@ -194,7 +194,7 @@ class QueryServer:
         kind = msg[0]
         if kind == "latest":
             _, token, payload = msg
-            obj = decode(payload, ObjectDepths)
+            obj = decode(payload, ObjectDepthsMsg)
             latest = Latest(obj, None, None, time.monotonic(), {"msgpack": payload}, token)
             self.endpoint.serve(latest)
         elif kind == "answer":

@@ -6,7 +6,7 @@ paced by their recorded receive times (x ``--rate``; ``--loop`` starts over at t
 detector and fusion started for that robot recompute their answers from the same inputs; the
 recorded detections, objects and statuses are not published. Stamps are moved onto the host clock
 (fusion compares them with it) keeping their recorded spacing, and ``--robot`` replays the run as
-another robot: see :mod:`wastedepth.recording` for how each message is rewritten. Like ingest, it
+another robot: see :mod:`wastedepth.recording.core` for how each message is rewritten. Like ingest, it
 answers calibration queries (the latest calibration replayed) and, like ingest on start,
 publishes each robot's first calibration at once. A payload that does not decode is counted in the
 status and skipped, a damaged chunk ends the pass (counted); the service ends after the last
@@ -35,11 +35,11 @@ from wastedepth.services.common import (
 )
 
 from wastedepth.errors import ConfigError
-from wastedepth.recording import SENSOR_TYPES, RecordingError, Rewrite, StampMap, rewrite
+from wastedepth.recording.core import SENSOR_TYPES, RecordingError, Rewrite, StampMap, rewrite
 from wastedepth.transport import Transport
 
 if TYPE_CHECKING:
-    from wastedepth.recording_mcap import Recording
+    from wastedepth.recording.mcap_file import Recording
 
 # Message types published without Zenoh's express batching (low-rate, wanted by every reader).
 _NOT_EXPRESS = frozenset({"CameraCalibration", "GroundTruth"})
@@ -208,7 +208,7 @@ class Replayer:
 
 
 def run(args: argparse.Namespace) -> int:
-    from wastedepth.recording_mcap import open_recording  # mcap: the record extra
+    from wastedepth.recording.mcap_file import open_recording  # mcap: the record extra
 
     recording = open_recording(args.bag, salvage=True)
     replayer = Replayer(recording, robot=args.robot, rate=args.rate, loop=args.loop)

@@ -25,7 +25,7 @@ import logging
 import threading
 
 from wastedepth.schemas import keys
-from wastedepth.schemas.messages import CameraCalibration, ObjectDepths
+from wastedepth.schemas.messages import CameraCalibration, ObjectDepthsMsg
 
 from wastedepth.errors import ConfigError
 
@@ -92,7 +92,7 @@ class Ros2Out:
         self.lock = threading.Lock()
         self.counters = {"ros2_published": 0, "ros2_no_calibration": 0, "ros2_errors": 0}
         t.subscribe(keys.camera_calibration(robot), CameraCalibration, self.on_calib, rejects)
-        t.subscribe(keys.objects(robot), ObjectDepths, self.on_objects, rejects)
+        t.subscribe(keys.objects(robot), ObjectDepthsMsg, self.on_objects, rejects)
 
     def on_calib(self, key: str, msg: CameraCalibration) -> None:
         with self.lock:
@@ -106,7 +106,7 @@ class Ros2Out:
             }
         return self.pubs[robot]
 
-    def on_objects(self, key: str, msg: ObjectDepths) -> None:
+    def on_objects(self, key: str, msg: ObjectDepthsMsg) -> None:
         from wastedepth.ros2 import vision
 
         if msg.stale:

@@ -236,11 +236,11 @@ def detections_message(
 ):
     """A wire ``Detections`` of ``boxes`` (N, 4) xyxy pixels on frame ``frame_id``, score 1."""
     from wastedepth.schemas.array import Array
-    from wastedepth.schemas.messages import Detections
+    from wastedepth.schemas.messages import DetectionsMsg
 
     b = np.asarray(boxes, np.float32).reshape(-1, 4)
     c = np.zeros(len(b), np.int32) if class_ids is None else np.asarray(class_ids, np.int32)
-    return Detections(
+    return DetectionsMsg(
         robot=robot,
         frame_id=frame_id,
         seq=seq,

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from wastedepth.acl import access_control, detector_rules
-from wastedepth.certs import Identity
+from wastedepth.trust.acl import access_control, detector_rules
+from wastedepth.trust.certs import Identity
 
 
 def test_same_identities_in_any_order_give_the_same_config():
@@ -51,7 +51,7 @@ def test_no_clients_no_client_subject():
 
 
 def test_a_recorder_receives_every_robot_and_sends_nothing():
-    from wastedepth.acl import recorder_rules
+    from wastedepth.trust.acl import recorder_rules
 
     rules = recorder_rules()
     assert {k for r in rules for k in r["key_exprs"]} == {"wastedepth/*/**"}

@@ -36,7 +36,7 @@ from wastedepth.schemas.convert import calibration_to_msg
 from wastedepth.calib_io import load_calibration, load_intrinsics
 from wastedepth.errors import InputError
 from wastedepth.io import read_depth, read_image_rgb, read_lidar
-from wastedepth.recording_mcap import RecordingWriter
+from wastedepth.recording.mcap_file import RecordingWriter
 from wastedepth.sensors import VLP16
 from wastedepth.sources.bag import BagSource, WireRecordingError, is_wire_recording
 from wastedepth.sources.base import CameraEvent, ScanEvent

@@ -27,7 +27,7 @@ from test_real_epvelasco import R as EPV_R
 from test_real_epvelasco import T as EPV_T
 from test_rosmsg import FLOAT32, ROS2, UINT16, cloud_msg, compressed_msg
 from wastedepth.schemas import keys
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths
+from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg
 
 from wastedepth.eval.litter import LITTER_BOXES
 from wastedepth.io import read_pcd
@@ -58,7 +58,7 @@ class BoxDetector:
     def __init__(self, client, robot: str, boxes, size: tuple[int, int]):
         self.robot, self.boxes, self.size = robot, boxes, size
         self.frames = Collector(client, keys.camera_rgb(robot), CameraFrame)
-        self.objects = Collector(client, keys.objects(robot), ObjectDepths)
+        self.objects = Collector(client, keys.objects(robot), ObjectDepthsMsg)
         self.pub = client.publisher(keys.detections(robot, "gt"))
         self.answered: set[str] = set()
 
@@ -70,7 +70,7 @@ class BoxDetector:
                     f.frame_id, f.stamp_ns, self.boxes, robot=self.robot, seq=f.seq,
                     detector_id="gt", size=self.size))  # fmt: skip
 
-    def results(self, lidar: bool) -> list[ObjectDepths]:
+    def results(self, lidar: bool) -> list[ObjectDepthsMsg]:
         """Fused (not stale) results for our boxes, LiDAR-backed when ``lidar``."""
         self.answer()
         return [
@@ -85,7 +85,7 @@ def _two(results: list) -> list | None:
     return results if len(results) >= 2 else None
 
 
-def _check_depths(results: list[ObjectDepths], want: list[dict], boxes) -> None:
+def _check_depths(results: list[ObjectDepthsMsg], want: list[dict], boxes) -> None:
     assert any(w["depth_m"] is not None for w in want), want  # the check means something
     worst = 0.0
     for msg in results:
@@ -150,8 +150,9 @@ def test_realsense_sqlite3_bag_through_the_services_equals_fuse(tmp_path, shared
 
 @pytest.fixture(scope="module")
 def epvelasco(shared_data, tmp_path_factory):
-    # ingest computes the cut azimuth from --calib with wastedepth.velodyne (the velodyne branch)
-    pytest.importorskip("wastedepth.velodyne")
+    # ingest computes the cut azimuth from --calib with wastedepth.sources.velodyne_packets (the
+    # velodyne branch)
+    pytest.importorskip("wastedepth.sources.velodyne_packets")
     """The litter frame in a ROS 2 mcap bag (the original JPEG bytes as a CompressedImage, the
     PCD as a PointCloud2 in another field order; three frames 0.3 s apart), its calibration
     file, and ``fuse`` on the original files with the litter boxes."""

@@ -1,6 +1,7 @@
 """``BagSource`` on ``velodyne_msgs/VelodyneScan``: every test of the raw-packet path is here.
 
-They need ``wastedepth.velodyne.PacketDecoder`` and ``wastedepth.sources.rosbag_types`` (the
+They need ``wastedepth.sources.velodyne_packets.PacketDecoder`` and
+``wastedepth.sources.rosbag_types`` (the
 Velodyne engineer's modules); the real bag is nebula's ROS 2 test bag of VLP-16 packets, which
 carries no message definitions (rosbag2 metadata version 5).
 """
@@ -20,7 +21,7 @@ from wastedepth.io import read_pcd
 from wastedepth.sources.bag import BagSource
 from wastedepth.sources.base import CameraEvent, ScanEvent
 from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
-from wastedepth.velodyne import PacketDecoder
+from wastedepth.sources.velodyne_packets import PacketDecoder
 
 NEBULA = "velodyne_vlp16_rosbag2_nebula"
 for _store in (ROS1, ROS2):
@@ -140,7 +141,7 @@ def test_ingest_publishes_the_nebula_scans_as_the_reference_decodes_them(tmp_pat
     from harness import Collector, Pipeline, wait_for
     from wastedepth.schemas import keys
     from wastedepth.schemas.convert import msg_to_scan
-    from wastedepth.schemas.messages import LidarScan as LidarScanMsg
+    from wastedepth.schemas.messages import LidarScanMsg
 
     path = shared_data / NEBULA / "1673400471837873222"
     sizes = [len(e.scan) for e in BagSource(path, lidar_model="vlp16").events()]

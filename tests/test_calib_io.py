@@ -416,8 +416,8 @@ def test_rs2_json(tmp_path):
 )
 def test_rs2_json_gives_the_intrinsics_of_the_live_camera(tmp_path, model):
     """One conversion: an rs2_intrinsics file saved from a camera loads as that camera's own
-    intrinsics (realsense_calib.camera_from_rs), whatever its distortion model."""
-    from wastedepth.realsense_calib import camera_from_rs
+    intrinsics (calib_formats.realsense.camera_from_rs), whatever its distortion model."""
+    from wastedepth.calib_formats.realsense import camera_from_rs
 
     c = {"ftheta": [0.02, 0, 0, 0, 0]}.get(model, [-0.0557, 0.0659, -0.0005, 0.0009, -0.0208])
     rs = dict(width=640, height=480, fx=615.3, fy=615.9, ppx=321.2, ppy=239.4)

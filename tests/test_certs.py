@@ -11,9 +11,9 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from wastedepth import certs
-from wastedepth.certs import CertificateError, Identity
 from wastedepth.errors import ConfigError
+from wastedepth.trust import certs
+from wastedepth.trust.certs import CertificateError, Identity
 
 
 def _mode(path) -> int:

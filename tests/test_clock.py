@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wastedepth.clock import ClockMapper, StreamMonitor
+from wastedepth.sources.clock import ClockMapper, StreamMonitor
 
 MS = 1_000_000
 

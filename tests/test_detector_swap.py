@@ -21,7 +21,7 @@ from harness import (
 )
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -29,7 +29,7 @@ pytestmark = pytest.mark.timeout(180)
 def test_swap_detector_mid_stream(tmp_path, shared_data):
     p = Pipeline(tmp_path, query_process=True)
     try:
-        objects = Collector(p.client, keys.objects("sw"), ObjectDepths)
+        objects = Collector(p.client, keys.objects("sw"), ObjectDepthsMsg)
         alive: dict[str, float] = {}
         p.client.on_alive(
             keys.alive("sw"),
@@ -74,7 +74,7 @@ def test_swap_detector_mid_stream(tmp_path, shared_data):
         )[0]
         assert stale.detector_id == "a" and all(o.stale for o in stale.objects)
         (reply,) = p.client.get(keys.query_objects("sw"))
-        assert decode(reply.payload, ObjectDepths).stale
+        assert decode(reply.payload, ObjectDepthsMsg).stale
 
         b = p.start(
             "detector",

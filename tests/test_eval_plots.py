@@ -11,7 +11,7 @@ import numpy as np
 from wastedepth.eval import plots
 from wastedepth.eval.plot_heatmap import MAX_WIDTH_PX
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
-from wastedepth.viz import turbo_rgb
+from wastedepth.viz.draw import turbo_rgb
 
 
 def _is_white(img: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from fleet_helpers import FramePump, sim_rgbs
 from harness import Collector, Pipeline, interrupt, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.convert import msg_to_detections
-from wastedepth.schemas.messages import Detections, ServiceStatus
+from wastedepth.schemas.messages import DetectionsMsg, ServiceStatus
 from wastedepth.services.detector_state import rendezvous_owner
 
 import wastedepth
@@ -87,7 +87,7 @@ def test_one_detector_batches_four_robots_and_gives_each_its_single_image_boxes(
     p = Pipeline(tmp_path)
     robots = ["b1", "b2", "b3", "b4"]
     try:
-        dets = Collector(p.client, keys.detections("*", "wastedet"), Detections)
+        dets = Collector(p.client, keys.detections("*", "wastedet"), DetectionsMsg)
         st = _statuses(p)
         # Session calls of 2: a batch of four robots is two jobs through the staged detector.
         p.start("detector", "*", "--detector-id", "wastedet", "--max-batch", "8",
@@ -116,8 +116,8 @@ def test_onboard_fallback_takes_over_when_the_remote_detector_dies_and_hands_bac
     p = Pipeline(tmp_path)
     r = "fb1"
     try:
-        remote_dets = Collector(p.client, keys.detections(r, "remote"), Detections)
-        onboard_dets = Collector(p.client, keys.detections(r, "onboard"), Detections)
+        remote_dets = Collector(p.client, keys.detections(r, "remote"), DetectionsMsg)
+        onboard_dets = Collector(p.client, keys.detections(r, "onboard"), DetectionsMsg)
         st = _statuses(p, r)
         remote_args = ("--detector-id", "remote", "--threads", "1")
         remote = p.start("detector", r, *remote_args)
@@ -160,7 +160,7 @@ def test_three_replicas_share_six_robots_and_hand_over_within_a_second(tmp_path,
     args = ("--detector-id", "wastedet", "--replicas", "--model", SMALL, "--threads", "1",
             "--max-wait-ms", "20")  # fmt: skip
     try:
-        arrivals = Collector(p.client, keys.detections("*", "wastedet"), Detections)
+        arrivals = Collector(p.client, keys.detections("*", "wastedet"), DetectionsMsg)
         st = _statuses(p)
         reps = [p.start("detector", "*", *args, "--instance", f"rep{i}") for i in range(3)]
 
@@ -249,7 +249,7 @@ def test_up_with_a_fallback_objects_come_from_the_onboard_detector_while_the_sha
     import sys
 
     from harness import free_port
-    from wastedepth.schemas.messages import ObjectDepths
+    from wastedepth.schemas.messages import ObjectDepthsMsg
 
     from wastedepth.transport import Transport, make_config
 
@@ -266,7 +266,7 @@ def test_up_with_a_fallback_objects_come_from_the_onboard_detector_while_the_sha
         client = Transport.open(
             make_config(connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
         )
-        objs = Collector(client, keys.objects("r1"), ObjectDepths)
+        objs = Collector(client, keys.objects("r1"), ObjectDepthsMsg)
 
         def from_detector(d, t0=0.0):
             return [m for m in objs.since(t0) if m.detector_id == d and not m.stale]

@@ -8,7 +8,7 @@ import pytest
 from factories import detections_message, make_calibration, small_lidar
 from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.convert import msg_to_detections
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 from wastedepth.services.fusion_history import FrameEntry
 from wastedepth.services.fusion_objects import (
     Latest,
@@ -46,7 +46,7 @@ def fused():
     return pipe, det, dets, f, est
 
 
-def _message(fused, scan=None) -> ObjectDepths:
+def _message(fused, scan=None) -> ObjectDepthsMsg:
     pipe, det, dets, f, est = fused
     entry = FrameEntry("f-0", 0, T0, None, 0.001)
     return objects_message(
@@ -121,21 +121,21 @@ def test_query_answer_reuses_recomputes_and_filters(fused):
     msg = _message(fused)
     latest = Latest(msg, f, dets, 0.0)
     payload, enc = query_answer(latest, {}, pipe, T0)
-    assert enc == "application/msgpack" and decode(payload, ObjectDepths) == msg
+    assert enc == "application/msgpack" and decode(payload, ObjectDepthsMsg) == msg
     assert query_answer(latest, {}, pipe, T0)[0] is payload  # encoded once
     payload, enc = query_answer(latest, {"format": "json"}, pipe, T0)
-    assert enc == "application/json" and decode_json(payload, ObjectDepths) == msg
+    assert enc == "application/json" and decode_json(payload, ObjectDepthsMsg) == msg
     avg = decode(
-        query_answer(latest, {"method": "average", "shrink": 0.1}, pipe, T0)[0], ObjectDepths
+        query_answer(latest, {"method": "average", "shrink": 0.1}, pipe, T0)[0], ObjectDepthsMsg
     )
     assert (avg.method, avg.shrink) == ("average", 0.1) and avg.frame_id == msg.frame_id
     assert avg.objects[0].depth_m == pytest.approx(2.0, abs=1e-3)
     assert all(o.method == "average" for o in avg.objects)
-    hi = decode(query_answer(latest, {"min_score": 0.5}, pipe, T0)[0], ObjectDepths)
+    hi = decode(query_answer(latest, {"min_score": 0.5}, pipe, T0)[0], ObjectDepthsMsg)
     assert [o.id for o in hi.objects] == [0, 1]
-    fresh = decode(query_answer(latest, {"max_age": 1.0}, pipe, T0 + 10**8)[0], ObjectDepths)
+    fresh = decode(query_answer(latest, {"max_age": 1.0}, pipe, T0 + 10**8)[0], ObjectDepthsMsg)
     assert len(fresh.objects) == 3
-    old = decode(query_answer(latest, {"max_age": 1.0}, pipe, T0 + 2 * 10**9)[0], ObjectDepths)
+    old = decode(query_answer(latest, {"max_age": 1.0}, pipe, T0 + 2 * 10**9)[0], ObjectDepthsMsg)
     assert old.objects == [] and old.frame_id == msg.frame_id
     with pytest.raises(InputError, match="calibration"):
         query_answer(latest, {"method": "average"}, None, T0)
@@ -162,7 +162,7 @@ def test_estimate_detections_fuses_the_best_boxes_and_keeps_their_ids(fused):
     assert [o.id for o in msg.objects] == [1, 2]
     assert [o.box for o in msg.objects] == [tuple(map(float, b)) for b in dets.xyxy[1:]]
     latest = Latest(msg, f, kept, 0.0)
-    again = decode(query_answer(latest, {"method": "average"}, pipe, T0)[0], ObjectDepths)
+    again = decode(query_answer(latest, {"method": "average"}, pipe, T0)[0], ObjectDepthsMsg)
     assert [o.id for o in again.objects] == [1, 2]
 
 
@@ -187,16 +187,16 @@ def test_a_query_finding_the_latest_old_answers_stale(fused):
     plain, as_json = SimpleNamespace(params={}), SimpleNamespace(params={"format": "json"})
     now = time.monotonic()
     ep.serve(Latest(msg, None, None, now))
-    assert decode(ep.on_query(plain)[0][1], ObjectDepths).stale is False
+    assert decode(ep.on_query(plain)[0][1], ObjectDepthsMsg).stale is False
     ep.serve(Latest(msg, None, None, now - 0.6))
-    old = decode(ep.on_query(plain)[0][1], ObjectDepths)
+    old = decode(ep.on_query(plain)[0][1], ObjectDepthsMsg)
     assert old.stale and all(o.stale for o in old.objects) and old.frame_id == msg.frame_id
-    assert decode_json(ep.on_query(as_json)[0][1], ObjectDepths).stale
+    assert decode_json(ep.on_query(as_json)[0][1], ObjectDepthsMsg).stale
     ep.serve(Latest(msg, None, None, time.monotonic()))  # a new one: fresh again
-    assert decode(ep.on_query(plain)[0][1], ObjectDepths).stale is False
+    assert decode(ep.on_query(plain)[0][1], ObjectDepthsMsg).stale is False
     never = QueryEndpoint(
         "r1", recompute=lambda *a: False, asked=lambda p: None, count=lambda name, n: None,
         busy_text="busy",
     )  # fmt: skip
     never.serve(Latest(msg, None, None, now - 60))
-    assert decode(never.on_query(plain)[0][1], ObjectDepths).stale is False
+    assert decode(never.on_query(plain)[0][1], ObjectDepthsMsg).stale is False

@@ -27,7 +27,7 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
 from wastedepth.schemas.codec import decode, decode_json
 from wastedepth.schemas.convert import calibration_to_msg
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths, ServiceStatus
+from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg, ServiceStatus
 from wastedepth.services.common import ServiceRuntime
 from wastedepth.services.fusion import FusionService, build_parser, check_arguments
 from wastedepth.services.fusion_objects import parse_query_params, query_answer
@@ -207,7 +207,7 @@ def test_a_new_frame_computes_what_was_asked_lately_before_it_is_asked_again(pat
         settle(svc)
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
         (r,) = client.get(sel, timeout=2.0)  # from the cache: no third estimation
-        msg = decode(r.payload, ObjectDepths)
+        msg = decode(r.payload, ObjectDepthsMsg)
         assert (msg.frame_id, msg.method, msg.shrink) == ("q-1", "median", 0.3)
         assert slow.asked.count(("median", 0.3)) == 2, slow.asked
         c = counters(svc)
@@ -227,7 +227,7 @@ def test_without_query_ahead_a_new_frame_computes_nothing_until_asked(path):
         assert r.error is None
         _publish_frame(svc, 1)
         (r,) = client.get(sel, timeout=2.0)
-        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+        assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-1"
         c = counters(svc)
         assert c["precomputed"] == 0
         assert c["recompute_queued"] == 2, "each frame's first query computes"
@@ -258,7 +258,7 @@ def test_a_computation_ahead_for_a_frame_already_replaced_is_skipped(path):
         assert c["precompute_skipped"] in (1, 2), dict(c)  # frame 2's always, 1's if not begun
         assert slow.asked.count(("median", 0.3)) == c["precomputed"], slow.asked
         (r,) = client.get(sel, timeout=2.0)
-        assert decode(r.payload, ObjectDepths).frame_id == "q-3"
+        assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-3"
         assert slow.asked.count(("median", 0.3)) == c["precomputed"], "frame 3's came from cache"
     finally:
         close()
@@ -273,7 +273,7 @@ def test_while_a_new_frame_is_computed_ahead_its_queries_get_the_frame_before(pa
     try:
         sel = f"{keys.query_objects(ROBOT)}?method=median;shrink=0.3"
         (r,) = client.get(sel, timeout=5.0)
-        assert decode(r.payload, ObjectDepths).frame_id == "q-0"
+        assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-0"
         svc.pipeline = SlowPipeline(svc.pipeline, 0.0, only=("median", 0.3), gate=gate)
         _publish_frame(svc, 1)  # its computation ahead waits for the gate
         got: list = []
@@ -283,18 +283,18 @@ def test_while_a_new_frame_is_computed_ahead_its_queries_get_the_frame_before(pa
             asking.join(scaled(10))
             assert not asking.is_alive(), "answered without waiting for the estimation"
             (r,) = got
-            assert decode(r.payload, ObjectDepths).frame_id == "q-0", "the frame before"
+            assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-0", "the frame before"
             assert counters(svc)["recompute_before"] == 1
         gate.set()
         asking.join(scaled(30))
         wait_for(lambda: counters(svc)["precomputed"] == 1, 10, "the computation ahead")
         if not before:
             (r,) = got
-            assert decode(r.payload, ObjectDepths).frame_id == "q-1", "waited for the newest"
+            assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-1", "waited for the newest"
             assert counters(svc)["recompute_before"] == 0
         settle(svc)
         (r,) = client.get(sel, timeout=5.0)
-        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+        assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-1"
     finally:
         gate.set()
         close()
@@ -339,8 +339,8 @@ def test_the_query_process_answers_plain_and_filtered_queries_as_fusion_would():
             ref_payload, ref_enc = query_answer(svc.latest, p, None, time.time_ns())
             json_fmt = p.get("format") == "json"
             assert r.encoding == ref_enc, params
-            got = (decode_json if json_fmt else decode)(r.payload, ObjectDepths)
-            ref = (decode_json if json_fmt else decode)(ref_payload, ObjectDepths)
+            got = (decode_json if json_fmt else decode)(r.payload, ObjectDepthsMsg)
+            ref = (decode_json if json_fmt else decode)(ref_payload, ObjectDepthsMsg)
             assert got == ref, params
             n = {"min_score=0.5": 1, "max_age=0": 0}.get(params.split(";")[0], 2)
             assert len(got.objects) == n and got.frame_id == "q-1", (params, got.objects)
@@ -357,7 +357,7 @@ def test_recomputing_queries_are_computed_by_fusion_once_and_answered_by_the_pro
         replies = _ask_all(client, [sel] * 10)
         assert all(len(r) == 1 and r[0].error is None for r in replies), replies
         assert {r[0].replier for r in replies} == {svc.query_process.zid}
-        msg = decode(replies[0][0].payload, ObjectDepths)
+        msg = decode(replies[0][0].payload, ObjectDepthsMsg)
         assert (msg.method, msg.shrink) == ("median", 0.3)
         assert slow.asked == [("median", 0.3)], "ten queries, one estimation, in fusion"
         c = counters(svc)
@@ -379,10 +379,10 @@ def test_a_dead_query_process_is_restarted_and_serves_the_latest_again():
         assert svc.rt.info["query_process_pid"] == str(qp.proc.pid) != str(old_pid)
         (r,) = client.get(keys.query_objects(ROBOT), timeout=5.0)
         assert r.error is None and r.replier == qp.zid, r
-        assert decode(r.payload, ObjectDepths).frame_id == "q-0", "the latest handed over again"
+        assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-0", "the latest handed over again"
         _publish_frame(svc, 1)
         (r,) = client.get(keys.query_objects(ROBOT), timeout=5.0)
-        assert decode(r.payload, ObjectDepths).frame_id == "q-1"
+        assert decode(r.payload, ObjectDepthsMsg).frame_id == "q-1"
     finally:
         close()
 

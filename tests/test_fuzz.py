@@ -34,9 +34,9 @@ from wastedepth.schemas.convert import calibration_to_msg
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
-    Detections,
-    LidarScan,
-    ObjectDepths,
+    DetectionsMsg,
+    LidarScanMsg,
+    ObjectDepthsMsg,
     ServiceStatus,
 )
 
@@ -59,10 +59,10 @@ def _valid(model, stamp_ns: int) -> bytes:
                 published_ns=0,
             )
         )  # fmt: skip
-    if model is LidarScan:
+    if model is LidarScanMsg:
         pts = np.random.default_rng(0).uniform(-5, 5, (100, 3)).astype(np.float32)
         return encode(
-            LidarScan(
+            LidarScanMsg(
                 robot=R, seq=1, stamp_ns=stamp_ns, points=Array.from_numpy(pts), published_ns=0
             )
         )
@@ -114,7 +114,7 @@ def _strategy(model):
     """Random bytes, random msgpack, or a map of the model's fields with random values."""
     fields = st.fixed_dictionaries(
         {
-            "type": st.just(model.__name__) | st.text(max_size=12),
+            "type": st.just(model.wire_type()) | st.text(max_size=12),
             "schema_version": st.just(1) | st.integers(-5, 5),
         },
         optional={f: _VALUES for f in model.model_fields if f not in ("type", "schema_version")},
@@ -169,7 +169,7 @@ def _classify(payloads: list[bytes], model) -> collections.Counter:
 def _fuzz(tmp_path, per_key: int) -> None:
     p = Pipeline(tmp_path)
     try:
-        objects = Collector(p.client, keys.objects(R), ObjectDepths)
+        objects = Collector(p.client, keys.objects(R), ObjectDepthsMsg)
         status = Collector(p.client, keys.status(R), ServiceStatus)
         quick = ("--status-period", "0.2")  # the counts are seen 0.2 s after they change
         fusion = p.start("fusion", R, *quick)
@@ -177,10 +177,10 @@ def _fuzz(tmp_path, per_key: int) -> None:
         p.start("ingest", R, "--scenario", str(SCENE), "--camera-fps", "10")
         targets = [
             ("fusion", keys.camera_frame(R), CameraFrame),
-            ("fusion", keys.lidar_scan(R), LidarScan),
+            ("fusion", keys.lidar_scan(R), LidarScanMsg),
             ("fusion", keys.camera_calibration(R), CameraCalibration),
-            ("fusion", keys.detections(R, DET), Detections),
-            ("fusion", keys.detections(R, "other"), Detections),
+            ("fusion", keys.detections(R, DET), DetectionsMsg),
+            ("fusion", keys.detections(R, "other"), DetectionsMsg),
             (f"detector-{DET}", keys.camera_rgb(R), CameraFrame),
         ]
         # Generated while the services start; the objects wait below covers their warm-up.
@@ -253,6 +253,6 @@ def test_mutations_and_generated_payloads_reach_every_reason():
     """The payloads exercise the decoder's refusals, not only one of them (a fuzzer that only
     ever sends what the first check refuses tests nothing after it)."""
     seen = collections.Counter()
-    for i, model in enumerate((CameraFrame, LidarScan, CameraCalibration, Detections)):
+    for i, model in enumerate((CameraFrame, LidarScanMsg, CameraCalibration, DetectionsMsg)):
         seen += _classify(_payloads(model, 200, i), model)
     assert {"msgpack", "not_a_map", "wrong_type", "version", "invalid"} <= set(seen), seen

@@ -288,8 +288,8 @@ def test_real_epvelasco_pcd(shared_data):
 def test_real_nebula_pcd_rings_from_its_channel_field(shared_data):
     """nebula names the laser ``channel``; the PCD reader and the PointCloud2 conversion take
     the same ring names (one table), so both read it."""
-    from wastedepth import rosmsg
     from wastedepth.io._common import RING_NAMES
+    from wastedepth.sources import rosmsg
 
     scan = read_lidar(shared_data / "velodyne_vlp16_rosbag2_nebula/1673400472138016708.pcd")
     assert len(scan) == 14_831 and scan.ring is not None

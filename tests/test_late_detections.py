@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from harness import YOLOX, YOLOX_NAMES, Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
-from wastedepth.schemas.messages import ObjectDepths, ServiceStatus
+from wastedepth.schemas.messages import ObjectDepthsMsg, ServiceStatus
 
 pytestmark = pytest.mark.timeout(180)
 
 DELAY = 4
 
 
-def _recompute(sim, pipe, seq: int, lidar_seq, msg: ObjectDepths) -> np.ndarray:
+def _recompute(sim, pipe, seq: int, lidar_seq, msg: ObjectDepthsMsg) -> np.ndarray:
     _, depth_raw = sim.camera(seq)
     scan = None if lidar_seq is None else sim.scan(lidar_seq)
     fused = pipe.fuse(depth_raw, sim.rig.depth_camera.depth_scale_m, scan)
@@ -37,7 +37,7 @@ def test_late_detections_fuse_with_their_own_frame(tmp_path, shared_data):
 
     p = Pipeline(tmp_path)
     try:
-        objects = Collector(p.client, keys.objects("late"), ObjectDepths)
+        objects = Collector(p.client, keys.objects("late"), ObjectDepthsMsg)
         status = Collector(p.client, keys.status("late", "fusion"), ServiceStatus)
         p.start("fusion", "late")
         p.start("ingest", "late", "--scenario", "paper_exp1", "--camera-fps", "10")
@@ -111,7 +111,7 @@ def test_late_detections_match_ground_truth_of_their_own_frame(tmp_path):
     import threading
 
     from wastedepth.schemas.array import Array
-    from wastedepth.schemas.messages import Detections, GroundTruth
+    from wastedepth.schemas.messages import DetectionsMsg, GroundTruth
 
     from wastedepth.pipeline import DepthPipeline
     from wastedepth.simulate import read_recording, write_random_sequence
@@ -136,7 +136,7 @@ def test_late_detections_match_ground_truth_of_their_own_frame(tmp_path):
             sent[t.frame_id] = [o.box for o in t.objects]
         boxes = np.array([o.box for o in t.objects], np.float32).reshape(-1, 4)
         pub.put(
-            Detections(
+            DetectionsMsg(
                 robot="seqr",
                 frame_id=t.frame_id,
                 seq=t.seq,
@@ -158,7 +158,7 @@ def test_late_detections_match_ground_truth_of_their_own_frame(tmp_path):
         )
 
     try:
-        objects = Collector(p.client, keys.objects("seqr"), ObjectDepths)
+        objects = Collector(p.client, keys.objects("seqr"), ObjectDepthsMsg)
         p.client.subscribe(keys.sim_truth("seqr"), GroundTruth, on_truth, Rejects())
         p.start("fusion", "seqr")
         p.start("ingest", "seqr", "--recording", folder, "--camera-fps", "10", "--no-lidar")

@@ -26,7 +26,7 @@ from harness import Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.convert import calibration_to_msg, scan_to_msg
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths, ServiceStatus
+from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg, ServiceStatus
 
 from wastedepth.types import LidarScan
 
@@ -97,7 +97,7 @@ class Feeder:
 
 
 def _start(p: Pipeline, robot: str, *args: str, lidar: bool = False):
-    objects = Collector(p.client, keys.objects(robot), ObjectDepths)
+    objects = Collector(p.client, keys.objects(robot), ObjectDepthsMsg)
     status = Collector(p.client, keys.status(robot, "fusion"), ServiceStatus)
     p.start("fusion", robot, "--status-period", "0.2", *args)
     wait_for(lambda: status.snapshot(), 60, "fusion status", p.logs)

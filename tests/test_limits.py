@@ -14,7 +14,7 @@ from wastedepth.schemas.array import Image, jpeg_header, png_header
 from wastedepth.schemas.codec import RejectedMessage, decode, encode
 from wastedepth.schemas.convert import calibration_to_msg
 from wastedepth.schemas.limits import DEFAULT_LIMITS, Limits, parse_limit
-from wastedepth.schemas.messages import CameraCalibration, CameraFrame, Detections
+from wastedepth.schemas.messages import CameraCalibration, CameraFrame, DetectionsMsg
 from wastedepth.services.fusion_history import FrameEntry, FrameHistory
 from wastedepth.services.fusion_objects import parse_query_params, quote
 from wastedepth.services.fusion_state import DetectionQueue, StampWindow, choose_calibration
@@ -22,7 +22,7 @@ from wastedepth.services.fusion_state import DetectionQueue, StampWindow, choose
 from wastedepth.errors import ConfigError, InputError
 
 
-def _reason(payload, model=Detections, limits=DEFAULT_LIMITS) -> str:
+def _reason(payload, model=DetectionsMsg, limits=DEFAULT_LIMITS) -> str:
     with pytest.raises(RejectedMessage) as e:
         decode(payload, model, limits)
     return e.value.reason
@@ -54,9 +54,9 @@ def test_boxes_points_pixels_and_masks_are_capped_on_decode_only():
     boxes = np.tile([[1, 1, 20, 20]], (11, 1))
     msg = detections_message("f", 1, boxes)  # built here: no cap
     limits = Limits(max_boxes=10)
-    assert decode(encode(msg), Detections).boxes.shape == (11, 4)
+    assert decode(encode(msg), DetectionsMsg).boxes.shape == (11, 4)
     with pytest.raises(RejectedMessage, match="boxes: 11 exceeds the limit 10") as e:
-        decode(encode(msg), Detections, limits)
+        decode(encode(msg), DetectionsMsg, limits)
     assert e.value.reason == "limit"
     frame = CameraFrame(
         robot="r", frame_id="f", seq=0, stamp_ns=1, published_ns=0,

@@ -19,9 +19,9 @@ from wastedepth.schemas.array import Array, Image
 from wastedepth.schemas.codec import encode
 from wastedepth.schemas.messages import (
     CameraFrame,
-    Detections,
-    LidarScan,
-    ObjectDepths,
+    DetectionsMsg,
+    LidarScanMsg,
+    ObjectDepthsMsg,
     ServiceStatus,
 )
 
@@ -46,7 +46,7 @@ def _garbage(msg_type: str) -> list[bytes]:
 def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
     p = Pipeline(tmp_path, query_process=True)
     try:
-        objects = Collector(p.client, keys.objects(R), ObjectDepths)
+        objects = Collector(p.client, keys.objects(R), ObjectDepthsMsg)
         status = Collector(p.client, keys.status(R), ServiceStatus)
         services = [
             p.start("fusion", R),
@@ -98,7 +98,7 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
         for _ in range(5):  # the same: a real frame may overwrite it before it is read
             p.client.put(keys.camera_rgb(R), junk_jpeg.model_copy(update={"robot": "other"}))
             time.sleep(0.15)
-        scan = LidarScan(
+        scan = LidarScanMsg(
             robot=R,
             seq=0,
             stamp_ns=1,
@@ -115,7 +115,7 @@ def test_malformed_payloads_are_counted_and_ignored(tmp_path, shared_data):
         wait_for(lambda: frames.snapshot(), 10, "camera frames", p.logs)
         for _ in range(30):
             frame = frames.snapshot()[-1]
-            nan_box = Detections(
+            nan_box = DetectionsMsg(
                 robot=R,
                 frame_id=frame.frame_id,
                 seq=frame.seq,

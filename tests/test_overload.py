@@ -36,7 +36,7 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import encode
 from wastedepth.schemas.convert import calibration_to_msg, scan_to_msg
-from wastedepth.schemas.messages import CameraFrame, ObjectDepths
+from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg
 from wastedepth.services import ingest
 
 from wastedepth.boxes import box_iou, greedy_match
@@ -214,7 +214,7 @@ class ProcSampler:
         return 100 * (got[-1][1] - got[0][1]) / ((got[-1][0] - got[0][0]) / 1e9)
 
 
-def _latency_ms(m: ObjectDepths) -> float:
+def _latency_ms(m: ObjectDepthsMsg) -> float:
     """Capture stamp -> objects published, ms: as fusion reports it and as the wire says."""
     wire = (m.published_ns - m.stamp_ns) / 1e6
     assert abs(wire - m.latency.total_ms) < 5.0, (wire, m.latency)
@@ -230,12 +230,12 @@ def _summary(ms: np.ndarray) -> str:
     return f"p50 {p50:.0f} p95 {p95:.0f} max {ms.max():.0f} (n {ms.size})"
 
 
-def _queued_ms(m: ObjectDepths) -> float:
+def _queued_ms(m: ObjectDepthsMsg) -> float:
     """Stamp -> objects less the detector's inference, ms: the part a backlog lengthens."""
     return _latency_ms(m) - m.latency.inference_ms
 
 
-def _depth_errors(msgs: list[ObjectDepths], truth: dict[str, tuple]) -> list[float]:
+def _depth_errors(msgs: list[ObjectDepthsMsg], truth: dict[str, tuple]) -> list[float]:
     out = []
     for m in msgs:
         t = truth.get(m.frame_id, ())
@@ -256,7 +256,7 @@ def run_overload(tmp_path: Path, overload_s: float, normal_s: float = 5.0) -> di
     p = Pipeline(tmp_path)
     sensors = procs = None
     try:
-        objects = Collector(p.client, keys.objects(R), ObjectDepths)
+        objects = Collector(p.client, keys.objects(R), ObjectDepthsMsg)
         fusion = p.start("fusion", R)
         detector = p.start("detector", R, "--detector-id", "det", "--threads", "1")
         sensors = SensorPublisher(p.client)
@@ -296,7 +296,7 @@ def run_overload(tmp_path: Path, overload_s: float, normal_s: float = 5.0) -> di
         p.close()
 
 
-def _stages(msgs: list[ObjectDepths]) -> str:
+def _stages(msgs: list[ObjectDepthsMsg]) -> str:
     """Median stage latencies (ms) of ``msgs``: where the time goes."""
     if not msgs:
         return "none"

@@ -7,14 +7,14 @@ import cv2
 import numpy as np
 import pytest
 
-from wastedepth.errors import CalibrationError
-from wastedepth.realsense_calib import (
+from wastedepth.calib_formats.realsense import (
     MODELS,
     camera_from_rs,
     fit_opencv_distortion,
     model_name,
     rs_distort,
 )
+from wastedepth.errors import CalibrationError
 
 W, H = 640, 480
 FX, FY, PPX, PPY = 615.3, 615.9, 321.2, 239.4

@@ -24,7 +24,7 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
-    ObjectDepths,
+    ObjectDepthsMsg,
     ServiceStatus,
 )
 
@@ -63,7 +63,7 @@ def test_recording_through_ingest_and_fusion_gives_the_depths_of_fuse(tmp_path, 
     try:
         heard = Collector(p.client, keys.camera_frame(ROBOT), CameraFrame)
         calib = Collector(p.client, keys.camera_calibration(ROBOT), CameraCalibration)
-        objects = Collector(p.client, keys.objects(ROBOT), ObjectDepths)
+        objects = Collector(p.client, keys.objects(ROBOT), ObjectDepthsMsg)
         status = Collector(p.client, keys.status(ROBOT, "ingest"), ServiceStatus)
         p.start("fusion", ROBOT)
         p.start("ingest", ROBOT, "--realsense", rec, "--loop", "--frame-rgb")
@@ -145,7 +145,7 @@ def test_the_bundled_detector_finds_the_carton_of_a_real_recording(tmp_path, rea
                                                   for n in (1, 2, 3)], cam)  # fmt: skip
     p = Pipeline(tmp_path)
     try:
-        objects = Collector(p.client, keys.objects(ROBOT), ObjectDepths)
+        objects = Collector(p.client, keys.objects(ROBOT), ObjectDepthsMsg)
         p.start("fusion", ROBOT)
         p.start("detector", ROBOT, "--threads", "1")
         p.start("ingest", ROBOT, "--realsense", rec, "--loop")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from wastedepth.errors import InputError
-from wastedepth.realsense_frames import ColorDepthPairer, StreamCounter, rgb_from_color
+from wastedepth.sources.realsense_frames import ColorDepthPairer, StreamCounter, rgb_from_color
 
 MS = 1_000_000
 TOL = 33 * MS  # half a 15 FPS period

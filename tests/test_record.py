@@ -26,13 +26,13 @@ from wastedepth.schemas.export import OUT as SCHEMA_DIR
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
-    Detections,
-    LidarScan,
-    ObjectDepths,
+    DetectionsMsg,
+    LidarScanMsg,
+    ObjectDepthsMsg,
     ServiceStatus,
 )
 
-from wastedepth.recording_mcap import RecordingWriter, open_recording
+from wastedepth.recording.mcap_file import RecordingWriter, open_recording
 from wastedepth.transport import Rejects
 
 pytestmark = pytest.mark.timeout(300)
@@ -156,7 +156,7 @@ def test_view_channels_validate_against_foxglove_schemas(recording):
     assert counts["wastedepth/r1/view/camera"] == counts[keys.camera_rgb("r1")]
     assert counts["wastedepth/r1/view/lidar"] == counts[keys.lidar_scan("r1")]
     assert counts["wastedepth/r1/view/tf"] == counts[keys.camera_calibration("r1")]
-    objects = [decode(m.data, ObjectDepths) for _, c, m in msgs if c.topic == keys.objects("r1")]
+    objects = [decode(m.data, ObjectDepthsMsg) for _, c, m in msgs if c.topic == keys.objects("r1")]
     fresh = [o for o in objects if not o.stale]
     anns = [b for _, b in by_topic["wastedepth/r1/view/annotations"]]
     assert len(anns) == len(fresh)
@@ -190,9 +190,9 @@ class _Seen:
         self.frames, self.scans, self.dets, self.objects, self.status = [], [], [], [], {}
         self.rejects = Rejects()
         t.subscribe(keys.camera_rgb(robot), CameraFrame, self._frame, self.rejects)
-        t.subscribe(keys.lidar_scan(robot), LidarScan, self._scan, self.rejects)
-        t.subscribe(keys.detections(robot), Detections, self._add(self.dets), self.rejects)
-        t.subscribe(keys.objects(robot), ObjectDepths, self._add(self.objects), self.rejects)
+        t.subscribe(keys.lidar_scan(robot), LidarScanMsg, self._scan, self.rejects)
+        t.subscribe(keys.detections(robot), DetectionsMsg, self._add(self.dets), self.rejects)
+        t.subscribe(keys.objects(robot), ObjectDepthsMsg, self._add(self.objects), self.rejects)
         t.subscribe(keys.status(robot), ServiceStatus, self._status, self.rejects)
 
     def _frame(self, key, m):
@@ -227,9 +227,9 @@ def _recorded(path, kind, key):
 def test_replay_recomputes_the_same_objects_frame_for_frame(recording, tmp_path):
     path, _ = recording
     rec_frames = _recorded(path, CameraFrame, keys.camera_rgb("r1"))
-    rec_scans = _recorded(path, LidarScan, keys.lidar_scan("r1"))
+    rec_scans = _recorded(path, LidarScanMsg, keys.lidar_scan("r1"))
     rec_objects = {
-        o.frame_id: o for o in _recorded(path, ObjectDepths, keys.objects("r1")) if not o.stale
+        o.frame_id: o for o in _recorded(path, ObjectDepthsMsg, keys.objects("r1")) if not o.stale
     }
     p = Pipeline(tmp_path)
     seen = _Seen(p.client, "rp")

@@ -21,7 +21,7 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.codec import encode
 from wastedepth.schemas.convert import scan_to_msg
 
-from wastedepth.recording_mcap import (
+from wastedepth.recording.mcap_file import (
     RecordingError,
     RecordingWriteError,
     RecordingWriter,

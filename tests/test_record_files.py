@@ -30,18 +30,23 @@ from wastedepth.schemas.messages import (
     CameraFrame,
     GroundTruth,
     Latencies,
-    LidarScan,
+    LidarScanMsg,
     ObjectDepth,
-    ObjectDepths,
+    ObjectDepthsMsg,
     ServiceStatus,
     TruthObject,
 )
 from wastedepth.services.replay import Replayer
 
-from wastedepth import foxglove
 from wastedepth.errors import ConfigError
-from wastedepth.recording import Rewrite, StampMap, rewrite
-from wastedepth.recording_mcap import RecordingError, RecordingWriter, is_recording, open_recording
+from wastedepth.recording import foxglove_views as foxglove
+from wastedepth.recording.core import Rewrite, StampMap, rewrite
+from wastedepth.recording.mcap_file import (
+    RecordingError,
+    RecordingWriter,
+    is_recording,
+    open_recording,
+)
 from wastedepth.sensors import VLP16
 
 # ---------------------------------------------------------------- Foxglove's schemas, by hand
@@ -219,7 +224,7 @@ def _messages(kitti) -> list[tuple[str, object, int]]:
         published_ns=T0 + 2000,
     )
     rgb_jpeg = frame.model_copy(update={"rgb": Image.rgb(rgb, 90), "depth": None})
-    scan = LidarScan(
+    scan = LidarScanMsg(
         robot=ROBOT,
         seq=7,
         stamp_ns=T0 + 40_000_000,
@@ -240,7 +245,7 @@ def _messages(kitti) -> list[tuple[str, object, int]]:
         frac_lidar=1.0,
     )
     lat = Latencies(inference_ms=1, detection_ms=2, fusion_ms=3, estimate_ms=4, total_ms=10)
-    objects = ObjectDepths(
+    objects = ObjectDepthsMsg(
         robot=ROBOT,
         frame_id="run-0",
         seq=0,
@@ -433,12 +438,12 @@ def test_raw_rgb_is_jpeg_compressed_for_the_view(kitti):
 
 def test_empty_frame_annotations_and_empty_scan_validate():
     lat = Latencies(inference_ms=0, detection_ms=0, fusion_ms=0, estimate_ms=0, total_ms=0)
-    none = ObjectDepths(
+    none = ObjectDepthsMsg(
         robot="r", frame_id="f", seq=0, stamp_ns=5, detector_id="d", model_id="m", method="x",
         shrink=0.4, objects=[], camera_depth=False, lidar=False, latency=lat, published_ns=6,
     )  # fmt: skip
     validate_view("foxglove.ImageAnnotations", foxglove.image_annotations(none))
-    empty = LidarScan(
+    empty = LidarScanMsg(
         robot="r", seq=0, stamp_ns=5, points=Array.from_numpy(np.zeros((0, 3), np.float32))
     ,published_ns=5)  # fmt: skip
     cloud = foxglove.point_cloud(empty)

@@ -18,7 +18,7 @@ from test_bag import load_kitti
 from test_bag_e2e import KITTI_BOXES, BoxDetector, _check_depths, _two, fuse_cli
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import wire
@@ -94,7 +94,7 @@ def test_kitti_frame_from_an_rmw_zenoh_robot_through_the_services_equals_fuse(
 
         arrays = wait_for(lambda: received.full(n_depths), 30, "Detection3DArrays", p.logs)
         (reply,) = p.client.get(keys.query_objects(ROBOT))
-        answer = decode(reply.payload, ObjectDepths)
+        answer = decode(reply.payload, ObjectDepthsMsg)
         by_id = {str(o.id): o.depth_m for o in answer.objects if o.depth_m is not None}
         for arr in arrays[-2:]:
             got = {det3.id: det3.bbox.center.position.z for det3 in arr.detections}

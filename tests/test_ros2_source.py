@@ -94,7 +94,7 @@ def test_kitti_frame_over_rmw_zenoh_converts_as_the_bag_does(router, kitti):
 @pytest.mark.slow  # ~3 revolutions decoded twice: a few seconds on a busy machine
 def test_the_real_vlp16_packets_as_velodyne_scans(router, shared_data):
     from wastedepth.sources.bag import message_to_scan
-    from wastedepth.velodyne import PacketDecoder
+    from wastedepth.sources.velodyne_packets import PacketDecoder
 
     data = (shared_data / "velodyne_vlp16_packets/recording.bin").read_bytes()
     packets = [data[i : i + 1206] for i in range(0, 1206 * 228, 1206)]  # ~3 revolutions

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from harness import cli
-from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepths
+from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepthsMsg
 
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import vision, wire
@@ -83,13 +83,13 @@ def test_rihs01_hashes_equal_the_rosidl_json_of_the_sensor_msgs_wheel(name):
         assert rt.type_hash(store, msgtype) == hash_, msgtype
 
 
-def _objects(depths) -> ObjectDepths:
+def _objects(depths) -> ObjectDepthsMsg:
     objs = [ObjectDepth(id=i, class_id=0, class_name="plastic", score=0.9, box=b, depth_m=d,
                         xyz_m=None if d is None else xyz, method="frustum", n_points=10,
                         frac_camera=0.0, frac_lidar=1.0)
             for i, (b, d, xyz) in enumerate(depths)]  # fmt: skip
     lat = Latencies(**{k: 0.0 for k in Latencies.model_fields})
-    return ObjectDepths(robot="r1", frame_id="f1", seq=1, stamp_ns=1_700_000_000_123_456_789,
+    return ObjectDepthsMsg(robot="r1", frame_id="f1", seq=1, stamp_ns=1_700_000_000_123_456_789,
                         detector_id="d", model_id="m", method="frustum", shrink=0.4,
                         objects=objs, camera_depth=False, lidar=True, latency=lat,
                         published_ns=1)  # fmt: skip

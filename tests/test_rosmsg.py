@@ -1,4 +1,5 @@
-"""ROS message conversions (``wastedepth.rosmsg``) on messages built with rosbags' own message
+"""ROS message conversions (``wastedepth.sources.rosmsg``) on messages built with rosbags' own
+message
 classes (ROS 2 Humble and ROS 1 Noetic typestores) from the real RealSense and KITTI frames.
 
 The builders here (``image_msg``, ``cloud_msg``, ...) are also used by ``test_bag.py`` to write
@@ -12,10 +13,10 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from wastedepth import rosmsg
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.errors import CalibrationError
 from wastedepth.io import read_depth, read_image_rgb, read_lidar
+from wastedepth.sources import rosmsg
 from wastedepth.types import LidarScan
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
@@ -321,7 +322,7 @@ def test_camera_info_gives_opencv_intrinsics(ts):
 
 def test_camera_info_with_the_realsense_sdks_model_names_converts_as_a_live_camera():
     """An SDK recording writes rs2_distortion names; D is then the SDK's five coeffs."""
-    from wastedepth.realsense_calib import camera_from_rs
+    from wastedepth.calib_formats.realsense import camera_from_rs
 
     K = [[615.3, 0, 321.2], [0, 615.9, 239.4], [0, 0, 1]]
     c = [-0.0557, 0.0659, -0.0005, 0.0009, -0.0208]

@@ -34,11 +34,11 @@ from wastedepth.schemas.messages import (
     SCHEMA_VERSION,
     CameraCalibration,
     CameraFrame,
-    Detections,
+    DetectionsMsg,
     Latencies,
-    LidarScan,
+    LidarScanMsg,
     ObjectDepth,
-    ObjectDepths,
+    ObjectDepthsMsg,
     ServiceStatus,
 )
 
@@ -129,14 +129,14 @@ def test_detections_round_trip_with_packed_masks():
         f, d, detector_id="det", model_id="m@1", inference_ms=3.0, received_ns=12
     )
     assert len(msg.masks.bits) == 2 * 48 * 8
-    back = msg_to_detections(decode(encode(msg), Detections))
+    back = msg_to_detections(decode(encode(msg), DetectionsMsg))
     np.testing.assert_array_equal(back.xyxy, d.xyxy)
     np.testing.assert_array_equal(back.masks, d.masks)
     assert back.labels == ["b", "a"] and (msg.frame_id, msg.seq, msg.stamp_ns) == ("ab-1", 1, 10)
     empty = detections_to_msg(
         f, _dets(0), detector_id="det", model_id="m", inference_ms=1, received_ns=0
     )
-    assert len(msg_to_detections(decode(encode(empty), Detections))) == 0
+    assert len(msg_to_detections(decode(encode(empty), DetectionsMsg))) == 0
 
 
 def test_detections_validation():
@@ -146,7 +146,7 @@ def test_detections_validation():
     raw = msgpack.unpackb(encode(msg))
     raw["class_ids"] = Array.from_numpy(np.array([5, 0], np.int32)).model_dump()
     with pytest.raises(RejectedMessage, match="class_ids") as e:
-        decode(msgpack.packb(raw), Detections)
+        decode(msgpack.packb(raw), DetectionsMsg)
     assert e.value.reason == "invalid"
 
 
@@ -159,7 +159,7 @@ def test_scan_and_calibration_round_trip():
     s = S(
         rng.normal(size=(100, 3)), rng.random(100), rng.integers(0, 16, 100), rng.random(100), 123
     )
-    back = msg_to_scan(decode(encode(scan_to_msg("r1", 7, s)), LidarScan))
+    back = msg_to_scan(decode(encode(scan_to_msg("r1", 7, s)), LidarScanMsg))
     np.testing.assert_array_equal(back.xyz, s.xyz)
     np.testing.assert_array_equal(back.ring, s.ring)
     assert back.stamp_ns == 123
@@ -218,7 +218,7 @@ def test_object_depths_json_round_trip_and_decode_any():
         frac_camera=0,
         frac_lidar=0,
     )
-    msg = ObjectDepths(
+    msg = ObjectDepthsMsg(
         robot="r1",
         frame_id="x-1",
         seq=1,
@@ -235,7 +235,7 @@ def test_object_depths_json_round_trip_and_decode_any():
     )
     j = encode_json(msg)
     assert json.loads(j)["objects"][0]["depth_m"] is None
-    assert decode_json(j, ObjectDepths) == msg
+    assert decode_json(j, ObjectDepthsMsg) == msg
     assert decode_any(encode(msg)) == msg
     s = ServiceStatus(
         robot="r1",
@@ -257,7 +257,7 @@ def test_object_depths_json_round_trip_and_decode_any():
     v1["schema_version"] = 1
     for obj in v1["objects"]:
         del obj["occluded"], obj["confidence"], obj["track_id"], obj["track"]
-    old = decode(msgpack.packb(v1), ObjectDepths)
+    old = decode(msgpack.packb(v1), ObjectDepthsMsg)
     assert old.objects[0].occluded is None and old.model_dump(exclude={"schema_version"}) == (
         msg.model_dump(exclude={"schema_version"})
     )
@@ -271,7 +271,7 @@ def test_bytes_in_json_are_base64url():
 def test_json_schemas_are_in_sync_with_the_models(tmp_path):
     assert export_main(check=True) == 0, "run python -m wastedepth.schemas.export"
     texts = schema_texts()
-    assert set(texts) == {f"{m.__name__}.json" for m in MESSAGES}
+    assert set(texts) == {f"{m.wire_type()}.json" for m in MESSAGES}
     for text in texts.values():
         s = json.loads(text)
         assert s["additionalProperties"] is False and "schema_version" in s["properties"]

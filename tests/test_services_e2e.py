@@ -20,7 +20,7 @@ import pytest
 from harness import Collector, Pipeline, cli, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode, decode_json
-from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus, WasteMap
+from wastedepth.schemas.messages import GroundTruth, ObjectDepthsMsg, ServiceStatus, WasteMap
 
 from wastedepth.boxes import box_iou, greedy_match
 
@@ -32,7 +32,7 @@ E2E_SCENE = Path(__file__).parent / "data" / "e2e_scene.toml"
 def pipe(tmp_path_factory):
     # The detector runs its default, the bundled model that ships in the package: no shared data.
     p = Pipeline(tmp_path_factory.mktemp("e2e"), query_process=True)
-    p.objects = Collector(p.client, keys.objects("*"), ObjectDepths)
+    p.objects = Collector(p.client, keys.objects("*"), ObjectDepthsMsg)
     p.truth = Collector(p.client, keys.sim_truth("e2e"), GroundTruth)
     p.status = Collector(p.client, keys.status("*"), ServiceStatus)
     p.start("fusion", "e2e")
@@ -71,7 +71,7 @@ def _query(pipe, robot="e2e", **params):
 def test_query_returns_every_visible_object_with_depth(pipe):
     (reply,) = _query(pipe)
     assert reply.error is None, reply.error
-    msg = decode(reply.payload, ObjectDepths)
+    msg = decode(reply.payload, ObjectDepthsMsg)
     assert reply.key == keys.query_objects("e2e")
     truth = {t.frame_id: t for t in pipe.truth.snapshot()}[msg.frame_id]
     assert msg.camera_depth and msg.lidar
@@ -88,20 +88,20 @@ def test_query_returns_every_visible_object_with_depth(pipe):
 
 
 def test_query_parameters_recompute_and_filter(pipe):
-    base = decode(_query(pipe)[0].payload, ObjectDepths)
+    base = decode(_query(pipe)[0].payload, ObjectDepthsMsg)
     rep = _query(pipe, method="median", shrink=0.2)[0]
-    med = decode(rep.payload, ObjectDepths)
+    med = decode(rep.payload, ObjectDepthsMsg)
     assert (med.method, med.shrink) == ("median", 0.2)
     assert [o.box for o in med.objects] == [o.box for o in base.objects] or med.seq != base.seq
     assert all(o.method == "median" for o in med.objects)
     # URL-style '&' separators as users type them, and JSON output.
     r = pipe.client.session.get(keys.query_objects("e2e") + "?method=average&format=json")
     j = [x.ok.payload.to_bytes() for x in r if x.ok is not None]
-    msg = decode_json(j[0], ObjectDepths)
+    msg = decode_json(j[0], ObjectDepthsMsg)
     assert msg.method == "average" and json.loads(j[0])["type"] == "ObjectDepths"
-    hi = decode(_query(pipe, min_score=0.99)[0].payload, ObjectDepths)
+    hi = decode(_query(pipe, min_score=0.99)[0].payload, ObjectDepthsMsg)
     assert all(o.score >= 0.99 for o in hi.objects)
-    old = decode(_query(pipe, max_age=1e-6)[0].payload, ObjectDepths)
+    old = decode(_query(pipe, max_age=1e-6)[0].payload, ObjectDepthsMsg)
     assert old.objects == []
     bad = _query(pipe, method="nonsense")[0]
     assert bad.payload is None and "nonsense" in bad.error
@@ -121,7 +121,7 @@ def test_objects_keep_their_track_ids_and_the_map_has_each_once(pipe, tmp_path):
     last = msgs[-1].objects[0]
     assert last.track.frames_seen >= 5 and last.track.ref_frame == "camera"
     assert abs(last.track.depth_m - last.depth_m) < 0.05
-    one = decode(_query(pipe, track_id=last.track_id)[0].payload, ObjectDepths)
+    one = decode(_query(pipe, track_id=last.track_id)[0].payload, ObjectDepthsMsg)
     assert [o.track_id for o in one.objects] == [last.track_id]
     rep = pipe.client.get(keys.query_map("e2e"), timeout=3.0)
     wmap = decode(rep[0].payload, WasteMap)
@@ -202,7 +202,7 @@ def test_cli_query_and_status(pipe):
         timeout=60,
     )
     assert out.returncode == 0, out.stderr
-    msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepths)
+    msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepthsMsg)
     assert msg.robot == "e2e" and msg.method == "median"
     out = subprocess.run(
         [*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e"],

@@ -9,7 +9,7 @@ import threading
 from harness import Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.codec import decode
-from wastedepth.schemas.messages import CameraFrame, LidarScan, ServiceStatus
+from wastedepth.schemas.messages import CameraFrame, LidarScanMsg, ServiceStatus
 
 from wastedepth.transport import Rejects, Transport, make_config
 
@@ -22,7 +22,7 @@ class Payloads:
     def __init__(self, t: Transport):
         self.t, self.by_id, self.lock = t, {}, threading.Lock()
         t.subscribe_raw(keys.camera_frame(R), lambda k, b: self._on("frame", CameraFrame, b))
-        t.subscribe_raw(keys.lidar_scan(R), lambda k, b: self._on("scan", LidarScan, b))
+        t.subscribe_raw(keys.lidar_scan(R), lambda k, b: self._on("scan", LidarScanMsg, b))
 
     def _on(self, kind, model, payload: bytes) -> None:
         msg = decode(payload, model)

@@ -1,7 +1,8 @@
 """Mutual TLS and access control on real Zenoh sessions over loopback, with certificates made here.
 
-A router under the robot's certificate enforces the ACL of :mod:`wastedepth.acl`; robot, detector
-and client sessions connect with :func:`wastedepth.secure.tls_overrides`, laid over the config
+A router under the robot's certificate enforces the ACL of :mod:`wastedepth.trust.acl`; robot,
+detector
+and client sessions connect with :func:`wastedepth.trust.secure.tls_overrides`, laid over the config
 through ``--cfg`` entries exactly as a service's command line would. Negative checks wait on a
 *barrier*, never on a sleep: a message the sender is allowed, sent after the forged ones over the
 same link, at the same priority. Zenoh delivers a link's messages in order and runs a session's
@@ -26,17 +27,17 @@ from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import encode_json
 from wastedepth.schemas.messages import (
     CameraFrame,
-    Detections,
+    DetectionsMsg,
     Latencies,
     ObjectDepth,
-    ObjectDepths,
+    ObjectDepthsMsg,
 )
 
-from wastedepth import certs
-from wastedepth.certs import Identity
 from wastedepth.errors import ConfigError
-from wastedepth.secure import tls_overrides
 from wastedepth.transport import Rejects, Transport, make_config
+from wastedepth.trust import certs
+from wastedepth.trust.certs import Identity
+from wastedepth.trust.secure import tls_overrides
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -107,7 +108,7 @@ class Inbox:
             return list(self.items)
 
 
-def _objects(robot="r1") -> ObjectDepths:
+def _objects(robot="r1") -> ObjectDepthsMsg:
     lat = Latencies(inference_ms=1, detection_ms=2, fusion_ms=3, estimate_ms=0.5, total_ms=9)
     obj = ObjectDepth(
         id=0,
@@ -121,7 +122,7 @@ def _objects(robot="r1") -> ObjectDepths:
         frac_camera=1,
         frac_lidar=0,
     )
-    return ObjectDepths(
+    return ObjectDepthsMsg(
         robot=robot,
         frame_id="f-1",
         seq=1,
@@ -224,7 +225,7 @@ def test_client_queries_objects_with_the_cli_and_sees_liveliness(net, tmp_path):
         timeout=60,
     )
     assert q.returncode == 0, q.stderr
-    got = ObjectDepths.model_validate_json(q.stdout.strip())
+    got = ObjectDepthsMsg.model_validate_json(q.stdout.strip())
     assert got.robot == "r1" and got.objects[0].depth_m == 1.25
     assert seen == [keys.query_objects(keys.ANY)]  # the CLI's wildcard query reached the robot
     client = net.open("client", "client")
@@ -238,7 +239,7 @@ def test_client_cannot_publish_detections_or_frames(net):
     robot = net.open("robot", "r1")
     seen: list = []
     _serve_objects(robot, seen)
-    dets = Inbox(robot, keys.detections("r1"), Detections)
+    dets = Inbox(robot, keys.detections("r1"), DetectionsMsg)
     frames = Inbox(robot, keys.camera_frame("r1"), CameraFrame)
     detector = net.open("detector", "gpu")
     client = net.open("client", "client")
@@ -269,7 +270,7 @@ def test_client_cannot_read_the_camera(net):
     robot = net.open("robot", "r1")
     client = net.open("client", "client")
     frames = Inbox(client, keys.camera_frame(keys.ANY), CameraFrame)
-    objects = Inbox(client, keys.objects(keys.ANY), ObjectDepths)
+    objects = Inbox(client, keys.objects(keys.ANY), ObjectDepthsMsg)
     pub_frame = robot.publisher(keys.camera_frame("r1"))
     pub_objects = robot.publisher(keys.objects("r1"))
 
@@ -304,7 +305,7 @@ def test_a_recorder_receives_the_camera_detections_and_objects(net):
 
 def test_detector_cannot_publish_under_another_detector_id(net):
     robot = net.open("robot", "r1")
-    dets = Inbox(robot, keys.detections("r1"), Detections)
+    dets = Inbox(robot, keys.detections("r1"), DetectionsMsg)
     detector = net.open("detector", "gpu")
 
     def forged_then_own():
@@ -403,7 +404,7 @@ def test_deploy_mtls_configs_run(tmp_path):
         sessions += [robot, detector, client]
         seen: list = []
         _serve_objects(robot, seen)
-        dets = Inbox(robot, keys.detections("r1"), Detections)
+        dets = Inbox(robot, keys.detections("r1"), DetectionsMsg)
         pub = detector.publisher(keys.detections("r1", "gpu"))
         wait_for(
             lambda: pub.put(detections_message("f-1", 1, detector_id="gpu")) and dets.snapshot(),
@@ -441,7 +442,7 @@ def test_the_services_run_over_tls_under_the_acl(tmp_path):
 
         def objects():
             replies = client.get(keys.query_objects(keys.ANY), {"format": "json"}, timeout=2.0)
-            msgs = [ObjectDepths.model_validate_json(r.payload) for r in replies if r.payload]
+            msgs = [ObjectDepthsMsg.model_validate_json(r.payload) for r in replies if r.payload]
             return [m for m in msgs if m.objects and m.lidar and m.detector_id == "gpu"]
 
         got = wait_for(objects, 120, "objects over TLS", logs)

@@ -10,7 +10,7 @@ import msgpack
 import numpy as np
 import pytest
 from wastedepth.schemas.codec import decode, encode
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 from wastedepth.services.fusion_objects import (
     Latest,
     parse_query_params,
@@ -134,7 +134,7 @@ def test_empty_frames_and_no_depth():
     assert tf.track_id.tolist() == [1] and tf.depth_m[0] == 1.0
 
 
-def _objects_msg(tracks=None) -> ObjectDepths:
+def _objects_msg(tracks=None) -> ObjectDepthsMsg:
     from wastedepth.schemas.messages import Latencies, ObjectDepth
 
     objs = [
@@ -155,7 +155,7 @@ def _objects_msg(tracks=None) -> ObjectDepths:
         for i in range(2)
     ]
     lat = Latencies(inference_ms=1, detection_ms=1, fusion_ms=1, estimate_ms=1, total_ms=1)
-    return ObjectDepths(
+    return ObjectDepthsMsg(
         robot="r",
         frame_id="f",
         seq=1,
@@ -176,18 +176,18 @@ def test_version_3_carries_tracks_and_version_2_payloads_still_decode():
     tr = Tracker(K=K)
     tf = tr.update(5, [[0, 0, 10, 10], [50, 50, 60, 60]], [0, 0], [[0, 0, 2.0], [1, 1, 3.0]])
     msg = _objects_msg(track_states(tf))
-    back = decode(encode(msg), ObjectDepths)
+    back = decode(encode(msg), ObjectDepthsMsg)
     assert back == msg and [o.track_id for o in back.objects] == [1, 2]
     assert back.objects[1].track.ref_frame == "camera" and back.objects[1].track.depth_m == 3.0
     v2 = msgpack.unpackb(encode(msg))
     v2["schema_version"] = 2
     for o in v2["objects"]:
         del o["track_id"], o["track"]
-    old = decode(msgpack.packb(v2), ObjectDepths)
+    old = decode(msgpack.packb(v2), ObjectDepthsMsg)
     assert old.schema_version == 2 and old.objects[0].track_id is None
     v4 = dict(v2, schema_version=4)
     with pytest.raises(Exception, match="version"):
-        decode(msgpack.packb(v4), ObjectDepths)
+        decode(msgpack.packb(v4), ObjectDepthsMsg)
 
 
 def test_query_filters_by_track_id():
@@ -196,9 +196,9 @@ def test_query_filters_by_track_id():
     latest = Latest(_objects_msg(track_states(tf)), None, None, 0.0)
     p = parse_query_params({"track_id": "2"})
     payload, _ = query_answer(latest, p, None, now_ns=10)
-    assert [o.track_id for o in decode(payload, ObjectDepths).objects] == [2]
+    assert [o.track_id for o in decode(payload, ObjectDepthsMsg).objects] == [2]
     payload, _ = query_answer(latest, parse_query_params({"track_id": "9"}), None, now_ns=10)
-    assert decode(payload, ObjectDepths).objects == []
+    assert decode(payload, ObjectDepthsMsg).objects == []
     for bad in ("0", "-1", "1.5", "nan", "x" * 100):
         with pytest.raises(InputError, match="track_id"):
             parse_query_params({"track_id": bad})

@@ -16,7 +16,7 @@ import sys
 import pytest
 from harness import YOLOX, YOLOX_NAMES, Service, wait_for
 from wastedepth.schemas.codec import decode_json
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 
 pytestmark = [pytest.mark.netns, pytest.mark.timeout(180)]
 
@@ -130,7 +130,7 @@ def test_robot_and_gpu_host_over_a_veth_link(two_hosts, tmp_path, shared_data):
             )
             if out.returncode != 0:
                 return None
-            msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepths)
+            msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepthsMsg)
             return msg if msg.objects and not msg.stale else None
 
         msg = wait_for(query, 90, "objects fused from the remote detector", logs, period=1.0)

@@ -42,7 +42,7 @@ from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
     GroundTruth,
-    ObjectDepths,
+    ObjectDepthsMsg,
     ServiceStatus,
 )
 
@@ -75,7 +75,7 @@ class Attack:
 
     def __init__(self, p: Pipeline):
         self.p = p
-        self.objects = Collector(p.client, keys.objects(R), ObjectDepths)
+        self.objects = Collector(p.client, keys.objects(R), ObjectDepthsMsg)
         self.truth = Collector(p.client, keys.sim_truth(R), GroundTruth)
         self.status = Collector(p.client, keys.status(R), ServiceStatus)
         self.frames = Collector(p.client, keys.camera_frame(R), CameraFrame)
@@ -90,7 +90,7 @@ class Attack:
         data = payload if isinstance(payload, bytes) else encode(payload)
         self.p.client.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
 
-    def fresh(self, since: float, until: float = float("inf")) -> list[ObjectDepths]:
+    def fresh(self, since: float, until: float = float("inf")) -> list[ObjectDepthsMsg]:
         """The objects messages with objects, not stale, that came between the two times."""
         with self.objects.lock:
             got = [m for t, m in self.objects.items if since <= t <= until]
@@ -121,7 +121,7 @@ class Attack:
         edges = [t0, *ts, t1]
         return max(b - a for a, b in zip(edges, edges[1:], strict=False))
 
-    def errors(self, msgs: list[ObjectDepths]) -> list[float]:
+    def errors(self, msgs: list[ObjectDepthsMsg]) -> list[float]:
         """|depth - truth| of each object matched (IoU >= 0.5) to the simulator's truth."""
         truth = {t.frame_id: t for t in self.truth.snapshot()}
         out = []
@@ -266,7 +266,7 @@ def test_duplicate_frame_ids_with_fake_depth_change_no_object(atk, calm):
         rogue.session.put(keys.camera_frame(R), copy, congestion_control=reliably)
         sent[0] += 1
 
-    def fooled(msgs: list[ObjectDepths]) -> set[str]:
+    def fooled(msgs: list[ObjectDepthsMsg]) -> set[str]:
         """The frames of ``msgs`` with an object more than 0.2 m off its true depth."""
         return {m.frame_id for m in msgs if any(e > 0.2 for e in atk.errors([m]))}
 
@@ -320,7 +320,7 @@ def test_frames_stamped_a_day_ahead_or_an_hour_behind_are_never_published(atk):
     assert not [m for m in atk.objects.since(t0) if m.frame_id.startswith("skew-")]
     latest = atk.p.client.get(keys.query_objects(R), timeout=3.0)
     assert [
-        ObjectDepths.model_validate(msgpack.unpackb(x.payload)).frame_id[:5] for x in latest
+        ObjectDepthsMsg.model_validate(msgpack.unpackb(x.payload)).frame_id[:5] for x in latest
     ] != ["skew-"]
     assert r["stamp_skew"] >= 4, r
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from harness import Collector, cli, free_port, scaled, wait_for
 from wastedepth.schemas import keys
-from wastedepth.schemas.messages import ObjectDepths
+from wastedepth.schemas.messages import ObjectDepthsMsg
 
 from wastedepth.supervise import STANDBY_FLAG, restart_delay
 from wastedepth.transport import Transport, make_config
@@ -112,7 +112,7 @@ def test_a_killed_service_is_restarted_and_objects_flow_again(tmp_path, standby)
     try:
         wait_for(lambda: _frames_seen(log) >= 0, 120, "objects", lambda: log.read_text())
         client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
-        objects = Collector(client, keys.objects("r1"), ObjectDepths)
+        objects = Collector(client, keys.objects("r1"), ObjectDepthsMsg)
         took = {}
         for name in ("detector", "fusion", "ingest"):
             if standby:
@@ -173,7 +173,7 @@ def test_a_stopped_detector_is_restarted_and_kill_9_of_up_leaves_no_service(tmp_
     try:
         wait_for(lambda: _frames_seen(log) >= 0, 120, "objects", lambda: log.read_text())
         client = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
-        objects = Collector(client, keys.objects("r1"), ObjectDepths)
+        objects = Collector(client, keys.objects("r1"), ObjectDepthsMsg)
         wait_for(lambda: _spare_ready(up.pid, "detector", tmp_path / "detector.log"), 90,
                  "a spare of the detector ready", lambda: log.read_text()[-3000:])  # fmt: skip
         victim = next(p for p, m in _children(up.pid).items() if m == "detector")

@@ -37,7 +37,7 @@ def _status(robot: str, service: str, instance: str, pid: int, state: str = "run
 
 
 def test_the_table_says_stuck_for_a_status_or_a_stalled_heartbeat():
-    from wastedepth.live_table import Fleet, render
+    from wastedepth.commands.up.live_table import Fleet, render
 
     view = Fleet()
     view.on_status("k", _status("r1", "fusion", "fusion", 10, state="stuck"))
@@ -51,7 +51,7 @@ def test_the_table_says_stuck_for_a_status_or_a_stalled_heartbeat():
 
 
 def test_a_rival_is_an_ingest_or_fusion_of_its_robots_from_a_process_it_did_not_start():
-    from wastedepth.rivals import RivalWatch, guarded_instances
+    from wastedepth.commands.up.rivals import RivalWatch, guarded_instances
 
     specs = graph(build_parser().parse_args(["up", "--robots", "2", "--fusion-args",
                                              "--instance fz"]))  # fmt: skip

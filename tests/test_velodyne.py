@@ -1,4 +1,5 @@
-"""wastedepth.velodyne on real VLP-16 packets, against velodyne-decoder itself and the raw bytes."""
+"""wastedepth.sources.velodyne_packets on real VLP-16 packets, against velodyne-decoder itself and
+the raw bytes."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 from wastedepth.errors import CalibrationError, InputError
 from wastedepth.io import read_pcd
 from wastedepth.sensors import VLP16
-from wastedepth.velodyne import (
+from wastedepth.sources.velodyne_packets import (
     PAYLOAD_BYTES,
     PacketDecoder,
     camera_azimuth_deg,

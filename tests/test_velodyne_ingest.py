@@ -10,7 +10,7 @@ import pytest
 from harness import Collector, Pipeline, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.convert import msg_to_scan
-from wastedepth.schemas.messages import LidarScan, ServiceStatus
+from wastedepth.schemas.messages import LidarScanMsg, ServiceStatus
 
 pytest.importorskip("velodyne_decoder")
 
@@ -25,7 +25,7 @@ def test_ingest_publishes_one_scan_per_revolution_of_replayed_packets(shared_dat
     robot = "vlp"
     pipe = Pipeline(tmp_path)
     try:
-        scans = Collector(pipe.client, keys.lidar_scan(robot), LidarScan)
+        scans = Collector(pipe.client, keys.lidar_scan(robot), LidarScanMsg)
         status = Collector(pipe.client, keys.status(robot), ServiceStatus)
         ingest = pipe.start(
             "ingest", robot, "--velodyne-udp", f"127.0.0.1:{port}", "--lidar-model", "vlp16"

@@ -15,7 +15,7 @@ from wastedepth.errors import InputError
 pytest.importorskip("velodyne_decoder")
 
 from wastedepth.sources.velodyne import PcapError, PcapSource, VelodyneUdpSource  # noqa: E402
-from wastedepth.velodyne import PAYLOAD_BYTES, PacketDecoder  # noqa: E402
+from wastedepth.sources.velodyne_packets import PAYLOAD_BYTES, PacketDecoder  # noqa: E402
 
 PCAP = "velodyne_vlp16_packets/velodyne_vlp16.pcap"
 

@@ -14,7 +14,7 @@ import pytest
 from factories import make_calibration
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.convert import calibration_to_msg
-from wastedepth.schemas.messages import CameraFrame, LidarScan
+from wastedepth.schemas.messages import CameraFrame, LidarScanMsg
 
 from wastedepth.sensors import VLP16
 
@@ -44,7 +44,7 @@ def _messages():
     tf = Tracker().update(T0, [[0, 0, 10, 10], [20, 20, 30, 30]], [0, 0], [[0, 0, 2.0]] * 2)
     objs = _objects_msg(track_states(tf)).model_copy(update={"robot": ROBOT, "stamp_ns": T0})
     pts = np.array([[1.0, 0.0, 0.0], [2.0, 1.0, 0.5]], "<f4")
-    scan = LidarScan(
+    scan = LidarScanMsg(
         robot=ROBOT,
         seq=1,
         stamp_ns=T0,

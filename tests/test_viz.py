@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from factories import make_camera
 
-from wastedepth import viz
 from wastedepth.estimate import estimate_depths
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
+from wastedepth.viz import draw as viz
 
 
 def test_colorize_near_warm_far_cold_and_black_holes():

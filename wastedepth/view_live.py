@@ -1,10 +1,11 @@
 """The live view: wire messages logged to a Foxglove WebSocket server (``wastedepth view``).
 
-The channels are the recorded ``--view`` ones (:func:`wastedepth.foxglove.view_message`, one
+The channels are the recorded ``--view`` ones
+(:func:`wastedepth.recording.foxglove_views.view_message`, one
 mapping for both): ``wastedepth/<robot>/view/camera`` (``foxglove.CompressedImage``),
 ``.../annotations`` (``foxglove.ImageAnnotations``: each box with its class, track id and
 depth), ``.../lidar`` (``foxglove.PointCloud``), ``.../tf`` (``foxglove.FrameTransform`` camera
-<- LiDAR), JSON-encoded with the JSON Schemas of :mod:`wastedepth.foxglove`; and
+<- LiDAR), JSON-encoded with the JSON Schemas of :mod:`wastedepth.recording.foxglove_views`; and
 ``.../status`` (``foxglove.Log``, the services' statuses). Only this module imports
 foxglove-sdk (the ``view`` extra).
 
@@ -19,8 +20,8 @@ from __future__ import annotations
 import json
 from collections import Counter
 
-from wastedepth import foxglove as views
-from wastedepth.recording import view_topic
+from wastedepth.recording import foxglove_views as views
+from wastedepth.recording.core import view_topic
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ServiceStatus
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.calib_formats.checks import make_camera, num_array, positive_int
+from wastedepth.calib_formats.realsense import camera_from_rs
 from wastedepth.errors import CalibrationError
-from wastedepth.realsense_calib import camera_from_rs
 
 _O3D_KEYS = {"width", "height", "intrinsic_matrix"}
 _RS2_KEYS = {"width", "height", "fx", "fy", "ppx", "ppy", "coeffs", "model"}
@@ -21,7 +21,8 @@ def intrinsics_from_json_dict(doc: Any, *, source: str | None = None) -> CameraI
     Open3D writes ``intrinsic_matrix`` column-major (``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``).
     RealSense intrinsics (any ``rs2_distortion`` name: ``"Inverse Brown Conrady"``,
     ``"distortion.brown_conrady"``, ...) are converted as a live camera's are
-    (:func:`~wastedepth.realsense_calib.camera_from_rs`), so a file and the camera it was saved
+    (:func:`~wastedepth.calib_formats.realsense.camera_from_rs`), so a file and the camera it was
+    saved
     from give the same intrinsics.
     """
     src = source

@@ -19,7 +19,7 @@ ORDER = 60
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from wastedepth.tls_defaults import (
+    from wastedepth.trust.tls_defaults import (
         CA_DAYS,
         CERT_DAYS,
         DEFAULT_HOSTS,
@@ -72,12 +72,12 @@ def nest(overrides: dict[str, object]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        from wastedepth import certs
+        from wastedepth.trust import certs
     except ImportError as e:  # the optional `secure` extra
         from wastedepth.errors import ConfigError
 
         raise ConfigError(f"{e}; install it with: pip install 'wastedepth[secure]'") from None
-    from wastedepth.certs import DEFAULT_HOSTS
+    from wastedepth.trust.certs import DEFAULT_HOSTS
 
     if getattr(args, "days", 1) < 1:
         raise certs.CertificateError(f"--days {args.days}: expected at least 1")
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             f"(hosts {', '.join(hosts)})"
         )
     else:
-        from wastedepth.secure import tls_overrides
+        from wastedepth.trust.secure import tls_overrides
 
         overrides = tls_overrides(
             args.dir,

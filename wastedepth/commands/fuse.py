@@ -277,10 +277,11 @@ def _print_table(args, w: int, h: int, pipe, objs, recs, have_depth: bool, scan,
 
 def run(args: argparse.Namespace) -> int:
     # cv2 (under io, viz and the pipeline) loads here: `wastedepth --help` imports every command
-    from wastedepth import io, viz
+    from wastedepth import io
     from wastedepth.calib_io import load_calibration
     from wastedepth.fusion import FusionConfig
     from wastedepth.pipeline import DepthPipeline
+    from wastedepth.viz import draw as viz
 
     if args.densify < 1:
         raise InputError(f"--densify: expected a factor >= 1, got {args.densify}")

@@ -211,7 +211,7 @@ def _reply_text(payload: bytes) -> str:
 def _run(args: argparse.Namespace) -> int:
     from wastedepth.schemas import keys
     from wastedepth.schemas.codec import RejectedMessage, decode_json
-    from wastedepth.schemas.messages import ObjectDepths, WasteMap
+    from wastedepth.schemas.messages import ObjectDepthsMsg, WasteMap
 
     if args.map:
         params = {
@@ -232,7 +232,7 @@ def _run(args: argparse.Namespace) -> int:
             "track_id": args.track_id,
             "format": "json",
         }
-        key, model, table = keys.query_objects(args.robot), ObjectDepths, format_table
+        key, model, table = keys.query_objects(args.robot), ObjectDepthsMsg, format_table
     t = open_client(args)
     if t is None:
         return 1

@@ -2,7 +2,7 @@
 
 Subscribes to ``wastedepth/<robot>/**`` (``--robot '*'`` records every robot) and writes each
 message's msgpack payload untouched, one MCAP channel per key and message type, with the message
-type's JSON Schema (layout in :mod:`wastedepth.recording`). Ctrl-C or ``--duration S`` ends it
+type's JSON Schema (layout in :mod:`wastedepth.recording.core`). Ctrl-C or ``--duration S`` ends it
 with a finished file (summary and indexes written) and prints the messages recorded per key.
 ``--view`` adds channels that Foxglove opens without plugins: the camera image, the objects'
 boxes with their depth labels, the LiDAR points. Replay a recording with
@@ -177,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_args(args)
     try:
-        from wastedepth.recording_mcap import RecordingWriteError, RecordingWriter
+        from wastedepth.recording.mcap_file import RecordingWriteError, RecordingWriter
     except ImportError as e:
         raise ConfigError(
             f"recording needs the mcap library ({e}); pip install 'wastedepth[record]'"

@@ -1,5 +1,5 @@
 """``wastedepth simulate``: render a scenario's frames into a folder that ``wastedepth fuse`` reads
-(layout in ``docs/recording.md``)."""
+(layout in ``docs/recorded_folder.md``)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ DESCRIPTION = (
     "file (.toml or .json) or a random scene, and writes its frames to --out: NNNNNN.rgb.png, "
     "NNNNNN.depth.png (16-bit, mm), NNNNNN.lidar.pcd, NNNNNN.truth.json, NNNNNN.mask.png, "
     "NNNNNN.boxes.json (the --boxes of wastedepth fuse), calibration.json, scene.json and "
-    "frames.jsonl. See docs/recording.md."
+    "frames.jsonl. See docs/recorded_folder.md."
 )
 ORDER = 20
 

@@ -316,7 +316,7 @@ def overlay(
 ) -> np.ndarray:
     """The frame (BGR, ``width`` px wide) with its objects (green) and the detections at
     ``conf`` or above (orange, "class score")."""
-    from wastedepth.eval.figures import FONT
+    from wastedepth.viz.figures import FONT
 
     s = width / rgb.shape[1]
     img = cv2.resize(

@@ -27,7 +27,7 @@ from wastedepth.eval.plot_draw import (
 )
 from wastedepth.eval.plot_heatmap import Panel, blues, heatmap_grid
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
-from wastedepth.viz import colorize, draw_sources, splat, turbo_rgb
+from wastedepth.viz.draw import colorize, draw_sources, splat, turbo_rgb
 
 __all__ = [
     "HLine",
@@ -216,10 +216,11 @@ def sources_figure(
 ) -> np.ndarray:
     """The paper's Fig. 2: (a) camera depth, (b) projected LiDAR depth, (c) fused by source.
 
-    Depth colours are those of ``wastedepth fuse --overlay`` (:func:`wastedepth.viz.colorize`:
+    Depth colours are those of ``wastedepth fuse --overlay`` (:func:`wastedepth.viz.draw.colorize`:
     near = red ... far = blue, black = no data) over 0..``max_m`` metres, with one colour bar for
     the three panels; in (c) camera pixels are grey (bright = near) and LiDAR pixels in colour,
-    as :func:`wastedepth.viz.draw_sources` draws them. LiDAR points are grown to discs of radius
+    as :func:`wastedepth.viz.draw.draw_sources` draws them. LiDAR points are grown to discs of
+    radius
     2 px (the nearest wins) so the beams stay visible at page size. Returns a BGR image
     ``width`` px wide.
     """

@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from wastedepth.eval import detector as deteval
-from wastedepth.eval.figures import stack
 from wastedepth.eval.metrics import write_json
 from wastedepth.eval.results import EvalConfig, Results
+from wastedepth.viz.figures import stack
 
 JSON = "detector.json"
 

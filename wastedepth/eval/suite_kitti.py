@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wastedepth.eval import figures, kitti, metrics, plots
+from wastedepth.eval import kitti, metrics, plots
 from wastedepth.eval.bootstrap import bootstrap_ci, bootstrap_ratio_ci
 from wastedepth.eval.lidar_rings import lidar_model_from_scan, thin_rings
 from wastedepth.eval.metrics import group_rows, group_stats
@@ -24,6 +24,7 @@ from wastedepth.eval.results import (
 from wastedepth.eval.runner import Modality, estimate_sweep, fuse
 from wastedepth.eval.suite_kitti_cv import kitti_out_of_sample
 from wastedepth.io import read_image_rgb
+from wastedepth.viz import figures
 
 
 def kitti_part(cfg: EvalConfig, res: Results, methods, default) -> None:

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from wastedepth import viz
 from wastedepth.estimate import estimate_depths
 from wastedepth.eval import chessboard, litter
 from wastedepth.eval.lidar_rings import lidar_model_from_scan
 from wastedepth.eval.results import EvalConfig, Results
 from wastedepth.eval.runner import Modality, fuse
 from wastedepth.io import read_pcd
+from wastedepth.viz import draw as viz
 
 
 def litter_part(cfg: EvalConfig, res: Results, methods, default) -> None:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wastedepth.eval import figures, metrics, paper, plots
+from wastedepth.eval import metrics, paper, plots
 from wastedepth.eval.metrics import group_stats
 from wastedepth.eval.overall import OverallRun
 from wastedepth.eval.paper import OPERATING_POINTS
@@ -28,6 +28,7 @@ from wastedepth.eval.runner import FUSED, estimate_sweep, fuse_frame
 from wastedepth.eval.sim import load_detector, match, recall, run_detector
 from wastedepth.eval.tails import confidence_table, tail_row, tail_table
 from wastedepth.simulate import SimRig
+from wastedepth.viz import figures
 
 
 @dataclass

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from wastedepth.eval import figures, rgbd_real
+from wastedepth.eval import rgbd_real
 from wastedepth.eval.results import EvalConfig, Results
+from wastedepth.viz import figures
 
 FRAMES = ("rgbd_realsense_6dposeannotator", "rgbd_open3d_testdata")
 

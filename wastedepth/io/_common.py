@@ -8,7 +8,8 @@ from wastedepth.errors import InputError
 from wastedepth.types import LidarScan
 
 # Field names accepted for a point cloud's optional channels (first match wins), by the point
-# readers and by the PointCloud2 conversion (wastedepth.rosmsg) alike; nebula writes "channel".
+# readers and by the PointCloud2 conversion (wastedepth.sources.rosmsg) alike; nebula writes
+# "channel".
 INTENSITY_NAMES = ("intensity", "reflectivity", "i")
 RING_NAMES = ("ring", "laser_id", "line", "channel")
 

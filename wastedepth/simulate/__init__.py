@@ -6,8 +6,8 @@ Ground-truth depth of an object is the median camera-frame Z of its visible pixe
 noise-free render (see :mod:`wastedepth.simulate.simulator`).
 
 The package is pure (scene data in, arrays out). Its file I/O lives in :mod:`wastedepth.io`:
-scenario files in :mod:`wastedepth.io.scenario`, recorded folders (``docs/recording.md``) in
-:mod:`wastedepth.io.recording`. Their public names are importable from here too; they are
+scenario files in :mod:`wastedepth.io.scenario`, recorded folders (``docs/recorded_folder.md``) in
+:mod:`wastedepth.io.recorded_folder`. Their public names are importable from here too; they are
 imported on first use (PEP 562 ``__getattr__``), since those modules import this package.
 """
 
@@ -30,10 +30,10 @@ from wastedepth.simulate.simulator import ObjectTruth, SimFrame, SimRig, Simulat
 
 _IO_NAMES = {
     "load_scenario": "wastedepth.io.scenario",
-    "read_recording": "wastedepth.io.recording",
-    "write_random_sequence": "wastedepth.io.recording",
-    "write_recording": "wastedepth.io.recording",
-    "write_sequence": "wastedepth.io.recording",
+    "read_recording": "wastedepth.io.recorded_folder",
+    "write_random_sequence": "wastedepth.io.recorded_folder",
+    "write_recording": "wastedepth.io.recorded_folder",
+    "write_sequence": "wastedepth.io.recorded_folder",
 }
 
 

@@ -1,4 +1,5 @@
-"""Scenario dicts (the TOML / JSON layout of ``docs/recording.md``) validated into a :class:`Scene`.
+"""Scenario dicts (the TOML / JSON layout of ``docs/recorded_folder.md``) validated into a
+:class:`Scene`.
 
 The layout is declared once, as pydantic models (``extra="forbid"``, numbers strict: no strings,
 no booleans, no NaN or infinity), and every rejection becomes one :class:`ScenarioError` naming
@@ -159,7 +160,8 @@ class _FieldProblem(ValueError):
 
 
 def scene_from_dict(d: dict[str, Any], source: str | None = None) -> Scene:
-    """Validate a scenario dict (the TOML/JSON layout, see ``docs/recording.md``) into a Scene.
+    """Validate a scenario dict (the TOML/JSON layout, see ``docs/recorded_folder.md``) into a
+    Scene.
 
     ``name`` defaults to the source file's stem. Raises:
         ScenarioError: naming ``source`` and the offending field (``objects[2].class`` ...).

@@ -2,7 +2,8 @@
 
 A :class:`Scene` is plain data (frozen dataclasses), built from a scenario dict by
 :func:`wastedepth.simulate.scenario.scene_from_dict` (the TOML or JSON layout, see
-``scenarios/*.toml`` and ``docs/recording.md``; files are read by :mod:`wastedepth.io.scenario`)
+``scenarios/*.toml`` and ``docs/recorded_folder.md``; files are read by
+:mod:`wastedepth.io.scenario`)
 or by :func:`random_scene`.
 
 Positions are given in the *level camera frame*: origin at the camera centre, ``x`` right,

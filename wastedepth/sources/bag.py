@@ -1,6 +1,7 @@
 """``--bag PATH``: a ROS 1 ``.bag``, a ROS 2 bag folder (sqlite3 or mcap storage) or a bare
 ``.mcap`` of ROS messages, read with rosbags (extra ``bags``) and turned into camera and LiDAR
-events. The conversions themselves are :mod:`wastedepth.rosmsg`; this module picks the topics,
+events. The conversions themselves are :mod:`wastedepth.sources.rosmsg`; this module picks the
+topics,
 pairs colour with depth, reads the calibration the bag carries and streams the events.
 
 Topics: colour and depth ``sensor_msgs/Image`` or ``CompressedImage``, ``CameraInfo``, LiDAR
@@ -39,10 +40,10 @@ from typing import Any
 
 import numpy as np
 
-from wastedepth import rosmsg
 from wastedepth.errors import InputError, WastedepthError
-from wastedepth.recording import MCAP_MAGIC, MESSAGE_ENCODING
+from wastedepth.recording.core import MCAP_MAGIC, MESSAGE_ENCODING
 from wastedepth.sensors import VLP16
+from wastedepth.sources import rosmsg
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
 from wastedepth.types import LidarScan
@@ -75,7 +76,7 @@ def is_wire_recording(path: str | Path) -> bool:
     with open(path, "rb") as f:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             return False
-    from wastedepth.recording_mcap import is_recording  # the wire replay's own test
+    from wastedepth.recording.mcap_file import is_recording  # the wire replay's own test
 
     return is_recording(path) or any(
         enc == MESSAGE_ENCODING or topic.startswith("wastedepth/")
@@ -487,7 +488,7 @@ class BagSource(Source):
 
     def _new_decoder(self):
         """A packet decoder (one per pass over the bag: it tracks the packet clock)."""
-        from wastedepth.velodyne import PacketDecoder
+        from wastedepth.sources.velodyne_packets import PacketDecoder
 
         return PacketDecoder(model=self._lidar_model, calib_file=self._lidar_calib)
 

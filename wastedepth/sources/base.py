@@ -3,7 +3,8 @@
 A source yields :data:`Event` s: :class:`CameraEvent` (RGB, aligned depth) and :class:`ScanEvent`
 (one LiDAR revolution), stamped in the *sensor's* clock. A live source (a camera, a UDP socket)
 also stamps each event with its arrival on the host, from which ingest estimates the sensor-to-host
-clock offset (:class:`wastedepth.clock.ClockMapper`). A recording yields its events in recorded
+clock offset (:class:`wastedepth.sources.clock.ClockMapper`). A recording yields its events in
+recorded
 order as fast as it can read them; :class:`Pacer` gives them recorded timing (scaled by a rate)
 and host stamps, and loops.
 

@@ -322,7 +322,7 @@ def _cut_azimuth(args, file_calib: CalibFile | None) -> float | None:
     (None, the decoder's own, when the file holds no ``T_cam_lidar``)."""
     if args.cut_azimuth is not None or file_calib is None or not file_calib.has_extrinsics:
         return args.cut_azimuth
-    from wastedepth.velodyne import camera_azimuth_deg
+    from wastedepth.sources.velodyne_packets import camera_azimuth_deg
 
     return (camera_azimuth_deg(file_calib.calib.T_cam_lidar) + 180.0) % 360.0
 

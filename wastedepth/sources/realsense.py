@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 
 from wastedepth.errors import InputError
-from wastedepth.realsense_frames import ColorDepthPairer, StreamCounter, rgb_from_color
 from wastedepth.sources.base import CAMERA, CalibParts, CameraEvent, Event, Source
+from wastedepth.sources.realsense_frames import ColorDepthPairer, StreamCounter, rgb_from_color
 from wastedepth.sources.realsense_streams import (
     Aligner,
     StreamChoice,

@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
+from wastedepth.calib_formats.realsense import camera_from_rs
 from wastedepth.errors import InputError
-from wastedepth.realsense_calib import camera_from_rs
-from wastedepth.realsense_frames import COLOR_FORMATS
+from wastedepth.sources.realsense_frames import COLOR_FORMATS
 
 
 def device_ids(rs: Any, devices: list[Any]) -> list[tuple[str, str]]:

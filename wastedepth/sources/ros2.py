@@ -5,7 +5,7 @@ The robot's nodes (realsense2_camera, a Velodyne driver, robot_state_publisher) 
 ``--connect``/``--config``), finds their publishers from rmw_zenoh's liveliness tokens and
 subscribes their data keys (:mod:`wastedepth.ros2.wire`). Payloads are CDR, deserialized by
 rosbags' typestore (:mod:`wastedepth.ros2.types`) and converted exactly as ``--bag`` converts a
-bag's messages (:mod:`wastedepth.rosmsg`, the bag source's scan conversion and colour-depth
+bag's messages (:mod:`wastedepth.sources.rosmsg`, the bag source's scan conversion and colour-depth
 pairing): one decoder for both.
 
 Topics: the realsense2_camera and velodyne driver defaults when the robot publishes them
@@ -32,11 +32,11 @@ import threading
 import time
 from collections.abc import Iterator
 
-from wastedepth import rosmsg
 from wastedepth.errors import InputError, WastedepthError
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import wire
 from wastedepth.sensors import VLP16
+from wastedepth.sources import rosmsg
 from wastedepth.sources.bag import Pairer, camera_namespace, message_to_scan
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 
@@ -182,7 +182,7 @@ class Ros2Source(Source):
         self._hashes = {t: rt.type_hash(self.store, ty) for t, ty in self.types.items()}
         self._decoder = None
         if self.types.get(self.topics["lidar"]) == rt.VELODYNE_SCAN:
-            from wastedepth.velodyne import PacketDecoder
+            from wastedepth.sources.velodyne_packets import PacketDecoder
 
             self._decoder = PacketDecoder(model=lidar_model, calib_file=lidar_calib)
         for topic in (self.topics["rgb"], self.topics["depth"], self.topics["lidar"]):

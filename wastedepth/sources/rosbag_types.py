@@ -4,7 +4,7 @@
 rosbags' built-in stores; its two definitions below are those of ros-drivers/velodyne
 (ROS 2 spelling). Bag readers call :func:`register_velodyne_msgs` on their typestore before
 deserialising a ``velodyne_msgs/msg/VelodyneScan``; each packet's ``data`` then comes out as a
-(1206,) uint8 array for :meth:`wastedepth.velodyne.PacketDecoder.decode_packets`.
+(1206,) uint8 array for :meth:`wastedepth.sources.velodyne_packets.PacketDecoder.decode_packets`.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Velodyne sources: live packets on a UDP socket, and the UDP payloads of a pcap capture.
 
-Both feed :class:`wastedepth.velodyne.PacketDecoder` and yield one :class:`ScanEvent` per
+Both feed :class:`wastedepth.sources.velodyne_packets.PacketDecoder` and yield one
+:class:`ScanEvent` per
 revolution. The pcap reader is the standard library's ``struct`` over the classic libpcap format
 (microsecond or nanosecond magic, either byte order; Ethernet with 802.1Q tags, Linux cooked,
 raw IP or BSD loopback links; IPv4 or IPv6 UDP): the format is small and fixed, and reading it
@@ -21,7 +22,7 @@ from typing import BinaryIO
 
 from wastedepth.errors import InputError
 from wastedepth.sources.base import LIDAR, CalibParts, ScanEvent, Source
-from wastedepth.velodyne import PacketDecoder
+from wastedepth.sources.velodyne_packets import PacketDecoder
 
 _RCVBUF_BYTES = 8 << 20  # ~5 s of VLP-16 packets: a busy ingest must not lose them in the kernel
 _MAX_DATAGRAM = 65535

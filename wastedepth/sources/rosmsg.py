@@ -10,12 +10,13 @@ attribute, so any object with the same fields converts. Covered:
   ``compressedDepth`` PNG with its 12-byte header (``compressed_depth_image_transport``).
 - ``sensor_msgs/CameraInfo`` to :class:`~wastedepth.calib.CameraIntrinsics` (``plumb_bob`` and
   ``rational_polynomial`` D are already OpenCV's coefficient order; the RealSense SDK's own
-  model names, which its ``.bag`` recordings write, go through :mod:`wastedepth.realsense_calib`).
+  model names, which its ``.bag`` recordings write, go through
+  :mod:`wastedepth.calib_formats.realsense`).
 - ``sensor_msgs/PointCloud2`` to :class:`~wastedepth.types.LidarScan`, fields read at the offsets
   and types the message declares.
 - ``tf2_msgs/TFMessage`` to rigid transforms between two frames, chains composed.
 - ``velodyne_msgs/VelodyneScan`` to its raw packet payloads and stamps (decoding them is
-  :class:`wastedepth.velodyne.PacketDecoder`'s job).
+  :class:`wastedepth.sources.velodyne_packets.PacketDecoder`'s job).
 
 Every error is a :class:`RosMessageError` naming the field and what was wrong.
 """
@@ -31,11 +32,11 @@ import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.calib_formats.opencv import intrinsics_from_opencv_dict
+from wastedepth.calib_formats.realsense import MODELS as RS_MODELS
+from wastedepth.calib_formats.realsense import camera_from_rs, model_name
 from wastedepth.errors import CalibrationError, InputError
 from wastedepth.io import depth_m_to_z16
 from wastedepth.io._common import INTENSITY_NAMES, RING_NAMES
-from wastedepth.realsense_calib import MODELS as RS_MODELS
-from wastedepth.realsense_calib import camera_from_rs, model_name
 from wastedepth.types import LidarScan
 
 # The frame names that the realsense2_camera and velodyne ROS drivers use by default.
@@ -262,7 +263,7 @@ def camera_info_to_intrinsics(msg: Any, *, source: str | None = None) -> CameraI
     k4, k5, k6): OpenCV's coefficient order, taken as they are. A RealSense SDK recording names
     the SDK's ``rs2_distortion`` instead (``"Brown Conrady"``, ``"Inverse Brown Conrady"``, ...)
     with D its five ``coeffs``: converted as a live camera's are
-    (:func:`~wastedepth.realsense_calib.camera_from_rs`). Other models (``equidistant``),
+    (:func:`~wastedepth.calib_formats.realsense.camera_from_rs`). Other models (``equidistant``),
     binning and a partial ROI are refused: the image they describe is not the one K fits.
     Errors are :class:`~wastedepth.errors.CalibrationError` naming ``source`` and the field.
     """

@@ -1,13 +1,15 @@
 """What a wastedepth recording is, and how a replay rewrites its messages: no I/O.
 
-A recording (``wastedepth record``, written by :mod:`wastedepth.recording_mcap`) is an MCAP file
+A recording (``wastedepth record``, written by :mod:`wastedepth.recording.mcap_file`) is an MCAP
+file
 with one channel per (key, message type): topic = the Zenoh key, message encoding ``msgpack``,
 schema = the message type's JSON Schema (``schemas/jsonschema/<Type>.json``, schema encoding
 ``jsonschema``, schema name ``wastedepth.<Type>``); each message's data is the payload exactly as
 it was on the wire, its log time the receive time and its publish time the message's
 ``stamp_ns``. A metadata record named :data:`METADATA_NAME` marks the file as a wastedepth
 recording. With ``--view`` it also holds JSON channels in Foxglove's schemas under
-``wastedepth/<robot>/view/...`` (see :mod:`wastedepth.foxglove`), which a replay ignores.
+``wastedepth/<robot>/view/...`` (see :mod:`wastedepth.recording.foxglove_views`), which a replay
+ignores.
 
 Replay (``services/replay.py``) publishes the sensor-side messages again (:data:`SENSOR_TYPES`)
 at recorded timing, rewritten by :func:`rewrite`:
@@ -43,7 +45,7 @@ from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
     GroundTruth,
-    LidarScan,
+    LidarScanMsg,
     Message,
 )
 
@@ -159,12 +161,12 @@ def rewrite(msg: Message, how: Rewrite, now_ns: int) -> Message:
     update: dict = {"stamp_ns": how.stamps(msg.stamp_ns)}
     if how.robot is not None:
         update["robot"] = how.robot
-    if isinstance(msg, CameraFrame | LidarScan):
+    if isinstance(msg, CameraFrame | LidarScanMsg):
         update["published_ns"] = int(now_ns)
-    if isinstance(msg, CameraFrame | LidarScan | GroundTruth):
+    if isinstance(msg, CameraFrame | LidarScanMsg | GroundTruth):
         update["seq"] = msg.seq + how.loop * how.seq_span
     if isinstance(msg, CameraFrame | GroundTruth):
         update["frame_id"] = _frame_id(msg.frame_id, how.loop)
-    elif not isinstance(msg, CameraCalibration | LidarScan):
+    elif not isinstance(msg, CameraCalibration | LidarScanMsg):
         raise TypeError(f"not a sensor-side message: {type(msg).__name__}")
     return msg.model_copy(update=update)

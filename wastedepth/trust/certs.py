@@ -32,7 +32,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from wastedepth.errors import ConfigError
 from wastedepth.schemas.keys import check_name
-from wastedepth.tls_defaults import CA_DAYS, CERT_DAYS, DEFAULT_HOSTS, ROLES  # noqa: F401
+from wastedepth.trust.tls_defaults import CA_DAYS, CERT_DAYS, DEFAULT_HOSTS, ROLES  # noqa: F401
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"

@@ -1,7 +1,7 @@
 """Zenoh access control for wastedepth's roles, as data: the router's ``access_control`` section.
 
 :func:`access_control` maps identities (role + name, from the certificates, see
-:mod:`wastedepth.certs`) to the rules Zenoh's router enforces on each TLS link, by certificate
+:mod:`wastedepth.trust.certs`) to the rules Zenoh's router enforces on each TLS link, by certificate
 common name (``cert_common_names``). Everything not allowed is denied (``default_permission:
 deny``), a link without a certificate included. The router sees two flows per link: *ingress*,
 what the node sends (its publications, declarations, queries, replies) and *egress*, what the
@@ -22,7 +22,7 @@ router forwards to it. Per role:
   frames, RGB, scans, calibration, detections, objects, statuses, truth); publishes, queries and
   declares nothing else.
 
-Every node is a Zenoh *client* of the router (:mod:`wastedepth.secure`), so all its traffic
+Every node is a Zenoh *client* of the router (:mod:`wastedepth.trust.secure`), so all its traffic
 crosses the router and meets these rules. A declared publisher sends only when it knows of a
 matching subscriber, so the subscriptions that concern what a node may publish are forwarded
 to it (``declare_subscriber`` egress: ``interest`` rules; without them a detector's detections
@@ -37,8 +37,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from wastedepth.certs import Identity
 from wastedepth.schemas import keys
+from wastedepth.trust.certs import Identity
 
 ANY = keys.ANY
 IN, OUT = "ingress", "egress"

@@ -1,9 +1,10 @@
 """Writing and reading wastedepth recordings as MCAP files, with the ``mcap`` library.
 
 :class:`RecordingWriter` writes what ``wastedepth record`` receives (the layout is
-:mod:`wastedepth.recording`'s), and with ``view`` the Foxglove channels of
-:mod:`wastedepth.foxglove`. :func:`open_recording` checks a file and returns a
-:class:`Recording` whose :meth:`~Recording.messages` yields :class:`~wastedepth.recording.Recorded`
+:mod:`wastedepth.recording.core`'s), and with ``view`` the Foxglove channels of
+:mod:`wastedepth.recording.foxglove_views`. :func:`open_recording` checks a file and returns a
+:class:`Recording` whose :meth:`~Recording.messages` yields
+:class:`~wastedepth.recording.core.Recorded`
 tuples in recorded (log time) order, as often as asked. Readers and writers take streams (the
 writer) or paths (the reader, which reopens the file for every pass, so a replay can loop).
 
@@ -40,9 +41,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from zstandard import ZstdError
 
-from wastedepth import __version__, foxglove
+from wastedepth import __version__
 from wastedepth.errors import InputError, WastedepthError
-from wastedepth.recording import (
+from wastedepth.recording import foxglove_views as foxglove
+from wastedepth.recording.core import (
     FORMAT_VERSION,
     MCAP_MAGIC,
     MESSAGE_ENCODING,

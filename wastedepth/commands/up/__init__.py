@@ -361,7 +361,7 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
             load_detector(checked[spec.name], threads=1)
     ingest_args = checked[specs[0].name]
     if wire_recording(ingest_args):
-        from wastedepth.recording_mcap import open_recording
+        from wastedepth.recording.mcap_file import open_recording
         from wastedepth.services.replay import Replayer
 
         rec = open_recording(ingest_args.bag, salvage=True)
@@ -400,8 +400,8 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     import json
 
     try:
-        from wastedepth.certs import Identity
-        from wastedepth.secure import DEFAULT_TLS_ENDPOINT, tls_endpoint_host, tls_overrides
+        from wastedepth.trust.certs import Identity
+        from wastedepth.trust.secure import DEFAULT_TLS_ENDPOINT, tls_endpoint_host, tls_overrides
     except ImportError as e:  # the optional `secure` extra
         raise ConfigError(
             f"--secure: {e}; install it with: pip install 'wastedepth[secure]'"
@@ -521,10 +521,10 @@ class _Up:
         self.stop.set()
 
     def run(self) -> int:
-        from wastedepth.live_table import Fleet
-        from wastedepth.rivals import RivalWatch, alive_rivals, guarded_instances
+        from wastedepth.commands.up.live_table import Fleet
+        from wastedepth.commands.up.rivals import RivalWatch, alive_rivals, guarded_instances
         from wastedepth.schemas import keys
-        from wastedepth.schemas.messages import GroundTruth, ObjectDepths, ServiceStatus
+        from wastedepth.schemas.messages import GroundTruth, ObjectDepthsMsg, ServiceStatus
         from wastedepth.transport import Rejects, open_router
 
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -557,7 +557,7 @@ class _Up:
             client.subscribe(keys.status(robot), ServiceStatus, self.rivals.on_status, rejects)
             for spec in self.specs:
                 self.sup.start(spec)
-            client.subscribe(keys.objects(robot), ObjectDepths, view.on_objects, rejects)
+            client.subscribe(keys.objects(robot), ObjectDepthsMsg, view.on_objects, rejects)
             client.subscribe(keys.sim_truth(robot), GroundTruth, view.on_truth, rejects)
             client.subscribe(keys.status(robot), ServiceStatus, view.on_status, rejects)
             client.on_alive(keys.alive(robot), view.on_alive)
@@ -621,7 +621,7 @@ class _Up:
                  err=True)  # fmt: skip
 
     def show(self, view, final: bool = False) -> None:
-        from wastedepth.live_table import render
+        from wastedepth.commands.up.live_table import render
 
         restarts = {
             f"{SHARED_ROBOT if spec.robot == '*' else spec.robot}/{spec.kind or spec.name}": n

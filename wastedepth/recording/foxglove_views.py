@@ -21,7 +21,12 @@ import cv2
 import numpy as np
 
 from wastedepth.schemas.array import Image
-from wastedepth.schemas.messages import CameraCalibration, CameraFrame, LidarScan, ObjectDepths
+from wastedepth.schemas.messages import (
+    CameraCalibration,
+    CameraFrame,
+    LidarScanMsg,
+    ObjectDepthsMsg,
+)
 
 COMPRESSED_IMAGE = "foxglove.CompressedImage"
 IMAGE_ANNOTATIONS = "foxglove.ImageAnnotations"
@@ -29,7 +34,7 @@ POINT_CLOUD = "foxglove.PointCloud"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 
 # The frame a LidarScan's points are in unless it says otherwise.
-LIDAR_FRAME = LidarScan.model_fields["sensor_frame"].default
+LIDAR_FRAME = LidarScanMsg.model_fields["sensor_frame"].default
 
 # foxglove.PointsAnnotationType and foxglove.NumericType values.
 LINE_LOOP = 2
@@ -190,7 +195,7 @@ def depth_label(
     return f"{class_name}{track} {score:.2f} {depth}"
 
 
-def image_annotations(msg: ObjectDepths) -> dict:
+def image_annotations(msg: ObjectDepthsMsg) -> dict:
     """``foxglove.ImageAnnotations`` of one frame's objects: each box as a closed polygon (image
     pixels, origin at the top-left corner of the top-left pixel) and its depth label above it."""
     ts = timestamp(msg.stamp_ns)
@@ -222,7 +227,7 @@ def image_annotations(msg: ObjectDepths) -> dict:
     return {"circles": [], "points": points, "texts": texts}
 
 
-def point_cloud(scan: LidarScan) -> dict:
+def point_cloud(scan: LidarScanMsg) -> dict:
     """``foxglove.PointCloud`` of one LiDAR revolution in its own frame (x forward, y left, z up,
     metres): packed little-endian float32 ``x y z intensity`` (16 bytes a point; intensity 0 when
     the scan has none)."""
@@ -281,10 +286,10 @@ def view_message(key: str, msg, jpeg_quality: int = 80) -> tuple[str, str, dict]
     if isinstance(msg, CameraFrame) and key == keys.camera_rgb(robot):
         out = compressed_image(msg, jpeg_quality)
         return None if out is None else ("camera", COMPRESSED_IMAGE, out)
-    if isinstance(msg, LidarScan):
+    if isinstance(msg, LidarScanMsg):
         return "lidar", POINT_CLOUD, point_cloud(msg)
     if isinstance(msg, CameraCalibration):
         return "tf", FRAME_TRANSFORM, frame_transform(msg)
-    if isinstance(msg, ObjectDepths) and not msg.stale:
+    if isinstance(msg, ObjectDepthsMsg) and not msg.stale:
         return "annotations", IMAGE_ANNOTATIONS, image_annotations(msg)
     return None

@@ -1,6 +1,6 @@
 """Recorded simulator folders: write a simulator's frames to files, read them back as frames.
 
-The layout (``docs/recording.md``) is made of ordinary files that ``wastedepth fuse`` reads
+The layout (``docs/recorded_folder.md``) is made of ordinary files that ``wastedepth fuse`` reads
 directly: ``NNNNNN.rgb.png``, ``NNNNNN.depth.png`` (z16, mm), ``NNNNNN.lidar.pcd`` (binary PCD
 v0.7: x y z intensity ring time), ``calibration.json`` (project format), ``NNNNNN.boxes.json``
 (the ``--boxes`` list), plus the ground truth (``NNNNNN.truth.json``, ``NNNNNN.mask.png``),
@@ -176,7 +176,7 @@ def write_random_sequence(
 
 
 @dataclass(frozen=True, eq=False)
-class Recording(Sequence):
+class RecordedFolder(Sequence):
     """A recorded folder: ``calib``, ``scene``, and frames loaded lazily by index (``SimFrame`` with
     ``depth_true_m = None``; the truth masks come from the mask PNG)."""
 
@@ -234,7 +234,7 @@ class Recording(Sequence):
         )
 
 
-def read_recording(folder: str | Path) -> Recording:
+def read_recording(folder: str | Path) -> RecordedFolder:
     """Open a folder written by :func:`write_recording` (or ``wastedepth simulate``)."""
     folder = Path(folder)
     index = folder / "frames.jsonl"
@@ -244,4 +244,6 @@ def read_recording(folder: str | Path) -> Recording:
     scene = scene_from_dict(
         json.loads((folder / "scene.json").read_text()), str(folder / "scene.json")
     )
-    return Recording(folder, load_project_calibration(folder / "calibration.json"), scene, entries)
+    return RecordedFolder(
+        folder, load_project_calibration(folder / "calibration.json"), scene, entries
+    )

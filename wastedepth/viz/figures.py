@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from wastedepth.viz import label_origin
+from wastedepth.viz.draw import label_origin
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
