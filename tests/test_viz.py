@@ -8,6 +8,7 @@ from factories import make_camera
 from wastedepth.estimate import estimate_depths
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
 from wastedepth.viz import draw as viz
+from wastedepth.viz.figures import overlay_depth
 
 
 def test_colorize_near_warm_far_cold_and_black_holes():
@@ -15,6 +16,17 @@ def test_colorize_near_warm_far_cold_and_black_holes():
     rgb = viz.colorize(d, 1.0, 9.0)
     assert rgb[0, 0].tolist() == [0, 0, 0]
     assert rgb[0, 1, 0] > rgb[0, 1, 2] and rgb[0, 2, 2] > rgb[0, 2, 0]  # red near, blue far
+
+
+def test_the_results_page_overlay_uses_the_same_depth_colours():
+    """One depth colour map: the page's Fig. 1 overlay (BGR for cv2.imwrite) draws near as red
+    and far as blue, exactly the pixels of colorize."""
+    rgb = np.zeros((1, 3, 3), np.uint8)
+    d = np.array([[0.0, 1.0, 9.0]], np.float32)
+    bgr = overlay_depth(rgb, d, 9.0)
+    assert bgr[0, 0].tolist() == [0, 0, 0]
+    assert bgr[0, 1, 2] > bgr[0, 1, 0] and bgr[0, 2, 0] > bgr[0, 2, 2]  # red near, blue far
+    assert bgr[0, 1:].tolist() == viz.colorize(d, 0.0, 9.0)[0, 1:, ::-1].tolist()
 
 
 def test_overlay_and_sources_keep_the_image_size():

@@ -16,20 +16,9 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from wastedepth.viz.draw import label_origin
+from wastedepth.viz.draw import colorize, label_origin
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
-
-
-def colorize_depth(
-    depth_m: np.ndarray, max_m: float, min_m: float = 0.0, cmap: int = cv2.COLORMAP_TURBO
-) -> np.ndarray:
-    """(H, W, 3) BGR: depth through a colour map (near = blue end), black where depth is 0."""
-    d = np.asarray(depth_m, np.float32)
-    t = np.clip((d - min_m) / max(max_m - min_m, 1e-6), 0, 1)
-    img = cv2.applyColorMap((t * 255).astype(np.uint8), cmap)
-    img[d <= 0] = 0
-    return img
 
 
 def spread_points(depth_m: np.ndarray, size: int) -> np.ndarray:
@@ -123,14 +112,15 @@ def annotate(
 def overlay_depth(
     rgb: np.ndarray, depth_m: np.ndarray, max_m: float, *, radius: int = 1, dim: float = 0.6
 ) -> np.ndarray:
-    """The (dimmed) image with every non-zero depth pixel drawn in its depth colour (BGR)."""
+    """The (dimmed) image with every non-zero depth pixel drawn in its depth colour (BGR): the
+    colours of :func:`wastedepth.viz.draw.colorize` (near = red ... far = blue), as everywhere."""
     img = (cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR) * dim).astype(np.uint8)
-    col = colorize_depth(depth_m, max_m)
+    col = colorize(np.asarray(depth_m, np.float32), 0.0, max_m)[..., ::-1]  # the one depth map
     m = np.asarray(depth_m) > 0
     if radius > 1:  # sparse beams stay visible at page size (the nearest depth wins)
         d = spread_points(depth_m, radius)
         m = d > 0
-        col = colorize_depth(d, max_m)
+        col = colorize(d, 0.0, max_m)[..., ::-1]
     img[m] = col[m]
     return img
 
