@@ -43,7 +43,12 @@ import sys
 import tokenize
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+
+def _root() -> Path:
+    """The work tree this is run in (the script may be a copy taken from another branch)."""
+    out = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True)
+    return Path(out.stdout.strip()) if out.returncode == 0 else Path.cwd()
+
 
 # old dotted module -> new dotted module (the complete list of the layout step).
 MODULES: dict[str, str] = {
@@ -79,13 +84,33 @@ FILES: dict[str, str] = {
     "docs/recording.md": "docs/recorded_folder.md",
 }
 
-# new packages (each gets an __init__.py with a docstring, written by hand in the layout commit).
-PACKAGES = (
-    "wastedepth/recording",
-    "wastedepth/trust",
-    "wastedepth/viz",
-    "wastedepth/commands/up",
-)
+# new packages and their __init__.py (commands/up's is the command itself, moved there).
+PACKAGES = {
+    "wastedepth/recording": '''
+"""Wire recordings: what ``wastedepth record`` writes and a replay reads back.
+
+:mod:`.core` says what a recording is and how a replay rewrites its messages (no I/O),
+:mod:`.mcap_file` writes and reads it as an MCAP file (the ``record`` extra), and
+:mod:`.foxglove_views` turns wire messages into Foxglove's JSON messages for ``--view`` channels
+and the live view. A recorded simulator folder is something else:
+:mod:`wastedepth.io.recorded_folder`.
+"""
+'''.lstrip("\n"),
+    "wastedepth/trust": '''
+"""Who may talk to whom: certificates (:mod:`.certs`), the router's access control generated from
+the roles (:mod:`.acl`), and the TLS settings laid over a Zenoh config (:mod:`.secure`);
+:mod:`.tls_defaults` holds the names and defaults that ``--help`` needs without ``cryptography``
+(the ``secure`` extra).
+"""
+'''.lstrip("\n"),
+    "wastedepth/viz": '''
+"""Pictures for people: :mod:`.draw` draws the pipeline (projected and fused depth, boxes with
+their depth, colour bars), :mod:`.figures` composes figures from them (labels, overlays, stacks).
+Images in and out, nothing written to files.
+"""
+'''.lstrip("\n"),
+    "wastedepth/commands/up": None,
+}
 
 # (modules that export the class, old name, new name); the first module is where it is defined.
 _WIRE = ("wastedepth.schemas.messages", "wastedepth.schemas", "schemas.messages", "schemas")
@@ -160,7 +185,7 @@ _FROM = re.compile(
     r"(?P<names>\((?:[^()]*)\)|(?:[^\n\\#]|\\\n)+)(?P<comment>[ \t]*#[^\n]*)?$",
     re.M,
 )
-_IMPORT = re.compile(rf"^(?P<indent>[ \t]*)import[ \t]+(?P<rest>[^\n#]+)", re.M)
+_IMPORT = re.compile(r"^(?P<indent>[ \t]*)import[ \t]+(?P<rest>[^\n#]+)", re.M)
 
 
 def _split_names(raw: str) -> list[tuple[str, str | None]] | None:
@@ -422,12 +447,20 @@ def _is_script(f: Path) -> bool:
 
 
 def git_mv() -> None:
+    """The moves of the layout commit, and the new packages' __init__.py, in this work tree."""
+    root = _root()
     for pkg in PACKAGES:
-        (ROOT / pkg).mkdir(parents=True, exist_ok=True)
+        (root / pkg).mkdir(parents=True, exist_ok=True)
     for old, new in FILES.items():
-        if (ROOT / old).exists() and not (ROOT / new).exists():
-            subprocess.run(["git", "-C", str(ROOT), "mv", old, new], check=True)
+        if (root / old).exists() and not (root / new).exists():
+            subprocess.run(["git", "-C", str(root), "mv", old, new], check=True)
             print(f"moved {old} -> {new}")
+    for pkg, text in PACKAGES.items():
+        init = root / pkg / "__init__.py"
+        if text is not None and not init.exists():
+            init.write_text(text, encoding="utf-8")
+            subprocess.run(["git", "-C", str(root), "add", str(init)], check=True)
+            print(f"wrote {pkg}/__init__.py")
 
 
 def _ruff(files: list[str]) -> None:
@@ -436,7 +469,34 @@ def _ruff(files: list[str]) -> None:
     ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
     subprocess.run([ruff, "check", "--select", "I", "--fix", "-q", *files], check=False)
     subprocess.run([ruff, "format", "-q", *files], check=False)
+    out = subprocess.run(
+        [ruff, "check", "-q", "--select", "E501", "--output-format", "concise", *files],
+        capture_output=True,
+        text=True,
+    ).stdout
+    _wrap_long_lines(out)
     subprocess.run([ruff, "check", "-q", *files], check=False)
+
+
+def _wrap_long_lines(report: str) -> None:
+    """Lines of text (a docstring's, a comment's) that a longer module path pushed past the
+    limit: the words past it onto a line of their own, at the same indent."""
+    rows: dict[str, list[int]] = {}
+    for line in report.splitlines():
+        m = re.match(r"(.+?):(\d+):\d+: E501", line)
+        if m:
+            rows.setdefault(m.group(1), []).append(int(m.group(2)))
+    for name, nums in rows.items():
+        lines = Path(name).read_text(encoding="utf-8").split("\n")
+        for r in sorted(nums, reverse=True):
+            s = lines[r - 1]
+            cut = s.rfind(" ", 0, 100)
+            if cut <= len(s) - len(s.lstrip()):
+                continue
+            indent = " " * (len(s) - len(s.lstrip()))
+            prefix = indent + ("# " if s.lstrip().startswith("# ") else "")
+            lines[r - 1 : r] = [s[:cut], prefix + s[cut + 1 :]]
+        Path(name).write_text("\n".join(lines), encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
