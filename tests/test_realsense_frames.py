@@ -1,4 +1,4 @@
-"""Colour conversion, colour/depth pairing and stream counters for RealSense frames (pure)."""
+"""Colour conversion and stream counters for RealSense frames (pure)."""
 
 from __future__ import annotations
 
@@ -7,53 +7,7 @@ import numpy as np
 import pytest
 
 from wastedepth.errors import InputError
-from wastedepth.realsense_frames import ColorDepthPairer, StreamCounter, rgb_from_color
-
-MS = 1_000_000
-TOL = 33 * MS  # half a 15 FPS period
-
-
-def test_every_colour_frame_gets_its_nearest_depth_in_either_arrival_order():
-    jitter = [0, 3, -4, 2, 5, -1]  # depth stamps a few ms off the colour ones
-    for depth_first in (True, False):
-        p = ColorDepthPairer(TOL)
-        pairs = []
-        for k, j in enumerate(jitter):
-            t = 1000 * MS + k * 66 * MS
-            order = [("depth", t + j * MS, f"d{k}"), ("color", t, f"c{k}")]
-            for kind, stamp, item in order if depth_first else order[::-1]:
-                pairs += p.push(kind, stamp, item)
-        pairs += p.flush()
-        assert pairs == [(f"c{k}", f"d{k}") for k in range(len(jitter))], depth_first
-        assert p.unmatched == 0
-
-
-def test_a_colour_frame_without_depth_in_tolerance_gets_none_and_is_counted():
-    p = ColorDepthPairer(TOL)
-    out = p.push("color", 0, "c0") + p.push("depth", 0, "d0")
-    out += p.push("color", 66 * MS, "c1")  # its depth was dropped
-    out += p.push("color", 133 * MS, "c2") + p.push("depth", 133 * MS, "d2")
-    assert out == [("c0", "d0"), ("c1", None), ("c2", "d2")]
-    assert p.unmatched == 1
-
-
-def test_a_depth_frame_is_used_once_and_a_stalled_depth_stream_does_not_hold_colour():
-    p = ColorDepthPairer(TOL, max_pending=2)
-    out = p.push("depth", 0, "d0") + p.push("color", 0, "c0")
-    # The depth stream stops: colour frames leave once two newer ones wait behind them.
-    for k in range(1, 5):
-        out += p.push("color", k * 66 * MS, f"c{k}")
-    assert out == [("c0", "d0"), ("c1", None), ("c2", None)]
-    assert p.flush() == [("c3", None), ("c4", None)]
-    assert p.flush() == [] and p.unmatched == 4
-
-
-def test_pairer_rejects_unknown_kinds_and_negative_tolerance():
-    with pytest.raises(ValueError, match="kind"):
-        ColorDepthPairer(TOL).push("infrared", 0, None)
-    with pytest.raises(ValueError, match="tolerance"):
-        ColorDepthPairer(-1)
-
+from wastedepth.realsense_frames import StreamCounter, rgb_from_color
 
 def test_stream_counter_counts_gaps_and_back_steps_and_restarts():
     c = StreamCounter()

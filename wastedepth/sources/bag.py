@@ -14,7 +14,8 @@ in stamp if it lies within half the colour frame period (measured from the bag's
 stamps; 1/30 s, half a 15 FPS period, when there is only one frame). Half a period is the widest
 window in which no depth frame can be nearest to two colour frames; the RealSense driver stamps
 a frameset's colour and aligned depth alike, so they pair exactly. A colour frame without depth
-in its window is still an event (``depth_raw`` None), counted in ``rgb_without_depth``.
+in its window is still an event (``depth_raw`` None), counted in ``rgb_without_depth``. The
+pairing is :class:`wastedepth.sources.pairing.ColorDepthPairer`, the live sources' rule.
 
 Events leave in header-stamp order: a bag is in recording order, and a LiDAR message is logged
 at the end of its revolution, up to 0.1 s after its stamp (at 10 Hz), after camera frames that
@@ -32,7 +33,6 @@ import heapq
 import sqlite3
 import struct
 import threading
-from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ from wastedepth.errors import InputError, WastedepthError
 from wastedepth.recording import MCAP_MAGIC, MESSAGE_ENCODING
 from wastedepth.sensors import VLP16
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
+from wastedepth.sources.pairing import ColorDepthPairer, Paired
 from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
 from wastedepth.types import LidarScan
 
@@ -57,7 +58,6 @@ TF_STATIC_TOPIC = "/tf_static"
 _TRANSPORTS = ("compressed", "compressedDepth", "theora", "zstd")
 _DEFAULT_PAIR_TOLERANCE_NS = 1_000_000_000 // 30  # half a 15 FPS frame period
 _PERIOD_SAMPLES = 8  # colour stamps read at construction to measure the frame period
-_MAX_HELD_FRAMES = 8  # colour frames held waiting for depth before the depth counts as missing
 _REORDER_WINDOW_NS = 500_000_000
 
 
@@ -242,6 +242,7 @@ class BagSource(Source):
         self._lidar_calib = lidar_calib
         self._closed = threading.Event()
         self._run_decoder = None
+        self._pairer: ColorDepthPairer | None = None  # the pass under way's
         self.camera_frame = self.lidar_frame = None  # the tf frames T_cam_lidar was sought between
         self._stats = {
             "decode_errors": 0,
@@ -461,6 +462,10 @@ class BagSource(Source):
         (``read_errors``), colour frames without depth, depth frames left unpaired, and for
         VelodyneScan the packet decoder's counters of the current pass (``velodyne_*``)."""
         out = dict(self._stats)
+        pairer = self._pairer
+        if pairer is not None:  # a pass under way
+            for k, v in pairer_stats(pairer).items():
+                out[k] += v
         if self._run_decoder is not None:
             out.update({f"velodyne_{k}": v for k, v in self._run_decoder.stats.items()})
         return out
@@ -501,7 +506,7 @@ class BagSource(Source):
             self._stats["read_errors"] += 1
             return
         errors = _reader_errors()
-        pairer = _Pairer(self._tolerance_ns, self._stats)
+        self._pairer = pairer = ColorDepthPairer(self._tolerance_ns)
         order = _StampOrder(_REORDER_WINDOW_NS)
         velodyne = bag.types.get(self.lidar_topic) == VELODYNE_SCAN
         self._run_decoder = decoder = self._new_decoder() if velodyne else None
@@ -521,20 +526,23 @@ class BagSource(Source):
                 if item is None:
                     continue
                 if conn.topic == self.lidar_topic:
-                    pairer.push_other(item)
+                    decided = pairer.push("other", None, item)
                 elif conn.topic == self.depth_topic:
-                    pairer.push_depth(*item)
+                    decided = pairer.push("depth", *item)
                 else:
-                    pairer.push_colour(*item)
-                for ev in pairer.ready():
+                    decided = pairer.push("color", item[0], item)
+                for ev in decided_events(decided, self._stats):
                     order.push(ev)
                 yield from self._until_closed(order.ready())
             if not self._closed.is_set():
-                for ev in pairer.flush():
+                for ev in decided_events(pairer.flush(), self._stats):
                     order.push(ev)
                 yield from self._until_closed(order.flush())
         finally:
             bag.close()
+            self._pairer = None
+            for k, v in pairer_stats(pairer).items():  # this pass's counts join the earlier ones'
+                self._stats[k] += v
 
     def _until_closed(self, events: Iterator[Event]) -> Iterator[Event]:
         for ev in events:
@@ -562,84 +570,35 @@ class BagSource(Source):
         return f"BagSource({str(self.path)!r}, kinds={sorted(self.kinds)})"
 
 
-class _Pairer:
-    """Pairs colour with depth frames by header stamp, keeping the events in recorded order.
+def paired_event(pair: Paired, stats: dict[str, int]) -> CameraEvent | None:
+    """A colour frame and its depth (``pair.color`` = (stamp, Image msg), ``pair.depth`` an
+    Image msg or None) as a CameraEvent; None, counted in ``stats["decode_errors"]``, when an
+    image does not convert or the depth is not on the colour image."""
+    stamp, msg = pair.color
+    try:
+        rgb = rosmsg.to_rgb(msg)
+        depth = None if pair.depth is None else rosmsg.to_depth(pair.depth)
+        if depth is not None and depth.shape != rgb.shape[:2]:
+            raise rosmsg.RosMessageError(f"depth {depth.shape} does not match rgb {rgb.shape}")
+    except (WastedepthError, ValueError, ArithmeticError):
+        stats["decode_errors"] += 1
+        return None
+    seq = getattr(msg.header, "seq", None)
+    return CameraEvent(rgb, depth, rosmsg.DEPTH_SCALE_M, stamp, seq=seq)
 
-    Each colour frame takes the depth frame nearest in stamp within ``tolerance_ns``. A colour
-    frame is decided once a depth stamp at or after its own has been seen (no later depth can be
-    nearer, the depth stream being in stamp order), when ``_MAX_HELD_FRAMES`` colour frames wait
-    (the depth stream stopped), or at the end. Events behind an undecided colour frame wait with
-    it, so the output keeps the bag's order.
-    """
 
-    def __init__(self, tolerance_ns: int | None, stats: dict[str, int]):
-        self.tol = tolerance_ns
-        self.stats = stats
-        self.depth: deque = deque()  # (stamp_ns, msg), stamp order
-        self.out: deque = deque()  # [event or None, colour (stamp, msg) or None]
-        self.latest_depth = None
+def decided_events(decided: list, stats: dict[str, int]) -> Iterator[Event]:
+    """The events of what a :class:`ColorDepthPairer` decided: each pair converted (see
+    :func:`paired_event`), each other item (a ScanEvent) as it is."""
+    for item in decided:
+        event = paired_event(item, stats) if isinstance(item, Paired) else item
+        if event is not None:
+            yield event
 
-    def push_other(self, event) -> None:
-        self.out.append([event, None])
 
-    def push_colour(self, stamp: int, msg) -> None:
-        self.out.append([None, (stamp, msg)])
-
-    def push_depth(self, stamp: int, msg) -> None:
-        self.depth.append((stamp, msg))
-        self.latest_depth = stamp if self.latest_depth is None else max(self.latest_depth, stamp)
-
-    def _held(self) -> int:
-        return sum(1 for _, c in self.out if c is not None)
-
-    def _decide(self, slot, final: bool) -> bool:
-        stamp, msg = slot[1]
-        if self.tol is None:  # no depth topic
-            return self._emit(slot, stamp, msg, None)
-        seen_past = self.latest_depth is not None and self.latest_depth >= stamp
-        if not (final or seen_past or self._held() > _MAX_HELD_FRAMES):
-            return False
-        while self.depth and self.depth[0][0] < stamp - self.tol:  # too old for any colour
-            self.depth.popleft()
-            self.stats["unpaired_depth"] += 1
-        best = min(self.depth, key=lambda d: abs(d[0] - stamp), default=None)
-        if best is not None and abs(best[0] - stamp) <= self.tol:
-            while self.depth[0] is not best:
-                self.depth.popleft()
-                self.stats["unpaired_depth"] += 1
-            self.depth.popleft()
-            return self._emit(slot, stamp, msg, best[1])
-        self.stats["rgb_without_depth"] += 1
-        return self._emit(slot, stamp, msg, None)
-
-    def _emit(self, slot, stamp, msg, depth_msg) -> bool:
-        try:
-            rgb = rosmsg.to_rgb(msg)
-            depth = None if depth_msg is None else rosmsg.to_depth(depth_msg)
-            if depth is not None and depth.shape != rgb.shape[:2]:
-                raise rosmsg.RosMessageError(f"depth {depth.shape} does not match rgb {rgb.shape}")
-        except (WastedepthError, ValueError, ArithmeticError):
-            self.stats["decode_errors"] += 1
-            slot[1] = None  # decided, nothing to emit
-            return True
-        seq = getattr(msg.header, "seq", None)
-        event = CameraEvent(rgb, depth, rosmsg.DEPTH_SCALE_M, stamp, seq=seq)
-        slot[0], slot[1] = event, None
-        return True
-
-    def ready(self, final: bool = False) -> Iterator[Event]:
-        while self.out:
-            slot = self.out[0]
-            if slot[1] is not None and not self._decide(slot, final):
-                return
-            self.out.popleft()
-            if slot[0] is not None:
-                yield slot[0]
-
-    def flush(self) -> Iterator[Event]:
-        yield from self.ready(final=True)
-        self.stats["unpaired_depth"] += len(self.depth)
-        self.depth.clear()
+def pairer_stats(pairer: ColorDepthPairer) -> dict[str, int]:
+    """A pairer's counts under the names a bag or ROS 2 source reports them."""
+    return {"rgb_without_depth": pairer.unmatched, "unpaired_depth": pairer.unpaired_depth}
 
 
 class _StampOrder:
@@ -691,6 +650,5 @@ def _listing(bag: _Bag) -> str:
 
 # The pieces the live ROS 2 source (:mod:`wastedepth.sources.ros2`) shares with the bag source,
 # so that a message converts the same way whichever way it came.
-Pairer = _Pairer
 camera_namespace = _camera_namespace
 message_to_scan = BagSource._to_scan

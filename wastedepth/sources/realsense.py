@@ -44,7 +44,8 @@ from typing import Any
 import numpy as np
 
 from wastedepth.errors import InputError
-from wastedepth.realsense_frames import ColorDepthPairer, StreamCounter, rgb_from_color
+from wastedepth.realsense_frames import StreamCounter, rgb_from_color
+from wastedepth.sources.pairing import ColorDepthPairer
 from wastedepth.sources.base import CAMERA, CalibParts, CameraEvent, Event, Source
 from wastedepth.sources.realsense_streams import (
     Aligner,
@@ -302,8 +303,9 @@ class RealSenseSource(Source):
     def _stream(self, dev: Any, info: StreamChoice, frames: queue.Queue) -> Iterator[CameraEvent]:
         rs = self._rs
         playback = dev.as_playback() if self._path is not None else None
-        tolerance_ns = int(1e9 / max(info.fps, 1) / 2)
-        pairer = ColorDepthPairer(tolerance_ns)
+        # colour only: nothing to wait for (tolerance None)
+        tolerance_ns = None if info.depth_profile is None else int(1e9 / max(info.fps, 1) / 2)
+        pairer = ColorDepthPairer(tolerance_ns, max_pending=2, max_depth=4)
         aligner = Aligner(rs) if info.needs_align else None
         color_count, depth_count = StreamCounter(), StreamCounter()
         arrivals: dict[int, int | None] = {}  # id(colour frame) -> its arrival_ns
@@ -327,11 +329,7 @@ class RealSenseSource(Source):
                     arrivals[id(frame)] = arrival
                 else:
                     depth_count.update(number, stamp_ns)
-                if info.depth_profile is None:  # colour only: nothing to wait for
-                    decided = [(frame, None)]
-                else:
-                    decided = pairer.push(kind, stamp_ns, frame)
-                for color, depth in decided:
+                for color, depth in pairer.push(kind, stamp_ns, frame):
                     event = self._event(info, aligner, color, depth, arrivals.pop(id(color)))
                     if event is not None:
                         yield event

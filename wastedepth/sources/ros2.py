@@ -37,7 +37,13 @@ from wastedepth.errors import InputError, WastedepthError
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import wire
 from wastedepth.sensors import VLP16
-from wastedepth.sources.bag import Pairer, camera_namespace, message_to_scan
+from wastedepth.sources.bag import (
+    camera_namespace,
+    decided_events,
+    message_to_scan,
+    pairer_stats,
+)
+from wastedepth.sources.pairing import ColorDepthPairer
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 
 #: realsense2_camera (namespace ``camera``, node ``camera``, aligned depth on) and the velodyne
@@ -164,6 +170,7 @@ class Ros2Source(Source):
         self._stats = dict.fromkeys(
             ("decode_errors", "type_hash_mismatch", "bad_attachment", "queue_drops",
              "rgb_without_depth", "unpaired_depth"), 0)  # fmt: skip
+        self._pairer: ColorDepthPairer | None = None
         self._lock = threading.Lock()
         self._first: dict[str, object] = {}  # the first CameraInfo
         self._tf_msgs: list = []  # every /tf_static message (one per publishing node)
@@ -368,6 +375,8 @@ class Ros2Source(Source):
     def stats(self) -> dict[str, int]:
         with self._lock:
             out = dict(self._stats)
+        if self._pairer is not None:
+            out.update(pairer_stats(self._pairer))
         if self._decoder is not None:
             out.update({f"velodyne_{k}": v for k, v in self._decoder.stats.items()})
         return out
@@ -379,7 +388,7 @@ class Ros2Source(Source):
 
     def events(self) -> Iterator[Event]:
         """Events as samples arrive and decode, until :meth:`close`."""
-        pairer = Pairer(self._tolerance_ns, self._stats)
+        self._pairer = pairer = ColorDepthPairer(self._tolerance_ns)
         while not self._closed.is_set():
             try:
                 topic, payload, arrival = self._queue.get(timeout=0.2)
@@ -388,15 +397,17 @@ class Ros2Source(Source):
             msg = self._deserialize(topic, payload)
             if msg is None:
                 continue
+            decided = []
             if topic == self.topics["lidar"]:
                 event = self._scan(msg, arrival)
                 if event is not None:
-                    pairer.push_other(event)
+                    decided = pairer.push("other", None, event)
             elif topic == self.topics["depth"]:
-                pairer.push_depth(rosmsg.header_stamp_ns(msg), msg)
+                decided = pairer.push("depth", rosmsg.header_stamp_ns(msg), msg)
             else:
-                pairer.push_colour(rosmsg.header_stamp_ns(msg), msg)
-            for ev in pairer.ready():
+                stamp = rosmsg.header_stamp_ns(msg)
+                decided = pairer.push("color", stamp, (stamp, msg))
+            for ev in decided_events(decided, self._stats):
                 yield _arrived(ev, arrival)
 
     def _scan(self, msg, arrival: int) -> ScanEvent | None:
