@@ -80,6 +80,32 @@ def test_stream_monitor_counts_gaps_late_and_out_of_order():
     assert mon.counts == {"dropped_upstream": 2, "out_of_order": 2, "late": 1}
 
 
+def test_stream_monitor_counts_number_gaps_and_a_late_frame_makes_no_gap():
+    """The RealSense source's use (frame numbers, nothing dropped by the caller)."""
+    mon = StreamMonitor()
+    for n, t in [(1, 10), (2, 20), (5, 50), (6, 45), (7, 70)]:
+        mon.check(t, seq=n)
+    assert mon.counts == {"dropped_upstream": 2, "out_of_order": 1}
+    mon.restart()  # a new pass: neither a gap nor a step back
+    mon.check(5, seq=1)
+    mon.check(30, seq=3)
+    assert mon.counts == {"dropped_upstream": 3, "out_of_order": 1}
+    mon.check(40, seq=2)  # a late frame: it does not move the highest number seen
+    mon.check(50, seq=4)
+    assert mon.count("dropped_upstream") == 3 and mon.count("late") == 0
+
+
+def test_stream_monitor_infers_losses_from_the_steps_of_a_periodic_stream():
+    """The Velodyne decoder's use: packets at a known period, without sequence numbers."""
+    us = 1000
+    mon = StreamMonitor()
+    assert all(mon.check(t * us, period_ns=10 * us) for t in (0, 10, 20, 50, 60))
+    assert mon.counts == {"dropped_upstream": 2}  # 30 and 40 lost
+    assert not mon.check(55 * us, period_ns=10 * us)  # late: dropped, the newest stays 60
+    assert mon.check(70 * us, period_ns=10 * us)
+    assert mon.counts == {"dropped_upstream": 2, "out_of_order": 1}
+
+
 def test_a_forward_clock_step_costs_only_its_confirmation_samples():
     """A sensor clock jumping 10 s ahead: the events seen before the step is confirmed are
     mapped with the old offset (10 s in the future), then the stream starts over instead of

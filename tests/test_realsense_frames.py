@@ -1,4 +1,4 @@
-"""Colour conversion and stream counters for RealSense frames (pure)."""
+"""Colour conversion of RealSense frames (pure)."""
 
 from __future__ import annotations
 
@@ -7,20 +7,7 @@ import numpy as np
 import pytest
 
 from wastedepth.errors import InputError
-from wastedepth.realsense_frames import StreamCounter, rgb_from_color
-
-def test_stream_counter_counts_gaps_and_back_steps_and_restarts():
-    c = StreamCounter()
-    for n, t in [(1, 10), (2, 20), (5, 50), (6, 45), (7, 70)]:
-        c.update(n, t)
-    assert (c.frames_dropped, c.stamps_back) == (2, 1)
-    c.restart()
-    c.update(1, 5)  # a new pass: neither a gap nor a step back
-    c.update(3, 30)
-    assert (c.frames_dropped, c.stamps_back) == (3, 1)
-    c.update(1, 40)  # the device restarted its counter
-    assert c.frames_dropped == 3
-
+from wastedepth.realsense_frames import rgb_from_color
 
 def test_rgb_from_color_converts_each_format_to_a_fresh_rgb_array():
     rng = np.random.default_rng(0)

@@ -14,8 +14,9 @@ reset, a GPS fix) by starting over once ``step_confirm`` samples in a row disagr
 under a millisecond for USB and Ethernet), the same for every frame.
 
 :class:`StreamMonitor` counts what arrives wrong: stamps that go back (out of order, dropped by
-ingest), gaps in the sensor's own sequence numbers (frames dropped upstream), and events that
-arrive later than ``late_ns`` after their mapped stamp.
+ingest), gaps in the sensor's own sequence numbers or in the stamps of a stream at a known period
+(items dropped upstream), and events that arrive later than ``late_ns`` after their mapped stamp.
+It is the one stream counter: ingest, the RealSense source and the Velodyne decoder use it.
 """
 
 from __future__ import annotations
@@ -74,9 +75,17 @@ class ClockMapper:
 
 @dataclass
 class StreamMonitor:
-    """Order and loss checks of one stream, in host time after mapping.
+    """Order and loss counts of one stream: the one counter of ingest's streams, the RealSense
+    source's colour and depth streams and the Velodyne packet decoder.
 
-    ``check`` returns False for an event to drop (its stamp is not after the previous one).
+    :meth:`check` returns False for an item to drop: its stamp is not after the newest one seen
+    (counted ``out_of_order``; the newest stamp stays, so one late item costs one count). Items
+    lost upstream are counted in ``dropped_upstream`` from gaps in the sensor's sequence numbers
+    (``seq`` past the highest seen by more than one) or, for a stream without them that runs at
+    a known period, from the stamp step (``period_ns``: a step of ``n`` periods is ``n - 1``
+    items lost). A sequence number at or below the highest seen (a late item, a counter that
+    restarted) moves nothing; a known restart (a clock step, a recording's next loop) is
+    :meth:`restart`. ``late`` counts items that arrived more than ``late_ns`` after their stamp.
     """
 
     late_ns: int = 200_000_000
@@ -87,12 +96,22 @@ class StreamMonitor:
     def _count(self, name: str, n: int = 1) -> None:
         self.counts[name] = self.counts.get(name, 0) + n
 
+    def count(self, name: str) -> int:
+        """One count (0 before the first)."""
+        return self.counts.get(name, 0)
+
     def restart(self) -> None:
         """Forget the last stamp and sequence number (the sensor's clock or counter started
         over: a confirmed clock step, a recording's next loop), keeping the counts."""
         self.last_stamp_ns = self.last_seq = None
 
-    def check(self, stamp_ns: int, arrival_ns: int | None = None, seq: int | None = None) -> bool:
+    def check(
+        self,
+        stamp_ns: int,
+        arrival_ns: int | None = None,
+        seq: int | None = None,
+        period_ns: float | None = None,
+    ) -> bool:
         if seq is not None:
             if self.last_seq is not None and seq > self.last_seq + 1:
                 self._count("dropped_upstream", seq - self.last_seq - 1)
@@ -100,8 +119,13 @@ class StreamMonitor:
                 self.last_seq = seq
         if arrival_ns is not None and arrival_ns - stamp_ns > self.late_ns:
             self._count("late")
-        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
+        last = self.last_stamp_ns
+        if last is not None and stamp_ns <= last:
             self._count("out_of_order")
             return False
+        if period_ns and last is not None:
+            lost = int(round((stamp_ns - last) / period_ns)) - 1
+            if lost > 0:
+                self._count("dropped_upstream", lost)
         self.last_stamp_ns = stamp_ns
         return True

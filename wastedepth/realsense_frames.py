@@ -1,19 +1,17 @@
-"""Pure helpers for RealSense frames: colour conversion and stream counters.
+"""Pure helpers for RealSense frames: colour conversion.
 
 A RealSense colour sensor and depth sensor are separate sensors with their own frame counters and
 (unless hardware-synchronised) their own exposure times. Their frames are paired by
 :class:`wastedepth.sources.pairing.ColorDepthPairer` (the rule the bag and ROS 2 sources use too),
 deterministically and without dropping or repeating colour frames (the SDK's pipeline syncer, fed
 from a non-real-time playback, repeats colour frames with the next depth frame and loses the first
-ones). :class:`StreamCounter` counts what a stream's counter and clock say about it: frame-number
-gaps (frames the device dropped) and timestamps that go back.
+ones); each stream's frame-number gaps and timestamps that go back are counted by
+:class:`wastedepth.clock.StreamMonitor`, the counter of every sensor stream.
 
 No pyrealsense2 here: frames are opaque items with a stamp; pixels are numpy arrays.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -51,30 +49,3 @@ def rgb_from_color(data: np.ndarray, fmt: str, width: int, height: int) -> np.nd
     img = buf.reshape(height, width, channels)
     code = COLOR_FORMATS[fmt]
     return img.copy() if code is None else cv2.cvtColor(img, code)
-
-
-@dataclass
-class StreamCounter:
-    """Counts gaps in a stream's frame numbers and back-steps of its timestamps.
-
-    ``frames_dropped`` adds ``n - last - 1`` for each number ``n`` that skips ahead of the last
-    one; a number at or below the last (the device or the recording restarted) starts counting
-    afresh. ``stamps_back`` counts timestamps earlier than the previous frame's.
-    """
-
-    frames_dropped: int = 0
-    stamps_back: int = 0
-    _last_number: int | None = None
-    _last_stamp_ns: int | None = None
-
-    def update(self, number: int | None, stamp_ns: int) -> None:
-        if number is not None and self._last_number is not None and number > self._last_number:
-            self.frames_dropped += number - self._last_number - 1
-        if self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns:
-            self.stamps_back += 1
-        self._last_number = number
-        self._last_stamp_ns = stamp_ns
-
-    def restart(self) -> None:
-        """Forget the last frame (a new pass over a recording), keeping the counts."""
-        self._last_number = self._last_stamp_ns = None

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wastedepth.clock import StreamMonitor
 from wastedepth.errors import CalibrationError, InputError
 from wastedepth.sensors import LidarModel
 from wastedepth.types import LidarScan
@@ -268,11 +269,10 @@ class PacketDecoder:
                 "bad_flags",
                 "unknown_model",
                 "decoder_errors",
-                "packets_dropped",
-                "out_of_order",
             ),
             0,
         )
+        self._order = StreamMonitor()  # packets_dropped, out_of_order
         if self._key is not None:
             if not self._fits(self._key):
                 raise CalibrationError(
@@ -289,7 +289,12 @@ class PacketDecoder:
     @property
     def stats(self) -> dict[str, int]:
         """Counters (snake_case), a copy."""
-        return {**self._stats, "clock_resets": self._clock.resets}
+        return {
+            **self._stats,
+            "packets_dropped": self._order.count("dropped_upstream"),
+            "out_of_order": self._order.count("out_of_order"),
+            "clock_resets": self._clock.resets,
+        }
 
     def _set_model(self, key: str) -> None:
         spec = MODELS[key]
@@ -346,12 +351,11 @@ class PacketDecoder:
             self._count("bad_flags")
             return None
         t_us, step = self._clock.resolve(us, arrival_ns)
-        if step is not None:
-            period = spec.packet_us / (2 if payload[1204] == 0x39 else 1)
-            if step <= 0:
-                self._stats["out_of_order"] += 1
-                return None
-            self._stats["packets_dropped"] += max(0, int(round(step / period)) - 1)
+        if step is None:  # the first packet, or the sensor clock was anchored afresh
+            self._order.restart()
+        period_us = spec.packet_us / (2 if payload[1204] == 0x39 else 1)
+        if not self._order.check(t_us * 1000, period_ns=period_us * 1000):
+            return None
         if arrival_ns is not None:
             self._arrivals.append((t_us * 1000, int(arrival_ns)))
         return payload, t_us

@@ -25,10 +25,11 @@ identity mapping leaves the depth exactly as recorded.
 
 Each event carries ``stamp_ns`` = the colour frame's timestamp (ms -> ns), ``seq`` = its frame
 number, and ``arrival_ns`` = host time on arrival (live only). :meth:`RealSenseSource.stats`
-counts frame-number gaps (``frames_dropped``, ``depth_frames_dropped``), colour timestamps going
-back (``out_of_order``), colour frames with no depth within half a frame period
-(``depth_unmatched``), frames dropped because the host fell behind (``frames_overrun``) and
-frames that did not convert (``decode_errors``).
+counts frame-number gaps (``frames_dropped``, ``depth_frames_dropped``) and colour timestamps not
+after the previous one (``out_of_order``), both by :class:`~wastedepth.clock.StreamMonitor`;
+colour frames with no depth within half a frame period (``depth_unmatched``), frames dropped
+because the host fell behind (``frames_overrun``) and frames that did not convert
+(``decode_errors``).
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ from typing import Any
 import numpy as np
 
 from wastedepth.errors import InputError
-from wastedepth.realsense_frames import StreamCounter, rgb_from_color
+from wastedepth.clock import StreamMonitor
+from wastedepth.realsense_frames import rgb_from_color
 from wastedepth.sources.pairing import ColorDepthPairer
 from wastedepth.sources.base import CAMERA, CalibParts, CameraEvent, Event, Source
 from wastedepth.sources.realsense_streams import (
@@ -307,7 +309,7 @@ class RealSenseSource(Source):
         tolerance_ns = None if info.depth_profile is None else int(1e9 / max(info.fps, 1) / 2)
         pairer = ColorDepthPairer(tolerance_ns, max_pending=2, max_depth=4)
         aligner = Aligner(rs) if info.needs_align else None
-        color_count, depth_count = StreamCounter(), StreamCounter()
+        color_count, depth_count = StreamMonitor(), StreamMonitor()
         arrivals: dict[int, int | None] = {}  # id(colour frame) -> its arrival_ns
         self._pass_base = dict(self._stats)
         ended = False
@@ -325,10 +327,10 @@ class RealSenseSource(Source):
                 stamp_ns = round(frame.get_timestamp() * 1e6)
                 number = int(frame.get_frame_number())
                 if kind == "color":
-                    color_count.update(number, stamp_ns)
+                    color_count.check(stamp_ns, seq=number)  # counted, never dropped
                     arrivals[id(frame)] = arrival
                 else:
-                    depth_count.update(number, stamp_ns)
+                    depth_count.check(stamp_ns, seq=number)
                 for color, depth in pairer.push(kind, stamp_ns, frame):
                     event = self._event(info, aligner, color, depth, arrivals.pop(id(color)))
                     if event is not None:
@@ -342,12 +344,12 @@ class RealSenseSource(Source):
                 yield event
         self._count(color_count, depth_count, pairer.unmatched)
 
-    def _count(self, color: StreamCounter, depth: StreamCounter, unmatched: int) -> None:
+    def _count(self, color: StreamMonitor, depth: StreamMonitor, unmatched: int) -> None:
         # Counters of this pass, added to those of earlier passes (loops) at the pass's start.
         base = self._pass_base
-        self._stats["frames_dropped"] = base["frames_dropped"] + color.frames_dropped
-        self._stats["out_of_order"] = base["out_of_order"] + color.stamps_back
-        self._stats["depth_frames_dropped"] = base["depth_frames_dropped"] + depth.frames_dropped
+        self._stats["frames_dropped"] = base["frames_dropped"] + color.count("dropped_upstream")
+        self._stats["out_of_order"] = base["out_of_order"] + color.count("out_of_order")
+        self._stats["depth_frames_dropped"] = base["depth_frames_dropped"] + depth.count("dropped_upstream")
         self._stats["depth_unmatched"] = base["depth_unmatched"] + unmatched
 
     def _event(
