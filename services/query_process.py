@@ -37,7 +37,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections import Counter, OrderedDict
+from collections import Counter, OrderedDict, deque
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 
@@ -49,7 +49,7 @@ from wastedepth.services.fusion_objects import Latest
 from wastedepth.services.fusion_query import Coalescer, QueryEndpoint, params_key
 
 from wastedepth.errors import WastedepthError
-from wastedepth.supervise import describe_exit
+from wastedepth.supervise import describe_exit, restart_delay
 
 log = logging.getLogger("wastedepth.fusion.query")
 
@@ -57,7 +57,9 @@ log = logging.getLogger("wastedepth.fusion.query")
 TRANSPORT_FLAGS = ("mode", "connect", "listen", "config", "cfg", "multicast_scouting")
 REPORT_PERIOD_S = 0.5  # the process reports its counters this often
 ASKED_PERIOD_S = 0.5  # a parameter set asked again is told to fusion at most this often
-RESTART_FIRST_S = 0.2  # the first wait before restarting a dead process, doubling to:
+# Restarts of a dead process (supervise.restart_delay, never giving up): the first at once, then
+# waits from RESTART_BACKOFF_S doubling to RESTART_MAX_S, afresh after a minute without deaths.
+RESTART_BACKOFF_S = 0.2
 RESTART_MAX_S = 5.0
 RECENT = 8  # latests fusion remembers by token, for the recomputations forwarded for them
 # Messages fusion queues for the process; a process this far behind is stuck: killed, restarted.
@@ -399,13 +401,12 @@ class QueryProcess:
         log.info("query process started (pid %d)", proc.pid)
 
     def _run(self) -> None:
-        """Read the process's messages; when it ends, restart it (backoff: :data:`RESTART_FIRST_S`
-        doubling to :data:`RESTART_MAX_S`, back to the first after a minute of service)."""
-        delay = RESTART_FIRST_S
+        """Read the process's messages; when it ends, restart it (with
+        :func:`~wastedepth.supervise.restart_delay`'s backoff, see :data:`RESTART_BACKOFF_S`)."""
+        deaths: deque[float] = deque(maxlen=32)
         while True:
             with self._lock:
                 proc, link = self.proc, self._link
-            started = time.monotonic()
             self._read(link)
             link.close()
             try:
@@ -418,8 +419,14 @@ class QueryProcess:
             with self._lock:
                 self._base.update(self._current)
                 self._current = {}
-            if time.monotonic() - started > 60:
-                delay = RESTART_FIRST_S
+            deaths.append(now := time.monotonic())
+            delay = restart_delay(
+                deaths,
+                now,
+                backoff_s=RESTART_BACKOFF_S,
+                max_backoff_s=RESTART_MAX_S,
+                max_failures=None,
+            )
             self._count("query_process_restarts")
             log.warning(
                 "query process (pid %d) %s; restarting it in %.1f s",
@@ -429,7 +436,6 @@ class QueryProcess:
             )
             if self._closing.wait(delay):
                 return
-            delay = min(2 * delay, RESTART_MAX_S)
             self._spawn()
 
     def _read(self, link: Link) -> None:

@@ -295,6 +295,9 @@ def test_restart_is_at_once_then_backoff_doubles_and_gives_up_after_five_in_a_mi
     assert restart_delay(deque([0.0, 1.0, 2.0, 3.0, 70.0]), 70.0) == 0.0  # old ones forgotten
     assert restart_delay(deque([float(t) for t in range(5)]), 4.0, max_backoff_s=1.5) is None
     assert restart_delay(deque([0.0, 1.0, 2.0, 3.0]), 3.0, max_backoff_s=1.5) == 1.5
+    # fusion's query process never gives up: 0.2 s doubling, at most 5 s
+    many = deque(float(t) for t in range(9))
+    assert restart_delay(many, 8.0, backoff_s=0.2, max_backoff_s=5.0, max_failures=None) == 5.0
 
 
 @pytest.mark.slow

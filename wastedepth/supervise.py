@@ -100,14 +100,17 @@ def restart_delay(
     *,
     backoff_s: float = 0.5,
     max_backoff_s: float = 8.0,
-    max_failures: int = 5,
+    max_failures: int | None = 5,
     window_s: float = 60.0,
 ) -> float | None:
     """Seconds to wait before restarting a service whose failure times are ``failures`` (the
-    newest last, ``now`` included), or None to give up (``max_failures`` within ``window_s``).
+    newest last, ``now`` included), or None to give up (``max_failures`` within ``window_s``;
+    ``max_failures`` None: never). The one backoff rule of ``up``'s supervisor and of fusion's
+    query process.
 
     The first failure in the window is restarted at once (one crash costs no wait); a second
-    waits ``backoff_s``, and each further one twice as long as the one before.
+    waits ``backoff_s``, and each further one twice as long as the one before, at most
+    ``max_backoff_s``; a window without failures starts over.
 
     >>> restart_delay(deque([10.0]), 10.0)
     0.0
@@ -115,9 +118,11 @@ def restart_delay(
     1.0
     >>> restart_delay(deque([1.0, 2.0, 3.0, 4.0, 5.0]), 5.0) is None
     True
+    >>> restart_delay(deque([1.0, 2.0, 3.0, 4.0, 5.0]), 5.0, max_failures=None)
+    4.0
     """
     recent = [t for t in failures if now - t <= window_s]
-    if len(recent) >= max_failures:
+    if max_failures is not None and len(recent) >= max_failures:
         return None
     if len(recent) <= 1:
         return 0.0
