@@ -250,6 +250,13 @@ def _number(text: str, lo: float, hi: float, hi_ok: bool) -> float:
     return x
 
 
+def needs_recompute(msg, p: dict) -> bool:
+    """Whether parsed parameters ``p`` ask ``msg`` (the latest ObjectDepths) for another method
+    or shrink, which costs an estimation; filters and formats cost an encoding only. The one
+    decision of the query endpoint (cache, coalescing) and of :func:`query_answer`."""
+    return p.get("method", msg.method) != msg.method or p.get("shrink", msg.shrink) != msg.shrink
+
+
 def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str]:
     """(payload, encoding) answering parsed parameters ``p`` from ``latest``; ``pipe`` (the
     current DepthPipeline) recomputes another method or shrink."""
@@ -258,7 +265,7 @@ def query_answer(latest: Latest, p: dict, pipe, now_ns: int) -> tuple[bytes, str
     msg = latest.msg
     method = p.get("method", msg.method)
     shrink = p.get("shrink", msg.shrink)
-    recompute = method != msg.method or shrink != msg.shrink
+    recompute = needs_recompute(msg, p)
     if not recompute and not FILTERS.intersection(p):
         return latest.encoded(fmt), enc
     if recompute:

@@ -1,6 +1,7 @@
 """The fusion service's query endpoint, without Zenoh: what a query may ask, and who answers.
 
-- :func:`needs_recompute`: whether a query asks for another method or shrink than published.
+- :func:`~wastedepth.services.fusion_objects.needs_recompute` (beside the parameters it reads):
+  whether a query asks for another method or shrink than published.
 - :class:`AnswerCache`: the answers given for the latest objects, by their exact parameters, so
   that a thousand clients asking for the same method recompute it once per frame (answers are
   deterministic for one frame and one parameter set).
@@ -28,6 +29,7 @@ from collections.abc import Callable
 from wastedepth.schemas import keys
 from wastedepth.services.fusion_objects import (
     Latest,
+    needs_recompute,
     parse_query_params,
     query_answer,
     stale_copy,
@@ -36,12 +38,6 @@ from wastedepth.services.fusion_objects import (
 from wastedepth.errors import InputError, WastedepthError
 
 log = logging.getLogger(__name__)
-
-
-def needs_recompute(msg, p: dict) -> bool:
-    """Whether parsed parameters ``p`` ask ``msg`` (the latest ObjectDepths) for another method
-    or shrink, which costs an estimation; filters and formats cost an encoding only."""
-    return p.get("method", msg.method) != msg.method or p.get("shrink", msg.shrink) != msg.shrink
 
 
 def params_key(p: dict) -> tuple | None:
