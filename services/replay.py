@@ -35,7 +35,8 @@ from wastedepth.services.common import (
 )
 
 from wastedepth.errors import ConfigError
-from wastedepth.recording import SENSOR_TYPES, RecordingError, Rewrite, StampMap, rewrite
+from wastedepth.recording import SENSOR_TYPES, RecordingError, Rewrite, rewrite
+from wastedepth.sources.pacing import PaceClock, loop_period_ns
 from wastedepth.transport import Transport
 
 if TYPE_CHECKING:
@@ -44,7 +45,7 @@ if TYPE_CHECKING:
 # Message types published without Zenoh's express batching (low-rate, wanted by every reader).
 _NOT_EXPRESS = frozenset({"CameraCalibration", "GroundTruth"})
 # A message published this much after it was due counts as ``late`` in the status.
-LATE_S = 0.05
+LATE_NS = 50_000_000
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -147,30 +148,25 @@ class Replayer:
     def _one_pass(self, t: Transport, rt: ServiceRuntime, pubs: dict, seq_span: int) -> int:
         """One pass over the recording; returns the largest sequence number seen + 1. A corrupt
         chunk ends the pass (counted as rejected ``corrupt``), never the service."""
-        start_mono, start_wall = time.monotonic(), time.time_ns()
         paced = self.rate > 0
-        stamps = StampMap(self.recording.start_ns, start_wall, self.rate if paced else 1.0)
-        how = Rewrite(stamps, self.robot, self.passes, seq_span)
+        clock = PaceClock.starting_now(self.recording.start_ns, self.rate if paced else 1.0)
+        how = Rewrite(clock, self.robot, self.passes, seq_span)
         top = 0
         try:
             self._prime_calibration(t, rt, pubs, how)
             for rec in self.recording.messages(SENSOR_TYPES):
-                delay = start_mono + stamps.due_s(rec.log_time_ns) - time.monotonic()
-                if paced and delay > 0 and rt.stop.wait(delay):
+                late_ns = clock.wait(rec.log_time_ns, rt.stop) if paced else 0
+                if late_ns is None or rt.stop.is_set():
                     break
-                if rt.stop.is_set():
-                    break
-                if paced and delay < -LATE_S:
+                if late_ns > LATE_NS:
                     rt.count("late")
                 top = max(top, self._publish(t, rt, pubs, rec, how))
         except RecordingError as e:
             rt.rejects.count("corrupt", str(e))
         if paced and self.loop:  # the next pass begins one mean message interval after the last
             rec = self.recording
-            gap_ns = (rec.end_ns - rec.start_ns) / max(1, rec.message_count - 1)
-            rt.stop.wait(
-                max(0.0, start_mono + stamps.due_s(rec.end_ns + gap_ns) - time.monotonic())
-            )
+            period = loop_period_ns(rec.end_ns - rec.start_ns, rec.message_count)
+            clock.wait(rec.start_ns + period, rt.stop)
         return top
 
     def _prime_calibration(self, t: Transport, rt: ServiceRuntime, pubs: dict, how) -> None:

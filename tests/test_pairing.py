@@ -82,5 +82,3 @@ def test_without_a_depth_stream_colour_leaves_at_once_uncounted():
     assert p.push("color", 0, "c0") == [Paired("c0", None)]
     assert p.push("depth", 0, "d0") == []  # a stray depth frame is counted, never held
     assert (p.unmatched, p.unpaired_depth) == (0, 1)
-
-

@@ -9,6 +9,7 @@ import pytest
 from wastedepth.errors import InputError
 from wastedepth.realsense_frames import rgb_from_color
 
+
 def test_rgb_from_color_converts_each_format_to_a_fresh_rgb_array():
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (4, 6, 3), dtype=np.uint8)

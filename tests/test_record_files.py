@@ -12,6 +12,7 @@ import base64
 import json
 import subprocess
 import sys
+import threading
 
 import cv2
 import jsonschema
@@ -40,9 +41,10 @@ from wastedepth.services.replay import Replayer
 
 from wastedepth import foxglove
 from wastedepth.errors import ConfigError
-from wastedepth.recording import Rewrite, StampMap, rewrite
+from wastedepth.recording import Rewrite, rewrite
 from wastedepth.recording_mcap import RecordingError, RecordingWriter, is_recording, open_recording
 from wastedepth.sensors import VLP16
+from wastedepth.sources.pacing import PaceClock
 
 # ---------------------------------------------------------------- Foxglove's schemas, by hand
 
@@ -538,16 +540,21 @@ def test_record_refuses_bad_flags_in_one_line(tmp_path):
 # ---------------------------------------------------------------- replay rewrites
 
 
-def test_stamp_map_keeps_spacing_on_the_host_clock():
-    m = StampMap(rec_start_ns=1_000, host_start_ns=10**18, rate=1.0)
+def test_pace_clock_keeps_spacing_on_the_host_clock():
+    m = PaceClock(rec_start_ns=1_000, wall_start_ns=10**18, rate=1.0)
     assert m(1_000) == 10**18 and m(1_333) - m(1_000) == 333
-    fast = StampMap(rec_start_ns=0, host_start_ns=100, rate=2.0)
+    fast = PaceClock(rec_start_ns=0, wall_start_ns=100, rate=2.0)
     assert fast(1_000) == 600 and fast.due_s(2 * 10**9) == 1.0
+    stop = threading.Event()
+    now = PaceClock.starting_now(0, rate=1.0)
+    assert now.wait(-(10**9), stop) >= 10**9  # due a second before the start: that late
+    stop.set()
+    assert now.wait(60 * 10**9, stop) is None  # stopped while waiting
 
 
 def test_rewrite_moves_stamps_and_robot_and_keeps_ids_on_the_first_pass(kitti):
     msgs = {m.type: m for _, m, _ in _messages(kitti)}
-    stamps = StampMap(T0, 2 * T0)
+    stamps = PaceClock(T0, 2 * T0)
     first = Rewrite(stamps, robot="r9")
     frame = rewrite(msgs["CameraFrame"], first, now_ns=123)
     assert (frame.robot, frame.frame_id, frame.seq) == ("r9", "run-0", 0)

@@ -12,9 +12,10 @@ recording. With ``--view`` it also holds JSON channels in Foxglove's schemas und
 Replay (``services/replay.py``) publishes the sensor-side messages again (:data:`SENSOR_TYPES`)
 at recorded timing, rewritten by :func:`rewrite`:
 
-- **stamps** are moved onto the host clock by :class:`StampMap`: ``t0 + (stamp - L0) / rate``,
-  ``t0`` the host time the replay (or this loop) began and ``L0`` the log time of the first
-  message. Fusion compares stamps with the host clock (how long a frame may wait for a scan, the
+- **stamps** are moved onto the host clock by :class:`~wastedepth.sources.pacing.PaceClock`
+  (the pacing of ingest's sensor recordings too): ``t0 + (stamp - L0) / rate``, ``t0`` the host
+  time the replay (or this loop) began and ``L0`` the log time of the first message. Fusion
+  compares stamps with the host clock (how long a frame may wait for a scan, the
   capture-to-objects latency), so recorded stamps, hours old, would make every frame look late;
   at ``rate`` 1 the frame-to-scan offsets are exactly the recorded ones, so fusion pairs the same
   scan with the same frame. At another rate the world simply looks slower or faster: offsets scale
@@ -31,6 +32,7 @@ at recorded timing, rewritten by :func:`rewrite`:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -111,40 +113,17 @@ def view_topic(robot: str, name: str) -> str:
 
 
 @dataclass(frozen=True)
-class StampMap:
-    """Recorded times -> replay host times: ``host_start_ns + (t - rec_start_ns) / rate``.
-
-    Attributes:
-        rec_start_ns: the recording's first log time (ns, the recorder's host clock).
-        host_start_ns: the replay's host time (``time.time_ns()``) at which that first message
-            is due.
-        rate: replay speed (2 = twice as fast).
-    """
-
-    rec_start_ns: int
-    host_start_ns: int
-    rate: float = 1.0
-
-    def __call__(self, t_ns: int) -> int:
-        return self.host_start_ns + round((int(t_ns) - self.rec_start_ns) / self.rate)
-
-    def due_s(self, log_time_ns: int) -> float:
-        """Seconds after the replay's start at which a message logged at ``log_time_ns`` is due."""
-        return (int(log_time_ns) - self.rec_start_ns) / self.rate / 1e9
-
-
-@dataclass(frozen=True)
 class Rewrite:
     """How one pass of a replay changes the sensor messages (see the module docstring).
 
     Attributes:
-        stamps: recorded stamp -> host stamp.
+        stamps: recorded stamp -> host stamp (a :class:`~wastedepth.sources.pacing.PaceClock`).
         robot: the robot to publish as; None keeps each message's own.
         loop: the pass (0 = first): ``loop >= 1`` suffixes frame ids and shifts sequences.
         seq_span: by how much sequence numbers grow per pass (the recording's largest + 1).
     """
 
-    stamps: StampMap
+    stamps: Callable[[int], int]
     robot: str | None = None
     loop: int = 0
     seq_span: int = 0

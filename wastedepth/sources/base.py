@@ -24,6 +24,7 @@ import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.sensors import LidarModel
+from wastedepth.sources.pacing import PaceClock, loop_period_ns
 from wastedepth.types import LidarScan
 
 CAMERA = "camera"
@@ -171,7 +172,8 @@ class ReplayClock:
 class Pacer:
     """Replays a recorded source at recorded timing, scaled by ``rate``, optionally in a loop.
 
-    Events leave at ``start + (t - t0) / rate`` on the host's monotonic clock, where ``t`` is
+    Events leave at ``start + (t - t0) / rate`` on the host's monotonic clock
+    (:class:`~wastedepth.sources.pacing.PaceClock`, the wire replay's rule too), where ``t`` is
     the event's recorded stamp and ``(t0, start)`` the origin (the source's first event, or a
     :class:`ReplayClock` shared with the other recordings of the run); ``rate`` 0 replays as
     fast as the source reads. Each event is restamped with the host wall-clock time it is due
@@ -180,7 +182,8 @@ class Pacer:
     ``late_ns`` after it was due (a source slower than real time) is stamped when it leaves,
     like a live sensor's frame, and counted in :attr:`late`. A loop starts the next pass
     ``source.loop_period_ns`` after the previous one or, when the source does not know its
-    length, one mean event interval after its last event. Recorded stamps that go back within a
+    length, one mean event interval after its last event
+    (:func:`~wastedepth.sources.pacing.loop_period_ns`). Recorded stamps that go back within a
     pass (an unsorted file) are counted in :attr:`out_of_order` and sent at once.
     """
 
@@ -211,26 +214,25 @@ class Pacer:
             return self.clock.origin(t, self.source.name)
         return t, time.monotonic_ns(), time.time_ns()
 
-    def _stamp(self, rec: int, origin: tuple[int, int, int]) -> int | None:
-        """Wait until ``rec`` (recorded ns after the origin) is due; its host stamp, or None
-        when stopped meanwhile."""
+    def _stamp(self, t: int, clock: PaceClock) -> int | None:
+        """Wait until recorded time ``t`` is due; its host stamp, or None when stopped
+        meanwhile."""
         if self.rate <= 0:
             return time.time_ns()
-        after = int(rec / self.rate)
-        delay = (origin[1] + after - time.monotonic_ns()) / 1e9
-        if delay > 0 and self.stop.wait(delay):
+        late_ns = clock.wait(t, self.stop)
+        if late_ns is None:
             return None
-        if -delay * 1e9 > self.late_ns:
+        if late_ns > self.late_ns:
             self.late += 1
             return time.time_ns()
-        return origin[2] + after
+        return clock(t)
 
     def events(self) -> Iterator[Event]:
         origin = None
         offset = 0  # added to (t - t0) in loop passes, so that each pass follows the last
         next_start = 0
         while not self.stop.is_set():
-            first = last = None
+            first = last = clock = None
             n = 0
             for ev in self.source.events():
                 if self.stop.is_set():
@@ -242,20 +244,18 @@ class Pacer:
                     first = t
                     if self.passes:
                         offset = next_start - (t - origin[0])
+                    clock = PaceClock(origin[0] - offset, origin[2], origin[1], self.rate or 1.0)
                 if last is not None and t < last:
                     self.out_of_order += 1
                     t = last
                 last = t
                 n += 1
-                stamp = self._stamp(t - origin[0] + offset, origin)
+                stamp = self._stamp(t, clock)
                 if stamp is None:
                     return
                 yield ev.restamped(stamp)
             self.passes += 1
             if not self.loop or first is None:
                 return
-            period = self.source.loop_period_ns
-            if not period:
-                span = last - first
-                period = span + (span // (n - 1) if n > 1 else 100_000_000)
+            period = self.source.loop_period_ns or loop_period_ns(last - first, n)
             next_start = first - origin[0] + offset + period

@@ -44,11 +44,11 @@ from typing import Any
 
 import numpy as np
 
-from wastedepth.errors import InputError
 from wastedepth.clock import StreamMonitor
+from wastedepth.errors import InputError
 from wastedepth.realsense_frames import rgb_from_color
-from wastedepth.sources.pairing import ColorDepthPairer
 from wastedepth.sources.base import CAMERA, CalibParts, CameraEvent, Event, Source
+from wastedepth.sources.pairing import ColorDepthPairer
 from wastedepth.sources.realsense_streams import (
     Aligner,
     StreamChoice,
@@ -347,9 +347,10 @@ class RealSenseSource(Source):
     def _count(self, color: StreamMonitor, depth: StreamMonitor, unmatched: int) -> None:
         # Counters of this pass, added to those of earlier passes (loops) at the pass's start.
         base = self._pass_base
-        self._stats["frames_dropped"] = base["frames_dropped"] + color.count("dropped_upstream")
+        dropped, depth_dropped = color.count("dropped_upstream"), depth.count("dropped_upstream")
+        self._stats["frames_dropped"] = base["frames_dropped"] + dropped
         self._stats["out_of_order"] = base["out_of_order"] + color.count("out_of_order")
-        self._stats["depth_frames_dropped"] = base["depth_frames_dropped"] + depth.count("dropped_upstream")
+        self._stats["depth_frames_dropped"] = base["depth_frames_dropped"] + depth_dropped
         self._stats["depth_unmatched"] = base["depth_unmatched"] + unmatched
 
     def _event(

@@ -43,8 +43,8 @@ from wastedepth.sources.bag import (
     message_to_scan,
     pairer_stats,
 )
-from wastedepth.sources.pairing import ColorDepthPairer
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
+from wastedepth.sources.pairing import ColorDepthPairer
 
 #: realsense2_camera (namespace ``camera``, node ``camera``, aligned depth on) and the velodyne
 #: driver's default topics, in order of preference per role.
