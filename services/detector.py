@@ -66,17 +66,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def add_model_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The model and its classes (``up`` forwards these to its detector)."""
+    return [
+        p.add_argument("--model", help="ONNX model (default: the bundled wastedet.onnx)"),
+        p.add_argument("--names", help="class names file or comma-separated list"),
+        p.add_argument(
+            "--class-map",
+            metavar="MAP",
+            help="report the model's classes as others and drop the rest, e.g. "
+            "'bottle=plastic,cup=carton,wine glass=glass' (a COCO model on real images)",
+        ),
+    ]
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p, instance_default="detector-<id>")
-    p.add_argument("--model", help="ONNX model (default: the bundled wastedet.onnx)")
+    add_model_arguments(p)
     p.add_argument("--family", default="auto", help="model family (default: auto)")
-    p.add_argument("--names", help="class names file or comma-separated list")
-    p.add_argument(
-        "--class-map",
-        metavar="MAP",
-        help="report the model's classes as others and drop the rest, e.g. "
-        "'bottle=plastic,cup=carton,wine glass=glass' (a COCO model on real images)",
-    )
     p.add_argument("--conf", type=float, default=0.25, help="confidence threshold (default 0.25)")
     p.add_argument("--detector-id", help="id in the detections key (default: the model file stem)")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads")

@@ -118,6 +118,7 @@ from wastedepth.services.fusion_state import (
 from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
+from wastedepth.fusion_options import add_fusion_arguments, config_from_args
 from wastedepth.track import WasteMap, new_tracker, valid_xyz
 
 
@@ -127,20 +128,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_output_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    """What fusion computes and where it also publishes: the estimate (``--method``,
+    ``--shrink``), the fusion config (:func:`~wastedepth.fusion_options.add_fusion_arguments`)
+    and the ROS 2 output; ``up`` forwards these to its fusion."""
     from wastedepth.estimate import DEFAULT_METHOD, DEFAULT_SHRINK
 
+    estimate = [
+        p.add_argument(
+            "--method", default=DEFAULT_METHOD, help=f"depth method (default {DEFAULT_METHOD})"
+        ),
+        p.add_argument(
+            "--shrink",
+            type=float,
+            default=DEFAULT_SHRINK,
+            help=f"box shrink fraction (default {DEFAULT_SHRINK})",
+        ),
+    ]
+    return estimate + add_fusion_arguments(p) + ros2_out.add_arguments(p)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p, instance_default="fusion")
-    ros2_out.add_arguments(p)
-    p.add_argument(
-        "--method", default=DEFAULT_METHOD, help=f"depth method (default {DEFAULT_METHOD})"
-    )
-    p.add_argument(
-        "--shrink",
-        type=float,
-        default=DEFAULT_SHRINK,
-        help=f"box shrink fraction (default {DEFAULT_SHRINK})",
-    )
+    add_output_arguments(p)
     p.add_argument(
         "--detectors",
         default="*",
@@ -183,13 +193,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fuse at most the N best-scored boxes of a detection message (and at most 4 "
         "images' pixels of boxes); the rest are dropped and counted (boxes_capped): a frame's "
         "cost stays bounded (default 100)",
-    )
-    p.add_argument(
-        "--densify",
-        type=int,
-        default=None,
-        metavar="FACTOR",
-        help="LiDAR densification factor (default: the pipeline's)",
     )
     p.add_argument(
         "--history-mb",
@@ -438,8 +441,7 @@ class FusionService:
 
         try:
             calib, lidar = msg_to_calibration(msg)
-            cfg = {} if self.args.densify is None else {"densify_factor": self.args.densify}
-            pipe = DepthPipeline(calib, lidar, _pipeline_config(cfg))
+            pipe = DepthPipeline(calib, lidar, config_from_args(self.args))
         except WastedepthError as e:
             self.rt.rejects.count("calibration", f"{key}: {e}")
             return
@@ -827,20 +829,12 @@ PUBLISHED = "published"
 CALIB_FIRST_RETRY_S = 0.05  # the first wait before asking again for a first calibration
 
 
-def _pipeline_config(overrides: dict):
-    """The pipeline's config object with ``overrides`` (None when there are none)."""
-    if not overrides:
-        return None
-    from wastedepth.fusion import FusionConfig
-
-    return FusionConfig(**overrides)
-
-
 def check_arguments(args: argparse.Namespace) -> None:
     """The start-up checks of fusion's flags (``up`` runs them before starting anything)."""
     from wastedepth.estimate import canonical_method
 
     keys.check_name(args.robot, "robot")
+    config_from_args(args)
     args.method = canonical_method(args.method)
     if not (math.isfinite(args.shrink) and 0 <= args.shrink < 1):
         raise ConfigError(f"--shrink: expected a box fraction in [0, 1), got {args.shrink}")

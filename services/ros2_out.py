@@ -35,26 +35,30 @@ TOPICS = {"detections_3d": "vision_msgs/msg/Detection3DArray",
           "markers": "visualization_msgs/msg/MarkerArray"}  # fmt: skip
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The ROS 2 output's flags (``up`` forwards these to its fusion); returns their actions."""
     g = p.add_argument_group("ROS 2 out (rmw_zenoh)")
-    g.add_argument(
-        "--ros2-out",
-        action="store_true",
-        help="also publish the objects as ROS 2 vision_msgs / visualization_msgs on rmw_zenoh",
-    )
-    g.add_argument(
-        "--ros2-domain",
-        type=int,
-        metavar="N",
-        help="--ros2-out: ROS domain id (default: $ROS_DOMAIN_ID, else 0)",
-    )
-    g.add_argument(
-        "--ros2-depth",
-        type=int,
-        default=10,
-        metavar="N",
-        help="--ros2-out: keep-last QoS depth of the publishers (10)",
-    )
+    return [
+        g.add_argument(
+            "--ros2-out",
+            action="store_true",
+            help="also publish the objects as ROS 2 vision_msgs / visualization_msgs on rmw_zenoh",
+        ),
+        g.add_argument(
+            "--ros2-domain",
+            type=int,
+            metavar="N",
+            help="--ros2-out: ROS domain id (default: $ROS_DOMAIN_ID, else 0; under up, its "
+            "--ros-domain)",
+        ),
+        g.add_argument(
+            "--ros2-depth",
+            type=int,
+            default=10,
+            metavar="N",
+            help="--ros2-out: keep-last QoS depth of the publishers (10)",
+        ),
+    ]
 
 
 def check_arguments(args: argparse.Namespace) -> None:

@@ -95,6 +95,30 @@ class FusionConfig:
             )
 
 
+def fusion_config(
+    *,
+    densify: int | None = None,
+    camera_range: tuple[float, float] | None = None,
+    lidar_min_m: float | None = None,
+) -> FusionConfig:
+    """The one builder of a :class:`FusionConfig` from a user's choices (``wastedepth fuse``'s
+    and the fusion service's flags, the evaluation's modalities); None keeps FusionConfig's
+    default. A camera band reaching beyond ``camera_fill_max_m`` widens the fill band with it.
+
+    >>> fusion_config(camera_range=(0.2, 12.0)).camera_fill_max_m
+    12.0
+    """
+    d = FusionConfig()
+    cmin, cmax = (d.camera_min_m, d.camera_max_m) if camera_range is None else camera_range
+    return FusionConfig(
+        camera_min_m=cmin,
+        camera_max_m=cmax,
+        camera_fill_max_m=max(d.camera_fill_max_m, cmax),
+        lidar_min_m=d.lidar_min_m if lidar_min_m is None else lidar_min_m,
+        densify_factor=d.densify_factor if densify is None else densify,
+    )
+
+
 class Fuser:
     """Fuses frames of one image size into reused buffers.
 

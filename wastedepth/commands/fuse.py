@@ -22,6 +22,7 @@ import numpy as np
 
 from wastedepth.errors import InputError
 from wastedepth.estimate import DEFAULT_METHOD, DEFAULT_SHRINK, METHODS
+from wastedepth.fusion_options import add_fusion_arguments
 from wastedepth.sensors import VLP16, LidarModel
 
 NAME = "fuse"
@@ -66,32 +67,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"fraction removed from each box side about its centre (default {DEFAULT_SHRINK})",
     )
     parser.add_argument(
-        "--densify",
-        type=int,
-        default=2,
-        metavar="FACTOR",
-        help="LiDAR densification factor between beams (1 = none; default 2)",
-    )
-    parser.add_argument(
         "--lidar-model",
         default="vlp16",
         help="beam elevations for densification: vlp16 (default), auto (from the scan), "
         "a ring count (evenly spread over the scan's elevations) or a comma list of degrees",
     )
-    parser.add_argument(
-        "--camera-range",
-        type=float,
-        nargs=2,
-        default=(0.3, 3.0),
-        metavar=("MIN", "MAX"),
-        help="metres where the camera depth is trusted (default 0.3 3.0)",
-    )
-    parser.add_argument(
-        "--lidar-min",
-        type=float,
-        default=3.0,
-        help="metres from which the LiDAR is trusted (default 3.0)",
-    )
+    add_fusion_arguments(parser)
     parser.add_argument(
         "--json", action="store_true", help="print a JSON array: one object per input box, in order"
     )
@@ -279,11 +260,10 @@ def run(args: argparse.Namespace) -> int:
     # cv2 (under io, viz and the pipeline) loads here: `wastedepth --help` imports every command
     from wastedepth import io, viz
     from wastedepth.calib_io import load_calibration
-    from wastedepth.fusion import FusionConfig
+    from wastedepth.fusion_options import config_from_args
     from wastedepth.pipeline import DepthPipeline
 
-    if args.densify < 1:
-        raise InputError(f"--densify: expected a factor >= 1, got {args.densify}")
+    cfg = config_from_args(args)  # a bad flag before any file is read
     boxes, labels = parse_boxes(_read_boxes_arg(args.boxes))  # before any file is read
     rgb = io.read_image_rgb(args.image)
     h, w = rgb.shape[:2]
@@ -293,14 +273,6 @@ def run(args: argparse.Namespace) -> int:
     depth_raw, scale = _read_depth(args, w, h)
     scan = io.read_lidar(args.lidar, allow_empty=True) if args.lidar else None
     model = _densify_model(args, scan)
-    cmin, cmax = args.camera_range
-    cfg = FusionConfig(
-        camera_min_m=cmin,
-        camera_max_m=cmax,
-        camera_fill_max_m=max(10.0, cmax),
-        lidar_min_m=args.lidar_min,
-        densify_factor=args.densify,
-    )
     pipe = DepthPipeline(calib, model, cfg)
     if depth_raw is None and scan is None:
         print(

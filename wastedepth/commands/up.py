@@ -48,6 +48,12 @@ EXIT_RIVALS = 2  # another pipeline's services serve a robot of this run
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """up's own flags, and the services' flags it forwards, declared by the services' own
+    functions (``add_source_arguments``, ``add_publish_arguments``, the detector's
+    ``add_model_arguments``, fusion's ``add_output_arguments``): :func:`graph` hands each
+    service the ones given (:func:`~wastedepth.sources.options.forward_arguments`)."""
+    from wastedepth.services.detector import add_model_arguments
+    from wastedepth.services.fusion import add_output_arguments
     from wastedepth.services.ingest import add_publish_arguments
     from wastedepth.sources.options import add_source_arguments
 
@@ -86,14 +92,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="N simulated robots (r1..rN, distinct scenes), each with its own ingest and fusion, "
         "sharing one detector",
     )
-    parser.add_argument("--model", help="detector ONNX model (default: the bundled wastedet.onnx)")
-    parser.add_argument("--names", help="class names for --model (file or comma list)")
-    parser.add_argument(
-        "--class-map",
-        metavar="MAP",
-        help="the detector reports its classes as others and drops the rest, e.g. "
-        "'bottle=plastic,cup=carton' for a COCO --model on a real camera",
-    )
     parser.add_argument(
         "--detector-replicas",
         type=int,
@@ -117,20 +115,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=500.0,
         metavar="MS",
         help="the fallback detects after this long without the shared detector (default 500)",
-    )
-    parser.add_argument("--method", help="depth method (default: fusion's)")
-    parser.add_argument("--shrink", type=float, help="box shrink (default: fusion's)")
-    parser.add_argument(
-        "--ros2-out",
-        action="store_true",
-        help="fusion also publishes the objects as ROS 2 messages on rmw_zenoh (vision_msgs "
-        "Detection3DArray / Detection2DArray, visualization_msgs MarkerArray)",
-    )
-    parser.add_argument(
-        "--ros2-domain",
-        type=int,
-        metavar="N",
-        help="--ros2-out: ROS domain id (default: --ros-domain's, else $ROS_DOMAIN_ID, else 0)",
     )
     parser.add_argument(
         "--secure",
@@ -180,6 +164,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(
         _source_actions=add_source_arguments(parser),
         _publish_actions=add_publish_arguments(parser),
+        _detector_actions=add_model_arguments(parser),
+        _fusion_actions=add_output_arguments(parser),
     )
 
 
@@ -205,25 +191,10 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
 
     robots = robot_names(args)
     ingest = forward_arguments(args._source_actions + args._publish_actions, args)
-    detector = []
-    if args.model:
-        detector += ["--model", args.model]
-    if args.names:
-        detector += ["--names", args.names]
-    if args.class_map:
-        detector += ["--class-map", args.class_map]
-    fusion = []
-    if args.method:
-        fusion += ["--method", args.method]
-    if args.shrink is not None:
-        fusion += ["--shrink", str(args.shrink)]
-    if args.ros2_out:
-        fusion += ["--ros2-out"]
-    domain = args.ros2_domain if args.ros2_domain is not None else args.ros_domain
-    if args.ros2_out and domain is not None:  # out in the domain the robot's topics come from
-        fusion += ["--ros2-domain", str(domain)]
-    elif args.ros2_domain is not None:
-        fusion += ["--ros2-domain", str(args.ros2_domain)]
+    detector = forward_arguments(args._detector_actions, args)
+    fusion = forward_arguments(args._fusion_actions, args)
+    if args.ros2_out and args.ros2_domain is None and args.ros_domain is not None:
+        fusion += [f"--ros2-domain={args.ros_domain}"]  # out in the domain the robot's topics are
     extra = lambda s: tuple(shlex.split(s))  # noqa: E731
     fallback = []
     if args.fallback or args.fallback_model:

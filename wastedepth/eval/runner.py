@@ -15,7 +15,7 @@ import numpy as np
 from wastedepth import estimate as est
 from wastedepth.calib import Calibration
 from wastedepth.estimate import ObjectDepths, canonical_method, estimate_methods
-from wastedepth.fusion import FusionConfig
+from wastedepth.fusion import fusion_config
 from wastedepth.pipeline import DepthPipeline
 from wastedepth.sensors import LidarModel
 from wastedepth.types import FusedDepth, LidarScan
@@ -47,9 +47,7 @@ LIDAR_ONLY = Modality("lidar only", camera=False)
 def pipeline(modality: Modality, calib: Calibration, lidar_model: LidarModel | None):
     """The project's :class:`~wastedepth.pipeline.DepthPipeline` configured for ``modality``."""
 
-    return DepthPipeline(
-        calib, lidar_model, FusionConfig(densify_factor=max(int(modality.densify), 1))
-    )
+    return DepthPipeline(calib, lidar_model, fusion_config(densify=max(int(modality.densify), 1)))
 
 
 def fuse(

@@ -129,7 +129,7 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
 
 def forward_arguments(actions: list[argparse.Action], args: argparse.Namespace) -> list[str]:
     """The command-line flags that reproduce the values of ``actions`` in ``args`` (for ``up``,
-    which parses the source flags itself to check them, then hands them to its ingest)."""
+    which parses its services' flags itself to check them, then hands them to each service)."""
     argv: list[str] = []
     for a in actions:
         v = getattr(args, a.dest)
@@ -142,6 +142,8 @@ def forward_arguments(actions: list[argparse.Action], args: argparse.Namespace) 
             argv.append(flag)
         elif isinstance(a, argparse._AppendAction):
             argv += [f"{flag}={x}" for x in v]
+        elif isinstance(a.nargs, int):  # --camera-range MIN MAX
+            argv += [flag, *map(str, v)]
         else:
             argv.append(f"{flag}={v}")
     return argv
