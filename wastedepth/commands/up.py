@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ``add_model_arguments``, fusion's ``add_output_arguments``): :func:`graph` hands each
     service the ones given (:func:`~wastedepth.sources.options.forward_arguments`)."""
     from wastedepth.services.detector import add_model_arguments
-    from wastedepth.services.fusion import add_output_arguments
+    from wastedepth.services.fusion_flags import add_output_arguments
     from wastedepth.services.ingest import add_publish_arguments
     from wastedepth.sources.options import add_source_arguments
 
