@@ -11,7 +11,7 @@ import time
 from wastedepth.schemas import keys
 from wastedepth.services.fusion_map import map_answer, remove_answer
 from wastedepth.services.fusion_objects import Latest
-from wastedepth.services.query_process import QueryProcess
+from wastedepth.services.query_parent import QueryProcess
 
 
 class Serving:

@@ -1,0 +1,44 @@
+"""The link between fusion and its query process (:mod:`query_process`): one socket pair,
+pickled tuples (the messages are listed in :mod:`query_process`)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+from multiprocessing.connection import Connection
+
+
+class Link:
+    """One end of the socket pair between fusion and its query process: pickled tuples, sent
+    whole under a lock (any thread may send); :meth:`send` says False once the other end is
+    gone, :meth:`recv` raises EOFError then. :meth:`close` shuts the socket down first, so that
+    a thread blocked in :meth:`recv` (here and at the other end) reads the end."""
+
+    def __init__(self, sock: socket.socket):
+        self._sock = sock
+        self._conn = Connection(os.dup(sock.fileno()))
+        self._lock = threading.Lock()
+
+    def send(self, msg: tuple) -> bool:
+        try:
+            with self._lock:
+                self._conn.send(msg)
+        except OSError:  # the other end closed (BrokenPipeError, ConnectionResetError)
+            return False
+        return True
+
+    def recv(self) -> tuple:
+        try:
+            return self._conn.recv()
+        except OSError:
+            raise EOFError from None
+
+    def close(self) -> None:
+        try:
+            self._sock.shutdown(socket.SHUT_RDWR)
+        except OSError:  # not connected any more
+            pass
+        self._sock.close()
+        with self._lock:
+            self._conn.close()
