@@ -5,11 +5,11 @@ recomputations, and a query flood cannot slow fusion's objects.
 Fusion (:class:`query_parent.QueryProcess`) starts it as ``python -m
 wastedepth.services.query_process --fd N``; N is its end of a local socket pair, the only link
 between the two (pickled tuples, see :class:`query_link.Link`). Over it fusion sends its own
-Zenoh flags (the same endpoints and TLS identity, so the ACL sees the same robot; the process listens nowhere), then each new latest
-(the ObjectDepths payload it published) and each answer it computed ahead for the parameter
-sets asked lately. The process answers plain, filtered and cached queries itself
-(:class:`fusion_query.QueryEndpoint`, the same code as fusion's in-process queryable) and
-forwards a recomputing miss, once per frame and parameter set however many ask
+Zenoh flags (the same endpoints and TLS identity, so the ACL sees the same robot; the process
+listens nowhere), then each new latest (the ObjectDepths payload it published) and each answer
+it computed ahead for the parameter sets asked lately. The process answers plain, filtered and
+cached queries itself (:class:`fusion_query.QueryEndpoint`, the same code as fusion's in-process
+queryable) and forwards a recomputing miss, once per frame and parameter set however many ask
 (:class:`Forwarder`), to fusion's :class:`fusion_query.Recomputer`, whose answer (or ``busy``
 when its worker is full) it hands to every query waiting for it. Its counters (``queries``,
 ``queries_busy``, ``recompute_cached``, ``recompute_joined``, ``recompute_forwarded``) reach
