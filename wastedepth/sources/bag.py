@@ -1,7 +1,9 @@
 """``--bag PATH``: a ROS 1 ``.bag``, a ROS 2 bag folder (sqlite3 or mcap storage) or a bare
 ``.mcap`` of ROS messages, read with rosbags (extra ``bags``) and turned into camera and LiDAR
-events. The conversions themselves are :mod:`wastedepth.rosmsg`; this module picks the topics,
-pairs colour with depth, reads the calibration the bag carries and streams the events.
+events. The conversions themselves are :mod:`wastedepth.rosmsg`; this module streams the events,
+its siblings do the rest: reading the bag (:mod:`~wastedepth.sources.bag_reader`), picking the
+topics and reading the calibration the bag carries (:mod:`~wastedepth.sources.bag_topics`), and
+pairing colour with depth (:mod:`~wastedepth.sources.bag_pairing`).
 
 Topics: colour and depth ``sensor_msgs/Image`` or ``CompressedImage``, ``CameraInfo``, LiDAR
 ``PointCloud2`` or ``velodyne_msgs/VelodyneScan``, and ``tf2_msgs/TFMessage`` on ``/tf_static``.
@@ -29,35 +31,21 @@ refused with :class:`WireRecordingError`, which says to replay it as a wire reco
 
 from __future__ import annotations
 
-import heapq
-import sqlite3
-import struct
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from wastedepth import rosmsg
 from wastedepth.errors import InputError, WastedepthError
-from wastedepth.recording import MCAP_MAGIC, MESSAGE_ENCODING
 from wastedepth.sensors import VLP16
-from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
-from wastedepth.sources.pairing import ColorDepthPairer, Paired
-from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
+from wastedepth.sources.bag_pairing import StampOrder, decided_events, pairer_stats
+from wastedepth.sources.bag_reader import Bag, describe_error, is_wire_recording, reader_errors
+from wastedepth.sources.bag_topics import TopicChoice
+from wastedepth.sources.base import CalibParts, Event, ScanEvent, Source
+from wastedepth.sources.pairing import ColorDepthPairer
+from wastedepth.sources.rosbag_types import VELODYNE_SCAN
 from wastedepth.types import LidarScan
 
-IMAGE = "sensor_msgs/msg/Image"
-COMPRESSED = "sensor_msgs/msg/CompressedImage"
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
-TF_STATIC_TOPIC = "/tf_static"
-
-_TRANSPORTS = ("compressed", "compressedDepth", "theora", "zstd")
-_DEFAULT_PAIR_TOLERANCE_NS = 1_000_000_000 // 30  # half a 15 FPS frame period
-_PERIOD_SAMPLES = 8  # colour stamps read at construction to measure the frame period
 _REORDER_WINDOW_NS = 500_000_000
 
 
@@ -65,139 +53,7 @@ class WireRecordingError(InputError):
     """The file is a ``wastedepth record`` MCAP of wire messages, not a ROS bag."""
 
 
-def is_wire_recording(path: str | Path) -> bool:
-    """True when ``path`` is an MCAP file of wastedepth wire messages, as ``wastedepth record``
-    writes: one the wire replay takes (its metadata record), or whose channels carry msgpack
-    messages or wastedepth keys."""
-    path = Path(path)
-    if not path.is_file():
-        return False
-    with open(path, "rb") as f:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            return False
-    from wastedepth.recording_mcap import is_recording  # the wire replay's own test
-
-    return is_recording(path) or any(
-        enc == MESSAGE_ENCODING or topic.startswith("wastedepth/")
-        for topic, enc in _mcap_channels(path)
-    )
-
-
-def _mcap_channels(path: Path) -> list[tuple[str, str]]:
-    """(topic, message encoding) of the MCAP's channels, from its summary or, without one (a
-    recorder killed before it finished, a truncated copy), from the channel records before the
-    first message; what the mcap library cannot read is left for rosbags to report."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
-    # the mcap library reads with struct and slices; lz4 raises RuntimeError, zstandard ZstdError
-    errors = (McapError, OSError, ValueError, struct.error, EOFError, KeyError, IndexError)
-    errors += (RuntimeError, *_zstd_errors())
-    try:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-        if summary is not None and summary.channels:
-            return [(c.topic, c.message_encoding) for c in summary.channels.values()]
-    except errors:
-        pass
-    found = []
-    try:
-        with open(path, "rb") as f:
-            for record in StreamReader(f).records:
-                if isinstance(record, Channel):
-                    found.append((record.topic, record.message_encoding))
-                elif isinstance(record, Message):
-                    break
-    except errors:
-        pass
-    return found
-
-
-def _zstd_errors() -> tuple[type[BaseException], ...]:
-    try:
-        from zstandard import ZstdError
-    except ImportError:
-        return ()
-    return (ZstdError,)
-
-
-def _reader_errors() -> tuple[type[BaseException], ...]:
-    """What rosbags and the storage layers under it raise on a file that is not a readable bag."""
-    import apsw  # rosbags' sqlite3 storage
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Reader1Error
-    from rosbags.rosbag2 import ReaderError as Reader2Error
-    from rosbags.serde import SerdeError
-    from rosbags.typesys import TypesysError
-
-    return (
-        AnyReaderError,
-        Reader1Error,
-        Reader2Error,
-        SerdeError,
-        TypesysError,
-        apsw.Error,
-        sqlite3.Error,
-        struct.error,
-        OSError,
-        EOFError,
-        KeyError,
-        ValueError,
-        IndexError,
-    )
-
-
-def _complete_typestore(reader: Any) -> None:
-    """Register the types the bag uses but neither defines nor finds in the default store (a
-    ROS 2 bag may define some of its types and not others): the distribution's standard messages
-    and velodyne_msgs, which rosbags does not ship."""
-    from rosbags.typesys import Stores, get_typestore
-
-    have = reader.typestore.fielddefs
-    needed = {c.msgtype for c in reader.connections} - set(have)
-    if not needed:
-        return
-    store = get_typestore(Stores.ROS2_HUMBLE if reader.is2 else Stores.ROS1_NOETIC)
-    if VELODYNE_SCAN in needed:
-        register_velodyne_msgs(store)
-    reader.typestore.register({k: v for k, v in store.fielddefs.items() if k not in have})
-
-
-class _Bag:
-    """An open rosbags reader with message access by topic (construction-time helper)."""
-
-    def __init__(self, path: Path):
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
-
-        # for ROS 2 bags that carry no message definitions (rosbag2 before Iron)
-        self.reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        self.reader.open()
-        _complete_typestore(self.reader)
-        self.types = {c.topic: c.msgtype for c in self.reader.connections}
-        self.counts: dict[str, int] = {}
-        for c in self.reader.connections:
-            self.counts[c.topic] = self.counts.get(c.topic, 0) + c.msgcount
-
-    def connections(self, topic: str) -> list:
-        return [c for c in self.reader.connections if c.topic == topic]
-
-    def messages(self, topic: str, limit: int | None = None) -> Iterator[Any]:
-        for n, (conn, _, raw) in enumerate(self.reader.messages(self.connections(topic))):
-            if limit is not None and n >= limit:
-                return
-            yield self.reader.deserialize(raw, conn.msgtype)
-
-    def first(self, topic: str) -> Any | None:
-        return next(self.messages(topic, 1), None)
-
-    def close(self) -> None:
-        self.reader.close()
-
-
-class BagSource(Source):
+class BagSource(TopicChoice, Source):
     """Camera and LiDAR events from a ROS bag, in stamp order, unpaced (``live`` False).
 
     Args:
@@ -266,180 +122,18 @@ class BagSource(Source):
             )
         except InputError:
             raise
-        except _reader_errors() as e:
-            raise InputError(f"{self.path}: cannot read the bag: {_describe(e)}") from None
+        except reader_errors() as e:
+            raise InputError(f"{self.path}: cannot read the bag: {describe_error(e)}") from None
         finally:
             bag.close()
 
     # ---- construction ------------------------------------------------------------------
 
-    def _open(self) -> _Bag:
+    def _open(self) -> Bag:
         try:
-            return _Bag(self.path)
-        except _reader_errors() as e:
-            raise InputError(f"{self.path}: not a readable ROS bag: {_describe(e)}") from None
-
-    def _fail(self, problem: str) -> InputError:
-        return InputError(f"{self.path}: {problem}")
-
-    def _inspect(self, bag, rgb_topic, depth_topic, info_topic, lidar_topic, cam_frame, lid_frame):
-        rgb_frame = self._choose_camera(bag, rgb_topic, depth_topic, info_topic)
-        scan_frame = self._choose_lidar(bag, lidar_topic)
-        if not (self.rgb_topic or self.lidar_topic):
-            raise self._fail(
-                "no colour image or LiDAR topic (Image, CompressedImage, PointCloud2, "
-                f"VelodyneScan); the bag has: {_listing(bag)}"
-            )
-        self.kinds = frozenset(
-            k for k, t in (("camera", self.rgb_topic), ("lidar", self.lidar_topic)) if t
-        )
-        self._T = self._tf(bag, cam_frame, lid_frame, rgb_frame, scan_frame)
-        self._tolerance_ns = self._pair_tolerance(bag) if self.depth_topic else None
-
-    def _choose_camera(self, bag, rgb_topic, depth_topic, info_topic) -> str:
-        """Pick (and check the first messages of) the colour, depth and CameraInfo topics; read
-        the intrinsics. Returns the colour images' frame_id ("" without a camera)."""
-        images = [t for t, ty in bag.types.items() if ty in (IMAGE, COMPRESSED)]
-        firsts = {t: m for t in images if (m := bag.first(t)) is not None}
-        is_depth = {t: self._convert(t, rosmsg.image_is_depth, m) for t, m in firsts.items()}
-        colour = [t for t in firsts if not is_depth[t]]
-        depth = [t for t in firsts if is_depth[t]]
-        # real colour streams before mono ones (a RealSense bag also records infra mono8)
-        true_colour = [t for t in colour if not _is_mono(firsts[t])]
-        self.rgb_topic = self._pick(
-            bag, "colour image", rgb_topic, true_colour or colour, images, want=colour
-        )
-        self.depth_topic = self.info_topic = self._camera = self._image_size = None
-        if self.rgb_topic is None:
-            if depth_topic is not None:
-                raise self._fail(f"--depth-topic {depth_topic} needs a colour image topic too")
-            return ""
-        rgb_msg = firsts[self.rgb_topic]
-        rgb = self._convert(self.rgb_topic, rosmsg.to_rgb, rgb_msg)
-        rgb_frame = rosmsg.frame_name(rgb_msg.header.frame_id)
-        self._image_size = (rgb.shape[1], rgb.shape[0])
-
-        # depth is aligned to colour: prefer the one that shares the colour image's frame
-        same_frame = [t for t in depth if rosmsg.frame_name(firsts[t].header.frame_id) == rgb_frame]
-        self.depth_topic = self._pick(
-            bag, "depth image", depth_topic, same_frame or depth, images, want=depth
-        )
-        if self.depth_topic:
-            d = self._convert(self.depth_topic, rosmsg.to_depth, firsts[self.depth_topic])
-            if d.shape != rgb.shape[:2]:
-                raise self._fail(
-                    f"{self.depth_topic}: depth {d.shape[1]}x{d.shape[0]} is not aligned to the "
-                    f"colour image {self.rgb_topic} ({rgb.shape[1]}x{rgb.shape[0]})"
-                )
-
-        # the CameraInfo of the colour camera's namespace, else the only one
-        all_info = [t for t, ty in bag.types.items() if ty == CAMERA_INFO]
-        infos = [t for t in all_info if bag.counts[t]]
-        sibling = _camera_namespace(self.rgb_topic) + "/camera_info"
-        auto = [sibling] if sibling in infos else infos
-        self.info_topic = self._pick(bag, "CameraInfo", info_topic, auto, all_info)
-        if self.info_topic:
-            self._camera = self._camera_info(bag, rgb)
-        return rgb_frame
-
-    def _choose_lidar(self, bag, lidar_topic) -> str:
-        """Pick the PointCloud2 / VelodyneScan topic and check that its first message converts.
-        Returns the clouds' frame_id ("" without a LiDAR)."""
-        clouds = [t for t, ty in bag.types.items() if ty in (POINTCLOUD2, VELODYNE_SCAN)]
-        self.lidar_topic = self._pick(
-            bag, "LiDAR", lidar_topic, [t for t in clouds if bag.counts[t]], clouds
-        )
-        self._lidar = None
-        if self.lidar_topic is None:
-            return ""
-        first = bag.first(self.lidar_topic)
-        decoder = self._new_decoder() if bag.types[self.lidar_topic] == VELODYNE_SCAN else None
-        scan = self._convert(self.lidar_topic, lambda m: self._to_scan(m, decoder), first)
-        if decoder is not None and len(scan) == 0:
-            counts = {k: v for k, v in decoder.stats.items() if v and k != "packets"}
-            raise self._fail(
-                f"{self.lidar_topic}: no packet of the first VelodyneScan decodes ({counts})"
-            )
-        # the packets' model (their factory byte, or --lidar-model); a PointCloud2 tells none
-        self._lidar = None if decoder is None else decoder.lidar_model
-        return rosmsg.frame_name(first.header.frame_id)
-
-    def _pick(self, bag, role, asked, candidates, of_type, want=None) -> str | None:
-        """The topic for ``role``: ``asked`` if the bag has it (and it is of the right kind),
-        else the one candidate; two candidates are an error that lists them."""
-        if asked is not None:
-            if asked not in bag.types:
-                listing = ", ".join(sorted(of_type)) or "none"
-                raise self._fail(f"no topic {asked} ({role} topics in the bag: {listing})")
-            if asked not in (want if want is not None else of_type):
-                raise self._fail(f"{asked} is not a {role} topic ({bag.types[asked]})")
-            if not bag.counts.get(asked):
-                raise self._fail(f"{asked} holds no messages")
-            return asked
-        if len(candidates) > 1:
-            flag = {"colour image": "rgb", "depth image": "depth", "CameraInfo": "info"}
-            name = flag.get(role, "lidar")
-            raise self._fail(
-                f"{len(candidates)} {role} topics: {', '.join(sorted(candidates))}; choose one "
-                f"with --{name}-topic"
-            )
-        return candidates[0] if candidates else None
-
-    def _convert(self, topic, fn, msg):
-        """``fn(msg)``, a conversion error reported as one line naming the file and topic."""
-        try:
-            return fn(msg)
-        except (WastedepthError, ValueError, ArithmeticError) as e:
-            raise self._fail(f"{topic}: {e}") from None
-
-    def _camera_info(self, bag, rgb):
-        msg = bag.first(self.info_topic)
-        # _convert names the topic: the conversion's own errors carry only the field.
-        cam = self._convert(self.info_topic, rosmsg.camera_info_to_intrinsics, msg)
-        size = (int(msg.width), int(msg.height))
-        if size != (rgb.shape[1], rgb.shape[0]):
-            raise self._fail(
-                f"{self.info_topic}: CameraInfo is {size[0]}x{size[1]} but the colour image "
-                f"{self.rgb_topic} is {rgb.shape[1]}x{rgb.shape[0]}"
-            )
-        return cam
-
-    def _tf(self, bag, cam_frame, lid_frame, rgb_frame, scan_frame) -> np.ndarray | None:
-        """T_cam_lidar from /tf_static, or None when the bag has no path between the frames."""
-        if not (self.rgb_topic and self.lidar_topic):
-            return None
-        topics = [t for t, ty in bag.types.items() if ty == TF_MESSAGE and t == TF_STATIC_TOPIC]
-        if not topics:
-            return None
-        msgs = list(bag.messages(TF_STATIC_TOPIC))
-        edges = self._convert(TF_STATIC_TOPIC, rosmsg.tf_edges, msgs)
-        frames = rosmsg.tf_frames(edges)
-        self.camera_frame = self._frame_of(
-            "--camera-frame", cam_frame, rgb_frame, rosmsg.DEFAULT_CAMERA_FRAME, frames
-        )
-        self.lidar_frame = self._frame_of(
-            "--lidar-frame", lid_frame, scan_frame, rosmsg.DEFAULT_LIDAR_FRAME, frames
-        )
-        return rosmsg.transform_between(edges, self.camera_frame, self.lidar_frame)
-
-    def _frame_of(self, flag: str, given, seen: str, default: str, frames: set[str]) -> str:
-        """The frame a flag names (it must be in the tf tree), else the messages' frame_id when
-        the tree has it, else the driver default."""
-        if given is not None:
-            if rosmsg.frame_name(given) not in frames:
-                raise self._fail(
-                    f"{flag} {given}: no such frame in {TF_STATIC_TOPIC} "
-                    f"(frames: {', '.join(sorted(frames))})"
-                )
-            return rosmsg.frame_name(given)
-        return seen if seen in frames else default
-
-    def _pair_tolerance(self, bag) -> int:
-        """Half the colour frame period, from the first colour header stamps."""
-        stamps = [rosmsg.header_stamp_ns(m) for m in bag.messages(self.rgb_topic, _PERIOD_SAMPLES)]
-        steps = np.diff(np.sort(stamps))
-        steps = steps[steps > 0]
-        return int(np.median(steps)) // 2 if steps.size else _DEFAULT_PAIR_TOLERANCE_NS
+            return Bag(self.path)
+        except reader_errors() as e:
+            raise InputError(f"{self.path}: not a readable ROS bag: {describe_error(e)}") from None
 
     # ---- streaming ---------------------------------------------------------------------
 
@@ -501,13 +195,13 @@ class BagSource(Source):
         reads the bag from its start). Ends at the end of the bag or on :meth:`close`, after which
         it yields nothing."""
         try:
-            bag = _Bag(self.path)
-        except _reader_errors():
+            bag = Bag(self.path)
+        except reader_errors():
             self._stats["read_errors"] += 1
             return
-        errors = _reader_errors()
+        errors = reader_errors()
         self._pairer = pairer = ColorDepthPairer(self._tolerance_ns)
-        order = _StampOrder(_REORDER_WINDOW_NS)
+        order = StampOrder(_REORDER_WINDOW_NS)
         velodyne = bag.types.get(self.lidar_topic) == VELODYNE_SCAN
         self._run_decoder = decoder = self._new_decoder() if velodyne else None
         topics = [t for t in (self.rgb_topic, self.depth_topic, self.lidar_topic) if t]
@@ -570,85 +264,6 @@ class BagSource(Source):
         return f"BagSource({str(self.path)!r}, kinds={sorted(self.kinds)})"
 
 
-def paired_event(pair: Paired, stats: dict[str, int]) -> CameraEvent | None:
-    """A colour frame and its depth (``pair.color`` = (stamp, Image msg), ``pair.depth`` an
-    Image msg or None) as a CameraEvent; None, counted in ``stats["decode_errors"]``, when an
-    image does not convert or the depth is not on the colour image."""
-    stamp, msg = pair.color
-    try:
-        rgb = rosmsg.to_rgb(msg)
-        depth = None if pair.depth is None else rosmsg.to_depth(pair.depth)
-        if depth is not None and depth.shape != rgb.shape[:2]:
-            raise rosmsg.RosMessageError(f"depth {depth.shape} does not match rgb {rgb.shape}")
-    except (WastedepthError, ValueError, ArithmeticError):
-        stats["decode_errors"] += 1
-        return None
-    seq = getattr(msg.header, "seq", None)
-    return CameraEvent(rgb, depth, rosmsg.DEPTH_SCALE_M, stamp, seq=seq)
-
-
-def decided_events(decided: list, stats: dict[str, int]) -> Iterator[Event]:
-    """The events of what a :class:`ColorDepthPairer` decided: each pair converted (see
-    :func:`paired_event`), each other item (a ScanEvent) as it is."""
-    for item in decided:
-        event = paired_event(item, stats) if isinstance(item, Paired) else item
-        if event is not None:
-            yield event
-
-
-def pairer_stats(pairer: ColorDepthPairer) -> dict[str, int]:
-    """A pairer's counts under the names a bag or ROS 2 source reports them."""
-    return {"rgb_without_depth": pairer.unmatched, "unpaired_depth": pairer.unpaired_depth}
-
-
-class _StampOrder:
-    """Events released in stamp order once the newest stamp seen is ``window_ns`` past them."""
-
-    def __init__(self, window_ns: int):
-        self.window = window_ns
-        self.heap: list = []
-        self.n = 0  # ties keep arrival order
-        self.newest: int | None = None
-
-    def push(self, event) -> None:
-        t = int(event.stamp_ns)
-        heapq.heappush(self.heap, (t, self.n, event))
-        self.n += 1
-        self.newest = t if self.newest is None else max(self.newest, t)
-
-    def ready(self) -> Iterator[Event]:
-        while self.heap and self.heap[0][0] <= self.newest - self.window:
-            yield heapq.heappop(self.heap)[2]
-
-    def flush(self) -> Iterator[Event]:
-        while self.heap:
-            yield heapq.heappop(self.heap)[2]
-
-
-def _camera_namespace(image_topic: str) -> str:
-    """The camera namespace of an image topic, where its CameraInfo lives:
-    ``/camera/color/image_raw/compressed`` -> ``/camera/color`` (image_transport suffixes off)."""
-    parts = image_topic.rstrip("/").split("/")
-    if parts[-1] in _TRANSPORTS:
-        parts.pop()
-    return "/".join(parts[:-1])
-
-
-def _is_mono(msg) -> bool:
-    enc = getattr(msg, "encoding", None)
-    return enc is not None and enc.lower() == "mono8"
-
-
-def _describe(e: BaseException) -> str:
-    text = str(e) or type(e).__name__
-    return " ".join(text.split())
-
-
-def _listing(bag: _Bag) -> str:
-    return ", ".join(f"{t} ({ty})" for t, ty in sorted(bag.types.items())) or "no topics"
-
-
-# The pieces the live ROS 2 source (:mod:`wastedepth.sources.ros2`) shares with the bag source,
-# so that a message converts the same way whichever way it came.
-camera_namespace = _camera_namespace
+# The conversion of a LiDAR message that the live ROS 2 source (:mod:`wastedepth.sources.ros2`)
+# shares with the bag source, so that a message converts the same way whichever way it came.
 message_to_scan = BagSource._to_scan

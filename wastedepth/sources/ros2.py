@@ -37,12 +37,9 @@ from wastedepth.errors import InputError, WastedepthError
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import wire
 from wastedepth.sensors import VLP16
-from wastedepth.sources.bag import (
-    camera_namespace,
-    decided_events,
-    message_to_scan,
-    pairer_stats,
-)
+from wastedepth.sources.bag import message_to_scan
+from wastedepth.sources.bag_pairing import decided_events, pairer_stats
+from wastedepth.sources.bag_topics import camera_namespace
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 from wastedepth.sources.pairing import ColorDepthPairer
 
