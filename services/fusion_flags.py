@@ -39,6 +39,15 @@ def add_output_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p, instance_default="fusion")
     add_output_arguments(p)
+    add_fusing_arguments(p)
+    add_defence_arguments(p)
+    add_query_arguments(p)
+    add_track_arguments(p)
+    add_limit_arguments(p)
+
+
+def add_fusing_arguments(p: argparse.ArgumentParser) -> None:
+    """Which detections are fused with which frame and scan, and when objects go stale."""
     p.add_argument(
         "--detectors",
         default="*",
@@ -82,6 +91,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "images' pixels of boxes); the rest are dropped and counted (boxes_capped): a frame's "
         "cost stays bounded (default 100)",
     )
+
+
+def add_defence_arguments(p: argparse.ArgumentParser) -> None:
+    """What fusion keeps and takes from a network it does not trust."""
     p.add_argument(
         "--history-mb",
         type=float,
@@ -112,6 +125,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="take a new calibration at most every S s (default 1)",
     )
+
+
+def add_query_arguments(p: argparse.ArgumentParser) -> None:
+    """How the query endpoint is served and recomputes."""
     p.add_argument(
         "--query-workers",
         type=int,
@@ -149,6 +166,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="serve the query endpoint from a process of its own, so that queries never wait "
         "behind fusion's work for Python's lock (default; --no-query-process: in this one)",
     )
+
+
+def add_track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--track",
         action=argparse.BooleanOptionalAction,
@@ -163,7 +183,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="a track unseen for longer than S seconds ends (default 1.0)",
     )
-    add_limit_arguments(p)
 
 
 def check_arguments(args: argparse.Namespace) -> None:

@@ -209,13 +209,7 @@ class Fuser:
             lid = np.ascontiguousarray(lidar_depth_m, dtype=np.float32)
         d.fill(0.0)
         if depth is None:
-            if lid is None:
-                s.fill(SOURCE_NONE)
-            else:
-                np.greater(lid, 0.0, out=lid_sel)
-                cv2.copyTo(lid, u8(lid_sel), d)
-                np.left_shift(u8(lid_sel), 1, out=s)  # 1 -> 2 == SOURCE_LIDAR
-            return self._out
+            return self._fuse_lidar_only(lid)
         c = self.camera_metres(depth, depth_scale)
         if lid is not None and lidar_flat is not None:
             return self._fuse_sparse(c, lid, np.asarray(lidar_flat, dtype=np.intp))
@@ -255,6 +249,17 @@ class Fuser:
         cv2.copyTo(lid, u8(lid_sel), d)
         np.left_shift(u8(lid_sel), 1, out=s)
         np.bitwise_or(s, u8(cam_sel), out=s)
+        return self._out
+
+    def _fuse_lidar_only(self, lid: np.ndarray | None) -> FusedDepth:
+        """No camera depth: every LiDAR return (none without a LiDAR image either)."""
+        d, s, lid_sel = self._depth, self._source, self._m2
+        if lid is None:
+            s.fill(SOURCE_NONE)
+        else:
+            np.greater(lid, 0.0, out=lid_sel)
+            cv2.copyTo(lid, lid_sel.view(np.uint8), d)
+            np.left_shift(lid_sel.view(np.uint8), 1, out=s)  # 1 -> 2 == SOURCE_LIDAR
         return self._out
 
     def _fuse_sparse(self, c: np.ndarray, lid: np.ndarray, flat: np.ndarray) -> FusedDepth:

@@ -57,6 +57,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from wastedepth.services.ingest import add_publish_arguments
     from wastedepth.sources.options import add_source_arguments
 
+    _add_network_arguments(parser)
+    _add_fleet_arguments(parser)
+    _add_run_arguments(parser)
+    parser.set_defaults(
+        _source_actions=add_source_arguments(parser),
+        _publish_actions=add_publish_arguments(parser),
+        _detector_actions=add_model_arguments(parser),
+        _fusion_actions=add_output_arguments(parser),
+    )
+
+
+def _add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where up's router listens, the robot, the live view and the mutual TLS."""
     parser.add_argument(
         "--listen",
         action="append",
@@ -84,6 +97,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="under --secure, let --view-host be other than loopback (the viewer's WebSocket "
         "is not behind the mutual TLS)",
     )
+    parser.add_argument(
+        "--secure",
+        metavar="DIR",
+        type=Path,
+        help="mutual TLS on tls/127.0.0.1:7447 with access control by role; certificates in DIR "
+        "(created where missing, a client's as DIR/client.pem + .key, a recorder's as "
+        "DIR/recorder.pem + .key); plain TCP is refused",
+    )
+
+
+def _add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
+    """How many robots and detectors, and the onboard fallback."""
     parser.add_argument(
         "--robots",
         type=int,
@@ -116,14 +141,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="MS",
         help="the fallback detects after this long without the shared detector (default 500)",
     )
-    parser.add_argument(
-        "--secure",
-        metavar="DIR",
-        type=Path,
-        help="mutual TLS on tls/127.0.0.1:7447 with access control by role; certificates in DIR "
-        "(created where missing, a client's as DIR/client.pem + .key, a recorder's as "
-        "DIR/recorder.pem + .key); plain TCP is refused",
-    )
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """How long it runs, what it shows, how it supervises, the services' extra flags."""
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--no-tty", action="store_true", help="plain log lines, no live table")
     parser.add_argument("--period", type=float, default=0.5, help="table refresh period (s)")
@@ -160,12 +181,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fusion-args", default="", help="extra flags for fusion")
     parser.add_argument(
         "--log-dir", type=Path, help="where service logs go (default: a temp dir, removed after)"
-    )
-    parser.set_defaults(
-        _source_actions=add_source_arguments(parser),
-        _publish_actions=add_publish_arguments(parser),
-        _detector_actions=add_model_arguments(parser),
-        _fusion_actions=add_output_arguments(parser),
     )
 
 
