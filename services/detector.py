@@ -244,6 +244,22 @@ def session_count(args: argparse.Namespace, provider: str, robots: list[str]) ->
     return max(1, len(os.sched_getaffinity(0)) // (args.threads or 1))
 
 
+def _info(args, det, model_path, detector_id: str, threads, sessions: int) -> dict[str, str]:
+    """What the status says of this detector: its model, provider, batching and threads."""
+    return dict(
+        detector_id=detector_id,
+        provider=det.provider,
+        family=det.family,
+        model=str(model_path),
+        batching=det.batching,
+        max_batch=str(args.max_batch),
+        session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
+        input_size=f"{det.input_size[1]}x{det.input_size[0]}",
+        threads=str(threads or "auto"),
+        sessions=str(sessions),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.detect import default_model_path
 
@@ -278,18 +294,7 @@ def run(args: argparse.Namespace) -> int:
             heartbeat=args.heartbeat,
         )
         rt.model_id = det.model_id
-        rt.info.update(
-            detector_id=detector_id,
-            provider=det.provider,
-            family=det.family,
-            model=str(model_path),
-            batching=det.batching,
-            max_batch=str(args.max_batch),
-            session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
-            input_size=f"{det.input_size[1]}x{det.input_size[0]}",
-            threads=str(threads or "auto"),
-            sessions=str(sessions),
-        )
+        rt.info.update(_info(args, det, model_path, detector_id, threads, sessions))
         replicas = ReplicaSet(t.zid) if args.replicas else None
         gatherer = BatchGatherer(accept=None if replicas is None else replicas.owns)
         if replicas is not None:

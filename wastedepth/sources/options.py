@@ -74,6 +74,24 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
             help="live/pcap LiDAR azimuth where revolutions are cut (default: opposite the camera)",
         ),
         add("--bag", metavar="PATH", help="ROS 1 .bag, ROS 2 bag folder, or .mcap file"),
+        *_ros_arguments(add),
+        add(
+            "--rate",
+            type=float,
+            default=1.0,
+            metavar="X",
+            help="recordings: replay speed (1 = recorded timing, 0 = as fast as possible)",
+        ),
+        add("--loop", action="store_true", help="recordings: start again at the end"),
+        add("--calib", metavar="FILE", help="calibration for what the sources do not provide"),
+        add("--camera-fps", type=float, help="simulator, --recording: camera rate (default 15)"),
+        add("--lidar-hz", type=float, help="simulator, --recording: LiDAR rate (default 10)"),
+    ]
+
+
+def _ros_arguments(add) -> list[argparse.Action]:
+    """The flags of a live ROS 2 robot and of the topics and frames of a bag or a robot."""
+    return [
         add(
             "--ros2",
             action="store_true",
@@ -113,17 +131,6 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
             help="bag, ros2: tf frame of the colour camera (camera_color_optical_frame)",
         ),
         add("--lidar-frame", metavar="FRAME", help="bag, ros2: tf frame of the LiDAR (velodyne)"),
-        add(
-            "--rate",
-            type=float,
-            default=1.0,
-            metavar="X",
-            help="recordings: replay speed (1 = recorded timing, 0 = as fast as possible)",
-        ),
-        add("--loop", action="store_true", help="recordings: start again at the end"),
-        add("--calib", metavar="FILE", help="calibration for what the sources do not provide"),
-        add("--camera-fps", type=float, help="simulator, --recording: camera rate (default 15)"),
-        add("--lidar-hz", type=float, help="simulator, --recording: LiDAR rate (default 10)"),
     ]
 
 
