@@ -453,6 +453,10 @@ def test_realsense_sdk_recording_reads_the_sdks_distortion_model_names(shared_da
     )
     cams, scans = _events(src)
     assert len(cams) == 1 and not scans and cams[0].rgb.shape == (480, 640, 3)
+    # The pairing rule on a real recording: its two depth frames lie 102 and 268 ms after the
+    # colour frame, outside half a 15 FPS period: the colour frame leaves alone, both counted.
+    assert cams[0].depth_raw is None
+    assert (src.stats()["rgb_without_depth"], src.stats()["unpaired_depth"]) == (1, 2)
 
 
 def _storage_file(path, fmt):
