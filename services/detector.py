@@ -66,17 +66,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def add_model_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The model and its classes (``up`` forwards these to its detector)."""
+    return [
+        p.add_argument("--model", help="ONNX model (default: the bundled wastedet.onnx)"),
+        p.add_argument("--names", help="class names file or comma-separated list"),
+        p.add_argument(
+            "--class-map",
+            metavar="MAP",
+            help="report the model's classes as others and drop the rest, e.g. "
+            "'bottle=plastic,cup=carton,wine glass=glass' (a COCO model on real images)",
+        ),
+    ]
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_service_arguments(p, instance_default="detector-<id>")
-    p.add_argument("--model", help="ONNX model (default: the bundled wastedet.onnx)")
+    add_model_arguments(p)
     p.add_argument("--family", default="auto", help="model family (default: auto)")
-    p.add_argument("--names", help="class names file or comma-separated list")
-    p.add_argument(
-        "--class-map",
-        metavar="MAP",
-        help="report the model's classes as others and drop the rest, e.g. "
-        "'bottle=plastic,cup=carton,wine glass=glass' (a COCO model on real images)",
-    )
     p.add_argument("--conf", type=float, default=0.25, help="confidence threshold (default 0.25)")
     p.add_argument("--detector-id", help="id in the detections key (default: the model file stem)")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads")
@@ -237,6 +244,22 @@ def session_count(args: argparse.Namespace, provider: str, robots: list[str]) ->
     return max(1, len(os.sched_getaffinity(0)) // (args.threads or 1))
 
 
+def _info(args, det, model_path, detector_id: str, threads, sessions: int) -> dict[str, str]:
+    """What the status says of this detector: its model, provider, batching and threads."""
+    return dict(
+        detector_id=detector_id,
+        provider=det.provider,
+        family=det.family,
+        model=str(model_path),
+        batching=det.batching,
+        max_batch=str(args.max_batch),
+        session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
+        input_size=f"{det.input_size[1]}x{det.input_size[0]}",
+        threads=str(threads or "auto"),
+        sessions=str(sessions),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from wastedepth.detect import default_model_path
 
@@ -271,18 +294,7 @@ def run(args: argparse.Namespace) -> int:
             heartbeat=args.heartbeat,
         )
         rt.model_id = det.model_id
-        rt.info.update(
-            detector_id=detector_id,
-            provider=det.provider,
-            family=det.family,
-            model=str(model_path),
-            batching=det.batching,
-            max_batch=str(args.max_batch),
-            session_batch=str(det.batch_size or min(det.session_batch or 1 << 30, args.max_batch)),
-            input_size=f"{det.input_size[1]}x{det.input_size[0]}",
-            threads=str(threads or "auto"),
-            sessions=str(sessions),
-        )
+        rt.info.update(_info(args, det, model_path, detector_id, threads, sessions))
         replicas = ReplicaSet(t.zid) if args.replicas else None
         gatherer = BatchGatherer(accept=None if replicas is None else replicas.owns)
         if replicas is not None:
