@@ -75,6 +75,26 @@ MODULES: dict[str, str] = {
     # viz/: the pictures of the pipeline and the figure helpers of the eval
     "wastedepth.viz": "wastedepth.viz.draw",
     "wastedepth.eval.figures": "wastedepth.viz.figures",
+    # eval/ grouped: report/ (the page; report.py is the package's __init__), plots/ (plots.py is
+    # its __init__), real/ (the real data sets: KITTI, the litter frames, RGB-D; not "datasets",
+    # which is wastedepth.datasets, the labelled image sets)
+    "wastedepth.eval.report_account": "wastedepth.eval.report.account",
+    "wastedepth.eval.report_console": "wastedepth.eval.report.console",
+    "wastedepth.eval.report_detector": "wastedepth.eval.report.detector",
+    "wastedepth.eval.report_format": "wastedepth.eval.report.markdown",
+    "wastedepth.eval.report_page": "wastedepth.eval.report.page",
+    "wastedepth.eval.report_real": "wastedepth.eval.report.real",
+    "wastedepth.eval.report_sim": "wastedepth.eval.report.sim",
+    "wastedepth.eval.plot_draw": "wastedepth.eval.plots.draw",
+    "wastedepth.eval.plot_heatmap": "wastedepth.eval.plots.heatmap",
+    "wastedepth.eval.kitti": "wastedepth.eval.real.kitti",
+    "wastedepth.eval.kitti_files": "wastedepth.eval.real.kitti_files",
+    "wastedepth.eval.kitti_truth": "wastedepth.eval.real.kitti_truth",
+    "wastedepth.eval.kitti_cv": "wastedepth.eval.real.kitti_cv",
+    "wastedepth.eval.lidar_rings": "wastedepth.eval.real.lidar_rings",
+    "wastedepth.eval.litter": "wastedepth.eval.real.litter",
+    "wastedepth.eval.chessboard": "wastedepth.eval.real.chessboard",
+    "wastedepth.eval.rgbd_real": "wastedepth.eval.real.rgbd",
 }
 
 # old file -> new file, for every module above and the files that moved without a new dotted name.
@@ -82,6 +102,12 @@ FILES: dict[str, str] = {
     **{o.replace(".", "/") + ".py": n.replace(".", "/") + ".py" for o, n in MODULES.items()},
     "wastedepth/commands/up.py": "wastedepth/commands/up/__init__.py",
     "docs/recording.md": "docs/recorded_folder.md",
+    "wastedepth/eval/report.py": "wastedepth/eval/report/__init__.py",
+    "wastedepth/eval/plots.py": "wastedepth/eval/plots/__init__.py",
+    # pyproject's per-file ignore of the page's prose
+    "wastedepth/eval/report_{page,sim,real,account}.py": (
+        "wastedepth/eval/report/{page,sim,real,account}.py"
+    ),
 }
 
 # new packages and their __init__.py (commands/up's is the command itself, moved there).
@@ -110,6 +136,15 @@ Images in and out, nothing written to files.
 """
 '''.lstrip("\n"),
     "wastedepth/commands/up": None,
+    "wastedepth/eval/report": None,
+    "wastedepth/eval/plots": None,
+    "wastedepth/eval/real": '''
+"""The real data sets of the evaluation: the KITTI object samples (:mod:`.kitti_files` on disk,
+:mod:`.kitti_truth` their labels, :mod:`.lidar_rings` rings for scans without them, :mod:`.kitti`
+the LiDAR-only depth, :mod:`.kitti_cv` leave-one-frame-out), the litter frame and the chessboard
+seen by a VLP-16 (:mod:`.litter`, :mod:`.chessboard`) and the RGB-D frames (:mod:`.rgbd`).
+"""
+'''.lstrip("\n"),
 }
 
 # (modules that export the class, old name, new name); the first module is where it is defined.
@@ -487,9 +522,13 @@ def _wrap_long_lines(report: str) -> None:
         if m:
             rows.setdefault(m.group(1), []).append(int(m.group(2)))
     for name, nums in rows.items():
-        lines = Path(name).read_text(encoding="utf-8").split("\n")
+        text = Path(name).read_text(encoding="utf-8")
+        prose = _prose_rows(text)
+        lines = text.split("\n")
         for r in sorted(nums, reverse=True):
             s = lines[r - 1]
+            if r not in prose:
+                continue  # code or a one-line string: left for a person
             cut = s.rfind(" ", 0, 100)
             if cut <= len(s) - len(s.lstrip()):
                 continue
@@ -497,6 +536,22 @@ def _wrap_long_lines(report: str) -> None:
             prefix = indent + ("# " if s.lstrip().startswith("# ") else "")
             lines[r - 1 : r] = [s[:cut], prefix + s[cut + 1 :]]
         Path(name).write_text("\n".join(lines), encoding="utf-8")
+
+
+def _prose_rows(text: str) -> set[int]:
+    """Rows that are a comment of their own or inside a triple-quoted string (not its first)."""
+    rows: set[int] = set()
+    try:
+        for t in tokenize.generate_tokens(io.StringIO(text).readline):
+            if t.type == tokenize.COMMENT and not t.line[: t.start[1]].strip():
+                rows.add(t.start[0])
+            elif t.type == tokenize.STRING and t.string.lstrip("rbuRBU").startswith(('"""', "'''")):
+                rows.update(range(t.start[0] + 1, t.end[0] + 1))
+                if t.start[0] != t.end[0]:
+                    rows.add(t.start[0])  # a docstring's first line, the quotes opening it
+    except (tokenize.TokenError, SyntaxError):
+        return set()
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
