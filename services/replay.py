@@ -6,8 +6,8 @@ paced by their recorded receive times (x ``--rate``; ``--loop`` starts over at t
 detector and fusion started for that robot recompute their answers from the same inputs; the
 recorded detections, objects and statuses are not published. Stamps are moved onto the host clock
 (fusion compares them with it) keeping their recorded spacing, and ``--robot`` replays the run as
-another robot: see :mod:`wastedepth.recording.core` for how each message is rewritten. Like ingest, it
-answers calibration queries (the latest calibration replayed) and, like ingest on start,
+another robot: see :mod:`wastedepth.recording.core` for how each message is rewritten. Like
+ingest, it answers calibration queries (the latest calibration replayed) and, like ingest on start,
 publishes each robot's first calibration at once. A payload that does not decode is counted in the
 status and skipped, a damaged chunk ends the pass (counted); the service ends after the last
 message unless ``--loop``. See ``docs/record.md``.

@@ -29,7 +29,7 @@ from test_rosmsg import FLOAT32, ROS2, UINT16, cloud_msg, compressed_msg
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg
 
-from wastedepth.eval.litter import LITTER_BOXES
+from wastedepth.eval.real.litter import LITTER_BOXES
 from wastedepth.io import read_pcd
 from wastedepth.transport import Transport, make_config
 

@@ -9,7 +9,7 @@ import pytest
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
 from wastedepth.estimate import RobustParams, estimate_depths
 from wastedepth.estimate.ground import fit_ground, ground_model
-from wastedepth.eval.kitti_cv import choose_out_of_frame
+from wastedepth.eval.real.kitti_cv import choose_out_of_frame
 from wastedepth.fusion import FusionConfig
 from wastedepth.pipeline import DepthPipeline
 from wastedepth.types import Detections, LidarScan
@@ -158,8 +158,8 @@ def test_kitti_box_with_more_ground_than_object(shared_data):
     road; segment3d reads the car, not the road behind it."""
     from wastedepth.estimate.frustum import back_project_pixels
     from wastedepth.estimate.regions import shrink_boxes
-    from wastedepth.eval import kitti
-    from wastedepth.eval.kitti_cv import prepare
+    from wastedepth.eval.real import kitti
+    from wastedepth.eval.real.kitti_cv import prepare
 
     root = shared_data / "kitti_object_samples"
     if not root.is_dir():
@@ -179,7 +179,7 @@ def test_kitti_box_with_more_ground_than_object(shared_data):
 def test_chessboard_real_ground_truth(shared_data):
     """ACFR's VLP-16 frames of a chessboard at measured positions: segment3d reads the board
     to within 2 cm of its own points' median depth (1.493 m tilted before a wall, 2.962 m)."""
-    from wastedepth.eval import chessboard
+    from wastedepth.eval.real import chessboard
 
     folder = shared_data / chessboard.FOLDER
     if not folder.is_dir():

@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from wastedepth.eval import kitti, metrics, plots
+from wastedepth.eval import metrics, plots
+from wastedepth.eval.real import kitti
 from wastedepth.eval.sim import iou_matrix, match
 from wastedepth.types import FusedDepth
 

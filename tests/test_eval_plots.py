@@ -9,7 +9,7 @@ import sys
 import numpy as np
 
 from wastedepth.eval import plots
-from wastedepth.eval.plot_heatmap import MAX_WIDTH_PX
+from wastedepth.eval.plots.heatmap import MAX_WIDTH_PX
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
 from wastedepth.viz.draw import turbo_rgb
 

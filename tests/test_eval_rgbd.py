@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from wastedepth.estimate import DEFAULT_METHOD, METHODS, ROBUST_METHODS
-from wastedepth.eval import rgbd_real
+from wastedepth.eval.real import rgbd as rgbd_real
 from wastedepth.io import read_image_rgb
 
 

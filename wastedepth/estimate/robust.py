@@ -52,7 +52,7 @@ ROBUST_METHODS = (
 )
 # Measured by the evaluation: segment3d is frustum with the scan's ground taken out first and
 # the class's size in the choice. Out of sample on KITTI (parameters chosen leave-one-frame-out,
-# wastedepth.eval.kitti_cv; 29 objects, 8 frames) its median |error| is 0.035 m at 16 beams
+# wastedepth.eval.real.kitti_cv; 29 objects, 8 frames) its median |error| is 0.035 m at 16 beams
 # (frustum 0.059, plain median 0.096, the 3D-box limit 0.036) and 0.026 m at 64 (frustum
 # 0.049, plain median 0.070); in simulation (camera-dominated) it reads every box as frustum
 # does. Rerun ``wastedepth eval`` before changing it.

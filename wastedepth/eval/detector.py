@@ -281,7 +281,7 @@ def evaluate(cfg: DetectorEvalConfig, progress: bool = False) -> dict:
 def pr_figure(curves: Sequence[tuple[str, dict]], conf: float) -> np.ndarray:
     """Class-agnostic precision against recall at IoU 0.5 (pycocotools' interpolated curve) of
     each ``(label, measure()'s dict)``, the operating point at ``conf`` marked; BGR uint8."""
-    from wastedepth.eval.plot_draw import PALETTE, new_figure, rgb, to_bgr
+    from wastedepth.eval.plots.draw import PALETTE, new_figure, rgb, to_bgr
 
     _, fig = new_figure((760, 500))
     ax = fig.add_subplot()

@@ -84,7 +84,7 @@ def rgbd_overlays(
     from wastedepth.detect import Detector
     from wastedepth.detect.classmap import ClassMap
     from wastedepth.detect.detector import default_model_path
-    from wastedepth.eval.rgbd_real import BOXES_FILE, load_boxes
+    from wastedepth.eval.real.rgbd import BOXES_FILE, load_boxes
     from wastedepth.io import read_image_rgb
 
     files = {"rgbd_realsense_6dposeannotator": "rgb.png", "rgbd_open3d_testdata": "TUM_color.png"}

@@ -1,6 +1,6 @@
 """The ``kitti`` part of ``wastedepth eval``: KITTI tables, figures and headline numbers.
 
-Runs :func:`wastedepth.eval.kitti.evaluate` on the KITTI samples and adds to the results: the
+Runs :func:`wastedepth.eval.real.kitti.evaluate` on the KITTI samples and adds to the results: the
 records, the statistics per setting and per class, every object's signed error per method, the
 Fig. 6-style heatmap and the shrink curves, the headline (the default method against the paper's
 average at 16 beams), the out-of-sample numbers (:mod:`~wastedepth.eval.suite_kitti_cv`)
@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from wastedepth.eval import kitti, metrics, plots
+from wastedepth.eval import metrics, plots
 from wastedepth.eval.bootstrap import bootstrap_ci, bootstrap_ratio_ci
-from wastedepth.eval.lidar_rings import lidar_model_from_scan, thin_rings
 from wastedepth.eval.metrics import group_rows, group_stats
+from wastedepth.eval.real import kitti
+from wastedepth.eval.real.lidar_rings import lidar_model_from_scan, thin_rings
 from wastedepth.eval.results import (
     KITTI_GOAL_RATIO,
     KITTI_MEDIAN_RATIO_GOAL,

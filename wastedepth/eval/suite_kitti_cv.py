@@ -1,9 +1,9 @@
 """The KITTI part's out-of-sample numbers: ``segment3d`` with its parameters chosen
-leave-one-frame-out (:mod:`~wastedepth.eval.kitti_cv`), against the plain median of the 40 %
+leave-one-frame-out (:mod:`~wastedepth.eval.real.kitti_cv`), against the plain median of the 40 %
 box, today's ``frustum`` and the 3D-box limit, at 16 and 64 beams, with bootstrap intervals.
 
 The in-sample number (parameters chosen on every frame, then scored on them) is given beside
-it. The grid itself (:data:`~wastedepth.eval.kitti_cv.GRID`, and ``RobustParams``' defaults at
+it. The grid itself (:data:`~wastedepth.eval.real.kitti_cv.GRID`, and ``RobustParams``' defaults at
 its first entry) was laid out by looking at these same frames, so even the out-of-sample
 number is not a fully blind one; the maintainers' unseen frames are.
 """
@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from wastedepth.estimate import RobustParams
-from wastedepth.eval import kitti_cv
 from wastedepth.eval.bootstrap import bootstrap_ci, bootstrap_ratio_ci
+from wastedepth.eval.real import kitti_cv
 from wastedepth.eval.results import EvalConfig, Results
 
 METHOD = "segment3d"

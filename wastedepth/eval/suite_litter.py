@@ -1,8 +1,8 @@
 """The ``litter`` part of ``wastedepth eval``: the real VLP-16 frames.
 
-Runs :func:`wastedepth.eval.litter.evaluate` and adds its records, the overlay of the most
+Runs :func:`wastedepth.eval.real.litter.evaluate` and adds its records, the overlay of the most
 densified LiDAR image with the default method's depths, and how many items got a depth; then
-the chessboard frames (:mod:`~wastedepth.eval.chessboard`, a measured ground truth): every
+the chessboard frames (:mod:`~wastedepth.eval.real.chessboard`, a measured ground truth): every
 method's depth of the board and the default's error.
 """
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from wastedepth.estimate import estimate_depths
-from wastedepth.eval import chessboard, litter
-from wastedepth.eval.lidar_rings import lidar_model_from_scan
+from wastedepth.eval.real import chessboard, litter
+from wastedepth.eval.real.lidar_rings import lidar_model_from_scan
 from wastedepth.eval.results import EvalConfig, Results
 from wastedepth.eval.runner import Modality, fuse
 from wastedepth.io import read_pcd

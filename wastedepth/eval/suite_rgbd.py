@@ -1,6 +1,6 @@
 """The ``rgbd`` part of ``wastedepth eval``: camera-only depth on the real RealSense and TUM frames.
 
-Runs :func:`wastedepth.eval.rgbd_real.evaluate` on each frame found under the data folder for
+Runs :func:`wastedepth.eval.real.rgbd.evaluate` on each frame found under the data folder for
 the hand-labelled boxes, and adds the table, an annotated picture per frame (the default
 method's depths; no ground truth to colour them by) and two headline numbers that need no
 ground truth: the spread of the depths inside the objects and how far the methods disagree.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wastedepth.eval import rgbd_real
+from wastedepth.eval.real import rgbd as rgbd_real
 from wastedepth.eval.results import EvalConfig, Results
 from wastedepth.viz import figures
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
-from wastedepth.eval.lidar_rings import lidar_model_from_scan
+from wastedepth.eval.real.lidar_rings import lidar_model_from_scan
 from wastedepth.eval.runner import Modality, estimate_sweep, fuse
 from wastedepth.io import read_image_rgb, read_pcd
 from wastedepth.projection import transform_points

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wastedepth.eval.kitti_files import KittiFrame, KittiObject
+from wastedepth.eval.real.kitti_files import KittiFrame, KittiObject
 from wastedepth.projection import transform_points
 from wastedepth.types import Detections
 

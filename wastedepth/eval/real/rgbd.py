@@ -25,7 +25,7 @@ from wastedepth.eval.runner import CAMERA_ONLY, estimate_sweep_full, fuse
 from wastedepth.io import read_depth, read_image_rgb
 from wastedepth.types import FusedDepth
 
-BOXES_FILE = Path(__file__).resolve().parents[2] / "tests" / "data" / "real_rgbd_boxes.json"
+BOXES_FILE = Path(__file__).resolve().parents[3] / "tests" / "data" / "real_rgbd_boxes.json"
 TUM_K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
 
 

@@ -3,8 +3,8 @@ the paper's Fig. 2 (depth by sensor).
 
 Every function returns a BGR uint8 image of the requested pixel size (write it with
 :func:`save_png`). matplotlib is the optional ``eval`` extra, imported on the first figure
-(:func:`~wastedepth.eval.plot_draw.pyplot`). Heatmap grids are in
-:mod:`~wastedepth.eval.plot_heatmap`, the shared pieces in :mod:`~wastedepth.eval.plot_draw`;
+(:func:`~wastedepth.eval.plots.draw.pyplot`). Heatmap grids are in
+:mod:`~wastedepth.eval.plots.heatmap`, the shared pieces in :mod:`~wastedepth.eval.plots.draw`;
 every figure kind is importable from here.
 """
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wastedepth.eval.plot_draw import (
+from wastedepth.eval.plots.draw import (
     PALETTE,
     data_ylim,
     new_figure,
@@ -25,7 +25,7 @@ from wastedepth.eval.plot_draw import (
     save_png,
     to_bgr,
 )
-from wastedepth.eval.plot_heatmap import Panel, blues, heatmap_grid
+from wastedepth.eval.plots.heatmap import Panel, blues, heatmap_grid
 from wastedepth.types import SOURCE_CAMERA, SOURCE_LIDAR, FusedDepth
 from wastedepth.viz.draw import colorize, draw_sources, splat, turbo_rgb
 

@@ -2,18 +2,18 @@
 
 The two outputs live in their own modules; this one is the import path the CLI uses:
 
-- :mod:`~wastedepth.eval.report_console`: :func:`print_summary`, the headline table on stdout;
-- :mod:`~wastedepth.eval.report_page`: :func:`write_report`, the Markdown page
+- :mod:`~wastedepth.eval.report.console`: :func:`print_summary`, the headline table on stdout;
+- :mod:`~wastedepth.eval.report.page`: :func:`write_report`, the Markdown page
   (``docs/results.md``) and its pictures, with its sections in
-  :mod:`~wastedepth.eval.report_sim` and :mod:`~wastedepth.eval.report_real`;
-- :mod:`~wastedepth.eval.report_format`: :func:`md_table` and the cell format both share.
+  :mod:`~wastedepth.eval.report.sim` and :mod:`~wastedepth.eval.report.real`;
+- :mod:`~wastedepth.eval.report.markdown`: :func:`md_table` and the cell format both share.
 """
 
 from __future__ import annotations
 
-from wastedepth.eval.report_console import print_summary
-from wastedepth.eval.report_format import md_table
-from wastedepth.eval.report_page import write_report
+from wastedepth.eval.report.console import print_summary
+from wastedepth.eval.report.markdown import md_table
+from wastedepth.eval.report.page import write_report
 from wastedepth.eval.results import KITTI_GOAL_RATIO, PAPER_AVERAGE_40, SIM_GOAL_M
 
 __all__ = [

@@ -3,7 +3,7 @@
 Frames come from ``kitti_object_samples/`` (:func:`load_frames`): the KITTI training samples
 and two demo frames, one of which (mmdet3d) keeps its labels and calibration in an info pickle.
 Each scan gets ring ids inferred from its point order and its own LiDAR model
-(:mod:`~wastedepth.eval.lidar_rings`).
+(:mod:`~wastedepth.eval.real.lidar_rings`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from wastedepth.calib import Calibration, CameraIntrinsics
 from wastedepth.calib_io import load_calibration, parse_kitti_calib
-from wastedepth.eval.lidar_rings import infer_rings, lidar_model_from_scan
+from wastedepth.eval.real.lidar_rings import infer_rings, lidar_model_from_scan
 from wastedepth.io import read_kitti_bin
 from wastedepth.sensors import LidarModel
 from wastedepth.types import LidarScan

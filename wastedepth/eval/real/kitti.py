@@ -5,15 +5,17 @@ the projected (and densified) Velodyne depth inside each labelled 2D box, with e
 and box shrink, on the full 64-beam scan and on the same scan thinned to 16 beams (every 4th
 ring) to mimic the paper's VLP-16.
 
-The frames are read by :mod:`~wastedepth.eval.kitti_files`, their ground truth (the median
+The frames are read by :mod:`~wastedepth.eval.real.kitti_files`, their ground truth (the median
 camera-frame Z of the 64-beam points inside each labelled 3D box) is defined in
-:mod:`~wastedepth.eval.kitti_truth`, and the ring ids and per-scan LiDAR models come from
-:mod:`~wastedepth.eval.lidar_rings`; their public names are importable from here too.
+:mod:`~wastedepth.eval.real.kitti_truth`, and the ring ids and per-scan LiDAR models come from
+:mod:`~wastedepth.eval.real.lidar_rings`; their public names are importable from here too.
 """
 
 from __future__ import annotations
 
-from wastedepth.eval.kitti_files import (
+from wastedepth.eval.paper import SHRINKS
+from wastedepth.eval.progress import Progress
+from wastedepth.eval.real.kitti_files import (
     KittiFrame,
     KittiObject,
     calib_from_p2,
@@ -22,7 +24,7 @@ from wastedepth.eval.kitti_files import (
     read_matrices,
     rect_from_matrices,
 )
-from wastedepth.eval.kitti_truth import (
+from wastedepth.eval.real.kitti_truth import (
     EVAL_CLASSES,
     GROUND_MARGIN_M,
     MIN_GT_POINTS,
@@ -32,9 +34,7 @@ from wastedepth.eval.kitti_truth import (
     ground_truth,
     points_in_box,
 )
-from wastedepth.eval.lidar_rings import infer_rings, lidar_model_from_scan, thin_rings
-from wastedepth.eval.paper import SHRINKS
-from wastedepth.eval.progress import Progress
+from wastedepth.eval.real.lidar_rings import infer_rings, lidar_model_from_scan, thin_rings
 from wastedepth.eval.runner import Modality, estimate_sweep, fuse
 
 __all__ = [

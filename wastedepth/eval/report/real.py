@@ -5,7 +5,7 @@ Each function returns the section's Markdown lines (empty when the run has no su
 
 from __future__ import annotations
 
-from wastedepth.eval.report_format import image, md_table, per_class_table, table_rows
+from wastedepth.eval.report.markdown import image, md_table, per_class_table, table_rows
 from wastedepth.eval.results import Results
 
 
@@ -125,7 +125,7 @@ def _litter(res: Results, copied: dict, best: str) -> list[str]:
     if lt:
         add("## Real data: the litter frame (VLP-16, the paper's robot)\n")
         add(
-            "Boxes placed by hand on the four items in `frame0.jpg` (`wastedepth/eval/litter.py`). No ground truth "
+            "Boxes placed by hand on the four items in `frame0.jpg` (`wastedepth/eval/real/litter.py`). No ground truth "
             "exists; the reference is where the camera ray through the box's bottom-centre pixel meets the ground "
             "plane fitted to the LiDAR's ground returns (RANSAC), i.e. where the item touches the ground.\n"
         )

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 
 from wastedepth.eval.detector import GOALS, SIZES
-from wastedepth.eval.report_format import image, md_table
+from wastedepth.eval.report.markdown import image, md_table
 from wastedepth.eval.results import Results
 from wastedepth.eval.suite_detector import JSON
 

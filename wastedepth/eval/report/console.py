@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from wastedepth.eval.bootstrap import ci_text
-from wastedepth.eval.report_format import cell
+from wastedepth.eval.report.markdown import cell
 from wastedepth.eval.results import Results
 
 

@@ -1,7 +1,7 @@
 """Text building blocks of the run's outputs: one table cell, a Markdown table, an image link.
 
-Shared by the console summary (:mod:`~wastedepth.eval.report_console`) and the results page
-(:mod:`~wastedepth.eval.report_page`), so a number reads the same in both.
+Shared by the console summary (:mod:`~wastedepth.eval.report.console`) and the results page
+(:mod:`~wastedepth.eval.report.page`), so a number reads the same in both.
 """
 
 from __future__ import annotations

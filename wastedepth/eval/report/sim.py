@@ -5,8 +5,8 @@ Each function returns the section's Markdown lines (empty when the run has no su
 
 from __future__ import annotations
 
-from wastedepth.eval.report_account import tails_section
-from wastedepth.eval.report_format import image, md_table, per_class_table, table_rows
+from wastedepth.eval.report.account import tails_section
+from wastedepth.eval.report.markdown import image, md_table, per_class_table, table_rows
 from wastedepth.eval.results import Results
 
 

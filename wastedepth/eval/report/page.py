@@ -5,8 +5,8 @@ the prose around them states the definitions and the conclusions, and the conclu
 depend on numbers (which method is best where, whether the paper's 40 % finding holds, the
 recommended default) are computed here from those numbers rather than typed in. This module
 writes the frame of the page (summary, recommendation, definitions, limits);
-:mod:`~wastedepth.eval.report_sim` and :mod:`~wastedepth.eval.report_real` write the sections
-of the simulated and the real data, :mod:`~wastedepth.eval.report_detector` the detector's on
+:mod:`~wastedepth.eval.report.sim` and :mod:`~wastedepth.eval.report.real` write the sections
+of the simulated and the real data, :mod:`~wastedepth.eval.report.detector` the detector's on
 real images.
 """
 
@@ -21,12 +21,12 @@ import cv2
 from wastedepth.estimate import METHODS as LIB_METHODS
 from wastedepth.eval.bootstrap import ci_text
 from wastedepth.eval.metrics import as_float
-from wastedepth.eval.plot_draw import PNG_COMPRESSION
-from wastedepth.eval.report_account import account, rgbd_section
-from wastedepth.eval.report_detector import detector_section
-from wastedepth.eval.report_format import md_table, table_rows
-from wastedepth.eval.report_real import real_data_sections
-from wastedepth.eval.report_sim import simulation_sections
+from wastedepth.eval.plots.draw import PNG_COMPRESSION
+from wastedepth.eval.report.account import account, rgbd_section
+from wastedepth.eval.report.detector import detector_section
+from wastedepth.eval.report.markdown import md_table, table_rows
+from wastedepth.eval.report.real import real_data_sections
+from wastedepth.eval.report.sim import simulation_sections
 from wastedepth.eval.results import Results
 
 # Pictures copied next to the page, with the longest side capped so the page stays small.

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wastedepth.eval.plot_draw import DPI, new_figure, pyplot, to_bgr
+from wastedepth.eval.plots.draw import DPI, new_figure, pyplot, to_bgr
 
 MAX_WIDTH_PX = 1400
 _NO_DATA = "#c8c8c8"

@@ -16,9 +16,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from wastedepth.estimate import RobustParams, estimate_methods
-from wastedepth.eval.kitti_files import KittiFrame
-from wastedepth.eval.kitti_truth import box_bound_depth, detections_of, ground_truth
-from wastedepth.eval.lidar_rings import lidar_model_from_scan, thin_rings
+from wastedepth.eval.real.kitti_files import KittiFrame
+from wastedepth.eval.real.kitti_truth import box_bound_depth, detections_of, ground_truth
+from wastedepth.eval.real.lidar_rings import lidar_model_from_scan, thin_rings
 from wastedepth.eval.runner import Modality, fuse
 from wastedepth.types import Detections, FusedDepth
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from wastedepth.eval.bootstrap import ci_text
-from wastedepth.eval.report_format import image, md_table, table_rows
+from wastedepth.eval.report.markdown import image, md_table, table_rows
 from wastedepth.eval.results import Results
 
 
