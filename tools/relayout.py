@@ -7,6 +7,7 @@ the numpy containers (``schemas.Detections`` -> ``DetectionsMsg``, ...).
     python tools/relayout.py --check .        # list what would change (exit 1 if any)
     python tools/relayout.py --git-mv         # move the files themselves (as the layout commit did)
     python tools/relayout.py --ruff PATHS...  # then ruff's import order and format on what changed
+    python tools/relayout.py --resolve        # in a conflicted merge: the mechanical conflicts
 
 Arguments are files or folders (walked for ``.py .md .toml .json5 .yaml .yml .txt .cfg .ini .sh``
 and extension-less scripts such as ``.ci/run``). Idempotent: text already on the new layout is left
@@ -554,6 +555,87 @@ def _prose_rows(text: str) -> set[int]:
     return rows
 
 
+def _ruff_text(text: str, rel: str) -> str:
+    """:func:`_ruff`'s import order, format and wrapping on a text, as if it were file ``rel``."""
+    ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+
+    def run(*args: str) -> str:
+        out = subprocess.run(
+            [ruff, *args, "--stdin-filename", rel, "-"], input=text, capture_output=True, text=True
+        )
+        return out.stdout if out.returncode in (0, 1) and out.stdout else text
+
+    text = run("check", "--select", "I", "--fix", "-q")
+    text = run("format", "-q")
+    report = subprocess.run(
+        [
+            ruff,
+            "check",
+            "-q",
+            "--select",
+            "E501",
+            "--output-format",
+            "concise",
+            "--stdin-filename",
+            rel,
+            "-",
+        ],
+        input=text,
+        capture_output=True,
+        text=True,
+    ).stdout
+    lines, prose = text.split("\n"), _prose_rows(text)
+    for r in sorted(
+        (int(m.group(1)) for m in re.finditer(r":(\d+):\d+: E501", report)), reverse=True
+    ):
+        row = lines[r - 1]
+        cut = row.rfind(" ", 0, 100)
+        if r in prose and cut > len(row) - len(row.lstrip()):
+            indent = " " * (len(row) - len(row.lstrip()))
+            prefix = indent + ("# " if row.lstrip().startswith("# ") else "")
+            lines[r - 1 : r] = [row[:cut], prefix + row[cut + 1 :]]
+    return "\n".join(lines)
+
+
+def resolve() -> int:
+    """After merging a branch made before the layout step: each conflicted file whose layout side
+    is exactly this script's rewrite of the merge base (no hand edit there) is resolved as the
+    rewrite of the other side, whole, and staged; the rest is listed for a person."""
+    root = _root()
+    out = subprocess.run(
+        ["git", "-C", str(root), "diff", "--name-only", "--diff-filter=U"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    left = 0
+    for rel in out:
+        stages = {}
+        for n in (1, 2, 3):
+            r = subprocess.run(
+                ["git", "-C", str(root), "show", f":{n}:{rel}"], capture_output=True, text=True
+            )
+            stages[n] = r.stdout if r.returncode == 0 else None
+        base, ours, theirs = stages[1], stages[2], stages[3]
+        if None in (base, ours, theirs):
+            print(f"by hand: {rel} (added or deleted on one side)")
+            left += 1
+            continue
+
+        def full(text: str, rel: str = rel) -> str:
+            new = rewrite(text, str(root / rel))
+            return _ruff_text(new, rel) if rel.endswith(".py") else new
+
+        if full(base) != ours:
+            print(f"by hand: {rel} (the layout side has edits of its own here)")
+            left += 1
+            continue
+        (root / rel).write_text(full(theirs), encoding="utf-8")
+        subprocess.run(["git", "-C", str(root), "add", rel], check=True)
+        print(f"resolved {rel}")
+    return 1 if left else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("paths", nargs="*", help="files or folders to rewrite")
@@ -564,7 +646,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="then re-sort imports and format the rewritten .py files with ruff",
     )
+    ap.add_argument(
+        "--resolve",
+        action="store_true",
+        help="in a conflicted merge: resolve each file whose layout side is only "
+        "this script's rewrite (see resolve()); list the others",
+    )
     a = ap.parse_args(argv)
+    if a.resolve:
+        return resolve()
     if a.git_mv:
         git_mv()
     changed = 0
