@@ -7,6 +7,7 @@ the numpy containers (``schemas.Detections`` -> ``DetectionsMsg``, ...).
     python tools/relayout.py --check .        # list what would change (exit 1 if any)
     python tools/relayout.py --git-mv         # move the files themselves (as the layout commit did)
     python tools/relayout.py --ruff PATHS...  # then ruff's import order and format on what changed
+    python tools/relayout.py --resolve        # in a conflicted merge: the mechanical conflicts
 
 Arguments are files or folders (walked for ``.py .md .toml .json5 .yaml .yml .txt .cfg .ini .sh``
 and extension-less scripts such as ``.ci/run``). Idempotent: text already on the new layout is left
@@ -75,6 +76,26 @@ MODULES: dict[str, str] = {
     # viz/: the pictures of the pipeline and the figure helpers of the eval
     "wastedepth.viz": "wastedepth.viz.draw",
     "wastedepth.eval.figures": "wastedepth.viz.figures",
+    # eval/ grouped: report/ (the page; report.py is the package's __init__), plots/ (plots.py is
+    # its __init__), real/ (the real data sets: KITTI, the litter frames, RGB-D; not "datasets",
+    # which is wastedepth.datasets, the labelled image sets)
+    "wastedepth.eval.report_account": "wastedepth.eval.report.account",
+    "wastedepth.eval.report_console": "wastedepth.eval.report.console",
+    "wastedepth.eval.report_detector": "wastedepth.eval.report.detector",
+    "wastedepth.eval.report_format": "wastedepth.eval.report.markdown",
+    "wastedepth.eval.report_page": "wastedepth.eval.report.page",
+    "wastedepth.eval.report_real": "wastedepth.eval.report.real",
+    "wastedepth.eval.report_sim": "wastedepth.eval.report.sim",
+    "wastedepth.eval.plot_draw": "wastedepth.eval.plots.draw",
+    "wastedepth.eval.plot_heatmap": "wastedepth.eval.plots.heatmap",
+    "wastedepth.eval.kitti": "wastedepth.eval.real.kitti",
+    "wastedepth.eval.kitti_files": "wastedepth.eval.real.kitti_files",
+    "wastedepth.eval.kitti_truth": "wastedepth.eval.real.kitti_truth",
+    "wastedepth.eval.kitti_cv": "wastedepth.eval.real.kitti_cv",
+    "wastedepth.eval.lidar_rings": "wastedepth.eval.real.lidar_rings",
+    "wastedepth.eval.litter": "wastedepth.eval.real.litter",
+    "wastedepth.eval.chessboard": "wastedepth.eval.real.chessboard",
+    "wastedepth.eval.rgbd_real": "wastedepth.eval.real.rgbd",
 }
 
 # old file -> new file, for every module above and the files that moved without a new dotted name.
@@ -82,6 +103,12 @@ FILES: dict[str, str] = {
     **{o.replace(".", "/") + ".py": n.replace(".", "/") + ".py" for o, n in MODULES.items()},
     "wastedepth/commands/up.py": "wastedepth/commands/up/__init__.py",
     "docs/recording.md": "docs/recorded_folder.md",
+    "wastedepth/eval/report.py": "wastedepth/eval/report/__init__.py",
+    "wastedepth/eval/plots.py": "wastedepth/eval/plots/__init__.py",
+    # pyproject's per-file ignore of the page's prose
+    "wastedepth/eval/report_{page,sim,real,account}.py": (
+        "wastedepth/eval/report/{page,sim,real,account}.py"
+    ),
 }
 
 # new packages and their __init__.py (commands/up's is the command itself, moved there).
@@ -110,6 +137,15 @@ Images in and out, nothing written to files.
 """
 '''.lstrip("\n"),
     "wastedepth/commands/up": None,
+    "wastedepth/eval/report": None,
+    "wastedepth/eval/plots": None,
+    "wastedepth/eval/real": '''
+"""The real data sets of the evaluation: the KITTI object samples (:mod:`.kitti_files` on disk,
+:mod:`.kitti_truth` their labels, :mod:`.lidar_rings` rings for scans without them, :mod:`.kitti`
+the LiDAR-only depth, :mod:`.kitti_cv` leave-one-frame-out), the litter frame and the chessboard
+seen by a VLP-16 (:mod:`.litter`, :mod:`.chessboard`) and the RGB-D frames (:mod:`.rgbd`).
+"""
+'''.lstrip("\n"),
 }
 
 # (modules that export the class, old name, new name); the first module is where it is defined.
@@ -487,9 +523,13 @@ def _wrap_long_lines(report: str) -> None:
         if m:
             rows.setdefault(m.group(1), []).append(int(m.group(2)))
     for name, nums in rows.items():
-        lines = Path(name).read_text(encoding="utf-8").split("\n")
+        text = Path(name).read_text(encoding="utf-8")
+        prose = _prose_rows(text)
+        lines = text.split("\n")
         for r in sorted(nums, reverse=True):
             s = lines[r - 1]
+            if r not in prose:
+                continue  # code or a one-line string: left for a person
             cut = s.rfind(" ", 0, 100)
             if cut <= len(s) - len(s.lstrip()):
                 continue
@@ -497,6 +537,103 @@ def _wrap_long_lines(report: str) -> None:
             prefix = indent + ("# " if s.lstrip().startswith("# ") else "")
             lines[r - 1 : r] = [s[:cut], prefix + s[cut + 1 :]]
         Path(name).write_text("\n".join(lines), encoding="utf-8")
+
+
+def _prose_rows(text: str) -> set[int]:
+    """Rows that are a comment of their own or inside a triple-quoted string (not its first)."""
+    rows: set[int] = set()
+    try:
+        for t in tokenize.generate_tokens(io.StringIO(text).readline):
+            if t.type == tokenize.COMMENT and not t.line[: t.start[1]].strip():
+                rows.add(t.start[0])
+            elif t.type == tokenize.STRING and t.string.lstrip("rbuRBU").startswith(('"""', "'''")):
+                rows.update(range(t.start[0] + 1, t.end[0] + 1))
+                if t.start[0] != t.end[0]:
+                    rows.add(t.start[0])  # a docstring's first line, the quotes opening it
+    except (tokenize.TokenError, SyntaxError):
+        return set()
+    return rows
+
+
+def _ruff_text(text: str, rel: str) -> str:
+    """:func:`_ruff`'s import order, format and wrapping on a text, as if it were file ``rel``."""
+    ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+
+    def run(*args: str) -> str:
+        out = subprocess.run(
+            [ruff, *args, "--stdin-filename", rel, "-"], input=text, capture_output=True, text=True
+        )
+        return out.stdout if out.returncode in (0, 1) and out.stdout else text
+
+    text = run("check", "--select", "I", "--fix", "-q")
+    text = run("format", "-q")
+    report = subprocess.run(
+        [
+            ruff,
+            "check",
+            "-q",
+            "--select",
+            "E501",
+            "--output-format",
+            "concise",
+            "--stdin-filename",
+            rel,
+            "-",
+        ],
+        input=text,
+        capture_output=True,
+        text=True,
+    ).stdout
+    lines, prose = text.split("\n"), _prose_rows(text)
+    for r in sorted(
+        (int(m.group(1)) for m in re.finditer(r":(\d+):\d+: E501", report)), reverse=True
+    ):
+        row = lines[r - 1]
+        cut = row.rfind(" ", 0, 100)
+        if r in prose and cut > len(row) - len(row.lstrip()):
+            indent = " " * (len(row) - len(row.lstrip()))
+            prefix = indent + ("# " if row.lstrip().startswith("# ") else "")
+            lines[r - 1 : r] = [row[:cut], prefix + row[cut + 1 :]]
+    return "\n".join(lines)
+
+
+def resolve() -> int:
+    """After merging a branch made before the layout step: each conflicted file whose layout side
+    is exactly this script's rewrite of the merge base (no hand edit there) is resolved as the
+    rewrite of the other side, whole, and staged; the rest is listed for a person."""
+    root = _root()
+    out = subprocess.run(
+        ["git", "-C", str(root), "diff", "--name-only", "--diff-filter=U"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    left = 0
+    for rel in out:
+        stages = {}
+        for n in (1, 2, 3):
+            r = subprocess.run(
+                ["git", "-C", str(root), "show", f":{n}:{rel}"], capture_output=True, text=True
+            )
+            stages[n] = r.stdout if r.returncode == 0 else None
+        base, ours, theirs = stages[1], stages[2], stages[3]
+        if None in (base, ours, theirs):
+            print(f"by hand: {rel} (added or deleted on one side)")
+            left += 1
+            continue
+
+        def full(text: str, rel: str = rel) -> str:
+            new = rewrite(text, str(root / rel))
+            return _ruff_text(new, rel) if rel.endswith(".py") else new
+
+        if full(base) != ours:
+            print(f"by hand: {rel} (the layout side has edits of its own here)")
+            left += 1
+            continue
+        (root / rel).write_text(full(theirs), encoding="utf-8")
+        subprocess.run(["git", "-C", str(root), "add", rel], check=True)
+        print(f"resolved {rel}")
+    return 1 if left else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -509,7 +646,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="then re-sort imports and format the rewritten .py files with ruff",
     )
+    ap.add_argument(
+        "--resolve",
+        action="store_true",
+        help="in a conflicted merge: resolve each file whose layout side is only "
+        "this script's rewrite (see resolve()); list the others",
+    )
     a = ap.parse_args(argv)
+    if a.resolve:
+        return resolve()
     if a.git_mv:
         git_mv()
     changed = 0
