@@ -26,7 +26,7 @@ from wastedepth.estimate import (
 )
 from wastedepth.estimate.ground import LazyGround
 from wastedepth.fusion import Fuser, FusionConfig
-from wastedepth.projection import project_to_pixels, zbuffer
+from wastedepth.projection import finite_rows, project_to_pixels, zbuffer
 from wastedepth.sensors import VLP16, LidarModel
 from wastedepth.types import Detections, FusedDepth, LidarScan
 
@@ -94,7 +94,7 @@ class DepthPipeline:
         LiDAR model must match the sensor (``lidar_model_from_scan`` infers one).
         """
         xyz = scan.xyz
-        finite = np.isfinite(xyz).all(axis=1)
+        finite = finite_rows(xyz)
         n_bad = len(xyz) - int(np.count_nonzero(finite))
         self.stats.points_in += len(xyz)
         self.stats.nonfinite_points += n_bad

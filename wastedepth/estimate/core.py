@@ -79,6 +79,7 @@ class _Request:
     regions: np.ndarray  # (N, 4) int32 pixel regions, exclusive ends
     params: RobustParams
     heights: tuple[float | None, ...]  # each object's expected height (m) from its class
+    wide: np.ndarray  # (N, 4) the regions of the boxes shrunk by params.seg_shrink (segment3d)
 
 
 def _request(fused: FusedDepth, boxes, camera, methods, masks, shrink, params) -> _Request:
@@ -96,7 +97,9 @@ def _request(fused: FusedDepth, boxes, camera, methods, masks, shrink, params) -
     regions = shrink_boxes(xyxy, used, W, H)
     labels = boxes.labels if isinstance(boxes, Detections) and boxes.names else []
     heights = tuple(class_height(lb) for lb in labels) or (None,) * len(xyxy)
-    return _Request(names, camera, xyxy, m, used, regions, params or RobustParams(), heights)
+    params = params or RobustParams()
+    wide = shrink_boxes(xyxy, params.seg_shrink, W, H) if "segment3d" in names else regions
+    return _Request(names, camera, xyxy, m, used, regions, params, heights, wide)
 
 
 def _support_of(
@@ -145,6 +148,9 @@ def _support_of(
             box=req.xyxy[i],
             region=px.region,
             sel=px.sel,
+            weights=px.weights(req.xyxy[i], req.params.centre_sigma)
+            if method == "centre_cluster"
+            else None,
         )
     if not stats:
         stats.append(region_stats(px.vals, px.srcs))
@@ -153,9 +159,7 @@ def _support_of(
 
 def _wide_pixels(fused: FusedDepth, req: _Request, i: int, px: Pixels) -> Pixels:
     """Object ``i``'s pixels in its box shrunk by ``params.seg_shrink`` (``px`` if none)."""
-    H, W = fused.depth_m.shape
-    region = shrink_boxes(req.xyxy[i : i + 1], req.params.seg_shrink, W, H)[0]
-    wide = object_pixels(fused, req.xyxy[i], region, None, False)
+    wide = object_pixels(fused, req.xyxy[i], req.wide[i], None, False)
     return wide if isinstance(wide, Pixels) and len(wide.vals) else px
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.estimate.paper import Support, median_sorted, source_fractions, std
 from wastedepth.estimate.regions import Pixels
-from wastedepth.estimate.robust import RobustParams, centre_weights
+from wastedepth.estimate.robust import RobustParams
 
 # The 13 "forward" offsets of the 26-neighbourhood: each pair of neighbouring cells once.
 _OFFSETS = np.array(
@@ -102,7 +102,7 @@ def frustum_support(
     n = len(px.vals)
     xs, ys = px.coords()
     z = px.vals.astype(np.float64)
-    w = centre_weights(box, px.region, p.centre_sigma)[px.sel]
+    w = px.weights(box, p.centre_sigma)
     z_ref = float(np.median(z))
     cell = max(p.frustum_cell_abs_m, p.frustum_cell_rel * z_ref)
     step = max(1, math.ceil(n / p.frustum_max_points))

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wastedepth.errors import InputError
+from wastedepth.projection import finite_rows
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,7 @@ def fit_ground(
         p = p[::step]
         ring = None if ring is None else np.asarray(ring)[::step]
     p = p.astype(np.float64)
-    ok = np.isfinite(p).all(axis=1)
+    ok = finite_rows(p)
     r_h = np.hypot(p[:, 0], p[:, 1])
     ok &= (r_h > 0.3) & (r_h < prm.max_range_m)
     if ring is not None:

@@ -47,7 +47,9 @@ same rule then only acts where masks overlap.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
+from operator import is_
 
 import numpy as np
 
@@ -73,6 +75,7 @@ RING = 0.25  # of a box's width/height: the band around it that tells its surfac
 MAX_OTHERS = 8
 MAX_PAIRS = 48
 MAX_PAIR_PIXELS = 2**20
+SMALL_FRAME = 32  # boxes up to which overlapping() tests every pair at once
 
 
 def _overlaps(box: np.ndarray, region: tuple[int, int, int, int]) -> bool:
@@ -121,13 +124,16 @@ def refine(
         [px.region if ok else None for px, ok in zip(pixels, live, strict=True)],
     )
     area = _areas(boxes, depth_m)
+    owns = _OwnsMemo(pixels, boxes, params)
+    # An object's reading without its others depends only on which others and their readings:
+    # the same as in the round before, it is the same reading, and is not made again.
+    last: dict[int, tuple[tuple, Support | Status]] = {}
     for _ in range(ROUNDS):
         nxt = list(cur)
         budget = _Budget(area)
         for i in range(n):
             if not live[i]:
                 continue
-            px = pixels[i]
             others = _nearest(
                 [
                     j
@@ -145,15 +151,20 @@ def refine(
             others = [
                 j
                 for j in others
-                if _owns_its_cluster(pixels[j], cur[j], boxes[i], params)
-                and not _keeps_shared(depth_m, boxes, i, j, cur, params)
+                if owns(i, j, cur[j]) and not _keeps_shared(depth_m, boxes, i, j, cur, params)
             ]
             if not others:
                 continue
+            key = (tuple(others), tuple(cur[j] for j in others))
+            hit = last.get(i)
+            if hit is not None and hit[0][0] == key[0] and all(map(is_, hit[0][1], key[1])):
+                nxt[i] = hit[1]
+                continue
             nested = {j for j in others if _region_inside(pixels[j], boxes[i], params)}
             nxt[i] = _without_nearer(
-                i, px, first[i], others, boxes, cur, support, params, depth_m, nested
+                i, pixels[i], first[i], others, boxes, cur, support, params, depth_m, nested
             )
+            last[i] = (key, nxt[i])
         cur = nxt
     budget = _Budget(area)
     for i in range(n):
@@ -169,14 +180,45 @@ def refine(
         )
         if not budget.take(i, others):
             break
-        occluded[i] = _hidden_share(i, pixels[i], cur, pixels, boxes, params, others)
+        occluded[i] = _hidden_share(i, pixels[i], cur, pixels, boxes, params, others, owns)
     return cur, occluded
+
+
+class _OwnsMemo:
+    """:func:`_owns_its_cluster` of each (object ``i``, other ``j``) pair, kept while ``j``'s
+    reading stays the same object: the rounds and the ``occluded`` pass ask it again."""
+
+    def __init__(self, pixels: Sequence[Pixels | Status], boxes: np.ndarray, p: RobustParams):
+        self.pixels, self.boxes, self.p = pixels, boxes, p
+        self.memo: dict[tuple[int, int], tuple[Support, bool]] = {}
+
+    def __call__(self, i: int, j: int, sj: Support) -> bool:
+        hit = self.memo.get((i, j))
+        if hit is not None and hit[0] is sj:
+            return hit[1]
+        ok = _owns_its_cluster(self.pixels[j], sj, self.boxes[i], self.p)
+        self.memo[(i, j)] = (sj, ok)
+        return ok
 
 
 def overlapping(boxes: np.ndarray, regions: Sequence[tuple[int, int, int, int] | None]) -> list:
     """For each region (None: none), the indices (ascending) of the ``boxes`` (N, 4) xyxy that
     overlap it. The boxes are sorted by left edge once, and each region reads only those that
-    start left of its right edge: O(N log N) and the candidates, not N x N box tests."""
+    start left of its right edge: O(N log N) and the candidates, not N x N box tests; a frame
+    of up to :data:`SMALL_FRAME` boxes is tested N x N in one pass (the same sets, fewer calls)."""
+    if len(boxes) <= SMALL_FRAME:
+        live = [k for k, r in enumerate(regions) if r is not None]
+        r = np.array([regions[k] for k in live], np.float64).reshape(-1, 4)
+        hit = (
+            (boxes[None, :, 0] < r[:, 2:3])
+            & (boxes[None, :, 2] > r[:, 0:1])
+            & (boxes[None, :, 1] < r[:, 3:4])
+            & (boxes[None, :, 3] > r[:, 1:2])
+        ).tolist()
+        out: list[list[int]] = [[] for _ in regions]
+        for k, row in zip(live, hit, strict=True):
+            out[k] = [j for j, h in enumerate(row) if h]
+        return out
     order = np.argsort(boxes[:, 0], kind="stable")
     left = boxes[order, 0]
     out = []
@@ -254,15 +296,15 @@ def _hidden_share(
     boxes: np.ndarray,
     p: RobustParams,
     others: Sequence[int] | None = None,
+    owns: Callable[[int, int, Support], bool] | None = None,
 ) -> float:
     """The fraction of ``i``'s depth pixels that belong to a nearer overlapping object: inside
     its box, in its depth cluster, and in front of ``i``'s (final) depth. ``others``: the
-    objects to read (None: all of them)."""
-    xs, ys = px.coords()
+    objects to read (None: all of them); ``owns``: :func:`_owns_its_cluster` of (i, j, sj)
+    (an :class:`_OwnsMemo`; None: asked directly)."""
     vals = px.vals
     si: Support = cur[i]
-    front = vals < si.depth_m - _tol(p, si.depth_m)
-    hidden = np.zeros(len(vals), bool)
+    front = hidden = None  # made when a first nearer object counts
     for j in range(len(cur)) if others is None else others:
         sj = cur[j]
         if j == i or not isinstance(sj, Support) or sj.depth_m >= si.depth_m:
@@ -270,19 +312,16 @@ def _hidden_share(
         bx = boxes[j]
         if not _overlaps(bx, px.region):
             continue
-        if not _owns_its_cluster(pixels[j], sj, boxes[i], p):
+        if not (
+            owns(i, j, sj) if owns is not None else _owns_its_cluster(pixels[j], sj, boxes[i], p)
+        ):
             continue
         lo, hi = _core(sj, p)
-        hidden |= (
-            front
-            & (xs >= bx[0])
-            & (xs < bx[2])
-            & (ys >= bx[1])
-            & (ys < bx[3])
-            & (vals >= lo)
-            & (vals <= hi)
-        )
-    return float(np.count_nonzero(hidden)) / len(vals)
+        if front is None:
+            front = vals < si.depth_m - _tol(p, si.depth_m)
+            hidden = np.zeros(len(vals), bool)
+        hidden |= front & px.inside(bx) & (vals >= lo) & (vals <= hi)
+    return 0.0 if hidden is None else float(np.count_nonzero(hidden)) / len(vals)
 
 
 def _region_inside(pj: Pixels | Status, box_i: np.ndarray, p: RobustParams) -> bool:
@@ -290,9 +329,9 @@ def _region_inside(pj: Pixels | Status, box_i: np.ndarray, p: RobustParams) -> b
     (fewer than :data:`PRIVATE_SHARE` of its depth pixels, or ``min_support_points``)."""
     if not isinstance(pj, Pixels) or not len(pj.vals):
         return True
-    xs, ys = pj.coords()
-    private = ~((xs >= box_i[0]) & (xs < box_i[2]) & (ys >= box_i[1]) & (ys < box_i[3]))
-    return bool(np.count_nonzero(private) < max(p.min_support_points, PRIVATE_SHARE * len(xs)))
+    n = len(pj.vals)
+    n_priv = n - np.count_nonzero(pj.inside(box_i))
+    return bool(n_priv < max(p.min_support_points, PRIVATE_SHARE * n))
 
 
 def _owns_its_cluster(pj: Pixels, sj: Support, box_i: np.ndarray, p: RobustParams) -> bool:
@@ -302,8 +341,7 @@ def _owns_its_cluster(pj: Pixels, sj: Support, box_i: np.ndarray, p: RobustParam
     objects closer in depth than the gap tolerance, share the cluster: neither may take it."""
     if not isinstance(pj, Pixels) or not len(pj.vals):
         return False
-    xs, ys = pj.coords()
-    private = ~((xs >= box_i[0]) & (xs < box_i[2]) & (ys >= box_i[1]) & (ys < box_i[3]))
+    private = ~pj.inside(box_i)
     n_priv = np.count_nonzero(private)
     lo, hi = _core(sj, p)
     at_j = (pj.vals >= lo) & (pj.vals <= hi)
@@ -330,7 +368,6 @@ def _without_nearer(
     """Object ``i``'s estimate less the clusters of the overlapping ``others`` (each not read
     behind ``i``'s first reading), nearest first; each exclusion kept only when it moves ``i``
     off ``j``'s core (see the module docstring)."""
-    xs, ys = px.coords()
     vals = px.vals
     removed = np.zeros(len(vals), bool)
     est = own
@@ -338,7 +375,7 @@ def _without_nearer(
         sj: Support = cur[j]
         lo, hi = _core(sj, p)
         bx = boxes[j]
-        inside = (xs >= bx[0]) & (xs < bx[2]) & (ys >= bx[1]) & (ys < bx[3])
+        inside = px.inside(bx)
         at_j = ~removed & (vals >= lo) & (vals <= hi)
         hit = inside & at_j
         if not hit.any():
@@ -415,14 +452,30 @@ def _beside(
     box outside ``j``'s it holds more pixels than ``i``'s new depth ``s``. Where that part holds
     no depth at all nothing is concluded: sparse LiDAR leaves a pedestrian's head above a car
     without a point (KITTI at 16 beams), and the head is still there."""
-    d, (x0, y0) = _box_pixels(depth_m, box_i)
-    ys, xs = np.mgrid[y0 : y0 + d.shape[0], x0 : x0 + d.shape[1]]
-    out = ~((xs >= box_j[0]) & (xs < box_j[2]) & (ys >= box_j[1]) & (ys < box_j[3])) & (d > 0)
+    d, origin = _box_pixels(depth_m, box_i)
+    in_j = _rect_in_crop(box_j, origin, d.shape)
+    has = d > 0
     lo, hi = core_j
     lo_s, hi_s = _core(s, p)
-    n_j = np.count_nonzero(out & (d >= lo) & (d <= hi))
-    n_s = np.count_nonzero(out & (d >= lo_s) & (d <= hi_s))
+    n_j = _count_outside(has & (d >= lo) & (d <= hi), in_j)
+    n_s = _count_outside(has & (d >= lo_s) & (d <= hi_s), in_j)
     return bool(n_j > n_s)
+
+
+def _rect_in_crop(box: np.ndarray, origin: tuple[int, int], shape: tuple[int, ...]):
+    """The (rows, columns) slices of a crop at ``origin`` (x, y) of ``shape`` (h, w) whose
+    integer pixels lie in ``box`` (4,) xyxy, exclusive ends: ``x0 <= x < x1`` is
+    ``ceil(x0) <= x < ceil(x1)`` for integer x."""
+    h, w = shape[:2]
+    cx0, cy0, cx1, cy1 = (math.ceil(float(v)) for v in box[:4])
+    c0, c1 = min(max(cx0 - origin[0], 0), w), min(max(cx1 - origin[0], 0), w)
+    r0, r1 = min(max(cy0 - origin[1], 0), h), min(max(cy1 - origin[1], 0), h)
+    return slice(r0, max(r1, r0)), slice(c0, max(c1, c0))
+
+
+def _count_outside(mask: np.ndarray, rect: tuple[slice, slice]) -> int:
+    """Pixels of the (h, w) bool ``mask`` that are True outside the slices ``rect``."""
+    return int(np.count_nonzero(mask)) - int(np.count_nonzero(mask[rect]))
 
 
 def _confined(depth_m: np.ndarray, box_i: np.ndarray, s: Support, p: RobustParams) -> bool:
@@ -435,15 +488,14 @@ def _confined(depth_m: np.ndarray, box_i: np.ndarray, s: Support, p: RobustParam
     bw, bh = box_i[2] - box_i[0], box_i[3] - box_i[1]
     mx, my = max(2.0, RING * bw), max(2.0, RING * bh)
     outer = np.array([box_i[0] - mx, box_i[1] - my, box_i[2] + mx, box_i[3] + my])
-    d, (x0, y0) = _box_pixels(depth_m, outer)
-    ys, xs = np.mgrid[y0 : y0 + d.shape[0], x0 : x0 + d.shape[1]]
-    in_i = (xs >= box_i[0]) & (xs < box_i[2]) & (ys >= box_i[1]) & (ys < box_i[3])
-    ring = ~in_i & (d > 0)
-    n_ring = np.count_nonzero(ring)
+    d, origin = _box_pixels(depth_m, outer)
+    in_i = _rect_in_crop(box_i, origin, d.shape)
+    has = d > 0
+    n_ring = _count_outside(has, in_i)
     if n_ring < p.min_support_points:
         return False
     lo, hi = _core(s, p)
-    return bool(np.count_nonzero(ring & (d >= lo) & (d <= hi)) < OWN_SHARE * n_ring)
+    return bool(_count_outside(has & (d >= lo) & (d <= hi), in_i) < OWN_SHARE * n_ring)
 
 
 def confidence(sup: Support | Status, occluded: float, n_pixels: int, p: RobustParams) -> float:

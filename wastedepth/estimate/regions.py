@@ -14,6 +14,7 @@ frame: x right, y down, z forward, metres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -22,6 +23,7 @@ import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
 from wastedepth.errors import InputError
+from wastedepth.estimate.robust import centre_weights
 from wastedepth.estimate.status import Status
 from wastedepth.types import Detections, FusedDepth
 
@@ -146,15 +148,66 @@ class Pixels:
         xs.flags.writeable = ys.flags.writeable = False
         return xs, ys
 
+    @cached_property
+    def _memo(self) -> dict:
+        """What :meth:`inside` and :meth:`weights` computed, by their arguments: a frame's
+        occlusion step asks the same of one region once per pair and round."""
+        return {}
+
+    def inside(self, box: np.ndarray) -> np.ndarray:
+        """(n,) bool, read-only: which of ``vals`` lie in ``box`` (4,) xyxy, exclusive ends
+        (``x0 <= x < x1``, ``y0 <= y < y1`` for the pixel's integer column and row).
+
+        >>> px = Pixels(np.ones(4, np.float32), np.zeros(4, np.uint8), None,
+        ...             np.ones((2, 2), bool), (10, 20, 12, 22), np.zeros(2))
+        >>> px.inside(np.array([10.5, 19.0, 13.0, 21.0])).tolist()
+        [False, True, False, False]
+        """
+        # For integer pixels, x >= b <=> x >= ceil(b) and x < b <=> x < ceil(b).
+        c = tuple(math.ceil(float(v)) for v in box[:4])
+        key = ("inside", *c)
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        xs, ys = self.coords()
+        out = np.zeros(len(xs), bool)
+        # The pixels are in row-major order: the rows of the box are one run of them.
+        r0, r1 = np.searchsorted(ys, (c[1], c[3]), side="left")
+        if r1 > r0:
+            x = xs[r0:r1]
+            out[r0:r1] = (x >= c[0]) & (x < c[2])
+        out.flags.writeable = False
+        self._memo[key] = out
+        return out
+
+    def weights(self, box: np.ndarray, sigma: float) -> np.ndarray:
+        """(n,) read-only centre weights of ``vals`` for ``box`` (4,) xyxy
+        (:func:`~wastedepth.estimate.robust.centre_weights` of the region at ``sel``)."""
+        key = ("weights", *(float(v) for v in box[:4]), float(sigma))
+        hit = self._memo.get(key)
+        if hit is None:
+            hit = centre_weights(box, self.region, sigma)[self.sel]
+            hit.flags.writeable = False
+            self._memo[key] = hit
+        return hit
+
     def without(self, drop: np.ndarray) -> Pixels:
-        """The same region less the pixels ``drop`` (n,) bool marks."""
+        """The same region less the pixels ``drop`` (n,) bool marks (the centre weights
+        already computed go with them)."""
         keep = ~drop
         sel = self.sel.copy()
-        ys, xs = np.nonzero(sel)
-        sel[ys[drop], xs[drop]] = False
+        flat = sel.reshape(-1)
+        flat[np.flatnonzero(flat)[drop]] = False
         vals = self.vals[keep]
         vs = np.sort(vals) if self.vs is not None else None
-        return Pixels(vals, self.srcs[keep], vs, sel, self.region, self.centroid)
+        out = Pixels(vals, self.srcs[keep], vs, sel, self.region, self.centroid)
+        memo = out._memo
+        for key, w in self._memo.items():
+            if key[0] == "weights":
+                sub = w[keep]
+                sub.flags.writeable = False
+                memo[key] = sub
+        return out
 
 
 def box_centres(xyxy: np.ndarray) -> np.ndarray:

@@ -201,6 +201,7 @@ def robust_support(
     box: np.ndarray,
     region: tuple[int, int, int, int],
     sel: np.ndarray,
+    weights: np.ndarray | None = None,
 ) -> Support:
     """One robust ``method``'s depth of a region.
 
@@ -209,9 +210,11 @@ def robust_support(
             ``srcs`` their source codes, in pixel order.
         box: (4,) the object's xyxy box; region: the pixel region (x0, y0, x1, y1) read;
             sel: (h, w) bool, which of the region's pixels ``vals`` holds (for the weights).
+        weights: (n,) the centre weights of ``vals`` when the caller has them
+            (``Pixels.weights``), else computed from ``box``, ``region`` and ``sel``.
     """
     if method == "centre_cluster":
-        wts = centre_weights(box, region, p.centre_sigma)[sel]
+        wts = centre_weights(box, region, p.centre_sigma)[sel] if weights is None else weights
         a, b = _centre_cluster(vs, vals, wts, p)
     else:
         a, b = _RANGE_FUNCS[method](vs, p)

@@ -41,7 +41,7 @@ from wastedepth.estimate.frustum import _labels_by_cell, back_project_pixels, ce
 from wastedepth.estimate.ground import GroundModel
 from wastedepth.estimate.paper import Support, median_sorted, source_fractions, std
 from wastedepth.estimate.regions import Pixels
-from wastedepth.estimate.robust import RobustParams, centre_weights
+from wastedepth.estimate.robust import RobustParams
 
 # Typical heights (m) of what the detectors here name: KITTI's classes, COCO's people and
 # vehicles, the waste classes of the bundled detector and its class map. Lower-case keys.
@@ -117,7 +117,7 @@ def segment_support(
     if masked:
         w = np.ones(len(idx))
     else:
-        w = centre_weights(box, px.region, p.centre_sigma)[px.sel][idx]
+        w = px.weights(box, p.centre_sigma)[idx]
     score = np.bincount(labels, weights=w)
     if height_m is not None and math.isfinite(p.seg_size_sigma):
         cnt = np.bincount(labels).astype(np.float64)
