@@ -201,3 +201,30 @@ def test_out_of_sample_choice_never_uses_the_scored_frame():
     table = [[good, bad], [bad, good], [bad, good]]
     assert choose_out_of_frame(table, ["a", "b", "c"]) == {"a": 1, "b": 0, "c": 0}
     assert choose_out_of_frame([[bad, good]], ["solo"]) == {"solo": 0}
+
+
+def test_kept_points_are_the_support_and_leave_the_ground():
+    # The bin before the road of test_ground_in_front_leaves_the_object: the points
+    # kept_points marks are exactly the support of the estimate (count and median), all on
+    # the bin (at its depth, above the ground), and the road before it is dropped.
+    from wastedepth.estimate import kept_points
+    from wastedepth.estimate.frustum import back_project_pixels
+
+    obj = _box3d(6.0, 0.0, 0.6, 0.4, 0.6)
+    calib = _calib()
+    box = _image_box(*obj, calib)
+    box[3] += 1.2 * (box[3] - box[1])
+    pipe = DepthPipeline(calib, None, FusionConfig(densify_factor=1))
+    fused = pipe.fuse(None, 0.001, _scan([obj], step_deg=0.2))
+    boxes = np.asarray(box, np.float32)[None]
+    est = estimate_depths(fused, boxes, CAM, method="segment3d")
+    [(px, kept)] = kept_points(fused, boxes, CAM, method="segment3d")
+    assert kept.sum() == est.n_points[0] and 0 < kept.sum() < len(kept)
+    assert float(np.median(px.vals[kept])) == pytest.approx(est.depth_m[0], abs=1e-6)
+    xs, ys = px.coords()
+    pts = back_project_pixels(xs.astype(float), ys.astype(float), px.vals.astype(float), CAM)
+    h = ground_model(fused.ground).height_cam(pts)
+    assert (np.abs(px.vals[kept] - 6.0) < 0.15).all()
+    assert (h[kept] > 0.05).all()
+    assert (h[~kept] < 0.05).sum() > 10  # the road in front: read, and dropped
+    assert kept_points(fused, np.array([[0.0, 0.0, 4.0, 4.0]]), CAM) == [None]  # no depth there

@@ -17,7 +17,9 @@ the method names and the defaults. The pieces, one job each:
 - :mod:`~wastedepth.estimate.occlusion`: how the project's methods read a frame's objects
   together (``occluded``, ``confidence``);
 - :mod:`~wastedepth.estimate.result`: :class:`ObjectDepths` and the :class:`Status` codes;
-- :mod:`~wastedepth.estimate.core`: :func:`estimate_methods`, the steps that run them.
+- :mod:`~wastedepth.estimate.core`: :func:`estimate_methods`, the steps that run them;
+- :mod:`~wastedepth.estimate.kept`: :func:`kept_points`, which depth pixels an object's first
+  reading kept (for pictures and audits).
 
 Every method reports its *support* (``n_points``, ``spread_m``, the population standard
 deviation of the support's depths, and ``frac_camera``/``frac_lidar``): the pixels it rests on.
@@ -26,6 +28,7 @@ deviation of the support's depths, and ``frac_camera``/``frac_lidar``): the pixe
 from __future__ import annotations
 
 from wastedepth.estimate.core import METHODS, canonical_method, estimate_depths, estimate_methods
+from wastedepth.estimate.kept import kept_points
 from wastedepth.estimate.paper import PAPER_METHODS
 from wastedepth.estimate.regions import DEFAULT_SHRINK, shrink_boxes
 from wastedepth.estimate.result import REASONS, ObjectDepths, Status
@@ -44,5 +47,6 @@ __all__ = [
     "canonical_method",
     "estimate_depths",
     "estimate_methods",
+    "kept_points",
     "shrink_boxes",
 ]

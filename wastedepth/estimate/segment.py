@@ -96,6 +96,24 @@ def segment_support(
         height_m: the class's expected height, or None (no size rule).
         masked: the region is a mask (uniform weights).
     """
+    chosen = segment_kept(px, box, camera, p, ground=ground, height_m=height_m, masked=masked)
+    sup = np.sort(px.vals[chosen])
+    fc, fl = source_fractions(px.srcs[chosen])
+    return Support(median_sorted(sup), len(sup), std(sup), fc, fl, float(sup[0]), float(sup[-1]))
+
+
+def segment_kept(
+    px: Pixels,
+    box: np.ndarray,
+    camera: CameraIntrinsics,
+    p: RobustParams,
+    *,
+    ground: GroundModel | None = None,
+    height_m: float | None = None,
+    masked: bool = False,
+) -> np.ndarray:
+    """(k,) indices into ``px.vals`` of the points :func:`segment_support` keeps: the chosen
+    cluster, after the ground left (steps 1-3 of the module). Arguments as there."""
     xs, ys = px.coords()
     z = px.vals.astype(np.float64)
     pts = back_project_pixels(xs.astype(np.float64), ys.astype(np.float64), z, camera)
@@ -126,7 +144,4 @@ def segment_support(
         r = np.log(np.maximum(z_k, 1e-3) / z_size) / p.seg_size_sigma
         score = score * np.exp(-0.5 * r * r)
     k = int(np.argmax(score))
-    chosen = idx[labels == k]
-    sup = np.sort(px.vals[chosen])
-    fc, fl = source_fractions(px.srcs[chosen])
-    return Support(median_sorted(sup), len(sup), std(sup), fc, fl, float(sup[0]), float(sup[-1]))
+    return idx[labels == k]

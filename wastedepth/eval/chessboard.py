@@ -11,16 +11,19 @@ box takes in the wall behind; pose 40 is a square-on board at ~3 m.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from wastedepth.calib import Calibration
 from wastedepth.calib_io import load_calibration
 from wastedepth.estimate import estimate_methods
 from wastedepth.eval.runner import Modality, fuse
 from wastedepth.io import read_pcd
 from wastedepth.projection import transform_points
 from wastedepth.sensors import VLP16
+from wastedepth.types import FusedDepth
 
 FOLDER = "vlp16_fisheye_camera_acfr"
 CALIB_FILE = "calib_rational_fit_DERIVED.json"
@@ -31,10 +34,23 @@ BOARDS = (
 )
 
 
-def evaluate(folder: Path, methods: tuple[str, ...], shrink: float = 0.4) -> list[dict]:
-    """One record per (board, method): the estimate and both references, metres."""
+@dataclass(frozen=True)
+class Board:
+    """One chessboard frame fused as the eval reads it."""
+
+    name: str
+    box: tuple[float, float, float, float]
+    centre_z: float  # the measured board centre's camera-frame Z (poses.csv), m
+    board_z: float  # the median camera-frame Z of the board's own LiDAR points, m
+    calib: Calibration
+    fused: FusedDepth
+    image: Path  # the frame's camera image
+
+
+def read_boards(folder: Path) -> list[Board]:
+    """Both boards of ``folder``, each scan fused (LiDAR only, VLP-16, densify x2)."""
     calib = load_calibration(folder / CALIB_FILE, image_size=(1920, 1208))
-    recs = []
+    out = []
     for name, box, centre_z in BOARDS:
         scan = read_pcd(folder / f"{name}_full.pcd")
         target = read_pcd(folder / f"{name}_target.pcd").xyz.astype(np.float64)
@@ -42,7 +58,21 @@ def evaluate(folder: Path, methods: tuple[str, ...], shrink: float = 0.4) -> lis
         fused = fuse(
             Modality("lidar", camera=False, densify=2), calib, scan=scan, lidar_model=VLP16
         )
-        res = estimate_methods(fused, np.array([box]), calib.camera, methods=methods, shrink=shrink)
+        out.append(Board(name, box, centre_z, board_z, calib, fused, folder / f"{name}.png"))
+    return out
+
+
+def evaluate(
+    folder: Path, methods: tuple[str, ...], shrink: float = 0.4, boards: list[Board] | None = None
+) -> list[dict]:
+    """One record per (board, method): the estimate and both references, metres (``boards``:
+    :func:`read_boards` of ``folder`` when the caller has them)."""
+    recs = []
+    for b in read_boards(folder) if boards is None else boards:
+        name, box, centre_z, board_z, calib = b.name, b.box, b.centre_z, b.board_z, b.calib
+        res = estimate_methods(
+            b.fused, np.array([box]), calib.camera, methods=methods, shrink=shrink
+        )
         for m, est in res.items():
             z = float(est.depth_m[0]) if est.valid[0] else float("nan")
             recs.append(

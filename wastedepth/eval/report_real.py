@@ -11,7 +11,57 @@ from wastedepth.eval.results import Results
 
 def real_data_sections(res: Results, copied: dict, methods: list[str], best: str) -> list[str]:
     """KITTI and the litter frame; ``best`` is the recommended method the tables single out."""
-    return _kitti(res, copied, methods, best) + _litter(res, copied, best)
+    return _kitti(res, copied, methods, best) + _litter(res, copied, best) + _worst(res, copied)
+
+
+WORST_SETS = (
+    (
+        "kitti16",
+        "KITTI thinned to 16 beams (densify x2, 40 % box; reference: 64-beam points in the 3D box)",
+    ),
+    ("kitti64", "KITTI at 64 beams (densify x2, 40 % box; same reference)"),
+    (
+        "chessboard",
+        "ACFR chessboards, VLP-16 (densify x2, 40 % box; reference: the board's own LiDAR points)",
+    ),
+    (
+        "litter",
+        "the litter frame, VLP-16 (densify x8, whole box; reference: the fitted ground plane, not a truth)",
+    ),
+)
+
+
+def _worst(res: Results, copied: dict) -> list[str]:
+    """The worst objects of each real data set (``wastedepth.eval.worst``), table and picture."""
+    sets = [(k, t) for k, t in WORST_SETS if table_rows(res, f"worst_{k}")]
+    if not sets:
+        return []
+    L = ["## Real data: the worst objects of each data set\n"]
+    L.append(
+        "The objects with the largest |error| of the default (at most five per data set; an object without a "
+        "depth first), each pictured: the image around its box (white), the depth pixels of the region the "
+        "default's first reading read, **green where it kept them and red where it dropped them** (the ground "
+        "below the margin, the other 3D clusters: clutter, the wall or object behind), the other depth pixels of "
+        "the crop grey. A ground or wall depth shows as green dots on the ground or the wall instead of the "
+        "object (`wastedepth/eval/worst.py`; the kept points are `wastedepth.estimate.kept_points`).\n"
+    )
+    cols = [
+        ("frame", "frame"),
+        ("object", "#"),
+        ("class", "class"),
+        ("true_m", "reference"),
+        ("est_m", "estimate"),
+        ("err_m", "error"),
+        ("points_read", "points read"),
+        ("points_kept", "kept"),
+        ("occluded", "occluded"),
+    ]
+    for key, title in sets:
+        L.append(f"### {title}\n")
+        L.append(md_table(table_rows(res, f"worst_{key}"), cols, 2))
+        L.append("")
+        L.append(image(copied, f"worst_{key}", f"worst objects: {key}"))
+    return L
 
 
 def _kitti(res: Results, copied: dict, methods: list[str], best: str) -> list[str]:

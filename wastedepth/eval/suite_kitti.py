@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wastedepth.eval import figures, kitti, metrics, plots
+from wastedepth.eval import figures, kitti, metrics, plots, worst
 from wastedepth.eval.bootstrap import bootstrap_ci, bootstrap_ratio_ci
 from wastedepth.eval.lidar_rings import lidar_model_from_scan, thin_rings
 from wastedepth.eval.metrics import group_rows, group_stats
@@ -114,8 +114,29 @@ def kitti_part(cfg: EvalConfig, res: Results, methods, default) -> None:
             ),
         )
     _kitti_headlines(res, recs, by, default)
-    kitti_out_of_sample(cfg, res, frames)
+    cases = kitti_out_of_sample(cfg, res, frames)
     _kitti_pictures(cfg, res, frames, default)
+    images = {fr.name: fr.image_path for fr in frames}
+    for nb in (16, 64):
+        worst.worst_part(
+            res,
+            f"kitti{nb}",
+            [
+                worst.Frame(
+                    c.frame,
+                    read_image_rgb(images[c.frame]),
+                    c.fused,
+                    c.camera,
+                    c.dets,
+                    c.dets.labels,
+                    c.true_m,
+                    c.objects,
+                )
+                for c in cases
+                if c.beams == nb
+            ],
+            default,
+        )
 
 
 def _errors(recs: list[dict], method: str, beams: int, key: str = "est_m") -> dict:

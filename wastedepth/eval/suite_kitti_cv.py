@@ -22,8 +22,9 @@ RATIO_GOAL = 2.0  # issue 22: >= 2x better than the plain median
 BOUND_GOAL = 1.5  # issue 22: <= 1.5x the 3D-box limit (16 beams; at 64 it is 0 by definition)
 
 
-def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> None:
-    """Add the out-of-sample table (one row per object and beam count) and headlines."""
+def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> list[kitti_cv.Case]:
+    """Add the out-of-sample table (one row per object and beam count) and headlines; return
+    the cases read (each frame fused once per beam count)."""
     grid_spec = {k: v[:2] for k, v in kitti_cv.GRID.items()} if cfg.quick else kitti_cv.GRID
     grid = kitti_cv.grid_params(grid_spec)
     cases = kitti_cv.prepare(frames)
@@ -62,6 +63,7 @@ def kitti_out_of_sample(cfg: EvalConfig, res: Results, frames) -> None:
         ablation += _ablation(nb, cs)
     res.table("kitti_out_of_sample", rows)
     res.table("kitti_segment3d_ablation", ablation)
+    return cases
 
 
 def _ablation(nb: int, cs) -> list[dict]:

@@ -12,11 +12,11 @@ import numpy as np
 
 from wastedepth import viz
 from wastedepth.estimate import estimate_depths
-from wastedepth.eval import chessboard, litter
+from wastedepth.eval import chessboard, litter, worst
 from wastedepth.eval.lidar_rings import lidar_model_from_scan
 from wastedepth.eval.results import EvalConfig, Results
 from wastedepth.eval.runner import Modality, fuse
-from wastedepth.io import read_pcd
+from wastedepth.io import read_image_rgb, read_pcd
 
 
 def litter_part(cfg: EvalConfig, res: Results, methods, default) -> None:
@@ -44,6 +44,23 @@ def litter_part(cfg: EvalConfig, res: Results, methods, default) -> None:
     labels = [f"{b['label']} (ground {refs[i]:.2f} m):" for i, b in enumerate(litter.LITTER_BOXES)]
     img = viz.overlay(rgb, lid, boxes, labels, objs, vrange=(2.0, 20.0))
     res.figure("litter_overlay", img[:, :, ::-1])
+    worst.worst_part(
+        res,
+        "litter",
+        [
+            worst.Frame(
+                "frame0",
+                rgb,
+                fused_by[f],
+                calib.camera,
+                boxes,
+                [b["label"] for b in litter.LITTER_BOXES],
+                np.array([refs[i] for i in range(len(boxes))]),
+            )
+        ],
+        default,
+        shrink=0.0,
+    )
     n_ok = int(np.isfinite(objs.depth_m).sum())
     res.headline(
         f"litter frame: items with a depth (densify x{f}, {default}, whole box)",
@@ -59,8 +76,26 @@ def chessboard_part(cfg: EvalConfig, res: Results, methods, default) -> None:
     if not folder.is_dir():
         res.notes.append(f"chessboard frames skipped: {folder} not found")
         return
-    recs = chessboard.evaluate(folder, tuple(dict.fromkeys((*methods, default))))
+    boards = chessboard.read_boards(folder)
+    recs = chessboard.evaluate(folder, tuple(dict.fromkeys((*methods, default))), boards=boards)
     res.table("chessboard", recs)
+    worst.worst_part(
+        res,
+        "chessboard",
+        [
+            worst.Frame(
+                b.name,
+                read_image_rgb(b.image),
+                b.fused,
+                b.calib.camera,
+                np.array([b.box]),
+                ["board"],
+                np.array([b.board_z]),
+            )
+            for b in boards
+        ],
+        default,
+    )
     for r in recs:
         if r["method"] != default:
             continue
