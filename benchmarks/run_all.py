@@ -52,6 +52,7 @@ class Bench:
 BENCHMARKS = (
     Bench("bench_fusion", "bench_fusion.py"),
     Bench("bench_estimate", "bench_estimate.py"),
+    Bench("bench_lidars", "bench_lidars.py"),
     Bench("bench_detect", "bench_detect.py"),
     Bench("bench_record", "bench_record.py"),
     Bench("bench_ingest", "bench_ingest.py"),
