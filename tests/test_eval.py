@@ -270,6 +270,11 @@ def test_eval_quick_end_to_end(tmp_path, shared_data):
         "sim_fig2_sources.png",
         "kitti_out_of_sample.csv",
         "chessboard.csv",
+        "worst_kitti16.csv",
+        "worst_kitti16.png",
+        "worst_kitti64.png",
+        "worst_chessboard.png",
+        "worst_litter.png",
     ):
         assert (out / f).stat().st_size > 0, f
     # The simulated estimates are real numbers close to the truth (a smoke check, not the goal).
