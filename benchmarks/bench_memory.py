@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -193,8 +192,12 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=2, help="up runs of each kind (default 2)")
     ap.add_argument("--samples", type=int, default=5, help="samples per run (default 5)")
     ap.add_argument("--period", type=float, default=1.0, help="s between samples (default 1)")
-    ap.add_argument("--settle", type=float, default=10.0,
-                    help="s of objects before sampling, once the spares are ready (default 10)")
+    ap.add_argument(
+        "--settle",
+        type=float,
+        default=10.0,
+        help="s of objects before sampling, once the spares are ready (default 10)",
+    )
     ap.add_argument("--standby-after", type=float, default=2.0,
                     help="up's --standby-after (default 2)")  # fmt: skip
     ap.add_argument("--python", default=sys.executable, help="the interpreter that runs up")
@@ -220,7 +223,7 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix="bench-memory-"))
     for i in range(args.rounds):
         order = [(lab, kind) for lab in runs for kind in kinds]
-        order = order[i % len(order):] + order[: i % len(order)]  # each variant first in turn
+        order = order[i % len(order) :] + order[: i % len(order)]  # each variant first in turn
         for label, kind in order:
             python, path = runs[label]
             s, b = one_round(python, path, kinds[kind], args, work)
@@ -233,8 +236,10 @@ def main() -> int:
         python, path = runs[label]
         report(f"{label} {kind} ({python}, PYTHONPATH {path or 'unset'})", s)
     b = {k: float(np.median([x[k] for x in bare])) for k in ("Rss", "Pss", "Uss")}
-    print(f"\na bare process (numpy, zenoh-python, a session): RSS {b['Rss']:.1f} MB, "
-          f"PSS {b['Pss']:.1f}, USS {b['Uss']:.1f}\n")
+    print(
+        f"\na bare process (numpy, zenoh-python, a session): RSS {b['Rss']:.1f} MB, "
+        f"PSS {b['Pss']:.1f}, USS {b['Uss']:.1f}\n"
+    )
     totals = {key: {f: [x["total"][f] for x in s] for f in ("Rss", "Pss")}
               for key, s in samples.items()}  # fmt: skip
     n_procs = float(np.median([len(x) - 1 for x in samples["this", "no_spares"]]))
@@ -252,8 +257,10 @@ def main() -> int:
         if args.baseline:
             for kind in kinds:
                 this, base = totals["this", kind][f], totals["baseline", kind][f]
-                print(f"this / baseline, {f.upper()} {kind}: {ratio(this, base):.3f}x "
-                      f"({np.median(this):.0f} / {np.median(base):.0f} MB)")
+                print(
+                    f"this / baseline, {f.upper()} {kind}: {ratio(this, base):.3f}x "
+                    f"({np.median(this):.0f} / {np.median(base):.0f} MB)"
+                )
     print(f"\n{load()}\nlogs in {work}")
     return 0
 
