@@ -33,6 +33,7 @@ from wastedepth.schemas.messages import LatencySummary, ServiceStatus
 
 from wastedepth.errors import ConfigError, WastedepthError
 from wastedepth.lifeline import Heartbeat, bind_to_supervisor
+from wastedepth.memory import release_free_memory
 from wastedepth.transport import Rejects, Transport, add_config_arguments
 
 # The robot segment under which a service serving every robot (--robot '*') reports itself.
@@ -315,11 +316,13 @@ def open_transport(
     A client (e.g. a detector on a GPU host) may start before the robot's router: Zenoh then
     refuses to open ("Unable to connect"), and the service retries with a growing period (0.5 s
     up to ``max_period_s``), logging each failure, until it connects or is interrupted. Any other
-    error (a bad endpoint, an invalid config) is raised at once. A spare (``--standby``) waits to
-    take over first (:func:`await_takeover`).
+    error (a bad endpoint, an invalid config) is raised at once. The memory start-up freed is
+    given back first (:func:`wastedepth.memory.release_free_memory`), and a spare
+    (``--standby``) waits to take over (:func:`await_takeover`).
     """
     from wastedepth.transport import config_from_args
 
+    release_free_memory()  # what start-up made and dropped (wastedepth/memory.py)
     await_takeover(args, log)
     period, attempt = 0.5, 0
     while True:

@@ -35,6 +35,7 @@ from contextlib import suppress
 from pathlib import Path
 
 from wastedepth.errors import ConfigError, WastedepthError
+from wastedepth.memory import release_free_memory
 from wastedepth.services.common import SHARED_ROBOT
 from wastedepth.supervise import RESTART_POLICIES, ServiceSpec, Supervisor
 
@@ -481,6 +482,7 @@ def run(args: argparse.Namespace) -> int:
     if args.stall_after > 0:
         common += ["--stuck-after", f"{args.stall_after / 2:g}"]
     sources = preflight(args, specs, common)
+    release_free_memory()  # the model and scene the checks loaded (wastedepth/memory.py)
     temp = args.log_dir is None
     log_dir = Path(tempfile.mkdtemp(prefix="wastedepth-up-")) if temp else args.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
