@@ -85,6 +85,7 @@ from wastedepth.services.fusion_history import (
     FrameHistory,
     FusedCache,
     ScanHistory,
+    detached,
     retained_bytes,
 )
 from wastedepth.services.fusion_map import map_answer, remove_answer
@@ -464,13 +465,14 @@ class FusionService:
             except ValueError as e:
                 self.rt.rejects.count("image", f"{key}: frame {msg.frame_id!r}: {e}")
                 return
+        depth = detached(msg.depth)  # its own bytes, not the whole payload (fusion_history.py)
         entry = FrameEntry(
             msg.frame_id,
             msg.seq,
             msg.stamp_ns,
-            msg.depth,
+            depth,
             msg.depth_scale_m,
-            nbytes=retained_bytes(msg.depth),
+            nbytes=retained_bytes(depth),
         )
         if not self.frames.add(entry):
             self.rt.rejects.count(

@@ -42,6 +42,19 @@ def retained_bytes(image) -> int:
     return len(data)
 
 
+def detached(image):
+    """``image`` (a wire image, or None) holding its own bytes: a received image's data views its
+    whole payload (see ``schemas.views``), the RGB and everything else of the message included,
+    so a frame history of views would keep 2.5x the depth's bytes alive (45 640x480 frames:
+    69 MB against 28). The depth's bytes are copied once (0.6 MB, tenths of a millisecond)."""
+    if image is None:
+        return None
+    data = image.data
+    if isinstance(data, memoryview) and data.obj is not None and retained_bytes(image) > len(data):
+        return image.model_copy(update={"data": bytes(data)})
+    return image
+
+
 class FrameHistory:
     """The last ``size`` camera frames by frame id, holding at most ``max_bytes`` (oldest
     evicted first; the newest is kept whatever its size).

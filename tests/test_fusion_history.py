@@ -4,12 +4,17 @@ period as its stamps show it, the detectors seen (policy), fused depths per pipe
 from __future__ import annotations
 
 import numpy as np
+from wastedepth.schemas.array import Image
+from wastedepth.schemas.codec import decode, encode
+from wastedepth.schemas.messages import CameraFrame
 from wastedepth.services.fusion_history import (
     DetectorPolicy,
     FrameEntry,
     FrameHistory,
     FusedCache,
     ScanHistory,
+    detached,
+    retained_bytes,
 )
 
 from wastedepth.types import LidarScan
@@ -35,6 +40,24 @@ def test_frame_history_is_bounded_and_keeps_the_newest():
     assert h.get("f-4").seq == 4 and h.newest_stamp() == T0 + 4
     h.add(_frame(5, T0 - 10**9))  # newest is the frame added last, whatever its stamp
     assert h.newest().frame_id == "f-5"
+
+
+def test_a_received_depth_is_kept_as_its_own_bytes_not_the_whole_payload():
+    rng = np.random.default_rng(0)
+    depth = rng.integers(0, 5000, (480, 640), dtype=np.uint16)
+    frame = CameraFrame(
+        robot="r1", frame_id="f", seq=0, stamp_ns=T0, published_ns=T0, sensor_frame="cam",
+        rgb=Image.rgb(rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)),
+        depth=Image(encoding="z16", width=640, height=480, data=depth.tobytes()),
+        depth_scale_m=0.001,
+    )  # fmt: skip
+    received = decode(bytes(encode(frame)), CameraFrame)
+    assert retained_bytes(received.depth) > 2 * depth.nbytes  # a view of the RGB's payload too
+    kept = detached(received.depth)
+    assert retained_bytes(kept) == depth.nbytes and bytes(kept.data) == depth.tobytes()
+    assert (kept.encoding, kept.width, kept.height) == ("z16", 640, 480)
+    assert detached(kept) is kept and detached(frame.depth) is frame.depth  # own bytes already
+    assert detached(None) is None
 
 
 def test_scan_history_nearest_within_tolerance_and_newest():

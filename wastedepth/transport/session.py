@@ -43,7 +43,12 @@ LARGE_PAYLOAD = 1 << 20
 # Payloads from this size go through shared memory on a publisher that asks for it (smaller ones
 # cost more to allocate than to copy) and are counted by path on receipt.
 SHM_MIN_BYTES = 64 * 1024
-SHM_POOL_BYTES = 64 * 1024 * 1024  # per session: ~40 camera frames of 1.5 MB in flight
+# Per session. A subscriber copies a payload out at receipt (``Rejects.decode``), so a buffer
+# lives from its put to its last subscriber's callback: ~10 camera frames of 1.5 MB in flight.
+# Every page of the pool ends up touched (buffers are taken in turn), and counted in the RSS of
+# the publisher and of each subscriber that maps it: 64 MB cost one robot 128 MB (issue 25). A
+# put that finds the pool full goes over the network instead (``Publisher.shm_full``).
+SHM_POOL_BYTES = 16 * 1024 * 1024
 
 
 # --------------------------------------------------------------------------- queries
