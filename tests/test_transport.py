@@ -93,6 +93,22 @@ def test_config_flags_lay_over_a_json5_file(tmp_path, monkeypatch):
     assert json.loads(str(make_config()))["mode"] == "client"  # environment gives the file
 
 
+def test_zenohs_own_shared_memory_pool_is_small_unless_the_file_or_a_flag_says(tmp_path):
+    def pool(conf) -> int:
+        return json.loads(str(conf))["transport"]["shared_memory"]["transport_optimization"][
+            "pool_size"
+        ]
+
+    assert pool(make_config()) == 4 * 1024 * 1024  # zenoh's own default: 16 MB
+    f = tmp_path / "z.json5"
+    f.write_text(
+        "{ transport: { shared_memory: { transport_optimization: { pool_size: 1048576 } } } }"
+    )
+    assert pool(make_config(config_file=f)) == 1 << 20
+    key = "transport/shared_memory/transport_optimization/pool_size"
+    assert pool(make_config(cfg=[f"{key}:33554432"])) == 32 << 20
+
+
 def test_config_errors_name_the_problem(tmp_path):
     with pytest.raises(ConfigError, match="KEY:VALUE"):
         make_config(cfg=["novalue"])

@@ -10,6 +10,13 @@ a flag sets, zenoh would default to every interface (``tcp/[::]:7447`` for a rou
 ``tcp/127.0.0.1:7447``, a peer on ``tcp/127.0.0.1:0`` (its links to peers on the same host), a
 client nowhere, and multicast scouting is off unless asked (``--multicast-scouting``, or
 ``scouting/multicast/enabled: true`` in the file).
+
+Zenoh's own shared memory for the messages of more than 3 KB that a session sends to a process
+on its host (``transport/shared_memory/transport_optimization``: a JPEG to the detector, what a
+router forwards) is a pool of :data:`SHM_OPTIMIZATION_POOL_BYTES` unless the file or a flag sets
+``pool_size``: zenoh's 16 MB ends up touched whole, in the RSS of its session and of every
+process that maps it (48 MB of one robot's ``up``); the frames and scans, the big messages, have
+a pool of their own (``session.SHM_POOL_BYTES``).
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ CONFIG_ENV = "WASTEDEPTH_ZENOH_CONFIG"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 # Where a session listens when nothing says, by mode: loopback only, a client nowhere.
 DEFAULT_LISTEN = {"router": [DEFAULT_ROUTER], "peer": ["tcp/127.0.0.1:0"], "client": []}
+SHM_OPTIMIZATION_POOL = "transport/shared_memory/transport_optimization/pool_size"
+SHM_OPTIMIZATION_POOL_BYTES = 4 * 1024 * 1024  # 40 JPEG frames of 100 KB
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, mode_choices=("peer", "client")) -> None:
@@ -126,6 +135,8 @@ def make_config(
         except (zenoh.ZError, ValueError) as e:
             raise ConfigError(f"zenoh config {key}={value}: {e}") from None
     _listen_only_where_told(conf)
+    if conf.get_json(SHM_OPTIMIZATION_POOL) == zenoh.Config().get_json(SHM_OPTIMIZATION_POOL):
+        conf.insert_json5(SHM_OPTIMIZATION_POOL, str(SHM_OPTIMIZATION_POOL_BYTES))
     return conf
 
 
