@@ -33,9 +33,10 @@ import threading
 import time
 from contextlib import suppress
 from pathlib import Path
+from typing import NamedTuple
 
 from wastedepth.errors import ConfigError, WastedepthError
-from wastedepth.memory import release_free_memory
+from wastedepth.forked import call_forked
 from wastedepth.services.common import SHARED_ROBOT
 from wastedepth.supervise import RESTART_POLICIES, ServiceSpec, Supervisor
 
@@ -381,6 +382,19 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
     return sources
 
 
+class SourcesSeen(NamedTuple):
+    """What :func:`preflight` saw of the sources, for the table's first line."""
+
+    name: str
+    notes: tuple[str, ...]
+
+
+def preflight_seen(args: argparse.Namespace, specs: list[ServiceSpec], common: list[str]):
+    """:func:`preflight`, answering what it saw of the sources (picklable)."""
+    sources = preflight(args, specs, common)
+    return SourcesSeen(sources.name, tuple(sources.notes))
+
+
 def detector_id_of(args: argparse.Namespace) -> str:
     """The id the detector will publish under: its ``--detector-id``, else its model's stem (the
     detector service's own rule)."""
@@ -481,8 +495,8 @@ def run(args: argparse.Namespace) -> int:
         router_cfg = [*router_cfg, "connect/endpoints:" + json.dumps([args.ros_router])]
     if args.stall_after > 0:
         common += ["--stuck-after", f"{args.stall_after / 2:g}"]
-    sources = preflight(args, specs, common)
-    release_free_memory()  # the model and scene the checks loaded (wastedepth/memory.py)
+    # In a child process: the model and scene it loads leave with it (wastedepth/forked.py).
+    sources = call_forked(preflight_seen, args, specs, common)
     temp = args.log_dir is None
     log_dir = Path(tempfile.mkdtemp(prefix="wastedepth-up-")) if temp else args.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
