@@ -256,6 +256,8 @@ def run(args: argparse.Namespace) -> int:
         det.tune_session_batch(most)
     elif det.batch_size is None:
         det.session_batch = int(args.session_batch)
+    if args.standby:  # a spare keeps its session, not the warm-up's activations (27 MB)
+        det.release_memory()
     detector_id = args.detector_id or re.sub(r"[^A-Za-z0-9_.\-]", "_", det.model_id.split("@")[0])
     keys.check_name(detector_id, "detector id")
     instance = f"detector-{detector_id}" if args.instance == "detector-<id>" else args.instance

@@ -304,6 +304,14 @@ class Detector:
         if batch > 1:
             self.detect_batch([img] * batch)
 
+    def release_memory(self) -> None:
+        """Give back the memory onnxruntime's arena holds for the tensors of a run (one
+        inference on a grey input, whose end shrinks the arena): a spare waiting to take over
+        keeps the session and not its activations (``services/detector.py``)."""
+        h, w = self.input_size
+        grey = np.full((self.batch_size or 1, 3, h, w), 0.5, self._model.input_dtype)
+        self._model.run(grey, release_memory=True)
+
     def tune_session_batch(self, max_batch: int, rounds: int = 3) -> int:
         """Choose, by timing, how many images of a dynamic-batch model go into one session call.
 
