@@ -65,6 +65,7 @@ BENCHMARKS = (
     ),
     Bench("bench_fleet", "bench_fleet.py"),
     Bench("bench_restart", "bench_restart.py", ("--rounds", "3", "--cold")),
+    Bench("bench_memory", "bench_memory.py"),
     Bench("depth_tail", "depth_tail.py", ("--cache", "{work}/depth_tail")),
 )
 
