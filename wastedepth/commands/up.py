@@ -155,7 +155,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-standby",
         action="store_true",
         help="no spare processes: a restart starts the service anew (slower; saves the memory "
-        "of a prepared spare of each service, a few hundred MB in all)",
+        "of a prepared spare of each service: 290 MB of RSS for one robot, bench_memory.py)",
     )
     parser.add_argument(
         "--standby-after",
