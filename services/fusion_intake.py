@@ -11,7 +11,7 @@ import time
 from wastedepth.schemas import keys
 from wastedepth.schemas.convert import msg_to_scan
 from wastedepth.schemas.messages import CameraFrame, DetectionsMsg, LidarScanMsg
-from wastedepth.services.fusion_history import FrameEntry, retained_bytes
+from wastedepth.services.fusion_history import FrameEntry, detached, retained_bytes
 from wastedepth.services.fusion_state import detections_problem
 
 from wastedepth.errors import InputError
@@ -33,13 +33,14 @@ class Intake:
             except ValueError as e:
                 self.rt.rejects.count("image", f"{key}: frame {msg.frame_id!r}: {e}")
                 return
+        depth = detached(msg.depth)  # its own bytes, not the whole payload (fusion_history.py)
         entry = FrameEntry(
             msg.frame_id,
             msg.seq,
             msg.stamp_ns,
-            msg.depth,
+            depth,
             msg.depth_scale_m,
-            nbytes=retained_bytes(msg.depth),
+            nbytes=retained_bytes(depth),
         )
         if not self.frames.add(entry):
             self.rt.rejects.count(

@@ -33,8 +33,10 @@ import threading
 import time
 from contextlib import suppress
 from pathlib import Path
+from typing import NamedTuple
 
 from wastedepth.errors import ConfigError, WastedepthError
+from wastedepth.forked import call_forked
 from wastedepth.services.common import SHARED_ROBOT
 from wastedepth.supervise import RESTART_POLICIES, ServiceSpec, Supervisor
 
@@ -158,7 +160,7 @@ def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-standby",
         action="store_true",
         help="no spare processes: a restart starts the service anew (slower; saves the memory "
-        "of a prepared spare of each service, a few hundred MB in all)",
+        "of a prepared spare of each service: 290 MB of RSS for one robot, bench_memory.py)",
     )
     parser.add_argument(
         "--standby-after",
@@ -366,6 +368,19 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
     return sources
 
 
+class SourcesSeen(NamedTuple):
+    """What :func:`preflight` saw of the sources, for the table's first line."""
+
+    name: str
+    notes: tuple[str, ...]
+
+
+def preflight_seen(args: argparse.Namespace, specs: list[ServiceSpec], common: list[str]):
+    """:func:`preflight`, answering what it saw of the sources (picklable)."""
+    sources = preflight(args, specs, common)
+    return SourcesSeen(sources.name, tuple(sources.notes))
+
+
 def detector_id_of(args: argparse.Namespace) -> str:
     """The id the detector will publish under: its ``--detector-id``, else its model's stem (the
     detector service's own rule)."""
@@ -466,7 +481,8 @@ def run(args: argparse.Namespace) -> int:
         router_cfg = [*router_cfg, "connect/endpoints:" + json.dumps([args.ros_router])]
     if args.stall_after > 0:
         common += ["--stuck-after", f"{args.stall_after / 2:g}"]
-    sources = preflight(args, specs, common)
+    # In a child process: the model and scene it loads leave with it (wastedepth/forked.py).
+    sources = call_forked(preflight_seen, args, specs, common)
     temp = args.log_dir is None
     log_dir = Path(tempfile.mkdtemp(prefix="wastedepth-up-")) if temp else args.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
