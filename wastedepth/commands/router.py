@@ -13,6 +13,7 @@ import threading
 
 from wastedepth.transport import (
     DEFAULT_ROUTER,
+    raise_open_file_limit,
     Transport,
     add_config_arguments,
     config_from_args,
@@ -41,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    raise_open_file_limit()  # a pending link holds a descriptor (see transport/limits.py)
     with Transport.open(conf) as t:
         print(
             f"wastedepth router {t.zid} listening on {args.listen or 'the config endpoints'}",

@@ -6,6 +6,8 @@
 - :mod:`.delivery`: :class:`Received`, :class:`LatestSlot` (latest wins per key, never an
   unbounded queue) and :class:`Rejects` (rejected payloads counted by reason, for status).
 - :mod:`.router`: :func:`open_router`, a router in this process (no external zenohd).
+- :mod:`.limits`: the router's connection limits (``ROUTER_LIMITS``, laid over zenoh's defaults
+  by :func:`make_config`) and :func:`raise_open_file_limit`.
 
 Every public name is importable from ``wastedepth.transport``.
 """
@@ -19,6 +21,7 @@ from wastedepth.transport.config import (
     make_config,
 )
 from wastedepth.transport.delivery import LatestSlot, Received, Rejects
+from wastedepth.transport.limits import ROUTER_LIMITS, raise_open_file_limit
 from wastedepth.transport.router import open_router
 from wastedepth.transport.session import (
     MSGPACK,
@@ -37,6 +40,7 @@ __all__ = [
     "Publisher",
     "Received",
     "Rejects",
+    "ROUTER_LIMITS",
     "Reply",
     "Request",
     "Transport",
@@ -46,4 +50,5 @@ __all__ = [
     "make_config",
     "open_router",
     "parse_parameters",
+    "raise_open_file_limit",
 ]

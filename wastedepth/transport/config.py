@@ -22,6 +22,7 @@ from collections.abc import Iterable
 import zenoh
 
 from wastedepth.errors import ConfigError
+from wastedepth.transport.limits import ROUTER_LIMITS
 
 CONFIG_ENV = "WASTEDEPTH_ZENOH_CONFIG"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -126,6 +127,7 @@ def make_config(
         except (zenoh.ZError, ValueError) as e:
             raise ConfigError(f"zenoh config {key}={value}: {e}") from None
     _listen_only_where_told(conf)
+    _router_limits_where_untold(conf)
     return conf
 
 
@@ -143,6 +145,17 @@ def _listen_only_where_told(conf: zenoh.Config) -> None:
         "scouting/multicast/enabled"
     ):
         conf.insert_json5("scouting/multicast/enabled", "false")
+
+
+def _router_limits_where_untold(conf: zenoh.Config) -> None:
+    """A router's connection limits (:data:`~wastedepth.transport.limits.ROUTER_LIMITS`) where
+    its file and flags left zenoh's defaults (in place)."""
+    if json.loads(conf.get_json("mode")) != "router":
+        return
+    default = zenoh.Config()
+    for key, value in ROUTER_LIMITS.items():
+        if conf.get_json(key) == default.get_json(key):
+            conf.insert_json5(key, json.dumps(value))
 
 
 def config_text(conf: zenoh.Config) -> str:
