@@ -13,11 +13,11 @@ import threading
 
 from wastedepth.transport import (
     DEFAULT_ROUTER,
-    raise_open_file_limit,
     Transport,
     add_config_arguments,
     config_from_args,
     config_text,
+    raise_open_file_limit,
 )
 
 NAME = "router"
