@@ -454,7 +454,7 @@ def variant_configs(
     for name, acl in (("tls + mTLS + ACL", True), ("tls + mTLS, no ACL", False)):
         port = free_port()
         ep = f"tls/127.0.0.1:{port}"
-        router = tls_overrides(cert_dir, "robot", ROBOT, router=True, endpoint=ep, acl=ident)
+        router = tls_overrides(cert_dir, "router", "router", router=True, endpoint=ep, acl=ident)
         if not acl:
             del router["access_control"]
         node = tls_overrides(cert_dir, "robot", ROBOT, endpoint=ep)

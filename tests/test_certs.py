@@ -9,6 +9,7 @@ import sys
 
 import pytest
 from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from wastedepth import certs
@@ -24,14 +25,14 @@ def test_init_and_issue_write_what_zenoh_reads(tmp_path):
     ca_path = certs.init_ca(tmp_path / "c")
     d = ca_path.parent
     assert ca_path == d / "ca.pem" and _mode(d / "ca.key") == 0o600
-    f = certs.issue(d, "robot", "r1", ["localhost", "127.0.0.1", "10.1.2.3"])
+    f = certs.issue(d, "router", "r1", ["localhost", "127.0.0.1", "10.1.2.3"])
     assert (f.cert, f.key, f.ca) == (d / "r1.pem", d / "r1.key", d / "ca.pem")
     assert _mode(f.key) == 0o600 and _mode(f.cert) == 0o644
     assert f.key.read_bytes().startswith(b"-----BEGIN PRIVATE KEY-----")  # PKCS#8
     cert = certs.load_cert(f.cert)
     subject = {a.oid: a.value for a in cert.subject}
-    assert subject[NameOID.COMMON_NAME] == "robot:r1"
-    assert subject[NameOID.ORGANIZATIONAL_UNIT_NAME] == "robot"
+    assert subject[NameOID.COMMON_NAME] == "router:r1"
+    assert subject[NameOID.ORGANIZATIONAL_UNIT_NAME] == "router"
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert san.get_values_for_type(x509.DNSName) == ["localhost"]
     assert san.get_values_for_type(x509.IPAddress) == [
@@ -43,7 +44,38 @@ def test_init_and_issue_write_what_zenoh_reads(tmp_path):
     ca = certs.load_cert(ca_path)
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     certs.check_issued_by(cert, ca)
-    assert certs.identity_of(cert) == Identity("robot", "r1")
+    assert certs.identity_of(cert) == Identity("router", "r1") and certs.can_serve(cert)
+
+
+@pytest.mark.parametrize("role", ["robot", "detector", "client", "recorder"])
+def test_only_a_router_certificate_can_serve_tls(tmp_path, role):
+    """Any other names no host and allows client authentication only (issue 24: a rogue router
+    holding the client's certificate received a robot's frames)."""
+    f = certs.ensure(tmp_path, role, "n1")
+    cert = certs.load_cert(f.cert)
+    with pytest.raises(x509.ExtensionNotFound):
+        cert.extensions.get_extension_for_class(x509.SubjectAlternativeName)
+    eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert list(eku) == [ExtendedKeyUsageOID.CLIENT_AUTH] and not certs.can_serve(cert)
+    with pytest.raises(ConfigError, match="only a router's certificate names hosts"):
+        certs.issue(tmp_path, role, "n2", ["127.0.0.1"])
+
+
+def test_a_certificate_from_before_the_router_role_is_refused(tmp_path):
+    """A robot certificate that names hosts and allows server use, as every one did before."""
+    from cryptography.hazmat.primitives import hashes
+
+    f = certs.ensure(tmp_path, "robot", "r1")
+    old = certs.load_cert(f.cert)
+    ca_key = certs._load_key(tmp_path / "ca.key")
+    b = x509.CertificateBuilder().subject_name(old.subject).issuer_name(old.issuer)
+    b = b.public_key(old.public_key()).serial_number(x509.random_serial_number())
+    b = b.not_valid_before(old.not_valid_before_utc).not_valid_after(old.not_valid_after_utc)
+    b = b.add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost")]), critical=False)
+    f.cert.unlink()
+    f.cert.write_bytes(b.sign(ca_key, hashes.SHA256()).public_bytes(serialization.Encoding.PEM))
+    with pytest.raises(CertificateError, match="r1.pem: names hosts or allows server use"):
+        certs.ensure(tmp_path, "robot", "r1")
 
 
 def test_nothing_is_ever_overwritten(tmp_path):
@@ -67,10 +99,10 @@ def test_nothing_is_ever_overwritten(tmp_path):
     ("role", "name", "hosts", "match"),
     [
         ("admin", "x", ["localhost"], "role 'admin'"),
-        ("robot", "r/1", ["localhost"], "robot name 'r/1'"),
-        ("robot", "ca", ["localhost"], "name 'ca' is the CA's"),
-        ("robot", "r1", ["bad host"], "host 'bad host'"),
-        ("robot", "r1", [], "at least one --host"),
+        ("router", "r/1", ["localhost"], "router name 'r/1'"),
+        ("router", "ca", ["localhost"], "name 'ca' is the CA's"),
+        ("router", "r1", ["bad host"], "host 'bad host'"),
+        ("router", "r1", [], "at least one --host"),
     ],
 )
 def test_bad_requests_name_the_problem(tmp_path, role, name, hosts, match):
@@ -92,8 +124,9 @@ def test_ensure_creates_what_is_missing_and_reuses_only_what_fits(tmp_path):
     assert certs.ensure(tmp_path, "client", "client") == f and f.cert.read_bytes() == pem
     with pytest.raises(CertificateError, match="issued for client:client, not detector:client"):
         certs.ensure(tmp_path, "detector", "client")
+    certs.ensure(tmp_path, "router", "router")
     with pytest.raises(CertificateError, match=r"lacks host\(s\) 10.0.0.1"):
-        certs.ensure(tmp_path, "client", "client", ["10.0.0.1"])
+        certs.ensure(tmp_path, "router", "router", ["10.0.0.1"])
     # a certificate from another CA dropped into the folder is refused, not trusted
     other = tmp_path / "other"
     certs.ensure(other, "robot", "r9")
@@ -137,9 +170,13 @@ def test_cli_init_issue_and_config(tmp_path):
     d = tmp_path / "certs"
     r = _cli("init", d)
     assert r.returncode == 0 and "ca.pem" in r.stdout, r.stderr
+    r = _cli("issue", d, "--role", "router", "--name", "rt", "--host", "robot.local")
+    assert r.returncode == 0 and "router:rt" in r.stdout and "robot.local" in r.stdout, r.stderr
+    assert certs.hosts_of(certs.load_cert(d / "rt.pem")) == ["robot.local"]
     r = _cli("issue", d, "--role", "detector", "--name", "gpu", "--host", "gpu.local")
-    assert r.returncode == 0 and "detector:gpu" in r.stdout, r.stderr
-    assert certs.hosts_of(certs.load_cert(d / "gpu.pem")) == ["gpu.local"]
+    assert r.returncode == 2 and "only a router's certificate names hosts" in r.stderr
+    r = _cli("issue", d, "--role", "detector", "--name", "gpu")
+    assert r.returncode == 0 and "client authentication only" in r.stdout, r.stderr
     r = _cli("issue", d, "--role", "detector", "--name", "gpu")
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "gpu.pem: exists" in r.stderr
     r = _cli("issue", d, "--role", "pilot", "--name", "x")
@@ -147,6 +184,8 @@ def test_cli_init_issue_and_config(tmp_path):
     r = _cli("init", d)
     assert r.returncode == 2 and "ca.pem: exists" in r.stderr
     r = _cli("config", d, "--role", "robot", "--name", "r1", "--router")
+    assert r.returncode == 2 and "a router listens with a router certificate" in r.stderr
+    r = _cli("config", d, "--role", "router", "--name", "router", "--router")
     assert r.returncode == 0, r.stderr
     assert '"default_permission": "deny"' in r.stdout and "detector:gpu" in r.stdout
-    assert (d / "r1.pem").exists()  # created, being missing
+    assert (d / "router.pem").exists()  # created, being missing

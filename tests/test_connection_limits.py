@@ -54,7 +54,7 @@ class Router:
 
             ids = [Identity("robot", "r1"), Identity("client", "client")]
             over = tls_overrides(
-                self.certs, "robot", "r1", router=True, endpoint=self.endpoint, acl=ids
+                self.certs, "router", "router", router=True, endpoint=self.endpoint, acl=ids
             )
         args = [f"--cfg={k}:{json.dumps(v)}" for k, v in over.items()]
         args += [f"--cfg={c}" for c in cfg]

@@ -1,6 +1,6 @@
 """Mutual TLS and access control on real Zenoh sessions over loopback, with certificates made here.
 
-A router under the robot's certificate enforces the ACL of :mod:`wastedepth.acl`; robot, detector
+A router under its own certificate enforces the ACL of :mod:`wastedepth.acl`; robot, detector
 and client sessions connect with :func:`wastedepth.secure.tls_overrides`, laid over the config
 through ``--cfg`` entries exactly as a service's command line would. Negative checks wait on a
 *barrier*, never on a sleep: a message the sender is allowed, sent after the forged ones over the
@@ -63,7 +63,7 @@ class SecureNet:
         self.dir = cert_dir
         self.endpoint = f"tls/127.0.0.1:{free_port()}"
         over = tls_overrides(
-            cert_dir, "robot", "r1", router=True, endpoint=self.endpoint, acl=IDENTITIES
+            cert_dir, "router", "router", router=True, endpoint=self.endpoint, acl=IDENTITIES
         )
         self.router = Transport.open(make_config(cfg=_cfg(over)))
         self.sessions: list[Transport] = [self.router]
@@ -344,12 +344,13 @@ def test_a_certificate_outside_the_acl_is_denied_everything(net):
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 DEPLOYED = {  # file: (role, name, router, endpoint) of deploy/*-mtls.json5
-    "router-mtls.json5": ("robot", "r1", True, "tls/127.0.0.1:7447"),
+    "router-mtls.json5": ("router", "router", True, "tls/127.0.0.1:7447"),
     "robot-mtls.json5": ("robot", "r1", False, "tls/127.0.0.1:7447"),
     "gpu-mtls.json5": ("detector", "gpu", False, "tls/ROBOT_IP:7447"),
     "client-mtls.json5": ("client", "client", False, "tls/ROBOT_IP:7447"),
 }
 DEPLOY_ACL = [Identity("robot", "r1"), Identity("detector", "gpu"), Identity("client", "client")]
+DEPLOY_IDS = [Identity("router", "router"), *DEPLOY_ACL]
 
 
 def _drop_nulls(v):
@@ -377,7 +378,7 @@ def test_deploy_mtls_configs_are_what_tls_overrides_gives(tmp_path, name):
 def test_deploy_mtls_configs_run(tmp_path):
     """The deploy files' keys on real sessions: their certificate paths and endpoints replaced."""
     d = tmp_path / "certs"
-    for i in DEPLOY_ACL:
+    for i in DEPLOY_IDS:
         certs.ensure(d, i.role, i.name)
     ep = f"tls/127.0.0.1:{free_port()}"
 
@@ -421,7 +422,7 @@ def test_the_services_run_over_tls_under_the_acl(tmp_path):
     d = tmp_path / "certs"
     ids = [Identity("robot", "r1"), Identity("detector", "gpu"), Identity("client", "client")]
     ep = f"tls/127.0.0.1:{free_port()}"
-    router_over = tls_overrides(d, "robot", "r1", router=True, endpoint=ep, acl=ids)
+    router_over = tls_overrides(d, "router", "router", router=True, endpoint=ep, acl=ids)
     router = Transport.open(make_config(cfg=_cfg(router_over)))
     client_over = tls_overrides(d, "client", "client", endpoint=ep)
     client = Transport.open(make_config(cfg=_cfg(client_over)))

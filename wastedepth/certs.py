@@ -2,12 +2,19 @@
 
 A certificate folder holds ``ca.pem`` (the CA certificate every node trusts), ``ca.key`` (the CA's
 private key, needed only to issue) and, per identity, ``<name>.pem`` + ``<name>.key``. An
-identity is a role (``robot``, ``detector``, ``client``) and a name (the robot name, the detector
-id, a client's name: one key chunk, see :func:`wastedepth.schemas.keys.check_name`); both are
-recorded in the certificate's subject, ``CN=<role>:<name>, OU=<role>, O=wastedepth``, because
-Zenoh's access control keys on the common name alone (``cert_common_names``). The hosts a node
-is reached at go into the subject alternative names (what ``verify_name_on_connect`` checks), by
-default ``localhost`` and ``127.0.0.1``.
+identity is a role (``router``, ``robot``, ``detector``, ``client``, ``recorder``) and a name (the
+router's, the robot name, the detector id, a client's name: one key chunk, see
+:func:`wastedepth.schemas.keys.check_name`); both are recorded in the certificate's subject,
+``CN=<role>:<name>, OU=<role>, O=wastedepth``, because Zenoh's access control keys on the common
+name alone (``cert_common_names``).
+
+Only a **router**'s certificate can serve TLS: it alone names hosts (its subject alternative
+names, by default ``localhost`` and ``127.0.0.1``: what a node's ``verify_name_on_connect``
+checks against the endpoint it connects to) and carries the server-authentication usage. Every
+other certificate names no host and is for client authentication only, so a node that holds
+one (a client handed out to anyone, a detector on another host) cannot pose as the router: a
+service connecting to it refuses the handshake (issue 24; before, every certificate named
+``127.0.0.1`` and a rogue router with the client's received a robot's camera frames).
 
 Keys are ECDSA P-256 (fast handshakes, supported by rustls, which Zenoh uses), written in PKCS#8
 PEM with mode 0600. No file is ever overwritten: an existing one is an error, or, for
@@ -32,7 +39,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from wastedepth.errors import ConfigError
 from wastedepth.schemas.keys import check_name
-from wastedepth.tls_defaults import CA_DAYS, CERT_DAYS, DEFAULT_HOSTS, ROLES  # noqa: F401
+from wastedepth.tls_defaults import CA_DAYS, CERT_DAYS, DEFAULT_HOSTS, ROLES, ROUTER  # noqa: F401
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"
@@ -213,31 +220,50 @@ def cert_paths(folder: str | os.PathLike, name: str) -> tuple[Path, Path]:
     return d / f"{name}.pem", d / f"{name}.key"
 
 
+def _hosts_for(role: str, hosts: Iterable[str] | None) -> list[str]:
+    """The hosts a certificate of ``role`` names: a router's (default ``DEFAULT_HOSTS``, at least
+    one), none for any other role (CertificateError if some are given)."""
+    hosts = None if hosts is None else list(hosts)
+    if role != ROUTER:
+        if hosts:
+            raise CertificateError(
+                f"--host: only a router's certificate names hosts (a {role}'s serves no TLS, so "
+                "that no one holding it can pose as the router)"
+            )
+        return []
+    hosts = list(DEFAULT_HOSTS if hosts is None else hosts)
+    if not hosts:
+        raise CertificateError("at least one --host is needed")
+    return hosts
+
+
 def issue(
     folder: str | os.PathLike,
     role: str,
     name: str,
-    hosts: Iterable[str] = DEFAULT_HOSTS,
+    hosts: Iterable[str] | None = None,
     days: int = CERT_DAYS,
 ) -> CertFiles:
     """Issue ``<name>.pem`` and ``<name>.key`` (0600) for ``role`` with the folder's CA.
 
-    The certificate serves both ends of a link (server and client authentication), since a
-    robot's certificate is also its router's. Refuses when either file exists.
+    A router's certificate names ``hosts`` (default ``DEFAULT_HOSTS``) and serves both ends of
+    a link (server and client authentication: a router may link to another); any other role's
+    names no host and is for client authentication only. Refuses when either file exists.
     """
     ident = Identity(role, name)
     d = Path(folder)
-    hosts = list(hosts)
-    if not hosts:
-        raise CertificateError("at least one --host is needed")
+    hosts = _hosts_for(role, hosts)
     sans = [_san(h) for h in hosts]
+    usages = [ExtendedKeyUsageOID.CLIENT_AUTH]
+    if role == ROUTER:
+        usages.insert(0, ExtendedKeyUsageOID.SERVER_AUTH)
     ca_cert = load_cert(d / CA_CERT)
     ca_key = _load_key(d / CA_KEY)
     cert_path, key_path = cert_paths(d, name)
     _refuse_existing(cert_path, key_path)
     key = ec.generate_private_key(ec.SECP256R1())
     now = _now()
-    cert = (
+    builder = (
         x509.CertificateBuilder()
         .subject_name(
             x509.Name(
@@ -268,20 +294,16 @@ def issue(
             ),
             critical=True,
         )
-        .add_extension(
-            x509.ExtendedKeyUsage(
-                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
-            ),
-            critical=False,
-        )
-        .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+        .add_extension(x509.ExtendedKeyUsage(usages), critical=False)
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .add_extension(
             x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
             critical=False,
         )
-        .sign(ca_key, hashes.SHA256())
     )
+    if sans:
+        builder = builder.add_extension(x509.SubjectAlternativeName(sans), critical=False)
+    cert = builder.sign(ca_key, hashes.SHA256())
     _write_new(key_path, _key_pem(key), 0o600)
     _write_new(cert_path, cert.public_bytes(serialization.Encoding.PEM), 0o644)
     return CertFiles(d / CA_CERT, cert_path, key_path, ident)
@@ -310,6 +332,15 @@ def hosts_of(cert: x509.Certificate) -> list[str]:
     return [str(v) for v in san.get_values_for_type(x509.DNSName)] + [
         str(v) for v in san.get_values_for_type(x509.IPAddress)
     ]
+
+
+def can_serve(cert: x509.Certificate) -> bool:
+    """Whether ``cert`` could pass as a TLS server: it names a host or allows server use."""
+    try:
+        eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    except x509.ExtensionNotFound:
+        return True  # no usage restriction: webpki accepts it for any
+    return bool(hosts_of(cert)) or ExtendedKeyUsageOID.SERVER_AUTH in eku
 
 
 def check_issued_by(cert: x509.Certificate, ca: x509.Certificate, path=None) -> None:
@@ -341,18 +372,20 @@ def ensure(
     folder: str | os.PathLike,
     role: str,
     name: str,
-    hosts: Iterable[str] = DEFAULT_HOSTS,
+    hosts: Iterable[str] | None = None,
     required_hosts: Iterable[str] | None = None,
 ) -> CertFiles:
     """The files of ``role``/``name`` in ``folder``, creating what is missing (CA included).
 
-    A new certificate names ``hosts``. Existing files are reused only when they are what was
-    asked for: issued by the folder's CA, for this role and name, naming every host of
-    ``required_hosts`` (default: ``hosts``); otherwise CertificateError, and nothing is replaced.
+    A new router certificate names ``hosts`` (see :func:`issue`). Existing files are reused only
+    when they are what was asked for: issued by the folder's CA, for this role and name, naming
+    every host of ``required_hosts`` (default: ``hosts``), and, for any role but the router, not
+    able to serve TLS (one issued before the router had its own certificate could pose as it);
+    otherwise CertificateError, and nothing is replaced.
     """
     ident = Identity(role, name)
     d = Path(folder)
-    hosts = list(hosts)
+    hosts = _hosts_for(role, hosts)
     required = hosts if required_hosts is None else list(required_hosts)
     if not (d / CA_CERT).exists():
         init_ca(d)
@@ -366,6 +399,12 @@ def ensure(
     got = identity_of(cert, cert_path)
     if got != ident:
         raise CertificateError(f"issued for {got.common_name}, not {ident.common_name}", cert_path)
+    if role != ROUTER and can_serve(cert):
+        raise CertificateError(
+            "names hosts or allows server use, so its holder could pose as the router (issued "
+            "before routers had their own certificates); remove it and its key to issue anew",
+            cert_path,
+        )
     missing = [h for h in required if h not in hosts_of(cert)]
     if missing:
         raise CertificateError(f"lacks host(s) {', '.join(missing)}; issue a new one", cert_path)

@@ -1,7 +1,8 @@
 """The names and defaults of the TLS deployment, importable without ``cryptography`` (the
 ``secure`` extra), so that ``wastedepth --help`` and ``certs --help`` work on a plain install."""
 
-ROLES = ("robot", "detector", "client", "recorder")
+ROLES = ("router", "robot", "detector", "client", "recorder")
+ROUTER = "router"  # the one role whose certificate names hosts and may serve TLS
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")
 CA_DAYS = 3650
 CERT_DAYS = 825

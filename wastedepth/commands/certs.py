@@ -1,10 +1,11 @@
 """``wastedepth certs``: the CA and certificates of a mutually authenticated TLS deployment.
 
 ``certs init DIR`` creates the CA (``DIR/ca.pem``, ``DIR/ca.key``); ``certs issue DIR --role
-robot|detector|client --name NAME [--host H ...]`` issues ``DIR/NAME.pem`` and ``DIR/NAME.key``
-for that role and name; ``certs config DIR --role R --name N [--router] [--endpoint EP]`` prints
-the Zenoh JSON5 config of that node over TLS (for the router, with the access control of every
-certificate in DIR), to save and pass as ``--config``. No file is ever overwritten.
+router|robot|detector|client|recorder --name NAME [--host H ...]`` issues ``DIR/NAME.pem`` and
+``DIR/NAME.key`` for that role and name (hosts for a router only: the one role that serves
+TLS); ``certs config DIR --role R --name N [--router] [--endpoint EP]`` prints the Zenoh JSON5
+config of that node over TLS (for the router, with the access control of every certificate in
+DIR), to save and pass as ``--config``. No file is ever overwritten.
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "--host",
             action="append",
             metavar="H",
-            help="a host name or IP address the holder is reached at (repeatable; default "
+            help="a host name or IP address the router is reached at (repeatable; default "
             + " and ".join(DEFAULT_HOSTS)
-            + ")",
+            + "; a router's certificate only: no other serves TLS)",
         )
 
     p = sub.add_parser("issue", help="issue DIR/NAME.pem and DIR/NAME.key for a role and name")
@@ -77,19 +78,18 @@ def run(args: argparse.Namespace) -> int:
         from wastedepth.errors import ConfigError
 
         raise ConfigError(f"{e}; install it with: pip install 'wastedepth[secure]'") from None
-    from wastedepth.certs import DEFAULT_HOSTS
-
     if getattr(args, "days", 1) < 1:
         raise certs.CertificateError(f"--days {args.days}: expected at least 1")
-    hosts = list(getattr(args, "host", None) or DEFAULT_HOSTS)
+    hosts = getattr(args, "host", None)
     if args.action == "init":
         path = certs.init_ca(args.dir, days=args.days)
         print(f"created the CA: {path} and {path.with_suffix('.key')} (keep the key private)")
     elif args.action == "issue":
         files = certs.issue(args.dir, args.role, args.name, hosts, days=args.days)
+        named = certs.hosts_of(certs.load_cert(files.cert))
         print(
             f"issued {files.cert} and {files.key} for {files.identity.common_name} "
-            f"(hosts {', '.join(hosts)})"
+            + (f"(hosts {', '.join(named)})" if named else "(client authentication only)")
         )
     else:
         from wastedepth.secure import tls_overrides

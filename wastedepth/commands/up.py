@@ -137,8 +137,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         type=Path,
         help="mutual TLS on tls/127.0.0.1:7447 with access control by role; certificates in DIR "
-        "(created where missing, a client's as DIR/client.pem + .key, a recorder's as "
-        "DIR/recorder.pem + .key); plain TCP is refused",
+        "(created where missing: the router's as DIR/router.pem + .key, a client's as "
+        "DIR/client.pem + .key, a recorder's as DIR/recorder.pem + .key); plain TCP is refused",
     )
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--no-tty", action="store_true", help="plain log lines, no live table")
@@ -418,8 +418,9 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
            Identity("client", "client"), Identity("recorder", "recorder")]  # fmt: skip
     flags = lambda o: tuple(f"--cfg={k}:{json.dumps(v)}" for k, v in o.items())  # noqa: E731
     d = args.secure
+    # the router's own certificate, the only one naming the endpoint's host (see certs.py)
     router = [f"{k}:{json.dumps(v)}" for k, v in tls_overrides(
-        d, "robot", robots[0], router=True, endpoint=endpoint, acl=ids).items()]  # fmt: skip
+        d, "router", "router", router=True, endpoint=endpoint, acl=ids).items()]  # fmt: skip
     det_flags = flags(tls_overrides(d, "detector", det, endpoint=endpoint))
     robot_flags = {r: flags(tls_overrides(d, "robot", r, endpoint=endpoint)) for r in robots}
     tls_overrides(d, "client", "client", endpoint=endpoint)
