@@ -6,8 +6,9 @@
 - :mod:`.delivery`: :class:`Received`, :class:`LatestSlot` (latest wins per key, never an
   unbounded queue) and :class:`Rejects` (rejected payloads counted by reason, for status).
 - :mod:`.router`: :func:`open_router`, a router in this process (no external zenohd).
-- :mod:`.limits`: the router's connection limits (``ROUTER_LIMITS``, laid over zenoh's defaults
-  by :func:`make_config`) and :func:`raise_open_file_limit`.
+- :mod:`.limits`: the router's connection limits (``ROUTER_LIMITS``) and every session's
+  message-size limit (``SESSION_LIMITS``), laid over zenoh's defaults by :func:`make_config`,
+  and :func:`raise_open_file_limit`.
 
 Every public name is importable from ``wastedepth.transport``.
 """
@@ -21,7 +22,7 @@ from wastedepth.transport.config import (
     make_config,
 )
 from wastedepth.transport.delivery import LatestSlot, Received, Rejects
-from wastedepth.transport.limits import ROUTER_LIMITS, raise_open_file_limit
+from wastedepth.transport.limits import ROUTER_LIMITS, SESSION_LIMITS, raise_open_file_limit
 from wastedepth.transport.router import open_router
 from wastedepth.transport.session import (
     MSGPACK,
@@ -43,6 +44,7 @@ __all__ = [
     "ROUTER_LIMITS",
     "Reply",
     "Request",
+    "SESSION_LIMITS",
     "Transport",
     "add_config_arguments",
     "config_from_args",

@@ -22,7 +22,7 @@ from collections.abc import Iterable
 import zenoh
 
 from wastedepth.errors import ConfigError
-from wastedepth.transport.limits import ROUTER_LIMITS
+from wastedepth.transport.limits import ROUTER_LIMITS, SESSION_LIMITS
 
 CONFIG_ENV = "WASTEDEPTH_ZENOH_CONFIG"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -148,12 +148,14 @@ def _listen_only_where_told(conf: zenoh.Config) -> None:
 
 
 def _router_limits_where_untold(conf: zenoh.Config) -> None:
-    """A router's connection limits (:data:`~wastedepth.transport.limits.ROUTER_LIMITS`) where
-    its file and flags left zenoh's defaults (in place)."""
-    if json.loads(conf.get_json("mode")) != "router":
-        return
+    """The message-size limit of every session and a router's connection limits
+    (:mod:`wastedepth.transport.limits`) where its file and flags left zenoh's defaults (in
+    place)."""
+    limits = dict(SESSION_LIMITS)
+    if json.loads(conf.get_json("mode")) == "router":
+        limits.update(ROUTER_LIMITS)
     default = zenoh.Config()
-    for key, value in ROUTER_LIMITS.items():
+    for key, value in limits.items():
         if conf.get_json(key) == default.get_json(key):
             conf.insert_json5(key, json.dumps(value))
 

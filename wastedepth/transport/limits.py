@@ -17,6 +17,12 @@ not delay a new TLS session, measured); the transport's limits then bound only c
 holders that stall Zenoh's handshake. Zenoh has no per-source limit (connections per address):
 that is the host's firewall's (e.g. ``iptables -m connlimit``), see ``docs/security.md``.
 
+Every session, whatever its mode, gets :data:`SESSION_LIMITS`: Zenoh reassembles a fragmented
+message up to ``transport/link/rx/max_message_size`` (1 GiB by default) before anything of
+wastedepth sees it, so a peer that sends a 100 MB payload, refused later by the payload limit
+(``schemas/limits.py``, 16 MiB), left a router +197 MB that it never gave back (measured,
+``tests/test_memory_limits.py``); at 32 MiB the router drops it while reassembling, +14 MB.
+
 Each pending link holds a file descriptor, so :func:`raise_open_file_limit` lifts the process's
 soft ``RLIMIT_NOFILE`` (often 1024) towards its hard limit: with descriptors exhausted, Zenoh's
 accept loop fails for everyone, not only for the attacker.
@@ -34,6 +40,10 @@ ROUTER_LIMITS: dict[str, object] = {
     "transport/unicast/accept_timeout": ACCEPT_TIMEOUT_MS,
     "transport/unicast/accept_pending": ACCEPT_PENDING,
 }
+# ... and every session, router or not: twice the largest payload a service accepts by default,
+# (:attr:`wastedepth.schemas.limits.Limits.max_payload_bytes`, 16 MiB) and a MiB for headers
+MAX_MESSAGE_BYTES = 33 * 1024 * 1024  # 32 MiB payloads (see services --limit) + headers
+SESSION_LIMITS: dict[str, object] = {"transport/link/rx/max_message_size": MAX_MESSAGE_BYTES}
 # Descriptors a router wants: every pending link, plus its sessions and files.
 WANTED_OPEN_FILES = ACCEPT_PENDING + 2048
 
