@@ -129,3 +129,39 @@ def test_zenoh_default_keeps_the_memory_the_control(tmp_path):
           f"load {load:.1f}")  # fmt: skip
     assert max(after0) - base0 > BUDGET_MB
     assert max(after) - base <= BUDGET_MB, (base, after)
+
+
+def test_a_query_with_a_payload_or_a_parameter_bomb_is_refused_before_its_handler(tmp_path):
+    """600 KB query payloads (the issue's attack from client sessions) and 600 KB parameter
+    strings get one error reply; the handler sees only the well-formed query."""
+    from wastedepth.transport import open_router
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([ep])
+    conf = lambda: make_config(mode="client", connect=[ep], multicast_scouting=False)  # noqa: E731
+    server, client = Transport.open(conf()), Transport.open(conf())
+    seen: list[dict] = []
+    server.queryable("q/objects", lambda req: seen.append(req.params) or [("q/objects", b"ok", "")])
+    try:
+        wait_for(lambda: client.get("q/objects"), 30, "the queryable")
+
+        def errors(selector: str, **kw) -> list[str]:
+            replies = client.session.get(selector, timeout=scaled(10), **kw)
+            return [r.err.payload.to_string() for r in replies if r.err is not None]
+
+        n = len(seen)
+        big = b"\x00" * (600 << 10)
+        assert errors("q/objects", payload=big) == ["a query carries parameters, not a payload"]
+        assert errors("q/objects", attachment=b"a") == ["a query carries no attachment"]
+        assert errors("q/objects?m=" + "x" * (600 << 10)) == ["query parameters over 4096 bytes"]
+        assert len(seen) == n and errors("q/objects?method=median") == []
+        assert seen[-1] == {"method": "median"}
+        assert server.refused_queries == {
+            "a query carries parameters, not a payload": 1,
+            "a query carries no attachment": 1,
+            "query parameters over 4096 bytes": 1,
+        }
+    finally:
+        client.close()
+        server.close()
+        router.close()

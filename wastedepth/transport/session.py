@@ -44,6 +44,8 @@ LARGE_PAYLOAD = 1 << 20
 # cost more to allocate than to copy) and are counted by path on receipt.
 SHM_MIN_BYTES = 64 * 1024
 SHM_POOL_BYTES = 64 * 1024 * 1024  # per session: ~40 camera frames of 1.5 MB in flight
+# The longest parameter string a query may carry (``method=...;shrink=...``: tens of bytes).
+MAX_QUERY_PARAMETERS = 4096
 
 
 # --------------------------------------------------------------------------- queries
@@ -72,6 +74,20 @@ class Request:
         """Send an error reply carrying ``text`` and end the query."""
         with self.query:
             self.query.reply_err(text.encode())
+
+
+def query_refusal(query: zenoh.Query) -> str | None:
+    """Why ``query`` is refused before any handler parses or queues it, or None: a wastedepth
+    query carries parameters, never a payload or an attachment, and its parameters fit
+    :data:`MAX_QUERY_PARAMETERS` bytes (issue 24: 600 KB query payloads from many client
+    sessions grew the router and the query process by hundreds of MB)."""
+    if query.payload is not None and len(query.payload):
+        return "a query carries parameters, not a payload"
+    if query.attachment is not None and len(query.attachment):
+        return "a query carries no attachment"
+    if len(str(query.parameters)) > MAX_QUERY_PARAMETERS:
+        return f"query parameters over {MAX_QUERY_PARAMETERS} bytes"
+    return None
 
 
 def parse_parameters(text: str) -> dict[str, str]:
@@ -109,6 +125,8 @@ class Transport:
         self.dropped_payloads: Counter[str] = Counter()
         self._shm = None
         self.paths: Counter[str] = Counter()  # big payloads received: "shm" or "net"
+        # Queries refused before their handler saw them (see query_refusal), by reason.
+        self.refused_queries: Counter[str] = Counter()
 
     @classmethod
     def open(cls, conf: zenoh.Config | None = None) -> Transport:
@@ -274,6 +292,12 @@ class Transport:
         """
 
         def on_query(query: zenoh.Query) -> None:
+            refused = query_refusal(query)
+            if refused:
+                self.refused_queries[refused] += 1
+                with query:
+                    query.reply_err(refused.encode())
+                return
             req = Request(
                 str(query.key_expr),
                 parse_parameters(str(query.parameters)),
