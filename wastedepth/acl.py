@@ -18,6 +18,8 @@ router forwards to it. Per role:
 - **client**: queries ``query/objects`` and ``query/map`` and receives objects, statuses and
   liveliness (what ``wastedepth query`` and ``wastedepth status`` need) of any robot; publishes
   nothing.
+- **router**: no rules; its certificate is the one that serves TLS (:mod:`wastedepth.certs`) and
+  its own session is inside the router, on no link.
 - **recorder** (``wastedepth record``): receives every message of any robot (what it records:
   frames, RGB, scans, calibration, detections, objects, statuses, truth); publishes, queries and
   declares nothing else.
