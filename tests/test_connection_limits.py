@@ -86,7 +86,11 @@ class Router:
 
     def close(self) -> None:
         self.proc.terminate()
-        self.proc.wait(30)
+        try:
+            self.proc.wait(scaled(30))
+        except subprocess.TimeoutExpired:  # a router still closing 300 links on a loaded host
+            self.proc.kill()
+            self.proc.wait()
 
 
 class IdleAttack:

@@ -81,7 +81,11 @@ class Net:
         for t in self.sessions:
             t.close()
         self.router.terminate()
-        self.router.wait(30)
+        try:
+            self.router.wait(scaled(30))
+        except subprocess.TimeoutExpired:  # a router still closing 300 links on a loaded host
+            self.router.kill()
+            self.router.wait()
 
 
 def attack(tmp: Path, cfg: list[str], rounds: int) -> tuple[float, list[float], list[int]]:
