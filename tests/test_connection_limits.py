@@ -243,3 +243,39 @@ def test_deploy_router_configs_carry_the_limits(name):
     conf = zenoh.Config.from_file(str(Path(__file__).parents[1] / "deploy" / name))
     for key, value in ROUTER_LIMITS.items():
         assert json.loads(conf.get_json(key)) == value, f"{name}: {key}"
+
+
+@pytest.mark.slow
+def test_a_killed_fusion_comes_back_under_the_attack(tmp_path):
+    """The issue's combination: 300 idle connections held (re-opened) against the pipeline's
+    router, then kill -9 of fusion; a new fusion connects and objects flow again."""
+    import signal
+
+    from harness import Collector, Pipeline
+    from wastedepth.schemas.messages import ObjectDepths
+
+    scene = Path(__file__).parent / "data" / "e2e_scene.toml"
+    p = Pipeline(tmp_path)
+    attack = None
+    try:
+        objects = Collector(p.client, keys.objects("r1"), ObjectDepths)
+        fusion = p.start("fusion", "r1")
+        p.start("detector", "r1", "--threads", "1")
+        p.start("ingest", "r1", "--scenario", str(scene), "--camera-fps", "10")
+        objects.wait(lambda items: items, 120, "objects", p.logs)
+        attack = IdleAttack(p.port, 300)
+        fusion.proc.send_signal(signal.SIGKILL)
+        fusion.proc.wait()
+        t0 = time.monotonic()
+        p.start("fusion", "r1")
+        objects.wait(lambda items: any(t > t0 for t, m in items if m.objects), 60, "objects "
+                     "from the new fusion", p.logs)  # fmt: skip
+        back = time.monotonic() - t0
+        print(f"objects again {back:.1f} s after a new fusion started (a process start "
+              f"included), early closes {attack.early_closes()}, load {os.getloadavg()[0]:.1f}")
+        assert attack.early_closes() == 0
+    finally:
+        if attack is not None:
+            attack.close()
+        p.services = [s for s in p.services if s.alive()]
+        p.close()
