@@ -271,8 +271,10 @@ def test_a_killed_fusion_comes_back_under_the_attack(tmp_path):
         objects.wait(lambda items: any(t > t0 for t, m in items if m.objects), 60, "objects "
                      "from the new fusion", p.logs)  # fmt: skip
         back = time.monotonic() - t0
-        print(f"objects again {back:.1f} s after a new fusion started (a process start "
-              f"included), early closes {attack.early_closes()}, load {os.getloadavg()[0]:.1f}")
+        print(
+            f"objects again {back:.1f} s after a new fusion started (a process start "
+            f"included), early closes {attack.early_closes()}, load {os.getloadavg()[0]:.1f}"
+        )
         assert attack.early_closes() == 0
     finally:
         if attack is not None:
