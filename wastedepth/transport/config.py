@@ -29,6 +29,7 @@ from collections.abc import Iterable
 import zenoh
 
 from wastedepth.errors import ConfigError
+from wastedepth.transport.limits import ROUTER_LIMITS, SESSION_LIMITS
 
 CONFIG_ENV = "WASTEDEPTH_ZENOH_CONFIG"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -137,6 +138,7 @@ def make_config(
     _listen_only_where_told(conf)
     if conf.get_json(SHM_OPTIMIZATION_POOL) == zenoh.Config().get_json(SHM_OPTIMIZATION_POOL):
         conf.insert_json5(SHM_OPTIMIZATION_POOL, str(SHM_OPTIMIZATION_POOL_BYTES))
+    _router_limits_where_untold(conf)
     return conf
 
 
@@ -154,6 +156,19 @@ def _listen_only_where_told(conf: zenoh.Config) -> None:
         "scouting/multicast/enabled"
     ):
         conf.insert_json5("scouting/multicast/enabled", "false")
+
+
+def _router_limits_where_untold(conf: zenoh.Config) -> None:
+    """The message-size limit of every session and a router's connection limits
+    (:mod:`wastedepth.transport.limits`) where its file and flags left zenoh's defaults (in
+    place)."""
+    limits = dict(SESSION_LIMITS)
+    if json.loads(conf.get_json("mode")) == "router":
+        limits.update(ROUTER_LIMITS)
+    default = zenoh.Config()
+    for key, value in limits.items():
+        if conf.get_json(key) == default.get_json(key):
+            conf.insert_json5(key, json.dumps(value))
 
 
 def config_text(conf: zenoh.Config) -> str:
