@@ -221,6 +221,7 @@ def test_kitti_bag_gives_the_original_image_points_and_calibration(tmp_path, kit
         "read_errors": 0,
         "rgb_without_depth": 0,
         "unpaired_depth": 0,
+        "unsupported_encoding": 0,
     }
 
 
@@ -365,13 +366,13 @@ def test_close_from_another_thread_ends_events(tmp_path, kitti):
 def test_messages_that_fail_to_convert_are_counted_and_dropped(tmp_path, kitti):
     msgs = kitti_messages("sqlite3", kitti)
     bad_image = next(m for m in msgs[4:] if m[0] == "/kitti/camera/image_raw")[2]
-    bad_image.encoding = "yuv422"  # the second frame
+    bad_image.encoding = "yuv422"  # the second frame: a format, counted apart
     bad_cloud = next(m for m in msgs[4:] if m[0] == "/kitti/velodyne_points")[2]
     bad_cloud.data = bad_cloud.data[:100]
     src = BagSource(write_bag(tmp_path / "bad", "sqlite3", msgs))
     cams, scans = _events(src)
     assert len(cams) == len(scans) == 1
-    assert src.stats()["decode_errors"] == 2
+    assert src.stats()["decode_errors"] == 1 and src.stats()["unsupported_encoding"] == 1
 
 
 # --------------------------------------------------------------------------------------------

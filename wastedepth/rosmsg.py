@@ -67,6 +67,12 @@ class RosMessageError(InputError):
     a missing field. The message names the field and the problem."""
 
 
+class UnsupportedEncoding(RosMessageError):
+    """An image encoding (or compressed format) this package does not convert: a robot's
+    camera set to another pixel format; sources count it (``unsupported_encoding``) apart from
+    broken messages."""
+
+
 def stamp_ns(stamp: Any) -> int:
     """A ``builtin_interfaces/Time`` (``sec``, ``nanosec``; rosbags maps ROS 1 time to it too)
     as integer nanoseconds."""
@@ -98,7 +104,7 @@ def image_is_depth(msg: Any) -> bool:
             return True
         if enc in _COLOUR_ENCODINGS:
             return False
-        raise RosMessageError(
+        raise UnsupportedEncoding(
             f"Image encoding {msg.encoding!r} is not supported: expected one of "
             f"{', '.join(['rgb8', 'bgr8', 'mono8', 'rgba8', 'bgra8', '16UC1', 'mono16', '32FC1'])}"
         )
@@ -128,7 +134,7 @@ def image_to_rgb(msg: Any) -> np.ndarray:
     alpha dropped). The array owns its memory."""
     enc = msg.encoding.lower()
     if enc not in _COLOUR_ENCODINGS:
-        raise RosMessageError(
+        raise UnsupportedEncoding(
             f"Image encoding {msg.encoding!r} is not a colour encoding "
             f"(expected {', '.join(_COLOUR_ENCODINGS)})"
         )
@@ -146,7 +152,7 @@ def image_to_depth(msg: Any) -> np.ndarray:
     millimetre, NaN, <= 0 and beyond 65.535 m becoming 0."""
     enc = msg.encoding.lower()
     if enc not in _DEPTH_ENCODINGS:
-        raise RosMessageError(
+        raise UnsupportedEncoding(
             f"Image encoding {msg.encoding!r} is not a depth encoding (expected 16UC1, mono16, "
             "32FC1)"
         )
@@ -200,7 +206,7 @@ def compressed_to_depth(msg: Any) -> np.ndarray:
     quant = None
     if "compresseddepth" in fmt:
         if "rvl" in fmt:
-            raise RosMessageError(f"CompressedImage {msg.format!r}: RVL is not supported (PNG is)")
+            raise UnsupportedEncoding(f"CompressedImage {msg.format!r}: RVL is not supported (PNG is)")
         if data.size <= _COMPRESSED_DEPTH_HEADER.itemsize:
             raise RosMessageError(
                 f"CompressedImage {msg.format!r}: {data.size} bytes, expected a 12-byte header "
@@ -225,7 +231,7 @@ def compressed_to_depth(msg: Any) -> np.ndarray:
             depth_m = np.where(img > 0, np.float32(a) / (q - np.float32(b)), 0.0)
         return depth_m_to_z16(depth_m, DEPTH_SCALE_M)
     if encoding not in ("16uc1", "mono16") and quant is not None:
-        raise RosMessageError(
+        raise UnsupportedEncoding(
             f"CompressedImage {msg.format!r}: compressedDepth of {encoding!r} is not supported "
             "(expected 16UC1 or 32FC1)"
         )

@@ -248,6 +248,7 @@ class BagSource(Source):
             "read_errors": 0,
             "rgb_without_depth": 0,
             "unpaired_depth": 0,
+            "unsupported_encoding": 0,
         }
         if not self.path.exists():
             raise InputError(f"{self.path}: no such file or folder")
@@ -618,6 +619,10 @@ class _Pairer:
             depth = None if depth_msg is None else rosmsg.to_depth(depth_msg)
             if depth is not None and depth.shape != rgb.shape[:2]:
                 raise rosmsg.RosMessageError(f"depth {depth.shape} does not match rgb {rgb.shape}")
+        except rosmsg.UnsupportedEncoding:  # the camera's format, not a broken message
+            self.stats["unsupported_encoding"] += 1
+            slot[1] = None
+            return True
         except (WastedepthError, ValueError, ArithmeticError):
             self.stats["decode_errors"] += 1
             slot[1] = None  # decided, nothing to emit

@@ -130,12 +130,15 @@ def _listing(seen: dict[str, tuple[str, str]]) -> str:
                                   or "none")  # fmt: skip
 
 
-class Ros2Source(Source):
-    """Camera and LiDAR events from a ROS 2 robot over rmw_zenoh (live).
+class TopicsSource(Source):
+    """Camera and LiDAR events from a ROS 2 robot's topics, whatever carries them: what the
+    rmw_zenoh source (:class:`Ros2Source`) and the DDS bridge's
+    (:class:`wastedepth.sources.ros2_dds.DdsSource`) share. A subclass finds the publishers
+    (``_discover``: ``{topic: (ros type, hash or "")}``) and subscribes (``_subscribe``), then
+    hands each sample's CDR to :meth:`_take` (streams) or :meth:`_take_latched` (CameraInfo,
+    ``/tf_static``), from any thread; decoding, pairing and calibration are here.
 
     Args:
-        transport: an open :class:`wastedepth.transport.Transport` on the robot's Zenoh network
-            (the source closes it).
         domain: the ROS domain id (``ROS_DOMAIN_ID``).
         rgb_topic, depth_topic, info_topic, lidar_topic: topics; None = chosen as the module
             docstring says.
@@ -149,21 +152,18 @@ class Ros2Source(Source):
     """
 
     live = True
+    STATS = ("decode_errors", "unsupported_encoding", "queue_drops", "rgb_without_depth",
+             "unpaired_depth")  # fmt: skip
 
-    def __init__(self, transport, *, domain: int = 0, rgb_topic=None, depth_topic=None,
+    def __init__(self, *, domain: int = 0, rgb_topic=None, depth_topic=None,
                  info_topic=None, lidar_topic=None, camera_frame=None, lidar_frame=None,
                  lidar_model=None, lidar_calib=None, wait_s: float = 5.0):  # fmt: skip
-        from wastedepth.transport import rmw
-
-        self._t = transport
         self.domain = int(domain)
         self.store = rt.typestore()
         self._lidar_model, self._lidar_calib = lidar_model, lidar_calib
         self._closed = threading.Event()
         self._queue: queue.Queue = queue.Queue(QUEUE_SIZE)
-        self._stats = dict.fromkeys(
-            ("decode_errors", "type_hash_mismatch", "bad_attachment", "queue_drops",
-             "rgb_without_depth", "unpaired_depth"), 0)  # fmt: skip
+        self._stats = dict.fromkeys(self.STATS, 0)
         self._lock = threading.Lock()
         self._first: dict[str, object] = {}  # the first CameraInfo
         self._tf_msgs: list = []  # every /tf_static message (one per publishing node)
@@ -176,10 +176,9 @@ class Ros2Source(Source):
             raise InputError(
                 f"ROS 2 domain {self.domain}: no colour image or LiDAR publisher ({_listing(seen)})"
             )
-        self.name = "ros2:" + "+".join(t for t in self.topics.values() if t)
+        self.name = f"{self.KIND}:" + "+".join(t for t in self.topics.values() if t)
         self.kinds = frozenset(k for k, r in (("camera", "rgb"), ("lidar", "lidar"))
                                if self.topics[r])  # fmt: skip
-        self._hashes = {t: rt.type_hash(self.store, ty) for t, ty in self.types.items()}
         self._decoder = None
         if self.types.get(self.topics["lidar"]) == rt.VELODYNE_SCAN:
             from wastedepth.velodyne import PacketDecoder
@@ -187,41 +186,59 @@ class Ros2Source(Source):
             self._decoder = PacketDecoder(model=lidar_model, calib_file=lidar_calib)
         for topic in (self.topics["rgb"], self.topics["depth"], self.topics["lidar"]):
             if topic:
-                key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
-                rmw.subscribe(self._t, key, self._on_stream)
+                self._subscribe(topic, latched=False)
         want = [self.topics["info"]] if self.topics["info"] else []
         if self.topics["rgb"] and self.topics["lidar"] and TF_STATIC in seen:
-            want.append(TF_STATIC)
-            self.types[TF_STATIC] = rt.TF_MESSAGE
-            self._hashes[TF_STATIC] = rt.type_hash(self.store, rt.TF_MESSAGE)
+            if self._can_subscribe_tf():
+                want.append(TF_STATIC)
+                self.types[TF_STATIC] = rt.TF_MESSAGE
         for topic in want:
-            key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
-            rmw.subscribe_with_history(self._t, key, self._on_latched)
+            self._subscribe(topic, latched=True)
         self._frames = (camera_frame, lidar_frame)
         self._await_first(want, wait_s)
         self._camera = self._intrinsics()
         self._T, self.camera_frame, self.lidar_frame = self._tf(camera_frame, lidar_frame)
         self._tolerance_ns = 1_000_000_000 // 30 if self.topics["depth"] else None
 
-    # ---- construction ----------------------------------------------------------------------
+    # ---- what a transport provides ---------------------------------------------------------
+
+    KIND = "ros2"  # the source's name prefix (ingest's status counters)
 
     def _discover(self, asked: dict, wait_s: float) -> dict[str, tuple[str, str]]:
-        """The publishers seen, polled until every asked topic (or, without flags, some sensor
-        topic) is there and one more look finds nothing new, or ``wait_s`` passes."""
-        deadline = time.monotonic() + wait_s
-        prefix = f"{wire.ADMIN_SPACE}/{self.domain}/**"
-        wanted = [wire.topic_name(t) for t in asked.values() if t]
-        last = None
-        while True:
-            seen = publishers(self._t.alive_keys(prefix, timeout=1.0), self.domain)
-            if wanted:
-                done = all(t in seen for t in wanted)
-            else:
-                done = any(ty in rt.SENSOR_TYPES for ty, _ in seen.values()) and seen == last
-            if done or time.monotonic() >= deadline:
-                return seen
-            last = seen
-            self._closed.wait(0.2)
+        raise NotImplementedError
+
+    def _subscribe(self, topic: str, latched: bool) -> None:
+        raise NotImplementedError
+
+    def _can_subscribe_tf(self) -> bool:
+        """Whether ``/tf_static`` can be read here (the DDS side needs tf2_msgs' type support)."""
+        return True
+
+    def _close_transport(self) -> None:
+        raise NotImplementedError
+
+    def _take(self, topic: str, payload: bytes, arrival_ns: int) -> None:
+        """A stream sample's CDR (any thread): queued for :meth:`events` to decode."""
+        if self._closed.is_set():
+            return
+        try:
+            self._queue.put_nowait((topic, payload, arrival_ns))
+        except queue.Full:
+            self._count("queue_drops")
+
+    def _take_latched(self, topic: str, payload: bytes) -> None:
+        """A CameraInfo or ``/tf_static`` sample's CDR (any thread)."""
+        msg = self._deserialize(topic, payload)
+        if msg is not None:
+            with self._got:
+                if topic == TF_STATIC:
+                    if len(self._tf_msgs) < _MAX_TF_MESSAGES:  # a volatile /tf_static repeats
+                        self._tf_msgs.append(msg)
+                else:
+                    self._first.setdefault(topic, msg)
+                self._got.notify_all()
+
+    # ---- construction ----------------------------------------------------------------------
 
     def _await_first(self, topics: list[str], wait_s: float) -> None:
         """Wait for the first CameraInfo and, with ``/tf_static`` in ``topics``, for its
@@ -293,51 +310,6 @@ class Ros2Source(Source):
         cam, lid = self._frame_names()
         return rosmsg.transform_between(edges, cam, lid), cam, lid
 
-    # ---- zenoh's threads ---------------------------------------------------------------------
-
-    def _admit(self, key: str, attachment: bytes | None) -> str | None:
-        """The topic of a sample worth decoding; None (counted) otherwise."""
-        try:
-            _, topic, _, hash_ = wire.split_topic_key(key)
-        except wire.WireError:
-            return None
-        if attachment is None:
-            self._count("bad_attachment")
-            return None
-        try:
-            wire.Attachment.from_bytes(attachment)
-        except wire.WireError:
-            self._count("bad_attachment")
-            return None
-        if hash_ not in (self._hashes.get(topic), wire.HASH_NOT_SUPPORTED):
-            self._count("type_hash_mismatch")
-            return None
-        return topic
-
-    def _on_stream(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        arrival = time.time_ns()
-        topic = self._admit(key, attachment)
-        if topic is None or self._closed.is_set():
-            return
-        try:
-            self._queue.put_nowait((topic, payload, arrival))
-        except queue.Full:
-            self._count("queue_drops")
-
-    def _on_latched(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        topic = self._admit(key, attachment)
-        if topic is None:
-            return
-        msg = self._deserialize(topic, payload)
-        if msg is not None:
-            with self._got:
-                if topic == TF_STATIC:
-                    if len(self._tf_msgs) < _MAX_TF_MESSAGES:  # a volatile /tf_static repeats
-                        self._tf_msgs.append(msg)
-                else:
-                    self._first.setdefault(topic, msg)
-                self._got.notify_all()
-
     def _count(self, name: str, n: int = 1) -> None:
         with self._lock:
             self._stats[name] += n
@@ -375,7 +347,7 @@ class Ros2Source(Source):
     def close(self) -> None:
         if not self._closed.is_set():
             self._closed.set()
-            self._t.close()
+            self._close_transport()
 
     def events(self) -> Iterator[Event]:
         """Events as samples arrive and decode, until :meth:`close`."""
@@ -410,7 +382,87 @@ class Ros2Source(Source):
         return ScanEvent(scan, arrival_ns=arrival)
 
     def __repr__(self) -> str:
-        return f"Ros2Source(domain={self.domain}, topics={self.topics})"
+        return f"{type(self).__name__}(domain={self.domain}, topics={self.topics})"
+
+
+class Ros2Source(TopicsSource):
+    """Camera and LiDAR events from a ROS 2 robot over rmw_zenoh (live).
+
+    Args:
+        transport: an open :class:`wastedepth.transport.Transport` on the robot's Zenoh network
+            (the source closes it).
+        **topics: :class:`TopicsSource`'s.
+    """
+
+    STATS = (*TopicsSource.STATS, "type_hash_mismatch", "bad_attachment")
+
+    def __init__(self, transport, **topics):
+        self._t = transport
+        self._hashes: dict[str, str] = {}
+        super().__init__(**topics)
+
+    def _discover(self, asked: dict, wait_s: float) -> dict[str, tuple[str, str]]:
+        """The publishers seen, polled until every asked topic (or, without flags, some sensor
+        topic) is there and one more look finds nothing new, or ``wait_s`` passes."""
+        deadline = time.monotonic() + wait_s
+        prefix = f"{wire.ADMIN_SPACE}/{self.domain}/**"
+        wanted = [wire.topic_name(t) for t in asked.values() if t]
+        last = None
+        while True:
+            seen = publishers(self._t.alive_keys(prefix, timeout=1.0), self.domain)
+            if wanted:
+                done = all(t in seen for t in wanted)
+            else:
+                done = any(ty in rt.SENSOR_TYPES for ty, _ in seen.values()) and seen == last
+            if done or time.monotonic() >= deadline:
+                return seen
+            last = seen
+            self._closed.wait(0.2)
+
+    def _subscribe(self, topic: str, latched: bool) -> None:
+        from wastedepth.transport import rmw
+
+        self._hashes[topic] = rt.type_hash(self.store, self.types[topic])
+        key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
+        if latched:
+            rmw.subscribe_with_history(self._t, key, self._on_latched)
+        else:
+            rmw.subscribe(self._t, key, self._on_stream)
+
+    def _close_transport(self) -> None:
+        self._t.close()
+
+    # ---- zenoh's threads ---------------------------------------------------------------------
+
+    def _admit(self, key: str, attachment: bytes | None) -> str | None:
+        """The topic of a sample worth decoding; None (counted) otherwise."""
+        try:
+            _, topic, _, hash_ = wire.split_topic_key(key)
+        except wire.WireError:
+            return None
+        if attachment is None:
+            self._count("bad_attachment")
+            return None
+        try:
+            wire.Attachment.from_bytes(attachment)
+        except wire.WireError:
+            self._count("bad_attachment")
+            return None
+        if hash_ not in (self._hashes.get(topic), wire.HASH_NOT_SUPPORTED):
+            self._count("type_hash_mismatch")
+            return None
+        return topic
+
+    def _on_stream(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        arrival = time.time_ns()
+        topic = self._admit(key, attachment)
+        if topic is not None:
+            self._take(topic, payload, arrival)
+
+    def _on_latched(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        topic = self._admit(key, attachment)
+        if topic is not None:
+            self._take_latched(topic, payload)
 
 
 def _arrived(ev: Event, arrival: int) -> Event:
