@@ -398,7 +398,13 @@ def run(args: argparse.Namespace) -> int:
         sources.close()
 
 
-def _serve(args: argparse.Namespace, sources: Sources, log: logging.Logger) -> int:
+def _serve(
+    args: argparse.Namespace, sources: Sources, log: logging.Logger, on_open=None,
+    service: str = "ingest",
+) -> int:  # fmt: skip
+    """Publish ``sources`` until they end or the service stops, as ``service`` in status;
+    ``on_open(transport, runtime)`` (the DDS bridge's publisher back to the robot) runs once
+    the session is open."""
     for note in sources.notes:
         log.info("calibration: %s", note)
     if LIDAR in sources.kinds and sources.lidar_known:
@@ -411,13 +417,15 @@ def _serve(args: argparse.Namespace, sources: Sources, log: logging.Logger) -> i
         log.info("LiDAR: model not known before its first scan; %s assumed", sources.lidar.name)
     with open_transport(args, log) as t:
         rt = ServiceRuntime(
-            t, service="ingest", robot=args.robot, instance=args.instance,
+            t, service=service, robot=args.robot, instance=args.instance,
             status_period_s=args.status_period, heartbeat=args.heartbeat,
         )  # fmt: skip
         ingest = Ingest(rt, sources, args)
         rt.info.update(source=sources.name, run_id=ingest.run_id)
         rt.extra_dropped = ingest.stream_drops
         rt.extra_counters = ingest.source_counters
+        if on_open is not None:
+            on_open(t, rt)
         rt.start()
         log.info(
             "ingest: publishing %s for robot %s under %s",

@@ -77,16 +77,26 @@ def topic(robot: str, name: str) -> str:
 
 
 class Ros2Out:
-    """Republishes the ObjectDepths of ``robot`` (a name, or ``*``) on a Transport ``t``."""
+    """Republishes the ObjectDepths of ``robot`` (a name, or ``*``) received on a Transport
+    ``t`` as the messages of ``topics`` (``{name: type}``), each by a publisher of
+    ``make_publisher(topic, type, depth)`` whose ``publish`` takes CDR bytes: rmw_zenoh's
+    (:class:`wastedepth.transport.rmw.RmwNode`, the default) or the DDS bridge's rclpy node."""
 
-    def __init__(self, t, robot: str, domain: int, depth: int, rejects):
+    def __init__(self, t, robot: str, domain: int, depth: int, rejects, *, make_publisher=None,
+                 topics: dict[str, str] = TOPICS):  # fmt: skip
         from wastedepth.ros2 import types as rt
-        from wastedepth.transport.rmw import RmwNode
 
-        self.t, self.depth = t, depth
+        self.t, self.depth, self.topics = t, depth, topics
         self.store = rt.typestore()
-        self.hashes = {ty: rt.type_hash(self.store, ty) for ty in TOPICS.values()}
-        self.node = RmwNode(t, domain, "wastedepth_" + robot.replace("*", "all"))
+        if make_publisher is None:
+            from wastedepth.transport.rmw import RmwNode
+
+            hashes = {ty: rt.type_hash(self.store, ty) for ty in topics.values()}
+            node = RmwNode(t, domain, "wastedepth_" + robot.replace("*", "all"))
+            make_publisher = lambda topic, ty, depth: node.publisher(  # noqa: E731
+                topic, ty, hashes[ty], depth=depth
+            )
+        self.make_publisher = make_publisher
         self.pubs: dict[str, dict] = {}
         self.calib: dict[str, CameraCalibration] = {}
         self.lock = threading.Lock()
@@ -101,8 +111,8 @@ class Ros2Out:
     def publishers(self, robot: str) -> dict:
         if robot not in self.pubs:
             self.pubs[robot] = {
-                ty: self.node.publisher(topic(robot, name), ty, self.hashes[ty], depth=self.depth)
-                for name, ty in TOPICS.items()
+                ty: self.make_publisher(topic(robot, name), ty, self.depth)
+                for name, ty in self.topics.items()
             }
         return self.pubs[robot]
 
@@ -117,7 +127,8 @@ class Ros2Out:
                 self.counters["ros2_no_calibration"] += 1
                 return
             try:
-                built = vision.messages(self.store, msg, cal.sensor_frame, cal.K)
+                built = vision.messages(self.store, msg, cal.sensor_frame, cal.K,
+                                        types=tuple(self.topics.values()))  # fmt: skip
                 pubs = self.publishers(msg.robot)
                 for ty, m in built.items():
                     pubs[ty].publish(bytes(self.store.serialize_cdr(m, ty)))

@@ -206,7 +206,9 @@ def compressed_to_depth(msg: Any) -> np.ndarray:
     quant = None
     if "compresseddepth" in fmt:
         if "rvl" in fmt:
-            raise UnsupportedEncoding(f"CompressedImage {msg.format!r}: RVL is not supported (PNG is)")
+            raise UnsupportedEncoding(
+                f"CompressedImage {msg.format!r}: RVL is not supported (PNG is)"
+            )
         if data.size <= _COMPRESSED_DEPTH_HEADER.itemsize:
             raise RosMessageError(
                 f"CompressedImage {msg.format!r}: {data.size} bytes, expected a 12-byte header "

@@ -22,6 +22,7 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 DETECTION3D_ARRAY = "vision_msgs/msg/Detection3DArray"
 DETECTION2D_ARRAY = "vision_msgs/msg/Detection2DArray"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+POSE_ARRAY = "geometry_msgs/msg/PoseArray"
 SENSOR_TYPES = (IMAGE, COMPRESSED, CAMERA_INFO, POINTCLOUD2, VELODYNE_SCAN, TF_MESSAGE)
 
 VISION_MSGS = {

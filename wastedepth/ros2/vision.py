@@ -1,12 +1,14 @@
 """Fusion's objects as ROS 2 messages (pure): vision_msgs Detection3DArray and Detection2DArray,
-and a visualization_msgs MarkerArray for RViz, built as rosbags message objects of a
+a visualization_msgs MarkerArray for RViz and a geometry_msgs PoseArray (the centres, for robots
+without vision_msgs), built as rosbags message objects of a
 :func:`wastedepth.ros2.types.typestore` (serialize them with its ``serialize_cdr``).
 
 Frames and units: the header is the camera frame's capture stamp and the camera's optical frame
 (x right, y down, z forward, metres), as ``xyz_m``. A 3D box is centred on ``xyz_m``, sized
 from the image box at the object's depth (width ``(x2 - x1) * z / fx``, height
 ``(y2 - y1) * z / fy``) and as deep as it is wide (a camera sees no object's depth extent).
-Objects without a depth are left out of the 3D array and the markers, kept in the 2D one.
+Objects without a depth are left out of the 3D array, the markers and the poses, kept in the 2D
+one.
 Hypotheses: ``class_id`` is the class name, ``score`` the detector's score.
 """
 
@@ -17,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from wastedepth.ros2.types import DETECTION2D_ARRAY, DETECTION3D_ARRAY, MARKER_ARRAY
+from wastedepth.ros2.types import DETECTION2D_ARRAY, DETECTION3D_ARRAY, MARKER_ARRAY, POSE_ARRAY
 
 MARKER_LIFETIME_NS = 500_000_000  # markers of a robot that stops publishing fade within 0.5 s
 _CLASS_COLOURS = {"plastic": (0.1, 0.5, 1.0), "carton": (0.8, 0.6, 0.2), "glass": (0.2, 0.9, 0.5),
@@ -123,6 +125,12 @@ class Builder:
                                    text=f"{obj.class_name} {obj.depth_m:.2f} m"))  # fmt: skip
         return self._t(MARKER_ARRAY)(markers=out)
 
+    def poses(self, msg, frame_id: str):
+        """Each object's centre ``xyz_m`` (identity orientation), in the objects' order."""
+        with_depth = [o for o in msg.objects if o.depth_m is not None and o.xyz_m is not None]
+        return self._t(POSE_ARRAY)(header=self.header(msg.stamp_ns, frame_id),
+                                   poses=[self.pose(o.xyz_m) for o in with_depth])  # fmt: skip
+
     def marker(self, M, header, ns, mid, kind, pose, scale, rgba, text=""):
         C = self._t("std_msgs/msg/ColorRGBA")
         Dur = self._t("builtin_interfaces/msg/Duration")
@@ -142,13 +150,21 @@ class Builder:
         )  # fmt: skip
 
 
-def messages(store, msg, frame_id: str, K, ns: str = "wastedepth") -> dict[str, Any]:
-    """``{type name: message}`` of the three arrays for one ObjectDepths ``msg``; ``K`` (3, 3)
-    the camera matrix its boxes are in."""
+DEFAULT_TYPES = (DETECTION3D_ARRAY, DETECTION2D_ARRAY, MARKER_ARRAY)
+
+
+def messages(
+    store, msg, frame_id: str, K, ns: str = "wastedepth", types=DEFAULT_TYPES
+) -> dict[str, Any]:
+    """``{type name: message}`` of the arrays ``types`` (the vision_msgs ones and the markers by
+    default; :data:`POSE_ARRAY` too) for one ObjectDepths ``msg``; ``K`` (3, 3) the camera
+    matrix its boxes are in."""
     fx, fy = float(K[0][0]), float(K[1][1])
     b = Builder(store)
-    return {
-        DETECTION3D_ARRAY: b.detections_3d(msg, frame_id, fx, fy),
-        DETECTION2D_ARRAY: b.detections_2d(msg, frame_id),
-        MARKER_ARRAY: b.markers(msg, frame_id, fx, fy, ns),
+    build = {
+        DETECTION3D_ARRAY: lambda: b.detections_3d(msg, frame_id, fx, fy),
+        DETECTION2D_ARRAY: lambda: b.detections_2d(msg, frame_id),
+        MARKER_ARRAY: lambda: b.markers(msg, frame_id, fx, fy, ns),
+        POSE_ARRAY: lambda: b.poses(msg, frame_id),
     }
+    return {ty: build[ty]() for ty in types}

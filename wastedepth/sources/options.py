@@ -294,10 +294,7 @@ def open_sources(args: argparse.Namespace) -> Sources:
         real = _open_real(args, opened, file_calib)
         if not real:
             opened.append(_open_sim(args))
-        parts = [s.calib_parts() for s in opened]
-        if sized_later:
-            file_calib = read_calib_file(args.calib, _image_size(args.calib, opened, parts))
-        sources = merge_calibration(opened, parts, file_calib, args)
+        sources = calibrated(opened, args, file_calib)
         sources.real_camera = real and CAMERA in sources.kinds
         sources.loops = bool(args.loop) or args.recording is not None
         return sources
@@ -305,6 +302,18 @@ def open_sources(args: argparse.Namespace) -> Sources:
         for s in opened:
             s.close()
         raise
+
+
+def calibrated(opened: list[Source], args, file_calib: CalibFile | None = None) -> Sources:
+    """The open sources with their calibration merged with ``--calib`` (read here when not
+    given: a KITTI file with the sources' image size). The DDS bridge's sources are opened
+    elsewhere (:mod:`wastedepth.services.ros2_bridge`) and calibrated here too."""
+    parts = [s.calib_parts() for s in opened]
+    if args.calib and file_calib is None:
+        kitti = detect_kind(args.calib) == "kitti"
+        size = _image_size(args.calib, opened, parts) if kitti else None
+        file_calib = read_calib_file(args.calib, size)
+    return merge_calibration(opened, parts, file_calib, args)
 
 
 def _open_sim(args) -> Source:
