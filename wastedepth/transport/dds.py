@@ -127,10 +127,12 @@ class DdsNode:
         return dict(self.node.get_topic_names_and_types())
 
     def subscribe(self, topic: str, type_name: str, callback: Callable[[bytes], None]) -> None:
-        """``callback(cdr bytes)`` for each sample of ``topic`` (the rclpy thread). Sensor
-        streams best effort and volatile (that matches reliable publishers too), ``/tf_static``
-        reliable and transient local (its publishers' caches answer this late subscriber).
-        ConfigError when ``type_name`` has no type support here."""
+        """``callback(cdr bytes)`` for each sample of ``topic`` (the rclpy thread). Reliable
+        where every publisher seen is (a lost fragment of a large image is sent again; measured:
+        a best-effort reader on loopback got 2 of 50 KITTI frames under load), else best effort,
+        as ``ros2 topic echo`` adapts; volatile; ``/tf_static`` reliable and transient local
+        (its publishers' caches answer this late subscriber). ConfigError when ``type_name`` has
+        no type support here."""
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         cls = message_class(type_name)
@@ -143,7 +145,12 @@ class DdsNode:
             qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)  # fmt: skip
         else:
-            qos = QoSProfile(depth=SENSOR_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT)
+            pubs = self.node.get_publishers_info_by_topic(topic)
+            reliable = bool(pubs) and all(
+                p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs
+            )
+            qos = QoSProfile(depth=SENSOR_DEPTH, reliability=ReliabilityPolicy.RELIABLE
+                             if reliable else ReliabilityPolicy.BEST_EFFORT)  # fmt: skip
         self.node.create_subscription(cls, topic, callback, qos, raw=True)
 
     def publisher(self, topic: str, type_name: str, depth: int = 10):
