@@ -159,7 +159,6 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
 ):
     robot = RobotNode(domain)
     from geometry_msgs.msg import PoseArray
-    from sensor_msgs.msg import Image
     from visualization_msgs.msg import MarkerArray
 
     kitti = load_kitti(shared_data)
@@ -207,18 +206,18 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
         )
         assert poses[-1].header.frame_id == "camera_color_optical_frame"
 
-        # an image in an encoding no converter takes: counted, the bridge goes on
-        bad = robot.publisher(Image, "/kitti/camera/image_raw")
-        yuv = streamer.image
+        # an image in an encoding no converter takes, on the matched publisher: counted, the
+        # bridge goes on
+        pub, yuv = streamer.pubs[0], streamer.image
         streamer.close()
         yuv.encoding = "yuv422"
-        for _ in range(3):
-            bad.publish(yuv)
 
-        def unsupported(items):
-            return any(m.counters.get("ros2-dds.unsupported_encoding", 0) >= 1 for _, m in items)
+        def unsupported():
+            pub.publish(yuv)
+            counts = [m.counters.get("ros2-dds.unsupported_encoding", 0) for m in status.snapshot()]
+            return max(counts, default=0) >= 1
 
-        status.wait(unsupported, 30, "unsupported_encoding counted in the bridge's status", p.logs)
+        wait_for(unsupported, 30, "unsupported_encoding in the bridge's status", p.logs, 0.25)
         assert all(s.alive() for s in p.services), p.logs()
     finally:
         streamer.close()
@@ -280,3 +279,59 @@ def test_bad_bridge_flags_exit_2_with_one_line(argv, words):
     assert r.returncode == 2
     (line,) = r.stderr.strip().splitlines()
     assert words in line, line
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_up_with_the_bridge_in_place_of_ingest_sends_markers_back(tmp_path, shared_data, domain):
+    """``up --ros2-bridge``: the bundled detector on the KITTI frame from a DDS robot; only that
+    objects come back to the robot's node as MarkerArrays is checked (what they hold, above)."""
+    import signal
+    import subprocess
+    import sys
+
+    from harness import free_port
+
+    robot = RobotNode(domain)
+    from visualization_msgs.msg import MarkerArray
+
+    robot.listen(MarkerArray, "/wastedepth/r1/markers")
+    streamer = Streamer(robot, load_kitti(shared_data))
+    calib = shared_data / "kitti_object_samples/training/calib/000003.txt"
+    log = tmp_path / "up.out"
+    with open(log, "wb") as f:
+        up = subprocess.Popen(
+            [sys.executable, "-m", "wastedepth", "up", "--no-tty", "--no-standby",
+             "--listen", f"tcp/127.0.0.1:{free_port()}", "--ros2-bridge", "--ros-domain",
+             str(domain), "--calib", str(calib), "--ros-wait", "30",
+             "--detector-args", "--threads 1 --conf 0.05"],
+            stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )  # fmt: skip
+    try:
+        wait_for(lambda: robot.received("/wastedepth/r1/markers"), 150,
+                 "a MarkerArray from up's bridge", log.read_text)  # fmt: skip
+        assert up.poll() is None, log.read_text()
+        names = dict(robot.node.get_node_names_and_namespaces())
+        assert "wastedepth_bridge_r1" in names, names
+    finally:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+        streamer.close()
+        robot.close()
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--ros2-bridge", "--ros2"], "--ros2-bridge and --ros2: the bridge is one DDS robot's"),
+        (["--ros2-bridge", "--robots", "2"], "--ros2-bridge and --robots 2"),
+        (["--ros2-bridge", "--scenario", "paper_exp2"], "ingest: --scenario: not for the DDS"),
+    ],
+)
+def test_bad_up_bridge_flags_exit_2_with_one_line(argv, words):
+    r = cli("up", *argv)
+    assert r.returncode == 2
+    assert words in r.stderr, r.stderr

@@ -16,7 +16,9 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass, field
 
-GUARDED = ("ingest", "fusion")  # the service kinds of which a robot has one
+# the service kinds of which a robot has one, and their default instance (the DDS bridge is the
+# robot's ingest)
+GUARDED = {"ingest": "ingest", "fusion": "fusion", "ros2_bridge": "ingest"}
 
 
 def guarded_instances(specs) -> dict[str, set[str]]:
@@ -26,7 +28,7 @@ def guarded_instances(specs) -> dict[str, set[str]]:
     for spec in specs:
         kind = spec.kind or spec.name
         if kind in GUARDED and spec.robot not in (None, "*"):
-            instance = kind
+            instance = GUARDED[kind]
             for i, a in enumerate(spec.args):
                 if a == "--instance" and i + 1 < len(spec.args):
                     instance = spec.args[i + 1]

@@ -45,6 +45,7 @@ SERVICES = ("ingest", "detector", "fusion")
 EXIT_INTERRUPTED = 130  # a shell's code for a command ended by Ctrl-C (128 + SIGINT)
 DRAIN_S = 2.0  # after a recording ends: how long to wait for its last objects
 EXIT_RIVALS = 2  # another pipeline's services serve a robot of this run
+INGESTS = ("ingest", "ros2_bridge")  # the service kinds whose end is the end of the sensors
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,6 +126,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fusion also publishes the objects as ROS 2 messages on rmw_zenoh (vision_msgs "
         "Detection3DArray / Detection2DArray, visualization_msgs MarkerArray)",
+    )
+    parser.add_argument(
+        "--ros2-bridge",
+        action="store_true",
+        help="a ROS 2 robot on DDS: the DDS bridge (a real rclpy node, extra ros2-dds) in place "
+        "of ingest reads its topics (the --ros2 topic flags) and publishes the objects back as "
+        "MarkerArray and PoseArray",
     )
     parser.add_argument(
         "--ros2-domain",
@@ -236,8 +244,9 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
         ]  # fmt: skip
     if len(robots) == 1:
         r = robots[0]
+        sensors = "ros2_bridge" if args.ros2_bridge else None  # it runs in place of ingest
         return [
-            ServiceSpec("ingest", (*ingest, *extra(args.ingest_args)), robot=r),
+            ServiceSpec("ingest", (*ingest, *extra(args.ingest_args)), sensors, r),
             *detector_specs(args, detector, r),
             *([ServiceSpec("fallback", tuple(fallback), "detector", r)] if fallback else []),
             ServiceSpec("fusion", (*fusion, *extra(args.fusion_args)), robot=r),
@@ -341,6 +350,9 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
                 f"--robots {args.robots} and {given[0]}: a fleet of simulated "
                 "robots takes --scenario (robot 1's) and no other source"
             )
+    if args.ros2_bridge and (args.robots > 1 or args.ros2):
+        other = f"--robots {args.robots}" if args.robots > 1 else "--ros2"
+        raise ConfigError(f"--ros2-bridge and {other}: the bridge is one DDS robot's sensors")
     if not 1 <= args.detector_replicas <= 16:
         raise ConfigError(f"--detector-replicas: expected 1-16, got {args.detector_replicas}")
     if args.fallback_model is not None and not Path(args.fallback_model).is_file():
@@ -360,6 +372,8 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         if (spec.kind or spec.name) == "detector":
             load_detector(checked[spec.name], threads=1)
     ingest_args = checked[specs[0].name]
+    if args.ros2_bridge:  # its flags and rclpy checked above; the robot's topics once it runs
+        return Sources([], None, VLP16, 0.001, notes=["ROS 2 topics over DDS (the bridge)"])
     if wire_recording(ingest_args):
         from wastedepth.recording_mcap import open_recording
         from wastedepth.services.replay import Replayer
@@ -604,7 +618,7 @@ class _Up:
                 self.say(f"giving up: {self.sup.gave_up}; last log lines of {name}:", err=True)
                 print(self.sup.tail(name), file=sys.stderr)
                 return 1
-            ingests = [sp.name for sp in self.specs if (sp.kind or sp.name) == "ingest"]
+            ingests = [sp.name for sp in self.specs if (sp.kind or sp.name) in INGESTS]
             if drain_until is None and all(self.sup.finished(n) for n in ingests):
                 drain_until = now + DRAIN_S
                 self.say("the recording ended; waiting for its last objects")
