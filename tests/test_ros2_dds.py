@@ -20,7 +20,7 @@ import threading
 
 import numpy as np
 import pytest
-from harness import Collector, Pipeline, cli, wait_for
+from harness import Collector, Pipeline, cli, scaled, wait_for
 from test_bag import load_kitti
 from test_bag_e2e import KITTI_BOXES, BoxDetector, _check_depths, _two, fuse_cli
 from wastedepth.schemas import keys
@@ -128,7 +128,7 @@ class Streamer:
 
     TOPICS = ("/kitti/camera/image_raw", "/kitti/camera/camera_info", "/kitti/velodyne_points")
 
-    def __init__(self, robot: RobotNode, kitti, period_s: float = 0.2):
+    def __init__(self, robot: RobotNode, kitti, period_s: float = 0.4):
         import time
 
         self.time, self.robot, self.kitti, self.period = time, robot, kitti, period_s
@@ -177,7 +177,8 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
         status = Collector(p.client, keys.status(ROBOT, "ingest"), ServiceStatus)
         det = BoxDetector(p.client, ROBOT, KITTI_BOXES, (1242, 375))
         p.start("fusion", ROBOT, "--densify", "1")
-        p.start("ros2_bridge", ROBOT, "--ros-domain", domain, "--calib", calib, "--ros-wait", 30)
+        bridge = p.start("ros2_bridge", ROBOT, "--ros-domain", domain, "--calib", calib,
+                         "--ros-wait", 30)  # fmt: skip
         results = wait_for(lambda: _two(det.results(True)), 150, "fused frames", p.logs)
         _check_depths(results, want, KITTI_BOXES)
 
@@ -221,6 +222,8 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
         assert all(s.alive() for s in p.services), p.logs()
     finally:
         streamer.close()
+        if "bridge" in locals():  # its rclpy node and session end in seconds, more under load
+            bridge.stop(timeout=scaled(20))
         p.close()
         robot.close()
 

@@ -152,6 +152,7 @@ class TopicsSource(Source):
     """
 
     live = True
+    QUEUE_SIZE = QUEUE_SIZE  # samples waiting to decode; past it they are dropped (queue_drops)
     STATS = ("decode_errors", "unsupported_encoding", "queue_drops", "rgb_without_depth",
              "unpaired_depth")  # fmt: skip
 
@@ -162,7 +163,7 @@ class TopicsSource(Source):
         self.store = rt.typestore()
         self._lidar_model, self._lidar_calib = lidar_model, lidar_calib
         self._closed = threading.Event()
-        self._queue: queue.Queue = queue.Queue(QUEUE_SIZE)
+        self._queue: queue.Queue = queue.Queue(self.QUEUE_SIZE)
         self._stats = dict.fromkeys(self.STATS, 0)
         self._lock = threading.Lock()
         self._first: dict[str, object] = {}  # the first CameraInfo

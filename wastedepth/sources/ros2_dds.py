@@ -53,6 +53,9 @@ class DdsSource(TopicsSource):
     """
 
     KIND = "ros2-dds"
+    # rclpy hands over every sample at once (its reader's history does not hold them back): a
+    # short queue, so that a bridge slower than the robot drops samples rather than lag behind
+    QUEUE_SIZE = 12
 
     def __init__(self, node, **topics):
         self._node = node
