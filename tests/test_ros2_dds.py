@@ -173,6 +173,7 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
     robot.listen(PoseArray, f"/wastedepth/{ROBOT}/poses")
     streamer = Streamer(robot, kitti)
     p = Pipeline(tmp_path)
+    bridge = None
     try:
         status = Collector(p.client, keys.status(ROBOT, "ingest"), ServiceStatus)
         det = BoxDetector(p.client, ROBOT, KITTI_BOXES, (1242, 375))
@@ -222,7 +223,7 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
         assert all(s.alive() for s in p.services), p.logs()
     finally:
         streamer.close()
-        if "bridge" in locals():  # its rclpy node and session end in seconds, more under load
+        if bridge is not None:  # its rclpy node and session end in seconds, more under load
             bridge.stop(timeout=scaled(20))
         p.close()
         robot.close()
