@@ -183,18 +183,23 @@ def test_kitti_frame_from_a_dds_robot_through_the_bridge_and_markers_back(
         results = wait_for(lambda: _two(det.results(True)), 150, "fused frames", p.logs)
         _check_depths(results, want, KITTI_BOXES)
 
-        def full(topic, n):
-            return [m for m in robot.received(topic) if n(m) == n_depths]
+        def answered():  # the query endpoint's latest objects, once LiDAR-backed (a frame whose
+            (reply,) = p.client.get(keys.query_objects(ROBOT))  # scan was dropped has none)
+            a = decode(reply.payload, ObjectDepths)
+            return a if sum(o.depth_m is not None for o in a.objects) == n_depths else None
 
-        cubes = lambda m: sum(mk.type == mk.CUBE for mk in m.markers)  # noqa: E731
-        markers = wait_for(lambda: full(f"/wastedepth/{ROBOT}/markers", cubes), 30,
-                           "MarkerArrays on the robot's node", p.logs)  # fmt: skip
-        poses = wait_for(lambda: full(f"/wastedepth/{ROBOT}/poses", lambda m: len(m.poses)), 30,
-                         "PoseArrays on the robot's node", p.logs)  # fmt: skip
-        (reply,) = p.client.get(keys.query_objects(ROBOT))
-        answer = decode(reply.payload, ObjectDepths)
+        answer = wait_for(answered, 30, "a LiDAR-backed answer of query/objects", p.logs, 0.2)
         by_id = {o.id: o.depth_m for o in answer.objects if o.depth_m is not None}
-        assert len(by_id) == n_depths
+
+        def of_answer(topic, header):  # what the robot received for the answer's frame
+            ns = lambda m: header(m).stamp.sec * 10**9 + header(m).stamp.nanosec  # noqa: E731
+            return [m for m in robot.received(topic) if ns(m) == answer.stamp_ns]
+
+        markers = wait_for(lambda: of_answer(f"/wastedepth/{ROBOT}/markers",
+                                             lambda m: m.markers[0].header), 30,
+                           "the answer's MarkerArray on the robot's node", p.logs)  # fmt: skip
+        poses = wait_for(lambda: of_answer(f"/wastedepth/{ROBOT}/poses", lambda m: m.header), 30,
+                         "the answer's PoseArray on the robot's node", p.logs)  # fmt: skip
         got = {mk.id // 2: mk.pose.position.z for mk in markers[-1].markers if mk.type == mk.CUBE}
         assert got.keys() == by_id.keys()
         assert all(abs(z - by_id[k]) < 1e-6 for k, z in got.items()), (got, by_id)
