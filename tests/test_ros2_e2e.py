@@ -93,8 +93,13 @@ def test_kitti_frame_from_an_rmw_zenoh_robot_through_the_services_equals_fuse(
         _check_depths(results, want, KITTI_BOXES)
 
         arrays = wait_for(lambda: received.full(n_depths), 30, "Detection3DArrays", p.logs)
-        (reply,) = p.client.get(keys.query_objects(ROBOT))
-        answer = decode(reply.payload, ObjectDepths)
+
+        def answered():  # once LiDAR-backed: a frame whose scan was dropped answers without depths
+            (reply,) = p.client.get(keys.query_objects(ROBOT))
+            a = decode(reply.payload, ObjectDepths)
+            return a if sum(o.depth_m is not None for o in a.objects) == n_depths else None
+
+        answer = wait_for(answered, 30, "a LiDAR-backed answer of query/objects", p.logs, 0.2)
         by_id = {str(o.id): o.depth_m for o in answer.objects if o.depth_m is not None}
         for arr in arrays[-2:]:
             got = {det3.id: det3.bbox.center.position.z for det3 in arr.detections}

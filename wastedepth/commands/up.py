@@ -2,20 +2,21 @@
 
 Starts a Zenoh router inside this process (zenoh-python in router mode, ``tcp/127.0.0.1:7447``
 unless ``--listen``), then the three services as separate processes (``python -m
-wastedepth.services.<name>``, connected to that router) under supervision: ingest (the simulator
-on scenario ``paper_exp1`` unless a sensor, recording or bag is named: the same source flags as
-``wastedepth serve ingest``), the detector on the bundled model, fusion. Every flag is checked, and
-the sources opened once, before anything starts. A service that dies is restarted at once, then
-with backoff (``--restart on-failure``), by a prepared spare of it when it has one (started
-``--standby-after`` s after it; ``--no-standby``: none); one that dies 5 times in a minute stops
-everything, with the reason. One whose heartbeat reports no progress for ``--stall-after`` s is
-reported stuck, killed and restarted the same way (``lifeline.py``); the services end with this
-process, ``kill -9`` included. Ingest or fusion instances of its robots alive from another run,
-before it starts or whenever they connect, make it stop with exit 2, naming them (``rivals.py``).
-It prints a live table of the objects (class, depth, error against the simulator's ground truth,
-stale flag, latency), refreshed in place on a terminal and as log lines otherwise (``--no-tty``).
-Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything cleanly.
-"""
+wastedepth.services.<name>``, connected to that router) under supervision: ingest (the simulator on
+scenario ``paper_exp1`` unless a sensor, recording or bag is named: the same source flags as
+``wastedepth serve ingest``; with ``--ros2-bridge`` the DDS bridge,
+:mod:`wastedepth.services.ros2_bridge`, in its place), the detector on the bundled model, fusion.
+Every flag is checked, and the sources opened once, before anything starts. A service that dies is
+restarted at once, then with backoff (``--restart on-failure``), by a prepared spare of it when it
+has one (started ``--standby-after`` s after it; ``--no-standby``: none); one that dies 5 times in a
+minute stops everything, with the reason. One whose heartbeat reports no progress for
+``--stall-after`` s is reported stuck, killed and restarted the same way (``lifeline.py``); the
+services end with this process, ``kill -9`` included. Ingest or fusion instances of its robots alive
+from another run, before it starts or whenever they connect, make it stop with exit 2, naming them
+(``rivals.py``). It prints a live table of the objects (class, depth, error against the simulator's
+ground truth, stale flag, latency), refreshed in place on a terminal and as log lines otherwise
+(``--no-tty``). Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything
+cleanly."""
 
 from __future__ import annotations
 
