@@ -16,7 +16,8 @@ from another run, before it starts or whenever they connect, make it stop with e
 (``rivals.py``). It prints a live table of the objects (class, depth, error against the simulator's
 ground truth, stale flag, latency), refreshed in place on a terminal and as log lines otherwise
 (``--no-tty``). Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything
-cleanly."""
+cleanly.
+"""
 
 from __future__ import annotations
 
