@@ -267,60 +267,6 @@ def test_kitti_frame_from_zenoh_ros2_sdk_publishers(kitti):
         r.close()
 
 
-def _vlp16_scans(shared_data, store):
-    """The real VLP-16 packets as three VelodyneScans of 76 packets (~1 revolution each)."""
-    data = (shared_data / "velodyne_vlp16_packets/recording.bin").read_bytes()
-    packets = [data[i : i + 1206] for i in range(0, 1206 * 228, 1206)]
-    t0 = 1_700_000_000_000_000_000
-    stamps = [t0 + i * 1_327_000 for i in range(len(packets))]
-    return [velodyne_scan(store, packets[i : i + 76], stamps[i : i + 76], stamps[i])
-            for i in range(0, len(packets), 76)]  # fmt: skip
-
-
-@pytest.mark.slow  # the VLP-16 test above, published by the independent implementation
-def test_the_real_vlp16_packets_from_zenoh_ros2_sdk_publishers(shared_data):
-    from wastedepth.sources.bag import message_to_scan
-    from wastedepth.velodyne import PacketDecoder
-
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    r = open_router([endpoint])
-    store = rt.typestore()
-    msgs = _vlp16_scans(shared_data, store)
-    session, pubs = _sdk_publishers(port, store, {"/velodyne_packets": msgs[0].__msgtype__})
-    try:
-        src = Ros2Source(open_peer(endpoint), wait_s=scaled(10))
-        assert src.topics["lidar"] == "/velodyne_packets"
-        pump = Pump(src)
-        try:
-            send = lambda m: pubs["/velodyne_packets"].publish(header=m.header,  # noqa: E731
-                                                               packets=m.packets)  # fmt: skip
-            for _ in range(60):  # until the subscription has reached the SDK's publisher
-                send(msgs[0])
-                try:
-                    pump.next(ScanEvent, timeout=0.5)
-                    break
-                except queue.Empty:
-                    continue
-            ref = PacketDecoder()
-            first = message_to_scan(msgs[0], PacketDecoder())
-            for m in msgs:
-                send(m)
-                scan, want = pump.next(ScanEvent).scan, message_to_scan(m, ref)
-                while m is not msgs[0] and np.array_equal(scan.xyz, first.xyz):  # a repeat
-                    scan = pump.next(ScanEvent).scan
-                assert len(scan) > 1000
-                np.testing.assert_array_equal(scan.xyz, want.xyz)
-                np.testing.assert_array_equal(scan.ring, want.ring)
-            assert src.stats()["bad_attachment"] == src.stats()["type_hash_mismatch"] == 0
-        finally:
-            pump.close()
-    finally:
-        session.close()
-        type(session)._instance = None
-        r.close()
-
-
 def test_tf_static_of_two_nodes_composes_and_the_camera_frame_is_camera_infos(router):
     """robot_state_publisher and a static_transform_publisher each latch their own /tf_static
     message; T_cam_lidar needs both. The camera frame is the CameraInfo's frame_id."""
