@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     for action in add_source_arguments(p):  # parsed, so that up forwards them alike; refused
         if action.dest not in FLAGS:
             action.help = argparse.SUPPRESS
+    for group in p._action_groups:  # ingest's group, of which only the ROS 2 flags show
+        if group.title == "sources":
+            group.title, group.description = "the robot's topics (as --ros2 chooses them)", None
     ingest.add_publish_arguments(p)
     p.add_argument(
         "--ros2-depth",
