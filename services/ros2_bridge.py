@@ -107,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
         def publish_back(t, rt) -> None:
             out = Ros2Out(t, args.robot, domain, args.ros2_depth, rt.rejects,
                           make_publisher=node.publisher, topics=TOPICS)  # fmt: skip
+            with out.lock:  # announced now: `ros2 topic list` shows them at once
+                out.publishers(args.robot)
             counters = rt.extra_counters
             rt.extra_counters = lambda: {**counters(), **out.counters}
             log.info("ros2-bridge: objects back on %s", ", ".join(
