@@ -322,6 +322,9 @@ def test_up_with_the_bridge_in_place_of_ingest_sends_markers_back(tmp_path, shar
         assert up.poll() is None, log.read_text()
         names = dict(robot.node.get_node_names_and_namespaces())
         assert "wastedepth_bridge_r1" in names, names
+        topics = dict(robot.node.get_topic_names_and_types())  # `ros2 topic list -t`
+        assert topics["/wastedepth/r1/markers"] == ["visualization_msgs/msg/MarkerArray"]
+        assert topics["/wastedepth/r1/poses"] == ["geometry_msgs/msg/PoseArray"]
     finally:
         up.send_signal(signal.SIGINT)
         try:
