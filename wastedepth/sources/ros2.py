@@ -59,6 +59,7 @@ ROLE_TYPES = {
 }
 TF_STATIC = "/tf_static"
 QUEUE_SIZE = 64  # samples waiting to decode: ~2 s of camera + LiDAR
+STALE_AT_START_NS = 500_000_000  # samples that waited longer than this for the first read
 _MAX_TF_MESSAGES = 256  # /tf_static messages kept: one per static publisher, and repeats
 _ROLE_NAMES = {"rgb": "colour image", "depth": "depth image", "info": "CameraInfo",
                "lidar": "LiDAR"}  # fmt: skip
@@ -351,12 +352,19 @@ class TopicsSource(Source):
             self._close_transport()
 
     def events(self) -> Iterator[Event]:
-        """Events as samples arrive and decode, until :meth:`close`."""
+        """Events as samples arrive and decode, until :meth:`close`. Samples queued more than
+        :data:`STALE_AT_START_NS` before the first read (while the service opened its session:
+        38 s for the DDS bridge at load 22) are dropped (``queue_drops``): published late, they
+        would skew the clock mapping's first estimate by as much."""
         pairer = Pairer(self._tolerance_ns, self._stats)
+        oldest = time.time_ns() - STALE_AT_START_NS
         while not self._closed.is_set():
             try:
                 topic, payload, arrival = self._queue.get(timeout=0.2)
             except queue.Empty:
+                continue
+            if arrival < oldest:
+                self._count("queue_drops")
                 continue
             msg = self._deserialize(topic, payload)
             if msg is None:
