@@ -128,7 +128,7 @@ class Streamer:
 
     TOPICS = ("/kitti/camera/image_raw", "/kitti/camera/camera_info", "/kitti/velodyne_points")
 
-    def __init__(self, robot: RobotNode, kitti, period_s: float = 0.4):
+    def __init__(self, robot: RobotNode, kitti, period_s: float = 1.0):
         import time
 
         self.time, self.robot, self.kitti, self.period = time, robot, kitti, period_s
