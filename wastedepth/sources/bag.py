@@ -106,6 +106,7 @@ class BagSource(TopicChoice, Source):
             "read_errors": 0,
             "rgb_without_depth": 0,
             "unpaired_depth": 0,
+            "unsupported_encoding": 0,
         }
         if not self.path.exists():
             raise InputError(f"{self.path}: no such file or folder")

@@ -15,14 +15,18 @@ from wastedepth.sources.pairing import ColorDepthPairer, Paired
 
 def paired_event(pair: Paired, stats: dict[str, int]) -> CameraEvent | None:
     """A colour frame and its depth (``pair.color`` = (stamp, Image msg), ``pair.depth`` an
-    Image msg or None) as a CameraEvent; None, counted in ``stats["decode_errors"]``, when an
-    image does not convert or the depth is not on the colour image."""
+    Image msg or None) as a CameraEvent; None when an image's encoding is not read (counted in
+    ``stats["unsupported_encoding"]``), or it does not convert or the depth is not on the colour
+    image (``stats["decode_errors"]``)."""
     stamp, msg = pair.color
     try:
         rgb = rosmsg.to_rgb(msg)
         depth = None if pair.depth is None else rosmsg.to_depth(pair.depth)
         if depth is not None and depth.shape != rgb.shape[:2]:
             raise rosmsg.RosMessageError(f"depth {depth.shape} does not match rgb {rgb.shape}")
+    except rosmsg.UnsupportedEncoding:  # the camera's format, not a broken message
+        stats["unsupported_encoding"] = stats.get("unsupported_encoding", 0) + 1
+        return None
     except (WastedepthError, ValueError, ArithmeticError):
         stats["decode_errors"] += 1
         return None

@@ -2,19 +2,21 @@
 
 Starts a Zenoh router inside this process (zenoh-python in router mode, ``tcp/127.0.0.1:7447``
 unless ``--listen``), then the three services as separate processes (``python -m
-wastedepth.services.<name>``, connected to that router) under supervision: ingest (the simulator
-on scenario ``paper_exp1`` unless a sensor, recording or bag is named: the same source flags as
-``wastedepth serve ingest``), the detector on the bundled model, fusion. Every flag is checked, and
-the sources opened once, before anything starts. A service that dies is restarted at once, then
-with backoff (``--restart on-failure``), by a prepared spare of it when it has one (started
-``--standby-after`` s after it; ``--no-standby``: none); one that dies 5 times in a minute stops
-everything, with the reason. One whose heartbeat reports no progress for ``--stall-after`` s is
-reported stuck, killed and restarted the same way (``lifeline.py``); the services end with this
-process, ``kill -9`` included. Ingest or fusion instances of its robots alive from another run,
-before it starts or whenever they connect, make it stop with exit 2, naming them (``rivals.py``).
-It prints a live table of the objects (class, depth, error against the simulator's ground truth,
-stale flag, latency), refreshed in place on a terminal and as log lines otherwise (``--no-tty``).
-Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything cleanly.
+wastedepth.services.<name>``, connected to that router) under supervision: ingest (the simulator on
+scenario ``paper_exp1`` unless a sensor, recording or bag is named: the same source flags as
+``wastedepth serve ingest``; with ``--ros2-bridge`` the DDS bridge,
+:mod:`wastedepth.services.ros2_bridge`, in its place), the detector on the bundled model, fusion.
+Every flag is checked, and the sources opened once, before anything starts. A service that dies is
+restarted at once, then with backoff (``--restart on-failure``), by a prepared spare of it when it
+has one (started ``--standby-after`` s after it; ``--no-standby``: none); one that dies 5 times in a
+minute stops everything, with the reason. One whose heartbeat reports no progress for
+``--stall-after`` s is reported stuck, killed and restarted the same way (``lifeline.py``); the
+services end with this process, ``kill -9`` included. Ingest or fusion instances of its robots alive
+from another run, before it starts or whenever they connect, make it stop with exit 2, naming them
+(``rivals.py``). It prints a live table of the objects (class, depth, error against the simulator's
+ground truth, stale flag, latency), refreshed in place on a terminal and as log lines otherwise
+(``--no-tty``). Ctrl-C (exit 130), ``--duration S`` or the end of a recording stops everything
+cleanly.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ SERVICES = ("ingest", "detector", "fusion")
 EXIT_INTERRUPTED = 130  # a shell's code for a command ended by Ctrl-C (128 + SIGINT)
 DRAIN_S = 2.0  # after a recording ends: how long to wait for its last objects
 EXIT_RIVALS = 2  # another pipeline's services serve a robot of this run
+INGESTS = ("ingest", "ros2_bridge")  # the service kinds whose end is the end of the sensors
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +86,13 @@ def _add_network_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help="a ROS 2 robot's rmw_zenohd, e.g. tcp/127.0.0.1:7447: up's router connects to it, "
         "so that --ros2 and --ros2-out reach the robot's nodes (give up another --listen port)",
+    )
+    parser.add_argument(
+        "--ros2-bridge",
+        action="store_true",
+        help="a ROS 2 robot on DDS: the DDS bridge (a real rclpy node, extra ros2-dds) in place "
+        "of ingest reads its topics (the --ros2 topic flags) and publishes the objects back as "
+        "MarkerArray and PoseArray",
     )
     parser.add_argument("--robot", default="r1", help="robot name (default r1)")
     parser.add_argument(
@@ -224,8 +234,9 @@ def graph(args: argparse.Namespace) -> list[ServiceSpec]:
         ]  # fmt: skip
     if len(robots) == 1:
         r = robots[0]
+        sensors = "ros2_bridge" if args.ros2_bridge else None  # it runs in place of ingest
         return [
-            ServiceSpec("ingest", (*ingest, *extra(args.ingest_args)), robot=r),
+            ServiceSpec("ingest", (*ingest, *extra(args.ingest_args)), sensors, r),
             *detector_specs(args, detector, r),
             *([ServiceSpec("fallback", tuple(fallback), "detector", r)] if fallback else []),
             ServiceSpec("fusion", (*fusion, *extra(args.fusion_args)), robot=r),
@@ -329,6 +340,9 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
                 f"--robots {args.robots} and {given[0]}: a fleet of simulated "
                 "robots takes --scenario (robot 1's) and no other source"
             )
+    if args.ros2_bridge and (args.robots > 1 or args.ros2):
+        other = f"--robots {args.robots}" if args.robots > 1 else "--ros2"
+        raise ConfigError(f"--ros2-bridge and {other}: the bridge is one DDS robot's sensors")
     if not 1 <= args.detector_replicas <= 16:
         raise ConfigError(f"--detector-replicas: expected 1-16, got {args.detector_replicas}")
     if args.fallback_model is not None and not Path(args.fallback_model).is_file():
@@ -348,6 +362,8 @@ def preflight(args: argparse.Namespace, specs: list[ServiceSpec], common: list[s
         if (spec.kind or spec.name) == "detector":
             load_detector(checked[spec.name], threads=1)
     ingest_args = checked[specs[0].name]
+    if args.ros2_bridge:  # its flags and rclpy checked above; the robot's topics once it runs
+        return Sources([], None, VLP16, 0.001, notes=["ROS 2 topics over DDS (the bridge)"])
     if wire_recording(ingest_args):
         from wastedepth.recording.mcap_file import open_recording
         from wastedepth.services.replay import Replayer
@@ -607,7 +623,7 @@ class _Up:
                 self.say(f"giving up: {self.sup.gave_up}; last log lines of {name}:", err=True)
                 print(self.sup.tail(name), file=sys.stderr)
                 return 1
-            ingests = [sp.name for sp in self.specs if (sp.kind or sp.name) == "ingest"]
+            ingests = [sp.name for sp in self.specs if (sp.kind or sp.name) in INGESTS]
             if drain_until is None and all(self.sup.finished(n) for n in ingests):
                 drain_until = now + DRAIN_S
                 self.say("the recording ended; waiting for its last objects")
