@@ -170,7 +170,9 @@ def test_oversized_detections_and_arrays_are_refused_before_their_cost(atk, calm
     huge = _detections(frame.frame_id, frame.stamp_ns, 100_000)  # 1.6 MB, was 10.3 s of fusion
     for _ in range(3):
         atk.put(keys.detections(R, DET), huge)
-    atk.put(keys.lidar_scan(R), b"\xc6" + struct.pack(">I", 60 * 2**20) + bytes(60 * 2**20))
+    # Over the payload limit (16 MiB) but under the links' message limit (33 MiB, which drops a
+    # bigger one in the router: test_memory_limits): fusion refuses it unread.
+    atk.put(keys.lidar_scan(R), b"\xc6" + struct.pack(">I", 24 * 2**20) + bytes(24 * 2**20))
     # Within the payload limit: a msgpack array of 15 M small integers (one object each).
     atk.put(keys.camera_frame(R), b"\xdd" + struct.pack(">I", 15 * 2**20) + bytes(15 * 2**20))
     t1 = time.monotonic()
