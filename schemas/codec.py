@@ -22,10 +22,10 @@ import json
 from typing import TypeVar
 
 import msgpack
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 from wastedepth.schemas.limits import DEFAULT_LIMITS, Limits
 from wastedepth.schemas.messages import MESSAGES, SCHEMA_VERSION, Message
-from wastedepth.schemas.views import MsgpackLimit, pack, unpack_views
+from wastedepth.schemas.views import MsgpackLimit, pack_parts, unpack_views
 
 from wastedepth.errors import SchemaError
 
@@ -55,8 +55,42 @@ class RejectedMessage(SchemaError):
 
 
 def encode(msg: Message) -> bytes:
-    """The msgpack payload of ``msg`` (the same bytes as ``msgpack.packb`` of its python dump)."""
-    return pack(msg.model_dump(mode="python"))
+    """The msgpack payload of ``msg`` (the same bytes as ``msgpack.packb`` of its python dump).
+
+    The model's fields are packed as they are held (a Blob's view by reference, see
+    :func:`~.views.pack`), without ``model_dump`` first building a dict of them: on a camera
+    frame that walk cost as much again as packing (issue 25's per-hop overhead)."""
+    out: list = []
+    _model_parts(msg, out, msgpack.Packer(use_bin_type=True, autoreset=True))
+    return b"".join(out)
+
+
+def _model_parts(model: BaseModel, out: list, packer: msgpack.Packer) -> None:
+    """Append the msgpack parts of ``model``'s python dump to ``out``: a map of its fields in
+    order, nested models as maps, lists and tuples as arrays (the field types of
+    :mod:`.messages`: none has a custom serializer but :data:`~.array.Blob`, which keeps views)."""
+    fields = type(model).__pydantic_fields__
+    values = model.__dict__
+    out.append(packer.pack_map_header(len(fields)))
+    for name in fields:
+        out.append(packer.pack(name))
+        _value_parts(values[name], out, packer)
+
+
+def _value_parts(v, out: list, packer: msgpack.Packer) -> None:
+    if isinstance(v, BaseModel):
+        _model_parts(v, out, packer)
+    elif isinstance(v, list | tuple) and any(isinstance(x, BaseModel) for x in v):
+        out.append(packer.pack_array_header(len(v)))
+        for x in v:
+            _value_parts(x, out, packer)
+    elif isinstance(v, dict) and any(isinstance(x, BaseModel) for x in v.values()):
+        out.append(packer.pack_map_header(len(v)))
+        for k, x in v.items():
+            out.append(packer.pack(k))
+            _value_parts(x, out, packer)
+    else:  # scalars, byte strings, lists and maps of them (msgpack's packer in one call)
+        pack_parts(v, out, packer)
 
 
 def encode_json(msg: Message) -> bytes:

@@ -48,7 +48,14 @@ def _parts(obj, out: list, packer: msgpack.Packer) -> None:
         for k, v in obj.items():
             out.append(packer.pack(k))
             _parts(v, out, packer)
-    elif isinstance(obj, bytes | bytearray | memoryview) and _nbytes(obj) >= VIEW_MIN:
+    else:
+        pack_parts(obj, out, packer)
+
+
+def pack_parts(obj, out: list, packer: msgpack.Packer) -> None:
+    """Append the msgpack of ``obj`` (not a dict) to ``out``: a large byte string as its ``bin``
+    header and a reference to its buffer, anything else packed by ``packer``."""
+    if isinstance(obj, bytes | bytearray | memoryview) and _nbytes(obj) >= VIEW_MIN:
         mv = memoryview(obj).cast("B") if isinstance(obj, memoryview) else obj
         out.append(_bin_header(len(mv)))
         out.append(mv)
