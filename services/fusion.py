@@ -118,6 +118,7 @@ from wastedepth.services.fusion_state import (
 from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
+from wastedepth.scan_wait import DEFAULT_GAIN
 from wastedepth.track import WasteMap, new_tracker, valid_xyz
 
 
@@ -167,6 +168,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="MS",
         help="hold a frame until it is this old for a nearer scan than those received, when one "
         "is due (default 100 = a 10 Hz LiDAR's period; 0 = fuse with what there is at once)",
+    )
+    p.add_argument(
+        "--scan-gain",
+        type=float,
+        default=DEFAULT_GAIN,
+        metavar="PERIODS",
+        help="a frame with a scan within tolerance waits only for one nearer by more than this "
+        f"many LiDAR periods (default {DEFAULT_GAIN}; 0 = for any nearer one)",
     )
     p.add_argument(
         "--stale-after",
@@ -291,6 +300,7 @@ class FusionService:
         self.rules = WaitRules(
             lidar_tolerance_ns=int(args.lidar_tolerance * 1e9),
             scan_wait_ns=int(args.scan_wait_ms * 1e6),
+            scan_gain=args.scan_gain,
         )
         self.window = StampWindow(int(args.max_stamp_ahead * 1e9), int(args.max_stamp_behind * 1e9))
         self.queue = DetectionQueue()
@@ -847,6 +857,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     for flag, v in (
         ("--lidar-tolerance", args.lidar_tolerance),
         ("--scan-wait-ms", args.scan_wait_ms),
+        ("--scan-gain", args.scan_gain),
     ):
         if not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{flag}: expected a finite number >= 0, got {v}")

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from wastedepth.services.fusion_history import FrameEntry, FrameHistory, ScanHistory
 
+from wastedepth.scan_wait import DEFAULT_GAIN, min_gain_ns, worth_waiting
+
 # The boxes of one message fused hold at most this many images' pixels (see cap_boxes): a
 # real frame's boxes, a few objects, hold well under one image; a whole-image box costs 1-3 ms.
 BOX_IMAGES = 4
@@ -49,6 +51,8 @@ class WaitRules:
         scan_wait_ns: a frame is held for a nearer scan than those in the history until it is
             this old (0 = never hold); see :func:`nearer_scan_may_come`.
         frame_wait_ns: a detection whose frame has not come is held this long after arriving.
+        scan_gain: a frame with a scan within tolerance is held only for one nearer by more
+            than this many LiDAR periods (0: for any nearer one); see :mod:`wastedepth.scan_wait`.
         clock_jump_ns: the newest frame older than the last published one by more than this
             means the clock stepped back: it is fused, and publication starts over from it.
     """
@@ -57,6 +61,7 @@ class WaitRules:
     scan_wait_ns: int
     frame_wait_ns: int = FRAME_WAIT_NS
     clock_jump_ns: int = CLOCK_JUMP_NS
+    scan_gain: float = DEFAULT_GAIN
 
 
 @dataclass(frozen=True)
@@ -194,13 +199,16 @@ def nearer_scan_may_come(
     now_ns: int,
     rules: WaitRules,
 ) -> bool:
-    """Whether a scan nearer a frame than the best one held may still arrive in time.
+    """Whether a scan nearer a frame than the best one held, by enough to wait for, may still
+    arrive in time.
 
     ``best_offset_ns`` is the best scan's stamp - frame stamp, None when no scan is within
     tolerance (then any scan within tolerance is nearer). Scans arrive in stamp order, the next
-    one about ``scan_period_ns`` after the newest (right after it while the period is unknown),
-    so none nearer will come once that is at or past frame + |best offset|: a scan on time costs
-    no wait. There is nothing to wait for without any scan yet (no LiDAR), once the frame is
+    one about ``scan_period_ns`` after the newest (right after it while the period is unknown):
+    :func:`wastedepth.scan_wait.worth_waiting` decides from those stamps, holding a frame that
+    has a scan within tolerance only for one nearer by ``rules.scan_gain`` periods, so a scan on
+    time costs no wait. There is nothing to wait for without any scan yet (no LiDAR), once the
+    frame is
     ``scan_wait`` old, or when the scans stopped before ``frame - tolerance - scan_wait`` (the
     LiDAR is silent: waiting would only delay the camera-only answer).
     """
@@ -209,8 +217,14 @@ def nearer_scan_may_come(
         return False
     if newest_scan_ns < frame_stamp_ns - tol - wait:
         return False
-    reach = tol if best_offset_ns is None else abs(best_offset_ns)
-    return newest_scan_ns + (scan_period_ns or 0) < frame_stamp_ns + reach
+    return worth_waiting(
+        frame_stamp_ns,
+        best_offset_ns,
+        newest_scan_ns,
+        scan_period_ns,
+        tol,
+        min_gain_ns(scan_period_ns, rules.scan_gain),
+    )
 
 
 def scan_wait_met(item: Pending, todo: Fuse) -> bool:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -120,25 +121,31 @@ def test_plan_waits_for_the_nearest_scan_when_a_farther_one_is_in_tolerance():
     assert not scan_wait_met(item, todo)
 
 
-def test_plan_on_time_lidar_waits_only_when_the_nearest_scan_is_the_next_one():
+def test_plan_on_time_lidar_waits_only_for_a_next_scan_nearer_by_half_a_period():
     """A 10 Hz LiDAR on time, at every phase: a detection planned 20 ms after its frame waits
-    only when the nearest scan is the next one and is not in yet, at most half a period after
-    the frame, and is then fused with the nearest scan."""
-    waited = []
-    for d_ms in range(100):  # the first scan at or after the frame comes d ms after it
-        stamps = [T0 + (d_ms + k * 100) * MS for k in range(-3, 1)]  # stamps[3]: the next
-        frames, scans = _histories()
-        for j, s in enumerate(stamps):
-            if s <= T0 + 20 * MS:  # what has arrived by the plan
-                scans.add(j, _scan(s))
-        nearest = min(stamps, key=lambda s: abs(s - T0))
-        todo = plan(_item(), T0 + 20 * MS, frames, scans, None, RULES)
-        if isinstance(todo, Hold):
-            waited.append(d_ms)
-            scans.add(3, _scan(stamps[3]))
-            todo = plan(_item(), stamps[3], frames, scans, None, RULES)
-        assert isinstance(todo, Fuse) and todo.scan[1].stamp_ns == nearest, d_ms
-    assert waited == list(range(21, 50))
+    only when the next scan is not in yet and nearer than the one before by over half a period
+    (``scan_gain``): due less than a quarter period after the frame; it is then fused with it.
+    Otherwise it is fused at once with the nearest scan in, the one before when the next is
+    nearer by no more than that (due 25-50 ms after the frame), which the former rule
+    (``scan_gain=0``) waited for."""
+    for rules, want_waits in ((RULES, range(21, 25)), (replace(RULES, scan_gain=0), range(21, 50))):
+        waited = []
+        for d_ms in range(100):  # the first scan at or after the frame comes d ms after it
+            stamps = [T0 + (d_ms + k * 100) * MS for k in range(-3, 1)]  # stamps[3]: the next
+            frames, scans = _histories()
+            for j, s in enumerate(stamps):
+                if s <= T0 + 20 * MS:  # what has arrived by the plan
+                    scans.add(j, _scan(s))
+            nearest = min(stamps, key=lambda s: abs(s - T0))
+            if rules.scan_gain and 25 <= d_ms < 50:
+                nearest = stamps[2]  # the scan before
+            todo = plan(_item(), T0 + 20 * MS, frames, scans, None, rules)
+            if isinstance(todo, Hold):
+                waited.append(d_ms)
+                scans.add(3, _scan(stamps[3]))
+                todo = plan(_item(), stamps[3], frames, scans, None, rules)
+            assert isinstance(todo, Fuse) and todo.scan[1].stamp_ns == nearest, d_ms
+        assert waited == list(want_waits)
 
 
 def test_plan_after_the_clock_stepped_back_starts_over():
@@ -171,6 +178,7 @@ def test_plan_after_the_clock_stepped_back_starts_over():
         (None, -50, 150, 0, False),  # the next one is due past frame + tolerance
         (-90, -90, None, 0, True),  # a nearer one may come right after the newest
         (-90, -90, 100, 0, True),  # the next one is due at +10 ms
+        (-67, -67, 100, 0, False),  # due at +33 ms: nearer by 34 ms, under half a period
         (-40, -40, 100, 0, False),  # the next one, due at +60 ms, is farther: no wait
         (-50, -50, 100, 0, False),  # as near: no wait
         (10, 10, 100, 0, False),  # the nearest is in
@@ -182,6 +190,12 @@ def test_nearer_scan_may_come(best_ms, newest_ms, period_ms, now_ms, expected):
     newest = None if newest_ms is None else T0 + newest_ms * MS
     got = nearer_scan_may_come(T0, ns(best_ms), newest, ns(period_ms), T0 + now_ms * MS, RULES)
     assert got is expected
+
+
+def test_scan_gain_0_waits_for_any_nearer_scan():
+    rules = WaitRules(lidar_tolerance_ns=100 * MS, scan_wait_ns=100 * MS, scan_gain=0)
+    frame_67 = (T0, -67 * MS, T0 - 67 * MS, 100 * MS, T0)
+    assert nearer_scan_may_come(*frame_67, rules) and not nearer_scan_may_come(*frame_67, RULES)
 
 
 def test_plan_holds_a_detection_until_its_frame_comes():

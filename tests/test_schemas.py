@@ -383,8 +383,9 @@ def test_view_codec_agrees_with_msgpack(obj):
 def _every_kind_of_message() -> list:
     """One message of each shape the encoder walks: nested models, lists and maps of models,
     large and small byte strings, tuples, None."""
-    from wastedepth.calib import Calibration, CameraIntrinsics
     from wastedepth.schemas.messages import LatencySummary, TrackState, WasteEntry, WasteMap
+
+    from wastedepth.calib import Calibration, CameraIntrinsics
     from wastedepth.sensors import VLP16
     from wastedepth.types import LidarScan as S
 
@@ -392,29 +393,83 @@ def _every_kind_of_message() -> list:
     scan = S(rng.normal(size=(500, 3)), rng.random(500), rng.integers(0, 16, 500), None, 5)
     K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
     calib = Calibration(CameraIntrinsics(K, 640, 480), np.eye(4))
-    track = TrackState(depth_m=1.5, xyz_m=(0.1, 0.2, 1.5), ref_frame="camera", sigma_m=0.1,
-                       frames_seen=3, first_seen_ns=1, last_seen_ns=2)  # fmt: skip
-    obj = ObjectDepth(id=0, class_id=1, class_name="carton", score=0.9, box=(1, 2, 3, 4),
-                      depth_m=1.5, method="median", n_points=3, frac_camera=1, frac_lidar=0,
-                      track_id=7, track=track)  # fmt: skip
+    track = TrackState(
+        depth_m=1.5,
+        xyz_m=(0.1, 0.2, 1.5),
+        ref_frame="camera",
+        sigma_m=0.1,
+        frames_seen=3,
+        first_seen_ns=1,
+        last_seen_ns=2,
+    )
+    obj = ObjectDepth(
+        id=0,
+        class_id=1,
+        class_name="carton",
+        score=0.9,
+        box=(1, 2, 3, 4),
+        depth_m=1.5,
+        method="median",
+        n_points=3,
+        frac_camera=1,
+        frac_lidar=0,
+        track_id=7,
+        track=track,
+    )
     lat = Latencies(inference_ms=1, detection_ms=2, fusion_ms=3, estimate_ms=0.5, total_ms=9)
-    entry = WasteEntry(id=1, class_id=1, class_name="carton", xyz_m=(1, 2, 3), sigma_m=0.1,
-                       observations=2, first_seen_ns=1, last_seen_ns=2, track_ids=[7, 9])  # fmt: skip
+    entry = WasteEntry(
+        id=1,
+        class_id=1,
+        class_name="carton",
+        xyz_m=(1, 2, 3),
+        sigma_m=0.1,
+        observations=2,
+        first_seen_ns=1,
+        last_seen_ns=2,
+        track_ids=[7, 9],
+    )
     return [
         _frame(),
         _big_frame(),
         _frame(rgb=None, depth=Image.depth(np.zeros((48, 64), np.uint16), png=True)),
-        detections_to_msg(_frame(), _dets(masks=True), detector_id="d", model_id="m",
-                          inference_ms=1, received_ns=0),  # fmt: skip
+        detections_to_msg(
+            _frame(),
+            _dets(masks=True),
+            detector_id="d",
+            model_id="m",
+            inference_ms=1,
+            received_ns=0,
+        ),
         scan_to_msg("r1", 7, scan),
         calibration_to_msg("r1", calib, VLP16, 5),
-        ObjectDepths(robot="r1", frame_id="x-1", seq=1, stamp_ns=1, detector_id="d",
-                     model_id="m", method="median", shrink=0.4, objects=[obj, obj],
-                     camera_depth=True, lidar=False, latency=lat, published_ns=2),  # fmt: skip
-        ServiceStatus(robot="r1", service="fusion", instance="fusion", host="h", pid=1,
-                      stamp_ns=1, uptime_s=1.0, rates_hz={"frames": 15.0},
-                      latencies_ms={"fuse": LatencySummary(n=3, median_ms=1, p99_ms=2, max_ms=3)},
-                      counters={"frames": 3}, rejected={"msgpack": 2}),  # fmt: skip
+        ObjectDepths(
+            robot="r1",
+            frame_id="x-1",
+            seq=1,
+            stamp_ns=1,
+            detector_id="d",
+            model_id="m",
+            method="median",
+            shrink=0.4,
+            objects=[obj, obj],
+            camera_depth=True,
+            lidar=False,
+            latency=lat,
+            published_ns=2,
+        ),
+        ServiceStatus(
+            robot="r1",
+            service="fusion",
+            instance="fusion",
+            host="h",
+            pid=1,
+            stamp_ns=1,
+            uptime_s=1.0,
+            rates_hz={"frames": 15.0},
+            latencies_ms={"fuse": LatencySummary(n=3, median_ms=1, p99_ms=2, max_ms=3)},
+            counters={"frames": 3},
+            rejected={"msgpack": 2},
+        ),
         WasteMap(robot="r1", frame="camera", stamp_ns=3, entries=[entry]),
     ]
 
