@@ -63,6 +63,8 @@ BENCHMARKS = (
         ("--query-seconds", "10"),
         ("--query-rate-only",),
     ),
+    Bench("bench_tail", "bench_tail.py", ("--seconds", "60")),
+    Bench("bench_tail --busy", "bench_tail.py", ("--seconds", "60"), ("--busy",)),
     Bench("bench_fleet", "bench_fleet.py"),
     Bench("bench_restart", "bench_restart.py", ("--rounds", "3", "--cold")),
     Bench("depth_tail", "depth_tail.py", ("--cache", "{work}/depth_tail")),
