@@ -7,8 +7,10 @@ the history (a late detection from a remote GPU still meets its frame; one whose
 the history is dropped and counted, never fused with another frame; one that comes before its
 frame waits for it, up to 0.3 s), and with the LiDAR scan nearest that frame's stamp within
 ``--lidar-tolerance``. When a nearer scan than those received may still come (scans lag; the
-next one is due a LiDAR period after the newest), the detection is held until it does or until
-the frame is ``--scan-wait-ms`` old, then fused once: with the nearest scan received, or
+next one is due a LiDAR period after the newest), nearer by over ``--scan-gain`` periods for a
+frame that has one within tolerance (:mod:`wastedepth.scan_wait`), the detection is held until
+it does or until the frame is ``--scan-wait-ms`` old, then fused once: with the nearest scan
+received, or
 camera-only. Without camera depth it fuses LiDAR-only, without scans camera-only (flagged in the
 message): with no LiDAR at all, or one that went silent, nothing waits. Published objects never
 go back in time, unless the clock does (a step back of over a second is counted in
