@@ -92,12 +92,16 @@ def start_services(endpoint: str, robot: str, args, subjects: Subjects) -> None:
         subjects.start(name, [sys.executable, "-m", f"wastedepth.services.{name}", *common, *extra])
 
 
-def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> tuple[list, list, list, list]:
+def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> dict[str, list[float]]:
     """Per-hop latency (ms) of one 640x480 RGB + depth frame: services' transport vs bare zenoh.
 
     Both start from the numpy arrays and end with numpy views at the receiver: the bare variant
     puts ``rgb.tobytes() + depth.tobytes()`` and views ``to_bytes()``; a third variant puts
-    prebuilt bytes (the floor: no serialisation at all).
+    prebuilt bytes (the floor: no serialisation at all). Over the network (``ours``, ``bare``,
+    ``floor``) and through shared memory (``ours_shm``: the publisher as ingest declares
+    ``camera/frame``; ``bare_shm``: the two arrays copied into a buffer of zenoh-python's SHM
+    provider and put), interleaved. Returns the latencies by variant, and ``ours_wire``: the
+    publish -> receive part of ``ours``.
     """
     import zenoh
 
@@ -109,78 +113,105 @@ def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> tuple[list, list, li
     rx = Transport.open(make_config(connect=[endpoint], multicast_scouting=False))
     done = threading.Event()
     t_sent = [0]
-    ours, ours_wire, bare, floor = [], [], [], []
-    sink = {"bare": bare, "floor": floor}
+    lat: dict[str, list[float]] = collections.defaultdict(list)
     current = ["bare"]
 
     def on_msg(key, msg: CameraFrame) -> None:
         msg.rgb.to_numpy()
         msg.depth.to_numpy()
-        ours.append((time.perf_counter_ns() - t_sent[0]) / 1e6)
-        ours_wire.append((time.time_ns() - msg.published_ns) / 1e6)
+        lat[current[0]].append((time.perf_counter_ns() - t_sent[0]) / 1e6)
+        if current[0] == "ours":
+            lat["ours_wire"].append((time.time_ns() - msg.published_ns) / 1e6)
         done.set()
 
     def on_bare(sample) -> None:
         b = sample.payload.to_bytes()
         np.frombuffer(b, np.uint8, rgb.nbytes).reshape(rgb.shape)
         np.frombuffer(b, np.uint16, offset=rgb.nbytes).reshape(depth.shape)
-        sink[current[0]].append((time.perf_counter_ns() - t_sent[0]) / 1e6)
+        lat[current[0]].append((time.perf_counter_ns() - t_sent[0]) / 1e6)
         done.set()
 
-    rx.subscribe("bench/hop/ours", CameraFrame, on_msg, Rejects())
+    for k in ("ours", "ours_shm"):
+        rx.subscribe(f"bench/hop/{k}", CameraFrame, on_msg, Rejects())
     rx.session.declare_subscriber("bench/hop/bare", on_bare)
-    pub = tx.publisher("bench/hop/ours")
+    pubs = {k: tx.publisher(f"bench/hop/{k}", shm=k == "ours_shm") for k in ("ours", "ours_shm")}
     bare_pub = tx.session.declare_publisher(
         "bench/hop/bare", congestion_control=zenoh.CongestionControl.DROP, express=True
     )
+    provider = zenoh.shm.ShmProvider.default_backend(64 * 1024 * 1024)
+
+    def bare_shm() -> None:
+        buf = provider.alloc(len(bare_payload), policy=zenoh.shm.GarbageCollect())
+        buf[0 : rgb.nbytes] = rgb.tobytes()
+        buf[rgb.nbytes : len(bare_payload)] = depth.tobytes()
+        bare_pub.put(zenoh.ZBytes(buf))
+
+    def frame(i: int) -> CameraFrame:
+        return CameraFrame(
+            robot="bench",
+            frame_id=f"b-{i}",
+            seq=i,
+            stamp_ns=time.time_ns(),
+            rgb=Image.rgb(rgb),
+            depth=Image.depth(depth),
+            published_ns=time.time_ns(),
+        )
+
+    send = {
+        "ours": lambda i: pubs["ours"].put(frame(i)),
+        "bare": lambda i: bare_pub.put(rgb.tobytes() + depth.tobytes()),
+        "floor": lambda i: bare_pub.put(bare_payload),
+        "ours_shm": lambda i: pubs["ours_shm"].put(frame(i)),
+        "bare_shm": lambda i: bare_shm(),
+    }
     time.sleep(1.0)
     for i in range(n + 10):
-        for variant in ("ours", "bare", "floor"):
+        if i == 10:
+            lat.clear()
+        for variant, put in send.items():
             current[0] = variant
             done.clear()
             t_sent[0] = time.perf_counter_ns()
-            if variant == "ours":
-                pub.put(
-                    CameraFrame(
-                        robot="bench",
-                        frame_id=f"b-{i}",
-                        seq=i,
-                        stamp_ns=time.time_ns(),
-                        rgb=Image.rgb(rgb),
-                        depth=Image.depth(depth),
-                        published_ns=time.time_ns(),
-                    )
-                )
-            elif variant == "bare":
-                bare_pub.put(rgb.tobytes() + depth.tobytes())
-            else:
-                bare_pub.put(bare_payload)
+            put(i)
             done.wait(1.0)
             time.sleep(1.0 / rate_hz)
     tx.close()
     rx.close()
-    return ours[10:], ours_wire[10:], bare[10:], floor[10:]
+    return dict(lat)
 
 
-def print_hop(hop_ours, hop_wire, hop_bare, hop_floor) -> None:
+def print_hop(lat: dict[str, list[float]]) -> None:
     print("\n== 2. one hop, 640x480 RGB + z16 depth (1.5 MB), through the router, interleaved")
-    print(stats("services' transport (arrays -> message -> msgpack -> validated views)", hop_ours))
-    print(stats("   of which publish -> receive (published_ns stamp)", hop_wire))
-    print(stats("bare zenoh-python: put(rgb.tobytes() + depth.tobytes()) -> views", hop_bare))
-    print(stats("bare zenoh-python, prebuilt bytes (floor)", hop_floor))
-    if hop_ours and hop_bare:
+    for label, k in (
+        ("services' transport (arrays -> message -> msgpack -> validated views)", "ours"),
+        ("   of which publish -> receive (published_ns stamp)", "ours_wire"),
+        ("bare zenoh-python: put(rgb.tobytes() + depth.tobytes()) -> views", "bare"),
+        ("bare zenoh-python, prebuilt bytes (floor)", "floor"),
+        ("services' transport, shared memory (as ingest's camera/frame)", "ours_shm"),
+        ("bare zenoh-python, shared memory (the arrays copied into an SHM buffer)", "bare_shm"),
+    ):
+        print(stats(label, lat.get(k, [])))
+    med = {k: float(np.median(v)) if v else float("nan") for k, v in lat.items()}
+    if lat.get("ours") and lat.get("bare"):
         print(
-            f"latency ratio vs bare (median) {np.median(hop_ours) / np.median(hop_bare):.2f}  "
-            f"(p99) {np.percentile(hop_ours, 99) / np.percentile(hop_bare, 99):.2f}"
-            "   (target <= 1.5)"
+            f"latency ratio vs bare (median) {med['ours'] / med['bare']:.2f}  "
+            f"(p99) {np.percentile(lat['ours'], 99) / np.percentile(lat['bare'], 99):.2f}"
+            "   (target <= 1.25)"
         )
-        print(f"latency ratio vs floor (median) {np.median(hop_ours) / np.median(hop_floor):.2f}")
+        print(f"latency ratio vs floor (median) {med['ours'] / med['floor']:.2f}")
     result(
         "services_hop",
-        hop_ours,
+        lat.get("ours", []),
         "ms",
-        float(np.median(hop_ours) / np.median(hop_bare)) if hop_bare else float("nan"),
+        med.get("ours", float("nan")) / med.get("bare", float("nan")),
         "one hop of a 640x480 RGB + z16 frame, services' transport / bare zenoh-python, medians",
+    )
+    result(
+        "services_hop_shm",
+        lat.get("ours_shm", []),
+        "ms",
+        med.get("ours_shm", float("nan")) / med.get("bare_shm", float("nan")),
+        "the same through shared memory (ingest's camera/frame) / bare zenoh-python's SHM, medians",
     )
 
 
@@ -483,7 +514,7 @@ def main() -> int:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         router = open_router([endpoint])
         try:
-            print_hop(*hop_benchmark(endpoint, args.hop_frames, 30.0))
+            print_hop(hop_benchmark(endpoint, args.hop_frames, 30.0))
             print(load())
         finally:
             router.close()
@@ -594,7 +625,7 @@ def main() -> int:
         status_raw: dict = {}
         client.subscribe_raw(keys.status(robot), lambda k, pl: status_raw.__setitem__(k, pl))
         subjects.sleep(1.5)
-        hop_ours, hop_wire, hop_bare, hop_floor = hop_benchmark(endpoint, args.hop_frames, 30.0)
+        hop = hop_benchmark(endpoint, args.hop_frames, 30.0)
         subjects.check()
     finally:
         client.close()
@@ -625,7 +656,7 @@ def main() -> int:
             f"  {s.instance}: dropped {dict(s.dropped) or '{}'} rejected {dict(s.rejected) or '{}'}"
             f"  latency median/p99 ms: {lat}"
         )
-    print_hop(hop_ours, hop_wire, hop_bare, hop_floor)
+    print_hop(hop)
     print(
         f"\n== 3. query endpoint while streaming ({args.query_threads} client threads, "
         f"{args.query_seconds:.0f} s)"
