@@ -85,7 +85,9 @@ def main() -> int:
             raise BenchFailed(f"no objects from robot {robot} (logs in {log_dir})")
         lat = [t for t, _ in s]
         lidar = np.mean([x for _, x in s])
+        p90, p95 = np.percentile(lat, [90, 95])
         print(f"{stats(f'{robot} {RUNS[robot]}: stamp -> objects', lat)}  LiDAR in {lidar:.1%}")
+        print(f"    p90 {p90:.2f} p95 {p95:.2f} ms")
     new, base = ([t for t, _ in samples[r]] for r in RUNS)
     result(
         "tail_stamp_to_objects",
