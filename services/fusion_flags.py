@@ -14,6 +14,7 @@ from wastedepth.services.common import add_limit_arguments, add_service_argument
 
 from wastedepth.errors import ConfigError
 from wastedepth.fusion_options import add_fusion_arguments, config_from_args
+from wastedepth.scan_wait import DEFAULT_GAIN
 
 
 def add_output_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
@@ -74,6 +75,14 @@ def add_fusing_arguments(p: argparse.ArgumentParser) -> None:
         metavar="MS",
         help="hold a frame until it is this old for a nearer scan than those received, when one "
         "is due (default 100 = a 10 Hz LiDAR's period; 0 = fuse with what there is at once)",
+    )
+    p.add_argument(
+        "--scan-gain",
+        type=float,
+        default=DEFAULT_GAIN,
+        metavar="PERIODS",
+        help="a frame with a scan within tolerance waits only for one nearer by more than this "
+        f"many LiDAR periods (default {DEFAULT_GAIN}; 0 = for any nearer one)",
     )
     p.add_argument(
         "--stale-after",
@@ -197,6 +206,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     for flag, v in (
         ("--lidar-tolerance", args.lidar_tolerance),
         ("--scan-wait-ms", args.scan_wait_ms),
+        ("--scan-gain", args.scan_gain),
     ):
         if not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{flag}: expected a finite number >= 0, got {v}")
