@@ -18,16 +18,19 @@ def _rss_mb() -> float:
 
 
 def _load_and_measure(mb: int) -> tuple[int, float]:
+    """The child's pid and how much its RSS grew (its own RSS at the start is not the parent's:
+    a parent's regions marked not to be forked, such as a long test worker's, stay behind)."""
+    at_start = _rss_mb()
     block = bytearray(os.urandom(1024)) * (mb * 1024)  # touched: in the RSS
     assert block[-1] == block[1023]
-    return os.getpid(), _rss_mb()
+    return os.getpid(), _rss_mb() - at_start
 
 
 def test_the_result_comes_back_and_the_memory_stays_in_the_child():
     before = _rss_mb()
-    pid, child_rss = call_forked(_load_and_measure, 200)
+    pid, child_grew = call_forked(_load_and_measure, 200)
     assert pid != os.getpid()
-    assert child_rss > before + 150  # the child held the 200 MB ...
+    assert child_grew > 150  # the child held the 200 MB ...
     assert _rss_mb() < before + 20  # ... this process never did
 
 
