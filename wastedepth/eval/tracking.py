@@ -206,7 +206,10 @@ def mot_summary(log: DriveLog) -> dict[str, float]:
 
 def depth_p95(log: DriveLog, min_frames: int = 5) -> dict[str, float]:
     """p95 of |depth error| (m), single-frame vs tracked, over the object-frames of tracks seen
-    ``min_frames`` times or more before (all objects of the drive are static)."""
+    ``min_frames`` times or more before (all objects of the drive are static), and
+    ``floor_ratio``: the ratio a smoother would reach that removed every object's frame-to-frame
+    noise but kept its persistent error (the estimator's bias for that object and the truth's
+    own change with the view: the median visible Z is not a fixed point's depth)."""
     a = log.arrays()
     seen: dict[int, int] = {}
     older = np.zeros(len(a["track"]), bool)
@@ -217,7 +220,21 @@ def depth_p95(log: DriveLog, min_frames: int = 5) -> dict[str, float]:
     e1 = np.abs(a["depth_single"][ok] - a["depth_true"][ok])
     et = np.abs(a["depth_track"][ok] - a["depth_true"][ok])
     p1, pt = float(np.percentile(e1, 95)), float(np.percentile(et, 95))
-    return {"n": int(ok.sum()), "single_p95_m": p1, "tracked_p95_m": pt, "ratio": pt / p1}
+    # The floor of smoothing: each object's single-frame error replaced by its median over the
+    # drive (all frame-to-frame noise gone, the object's persistent bias kept).
+    signed = (a["depth_single"] - a["depth_true"])[ok]
+    gt = a["gt"][ok]
+    floor = np.zeros_like(signed)
+    for g in np.unique(gt):
+        floor[gt == g] = np.median(signed[gt == g])
+    pf = float(np.percentile(np.abs(floor), 95))
+    return {
+        "n": int(ok.sum()),
+        "single_p95_m": p1,
+        "tracked_p95_m": pt,
+        "ratio": pt / p1,
+        "floor_ratio": pf / p1,
+    }
 
 
 def map_summary(log: DriveLog, centres: dict[int, np.ndarray], min_detected: int = 3) -> dict:
@@ -300,8 +317,8 @@ def measure(seeds=(3, 4, 5), n_frames: int = 90, width: int = 640, cache=None) -
                 f"seed {seed} pose {use_pose!s:5} objects {len(scene.objects)}: "
                 f"IDF1 {mot['idf1']:.4f} switches {mot['switches']} / {mot['object_frames']} "
                 f"object-frames; depth p95 {dep['single_p95_m']:.3f} -> {dep['tracked_p95_m']:.3f}"
-                f" m (x{dep['ratio']:.2f}); track ms min {ms.min():.3f} median "
-                f"{np.median(ms):.3f} p99 {np.percentile(ms, 99):.3f}"
+                f" m (x{dep['ratio']:.2f}, floor x{dep['floor_ratio']:.2f}); track ms min "
+                f"{ms.min():.3f} median {np.median(ms):.3f} p99 {np.percentile(ms, 99):.3f}"
             )
             if use_pose:
                 line += f"; map {map_summary(log, centres)}"
