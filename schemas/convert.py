@@ -11,6 +11,7 @@ from wastedepth.schemas.array import Array
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
+    CameraPose,
     Detections,
     LidarScan,
     LidarSpec,
@@ -130,3 +131,28 @@ def msg_to_detections(msg: Detections) -> DetectionsArrays:
         tuple(msg.names),
         None if msg.masks is None else msg.masks.unpack(),
     )
+
+
+def camera_pose(T_odom_cam: np.ndarray | None, frame: str = "odom") -> CameraPose | None:
+    """The wire pose of a (4, 4) camera -> odometry-frame transform (None: None)."""
+    if T_odom_cam is None:
+        return None
+    return CameraPose(frame=frame, T_frame_cam=np.asarray(T_odom_cam, np.float64).tolist())
+
+
+def pose_of(frame: CameraFrame) -> np.ndarray | None:
+    """(4, 4) ``T_odom_cam`` of a received frame, or None without one. ValueError when it is
+    no rigid transform (a rotation off by more than 1e-3 from orthonormal, a last row other
+    than 0 0 0 1, or a translation beyond 1e6 m): hostile input, refused at the edge."""
+    if frame.pose is None:
+        return None
+    T = np.asarray(frame.pose.T_frame_cam, np.float64)
+    R = T[:3, :3]
+    if (
+        not np.allclose(R @ R.T, np.eye(3), atol=1e-3)
+        or np.linalg.det(R) < 0
+        or not np.allclose(T[3], [0, 0, 0, 1])
+        or np.abs(T[:3, 3]).max() > 1e6
+    ):
+        raise ValueError("pose: T_frame_cam is not a rigid transform")
+    return T

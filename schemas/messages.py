@@ -59,6 +59,20 @@ def _check_vector(a: Array | None, name: str, n: int, dtype: str) -> None:
         raise ValueError(f"{name}: expected ({n},) {dtype}, got {list(a.shape)} {a.dtype}")
 
 
+class CameraPose(BaseModel):
+    """The camera's pose at a frame's stamp in the robot's odometry frame, from its ``/tf``
+    (``odom`` -> ``base_link``) or ``nav_msgs/Odometry`` and ``/tf_static``'s mount."""
+
+    model_config = WIRE_CONFIG
+
+    frame: str = Field(
+        "odom", min_length=1, max_length=128, description="the odometry frame's tf name"
+    )
+    T_frame_cam: list[Row4] = Field(
+        min_length=4, max_length=4, description="4x4 camera optical frame -> that frame, rows"
+    )
+
+
 class CameraFrame(Message):
     """One RGB-D capture. Either image may be absent (the RGB-only stream for remote detectors
     carries no depth; a frame whose depth stream died carries no depth)."""
@@ -75,6 +89,9 @@ class CameraFrame(Message):
         0.001, gt=0, allow_inf_nan=False, description="metres per depth unit"
     )
     published_ns: int = Stamp
+    pose: CameraPose | None = Field(
+        None, description="the camera's pose in the robot's odometry frame; null: unknown"
+    )
 
     @model_validator(mode="after")
     def _check_images(self) -> CameraFrame:

@@ -62,7 +62,7 @@ import threading
 import time
 
 from wastedepth.schemas import keys
-from wastedepth.schemas.convert import msg_to_calibration, msg_to_scan
+from wastedepth.schemas.convert import msg_to_calibration, msg_to_scan, pose_of
 from wastedepth.schemas.messages import (
     CameraCalibration,
     CameraFrame,
@@ -118,7 +118,7 @@ from wastedepth.services.fusion_state import (
 from wastedepth.services.query_process import QueryProcess
 
 from wastedepth.errors import ConfigError, InputError, WastedepthError
-from wastedepth.track import WasteMap, new_tracker, valid_xyz
+from wastedepth.track import WasteMap, map_frame, new_tracker, valid_xyz
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -263,7 +263,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="give every object a track_id kept while it is seen, with a smoothed depth "
-        "(wastedepth.track; default; positions in the camera frame: no robot pose is read)",
+        "(wastedepth.track; default; positions in the odometry frame when the frames carry the "
+        "robot's pose, else the camera frame)",
     )
     p.add_argument(
         "--track-max-missed",
@@ -306,7 +307,8 @@ class FusionService:
         self.candidate_changes = 0
         self.pipe_lock = threading.Lock()
         self.tracker = None  # a wastedepth.track.Tracker, made with the calibration
-        # The tracks' map (camera frame: fusion reads no pose), served on query/map.
+        # The tracks' map, served on query/map: in the odometry frame while the frames carry
+        # the camera's pose, else the camera frame (map_frame).
         self.waste_map = WasteMap(frame="camera")
         self.map_lock = threading.Lock()
         self.latest: Latest | None = None
@@ -464,6 +466,11 @@ class FusionService:
             except ValueError as e:
                 self.rt.rejects.count("image", f"{key}: frame {msg.frame_id!r}: {e}")
                 return
+        try:
+            pose = pose_of(msg)
+        except ValueError as e:
+            self.rt.rejects.count("pose", f"{key}: frame {msg.frame_id!r}: {e}")
+            return
         entry = FrameEntry(
             msg.frame_id,
             msg.seq,
@@ -471,6 +478,7 @@ class FusionService:
             msg.depth,
             msg.depth_scale_m,
             nbytes=retained_bytes(msg.depth),
+            T_odom_cam=pose,
         )
         if not self.frames.add(entry):
             self.rt.rejects.count(
@@ -671,10 +679,14 @@ class FusionService:
             self.rt.count("untracked_out_of_order")
             return None
         t0 = time.perf_counter()
-        tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est))
+        T = entry.T_odom_cam
+        tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est), T)
         out = track_states(tf)
         names = dict(enumerate(dets.names))
         with self.map_lock:
+            if self.waste_map.frame != map_frame(T):  # the pose came or went: a new map
+                self.waste_map = WasteMap(frame=map_frame(T), next_id=self.waste_map.next_id)
+                self.rt.count("map_frame_changes")
             self.waste_map.update(
                 entry.stamp_ns,
                 tf.track_id,

@@ -29,6 +29,7 @@ class FrameEntry:
     depth: object  # schemas.Image | None
     depth_scale_m: float
     nbytes: int = 0
+    T_odom_cam: np.ndarray | None = None  # (4, 4) the camera's pose (odometry frame), or None
 
 
 def retained_bytes(image) -> int:

@@ -34,7 +34,7 @@ import numpy as np
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import encode
-from wastedepth.schemas.convert import calibration_to_msg, scan_to_msg
+from wastedepth.schemas.convert import calibration_to_msg, camera_pose, scan_to_msg
 from wastedepth.schemas.messages import CameraFrame, GroundTruth, TruthObject
 from wastedepth.services.common import (
     ServiceRuntime,
@@ -299,6 +299,7 @@ class Ingest:
             depth=depth,
             rgb=raw_rgb if args.frame_rgb else None,
             published_ns=time.time_ns(),
+            pose=camera_pose(cap.T_odom_cam),
         )
         if cap.truth and not args.no_truth:
             self.pub_truth.put(_truth_msg(self.robot, frame, cap.truth))

@@ -221,6 +221,7 @@ def test_kitti_bag_gives_the_original_image_points_and_calibration(tmp_path, kit
         "read_errors": 0,
         "rgb_without_depth": 0,
         "unpaired_depth": 0,
+        "frames_without_pose": 0,
     }
 
 

@@ -4,7 +4,10 @@ events. The conversions themselves are :mod:`wastedepth.rosmsg`; this module pic
 pairs colour with depth, reads the calibration the bag carries and streams the events.
 
 Topics: colour and depth ``sensor_msgs/Image`` or ``CompressedImage``, ``CameraInfo``, LiDAR
-``PointCloud2`` or ``velodyne_msgs/VelodyneScan``, and ``tf2_msgs/TFMessage`` on ``/tf_static``.
+``PointCloud2`` or ``velodyne_msgs/VelodyneScan``, ``tf2_msgs/TFMessage`` on ``/tf_static``, and
+the robot's odometry: ``/tf`` (``odom`` -> ``base_link``) or a ``nav_msgs/Odometry`` topic, which
+with ``/tf_static``'s ``base_link`` -> camera gives each colour frame the camera's pose
+(:mod:`wastedepth.sources.pose`; ``T_odom_cam`` of its event).
 Without a topic flag the topic is picked by message type (and, for images, by the encoding of
 its first message); two candidates for one role is an error listing them, and so is a flag
 naming a topic the bag does not have.
@@ -34,6 +37,7 @@ import struct
 import threading
 from collections import deque
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +47,7 @@ from wastedepth import rosmsg
 from wastedepth.errors import InputError, WastedepthError
 from wastedepth.recording import MCAP_MAGIC, MESSAGE_ENCODING
 from wastedepth.sensors import VLP16
+from wastedepth.sources import pose as odometry
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 from wastedepth.sources.rosbag_types import VELODYNE_SCAN, register_velodyne_msgs
 from wastedepth.types import LidarScan
@@ -212,6 +217,10 @@ class BagSource(Source):
         lidar_calib: a velodyne-decoder calibration YAML for the VelodyneScan packets (None =
             the model's own). There is no cut azimuth: a VelodyneScan is a revolution the
             recording driver already cut, and a PointCloud2 is already points.
+        pose_topic: ``/tf`` or a ``nav_msgs/Odometry`` topic for the robot's pose; None = ``/tf``
+            when the bag has it, else its one Odometry topic; ``""``: no pose.
+        odom_frame, base_frame: the frames of the odometry on ``/tf`` and of the robot's base in
+            ``/tf_static`` (the camera's mount); None = ``odom`` and ``base_link``.
 
     Raises:
         InputError: one line naming the file and the problem: a missing path, a file rosbags
@@ -235,8 +244,12 @@ class BagSource(Source):
         lidar_frame: str | None = None,
         lidar_model: str | None = None,
         lidar_calib: str | None = None,
+        pose_topic: str | None = None,
+        odom_frame: str | None = None,
+        base_frame: str | None = None,
     ):
         self.path = Path(path)
+        self._pose_asked = (pose_topic, odom_frame, base_frame)
         self.name = f"bag:{self.path.name}"
         self._lidar_model = lidar_model
         self._lidar_calib = lidar_calib
@@ -248,6 +261,7 @@ class BagSource(Source):
             "read_errors": 0,
             "rgb_without_depth": 0,
             "unpaired_depth": 0,
+            "frames_without_pose": 0,
         }
         if not self.path.exists():
             raise InputError(f"{self.path}: no such file or folder")
@@ -293,6 +307,7 @@ class BagSource(Source):
             k for k, t in (("camera", self.rgb_topic), ("lidar", self.lidar_topic)) if t
         )
         self._T = self._tf(bag, cam_frame, lid_frame, rgb_frame, scan_frame)
+        self._pose_setup(bag, cam_frame or self.camera_frame or rgb_frame, *self._pose_asked)
         self._tolerance_ns = self._pair_tolerance(bag) if self.depth_topic else None
 
     def _choose_camera(self, bag, rgb_topic, depth_topic, info_topic) -> str:
@@ -421,6 +436,41 @@ class BagSource(Source):
         )
         return rosmsg.transform_between(edges, self.camera_frame, self.lidar_frame)
 
+    def _pose_setup(self, bag, cam_frame, topic, odom_frame, base_frame) -> None:
+        """Choose the odometry topic and read ``T_base_cam`` from /tf_static (see
+        ``pose_topic``). An asked topic the bag lacks, or a pose without a path from the base
+        to the camera in /tf_static, is an InputError; found by itself, it is left out."""
+        self.pose_topic, self._T_base_cam = None, None
+        self.odom_frame = rosmsg.frame_name(odom_frame or odometry.DEFAULT_ODOM_FRAME)
+        self.base_frame = rosmsg.frame_name(base_frame or odometry.DEFAULT_BASE_FRAME)
+        if topic == "" or not self.rgb_topic:
+            return
+        odoms = [t for t, ty in bag.types.items() if ty == odometry.ODOMETRY and bag.counts[t]]
+        tf = bag.types.get(odometry.TF_TOPIC) == TF_MESSAGE and bag.counts[odometry.TF_TOPIC]
+        if topic is not None:
+            if topic not in bag.types or not bag.counts[topic]:
+                raise self._fail(f"--pose-topic {topic}: no messages on it in the bag")
+            if bag.types[topic] not in (TF_MESSAGE, odometry.ODOMETRY):
+                raise self._fail(
+                    f"--pose-topic {topic}: {bag.types[topic]} is no TFMessage or Odometry"
+                )
+        else:
+            topic = odometry.TF_TOPIC if tf else (odoms[0] if len(odoms) == 1 else None)
+            if topic is None:
+                return
+        statics = list(bag.messages(TF_STATIC_TOPIC)) if TF_STATIC_TOPIC in bag.types else []
+        edges = self._convert(TF_STATIC_TOPIC, rosmsg.tf_edges, statics)
+        cam = rosmsg.frame_name(cam_frame or rosmsg.DEFAULT_CAMERA_FRAME)
+        T = rosmsg.transform_between(edges, self.base_frame, cam)
+        if T is None:
+            if self._pose_asked[0] is not None:
+                raise self._fail(
+                    f"--pose-topic {topic}: no transform {self.base_frame} -> {cam} in "
+                    f"{TF_STATIC_TOPIC} (give --base-frame, --camera-frame)"
+                )
+            return
+        self.pose_topic, self._T_base_cam = topic, T
+
     def _frame_of(self, flag: str, given, seen: str, default: str, frames: set[str]) -> str:
         """The frame a flag names (it must be in the tf tree), else the messages' frame_id when
         the tree has it, else the driver default."""
@@ -506,7 +556,9 @@ class BagSource(Source):
         velodyne = bag.types.get(self.lidar_topic) == VELODYNE_SCAN
         self._run_decoder = decoder = self._new_decoder() if velodyne else None
         topics = [t for t in (self.rgb_topic, self.depth_topic, self.lidar_topic) if t]
+        topics += [self.pose_topic] if self.pose_topic else []
         conns = [c for t in topics for c in bag.connections(t)]
+        poses = odometry.PoseTrack()
         try:
             stream = bag.reader.messages(conns)
             while not self._closed.is_set():
@@ -517,6 +569,9 @@ class BagSource(Source):
                 except errors:  # a damaged chunk: nothing after it can be read
                     self._stats["read_errors"] += 1
                     break
+                if conn.topic == self.pose_topic:
+                    self._pose_message(bag, conn, raw, poses, errors)
+                    continue
                 item = self._message(bag, conn, raw, decoder, errors)
                 if item is None:
                     continue
@@ -528,13 +583,36 @@ class BagSource(Source):
                     pairer.push_colour(*item)
                 for ev in pairer.ready():
                     order.push(ev)
-                yield from self._until_closed(order.ready())
+                yield from self._until_closed(self._posed(order.ready(), poses))
             if not self._closed.is_set():
                 for ev in pairer.flush():
                     order.push(ev)
-                yield from self._until_closed(order.flush())
+                yield from self._until_closed(self._posed(order.flush(), poses))
         finally:
             bag.close()
+
+    def _pose_message(self, bag, conn, raw, poses, errors) -> None:
+        """One /tf or Odometry message into ``poses`` (one that does not convert: counted)."""
+        try:
+            msg = bag.reader.deserialize(raw, conn.msgtype)
+            if conn.msgtype == TF_MESSAGE:
+                poses.extend(odometry.tf_poses(msg, self.odom_frame, self.base_frame))
+            else:
+                poses.add(*odometry.odometry_pose(msg))
+        except (*errors, WastedepthError, ArithmeticError, AttributeError):
+            self._stats["decode_errors"] += 1
+
+    def _posed(self, events: Iterator[Event], poses) -> Iterator[Event]:
+        """``events`` with each camera frame's pose (an event leaves the reorder window half a
+        second after its stamp: the odometry around it has been read)."""
+        for ev in events:
+            if self.pose_topic and isinstance(ev, CameraEvent):
+                T = poses.camera_at(ev.stamp_ns, self._T_base_cam)
+                if T is None:
+                    self._stats["frames_without_pose"] += 1
+                else:
+                    ev = replace(ev, T_odom_cam=T)
+            yield ev
 
     def _until_closed(self, events: Iterator[Event]) -> Iterator[Event]:
         for ev in events:

@@ -44,6 +44,8 @@ class CameraEvent:
             recorded.
         seq: the sensor's own frame counter, if it has one (a gap = frames dropped upstream).
         truth: the simulator's ground-truth objects (empty for real sensors).
+        T_odom_cam: (4, 4) the camera's pose at ``stamp_ns`` in the robot's odometry frame
+            (camera optical frame -> odom; :mod:`wastedepth.sources.pose`), None: unknown.
     """
 
     rgb: np.ndarray
@@ -53,6 +55,7 @@ class CameraEvent:
     arrival_ns: int | None = None
     seq: int | None = None
     truth: tuple = ()
+    T_odom_cam: np.ndarray | None = None
 
     kind = CAMERA
 

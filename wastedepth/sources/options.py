@@ -114,6 +114,18 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
         ),
         add("--lidar-frame", metavar="FRAME", help="bag, ros2: tf frame of the LiDAR (velodyne)"),
         add(
+            "--pose-topic",
+            metavar="TOPIC",
+            help="bag, ros2: the robot's odometry, /tf or a nav_msgs/Odometry topic (default: /tf"
+            " when there, else the one Odometry topic; '' for none): the map is in its frame",
+        ),
+        add("--odom-frame", metavar="FRAME", help="bag, ros2: odometry frame on /tf (odom)"),
+        add(
+            "--base-frame",
+            metavar="FRAME",
+            help="bag, ros2: the robot's base frame, on /tf and /tf_static (base_link)",
+        ),
+        add(
             "--rate",
             type=float,
             default=1.0,
@@ -220,7 +232,8 @@ def check_source_arguments(args: argparse.Namespace) -> None:
         raise InputError(f"--bag {args.bag}: no such file or folder")
 
 
-_BAG_ONLY = ("rgb_topic", "depth_topic", "info_topic", "lidar_topic", "camera_frame", "lidar_frame")
+_BAG_ONLY = ("rgb_topic", "depth_topic", "info_topic", "lidar_topic", "camera_frame", "lidar_frame",
+             "pose_topic", "odom_frame", "base_frame")  # fmt: skip
 _PACKETS_ONLY = ("lidar_model", "lidar_calib", "cut_azimuth")
 
 
@@ -354,7 +367,8 @@ def _open_ros2(args) -> Source:
 def _topic_arguments(args) -> dict:
     """The topic, frame and LiDAR flags that a bag and a ROS 2 robot are read with alike."""
     names = ("rgb_topic", "depth_topic", "info_topic", "lidar_topic", "camera_frame",
-             "lidar_frame", "lidar_model", "lidar_calib")  # fmt: skip
+             "lidar_frame", "lidar_model", "lidar_calib", "pose_topic", "odom_frame",
+             "base_frame")  # fmt: skip
     return {n: getattr(args, n) for n in names}
 
 

@@ -37,6 +37,7 @@ from wastedepth.errors import InputError, WastedepthError
 from wastedepth.ros2 import types as rt
 from wastedepth.ros2 import wire
 from wastedepth.sensors import VLP16
+from wastedepth.sources import pose as odometry
 from wastedepth.sources.bag import Pairer, camera_namespace, message_to_scan
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 
@@ -142,6 +143,8 @@ class Ros2Source(Source):
         camera_frame, lidar_frame: tf frames of ``T_cam_lidar`` (as for ``--bag``).
         lidar_model, lidar_calib: VelodyneScan decoding (as for ``--bag``).
         wait_s: how long to look for publishers, the CameraInfo and ``/tf_static``.
+        pose_topic, odom_frame, base_frame: the robot's odometry, as for ``--bag``: ``/tf``
+            when published, else the one ``nav_msgs/Odometry`` publisher; ``""``: none.
 
     Raises:
         InputError: no publisher at all, a topic flag nobody publishes, an ambiguous choice, or
@@ -152,7 +155,8 @@ class Ros2Source(Source):
 
     def __init__(self, transport, *, domain: int = 0, rgb_topic=None, depth_topic=None,
                  info_topic=None, lidar_topic=None, camera_frame=None, lidar_frame=None,
-                 lidar_model=None, lidar_calib=None, wait_s: float = 5.0):  # fmt: skip
+                 lidar_model=None, lidar_calib=None, wait_s: float = 5.0, pose_topic=None,
+                 odom_frame=None, base_frame=None):  # fmt: skip
         from wastedepth.transport import rmw
 
         self._t = transport
@@ -163,7 +167,7 @@ class Ros2Source(Source):
         self._queue: queue.Queue = queue.Queue(QUEUE_SIZE)
         self._stats = dict.fromkeys(
             ("decode_errors", "type_hash_mismatch", "bad_attachment", "queue_drops",
-             "rgb_without_depth", "unpaired_depth"), 0)  # fmt: skip
+             "rgb_without_depth", "unpaired_depth", "frames_without_pose"), 0)  # fmt: skip
         self._lock = threading.Lock()
         self._first: dict[str, object] = {}  # the first CameraInfo
         self._tf_msgs: list = []  # every /tf_static message (one per publishing node)
@@ -189,9 +193,14 @@ class Ros2Source(Source):
             if topic:
                 key = wire.topic_key_any_hash(self.domain, topic, self.types[topic])
                 rmw.subscribe(self._t, key, self._on_stream)
+        self._pose_subscribe(seen, pose_topic, odom_frame, base_frame)
         want = [self.topics["info"]] if self.topics["info"] else []
         if self.topics["rgb"] and self.topics["lidar"] and TF_STATIC in seen:
             want.append(TF_STATIC)
+            self.types[TF_STATIC] = rt.TF_MESSAGE
+            self._hashes[TF_STATIC] = rt.type_hash(self.store, rt.TF_MESSAGE)
+        if self.pose_topic and TF_STATIC in seen and TF_STATIC not in want:
+            want.append(TF_STATIC)  # base_link -> camera, for the camera's pose
             self.types[TF_STATIC] = rt.TF_MESSAGE
             self._hashes[TF_STATIC] = rt.type_hash(self.store, rt.TF_MESSAGE)
         for topic in want:
@@ -204,6 +213,77 @@ class Ros2Source(Source):
         self._tolerance_ns = 1_000_000_000 // 30 if self.topics["depth"] else None
 
     # ---- construction ----------------------------------------------------------------------
+
+    def _pose_subscribe(self, seen: dict, topic, odom_frame, base_frame) -> None:
+        """Subscribe the odometry topic (see ``pose_topic``); a flag naming a topic nobody
+        publishes, or one of another type, is an InputError."""
+        from wastedepth.transport import rmw
+
+        self.odom_frame = rosmsg.frame_name(odom_frame or odometry.DEFAULT_ODOM_FRAME)
+        self.base_frame = rosmsg.frame_name(base_frame or odometry.DEFAULT_BASE_FRAME)
+        self.poses = odometry.PoseTrack()
+        self._T_base_cam = None
+        kinds = (rt.TF_MESSAGE, odometry.ODOMETRY)
+        if topic is not None and topic != "":
+            topic = wire.topic_name(topic)
+            if topic not in seen:
+                raise InputError(f"--pose-topic {topic}: nobody publishes it ({_listing(seen)})")
+            if seen[topic][0] not in kinds:
+                raise InputError(f"--pose-topic {topic}: {seen[topic][0]} is no TFMessage or "
+                                 "Odometry")  # fmt: skip
+        elif topic is None and self.topics["rgb"]:
+            odoms = [t for t, (ty, _) in seen.items() if ty == odometry.ODOMETRY]
+            tf = odometry.TF_TOPIC if odometry.TF_TOPIC in seen else None
+            topic = tf or (odoms[0] if len(odoms) == 1 else None)
+        self.pose_topic = topic or None
+        if self.pose_topic is None:
+            return
+        ty = seen[self.pose_topic][0]
+        self.types[self.pose_topic] = ty
+        self._hashes[self.pose_topic] = rt.type_hash(self.store, ty)
+        key = wire.topic_key_any_hash(self.domain, self.pose_topic, ty)
+        rmw.subscribe(self._t, key, self._on_pose)
+
+    def _on_pose(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        """One /tf or Odometry sample into :attr:`poses` (a bad one: counted)."""
+        topic = self._admit(key, attachment)
+        if topic is None:
+            return
+        msg = self._deserialize(topic, payload)
+        if msg is None:
+            return
+        try:
+            if self.types[topic] == rt.TF_MESSAGE:
+                samples = list(odometry.tf_poses(msg, self.odom_frame, self.base_frame))
+            else:
+                samples = [odometry.odometry_pose(msg)]
+        except (WastedepthError, ValueError, ArithmeticError, AttributeError):
+            self._count("decode_errors")
+            return
+        with self._lock:
+            self.poses.extend(samples)
+
+    def _posed(self, ev: Event) -> Event:
+        """``ev`` with the camera's pose at its stamp, when the odometry and /tf_static tell."""
+        if self.pose_topic is None or not isinstance(ev, CameraEvent):
+            return ev
+        with self._lock:
+            if self._T_base_cam is None and self._tf_msgs:
+                try:
+                    edges = rosmsg.tf_edges(self._tf_msgs)
+                    cam = self.camera_frame or self._frame_names()[0]
+                    self._T_base_cam = rosmsg.transform_between(edges, self.base_frame, cam)
+                except (WastedepthError, ValueError, ArithmeticError):
+                    self._T_base_cam = None
+            T = None
+            if self._T_base_cam is not None:
+                T = self.poses.camera_at(ev.stamp_ns, self._T_base_cam)
+        if T is None:
+            self._count("frames_without_pose")
+            return ev
+        from dataclasses import replace
+
+        return replace(ev, T_odom_cam=T)
 
     def _discover(self, asked: dict, wait_s: float) -> dict[str, tuple[str, str]]:
         """The publishers seen, polled until every asked topic (or, without flags, some sensor
@@ -397,7 +477,7 @@ class Ros2Source(Source):
             else:
                 pairer.push_colour(rosmsg.header_stamp_ns(msg), msg)
             for ev in pairer.ready():
-                yield _arrived(ev, arrival)
+                yield self._posed(_arrived(ev, arrival))
 
     def _scan(self, msg, arrival: int) -> ScanEvent | None:
         try:

@@ -10,11 +10,12 @@ from wastedepth.track.tracker import (
     new_tracker,
     valid_xyz,
 )
-from wastedepth.track.wastemap import MapObject, WasteMap
+from wastedepth.track.wastemap import MapObject, WasteMap, map_frame
 
 __all__ = [
     "MapObject",
     "WasteMap",
+    "map_frame",
     "Track",
     "TrackFrame",
     "Tracker",

@@ -26,6 +26,12 @@ from wastedepth.errors import InputError
 MAX_RADIUS_M = 1e5
 
 
+def map_frame(T_world_cam) -> str:
+    """The map's frame for a frame with the camera's pose ``T_world_cam`` (or None): ``world``
+    (the robot's odometry frame) with one, ``camera`` without."""
+    return "camera" if T_world_cam is None else "world"
+
+
 @dataclass(eq=False)
 class MapEntry:
     """One piece of waste: ``tracks`` maps a track id to its latest (x (3,), P (3, 3))."""
