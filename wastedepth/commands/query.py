@@ -41,6 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="ask query/map: every piece of waste seen (id, class, position +- sigma, "
         "observations, last seen); filters --near X,Y,Z --radius M, --class, --max-age, --id",
     )
+    parser.add_argument(
+        "--fleet",
+        action="store_true",
+        help="with --map: every robot's map (--robot, default *) merged into one: the same "
+        "class at the same place is one entry (robots whose poses share one frame)",
+    )
     parser.add_argument("--near", metavar="X,Y,Z", help="with --map: centre of --radius (m)")
     parser.add_argument("--radius", type=float, help="with --map: only entries within M metres")
     parser.add_argument("--class", dest="class_name", help="with --map: only this class")
@@ -178,6 +184,43 @@ def format_map(msg, now_ns: int | None = None) -> str:
     return "\n".join(lines)
 
 
+def format_fleet(merged, left_out, now_ns: int | None = None) -> str:
+    """A text table of a fleet's merged map (:func:`wastedepth.track.fleet.merge_maps`)."""
+    now_ns = now_ns or time.time_ns()
+    robots = sorted({r for f in merged for r in f.robots})
+    lines = [
+        *left_out,
+        f"fleet map of {len(robots)} robots ({', '.join(robots) or 'none'})  {len(merged)} entries",
+        f"{'id':>4} {'class':<12} {'x m':>8} {'y m':>8} {'z m':>8} {'+- m':>6} {'seen':>6} "
+        f"{'last s ago':>10}  robot:entry",
+    ]
+    for i, f in enumerate(merged, 1):
+        x, y, z = f.xyz_m
+        who = " ".join(f"{r}:{e}" for r, e in sorted(f.members))
+        lines.append(
+            f"{i:>4} {f.class_name:<12.12} {x:>8.3f} {y:>8.3f} {z:>8.3f} {f.sigma_m:>6.3f} "
+            f"{f.observations:>6} {(now_ns - f.last_seen_ns) / 1e9:>10.1f}  {who}"
+        )
+    if not merged:
+        lines.append("    (no entries)")
+    return "\n".join(lines)
+
+
+def fleet_json(merged, left_out) -> str:
+    """The merged map as one JSON object: entries with the robots and entry ids they merge."""
+    import json
+
+    entries = [
+        {"class_id": f.class_id, "class_name": f.class_name,
+         "xyz_m": [float(v) for v in f.xyz_m], "sigma_m": f.sigma_m,
+         "observations": f.observations, "first_seen_ns": f.first_seen_ns,
+         "last_seen_ns": f.last_seen_ns,
+         "members": [{"robot": r, "id": e} for r, e in sorted(f.members)]}
+        for f in merged
+    ]  # fmt: skip
+    return json.dumps({"type": "FleetMap", "left_out": left_out, "entries": entries})
+
+
 def ask(t, key: str, params: dict, timeout: float) -> list:
     """Query ``key``, retrying while a just-opened session has not yet learned the routes."""
     deadline = time.monotonic() + timeout
@@ -193,6 +236,14 @@ def run(args: argparse.Namespace) -> int:
     with quiet_broken_pipe():
         return _run(args)
     return 0  # stdout's reader went away: nothing more to say
+
+
+def print_fleet(maps: list, as_json: bool) -> None:
+    """The robots' ``maps`` merged, as a table or JSON."""
+    from wastedepth.track.fleet import merge_maps
+
+    merged, left_out = merge_maps(maps)
+    print(fleet_json(merged, left_out) if as_json else format_fleet(merged, left_out) + "\n")
 
 
 def _reply_text(payload: bytes) -> str:
@@ -213,6 +264,9 @@ def _run(args: argparse.Namespace) -> int:
     from wastedepth.schemas.codec import RejectedMessage, decode_json
     from wastedepth.schemas.messages import ObjectDepths, WasteMap
 
+    if args.fleet and not args.map:
+        print("--fleet: only with --map", file=sys.stderr)
+        return 2
     if args.map:
         params = {
             "near": args.near,
@@ -236,7 +290,7 @@ def _run(args: argparse.Namespace) -> int:
     t = open_client(args)
     if t is None:
         return 1
-    status = 0
+    status, fleet = 0, []
     with t:
         while True:
             replies = ask(t, key, params, args.timeout)
@@ -265,7 +319,13 @@ def _run(args: argparse.Namespace) -> int:
                     print(f"{r.key}: bad reply: {e}", file=sys.stderr)
                     status = 1
                     continue
+                if args.fleet:
+                    fleet.append(msg)
+                    continue
                 print(text if args.json else table(msg) + "\n")
+            if args.fleet:
+                print_fleet(fleet, args.json)
+                fleet.clear()
             sys.stdout.flush()
             if args.watch is None:
                 return status

@@ -1,9 +1,10 @@
 """The waste map written out: GeoJSON and CSV texts of a WasteMap message's entries.
 
 GeoJSON coordinates are metres in the map's frame (``WasteMap.frame``), not longitude and
-latitude: a point is ``[x, z, -y]`` (right, forward, up: the ground plane first), and the
-FeatureCollection says so in its ``frame`` and ``units`` members. A GIS that wants WGS84 needs
-the map frame's origin on the globe, which the robot's odometry does not know.
+latitude, the ground plane first: in the camera frame a point is ``[x, z, -y]`` (right, forward,
+up); in the robot's odometry frame (``world``, REP 103: x forward, y left, z up) ``[x, y, z]``.
+The FeatureCollection says which in its ``frame`` and ``units`` members. A GIS that wants WGS84
+needs the map frame's origin on the globe, which the robot's odometry does not know.
 """
 
 from __future__ import annotations
@@ -31,11 +32,12 @@ def to_geojson(msg) -> str:
     feats = []
     for e in msg.entries:
         x, y, z = e.xyz_m
+        ground = [x, y, z] if msg.frame == "world" else [x, z, -y]
         feats.append(
             {
                 "type": "Feature",
                 "id": e.id,
-                "geometry": {"type": "Point", "coordinates": [x, z, -y]},
+                "geometry": {"type": "Point", "coordinates": ground},
                 "properties": {
                     "class": e.class_name,
                     "class_id": e.class_id,
@@ -52,7 +54,9 @@ def to_geojson(msg) -> str:
         "type": "FeatureCollection",
         "robot": msg.robot,
         "frame": msg.frame,
-        "units": "m (coordinates: x right, z forward, -y up of the map frame)",
+        "units": "m (coordinates: x forward, y left, z up of the odometry frame)"
+        if msg.frame == "world"
+        else "m (coordinates: x right, z forward, -y up of the camera frame)",
         "features": feats,
     }
     return json.dumps(doc, indent=1) + "\n"
