@@ -9,8 +9,11 @@ The frame is what the fusion service runs: fusion, then its default method at it
 shrink, both read from the service's own flags (``wastedepth.services.fusion``'s ``--method``
 and ``--shrink``), so that a change of default changes what is timed. Beside it, in the same
 run, each method alone on the same fused frame (labelled), the paper's four methods in one
-call (the number this benchmark printed before the default changed), and a lower bound for the
-frame's work: one numpy pass over the same bytes (a copy of the depth image and of the scan).
+call (the number this benchmark printed before the default changed), a lower bound for the
+frame's work: one numpy pass over the same bytes (a copy of the depth image and of the scan), and
+what tracking adds to the frame (fusion's tracking step: ``Tracker.update`` with a moving pose,
+the wire's TrackStates and the waste map's update; the boxes jittered by 1.5 px, the stamp
+advanced by 1/15 s a frame; goal <= 1 ms).
 
 Printed: min / median / p99 of each, the ratio frame / copy (the ``result`` lines of
 ``benchlib``); with ``--frames N`` the RSS and tracemalloc growth over N frames and the peak a
@@ -31,12 +34,14 @@ import tracemalloc
 import numpy as np
 from benchlib import add_quick, load, result
 from wastedepth.services.fusion import build_parser as fusion_parser
+from wastedepth.services.fusion_objects import track_states
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
 from wastedepth.estimate import METHODS, PAPER_METHODS
 from wastedepth.fusion import FusionConfig
 from wastedepth.pipeline import DepthPipeline
 from wastedepth.sensors import VLP16
+from wastedepth.track import WasteMap, new_tracker, valid_xyz
 from wastedepth.types import LidarScan
 
 LIDAR_HEIGHT_M = 0.8  # LiDAR above the ground; the camera sits 0.1 m below it
@@ -150,6 +155,29 @@ def service_default() -> tuple[str, float]:
     return p.get_default("method"), p.get_default("shrink")
 
 
+def _tracking(calib, boxes):
+    """Fusion's tracking step on a frame's estimate, as a callable: a tracker seeing the frame
+    again 1/15 s later, the boxes jittered by 1.5 px, the robot moving 3 cm forward a frame."""
+    tracker = new_tracker(None, calib.camera.K, calib.camera.size)
+    wmap = WasteMap(frame="world")
+    rng = np.random.default_rng(0)
+    box = np.asarray(boxes, np.float64).reshape(-1, 4)
+    cls = np.zeros(len(box), np.int64)
+    k = [0]
+
+    def step(est) -> None:
+        k[0] += 1
+        T = np.eye(4)
+        T[2, 3] = 0.03 * k[0]
+        xyz = valid_xyz(est) - [0.0, 0.0, 0.03 * k[0]]  # the objects stay in the world
+        b = box + rng.normal(0, 1.5, box.shape)
+        tf = tracker.update(k[0] * 66_666_667, b, cls, xyz, T)
+        track_states(tf)
+        wmap.update(k[0] * 66_666_667, tf.track_id, cls, tf.xyz_ref, tf.cov_ref, tf.frames_seen)
+
+    return step
+
+
 def main(repeat: int = 300, frames: int = 0, warmup: int = 20) -> None:
     calib, scan, depth_raw, scale, boxes = synthetic_frame()
     pipe = DepthPipeline(calib, VLP16, FusionConfig(densify_factor=2))
@@ -169,14 +197,15 @@ def main(repeat: int = 300, frames: int = 0, warmup: int = 20) -> None:
 
     for _ in range(warmup):
         frame()
-    t_frame, t_lidar, t_fuse, t_paper, t_base = [], [], [], [], []
+    t_frame, t_lidar, t_fuse, t_paper, t_base, t_track = [], [], [], [], [], []
+    track = _tracking(calib, boxes)
     t_method: dict[str, list[float]] = {m: [] for m in METHODS}
     buf_d = np.empty_like(depth_raw)
     buf_s = np.empty_like(scan.xyz)
     gc.disable()
     for _ in range(repeat):
         t0 = time.perf_counter()
-        frame()
+        est = frame()[default]
         t1 = time.perf_counter()
         lid, flat = pipe._project(scan)
         t2 = time.perf_counter()
@@ -192,6 +221,8 @@ def main(repeat: int = 300, frames: int = 0, warmup: int = 20) -> None:
         np.copyto(buf_d, depth_raw)
         np.copyto(buf_s, scan.xyz)
         t6 = time.perf_counter()
+        track(est)
+        t_track.append(time.perf_counter() - t6)
         t_frame.append(t1 - t0)
         t_lidar.append(t2 - t1)
         t_fuse.append(t3 - t2)
@@ -213,6 +244,7 @@ def main(repeat: int = 300, frames: int = 0, warmup: int = 20) -> None:
         label = f"{m} (default)" if m == default else m
         print(f"  estimation {label:<19} {_stats(ts)}   ({n} objects)")
     print(f"  estimation, paper's 4 at once  {_stats(t_paper)}   ({', '.join(PAPER_METHODS)})")
+    print(f"  tracking step (pose, map)      {_stats(t_track)}   ({n} objects)")
     print(f"baseline (copy depth + scan)     {_stats(t_base)}")
     base = float(np.median(t_base))
     ms = lambda ts: [t * 1e3 for t in ts]  # noqa: E731
@@ -229,6 +261,13 @@ def main(repeat: int = 300, frames: int = 0, warmup: int = 20) -> None:
         "ms",
         float(np.median(t_lidar) + np.median(t_fuse) + np.median(t_paper)) / base,
         "fusion + the paper's four methods at once / copy, medians (estimation added)",
+    )
+    result(
+        "fusion_tracking_added",
+        ms(t_track),
+        "ms",
+        float(np.median(t_track)) / float(np.median(t_frame)),
+        f"tracking step / the untracked frame (fusion + {default}), medians; goal <= 1 ms",
     )
     for m, ts in t_method.items():
         label = "default method " if m == default else "method "

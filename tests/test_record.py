@@ -148,6 +148,7 @@ def test_view_channels_validate_against_foxglove_schemas(recording):
         "wastedepth/r1/view/annotations": {"foxglove.ImageAnnotations"},
         "wastedepth/r1/view/lidar": {"foxglove.PointCloud"},
         "wastedepth/r1/view/tf": {"foxglove.FrameTransform"},
+        "wastedepth/r1/view/scene": {"foxglove.SceneUpdate"},
     }
     counts = {
         c.topic: summary.statistics.channel_message_counts[cid]

@@ -62,6 +62,53 @@ _COLOR = {
     "properties": {c: {"type": "number", "minimum": 0, "maximum": 1} for c in "rgba"},
 }
 _B64 = {"type": "string", "contentEncoding": "base64"}
+_XYZ = {"type": "object", "required": list("xyz"), "properties": {a: _NUM for a in "xyz"}}
+_POSE = {
+    "type": "object",
+    "required": ["position", "orientation"],
+    "properties": {
+        "position": _XYZ,
+        "orientation": {"type": "object", "required": list("xyzw")},
+    },
+}
+_ENTITY_LISTS = ("metadata", "arrows", "cubes", "spheres", "cylinders", "lines", "triangles",
+                 "texts", "models")  # fmt: skip
+_SCENE_UPDATE = {
+    "type": "object",
+    "required": ["deletions", "entities"],
+    "properties": {
+        "deletions": {
+            "type": "array",
+            "items": {"type": "object", "required": ["timestamp", "type", "id"],
+                      "properties": {"type": {"enum": [0, 1]}, "id": {"type": "string"}}},
+        },
+        "entities": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked",
+                             *_ENTITY_LISTS],
+                "properties": {
+                    "timestamp": _TIME,
+                    "frame_id": {"type": "string"},
+                    "id": {"type": "string"},
+                    "lifetime": _TIME,
+                    "frame_locked": {"type": "boolean"},
+                    **{k: {"type": "array"} for k in _ENTITY_LISTS},
+                    "spheres": {"type": "array", "items": {
+                        "type": "object", "required": ["pose", "size", "color"],
+                        "properties": {"pose": _POSE, "size": _XYZ, "color": _COLOR}}},
+                    "texts": {"type": "array", "items": {
+                        "type": "object",
+                        "required": ["pose", "billboard", "font_size", "scale_invariant",
+                                     "color", "text"],
+                        "properties": {"pose": _POSE, "text": {"type": "string"},
+                                       "color": _COLOR}}},
+                },
+            },
+        },
+    },
+}  # fmt: skip
 FOXGLOVE = {
     "foxglove.CompressedImage": {
         "type": "object",
@@ -141,6 +188,7 @@ FOXGLOVE = {
             "data": _B64,
         },
     },
+    "foxglove.SceneUpdate": _SCENE_UPDATE,
     "foxglove.FrameTransform": {
         "type": "object",
         "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
@@ -362,7 +410,7 @@ def test_view_channels_are_foxglove_messages(recorded, kitti):
                 assert schema.encoding == "jsonschema"
                 assert json.loads(schema.data)["title"] == schema.name
                 views[channel.topic] = (schema.name, json.loads(message.data), message)
-    names = ("camera", "annotations", "lidar", "tf")
+    names = ("camera", "annotations", "lidar", "tf", "scene")
     assert set(views) == {f"wastedepth/{ROBOT}/view/{n}" for n in names}
     assert stats.view_errors == 0
     for name, msg, _ in views.values():

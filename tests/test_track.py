@@ -254,7 +254,10 @@ def test_map_endpoint_bad_input_is_one_clear_error_and_export_writes_every_entry
     full = decode_json(map_answer("r", m, {"format": "json"}, 2)[0], WasteMapMsg)
     gj = _json.loads(to_geojson(full))
     assert [f["properties"]["class"] for f in gj["features"]] == ["a", "b"]
-    assert gj["features"][0]["geometry"]["coordinates"] == [1.0, 3.0, -0.5]
+    # the ground plane first: the odometry frame's x, y (REP 103), the camera frame's x, z
+    assert gj["features"][0]["geometry"]["coordinates"] == [1.0, 0.5, 3.0]
+    cam = _json.loads(to_geojson(full.model_copy(update={"frame": "camera"})))
+    assert cam["features"][0]["geometry"]["coordinates"] == [1.0, 3.0, -0.5]
     assert to_csv(full).splitlines()[0].startswith("id,class_name,x_m")
     assert len(to_csv(full).splitlines()) == 3
     left = decode_json(remove_answer("r", m, {"id": "1"}, 3)[0], WasteMapMsg)

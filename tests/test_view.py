@@ -75,7 +75,7 @@ def test_a_foxglove_client_sees_the_channels_and_decodes_the_live_messages():
         async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"]) as ws:
             assert ws.subprotocol == "foxglove.sdk.v1"
             channels = {}
-            while len(channels) < 4:
+            while len(channels) < 5:  # camera, annotations, scene, lidar, tf
                 m = json.loads(await asyncio.wait_for(ws.recv(), 10))
                 if m["op"] == "advertise":
                     channels.update({c["topic"]: c for c in m["channels"]})
@@ -93,7 +93,7 @@ def test_a_foxglove_client_sees_the_channels_and_decodes_the_live_messages():
                 if isinstance(data, bytes) and data[0] == 1:  # messageData
                     sub, _t = struct.unpack_from("<IQ", data, 1)
                     got[topic_of[sub]] = json.loads(data[13:])
-                if len(got) == 4:
+                if len(got) == 5:
                     return channels, got
             raise AssertionError(f"messages of only {sorted(got)}")
 

@@ -245,16 +245,16 @@ class RecordingWriter:
     def _write_view(self, key: str, msg, received_ns: int) -> None:
         robot = keys.robot_of(key)
         try:
-            view = foxglove.view_message(key, msg, self.jpeg_quality)
+            views = foxglove.view_messages(key, msg, self.jpeg_quality)
         except ValueError:  # a frame whose RGB does not decode or encode: no picture of it
             self.stats.view_errors += 1
             return
-        if view is None:
-            return
-        name, schema, out = view
-        topic = view_topic(robot, name)
-        cid = self._channel(topic, schema, VIEW_ENCODING, lambda: foxglove.schema_text(schema))
-        self._add(cid, received_ns, json.dumps(out).encode(), msg.stamp_ns, self.stats.view, topic)
+        for name, schema, out in views:
+            topic = view_topic(robot, name)
+            text = lambda s=schema: foxglove.schema_text(s)  # noqa: E731
+            cid = self._channel(topic, schema, VIEW_ENCODING, text)
+            self._add(cid, received_ns, json.dumps(out).encode(), msg.stamp_ns, self.stats.view,
+                      topic)  # fmt: skip
 
     def _chunk_written(self) -> None:
         self._pending.clear()

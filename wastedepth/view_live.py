@@ -1,10 +1,13 @@
 """The live view: wire messages logged to a Foxglove WebSocket server (``wastedepth view``).
 
-The channels are the recorded ``--view`` ones (:func:`wastedepth.foxglove.view_message`, one
+The channels are the recorded ``--view`` ones (:func:`wastedepth.foxglove.view_messages`, one
 mapping for both): ``wastedepth/<robot>/view/camera`` (``foxglove.CompressedImage``),
 ``.../annotations`` (``foxglove.ImageAnnotations``: each box with its class, track id and
-depth), ``.../lidar`` (``foxglove.PointCloud``), ``.../tf`` (``foxglove.FrameTransform`` camera
-<- LiDAR), JSON-encoded with the JSON Schemas of :mod:`wastedepth.foxglove`; and
+depth), ``.../scene`` (``foxglove.SceneUpdate``: an entity per object, at its 3D position),
+``.../lidar`` (``foxglove.PointCloud``), ``.../tf`` (``foxglove.FrameTransform`` camera <- LiDAR),
+``.../tf_odom`` (odometry frame <- camera, where the frames carry the robot's pose),
+``.../map`` (``foxglove.SceneUpdate``: an entity per map entry, asked of ``query/map`` every
+``MAP_PERIOD_S``), JSON-encoded with the JSON Schemas of :mod:`wastedepth.foxglove`; and
 ``.../status`` (``foxglove.Log``, the services' statuses). Only this module imports
 foxglove-sdk (the ``view`` extra).
 
@@ -17,6 +20,7 @@ drops for a slow one.
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter
 
 from wastedepth import foxglove as views
@@ -56,6 +60,10 @@ def status_log(msg: ServiceStatus) -> dict:
     }
 
 
+MAP_PERIOD_S = 2.0  # how often the live view asks for the map
+MAP_TIMEOUT_S = 0.5  # and waits for it (the view's frames wait meanwhile; fusion never does)
+
+
 class LiveView:
     """Channels created as their first message comes; ``log(key, msg)`` from one thread."""
 
@@ -81,24 +89,24 @@ class LiveView:
         return ch
 
     def log(self, key: str, msg) -> str | None:
-        """Log wire message ``msg`` of ``key`` on its view channel; returns the topic or None."""
+        """Log wire message ``msg`` of ``key`` on its view channels; returns the last topic
+        logged, or None."""
         robot = keys.robot_of(key)
         if isinstance(msg, ServiceStatus):
-            topic, schema, data = view_topic(robot, "status"), LOG, json.dumps(_LOG_SCHEMA)
-            out = status_log(msg)
+            out = [(view_topic(robot, "status"), LOG, json.dumps(_LOG_SCHEMA), status_log(msg))]
         else:
             try:
-                view = views.view_message(key, msg, self.jpeg_quality)
+                found = views.view_messages(key, msg, self.jpeg_quality)
             except ValueError:
                 self.errors += 1
                 return None
-            if view is None:
-                return None
-            name, schema, out = view
-            topic, data = view_topic(robot, name), views.schema_text(schema).decode()
-        ch = self._channel(topic, schema, data.encode() if isinstance(data, str) else data)
-        ch.log(json.dumps(out), log_time=int(msg.stamp_ns))
-        self.logged[topic] += 1
+            out = [(view_topic(robot, name), schema, views.schema_text(schema).decode(), m)
+                   for name, schema, m in found]  # fmt: skip
+        topic = None
+        for topic, schema, data, m in out:
+            ch = self._channel(topic, schema, data.encode())
+            ch.log(json.dumps(m), log_time=int(msg.stamp_ns))
+            self.logged[topic] += 1
         return topic
 
 
@@ -114,6 +122,21 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def log_maps(transport, robot: str, live: LiveView) -> None:
+    """Ask ``query/map`` of ``robot`` (``*``: all) and log each map's entities (a reply that is
+    no WasteMap: counted in ``live.errors``)."""
+    from wastedepth.schemas.codec import RejectedMessage, decode
+    from wastedepth.schemas.messages import WasteMap
+
+    for r in transport.get(keys.query_map(robot), timeout=MAP_TIMEOUT_S):
+        if r.error is not None:
+            continue
+        try:
+            live.log(r.key, decode(r.payload, WasteMap))
+        except RejectedMessage:
+            live.errors += 1
+
+
 def serve_view(transport, robot: str, host: str, port: int, stop, say=print) -> dict[str, int]:
     """Serve the live view of ``robot`` (``*``: all) from ``transport``'s subscriptions on a
     foxglove-sdk server at ``host:port`` until ``stop`` (a threading.Event) is set; returns
@@ -127,9 +150,13 @@ def serve_view(transport, robot: str, host: str, port: int, stop, say=print) -> 
     say(f"viewer on ws://{host}:{server.port} (the Foxglove app: open a WebSocket connection)")
     live = LiveView()
     slot = LatestSlot(max_keys=256)
+    next_map = 0.0
     try:
         transport.subscribe_latest(keys.everything(robot), None, None, slot)
         while not stop.is_set():
+            if time.monotonic() >= next_map:  # the map is asked for, never published
+                next_map = time.monotonic() + MAP_PERIOD_S
+                log_maps(transport, robot, live)
             item = slot.take(timeout=0.2)
             if item is None:
                 continue
