@@ -4,8 +4,9 @@
 A :class:`PoseTrack` keeps the last ``keep`` stamped poses ``T_odom_base`` and answers the pose
 at any stamp between two of them no more than ``max_gap_ns`` apart (translation linear, rotation
 by slerp), or at a stamp beyond the newest by at most ``max_hold_ns`` (the newest, held: odometry
-at 20-50 Hz lags a live camera frame by a period); otherwise None (the frame then has no pose, and fusion's map says so). The
-camera's pose is ``T_odom_cam = T_odom_base(t) @ T_base_cam``, the second from ``/tf_static``.
+at 20-50 Hz lags a live camera frame by a period); otherwise None (the frame then has no pose,
+and fusion's map says so). The camera's pose is ``T_odom_cam = T_odom_base(t) @ T_base_cam``,
+the second from ``/tf_static``.
 
 Pure: messages in (as rosbags deserialises them, the same for a bag and a ROS 2 robot), arrays
 out.
