@@ -113,6 +113,8 @@ class FusionService(CalibrationTrust, Intake, Worker, Serving):
         self.pipe_lock = threading.Lock()
         self.init_calibration()  # the pipeline, the tracker and whom the calibration is from
         # The tracks' map (camera frame: fusion reads no pose), served on query/map.
+        # The tracks' map, served on query/map: in the odometry frame while the frames carry
+        # the camera's pose, else the camera frame (map_frame).
         self.waste_map = WasteMap(frame="camera")
         self.map_lock = threading.Lock()
         self.latest: Latest | None = None

@@ -183,7 +183,8 @@ def add_track_arguments(p: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="give every object a track_id kept while it is seen, with a smoothed depth "
-        "(wastedepth.track; default; positions in the camera frame: no robot pose is read)",
+        "(wastedepth.track; default; positions in the odometry frame when the frames carry the "
+        "robot's pose, else the camera frame)",
     )
     p.add_argument(
         "--track-max-missed",

@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 
 from wastedepth.schemas import keys
-from wastedepth.schemas.convert import msg_to_scan
+from wastedepth.schemas.convert import msg_to_scan, pose_of
 from wastedepth.schemas.messages import CameraFrame, DetectionsMsg, LidarScanMsg
 from wastedepth.services.fusion_history import FrameEntry, detached, retained_bytes
 from wastedepth.services.fusion_state import detections_problem
@@ -33,6 +33,11 @@ class Intake:
             except ValueError as e:
                 self.rt.rejects.count("image", f"{key}: frame {msg.frame_id!r}: {e}")
                 return
+        try:
+            pose = pose_of(msg)
+        except ValueError as e:
+            self.rt.rejects.count("pose", f"{key}: frame {msg.frame_id!r}: {e}")
+            return
         depth = detached(msg.depth)  # its own bytes, not the whole payload (fusion_history.py)
         entry = FrameEntry(
             msg.frame_id,
@@ -41,6 +46,7 @@ class Intake:
             depth,
             msg.depth_scale_m,
             nbytes=retained_bytes(depth),
+            T_odom_cam=pose,
         )
         if not self.frames.add(entry):
             self.rt.rejects.count(

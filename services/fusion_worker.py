@@ -20,7 +20,7 @@ from wastedepth.services.fusion_objects import (
 from wastedepth.services.fusion_state import Drop, Fuse, Hold, Pending, plan_all, scan_wait_met
 
 from wastedepth.errors import WastedepthError
-from wastedepth.track import valid_xyz
+from wastedepth.track import WasteMap, map_frame, valid_xyz
 
 
 class Worker:
@@ -151,10 +151,14 @@ class Worker:
             self.rt.count("untracked_out_of_order")
             return None
         t0 = time.perf_counter()
-        tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est))
+        T = entry.T_odom_cam
+        tf = tracker.update(entry.stamp_ns, dets.xyxy, dets.class_id, valid_xyz(est), T)
         out = track_states(tf)
         names = dict(enumerate(dets.names))
         with self.map_lock:
+            if self.waste_map.frame != map_frame(T):  # the pose came or went: a new map
+                self.waste_map = WasteMap(frame=map_frame(T), next_id=self.waste_map.next_id)
+                self.rt.count("map_frame_changes")
             self.waste_map.update(
                 entry.stamp_ns,
                 tf.track_id,

@@ -7,7 +7,10 @@ topics and reading the calibration the bag carries (:mod:`~wastedepth.sources.ba
 pairing colour with depth (:mod:`~wastedepth.sources.bag_pairing`).
 
 Topics: colour and depth ``sensor_msgs/Image`` or ``CompressedImage``, ``CameraInfo``, LiDAR
-``PointCloud2`` or ``velodyne_msgs/VelodyneScan``, and ``tf2_msgs/TFMessage`` on ``/tf_static``.
+``PointCloud2`` or ``velodyne_msgs/VelodyneScan``, ``tf2_msgs/TFMessage`` on ``/tf_static``, and
+the robot's odometry: ``/tf`` (``odom`` -> ``base_link``) or a ``nav_msgs/Odometry`` topic, which
+with ``/tf_static``'s ``base_link`` -> camera gives each colour frame the camera's pose
+(:mod:`wastedepth.sources.bag_pose`, :mod:`wastedepth.sources.pose`; ``T_odom_cam`` of its event).
 Without a topic flag the topic is picked by message type (and, for images, by the encoding of
 its first message); two candidates for one role is an error listing them, and so is a flag
 naming a topic the bag does not have.
@@ -38,8 +41,10 @@ from pathlib import Path
 
 from wastedepth.errors import InputError, WastedepthError
 from wastedepth.sensors import VLP16
+from wastedepth.sources import pose as odometry
 from wastedepth.sources import rosmsg
 from wastedepth.sources.bag_pairing import StampOrder, decided_events, pairer_stats
+from wastedepth.sources.bag_pose import BagPose
 from wastedepth.sources.bag_reader import Bag, describe_error, is_wire_recording, reader_errors
 from wastedepth.sources.bag_topics import TopicChoice
 from wastedepth.sources.base import CalibParts, Event, ScanEvent, Source
@@ -54,7 +59,7 @@ class WireRecordingError(InputError):
     """The file is a ``wastedepth record`` MCAP of wire messages, not a ROS bag."""
 
 
-class BagSource(TopicChoice, Source):
+class BagSource(TopicChoice, BagPose, Source):
     """Camera and LiDAR events from a ROS bag, in stamp order, unpaced (``live`` False).
 
     Args:
@@ -69,6 +74,10 @@ class BagSource(TopicChoice, Source):
         lidar_calib: a velodyne-decoder calibration YAML for the VelodyneScan packets (None =
             the model's own). There is no cut azimuth: a VelodyneScan is a revolution the
             recording driver already cut, and a PointCloud2 is already points.
+        pose_topic: ``/tf`` or a ``nav_msgs/Odometry`` topic for the robot's pose; None = ``/tf``
+            when the bag has it, else its one Odometry topic; ``""``: no pose.
+        odom_frame, base_frame: the frames of the odometry on ``/tf`` and of the robot's base in
+            ``/tf_static`` (the camera's mount); None = ``odom`` and ``base_link``.
 
     Raises:
         InputError: one line naming the file and the problem: a missing path, a file rosbags
@@ -92,8 +101,12 @@ class BagSource(TopicChoice, Source):
         lidar_frame: str | None = None,
         lidar_model: str | None = None,
         lidar_calib: str | None = None,
+        pose_topic: str | None = None,
+        odom_frame: str | None = None,
+        base_frame: str | None = None,
     ):
         self.path = Path(path)
+        self._pose_asked = (pose_topic, odom_frame, base_frame)
         self.name = f"bag:{self.path.name}"
         self._lidar_model = lidar_model
         self._lidar_calib = lidar_calib
@@ -107,6 +120,7 @@ class BagSource(TopicChoice, Source):
             "rgb_without_depth": 0,
             "unpaired_depth": 0,
             "unsupported_encoding": 0,
+            "frames_without_pose": 0,
         }
         if not self.path.exists():
             raise InputError(f"{self.path}: no such file or folder")
@@ -207,7 +221,9 @@ class BagSource(TopicChoice, Source):
         velodyne = bag.types.get(self.lidar_topic) == VELODYNE_SCAN
         self._run_decoder = decoder = self._new_decoder() if velodyne else None
         topics = [t for t in (self.rgb_topic, self.depth_topic, self.lidar_topic) if t]
+        topics += [self.pose_topic] if self.pose_topic else []
         conns = [c for t in topics for c in bag.connections(t)]
+        poses = odometry.PoseTrack()
         try:
             stream = bag.reader.messages(conns)
             while not self._closed.is_set():
@@ -218,6 +234,9 @@ class BagSource(TopicChoice, Source):
                 except errors:  # a damaged chunk: nothing after it can be read
                     self._stats["read_errors"] += 1
                     break
+                if conn.topic == self.pose_topic:
+                    self._pose_message(bag, conn, raw, poses, errors)
+                    continue
                 item = self._message(bag, conn, raw, decoder, errors)
                 if item is None:
                     continue
@@ -229,11 +248,11 @@ class BagSource(TopicChoice, Source):
                     decided = pairer.push("color", item[0], item)
                 for ev in decided_events(decided, self._stats):
                     order.push(ev)
-                yield from self._until_closed(order.ready())
+                yield from self._until_closed(self._posed(order.ready(), poses))
             if not self._closed.is_set():
                 for ev in decided_events(pairer.flush(), self._stats):
                     order.push(ev)
-                yield from self._until_closed(order.flush())
+                yield from self._until_closed(self._posed(order.flush(), poses))
         finally:
             bag.close()
             self._pairer = None

@@ -44,6 +44,7 @@ class TopicChoice:
             k for k, t in (("camera", self.rgb_topic), ("lidar", self.lidar_topic)) if t
         )
         self._T = self._tf(bag, cam_frame, lid_frame, rgb_frame, scan_frame)
+        self._pose_setup(bag, cam_frame or self.camera_frame or rgb_frame, *self._pose_asked)
         self._tolerance_ns = self._pair_tolerance(bag) if self.depth_topic else None
 
     def _choose_camera(self, bag, rgb_topic, depth_topic, info_topic) -> str:

@@ -42,6 +42,7 @@ from wastedepth.sources.bag_pairing import decided_events, pairer_stats
 from wastedepth.sources.bag_topics import camera_namespace
 from wastedepth.sources.base import CalibParts, CameraEvent, Event, ScanEvent, Source
 from wastedepth.sources.pairing import ColorDepthPairer
+from wastedepth.sources.ros2_pose import TopicsPose
 
 #: realsense2_camera (namespace ``camera``, node ``camera``, aligned depth on) and the velodyne
 #: driver's default topics, in order of preference per role.
@@ -134,7 +135,7 @@ def _listing(seen: dict[str, tuple[str, str]]) -> str:
                                   or "none")  # fmt: skip
 
 
-class TopicsSource(Source):
+class TopicsSource(TopicsPose, Source):
     """Camera and LiDAR events from a ROS 2 robot's topics, whatever carries them: what the
     rmw_zenoh source (:class:`Ros2Source`) and the DDS bridge's
     (:class:`wastedepth.sources.ros2_dds.DdsSource`) share. A subclass finds the publishers
@@ -149,6 +150,9 @@ class TopicsSource(Source):
         camera_frame, lidar_frame: tf frames of ``T_cam_lidar`` (as for ``--bag``).
         lidar_model, lidar_calib: VelodyneScan decoding (as for ``--bag``).
         wait_s: how long to look for publishers, the CameraInfo and ``/tf_static``.
+        pose_topic, odom_frame, base_frame: the robot's odometry, as for ``--bag``: ``/tf``
+            when published, else the one ``nav_msgs/Odometry`` publisher; ``""``: none
+            (:mod:`wastedepth.sources.ros2_pose`).
 
     Raises:
         InputError: no publisher at all, a topic flag nobody publishes, an ambiguous choice, or
@@ -158,11 +162,12 @@ class TopicsSource(Source):
     live = True
     QUEUE_SIZE = QUEUE_SIZE  # samples waiting to decode; past it they are dropped (queue_drops)
     STATS = ("decode_errors", "unsupported_encoding", "queue_drops", "rgb_without_depth",
-             "unpaired_depth")  # fmt: skip
+             "unpaired_depth", "frames_without_pose")  # fmt: skip
 
     def __init__(self, *, domain: int = 0, rgb_topic=None, depth_topic=None,
                  info_topic=None, lidar_topic=None, camera_frame=None, lidar_frame=None,
-                 lidar_model=None, lidar_calib=None, wait_s: float = 5.0):  # fmt: skip
+                 lidar_model=None, lidar_calib=None, wait_s: float = 5.0, pose_topic=None,
+                 odom_frame=None, base_frame=None):  # fmt: skip
         self.domain = int(domain)
         self.store = rt.typestore()
         self._lidar_model, self._lidar_calib = lidar_model, lidar_calib
@@ -193,11 +198,12 @@ class TopicsSource(Source):
         for topic in (self.topics["rgb"], self.topics["depth"], self.topics["lidar"]):
             if topic:
                 self._subscribe(topic, latched=False)
+        self._pose_choose(seen, pose_topic, odom_frame, base_frame)
         want = [self.topics["info"]] if self.topics["info"] else []
-        if self.topics["rgb"] and self.topics["lidar"] and TF_STATIC in seen:
-            if self._can_subscribe_tf():
-                want.append(TF_STATIC)
-                self.types[TF_STATIC] = rt.TF_MESSAGE
+        tf_for = (self.topics["rgb"] and self.topics["lidar"]) or self.pose_topic
+        if tf_for and TF_STATIC in seen and self._can_subscribe_tf():
+            want.append(TF_STATIC)  # T_cam_lidar, and base_link -> camera for the pose
+            self.types[TF_STATIC] = rt.TF_MESSAGE
         for topic in want:
             self._subscribe(topic, latched=True)
         self._frames = (camera_frame, lidar_frame)
@@ -224,8 +230,14 @@ class TopicsSource(Source):
         raise NotImplementedError
 
     def _take(self, topic: str, payload: bytes, arrival_ns: int) -> None:
-        """A stream sample's CDR (any thread): queued for :meth:`events` to decode."""
+        """A stream sample's CDR (any thread): queued for :meth:`events` to decode (an odometry
+        sample is read at once, so that a frame decoded later finds the poses around it)."""
         if self._closed.is_set():
+            return
+        if topic == self.pose_topic:
+            msg = self._deserialize(topic, payload)
+            if msg is not None:
+                self._pose_sample(msg)
             return
         try:
             self._queue.put_nowait((topic, payload, arrival_ns))
@@ -386,7 +398,7 @@ class TopicsSource(Source):
                 stamp = rosmsg.header_stamp_ns(msg)
                 decided = pairer.push("color", stamp, (stamp, msg))
             for ev in decided_events(decided, self._stats):
-                yield _arrived(ev, arrival)
+                yield self._posed(_arrived(ev, arrival))
 
     def _scan(self, msg, arrival: int) -> ScanEvent | None:
         try:
