@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -56,6 +57,18 @@ class Net:
         self.got: list[int] = []
         self.arrived = threading.Condition()
         self.sessions[1].session.declare_subscriber(KEY, self._on)
+        self._until_routed()
+
+    def _until_routed(self) -> None:
+        """Put a 2-byte probe until the subscriber hears one: the router learns of the
+        subscription some time after its declaration, and a put before that is lost."""
+        deadline = time.monotonic() + scaled(60)
+        while time.monotonic() < deadline:
+            self.sessions[0].session.put(KEY, b"pp")
+            with self.arrived:
+                if self.arrived.wait_for(lambda: 2 in self.got, 0.2):
+                    return
+        raise AssertionError("the subscriber never heard a probe through the router")
 
     def _open(self, cfg: list[str]) -> Transport:
         return Transport.open(
