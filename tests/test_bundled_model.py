@@ -64,8 +64,8 @@ def test_bundled_model_finds_held_out_simulated_objects():
             total += 1
             found += bool(same.any() and box_iou(d.xyxy[same], gt).max() >= 0.5)
     assert total >= 30
-    # Measured 61 / 74 = 0.82 with the committed model at the runtime's default threshold 0.25
-    # (held-out 300-scene recall 0.84, see MODEL_CARD.md: below issue 19's 0.90, small distant
+    # Measured 61 / 74 = 0.82 with stage 2's model (MODEL_CARD.md) at the runtime's default threshold 0.25
+    # (held-out 300-scene recall 0.88, see MODEL_CARD.md: below issue 19's 0.90, small distant
     # objects are what it misses; the sim-only model before it had 0.93); the floor leaves room
     # for onnxruntime versions and for the 74 objects being few.
     assert found / total >= 0.75, f"recall {found}/{total} at IoU 0.5 on objects >= 12 px tall"
@@ -81,6 +81,6 @@ def test_bundled_model_finds_real_litter_it_never_saw(shared_data, tmp_path):
     data = deteval.litter_data_yaml(shared_data, tmp_path)
     got = deteval.evaluate(deteval.DetectorEvalConfig(data=data, splits=("test",), model=MODEL))
     a = got["agnostic"]
-    # Measured AP50 0.915, recall 0.926, 0.49 false boxes per image (MODEL_CARD.md); the floors
+    # Measured AP50 0.927, recall 0.937, 0.49 false boxes per image (MODEL_CARD.md); the floors
     # leave room for onnxruntime versions. The sim-only model before it: AP50 0.011.
     assert a["AP50"] >= 0.75 and a["recall"] >= 0.75 and a["false_per_image"] <= 1.0, a
