@@ -65,9 +65,9 @@ def test_bundled_model_finds_held_out_simulated_objects():
             found += bool(same.any() and box_iou(d.xyxy[same], gt).max() >= 0.5)
     assert total >= 30
     # Measured 61 / 74 = 0.82 with stage 2's model (MODEL_CARD.md) at the runtime's default
-    # threshold 0.25 (held-out 300-scene recall 0.88, see MODEL_CARD.md: below issue 19's 0.90, small distant
-    # objects are what it misses; the sim-only model before it had 0.93); the floor leaves room
-    # for onnxruntime versions and for the 74 objects being few.
+    # threshold 0.25 (held-out 300-scene recall 0.88 now, see MODEL_CARD.md: below issue 19's
+    # 0.90, small distant objects are what it misses; the sim-only model before it had 0.93); the
+    # floor leaves room for onnxruntime versions and for the 74 objects being few.
     assert found / total >= 0.75, f"recall {found}/{total} at IoU 0.5 on objects >= 12 px tall"
 
 
