@@ -162,3 +162,39 @@ def test_a_file_that_is_no_checkpoint_is_one_line_and_exit_2(shared_data, tmp_pa
     r = cli("train", "--data", str(small_yolo_set(shared_data, tmp_path / "d")), flag, str(junk))
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert f"{flag} {junk}: not a checkpoint of wastedepth train" in r.stderr
+
+
+def test_activation_relu_trains_exports_and_reads_back_as_relu(yolox, shared_data, tmp_path):
+    import onnx
+
+    from wastedepth.train.export import export_onnx
+    from wastedepth.train.yolox import activation_of
+
+    data = small_yolo_set(shared_data, tmp_path / "data", n_train=3, n_val=1)
+    out = _train(data, tmp_path, "--activation", "relu")
+    ck = torch.load(out / "last.pt", map_location="cpu", weights_only=False)
+    assert ck["activation"] == "relu"
+    graph = onnx.load(str(out / "model.onnx"))
+    ops = [n.op_type for n in graph.graph.node]
+    meta = {p.key: p.value for p in graph.metadata_props}
+    assert meta["activation"] == "relu"
+    # SiLU exports as Sigmoid + Mul after every convolution; ReLU leaves only the head's sigmoids
+    assert ops.count("Relu") >= 60 and ops.count("Sigmoid") <= 3, (
+        ops.count("Relu"),
+        ops.count("Sigmoid"),
+    )
+    model, names, _ = from_onnx(out / "model.onnx")
+    assert activation_of(model) == "relu" and names == WASTE
+    img = load_labelled(data).split("val")[0].read_rgb()
+    det = Detector.load(out / "model.onnx", conf_threshold=0.001)
+    again = tmp_path / "again.onnx"
+    export_onnx(model, WASTE, again, (128, 160), extra_meta={"arch": "wastedetx"},
+                score_power=float(det._model.metadata["score_power"]))  # fmt: skip
+    a, b = det.detect(img), Detector.load(again, conf_threshold=0.001).detect(img)
+    assert len(a.score) == len(b.score) > 0
+    np.testing.assert_allclose(a.score, b.score, atol=1e-4)
+    # a start trained with SiLU is read back as SiLU (the bundled model's checkpoints say silu)
+    silu, _ = load_init(str(yolox), WASTE)
+    assert activation_of(silu) == "silu"
+    relu, _ = load_init(str(out / "last.pt"), WASTE)
+    assert activation_of(relu) == "relu"

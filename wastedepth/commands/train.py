@@ -75,6 +75,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the exported model's input, multiples of 32 (384 512)",
     )
     p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument(
+        "--activation",
+        choices=("silu", "relu"),
+        default=None,
+        help="train with this activation instead of the start's (relu: faster to run on a "
+        "CPU, onnxruntime fuses it into the convolutions; the start's weights are re-learnt)",
+    )
     p.add_argument("--val-every", type=int, default=1, metavar="N", help="epochs between checks")
     p.add_argument("--threads", type=int, default=2, help="torch threads (2)")
     p.add_argument("--seed", type=int, default=0)
@@ -203,6 +210,7 @@ def run(a: argparse.Namespace) -> int:
             val_every=a.val_every,
             threads=a.threads,
             seed=a.seed,
+            activation=a.activation,
         )
     init = cfg.init
     print(

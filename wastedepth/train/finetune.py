@@ -43,7 +43,7 @@ from wastedepth.train.export import export_onnx
 from wastedepth.train.loss import DetectionLoss
 from wastedepth.train.model import flatten, make_anchors
 from wastedepth.train.train import EMA, adamw, lr_at
-from wastedepth.train.yolox import WasteDetX, from_onnx
+from wastedepth.train.yolox import WasteDetX, activation_of, from_onnx, set_activation
 
 WASTE_CLASSES = ("plastic", "carton", "glass", "metal")
 
@@ -72,6 +72,7 @@ class FinetuneConfig:
     threads: int = 2
     seed: int = 0
     log_every: int = 10
+    activation: str | None = None  # None: the start's (silu for YOLOX-Nano's COCO weights)
     extra: dict = field(default_factory=dict)
 
 
@@ -155,22 +156,33 @@ def read_checkpoint(path: str | Path, flag: str) -> dict:
     return ck
 
 
-def load_init(init: str | None, names: tuple[str, ...]) -> tuple[WasteDetX, int]:
+def load_init(init: str | None, names: tuple[str, ...],
+              activation: str | None = None) -> tuple[WasteDetX, int]:  # fmt: skip
     """The start: an ONNX file (a YOLOX-Nano COCO export, or an exported WasteDetX such as the
     bundled model) or a ``.pt`` checkpoint of this trainer; the class layers are fresh unless the
-    start already has exactly ``names``. Returns the model and the training steps behind it."""
+    start already has exactly ``names``; its activation replaced by ``activation`` where given
+    (the weights kept: the network then learns to run with it). Returns the model and the
+    training steps behind it."""
     if init is None:
-        return WasteDetX(len(names)), 0
-    if str(init).endswith(".pt"):
+        model, have, steps = WasteDetX(len(names)), tuple(names), 0
+    elif str(init).endswith(".pt"):
         ck = read_checkpoint(init, "--init")
-        model = WasteDetX(len(ck["names"]))
+        model = set_activation(WasteDetX(len(ck["names"])), checkpoint_activation(ck))
         model.load_state_dict(ck["ema"])
         have, steps = tuple(ck["names"]), int(ck.get("total_steps", 0))
     else:
         model, have, steps = from_onnx(init)
     if have != tuple(names):
         model.reset_classes(len(names))
+    if activation:
+        set_activation(model, activation)
     return model, steps
+
+
+def checkpoint_activation(ck: dict) -> str:
+    """The activation a checkpoint's weights were trained with (checkpoints before the
+    ``activation`` key: silu)."""
+    return ck.get("activation") or "silu"
 
 
 @torch.no_grad()
@@ -262,7 +274,8 @@ def _checkpoint(model, ema: EMA, opt, rng, state: dict, steps_before: int, cfg) 
             "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
             "state": state, "steps_before": steps_before,
             "total_steps": steps_before + state["step"], "names": list(cfg.names),
-            "config": asdict(cfg), "arch": "wastedetx"}  # fmt: skip
+            "config": asdict(cfg), "arch": "wastedetx",
+            "activation": activation_of(model)}  # fmt: skip
 
 
 def _save(out: Path, ck: dict, is_best: bool) -> None:
@@ -282,7 +295,7 @@ def finetune(cfg: FinetuneConfig, data: LabelledSet, resume: str | None = None) 
     sim = CachedSet(Path(cfg.sim_cache)) if cfg.sim_cache else None
     sim = sim if sim is not None and len(sim) else None
     val_items = [(item, item.read_rgb()) for item in data.splits.get("val", ())]
-    model, steps_before = load_init(cfg.init, tuple(cfg.names))
+    model, steps_before = load_init(cfg.init, tuple(cfg.names), cfg.activation)
     ema = EMA(model, tau=200.0)
     opt = adamw(model, cfg)
     rng = np.random.default_rng(cfg.seed)
@@ -385,9 +398,10 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, val_items=None,
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     cfg = FinetuneConfig(**{k: (tuple(v) if k in ("names", "imgsz") else v)
                             for k, v in ck["config"].items()})  # fmt: skip
-    model = WasteDetX(len(ck["names"]))
+    model = set_activation(WasteDetX(len(ck["names"])), checkpoint_activation(ck))
     model.load_state_dict(ck["ema"])
-    meta = {"arch": "wastedetx", "agnostic_nms": "true", "train_steps": str(ck["total_steps"]),
+    meta = {"arch": "wastedetx", "activation": activation_of(model), "agnostic_nms": "true",
+            "train_steps": str(ck["total_steps"]),
             "train_epochs": str(ck["state"]["epoch"]),
             "train_init": Path(cfg.init).name if cfg.init else "scratch"}  # fmt: skip
     gamma = 1.0 if score_power is None else float(score_power)

@@ -203,6 +203,29 @@ class YOLOXNano(nn.Module):
 
 
 ARCH = "wastedetx"  # the ``arch`` metadata of an exported WasteDetX
+ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU}  # the ``activation`` metadata; default silu
+
+
+def set_activation(model: nn.Module, name: str) -> nn.Module:
+    """Every activation of ``model`` replaced by ``name`` (``silu``, YOLOX's own, or ``relu``),
+    in place; the weights are untouched. Why ReLU: onnxruntime fuses it into the convolutions,
+    while SiLU runs as a separate pass over every feature map (a fifth of the inference on this
+    CPU), so a ReLU network is faster at the same size; it has to be trained as such (the SiLU
+    weights read with ReLU find nothing)."""
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation {name!r}: expected one of {', '.join(ACTIVATIONS)}")
+    kinds = tuple(ACTIVATIONS.values())
+    for parent in model.modules():
+        for key, child in parent.named_children():
+            if isinstance(child, kinds):
+                setattr(parent, key, ACTIVATIONS[name]())
+    model.activation = name
+    return model
+
+
+def activation_of(model: nn.Module) -> str:
+    """``silu`` or ``relu``: the activation ``model`` runs (as set by :func:`set_activation`)."""
+    return getattr(model, "activation", "silu")
 
 
 class WasteDetX(YOLOXNano):
@@ -305,6 +328,6 @@ def from_onnx(onnx_path: str | Path) -> tuple[WasteDetX, tuple[str, ...] | None,
     from wastedepth.detect.names import parse_metadata_names
 
     names = parse_metadata_names(meta["names"])
-    model = WasteDetX(len(names))
+    model = set_activation(WasteDetX(len(names)), meta.get("activation", "silu"))
     load_onnx_weights(model, onnx_path, bgr255=False)
     return model, names, int(meta.get("train_steps") or 0)
