@@ -178,7 +178,8 @@ def test_version_3_carries_tracks_and_version_2_payloads_still_decode():
     msg = _objects_msg(track_states(tf))
     back = decode(encode(msg), ObjectDepthsMsg)
     assert back == msg and [o.track_id for o in back.objects] == [1, 2]
-    assert back.objects[1].track.ref_frame == "camera" and back.objects[1].track.depth_m == 3.0
+    assert back.objects[1].track.ref_frame == "camera"
+    assert back.objects[1].track.depth_m == pytest.approx(3.0)
     v2 = msgpack.unpackb(encode(msg))
     v2["schema_version"] = 2
     for o in v2["objects"]:

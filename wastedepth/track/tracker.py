@@ -60,6 +60,12 @@ class TrackerConfig:
         outlier_chi2: squared Mahalanobis distance beyond which a measurement is left out
             (16.3: 3 degrees of freedom at 0.999).
         reset_after: consecutive outliers that restart the filter at the measurement.
+        centre_offset: the object's centre lies this many times half its box's smaller side
+            (in metres at its depth) behind the measured point, along the ray (the estimate
+            is a depth of the visible surface; 0.87 for a lying cylinder, 0.71 for a sphere;
+            0: the track's position is the surface point). Needs K.
+        border_px: a box within this of the image's border is cut by it: its centre is not
+            the object's (the lateral noise grows ``border_factor`` times) nor is its size.
     """
 
     min_iou: float = 0.1
@@ -80,6 +86,9 @@ class TrackerConfig:
     process_camera_m: float = 0.5
     outlier_chi2: float = 16.3
     reset_after: int = 3
+    centre_offset: float = 0.85
+    border_px: float = 2.0
+    border_factor: float = 5.0
 
 
 @dataclass(eq=False)
@@ -102,6 +111,8 @@ class Track:
     last_uv: np.ndarray | None = None  # (2,) where its position projected when last observed
     last_frame: int = 0  # the tracker's frame count when it was last seen
     velocity: np.ndarray | None = None  # (2,) the box's image motion, px/s (without a pose)
+    offset_m: float = 0.0  # mean of its boxes' centre offsets (uncut boxes when there are any)
+    offset_n: int = 0  # how many uncut boxes went into it (0: cut ones only, or none)
 
     @property
     def class_id(self) -> int:
@@ -187,11 +198,29 @@ class Tracker:
         if self.ended:
             self.tracks = [t for t in self.tracks if t not in self.ended]
         self.last_ns = stamp_ns
-        assigned = self._associate(stamp_ns, b, c, meas, T)
+        off, cut = self._offsets(b, meas)
+        assigned = self._associate(stamp_ns, b, c, _behind(meas, off), T)
         live = list(self.tracks)
         out = [live[j] if j >= 0 else self._start(stamp_ns, T) for j in assigned]
-        self._observe(out, stamp_ns, b, c, meas, T)
+        self._observe(out, stamp_ns, b, c, meas, T, off, cut)
         return self._frame(out, T)
+
+    def _offsets(self, b, meas) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) each detection's centre offset (m, ``centre_offset`` times half its box's
+        smaller side at its depth; 0 without K or depth) and (N,) whether its box is cut by
+        the image's border."""
+        cfg = self.config
+        n = len(b)
+        cut = np.zeros(n, bool)
+        if cfg.image_size is not None:
+            w, h = cfg.image_size
+            m = cfg.border_px
+            cut = (b[:, 0] <= m) | (b[:, 1] <= m) | (b[:, 2] >= w - m) | (b[:, 3] >= h - m)
+        if self.K is None or cfg.centre_offset == 0 or n == 0:
+            return np.zeros(n), cut
+        side = np.minimum((b[:, 2] - b[:, 0]) / self.K[0, 0], (b[:, 3] - b[:, 1]) / self.K[1, 1])
+        off = cfg.centre_offset * 0.5 * side * np.abs(meas[:, 2])
+        return np.where(np.isfinite(off), off, 0.0), cut
 
     # ------------------------------------------------------------------ association
 
@@ -328,11 +357,14 @@ class Tracker:
         self.tracks.append(t)
         return t
 
-    def _observe(self, tracks: list[Track], stamp_ns: int, b, c, meas, T) -> None:
-        """Book-keep each detection's track, then one batched Kalman step for all."""
+    def _observe(self, tracks: list[Track], stamp_ns: int, b, c, meas, T, off, cut) -> None:
+        """Book-keep each detection's track (its centre offset: the mean over its uncut
+        boxes, else the largest of its cut ones), then one batched Kalman step for all, of the
+        measured points moved back along their rays by their track's offset."""
         K = self.K
         has = np.isfinite(meas).all(axis=1)
         z = meas[:, 2]
+        r = np.zeros(len(tracks))
         if K is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
                 uv = meas[:, :2] / z[:, None] * K[[0, 1], [0, 1]] + K[:2, 2]
@@ -351,19 +383,28 @@ class Tracker:
             if t.world != (T is not None):  # the pose came or went: restart in the new frame
                 t.world, t.x, t.P = T is not None, None, None
             ok = has[i] and z[i] > 0.05
-            t.box_z = float(z[i]) if has[i] else np.nan
+            if has[i] and not cut[i]:
+                t.offset_m = (t.offset_m * t.offset_n + off[i]) / (t.offset_n + 1)
+                t.offset_n += 1
+            elif has[i] and t.offset_n == 0:
+                t.offset_m = max(t.offset_m, float(off[i]))
+            r[i] = t.offset_m
             t.last_uv = uv[i] if ok and K is not None else centres[i]
+        cen = _behind(meas, r)
+        for i, t in enumerate(tracks):
+            t.box_z = float(cen[i, 2]) if has[i] else np.nan
         idx = np.flatnonzero(has)
         if len(idx):
-            self._kalman([tracks[i] for i in idx], stamp_ns, meas[idx], T)
+            self._kalman([tracks[i] for i in idx], stamp_ns, cen[idx], T, cut[idx])
         moving = [t.velocity for t in tracks if t.velocity is not None and t.last_ns == stamp_ns]
         self.scene_velocity = np.median(moving, axis=0) if moving else None
 
-    def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T) -> None:
-        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3)."""
+    def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T, cut) -> None:
+        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3); ``cut``
+        (M,) boxes cut by the border, whose lateral position is less certain."""
         cfg = self.config
         d = np.abs(meas[:, 2])
-        sxy = cfg.sigma_xy_m + cfg.sigma_xy_frac * d
+        sxy = (cfg.sigma_xy_m + cfg.sigma_xy_frac * d) * np.where(cut, cfg.border_factor, 1.0)
         sz = cfg.sigma_z_m + cfg.sigma_z_sq * d * d
         var = np.stack([sxy * sxy, sxy * sxy, sz * sz], axis=1)  # (M, 3) camera-frame diagonal
         if T is not None:
@@ -423,9 +464,12 @@ class Tracker:
         ok = np.isfinite(xyz_ref[:, 0])
         if ok.any():
             sigma[ok] = np.sqrt(np.linalg.eigvalsh(cov[ok])[:, -1])
+        # The depth is of the visible surface, as the estimate's: the centre moved back
+        # towards this camera by the track's offset.
+        surface = _behind(xyz_cam, -np.array([t.offset_m for t in tracks]).reshape(n))
         return TrackFrame(
             track_id=np.array([t.track_id for t in tracks], np.int64),
-            depth_m=xyz_cam[:, 2].copy(),
+            depth_m=surface[:, 2].copy(),
             depth_sigma_m=np.sqrt(depth_var),
             xyz_cam=xyz_cam,
             xyz_ref=xyz_ref,
@@ -436,6 +480,15 @@ class Tracker:
             last_ns=np.array([t.last_ns for t in tracks], np.int64),
             world=T is not None,
         )
+
+
+def _behind(xyz: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points ``xyz`` moved ``offset_m`` (N,) further along their rays
+    from the camera (negative: towards it)."""
+    rng = np.linalg.norm(xyz, axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(rng > 0, 1.0 + offset_m[:, None] / rng, 1.0)
+    return xyz * scale
 
 
 def valid_xyz(est) -> np.ndarray:

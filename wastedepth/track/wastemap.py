@@ -109,7 +109,11 @@ class WasteMap:
         here: set[int] = set()
         xyz, cov = np.asarray(xyz, np.float64), np.asarray(cov, np.float64)
         ok = np.isfinite(xyz).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
-        for i in np.flatnonzero(ok):
+        # Tracks already in the map first: their entries are seen in this frame, so that a
+        # new track of the frame is never linked to another object of the same frame.
+        known = np.array([int(t) in self.by_track for t in track_ids], bool).reshape(-1)
+        order = np.concatenate([np.flatnonzero(ok & known), np.flatnonzero(ok & ~known)])
+        for i in order:
             x, P = xyz[i], cov[i]
             tid, cls = int(track_ids[i]), int(class_ids[i])
             mid = self.by_track.get(tid)
