@@ -64,8 +64,11 @@ class TrackerConfig:
             (in metres at its depth) behind the measured point, along the ray (the estimate
             is a depth of the visible surface; 0.87 for a lying cylinder, 0.71 for a sphere;
             0: the track's position is the surface point). Needs K.
-        border_px: a box within this of the image's border is cut by it: its centre is not
-            the object's (the lateral noise grows ``border_factor`` times) nor is its size.
+        still: with a pose, the position answered is the information-weighted mean of all the
+            track's accepted measurements (a still object; the filter, which forgets at
+            ``process_world_m`` to follow the view-dependent surface, gives the depth).
+        border_px: a box within this of the image's border is cut by it: its size is not the
+            object's (the centre offset is taken from uncut boxes when there are any).
     """
 
     min_iou: float = 0.1
@@ -87,8 +90,8 @@ class TrackerConfig:
     outlier_chi2: float = 16.3
     reset_after: int = 3
     centre_offset: float = 0.85
+    still: bool = True
     border_px: float = 2.0
-    border_factor: float = 5.0
 
 
 @dataclass(eq=False)
@@ -113,6 +116,8 @@ class Track:
     velocity: np.ndarray | None = None  # (2,) the box's image motion, px/s (without a pose)
     offset_m: float = 0.0  # mean of its boxes' centre offsets (uncut boxes when there are any)
     offset_n: int = 0  # how many uncut boxes went into it (0: cut ones only, or none)
+    info: np.ndarray | None = None  # (3, 3) sum of the accepted measurements' information
+    info_x: np.ndarray | None = None  # (3,) sum of information times measurement
 
     @property
     def class_id(self) -> int:
@@ -381,7 +386,7 @@ class Tracker:
             t.last_frame = self.frames
             t.frames_seen += 1
             if t.world != (T is not None):  # the pose came or went: restart in the new frame
-                t.world, t.x, t.P = T is not None, None, None
+                t.world, t.x, t.P, t.info, t.info_x = T is not None, None, None, None, None
             ok = has[i] and z[i] > 0.05
             if has[i] and not cut[i]:
                 t.offset_m = (t.offset_m * t.offset_n + off[i]) / (t.offset_n + 1)
@@ -395,40 +400,56 @@ class Tracker:
             t.box_z = float(cen[i, 2]) if has[i] else np.nan
         idx = np.flatnonzero(has)
         if len(idx):
-            self._kalman([tracks[i] for i in idx], stamp_ns, cen[idx], T, cut[idx])
+            self._kalman([tracks[i] for i in idx], stamp_ns, cen[idx], T)
         moving = [t.velocity for t in tracks if t.velocity is not None and t.last_ns == stamp_ns]
         self.scene_velocity = np.median(moving, axis=0) if moving else None
 
-    def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T, cut) -> None:
-        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3); ``cut``
-        (M,) boxes cut by the border, whose lateral position is less certain."""
+    def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T) -> None:
+        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3) (and, with
+        a pose, of their still means)."""
         cfg = self.config
         d = np.abs(meas[:, 2])
-        sxy = (cfg.sigma_xy_m + cfg.sigma_xy_frac * d) * np.where(cut, cfg.border_factor, 1.0)
+        sxy = cfg.sigma_xy_m + cfg.sigma_xy_frac * d
         sz = cfg.sigma_z_m + cfg.sigma_z_sq * d * d
         var = np.stack([sxy * sxy, sxy * sxy, sz * sz], axis=1)  # (M, 3) camera-frame diagonal
         if T is not None:
             R = T[:3, :3]
             z = meas @ R.T + T[:3, 3]
             Rm = np.einsum("ij,mj,kj->mik", R, var, R)
+            Ri = np.einsum("ij,mj,kj->mik", R, 1.0 / var, R) if cfg.still else None
         else:
             z = meas
             Rm = var[:, :, None] * np.eye(3)
+            Ri = None
+        take = np.zeros(len(tracks), bool)  # measurements that start or join the still mean
         fresh = np.array([t.x is None for t in tracks])
         for i in np.flatnonzero(fresh):
             t = tracks[i]
             t.x, t.P, t.stamp_ns, t.outliers = z[i].copy(), Rm[i].copy(), stamp_ns, 0
+            t.info = None
+            take[i] = True
         old = np.flatnonzero(~fresh)
-        if not len(old):
-            return
-        ts = [tracks[i] for i in old]
+        if len(old):
+            self._step([tracks[i] for i in old], stamp_ns, z[old], Rm[old], T, take, old)
+        if Ri is not None:
+            for i in np.flatnonzero(take):
+                t = tracks[i]
+                if t.info is None:
+                    t.info, t.info_x = Ri[i].copy(), Ri[i] @ z[i]
+                else:
+                    t.info, t.info_x = t.info + Ri[i], t.info_x + Ri[i] @ z[i]
+
+    def _step(self, ts: list[Track], stamp_ns: int, z, Rm, T, take, idx) -> None:
+        """The Kalman step of tracks ``ts`` with reference-frame ``z`` (M, 3) of covariance
+        ``Rm`` (M, 3, 3); ``take[idx[j]]`` set where measurement j is accepted."""
+        cfg = self.config
         x = np.stack([t.x for t in ts])
         P = np.stack([t.P for t in ts])
         q = cfg.process_world_m if T is not None else cfg.process_camera_m
         dt = np.array([max((stamp_ns - t.stamp_ns) / 1e9, 0.0) for t in ts])
         P = P + (q * q * dt)[:, None, None] * np.eye(3)
-        Si = np.linalg.inv(P + Rm[old])
-        y = z[old] - x
+        Si = np.linalg.inv(P + Rm)
+        y = z - x
         d2 = np.einsum("mi,mij,mj->m", y, Si, y)
         G = P @ Si
         xn = x + np.einsum("mij,mj->mi", G, y)
@@ -437,10 +458,12 @@ class Tracker:
             t.stamp_ns = stamp_ns
             if d2[j] <= cfg.outlier_chi2:
                 t.x, t.P, t.outliers = xn[j], Pn[j], 0
+                take[idx[j]] = True
                 continue
             t.outliers += 1
             if t.outliers >= cfg.reset_after:  # it moved: start again from the measurement
-                t.x, t.P, t.outliers = z[old[j]].copy(), Rm[old[j]].copy(), 0
+                t.x, t.P, t.outliers, t.info = z[j].copy(), Rm[j].copy(), 0, None
+                take[idx[j]] = True
             else:  # left out; the prediction's uncertainty stays
                 t.P = P[j]
 
@@ -453,9 +476,18 @@ class Tracker:
         for i, t in enumerate(tracks):
             if t.x is not None:
                 xyz_ref[i], cov[i] = t.x, t.P
+        fast = xyz_ref.copy()
+        still = [i for i, t in enumerate(tracks) if t.info is not None and t.x is not None]
+        if T is not None and still:
+            # The still mean's covariance would claim n independent looks; the views' errors
+            # are not independent (the surface changes with the view): the filter's P stays.
+            info = np.stack([tracks[i].info for i in still])
+            vec = np.stack([tracks[i].info_x for i in still])
+            xyz_ref[still] = np.linalg.solve(info, vec[:, :, None])[:, :, 0]
         if T is not None:
             R = T[:3, :3]
             xyz_cam = (xyz_ref - T[:3, 3]) @ R
+            fast = (fast - T[:3, 3]) @ R
             depth_var = np.einsum("i,mij,j->m", R[:, 2], cov, R[:, 2])
         else:
             xyz_cam = xyz_ref.copy()
@@ -466,7 +498,7 @@ class Tracker:
             sigma[ok] = np.sqrt(np.linalg.eigvalsh(cov[ok])[:, -1])
         # The depth is of the visible surface, as the estimate's: the centre moved back
         # towards this camera by the track's offset.
-        surface = _behind(xyz_cam, -np.array([t.offset_m for t in tracks]).reshape(n))
+        surface = _behind(fast, -np.array([t.offset_m for t in tracks]).reshape(n))
         return TrackFrame(
             track_id=np.array([t.track_id for t in tracks], np.int64),
             depth_m=surface[:, 2].copy(),
