@@ -302,3 +302,84 @@ def test_map_keeps_at_most_max_entries_forgetting_the_one_seen_longest_ago():
     for k in range(5):
         m.update(k, [k + 1], [0], [[float(k), 0.0, 2.0]], [P], [1])
     assert sorted(m.entries) == [3, 4, 5] and sorted(m.by_track) == [3, 4, 5]
+
+
+def _lying_cylinders(k: int, rng, radius_m: float = 0.06, cut_after: int | None = None):
+    """Frame k of still lying cylinders (axis across the view) at ``OBJECTS``: boxes 2 r high,
+    3 r wide, and the point an estimate measures: on the visible surface, 0.87 r in front of the
+    axis along the ray (the median visible depth of a cylinder), noisy. From ``cut_after`` on
+    the detector sees a sliver at the image's left border (a box 0.5 r wide, cut by it)."""
+    T = pose(k)
+    cam = (OBJECTS - T[:3, 3]) @ T[:3, :3]
+    u = cam / np.linalg.norm(cam, axis=1, keepdims=True)
+    surface = cam - 0.87 * radius_m * u + rng.normal(0, 0.003, cam.shape)
+    uv = cam[:, :2] / cam[:, 2:] * 615.0 + [320, 240]
+    half = 615.0 * radius_m / cam[:, 2:] * [1.5, 1.0]
+    boxes = np.concatenate([uv - half, uv + half], axis=1)
+    if cut_after is not None and k >= cut_after:
+        boxes[:, 0], boxes[:, 2] = 0.0, 0.5 * 615.0 * radius_m / cam[:, 2]
+    return boxes, np.zeros(len(cam), np.int64), surface, cam
+
+
+@pytest.mark.parametrize("offset", [0.85, 0.0])
+def test_the_position_is_the_objects_centre_and_the_depth_its_surfaces(offset):
+    """An estimate measures the visible surface; the track's position is the centre behind it
+    (``centre_offset``: 0 keeps the surface point, some 5 cm in front), its depth the surface's."""
+    rng = np.random.default_rng(4)
+    tr = Tracker(TrackerConfig(centre_offset=offset, image_size=(640, 480)), K=K)
+    for k in range(30):
+        boxes, cls, meas, cam = _lying_cylinders(k, rng)
+        tf = tr.update(k * 66_666_667, boxes, cls, meas, pose(k))
+    centre_err = np.linalg.norm(tf.xyz_ref - OBJECTS, axis=1)
+    assert np.abs(tf.depth_m - meas[:, 2]).max() < 0.01  # the surface's depth, either way
+    if offset:
+        assert centre_err.max() < 0.01, centre_err
+    else:
+        assert centre_err.min() > 0.04, centre_err
+
+
+@pytest.mark.parametrize("border_px", [2.0, -np.inf])
+def test_a_box_cut_by_the_border_leaves_the_centre_offset_alone(border_px):
+    """Seen whole for 5 frames, then as a sliver at the border: the offset stays the whole
+    boxes' (``border_px`` -inf: no box counts as cut, and the slivers pull the offset down)."""
+    rng = np.random.default_rng(6)
+    tr = Tracker(TrackerConfig(image_size=(640, 480), border_px=border_px), K=K)
+    for k in range(30):
+        boxes, cls, meas, cam = _lying_cylinders(k, rng, cut_after=5)
+        tr.update(k * 66_666_667, boxes[:1], cls[:1], meas[:1], pose(k))
+    (t,) = tr.tracks
+    centre_err = np.linalg.norm(np.linalg.solve(t.info, t.info_x) - OBJECTS[0])
+    if np.isfinite(border_px):
+        assert t.offset_m == pytest.approx(0.85 * 0.06, rel=0.05) and centre_err < 0.01
+    else:
+        assert t.offset_m < 0.6 * 0.85 * 0.06 and centre_err > 0.02
+
+
+@pytest.mark.parametrize("still", [True, False])
+def test_with_a_pose_a_still_objects_position_is_the_mean_of_all_its_views(still):
+    """The filter forgets (the visible surface changes with the view) and so its position
+    wanders with the noise; the still mean of every accepted view is several times closer."""
+    rng = np.random.default_rng(5)
+    cfg = TrackerConfig(centre_offset=0.0, sigma_z_m=0.03, sigma_z_sq=0.0, still=still)
+    tr = Tracker(cfg, K=K)
+    errs = []
+    for k in range(60):
+        boxes, cls, xyz, ids = observe(k, rng, noise_m=0.03)
+        tf = tr.update(k * 66_666_667, boxes, cls, xyz, pose(k))
+        if k >= 40:
+            errs += list(np.linalg.norm(tf.xyz_ref - OBJECTS[ids], axis=1))
+    if still:
+        assert np.percentile(errs, 95) < 0.006, np.percentile(errs, 95)
+    else:
+        assert np.percentile(errs, 95) > 0.008, np.percentile(errs, 95)
+
+
+def test_map_never_links_a_new_track_to_an_object_of_the_same_frame():
+    """A new track listed before a known one of the same frame, near it and uncertain: two
+    objects (the known track's entry is taken first, whatever the order)."""
+    m = WasteMap(frame="world")
+    P = np.eye(3) * 0.02**2
+    a = np.array([1.0, 0.5, 3.0])
+    m.update(1, [1], [0], [a], [P], [5])
+    m.update(2, [2, 1], [0, 0], [a + [0.3, 0, 0], a], [np.eye(3) * 0.1**2, P], [1, 6])
+    assert sorted(o.track_ids for o in m.objects(now_ns=2)) == [(1,), (2,)]
