@@ -204,12 +204,15 @@ def mot_summary(log: DriveLog) -> dict[str, float]:
     }
 
 
-def depth_p95(log: DriveLog, min_frames: int = 5) -> dict[str, float]:
+def depth_p95(log: DriveLog, min_frames: int = 5, drift_frames: int = 7) -> dict[str, float]:
     """p95 of |depth error| (m), single-frame vs tracked, over the object-frames of tracks seen
-    ``min_frames`` times or more before (all objects of the drive are static), and
-    ``floor_ratio``: the ratio a smoother would reach that removed every object's frame-to-frame
+    ``min_frames`` times or more before (all objects of the drive are static), and two floors:
+    ``floor_ratio``, the ratio a smoother would reach that removed every object's frame-to-frame
     noise but kept its persistent error (the estimator's bias for that object and the truth's
-    own change with the view: the median visible Z is not a fixed point's depth)."""
+    own change with the view: the median visible Z is not a fixed point's depth), and
+    ``drift_floor_ratio``, that of one which kept only the error's slow part: each object-frame's
+    error the median of its object's within ``drift_frames`` frames either side (future ones
+    too, which no tracker has), since the estimator's bias drifts with the view."""
     a = log.arrays()
     seen: dict[int, int] = {}
     older = np.zeros(len(a["track"]), bool)
@@ -228,12 +231,18 @@ def depth_p95(log: DriveLog, min_frames: int = 5) -> dict[str, float]:
     for g in np.unique(gt):
         floor[gt == g] = np.median(signed[gt == g])
     pf = float(np.percentile(np.abs(floor), 95))
+    drift = np.zeros_like(signed)
+    k = a["k"][ok]
+    for i in range(len(signed)):
+        near = (gt == gt[i]) & (np.abs(k - k[i]) <= drift_frames)
+        drift[i] = np.median(signed[near])
     return {
         "n": int(ok.sum()),
         "single_p95_m": p1,
         "tracked_p95_m": pt,
         "ratio": pt / p1,
         "floor_ratio": pf / p1,
+        "drift_floor_ratio": float(np.percentile(np.abs(drift), 95)) / p1,
     }
 
 
@@ -317,7 +326,8 @@ def measure(seeds=(3, 4, 5), n_frames: int = 90, width: int = 640, cache=None) -
                 f"seed {seed} pose {use_pose!s:5} objects {len(scene.objects)}: "
                 f"IDF1 {mot['idf1']:.4f} switches {mot['switches']} / {mot['object_frames']} "
                 f"object-frames; depth p95 {dep['single_p95_m']:.3f} -> {dep['tracked_p95_m']:.3f}"
-                f" m (x{dep['ratio']:.2f}, floor x{dep['floor_ratio']:.2f}); track ms min "
+                f" m (x{dep['ratio']:.2f}, floors x{dep['floor_ratio']:.2f} still, "
+                f"x{dep['drift_floor_ratio']:.2f} drifting); track ms min "
                 f"{ms.min():.3f} median {np.median(ms):.3f} p99 {np.percentile(ms, 99):.3f}"
             )
             if use_pose:

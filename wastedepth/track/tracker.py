@@ -396,8 +396,8 @@ class Tracker:
             r[i] = t.offset_m
             t.last_uv = uv[i] if ok and K is not None else centres[i]
         cen = _behind(meas, r)
-        for i, t in enumerate(tracks):
-            t.box_z = float(cen[i, 2]) if has[i] else np.nan
+        for t, zc in zip(tracks, cen[:, 2].tolist(), strict=True):
+            t.box_z = zc  # NaN without depth
         idx = np.flatnonzero(has)
         if len(idx):
             self._kalman([tracks[i] for i in idx], stamp_ns, cen[idx], T)
@@ -415,8 +415,8 @@ class Tracker:
         if T is not None:
             R = T[:3, :3]
             z = meas @ R.T + T[:3, 3]
-            Rm = np.einsum("ij,mj,kj->mik", R, var, R)
-            Ri = np.einsum("ij,mj,kj->mik", R, 1.0 / var, R) if cfg.still else None
+            Rm = (R * var[:, None, :]) @ R.T  # R diag(var) R^T per measurement
+            Ri = (R * (1.0 / var)[:, None, :]) @ R.T if cfg.still else None
         else:
             z = meas
             Rm = var[:, :, None] * np.eye(3)
@@ -432,12 +432,13 @@ class Tracker:
         if len(old):
             self._step([tracks[i] for i in old], stamp_ns, z[old], Rm[old], T, take, old)
         if Ri is not None:
+            Riz = np.einsum("mij,mj->mi", Ri, z)
             for i in np.flatnonzero(take):
                 t = tracks[i]
                 if t.info is None:
-                    t.info, t.info_x = Ri[i].copy(), Ri[i] @ z[i]
+                    t.info, t.info_x = Ri[i], Riz[i]
                 else:
-                    t.info, t.info_x = t.info + Ri[i], t.info_x + Ri[i] @ z[i]
+                    t.info, t.info_x = t.info + Ri[i], t.info_x + Riz[i]
 
     def _step(self, ts: list[Track], stamp_ns: int, z, Rm, T, take, idx) -> None:
         """The Kalman step of tracks ``ts`` with reference-frame ``z`` (M, 3) of covariance
@@ -517,10 +518,8 @@ class Tracker:
 def _behind(xyz: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame points ``xyz`` moved ``offset_m`` (N,) further along their rays
     from the camera (negative: towards it)."""
-    rng = np.linalg.norm(xyz, axis=1, keepdims=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(rng > 0, 1.0 + offset_m[:, None] / rng, 1.0)
-    return xyz * scale
+    rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    return xyz * (1.0 + offset_m / np.where(rng > 0, rng, np.inf))[:, None]  # NaN rows stay
 
 
 def valid_xyz(est) -> np.ndarray:
