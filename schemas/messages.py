@@ -267,12 +267,18 @@ class TrackState(BaseModel):
     model_config = WIRE_CONFIG
 
     depth_m: float | None = Field(
-        description="smoothed camera-frame Z of this frame; null = no depth measured yet"
+        description="smoothed camera-frame Z of the visible surface in this frame (what "
+        "ObjectDepth.depth_m measures); null = no depth measured yet"
     )
     depth_sigma_m: float | None = Field(None, ge=0, description="its 1-sigma uncertainty")
-    xyz_m: Vec3 | None = Field(None, description="smoothed position, camera frame")
+    xyz_m: Vec3 | None = Field(
+        None,
+        description="smoothed position of the object's centre (behind its visible surface), "
+        "camera frame",
+    )
     ref_xyz_m: Vec3 | None = Field(
-        None, description="smoothed position in the frame named by ref_frame"
+        None,
+        description="the same in the frame named by ref_frame (world: the mean of all its views)",
     )
     ref_frame: Literal["world", "camera"] = Field(
         "camera",

@@ -9,16 +9,28 @@ pairs whose IoU is below ``min_iou`` or whose
 greedily, most similar first (:func:`wastedepth.boxes.greedy_match`). An unmatched object starts
 a track; a track unmatched for ``max_missed_s`` ends, so a short occlusion keeps the id.
 
-Each track carries a constant-position Kalman filter of the object's 3D position (waste lies
-still): in the world frame when the pose is known (the filter then averages the views of a
-moving robot), in the camera frame when not (with a larger process noise, since the camera may
-move). A measurement whose Mahalanobis distance is beyond ``outlier_chi2`` is left out (a depth
-caught on an occluder); ``reset_after`` such in a row restart the filter (the object moved).
+An estimate's point is on the object's visible surface (its depth is the surface's, along the
+box's ray); the object's centre lies behind it. Each measured point is moved back along its ray
+by the track's centre offset (``centre_offset`` times half the box's smaller side at its depth:
+bottles, cans and cartons are about as thick as their narrower side, a flat wrapper is not and
+lands a few cm too deep; boxes cut by the image's border are not believed while uncut ones are
+known), so that a track's position is the centre, which stays
+put while the robot moves round it, and its depth is the surface's again: the centre moved back
+towards the current camera by the same offset.
+
+Each track carries a constant-position Kalman filter of the centre (waste lies still): in the
+world frame when the pose is known, in the camera frame when not (with a larger process noise,
+since the camera may move). The filter forgets (``process_world_m``): the visible surface, and
+with it the estimate's error, changes with the view, and the depth it gives follows. With a
+pose the position answered is the still mean instead, the information-weighted mean of every
+accepted measurement (``still``): the map's. A measurement whose Mahalanobis distance is beyond
+``outlier_chi2`` is left out (a depth caught on an occluder); ``reset_after`` such in a row
+restart the filter and the mean (the object moved).
 
 Why our own: the candidates (ByteTrack of ``trackers``, norfair, motpy) associate in the image
 only, pull opencv-python (which conflicts with opencv-python-headless) or scipy into the
-service, and none uses the depth or the robot's pose; this one is ~250 lines of numpy, costs
-tens of microseconds per frame (``benchmarks/bench_tracking.py``) and is measured with
+service, and none uses the depth or the robot's pose; this one is ~550 lines of numpy, costs
+about half a millisecond a frame of 10 objects (``benchmarks/bench_fusion.py``) and is measured with
 motmetrics on simulated drives (``wastedepth.eval.tracking``). Greedy rather than Hungarian
 assignment: with gating a frame's few objects (at most tens) rarely compete for one track, and
 greedy needs no scipy.
@@ -131,11 +143,15 @@ class TrackFrame:
 
     Attributes:
         track_id: (N,) int64.
-        depth_m: (N,) float64 smoothed camera-frame Z; NaN when the track has no depth yet.
+        depth_m: (N,) float64 smoothed camera-frame Z of the visible surface (as the
+            estimate's); NaN when the track has no depth yet.
         depth_sigma_m: (N,) its 1-sigma uncertainty along the camera's Z.
-        xyz_cam: (N, 3) smoothed position, camera frame (NaN rows: no depth).
-        xyz_ref: (N, 3) the same in the reference frame (the world frame with a pose).
-        cov_ref: (N, 3, 3) its covariance, m^2.
+        xyz_cam: (N, 3) smoothed position of the object's centre, camera frame (NaN rows: no
+            depth).
+        xyz_ref: (N, 3) the same in the reference frame (the world frame with a pose: the
+            still mean of all the track's views).
+        cov_ref: (N, 3, 3) the filter's covariance, m^2 (also for the still mean, whose own
+            would claim independent views: the views' errors are not).
         sigma_m: (N,) 1-sigma along the least certain axis (sqrt of cov's largest eigenvalue).
         frames_seen: (N,) int64; first_ns, last_ns: (N,) int64 when the track was first/last seen.
         world: True when ``xyz_ref`` is in the world frame (the pose was given).

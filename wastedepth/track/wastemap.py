@@ -4,8 +4,9 @@ Fed with the tracker's tracks (their filtered position and covariance in the ref
 the world when the robot's pose is known, else the camera, which the map then says), each track
 is linked to one map entry: the entry of its class whose position it fits within the gate
 (squared Mahalanobis distance ``gate_chi2`` with both covariances plus ``floor_m`` squared per
-axis), else a new one. So an object that left the view and came back with a new track id is
-the same entry. An entry's position is the information-weighted mean of its tracks' latest
+axis) and not seen in the same frame (a frame's tracks already in the map are taken first),
+else a new one. So an object that left the view and came back with a new track id is the same
+entry. An entry's position is the information-weighted mean of its tracks' latest
 estimates (each track one independent look at the object). A young track (under
 ``relink_frames`` frames) whose entry holds only itself moves to a better-fitting entry not
 seen in the same frame, when its estimate firms up.
