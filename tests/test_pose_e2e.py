@@ -48,12 +48,16 @@ def test_bag_with_tf_maps_in_the_odom_frame_the_same_twice(tmp_path, shared_data
     tracked = [o for m in msgs for o in m.objects if o.track is not None]
     assert tracked and all(o.track.ref_frame == "world" for o in tracked)
     # In the odometry frame: the bag's one frame, looped, measures each object at the same
-    # place, so its track's position is that camera-frame position moved by the frame's pose.
+    # place, so its track's position is that camera-frame position moved by the frame's pose,
+    # then back along the camera's ray to the object's centre (behind its visible surface).
     T = drive(2.0) @ base_to_camera("ros1", kitti)
     for o in tracked:
         if o.xyz_m is not None:
-            want = T[:3, :3] @ np.asarray(o.xyz_m) + T[:3, 3]
-            np.testing.assert_allclose(o.track.ref_xyz_m, want, atol=2e-3)
+            surface = T[:3, :3] @ np.asarray(o.xyz_m) + T[:3, 3]
+            ray = T[:3, :3] @ np.asarray(o.xyz_m) / np.linalg.norm(o.xyz_m)
+            behind = np.subtract(o.track.ref_xyz_m, surface)
+            # (by 0.85 x half the box's smaller side: KITTI's objects are cars, up to a metre)
+            assert 0.0 < behind @ ray < 1.5 and np.linalg.norm(np.cross(behind, ray)) < 2e-3
             assert np.linalg.norm(np.subtract(o.track.ref_xyz_m, o.xyz_m)) > 1.0
     # Each loop repeats the same frames and poses: the same entries at the same places (how
     # many loops each run fused before the query differs).
