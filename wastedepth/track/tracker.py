@@ -14,9 +14,9 @@ box's ray); the object's centre lies behind it. Each measured point is moved bac
 by the track's centre offset (``centre_offset`` times half the box's smaller side at its depth:
 bottles, cans and cartons are about as thick as their narrower side, a flat wrapper is not and
 lands a few cm too deep; boxes cut by the image's border are not believed while uncut ones are
-known), so that a track's position is the centre, which stays
-put while the robot moves round it, and its depth is the surface's again: the centre moved back
-towards the current camera by the same offset.
+known), so that a track's position is the centre, which stays put while the robot moves round
+it, and its depth is the surface's again: the centre moved back towards the current camera by
+the same offset.
 
 Each track carries a constant-position Kalman filter of the centre (waste lies still): in the
 world frame when the pose is known, in the camera frame when not (with a larger process noise,
@@ -30,8 +30,8 @@ restart the filter and the mean (the object moved).
 Why our own: the candidates (ByteTrack of ``trackers``, norfair, motpy) associate in the image
 only, pull opencv-python (which conflicts with opencv-python-headless) or scipy into the
 service, and none uses the depth or the robot's pose; this one is ~550 lines of numpy, costs
-about half a millisecond a frame of 10 objects (``benchmarks/bench_fusion.py``) and is measured with
-motmetrics on simulated drives (``wastedepth.eval.tracking``). Greedy rather than Hungarian
+about half a millisecond a frame of 10 objects (``benchmarks/bench_fusion.py``) and is measured
+with motmetrics on simulated drives (``wastedepth.eval.tracking``). Greedy rather than Hungarian
 assignment: with gating a frame's few objects (at most tens) rarely compete for one track, and
 greedy needs no scipy.
 """
