@@ -9,17 +9,29 @@ pairs whose IoU is below ``min_iou`` or whose
 greedily, most similar first (:func:`wastedepth.boxes.greedy_match`). An unmatched object starts
 a track; a track unmatched for ``max_missed_s`` ends, so a short occlusion keeps the id.
 
-Each track carries a constant-position Kalman filter of the object's 3D position (waste lies
-still): in the world frame when the pose is known (the filter then averages the views of a
-moving robot), in the camera frame when not (with a larger process noise, since the camera may
-move). A measurement whose Mahalanobis distance is beyond ``outlier_chi2`` is left out (a depth
-caught on an occluder); ``reset_after`` such in a row restart the filter (the object moved).
+An estimate's point is on the object's visible surface (its depth is the surface's, along the
+box's ray); the object's centre lies behind it. Each measured point is moved back along its ray
+by the track's centre offset (``centre_offset`` times half the box's smaller side at its depth:
+bottles, cans and cartons are about as thick as their narrower side, a flat wrapper is not and
+lands a few cm too deep; boxes cut by the image's border are not believed while uncut ones are
+known), so that a track's position is the centre, which stays put while the robot moves round
+it, and its depth is the surface's again: the centre moved back towards the current camera by
+the same offset.
+
+Each track carries a constant-position Kalman filter of the centre (waste lies still): in the
+world frame when the pose is known, in the camera frame when not (with a larger process noise,
+since the camera may move). The filter forgets (``process_world_m``): the visible surface, and
+with it the estimate's error, changes with the view, and the depth it gives follows. With a
+pose the position answered is the still mean instead, the information-weighted mean of every
+accepted measurement (``still``): the map's. A measurement whose Mahalanobis distance is beyond
+``outlier_chi2`` is left out (a depth caught on an occluder); ``reset_after`` such in a row
+restart the filter and the mean (the object moved).
 
 Why our own: the candidates (ByteTrack of ``trackers``, norfair, motpy) associate in the image
 only, pull opencv-python (which conflicts with opencv-python-headless) or scipy into the
-service, and none uses the depth or the robot's pose; this one is ~250 lines of numpy, costs
-tens of microseconds per frame (``benchmarks/bench_tracking.py``) and is measured with
-motmetrics on simulated drives (``wastedepth.eval.tracking``). Greedy rather than Hungarian
+service, and none uses the depth or the robot's pose; this one is ~550 lines of numpy, costs
+about half a millisecond a frame of 10 objects (``benchmarks/bench_fusion.py``) and is measured
+with motmetrics on simulated drives (``wastedepth.eval.tracking``). Greedy rather than Hungarian
 assignment: with gating a frame's few objects (at most tens) rarely compete for one track, and
 greedy needs no scipy.
 """
@@ -60,6 +72,15 @@ class TrackerConfig:
         outlier_chi2: squared Mahalanobis distance beyond which a measurement is left out
             (16.3: 3 degrees of freedom at 0.999).
         reset_after: consecutive outliers that restart the filter at the measurement.
+        centre_offset: the object's centre lies this many times half its box's smaller side
+            (in metres at its depth) behind the measured point, along the ray (the estimate
+            is a depth of the visible surface; 0.87 for a lying cylinder, 0.71 for a sphere;
+            0: the track's position is the surface point). Needs K.
+        still: with a pose, the position answered is the information-weighted mean of all the
+            track's accepted measurements (a still object; the filter, which forgets at
+            ``process_world_m`` to follow the view-dependent surface, gives the depth).
+        border_px: a box within this of the image's border is cut by it: its size is not the
+            object's (the centre offset is taken from uncut boxes when there are any).
     """
 
     min_iou: float = 0.1
@@ -80,6 +101,9 @@ class TrackerConfig:
     process_camera_m: float = 0.5
     outlier_chi2: float = 16.3
     reset_after: int = 3
+    centre_offset: float = 0.85
+    still: bool = True
+    border_px: float = 2.0
 
 
 @dataclass(eq=False)
@@ -102,6 +126,10 @@ class Track:
     last_uv: np.ndarray | None = None  # (2,) where its position projected when last observed
     last_frame: int = 0  # the tracker's frame count when it was last seen
     velocity: np.ndarray | None = None  # (2,) the box's image motion, px/s (without a pose)
+    offset_m: float = 0.0  # mean of its boxes' centre offsets (uncut boxes when there are any)
+    offset_n: int = 0  # how many uncut boxes went into it (0: cut ones only, or none)
+    info: np.ndarray | None = None  # (3, 3) sum of the accepted measurements' information
+    info_x: np.ndarray | None = None  # (3,) sum of information times measurement
 
     @property
     def class_id(self) -> int:
@@ -115,11 +143,15 @@ class TrackFrame:
 
     Attributes:
         track_id: (N,) int64.
-        depth_m: (N,) float64 smoothed camera-frame Z; NaN when the track has no depth yet.
+        depth_m: (N,) float64 smoothed camera-frame Z of the visible surface (as the
+            estimate's); NaN when the track has no depth yet.
         depth_sigma_m: (N,) its 1-sigma uncertainty along the camera's Z.
-        xyz_cam: (N, 3) smoothed position, camera frame (NaN rows: no depth).
-        xyz_ref: (N, 3) the same in the reference frame (the world frame with a pose).
-        cov_ref: (N, 3, 3) its covariance, m^2.
+        xyz_cam: (N, 3) smoothed position of the object's centre, camera frame (NaN rows: no
+            depth).
+        xyz_ref: (N, 3) the same in the reference frame (the world frame with a pose: the
+            still mean of all the track's views).
+        cov_ref: (N, 3, 3) the filter's covariance, m^2 (also for the still mean, whose own
+            would claim independent views: the views' errors are not).
         sigma_m: (N,) 1-sigma along the least certain axis (sqrt of cov's largest eigenvalue).
         frames_seen: (N,) int64; first_ns, last_ns: (N,) int64 when the track was first/last seen.
         world: True when ``xyz_ref`` is in the world frame (the pose was given).
@@ -187,11 +219,29 @@ class Tracker:
         if self.ended:
             self.tracks = [t for t in self.tracks if t not in self.ended]
         self.last_ns = stamp_ns
-        assigned = self._associate(stamp_ns, b, c, meas, T)
+        off, cut = self._offsets(b, meas)
+        assigned = self._associate(stamp_ns, b, c, _behind(meas, off), T)
         live = list(self.tracks)
         out = [live[j] if j >= 0 else self._start(stamp_ns, T) for j in assigned]
-        self._observe(out, stamp_ns, b, c, meas, T)
+        self._observe(out, stamp_ns, b, c, meas, T, off, cut)
         return self._frame(out, T)
+
+    def _offsets(self, b, meas) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) each detection's centre offset (m, ``centre_offset`` times half its box's
+        smaller side at its depth; 0 without K or depth) and (N,) whether its box is cut by
+        the image's border."""
+        cfg = self.config
+        n = len(b)
+        cut = np.zeros(n, bool)
+        if cfg.image_size is not None:
+            w, h = cfg.image_size
+            m = cfg.border_px
+            cut = (b[:, 0] <= m) | (b[:, 1] <= m) | (b[:, 2] >= w - m) | (b[:, 3] >= h - m)
+        if self.K is None or cfg.centre_offset == 0 or n == 0:
+            return np.zeros(n), cut
+        side = np.minimum((b[:, 2] - b[:, 0]) / self.K[0, 0], (b[:, 3] - b[:, 1]) / self.K[1, 1])
+        off = cfg.centre_offset * 0.5 * side * np.abs(meas[:, 2])
+        return np.where(np.isfinite(off), off, 0.0), cut
 
     # ------------------------------------------------------------------ association
 
@@ -328,11 +378,14 @@ class Tracker:
         self.tracks.append(t)
         return t
 
-    def _observe(self, tracks: list[Track], stamp_ns: int, b, c, meas, T) -> None:
-        """Book-keep each detection's track, then one batched Kalman step for all."""
+    def _observe(self, tracks: list[Track], stamp_ns: int, b, c, meas, T, off, cut) -> None:
+        """Book-keep each detection's track (its centre offset: the mean over its uncut
+        boxes, else the largest of its cut ones), then one batched Kalman step for all, of the
+        measured points moved back along their rays by their track's offset."""
         K = self.K
         has = np.isfinite(meas).all(axis=1)
         z = meas[:, 2]
+        r = np.zeros(len(tracks))
         if K is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
                 uv = meas[:, :2] / z[:, None] * K[[0, 1], [0, 1]] + K[:2, 2]
@@ -349,18 +402,27 @@ class Tracker:
             t.last_frame = self.frames
             t.frames_seen += 1
             if t.world != (T is not None):  # the pose came or went: restart in the new frame
-                t.world, t.x, t.P = T is not None, None, None
+                t.world, t.x, t.P, t.info, t.info_x = T is not None, None, None, None, None
             ok = has[i] and z[i] > 0.05
-            t.box_z = float(z[i]) if has[i] else np.nan
+            if has[i] and not cut[i]:
+                t.offset_m = (t.offset_m * t.offset_n + off[i]) / (t.offset_n + 1)
+                t.offset_n += 1
+            elif has[i] and t.offset_n == 0:
+                t.offset_m = max(t.offset_m, float(off[i]))
+            r[i] = t.offset_m
             t.last_uv = uv[i] if ok and K is not None else centres[i]
+        cen = _behind(meas, r)
+        for t, zc in zip(tracks, cen[:, 2].tolist(), strict=True):
+            t.box_z = zc  # NaN without depth
         idx = np.flatnonzero(has)
         if len(idx):
-            self._kalman([tracks[i] for i in idx], stamp_ns, meas[idx], T)
+            self._kalman([tracks[i] for i in idx], stamp_ns, cen[idx], T)
         moving = [t.velocity for t in tracks if t.velocity is not None and t.last_ns == stamp_ns]
         self.scene_velocity = np.median(moving, axis=0) if moving else None
 
     def _kalman(self, tracks: list[Track], stamp_ns: int, meas: np.ndarray, T) -> None:
-        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3)."""
+        """Constant-position update of ``tracks`` with camera-frame ``meas`` (M, 3) (and, with
+        a pose, of their still means)."""
         cfg = self.config
         d = np.abs(meas[:, 2])
         sxy = cfg.sigma_xy_m + cfg.sigma_xy_frac * d
@@ -369,25 +431,42 @@ class Tracker:
         if T is not None:
             R = T[:3, :3]
             z = meas @ R.T + T[:3, 3]
-            Rm = np.einsum("ij,mj,kj->mik", R, var, R)
+            Rm = (R * var[:, None, :]) @ R.T  # R diag(var) R^T per measurement
+            Ri = (R * (1.0 / var)[:, None, :]) @ R.T if cfg.still else None
         else:
             z = meas
             Rm = var[:, :, None] * np.eye(3)
+            Ri = None
+        take = np.zeros(len(tracks), bool)  # measurements that start or join the still mean
         fresh = np.array([t.x is None for t in tracks])
         for i in np.flatnonzero(fresh):
             t = tracks[i]
             t.x, t.P, t.stamp_ns, t.outliers = z[i].copy(), Rm[i].copy(), stamp_ns, 0
+            t.info = None
+            take[i] = True
         old = np.flatnonzero(~fresh)
-        if not len(old):
-            return
-        ts = [tracks[i] for i in old]
+        if len(old):
+            self._step([tracks[i] for i in old], stamp_ns, z[old], Rm[old], T, take, old)
+        if Ri is not None:
+            Riz = np.einsum("mij,mj->mi", Ri, z)
+            for i in np.flatnonzero(take):
+                t = tracks[i]
+                if t.info is None:
+                    t.info, t.info_x = Ri[i], Riz[i]
+                else:
+                    t.info, t.info_x = t.info + Ri[i], t.info_x + Riz[i]
+
+    def _step(self, ts: list[Track], stamp_ns: int, z, Rm, T, take, idx) -> None:
+        """The Kalman step of tracks ``ts`` with reference-frame ``z`` (M, 3) of covariance
+        ``Rm`` (M, 3, 3); ``take[idx[j]]`` set where measurement j is accepted."""
+        cfg = self.config
         x = np.stack([t.x for t in ts])
         P = np.stack([t.P for t in ts])
         q = cfg.process_world_m if T is not None else cfg.process_camera_m
         dt = np.array([max((stamp_ns - t.stamp_ns) / 1e9, 0.0) for t in ts])
         P = P + (q * q * dt)[:, None, None] * np.eye(3)
-        Si = np.linalg.inv(P + Rm[old])
-        y = z[old] - x
+        Si = np.linalg.inv(P + Rm)
+        y = z - x
         d2 = np.einsum("mi,mij,mj->m", y, Si, y)
         G = P @ Si
         xn = x + np.einsum("mij,mj->mi", G, y)
@@ -396,10 +475,12 @@ class Tracker:
             t.stamp_ns = stamp_ns
             if d2[j] <= cfg.outlier_chi2:
                 t.x, t.P, t.outliers = xn[j], Pn[j], 0
+                take[idx[j]] = True
                 continue
             t.outliers += 1
             if t.outliers >= cfg.reset_after:  # it moved: start again from the measurement
-                t.x, t.P, t.outliers = z[old[j]].copy(), Rm[old[j]].copy(), 0
+                t.x, t.P, t.outliers, t.info = z[j].copy(), Rm[j].copy(), 0, None
+                take[idx[j]] = True
             else:  # left out; the prediction's uncertainty stays
                 t.P = P[j]
 
@@ -412,9 +493,18 @@ class Tracker:
         for i, t in enumerate(tracks):
             if t.x is not None:
                 xyz_ref[i], cov[i] = t.x, t.P
+        fast = xyz_ref.copy()
+        still = [i for i, t in enumerate(tracks) if t.info is not None and t.x is not None]
+        if T is not None and still:
+            # The still mean's covariance would claim n independent looks; the views' errors
+            # are not independent (the surface changes with the view): the filter's P stays.
+            info = np.stack([tracks[i].info for i in still])
+            vec = np.stack([tracks[i].info_x for i in still])
+            xyz_ref[still] = np.linalg.solve(info, vec[:, :, None])[:, :, 0]
         if T is not None:
             R = T[:3, :3]
             xyz_cam = (xyz_ref - T[:3, 3]) @ R
+            fast = (fast - T[:3, 3]) @ R
             depth_var = np.einsum("i,mij,j->m", R[:, 2], cov, R[:, 2])
         else:
             xyz_cam = xyz_ref.copy()
@@ -423,9 +513,12 @@ class Tracker:
         ok = np.isfinite(xyz_ref[:, 0])
         if ok.any():
             sigma[ok] = np.sqrt(np.linalg.eigvalsh(cov[ok])[:, -1])
+        # The depth is of the visible surface, as the estimate's: the centre moved back
+        # towards this camera by the track's offset.
+        surface = _behind(fast, -np.array([t.offset_m for t in tracks]).reshape(n))
         return TrackFrame(
             track_id=np.array([t.track_id for t in tracks], np.int64),
-            depth_m=xyz_cam[:, 2].copy(),
+            depth_m=surface[:, 2].copy(),
             depth_sigma_m=np.sqrt(depth_var),
             xyz_cam=xyz_cam,
             xyz_ref=xyz_ref,
@@ -436,6 +529,13 @@ class Tracker:
             last_ns=np.array([t.last_ns for t in tracks], np.int64),
             world=T is not None,
         )
+
+
+def _behind(xyz: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points ``xyz`` moved ``offset_m`` (N,) further along their rays
+    from the camera (negative: towards it)."""
+    rng = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    return xyz * (1.0 + offset_m / np.where(rng > 0, rng, np.inf))[:, None]  # NaN rows stay
 
 
 def valid_xyz(est) -> np.ndarray:

@@ -4,8 +4,9 @@ Fed with the tracker's tracks (their filtered position and covariance in the ref
 the world when the robot's pose is known, else the camera, which the map then says), each track
 is linked to one map entry: the entry of its class whose position it fits within the gate
 (squared Mahalanobis distance ``gate_chi2`` with both covariances plus ``floor_m`` squared per
-axis), else a new one. So an object that left the view and came back with a new track id is
-the same entry. An entry's position is the information-weighted mean of its tracks' latest
+axis) and not seen in the same frame (a frame's tracks already in the map are taken first),
+else a new one. So an object that left the view and came back with a new track id is the same
+entry. An entry's position is the information-weighted mean of its tracks' latest
 estimates (each track one independent look at the object). A young track (under
 ``relink_frames`` frames) whose entry holds only itself moves to a better-fitting entry not
 seen in the same frame, when its estimate firms up.
@@ -109,7 +110,11 @@ class WasteMap:
         here: set[int] = set()
         xyz, cov = np.asarray(xyz, np.float64), np.asarray(cov, np.float64)
         ok = np.isfinite(xyz).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
-        for i in np.flatnonzero(ok):
+        # Tracks already in the map first: their entries are seen in this frame, so that a
+        # new track of the frame is never linked to another object of the same frame.
+        known = np.array([int(t) in self.by_track for t in track_ids], bool).reshape(-1)
+        order = np.concatenate([np.flatnonzero(ok & known), np.flatnonzero(ok & ~known)])
+        for i in order:
             x, P = xyz[i], cov[i]
             tid, cls = int(track_ids[i]), int(class_ids[i])
             mid = self.by_track.get(tid)
