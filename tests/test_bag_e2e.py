@@ -187,7 +187,9 @@ def epvelasco(shared_data, tmp_path_factory):
 
 def test_litter_frame_mcap_bag_through_serve_ingest_equals_fuse(tmp_path, epvelasco):
     bag, calib, want = epvelasco
-    assert sum(w["depth_m"] is not None for w in want) >= 3  # the litter the LiDAR reaches
+    # the litter a LiDAR return reaches: the can and the white carton lie between two rings
+    # (only interpolated ground in their boxes: no depth, issue 22)
+    assert sum(w["depth_m"] is not None for w in want) == 2
     results = _run_ingest(tmp_path, "epv", bag, EPV_BOXES, (1280, 720), lidar=True,
                           ingest_args=("--calib", str(calib)))  # fmt: skip
     _check_depths(results, want, EPV_BOXES)

@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 from wastedepth.calib import R_OPTICAL_FROM_LIDAR, Calibration, CameraIntrinsics
-from wastedepth.estimate import RobustParams, estimate_depths
+from wastedepth.estimate import REASONS, RobustParams, Status, estimate_depths
 from wastedepth.estimate.ground import fit_ground, ground_model
 from wastedepth.eval.real.kitti_cv import choose_out_of_frame
 from wastedepth.fusion import FusionConfig
 from wastedepth.pipeline import DepthPipeline
-from wastedepth.types import Detections, LidarScan
+from wastedepth.sensors import LidarModel
+from wastedepth.types import Detections, FusedDepth, LidarScan
 
 CAM = CameraIntrinsics(K=[[700.0, 0, 320.0], [0, 700.0, 240.0], [0, 0, 1]], width=640, height=480)
 HEIGHT_M = 0.8  # LiDAR above the ground; the camera 0.1 m below it
@@ -228,3 +229,66 @@ def test_kept_points_are_the_support_and_leave_the_ground():
     assert (h[kept] > 0.05).all()
     assert (h[~kept] < 0.05).sum() > 10  # the road in front: read, and dropped
     assert kept_points(fused, np.array([[0.0, 0.0, 4.0, 4.0]]), CAM) == [None]  # no depth there
+
+
+# A sparse LiDAR (2-degree rings, VLP-16-like) densified x8: its rings hit the ground 0.8 m
+# below at 6.5 m (-7 degrees) and 9.1 m (-5 degrees), and the points densified between those
+# two returns fill the image rows of anything small lying between them.
+SPARSE_DEG = 2.0
+SPARSE = LidarModel(
+    "2-degree rings",
+    tuple(-15.0 + SPARSE_DEG * k for k in range(int(19.0 / SPARSE_DEG))),
+    azimuth_step_deg=0.1,
+)
+
+
+def _sparse_fused(scene, factor: int = 8):
+    pipe = DepthPipeline(_calib(), SPARSE, FusionConfig(densify_factor=factor))
+    return pipe.fuse(None, 0.001, _scan(scene, step_deg=SPARSE_DEG))
+
+
+def test_small_object_between_two_rings_gets_no_depth():
+    # A 12 cm can at 7.5 m: the -5 degree ring passes 2 cm over it, the -7 degree ring meets
+    # the ground before it. Its box holds only points densified between those two ground
+    # returns, whose depth is the ground behind the can (up to 9 m along its top rows).
+    can = _box3d(7.5, 0.0, 0.1, 0.1, 0.12)
+    box = _image_box(*can, _calib())[None]
+    fused = _sparse_fused([can])
+    est = estimate_depths(fused, box, CAM, method="segment3d")
+    assert est.status[0] == Status.GROUND_ONLY and np.isnan(est.depth_m[0])
+    assert est.reasons == [REASONS[Status.GROUND_ONLY]]
+    # the rule switched off: the ground's chord is read as the can, 0.8 m behind it
+    old = RobustParams(seg_keep_interp_ground=True)
+    off = estimate_depths(fused, box, CAM, method="segment3d", params=old)
+    assert off.valid[0] and off.depth_m[0] - 7.5 > 0.5, off.depth_m
+    # and every pixel of its box is an interpolated one (what the rule reads)
+    x0, y0, x1, y1 = est.region_xyxy[0]
+    region = fused.depth_m[y0:y1, x0:x1] > 0
+    assert region.any() and fused.interpolated[y0:y1, x0:x1][region].all()
+
+
+def test_small_object_a_ring_hits_keeps_its_measured_depth():
+    # The same can at 8 m: the -5 degree ring hits it 10 cm up. Its returns are measured, so
+    # they stay, and the points densified between them and the ground do not move the depth.
+    can = _box3d(8.0, 0.0, 0.1, 0.1, 0.12)
+    box = _image_box(*can, _calib())[None]
+    fused = _sparse_fused([can])
+    est = estimate_depths(fused, box, CAM, method="segment3d", shrink=0.0)  # the whole box
+    assert est.valid[0] and abs(est.depth_m[0] - 8.0) < 0.05, est.depth_m
+    x0, y0, x1, y1 = est.region_xyxy[0]
+    assert fused.interpolated[y0:y1, x0:x1].any()  # the box holds interpolated points too
+
+
+def test_pipeline_marks_the_pixels_of_interpolated_points():
+    # The pixels a densified point wins are marked, the measured returns' pixels are not, and
+    # without densification nothing is; the mark goes with a copy of the frame.
+    scene = [_box3d(6.0, 0.0, 0.6, 0.4, 0.6)]
+    one, eight = _sparse_fused(scene, 1), _sparse_fused(scene, 8).copy()
+    assert not one.interpolated.any()
+    lidar = eight.depth_m > 0
+    marked = eight.interpolated
+    assert (marked <= lidar).all()
+    measured = (one.depth_m > 0) & (np.abs(one.depth_m - eight.depth_m) < 1e-6)
+    assert not (marked & measured).any()  # a return's own pixel is never marked
+    assert 0.7 < marked.sum() / lidar.sum() < 0.95  # x8: 7 of every 8 rows are interpolated
+    assert FusedDepth(eight.depth_m).interpolated is None  # not known: the rule does not apply

@@ -378,7 +378,35 @@ def densify(
             returned (:func:`camera_azimuth_window` gives the camera's); None = all.
 
     The original points come first (all finite ones within the window, as measured, in input
-    order), then the interpolated ones. An empty scan gives an empty (0, 3) array.
+    order), then the interpolated ones (:func:`densify_counted` also says how many are
+    original). An empty scan gives an empty (0, 3) array.
+    """
+    return densify_counted(
+        scan,
+        model,
+        factor,
+        max_range_jump_m=max_range_jump_m,
+        max_range_jump_rel=max_range_jump_rel,
+        plane_tol_rel=plane_tol_rel,
+        interpolation=interpolation,
+        azimuth_range_deg=azimuth_range_deg,
+    )[0]
+
+
+def densify_counted(
+    scan: LidarScan | np.ndarray,
+    model: LidarModel,
+    factor: int = 2,
+    *,
+    max_range_jump_m: float = 0.3,
+    max_range_jump_rel: float = 0.1,
+    plane_tol_rel: float = 0.1,
+    interpolation: str = "inverse",
+    azimuth_range_deg: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, int]:
+    """:func:`densify`'s points and how many of them, first, are the scan's own returns (the
+    rest are interpolated: a pipeline marks the pixels they win, ``FusedDepth.interpolated``).
+    Arguments as :func:`densify`.
     """
     _check_args(factor, interpolation)
     if not isinstance(scan, LidarScan):
@@ -387,10 +415,10 @@ def densify(
     xt, r, ring = _select(scan, lo, hi)
     n0 = xt.shape[1]
     if factor == 1 or n0 == 0:
-        return np.ascontiguousarray(xt.T)
+        return np.ascontiguousarray(xt.T), n0
     rng, cell_point = _grid(xt, r, ring, model, lo, hi)
     a = _accepted_pairs(rng, xt, cell_point, max_range_jump_m, max_range_jump_rel, plane_tol_rel)
     out = np.empty((n0 + (factor - 1) * len(a), 3), np.float32)
     out[:n0] = xt.T
     _interpolate(rng, xt, cell_point, a, factor, interpolation, out[n0:])
-    return out
+    return out, n0

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wastedepth.calib import Calibration
-from wastedepth.densify import camera_azimuth_window, densify
+from wastedepth.densify import camera_azimuth_window, densify_counted
 from wastedepth.errors import InputError
 from wastedepth.estimate import (
     DEFAULT_METHOD,
@@ -28,7 +28,7 @@ from wastedepth.estimate.ground import LazyGround
 from wastedepth.fusion import Fuser, FusionConfig
 from wastedepth.projection import finite_rows, project_to_pixels, zbuffer
 from wastedepth.sensors import VLP16, LidarModel
-from wastedepth.types import Detections, FusedDepth, LidarScan
+from wastedepth.types import SOURCE_LIDAR, Detections, FusedDepth, LidarScan
 
 
 @dataclass
@@ -76,6 +76,8 @@ class DepthPipeline:
         cam = calib.camera
         self._fuser = Fuser(cam.width, cam.height, self.config)
         self._lidar = np.zeros((cam.height, cam.width), np.float32)
+        self._interp = np.zeros((cam.height, cam.width), bool)
+        self._interp_hits = None  # pixels the latest scan's interpolated points won
         self._azimuth = camera_azimuth_window(calib) if self.config.crop_to_camera else None
         self._in_image = None  # the latest scan's points in the image, until fuse hands them on
         self.stats = PipelineStats()
@@ -93,6 +95,10 @@ class DepthPipeline:
         ring ids get each point's ring from its elevation (see :mod:`wastedepth.densify`), so the
         LiDAR model must match the sensor (``lidar_model_from_scan`` infers one).
         """
+        return self._lidar_points(scan)[0]
+
+    def _lidar_points(self, scan: LidarScan) -> tuple[np.ndarray, int]:
+        """:meth:`lidar_points` and how many of them, first, are the scan's own returns."""
         xyz = scan.xyz
         finite = finite_rows(xyz)
         n_bad = len(xyz) - int(np.count_nonzero(finite))
@@ -102,8 +108,8 @@ class DepthPipeline:
         if n_bad:
             scan = scan.select(finite)
         if self.lidar_model is None or len(scan) == 0:
-            return scan.xyz
-        return densify(
+            return scan.xyz, len(scan)
+        return densify_counted(
             scan,
             self.lidar_model,
             self.config.densify_factor,
@@ -116,15 +122,40 @@ class DepthPipeline:
         return self._project(scan)[0]
 
     def _project(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray]:
-        """The z-buffered LiDAR depth image (reused buffer) and the flat pixel index of each hit."""
-        pts = self.lidar_points(scan)
+        """The z-buffered LiDAR depth image (reused buffer) and the flat pixel index of each hit.
+
+        Also keeps the pixels whose nearest point is an interpolated one and no return
+        (``_interp_hits``), for :meth:`fuse`'s ``FusedDepth.interpolated``.
+        """
+        pts, n_measured = self._lidar_points(scan)
         self.stats.points_projected += len(pts)
         flat, z, index = project_to_pixels(
             pts, self.calib, min_depth_m=self.config.lidar_min_depth_m
         )
         if self.config.fit_ground:
             self._in_image = pts[index]
-        return zbuffer(flat, z, self._lidar), flat
+        img = zbuffer(flat, z, self._lidar)
+        self._interp_hits = None
+        if n_measured < len(pts) and len(flat):
+            won = z == img.reshape(-1)[flat]  # the z-buffer's winners (ties: both)
+            made = index >= n_measured
+            hits = flat[won & made]
+            if len(hits):
+                buf = self._interp.reshape(-1)
+                buf[hits] = True
+                buf[flat[won & ~made]] = False  # a return as near as the interpolated point
+                self._interp_hits = hits[buf[hits]]
+                buf[hits] = False
+        return img, flat
+
+    def _interpolated(self, source: np.ndarray) -> np.ndarray:
+        """(H, W) bool (a reused buffer): the fused pixels the LiDAR gave an interpolated point."""
+        buf = self._interp.reshape(-1)
+        buf.fill(False)
+        hits = self._interp_hits
+        if hits is not None:
+            buf[hits[source.reshape(-1)[hits] == SOURCE_LIDAR]] = True
+        return self._interp
 
     def fuse(
         self,
@@ -144,7 +175,8 @@ class DepthPipeline:
         Returns:
             FusedDepth viewing the pipeline's buffers (valid until the next call), with the
             scan's ground (``config.fit_ground``: a :class:`LazyGround`, fitted when an
-            estimator first asks; None without a scan).
+            estimator first asks; None without a scan) and, with a scan, which pixels hold an
+            interpolated LiDAR point (``interpolated``; None without a scan).
         """
         w, h = self.image_size
         if depth_raw is not None:
@@ -169,14 +201,16 @@ class DepthPipeline:
         if depth_raw is not None:
             self.stats.camera_frames += 1
         out = self._fuser.fuse(depth_raw, depth_scale, lid, lidar_flat=flat)
-        if scan is None or not self.config.fit_ground:
+        if scan is None:
             return out
+        interp = self._interpolated(out.source)
         # The points go with this frame's fused depth, not the pipeline: a frame kept
         # (``fused.copy()``) keeps its own ground, and the pipeline keeps nothing per frame.
         pts, self._in_image = self._in_image, None
-        if pts is None:
-            return out
-        return FusedDepth(out.depth_m, out.source, LazyGround(pts, self.calib.T_cam_lidar))
+        ground = None
+        if self.config.fit_ground and pts is not None:
+            ground = LazyGround(pts, self.calib.T_cam_lidar)
+        return FusedDepth(out.depth_m, out.source, ground, interp)
 
     @property
     def last_lidar_depth(self) -> np.ndarray:

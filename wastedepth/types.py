@@ -142,11 +142,17 @@ class FusedDepth:
         ground: the frame's LiDAR ground (a :class:`wastedepth.estimate.ground.GroundModel`
             or the ``LazyGround`` that fits it on first use), or None; ``segment3d`` reads it
             to drop ground returns.
+        interpolated: (H, W) bool, True where the pixel's depth is a densified LiDAR point
+            (made between two beams, :mod:`wastedepth.densify`) rather than a return; None when
+            not known (no LiDAR, or not built by :class:`~wastedepth.pipeline.DepthPipeline`).
+            Such a pixel says where the surface between two returns would be, not that
+            something is there: ``segment3d`` does not read one near the ground as an object.
     """
 
     depth_m: np.ndarray
     source: np.ndarray = field(default=None)  # type: ignore[assignment]
     ground: object | None = None
+    interpolated: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth_m)
@@ -159,6 +165,10 @@ class FusedDepth:
             )
         else:
             object.__setattr__(self, "source", _as(self.source, np.uint8, "source", d.shape))
+        if self.interpolated is not None:
+            object.__setattr__(
+                self, "interpolated", _as(self.interpolated, bool, "interpolated", d.shape)
+            )
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -166,4 +176,5 @@ class FusedDepth:
 
     def copy(self) -> FusedDepth:
         """A copy owning its arrays (a fuser's output views buffers it reuses on the next frame)."""
-        return FusedDepth(self.depth_m.copy(), self.source.copy(), self.ground)
+        interp = None if self.interpolated is None else self.interpolated.copy()
+        return FusedDepth(self.depth_m.copy(), self.source.copy(), self.ground, interp)

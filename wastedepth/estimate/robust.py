@@ -79,6 +79,7 @@ class RobustParams:
     seg_ground_rel: float = 0.25
     seg_cell_rel: float = 0.02
     seg_size_sigma: float = 0.7
+    seg_keep_interp_ground: bool = False
 
     def __post_init__(self) -> None:
         if not (self.gap_abs_m >= 0 and self.gap_rel >= 0 and self.hist_bin_rel > 0):

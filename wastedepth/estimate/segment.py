@@ -10,7 +10,11 @@ segmentation). This method reads a box in four steps, each one rule:
    ``min(seg_ground_m, seg_ground_rel * H)`` above the ground leave, ``H`` the box's height in
    metres at the region's median depth (so a 20 cm bottle keeps its lower part while a car
    loses the road). If that leaves fewer than ``min_support_points``, the ground stays (a flat
-   object lying on the ground is still an object).
+   object lying on the ground is still an object), but only as *measured*: the interpolated
+   points near the ground (``FusedDepth.interpolated``) leave, since a point densified between
+   two ground returns is the ground's chord, not a sign of anything on it (a 9x11 px can
+   between two VLP-16 rings took its depth from them, issue 22). A region left with nothing
+   has no depth (``Status.GROUND_ONLY``): no LiDAR return on the object.
 2. **3D connectivity**: the rest are clustered on a voxel grid (26-neighbourhood, cells of
    ``max(frustum_cell_abs_m, seg_cell_rel * z)``;
    :func:`~wastedepth.estimate.frustum.cell_clusters`), read in the box shrunk by at most
@@ -42,6 +46,7 @@ from wastedepth.estimate.ground import GroundModel
 from wastedepth.estimate.paper import Support, median_sorted, source_fractions, std
 from wastedepth.estimate.regions import Pixels
 from wastedepth.estimate.robust import RobustParams
+from wastedepth.estimate.status import Status
 
 # Typical heights (m) of what the detectors here name: KITTI's classes, COCO's people and
 # vehicles, the waste classes of the bundled detector and its class map. Lower-case keys.
@@ -87,8 +92,9 @@ def segment_support(
     ground: GroundModel | None = None,
     height_m: float | None = None,
     masked: bool = False,
-) -> Support:
-    """The ``segment3d`` depth of a LiDAR-dominated region with at least one depth pixel.
+) -> Support | Status:
+    """The ``segment3d`` depth of a LiDAR-dominated region with at least one depth pixel, or
+    ``Status.GROUND_ONLY`` when it holds nothing but interpolated ground.
 
     Args:
         px: the region's pixels; box: (4,) its xyxy box (pixels).
@@ -97,6 +103,8 @@ def segment_support(
         masked: the region is a mask (uniform weights).
     """
     chosen = segment_kept(px, box, camera, p, ground=ground, height_m=height_m, masked=masked)
+    if len(chosen) == 0:
+        return Status.GROUND_ONLY
     sup = np.sort(px.vals[chosen])
     fc, fl = source_fractions(px.srcs[chosen])
     return Support(median_sorted(sup), len(sup), std(sup), fc, fl, float(sup[0]), float(sup[-1]))
@@ -113,7 +121,8 @@ def segment_kept(
     masked: bool = False,
 ) -> np.ndarray:
     """(k,) indices into ``px.vals`` of the points :func:`segment_support` keeps: the chosen
-    cluster, after the ground left (steps 1-3 of the module). Arguments as there."""
+    cluster, after the ground left (steps 1-3 of the module); empty when only interpolated
+    ground was there. Arguments as there."""
     xs, ys = px.coords()
     z = px.vals.astype(np.float64)
     pts = back_project_pixels(xs.astype(np.float64), ys.astype(np.float64), z, camera)
@@ -126,7 +135,11 @@ def segment_kept(
         above = ground.height_cam(pts) > margin
         if np.count_nonzero(above) >= p.min_support_points:
             keep = above
+        elif px.interp is not None and not p.seg_keep_interp_ground:
+            keep = above | ~px.interp  # the measured returns, whatever their height
     idx = np.flatnonzero(keep)
+    if len(idx) == 0:
+        return idx
     sub = pts[idx]
     z_ref = _mid(sub[:, 2])
     cell = max(p.frustum_cell_abs_m, p.seg_cell_rel * z_ref)

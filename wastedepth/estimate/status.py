@@ -14,6 +14,7 @@ class Status(IntEnum):
     EMPTY_BOX = 3  # x2 <= x1 or y2 <= y1
     OUTSIDE_IMAGE = 4  # the region (or, for centre, the centre pixel) lies outside the image
     EMPTY_MASK = 5  # the mask selects no pixel inside the image
+    GROUND_ONLY = 6  # the region holds only the ground between two LiDAR beams (segment3d)
 
 
 REASONS = {
@@ -23,4 +24,6 @@ REASONS = {
     Status.EMPTY_BOX: "empty box",
     Status.OUTSIDE_IMAGE: "region outside the image",
     Status.EMPTY_MASK: "empty mask",
+    Status.GROUND_ONLY: "no LiDAR return on the object: only the ground interpolated between "
+    "two beams in the region",
 }
