@@ -268,13 +268,14 @@ def test_small_object_between_two_rings_gets_no_depth():
 
 
 def test_small_object_a_ring_hits_keeps_its_measured_depth():
-    # The same can at 8 m: the -5 degree ring hits it 10 cm up. Its returns are measured, so
-    # they stay, and the points densified between them and the ground do not move the depth.
-    can = _box3d(8.0, 0.0, 0.1, 0.1, 0.12)
+    # The same can at 8.5 m: the -5 degree ring hits it 6 cm up, within the ground margin. Its
+    # returns are measured, so they stay, and the points densified between them and the
+    # ground in front (one plane, to the densification's tolerance) do not move the depth.
+    can = _box3d(8.5, 0.0, 0.1, 0.1, 0.12)
     box = _image_box(*can, _calib())[None]
     fused = _sparse_fused([can])
     est = estimate_depths(fused, box, CAM, method="segment3d", shrink=0.0)  # the whole box
-    assert est.valid[0] and abs(est.depth_m[0] - 8.0) < 0.05, est.depth_m
+    assert est.valid[0] and abs(est.depth_m[0] - 8.5) < 0.05, est.depth_m
     x0, y0, x1, y1 = est.region_xyxy[0]
     assert fused.interpolated[y0:y1, x0:x1].any()  # the box holds interpolated points too
 

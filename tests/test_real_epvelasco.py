@@ -150,3 +150,42 @@ def test_no_interpolated_point_floats_between_object_and_background(frame):
     assert floating(extra, orig) == 0
     orig, naive = _split(calib, scan, max_range_jump_rel=1e9)
     assert floating(naive, orig) >= 10
+
+
+def test_litter_between_two_rings_gets_no_depth_not_the_grounds(frame):
+    """Issue 22: the can (9x11 px at ~11 m) and the white carton get no LiDAR return, the beams
+    passing above and below them; densified x8, their boxes fill with the ground's chord
+    between those returns, which segment3d once read as their depth (the can 10.14 m). Now
+    they have none, with the reason; the juice and brown cartons, which returns do reach,
+    keep the depth of those returns."""
+    from wastedepth.estimate import RobustParams, Status, estimate_depths
+    from wastedepth.eval.real.lidar_rings import lidar_model_from_scan
+    from wastedepth.eval.real.litter import LITTER_BOXES
+    from wastedepth.fusion import FusionConfig
+    from wastedepth.pipeline import DepthPipeline
+
+    calib, scan = frame
+    model = lidar_model_from_scan(scan, "VLP-16 (rings by elevation)")
+    boxes = np.array([b["xyxy"] for b in LITTER_BOXES], float)
+    labels = [b["label"] for b in LITTER_BOXES]
+    can, white = labels.index("can"), labels.index("carton (white)")
+
+    def read(factor, params=None):
+        fused = DepthPipeline(calib, model, FusionConfig(densify_factor=factor)).fuse(
+            None, 0.001, scan
+        )
+        est = estimate_depths(fused, boxes, calib.camera, shrink=0.0, params=params)
+        return fused.copy(), est
+
+    raw = read(1)[1]
+    assert not raw.valid[can] and not raw.valid[white]  # no return on them
+    fused, est = read(8)
+    for k in (can, white):
+        x0, y0, x1, y1 = est.region_xyxy[k]
+        has = fused.depth_m[y0:y1, x0:x1] > 0
+        assert has.sum() >= 9 and fused.interpolated[y0:y1, x0:x1][has].all()  # only densified
+        assert est.status[k] == Status.GROUND_ONLY and np.isnan(est.depth_m[k])
+    for k in set(range(len(boxes))) - {can, white}:  # the items a return reaches
+        assert est.valid[k] and abs(est.depth_m[k] - raw.depth_m[k]) < 0.05, labels[k]
+    old = read(8, RobustParams(seg_keep_interp_ground=True))[1]  # the rule off
+    assert old.valid[can] and abs(old.depth_m[can] - 10.14) < 0.05

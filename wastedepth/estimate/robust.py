@@ -79,6 +79,8 @@ class RobustParams:
     seg_ground_rel: float = 0.25
     seg_cell_rel: float = 0.02
     seg_size_sigma: float = 0.7
+    # True reads interpolated points near the ground as an object's when nothing stands above
+    # it (the rule of estimate.segment's step 1 switched off: the ground's depth, issue 22)
     seg_keep_interp_ground: bool = False
 
     def __post_init__(self) -> None:

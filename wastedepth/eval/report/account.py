@@ -69,8 +69,15 @@ def account(res: Results, default: str) -> list[str]:
         )
     lit = _h(res, "litter frame")
     if lit is not None:
+        n_lit = int(lit["value"])
+        rest = (
+            " (no LiDAR return reaches the others: their boxes hold only the ground densified "
+            "between two beams, which is no depth of theirs)"
+            if n_lit < 4
+            else ""
+        )
         L.append(
-            f"- **The litter frame (VLP-16)**: {int(lit['value'])} of 4 items get a depth; its only "
+            f"- **The litter frame (VLP-16)**: {n_lit} of 4 items get a depth{rest}; its only "
             "reference is a fitted ground plane."
         )
     det = _h(res, "real images: detector class-agnostic AP50")

@@ -198,10 +198,13 @@ def _litter(res: Results, copied: dict, best: str) -> list[str]:
             )
         )
         add(
-            "\nThe can (9x11 px) and the white carton get no LiDAR return at all without densification: the "
-            "beams pass above and below them; densification fills the gap from the ground on both sides, so "
-            "their depth is the ground's, which for litter lying on the ground is the right answer to within "
-            "its own size.\n"
+            "\nThe can (9x11 px) and the white carton get no LiDAR return: the beams pass above and below them. "
+            "Densification fills the gap with the ground's chord between the returns on either side, which is "
+            "no sign of anything on the ground (across the can's 11 rows it runs from 9.8 to 10.6 m: the ground "
+            "seen past a can's height, not the can), so "
+            f"`{best}` gives them no depth (`ground_only`: only the ground interpolated between two beams in the "
+            "region) rather than the ground's (issue 22; the can read 10.14 m at every densification before). "
+            "The juice and brown cartons keep the depth of the returns on them.\n"
         )
         add(image(copied, "litter_overlay", "litter overlay"))
     return L
