@@ -127,8 +127,8 @@ class Pixels:
         sel: (h, w) bool, which pixels of the region ``vals`` are.
         region: (x0, y0, x1, y1) the region's pixels, exclusive ends.
         centroid: (2,) pixel where the object's 3D position is put (box centre, mask centroid).
-        interp: (n,) bool, which of ``vals`` are interpolated LiDAR points
-            (``FusedDepth.interpolated``), or None when the fused depth does not say.
+        interp_region: (h, w) bool, ``FusedDepth.interpolated`` over the region (a view), or
+            None when the fused depth does not say; :attr:`interp` reads it at ``sel``.
     """
 
     vals: np.ndarray
@@ -137,7 +137,13 @@ class Pixels:
     sel: np.ndarray
     region: tuple[int, int, int, int]
     centroid: np.ndarray
-    interp: np.ndarray | None = None
+    interp_region: np.ndarray | None = None
+
+    @cached_property
+    def interp(self) -> np.ndarray | None:
+        """(n,) bool, which of ``vals`` are interpolated LiDAR points, or None when not known
+        (read only where a method asks: most regions never need it)."""
+        return None if self.interp_region is None else self.interp_region[self.sel]
 
     def coords(self) -> tuple[np.ndarray, np.ndarray]:
         """(n,) image columns and (n,) rows of ``vals`` (read-only; computed once: the
@@ -203,8 +209,7 @@ class Pixels:
         flat[np.flatnonzero(flat)[drop]] = False
         vals = self.vals[keep]
         vs = np.sort(vals) if self.vs is not None else None
-        interp = None if self.interp is None else self.interp[keep]
-        out = Pixels(vals, self.srcs[keep], vs, sel, self.region, self.centroid, interp)
+        out = Pixels(vals, self.srcs[keep], vs, sel, self.region, self.centroid, self.interp_region)
         memo = out._memo
         for key, w in self._memo.items():
             if key[0] == "weights":
@@ -253,5 +258,5 @@ def object_pixels(
     vals = crop[sel]
     srcs = fused.source[y0:y1, x0:x1][sel]
     vs = np.sort(vals) if len(vals) and need_sort else None
-    interp = None if fused.interpolated is None else fused.interpolated[y0:y1, x0:x1][sel]
+    interp = None if fused.interpolated is None else fused.interpolated[y0:y1, x0:x1]
     return Pixels(vals, srcs, vs, sel, (x0, y0, x1, y1), centroid, interp)
