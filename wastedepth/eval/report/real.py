@@ -204,7 +204,13 @@ def _litter(res: Results, copied: dict, best: str) -> list[str]:
             "seen past a can's height, not the can), so "
             f"`{best}` gives them no depth (`ground_only`: only the ground interpolated between two beams in the "
             "region) rather than the ground's (issue 22; the can read 10.14 m at every densification before). "
-            "The juice and brown cartons keep the depth of the returns on them.\n"
+            "The juice and brown cartons keep the depth of the measured returns in their boxes, which is not "
+            "proof that those returns are on them: the brown carton's rest on ring 5, whose range runs through "
+            "its box without a step (9.96 to 9.74 m from column 272 to 389) at 1-2 cm above the fitted ground "
+            "(the ground's own spread: 90 % of the scan's near-ground returns lie within 1.8 cm of it), most "
+            "likely the ground in front of it seen through a misalignment of image and scan (the can's only "
+            "candidate return, a 0.4 m step in ring 6 in exactly its columns, projects 12 px above its box). "
+            "A height rule cannot tell such returns from those of a flat item lying on the ground.\n"
         )
         add(image(copied, "litter_overlay", "litter overlay"))
     return L
