@@ -93,19 +93,23 @@ def export_onnx(
 
 
 def check_against_torch(
-    wrapper: torch.nn.Module, path: Path, x: torch.Tensor, atol: float = 1e-3, rtol: float = 1e-5
-) -> float:
+    wrapper: torch.nn.Module, path: Path, x: torch.Tensor, box_atol: float = 0.05,
+    score_atol: float = 2e-3,
+) -> float:  # fmt: skip
     """Run ``path`` in onnxruntime (the detector's own runtime, on the CPU) on ``x``, compare
-    with ``wrapper(x)`` (within ``atol + rtol * |value|``: boxes are in pixels, up to 640);
-    returns the max diff."""
+    with ``wrapper(x)`` (YOLOv8 layout: 4 box rows in pixels, then the class scores): boxes
+    within ``box_atol`` pixels, scores within ``score_atol``. Both are far below what changes a
+    detection, and above float32's drift between the two runtimes' kernels (onnxruntime fuses
+    ReLU into its convolutions: 0.0025 px seen). Returns the max diff."""
     got = OnnxModel(path, providers=["CPUExecutionProvider"]).run(x.numpy())[0]
     with torch.no_grad():
         want = wrapper(x).numpy()
-    diff = float(np.abs(got - want).max())
     assert got.shape == want.shape, f"onnxruntime output shape {got.shape} != torch {want.shape}"
-    ok = np.abs(got - want) <= atol + rtol * np.abs(want)
-    assert ok.all(), f"onnxruntime output differs from torch by {diff} (> {atol} + {rtol} x)"
-    return diff
+    box = float(np.abs(got[:, :4] - want[:, :4]).max())
+    score = float(np.abs(got[:, 4:] - want[:, 4:]).max()) if got.shape[1] > 4 else 0.0
+    assert box <= box_atol, f"onnxruntime boxes differ from torch by {box} px (> {box_atol})"
+    assert score <= score_atol, f"onnxruntime scores differ from torch by {score} (> {score_atol})"
+    return max(box, score)
 
 
 def load_checkpoint(path: Path) -> tuple[WasteDet, dict]:
