@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 
 from wastedepth.eval.metrics import write_csv
+from wastedepth.eval.paper_reported import PAPER
 from wastedepth.eval.plots import save_png
 
 PARTS = ("paper", "kitti", "litter", "rgbd", "detector")
-PAPER_AVERAGE_40 = 0.0298  # the paper's Table 3: average of the 40%-shrunk box, 0.0298 +- 0.0544 m
+PAPER_AVERAGE_40 = PAPER["table3"].median_m  # the paper's Table 3: average of the 40 % box
 SIM_GOAL_M = 0.02
 KITTI_GOAL_RATIO = 5.0
 # Issue 13's tail goals (simulation, detector boxes, fused, default method, 40 % box).
