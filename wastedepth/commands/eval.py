@@ -42,6 +42,13 @@ def _default_data() -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The run's flags, then the detector part's in their own group."""
+    _add_run_arguments(parser)
+    _add_detector_arguments(parser.add_argument_group("detector part (--part detector)"))
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """Which parts, on which data, into which folder, with which detector, and the page."""
     parser.add_argument(
         "--part",
         "--suite",
@@ -86,7 +93,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write the results page here, its pictures in an img/ folder beside it",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
-    det = parser.add_argument_group("detector part (--part detector)")
+
+
+def _add_detector_arguments(det: argparse._ArgumentGroup) -> None:
+    """The detector part's splits, operating point and class maps."""
     det.add_argument(
         "--split",
         default="test,val",

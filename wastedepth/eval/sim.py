@@ -99,16 +99,8 @@ def score_frame(
         return recs, det_rows
     gt_xyxy = np.array([t.xyxy for t in truth], float)
     gt_masks = np.stack([t.mask for t in truth]) if masks else None
-    base = [
-        {
-            **meta,
-            "object": i,
-            "class": t.class_name,
-            "true_m": float(t.depth_m),
-            "visible": float(getattr(t, "visible_fraction", 1.0)),
-        }
-        for i, t in enumerate(truth)
-    ]
+    base = _base_records(truth, meta)
+    gt_extra = {"boxes": "gt", "detected": True, "iou": 1.0}
     fused_cache = {}
     fuse_with = lambda mod: fuse_frame(mod, frame, lidar_model)  # noqa: E731
     for mod in modalities:
@@ -119,53 +111,78 @@ def score_frame(
         sweep = estimate_sweep_full(
             fused, frame.calib, gt_xyxy, methods=methods, shrinks=shrinks, masks=gt_masks
         )
-        recs += _records(
-            base, sweep, {"modality": mod.name, "boxes": "gt", "detected": True, "iou": 1.0}
-        )
+        recs += _records(base, sweep, {"modality": mod.name, **gt_extra})
     for mod in ablation:
         fused = fuse_with(mod)
         sweep = estimate_sweep_full(
             fused, frame.calib, gt_xyxy, methods=ablation_methods, shrinks=(0.4,)
         )
-        recs += _records(
-            base, sweep, {"modality": mod.name, "boxes": "gt", "detected": True, "iou": 1.0}
-        )
+        recs += _records(base, sweep, {"modality": mod.name, **gt_extra})
     if detections:
         mod = modalities[0]
-        fused = fused_cache[mod.name]
         for op_name, dets in detections.items():
-            idx = match(gt_xyxy, dets.xyxy, dets.score)
-            hit = idx >= 0
-            det_rows.append(
-                {
-                    **meta,
-                    "boxes": op_name,
-                    "n_truth": len(truth),
-                    "n_matched": int(hit.sum()),
-                    "n_detections": len(dets),
-                    "n_false_pos": int(len(dets) - hit.sum()),
-                }
-            )
-            boxes = np.where(
-                hit[:, None], dets.xyxy[np.clip(idx, 0, None)] if len(dets) else gt_xyxy, gt_xyxy
-            )
-            sweep = estimate_sweep_full(
-                fused,
+            op_recs, det_row = _score_detections(
+                fused_cache[mod.name],
                 frame.calib,
-                boxes,
+                gt_xyxy,
+                base,
+                dets,
+                extra={"modality": mod.name, "boxes": op_name},
                 methods=det_methods or methods,
                 shrinks=det_shrinks or shrinks,
             )
-            ious = iou_matrix(gt_xyxy, dets.xyxy) if len(dets) else np.zeros((len(truth), 0))
-            extra = {"modality": mod.name, "boxes": op_name}
-            rs = _records(base, sweep, extra, found=hit)
-            n = len(truth)
-            for k, r in enumerate(rs):
-                i = k % n
-                r["detected"] = bool(hit[i])
-                r["iou"] = float(ious[i, idx[i]]) if hit[i] else 0.0
-            recs += rs
+            recs += op_recs
+            det_rows.append({**meta, "boxes": op_name, **det_row})
     return recs, det_rows
+
+
+def _base_records(truth: list, meta: dict) -> list[dict]:
+    """The fields every record of an object shares: ``meta``, its index, class and truth."""
+    return [
+        {
+            **meta,
+            "object": i,
+            "class": t.class_name,
+            "true_m": float(t.depth_m),
+            "visible": float(getattr(t, "visible_fraction", 1.0)),
+        }
+        for i, t in enumerate(truth)
+    ]
+
+
+def _score_detections(
+    fused,
+    calib,
+    gt_xyxy: np.ndarray,
+    base: list[dict],
+    dets: Detections,
+    *,
+    extra: dict,
+    methods: Sequence[str],
+    shrinks: Sequence[float],
+) -> tuple[list[dict], dict]:
+    """One operating point's records (an object no detection matched is a missed record) and
+    its counts of ground-truth objects, matches and false positives."""
+    n = len(gt_xyxy)
+    idx = match(gt_xyxy, dets.xyxy, dets.score)
+    hit = idx >= 0
+    counts = {
+        "n_truth": n,
+        "n_matched": int(hit.sum()),
+        "n_detections": len(dets),
+        "n_false_pos": int(len(dets) - hit.sum()),
+    }
+    boxes = np.where(
+        hit[:, None], dets.xyxy[np.clip(idx, 0, None)] if len(dets) else gt_xyxy, gt_xyxy
+    )
+    sweep = estimate_sweep_full(fused, calib, boxes, methods=methods, shrinks=shrinks)
+    ious = iou_matrix(gt_xyxy, dets.xyxy) if len(dets) else np.zeros((n, 0))
+    rs = _records(base, sweep, extra, found=hit)
+    for k, r in enumerate(rs):
+        i = k % n
+        r["detected"] = bool(hit[i])
+        r["iou"] = float(ious[i, idx[i]]) if hit[i] else 0.0
+    return rs, counts
 
 
 def recall(det_rows: Sequence[dict]) -> float:

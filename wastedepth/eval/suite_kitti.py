@@ -48,9 +48,22 @@ def kitti_part(cfg: EvalConfig, res: Results, methods, default) -> None:
     res.table("kitti_by_setting", by)
     main = lambda r: r["densify"] == 2 and r["shrink"] == 0.4  # noqa: E731
     res.table("kitti_by_class", group_stats(recs, ("beams", "method", "class"), where=main))
+    res.table("kitti_per_object", _per_object_errors([r for r in recs if main(r)]))
+    _fig6(res, recs, methods, beams=16)
+    for nb in (16, 64):
+        _shrink_curves(res, by, methods, nb)
+    _kitti_headlines(res, recs, by, default)
+    cases = kitti_out_of_sample(cfg, res, frames)
+    _kitti_pictures(cfg, res, frames, default)
+    _worst_objects(res, frames, cases, default)
+
+
+def _per_object_errors(recs: list[dict]) -> list[dict]:
+    """Every object's signed error (estimate - truth, m; None without one) per method, a row per
+    object and beam count, from the records of one setting (densify x2, 40 % box)."""
     per_obj = []
     for nb in (16, 64):
-        sel = [r for r in recs if main(r) and r["beams"] == nb]
+        sel = [r for r in recs if r["beams"] == nb]
         for key, rows in group_rows(sel, ("frame", "object")).items():
             row = {
                 "beams": nb,
@@ -66,58 +79,62 @@ def kitti_part(cfg: EvalConfig, res: Results, methods, default) -> None:
                     r["est_m"] - r["true_m"] if np.isfinite(r["est_m"]) else None
                 )
             per_obj.append(row)
-    res.table("kitti_per_object", per_obj)
-    # Fig. 6 on KITTI: |error| per object and shrink, per method (16 beams, densify 2).
-    for nb in (16,):
-        sel = [r for r in recs if r["beams"] == nb and r["densify"] == 2]
-        panels = []
-        for m in methods:
-            rows = [
-                dict(x, label=f"{x['frame'].split('/')[-1]}#{x['object']} {x['class'][:3]}")
-                for x in group_stats(
-                    [r for r in sel if r["method"] == m], ("frame", "object", "class", "shrink")
-                )
-            ]
-            rk, ck, mat = metrics.pivot(rows, "label", "shrink", "median_m")
-            panels.append(plots.Panel(m, mat, rk, [f"{int(round(c * 100))}" for c in ck]))
-        res.figure(
-            f"kitti_fig6_{nb}beams",
-            plots.heatmap_grid(
-                panels,
-                title=f"KITTI, {nb} beams, densify x2: |error| per object and box shrink (dm)",
-                xlabel="box shrink (%)",
-                ylabel="object (frame#index class)",
-                value_label="dm",
-                vmax=2.0,
-                scale=10.0,
-                fmt="{:.0f}",
-                cols=4,
-                cell=(26, 14),
-            ),
-        )
-    for nb in (16, 64):
-        series = []
-        for m in methods:
-            rows = [x for x in by if x["beams"] == nb and x["densify"] == 2 and x["method"] == m]
-            if rows:
-                series.append(
-                    plots.Series(
-                        m, [100 * x["shrink"] for x in rows], [x["median_m"] for x in rows]
-                    )
-                )
-        res.figure(
-            f"kitti_shrink_{nb}beams",
-            plots.line_plot(
-                series,
-                title=f"KITTI, {nb} beams (densify x2): median |error| vs box shrink",
-                xlabel="box shrink (%)",
-                ylabel="median |error| (m, log)",
-                logy=True,
-            ),
-        )
-    _kitti_headlines(res, recs, by, default)
-    cases = kitti_out_of_sample(cfg, res, frames)
-    _kitti_pictures(cfg, res, frames, default)
+    return per_obj
+
+
+def _fig6(res: Results, recs: list[dict], methods, beams: int) -> None:
+    """Fig. 6 on KITTI: |error| per object and shrink, a panel per method (densify x2)."""
+    sel = [r for r in recs if r["beams"] == beams and r["densify"] == 2]
+    panels = []
+    for m in methods:
+        rows = [
+            dict(x, label=f"{x['frame'].split('/')[-1]}#{x['object']} {x['class'][:3]}")
+            for x in group_stats(
+                [r for r in sel if r["method"] == m], ("frame", "object", "class", "shrink")
+            )
+        ]
+        rk, ck, mat = metrics.pivot(rows, "label", "shrink", "median_m")
+        panels.append(plots.Panel(m, mat, rk, [f"{int(round(c * 100))}" for c in ck]))
+    res.figure(
+        f"kitti_fig6_{beams}beams",
+        plots.heatmap_grid(
+            panels,
+            title=f"KITTI, {beams} beams, densify x2: |error| per object and box shrink (dm)",
+            xlabel="box shrink (%)",
+            ylabel="object (frame#index class)",
+            value_label="dm",
+            vmax=2.0,
+            scale=10.0,
+            fmt="{:.0f}",
+            cols=4,
+            cell=(26, 14),
+        ),
+    )
+
+
+def _shrink_curves(res: Results, by: list[dict], methods, beams: int) -> None:
+    """Median |error| of every method against box shrink at ``beams`` (densify x2)."""
+    series = []
+    for m in methods:
+        rows = [x for x in by if x["beams"] == beams and x["densify"] == 2 and x["method"] == m]
+        if rows:
+            series.append(
+                plots.Series(m, [100 * x["shrink"] for x in rows], [x["median_m"] for x in rows])
+            )
+    res.figure(
+        f"kitti_shrink_{beams}beams",
+        plots.line_plot(
+            series,
+            title=f"KITTI, {beams} beams (densify x2): median |error| vs box shrink",
+            xlabel="box shrink (%)",
+            ylabel="median |error| (m, log)",
+            logy=True,
+        ),
+    )
+
+
+def _worst_objects(res: Results, frames, cases, default: str) -> None:
+    """The worst objects of the default at 16 and 64 beams, from the out-of-sample cases."""
     images = {fr.name: fr.image_path for fr in frames}
     for nb in (16, 64):
         worst.worst_part(

@@ -104,6 +104,8 @@ def _experiment_tables(res: Results, out: dict) -> None:
 
 
 def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None:
+    """The overall run's tables (Table 3, per range bin, class and sensor set, the tail, the
+    confidence), its two figures and the simulation's headline numbers."""
     recs = [r for r in ov["records"] if r["in_paper_range"]]
     res.table("overall_records", ov["records"], keep=False)
     t3 = group_stats(recs, ("boxes", "modality", "method", "region", "shrink"))
@@ -133,31 +135,45 @@ def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None
             ),
         ),
     )
-    # Figures: per range bin (methods), per modality (default and average).
+    _range_figure(res, by_bin_box, methods, headline_boxes)
+    _modality_figure(res, recs, default)
+    # The tail per method, with error bars, and what the confidence says about it.
+    res.table(
+        "overall_tails",
+        tail_table(recs, ("boxes", "method"), where=fused40),
+    )
+    res.table(
+        "overall_confidence",
+        confidence_table(
+            [r for r in recs if r["boxes"] == det and fused40(r) and r["method"] == default]
+        ),
+    )
+    _headlines(res, recs, ov, default, det, fused40)
+
+
+def _range_figure(res: Results, by_bin_box: list[dict], methods, boxes: str) -> None:
+    """Median |error| of every method per range bin (fused, 40 % box, ``boxes``)."""
     bins = [metrics.bin_label(*b) for b in metrics.RANGE_BINS_M]
     groups = []
     for m in methods:
-        rows = {
-            x["range_bin"]: x
-            for x in by_bin_box
-            if x["boxes"] == headline_boxes and x["method"] == m
-        }
+        rows = {x["range_bin"]: x for x in by_bin_box if x["boxes"] == boxes and x["method"] == m}
         groups.append((m, [rows.get(b, {}).get("median_m", np.nan) for b in bins], None))
     res.figure(
         "overall_by_range",
         plots.bar_chart(
             bins,
             groups,
-            title=(
-                "Simulation: median |error| per range bin "
-                f"(fused, 40% box, {_words(headline_boxes)})"
-            ),
+            title=f"Simulation: median |error| per range bin (fused, 40% box, {_words(boxes)})",
             xlabel="ground-truth depth (m)",
             ylabel="median |error| (m, log)",
             logy=True,
             size=(900, 420),
         ),
     )
+
+
+def _modality_figure(res: Results, recs: list[dict], default: str) -> None:
+    """Median |error| of the default and ``average`` per sensor set (GT boxes, 40 % box)."""
     mods = list(dict.fromkeys(r["modality"] for r in recs))
     groups = []
     for m in tuple(dict.fromkeys(("average", default))):
@@ -185,18 +201,6 @@ def _overall_tables(cfg, res: Results, ov: dict, methods, default, plan) -> None
             size=(900, 400),
         ),
     )
-    # The tail per method, with error bars, and what the confidence says about it.
-    res.table(
-        "overall_tails",
-        tail_table(recs, ("boxes", "method"), where=fused40),
-    )
-    res.table(
-        "overall_confidence",
-        confidence_table(
-            [r for r in recs if r["boxes"] == det and fused40(r) and r["method"] == default]
-        ),
-    )
-    _headlines(res, recs, ov, default, det, fused40)
 
 
 def _headlines(res: Results, recs: list[dict], ov: dict, default: str, det: str, fused40) -> None:

@@ -129,8 +129,44 @@ def render_camera(
 ) -> CameraRender:
     """Cast one ray per pixel; shade with the sun (and shadows), sky ambient and highlights."""
     H, W = cam.height, cam.width
-    dirs_c = camera_rays(cam)
-    dirs = dirs_c @ R_lc.T  # level frame, t = camera Z
+    dirs = camera_rays(cam) @ R_lc.T  # level frame, t = camera Z
+    flat = dirs.reshape(-1, 3)
+    zbuf, pid, solo = _cast(world, cam, dirs, R_lc)
+    owners = np.array([p.owner for p in world.prims] + [-1, -1], np.int16)
+    object_id = owners[pid]  # GROUND/SKY index the trailing -1 entries
+    depth = np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32)
+
+    names = tuple(MATERIALS)
+    pidf = pid.ravel()
+    pts = flat * np.where(np.isfinite(zbuf.ravel()), zbuf.ravel(), 0.0)[:, None]
+    rng_m = np.linalg.norm(pts, axis=1)
+    unit = flat / np.linalg.norm(flat, axis=1)[:, None]
+    albedo, normal, material = _surfaces(world, scene, cam, pidf, pts, rng_m, unit, names)
+    rgb, spec = _shade(world, scene, pts, rng_m, unit, normal, albedo, material, names, pidf, H, W)
+    return CameraRender(
+        depth,
+        pid,
+        object_id.astype(np.int16),
+        solo,
+        rgb,
+        albedo.reshape(H, W, 3),
+        normal.reshape(H, W, 3).astype(np.float32),
+        spec.reshape(H, W),
+        material.reshape(H, W),
+        names,
+    )
+
+
+def _cast(
+    world: World, cam: CameraIntrinsics, dirs: np.ndarray, R_lc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nearest hit of every pixel's ray (``dirs`` (H, W, 3), level frame, t = camera Z).
+
+    Returns: zbuf (H, W) the hit's camera Z (inf: sky), pid (H, W) int32 the primitive hit
+    (``GROUND``, ``SKY`` or an index of ``world.prims``), solo (N_objects,) the pixels each
+    object would cover with nothing in front of it.
+    """
+    H, W = cam.height, cam.width
     flat = dirs.reshape(-1, 3)
     o = np.zeros(3)
     h = world.height_m
@@ -158,19 +194,25 @@ def render_camera(
         pid[v0:v1, u0:u1][win] = k
     for i in range(n_obj):
         solo[i] = int(solo_masks[i].sum())
-    owners = np.array([p.owner for p in world.prims] + [-1, -1], np.int16)
-    object_id = owners[pid]  # GROUND/SKY index the trailing -1 entries
-    depth = np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32)
+    return zbuf, pid, solo
 
-    names = tuple(MATERIALS)
+
+def _surfaces(
+    world: World,
+    scene: Scene,
+    cam: CameraIntrinsics,
+    pidf: np.ndarray,
+    pts: np.ndarray,
+    rng_m: np.ndarray,
+    unit: np.ndarray,
+    names: tuple[str, ...],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Albedo (P, 3) float32, world normal (P, 3) and material index (P,) uint8 of every pixel
+    from the primitive it hit (``pidf``, flat) and its point ``pts`` (level frame); sky is 0."""
     mat_index = {n: i for i, n in enumerate(names)}
-    pidf = pid.ravel()
-    albedo = np.zeros((H * W, 3), np.float32)
-    normal = np.zeros((H * W, 3), np.float64)
-    material = np.zeros(H * W, np.uint8)
-    pts = flat * np.where(np.isfinite(zbuf.ravel()), zbuf.ravel(), 0.0)[:, None]
-    rng_m = np.linalg.norm(pts, axis=1)
-    unit = flat / rng_scale[:, None]
+    albedo = np.zeros((len(pidf), 3), np.float32)
+    normal = np.zeros((len(pidf), 3), np.float64)
+    material = np.zeros(len(pidf), np.uint8)
     order = np.argsort(pidf, kind="stable")
     keys, starts = np.unique(pidf[order], return_index=True)
     ends = np.append(starts[1:], len(order))
@@ -195,19 +237,7 @@ def render_camera(
         albedo[idx] = np.clip(MATERIALS[mname].albedo(surf), 0.0, 1.0)
         normal[idx] = nw
         material[idx] = mat_index[mname]
-    rgb, spec = _shade(world, scene, pts, rng_m, unit, normal, albedo, material, names, pidf, H, W)
-    return CameraRender(
-        depth,
-        pid,
-        object_id.astype(np.int16),
-        solo,
-        rgb,
-        albedo.reshape(H, W, 3),
-        normal.reshape(H, W, 3).astype(np.float32),
-        spec.reshape(H, W),
-        material.reshape(H, W),
-        names,
-    )
+    return albedo, normal, material
 
 
 def _shadow(

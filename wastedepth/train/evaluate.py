@@ -105,6 +105,69 @@ def load_frames(n: int, seed: int, cache: Path | None, seed0: int = EVAL_SEED0):
     return frames
 
 
+class _Tally:
+    """What :func:`evaluate` counts over the frames, one frame at a time (:meth:`add`)."""
+
+    def __init__(self, n_classes: int, conf: float, min_px: float) -> None:
+        self.conf, self.min_px = conf, min_px
+        self.per_class = [
+            {"scores": [], "tp": [], "n_gt": 0, "scores_all": [], "tp_all": [], "n_all": 0}
+            for _ in range(n_classes)
+        ]
+        self.n_det_op = self.n_tp_op = 0
+        # per threshold of SWEEP: detections, true positives, hits
+        self.sweep = np.zeros((len(SWEEP), 3), np.int64)
+        self.rec_rows: list[tuple[float, float, bool]] = []  # (height, depth, hit at conf)
+
+    def add(self, d, boxes: np.ndarray, labels: np.ndarray, depth: np.ndarray) -> None:
+        """One frame's detections ``d`` against its objects, class by class."""
+        h = boxes[:, 3] - boxes[:, 1]
+        ignore = h < self.min_px
+        for c, pc in enumerate(self.per_class):
+            dm, gm = d.class_id == c, labels == c
+            self._add_ap(pc, d, dm, boxes[gm], ignore[gm])
+            # operating point
+            op = dm & (d.score >= self.conf)
+            state, hit = match(d.xyxy[op], d.score[op], boxes[gm], ignore[gm])
+            self.n_det_op += int((state >= 0).sum())
+            self.n_tp_op += int((state == 1).sum())
+            for hh, dd, ht, ig in zip(h[gm], depth[gm], hit, ignore[gm], strict=True):
+                if not ig:
+                    self.rec_rows.append((float(hh), float(dd), bool(ht)))
+            for k, t in enumerate(SWEEP):
+                op = dm & (d.score >= t)
+                state, hit = match(d.xyxy[op], d.score[op], boxes[gm], ignore[gm])
+                self.sweep[k] += (
+                    (state >= 0).sum(),
+                    (state == 1).sum(),
+                    (hit & ~ignore[gm]).sum(),
+                )
+
+    @staticmethod
+    def _add_ap(pc: dict, d, dm: np.ndarray, gt: np.ndarray, ignore: np.ndarray) -> None:
+        """The AP's scored matches of one class, with small objects ignored and with all."""
+        for all_mode in (False, True):
+            ign = np.zeros(len(gt), bool) if all_mode else ignore
+            state, _ = match(d.xyxy[dm], d.score[dm], gt, ign)
+            keep = state >= 0
+            key = "_all" if all_mode else ""
+            pc["scores" + key].extend(d.score[dm][keep].tolist())
+            pc["tp" + key].extend((state[keep] == 1).tolist())
+            pc["n_gt" if not all_mode else "n_all"] += int((~ign).sum())
+
+    def ap(self, names, suffix: str = "") -> dict:
+        """AP50 per class name (None: no object of the class)."""
+        out = {}
+        for pc, name in zip(self.per_class, names, strict=True):
+            v = average_precision(
+                np.array(pc["scores" + suffix]),
+                np.array(pc["tp" + suffix], bool),
+                pc["n_gt" if not suffix else "n_all"],
+            )
+            out[name] = None if np.isnan(v) else v
+        return out
+
+
 def evaluate(
     model: Path, frames, conf: float = 0.25, min_px: float = 12.0, threads: int = 2
 ) -> dict:
@@ -114,62 +177,15 @@ def evaluate(
     )
     names = det.names
     det.warmup(3)
-    per_class = {
-        c: {"scores": [], "tp": [], "n_gt": 0, "scores_all": [], "tp_all": [], "n_all": 0}
-        for c in range(len(names))
-    }
-    n_det_op = n_tp_op = 0
-    sweep = np.zeros((len(SWEEP), 3), np.int64)  # per threshold: detections, true positives, hits
-    rec_rows = []  # (height, depth, hit at conf) for counted objects
+    tally = _Tally(len(names), conf, min_px)
     times = []
     for rgb, boxes, labels, depth in frames:
         t = time.perf_counter()
         d = det.detect(rgb)
         times.append((time.perf_counter() - t) * 1e3)
-        h = boxes[:, 3] - boxes[:, 1]
-        ignore = h < min_px
-        for c in range(len(names)):
-            dm, gm = d.class_id == c, labels == c
-            for all_mode in (False, True):
-                ign = np.zeros(gm.sum(), bool) if all_mode else ignore[gm]
-                state, _ = match(d.xyxy[dm], d.score[dm], boxes[gm], ign)
-                keep = state >= 0
-                key = "_all" if all_mode else ""
-                per_class[c]["scores" + key].extend(d.score[dm][keep].tolist())
-                per_class[c]["tp" + key].extend((state[keep] == 1).tolist())
-                per_class[c]["n_gt" if not all_mode else "n_all"] += int((~ign).sum())
-            # operating point
-            op = dm & (d.score >= conf)
-            state, hit = match(d.xyxy[op], d.score[op], boxes[gm], ignore[gm])
-            n_det_op += int((state >= 0).sum())
-            n_tp_op += int((state == 1).sum())
-            for hh, dd, ht, ig in zip(h[gm], depth[gm], hit, ignore[gm], strict=True):
-                if not ig:
-                    rec_rows.append((float(hh), float(dd), bool(ht)))
-            for k, t in enumerate(SWEEP):
-                op = dm & (d.score >= t)
-                state, hit = match(d.xyxy[op], d.score[op], boxes[gm], ignore[gm])
-                sweep[k] += ((state >= 0).sum(), (state == 1).sum(), (hit & ~ignore[gm]).sum())
-    ap = {}
-    ap_all = {}
-    for c, name in enumerate(names):
-        pc = per_class[c]
-        ap[name] = average_precision(np.array(pc["scores"]), np.array(pc["tp"], bool), pc["n_gt"])
-        ap_all[name] = average_precision(
-            np.array(pc["scores_all"]), np.array(pc["tp_all"], bool), pc["n_all"]
-        )
-    rows = np.array(rec_rows, np.float64).reshape(-1, 3)
-
-    def recall(sel) -> dict:
-        n = int(sel.sum())
-        return {"n": n, "recall": float(rows[sel, 2].mean()) if n else None}
-
-    by_h = {
-        f"{lo}-{hi}px": recall((rows[:, 0] >= lo) & (rows[:, 0] < hi)) for lo, hi in HEIGHT_BINS
-    }
-    by_d = {f"{lo}-{hi}m": recall((rows[:, 1] >= lo) & (rows[:, 1] < hi)) for lo, hi in DEPTH_BINS}
-    ap = {k: None if np.isnan(v) else v for k, v in ap.items()}  # None: no object of the class
-    ap_all = {k: None if np.isnan(v) else v for k, v in ap_all.items()}
+        tally.add(d, boxes, labels, depth)
+    ap, ap_all = tally.ap(names), tally.ap(names, "_all")
+    rows = np.array(tally.rec_rows, np.float64).reshape(-1, 3)
     valid = [v for v in ap.values() if v is not None]
     valid_all = [v for v in ap_all.values() if v is not None]
     return {
@@ -184,22 +200,34 @@ def evaluate(
         "mAP50_all": float(np.mean(valid_all)) if valid_all else None,
         "AP50_all": ap_all,
         "conf": conf,
-        "recall": recall(np.ones(len(rows), bool))["recall"],
-        "precision": n_tp_op / n_det_op if n_det_op else None,
+        "recall": _recall(rows, np.ones(len(rows), bool))["recall"],
+        "precision": tally.n_tp_op / tally.n_det_op if tally.n_det_op else None,
         "sweep": [
             {
                 "conf": t,
                 "recall": float(hits / len(rows)) if len(rows) else None,
                 "precision": float(tp / nd) if nd else None,
             }
-            for t, (nd, tp, hits) in zip(SWEEP, sweep, strict=True)
+            for t, (nd, tp, hits) in zip(SWEEP, tally.sweep, strict=True)
         ],
-        "recall_by_height": by_h,
-        "recall_by_depth": by_d,
+        "recall_by_height": {
+            f"{lo}-{hi}px": _recall(rows, (rows[:, 0] >= lo) & (rows[:, 0] < hi))
+            for lo, hi in HEIGHT_BINS
+        },
+        "recall_by_depth": {
+            f"{lo}-{hi}m": _recall(rows, (rows[:, 1] >= lo) & (rows[:, 1] < hi))
+            for lo, hi in DEPTH_BINS
+        },
         "ms_median": float(np.median(times)),
         "ms_p90": float(np.percentile(times, 90)),
         "threads": threads,
     }
+
+
+def _recall(rows: np.ndarray, sel: np.ndarray) -> dict:
+    """Objects selected and the fraction hit at the operating point (rows: height, depth, hit)."""
+    n = int(sel.sum())
+    return {"n": n, "recall": float(rows[sel, 2].mean()) if n else None}
 
 
 def _f(v) -> str:

@@ -48,6 +48,54 @@ def giou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-7) -> torch.Tensor:
     return inter / union - (hull - union) / (hull + eps)
 
 
+def _centres(gt_boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, M, 1) x and y of the boxes' centres, pixels."""
+    g = gt_boxes[:, :, None, :]  # (B, M, 1, 4)
+    return (g[..., 0] + g[..., 2]) / 2, (g[..., 1] + g[..., 3]) / 2
+
+
+def _candidates(
+    points: torch.Tensor,
+    stride: torch.Tensor,
+    gt_boxes: torch.Tensor,
+    gt_valid: torch.Tensor,
+    radius: float,
+) -> torch.Tensor:
+    """(B, M, A) bool: cells whose centre lies inside a valid box, each box widened to at least
+    ``radius`` strides either side of its centre (so a tiny object still gets cells)."""
+    px, py = points[:, 0], points[:, 1]
+    g = gt_boxes[:, :, None, :]  # (B, M, 1, 4)
+    cx, cy = _centres(gt_boxes)
+    hw = torch.maximum((g[..., 2] - g[..., 0]) / 2, radius * stride)
+    hh = torch.maximum((g[..., 3] - g[..., 1]) / 2, radius * stride)
+    return ((px - cx).abs() < hw) & ((py - cy).abs() < hh) & gt_valid[:, :, None]
+
+
+def _nearest_cells(
+    points: torch.Tensor, stride: torch.Tensor, gt_boxes: torch.Tensor, cand: torch.Tensor
+) -> torch.Tensor:
+    """(B, M, A) bool: each box's candidate cells nearest its centre (in strides), three per
+    pyramid level: the positives of a box whose alignment is all zero."""
+    px, py = points[:, 0], points[:, 1]
+    cx, cy = _centres(gt_boxes)
+    dist = ((px - cx) ** 2 + (py - cy) ** 2) / stride**2
+    dist = dist.masked_fill(~cand, float("inf"))
+    near = dist.topk(min(3 * len(torch.unique(stride)), cand.shape[-1]), dim=-1, largest=False)
+    near_pos = torch.zeros_like(cand)
+    near_pos.scatter_(-1, near.indices, True)
+    return near_pos & cand
+
+
+def _one_box_per_cell(pos: torch.Tensor, iou: torch.Tensor) -> torch.Tensor:
+    """(B, M, A) ``pos`` with each cell claimed by several boxes left to the box of highest IoU."""
+    multi = pos.sum(1) > 1  # (B, A)
+    if not multi.any():
+        return pos
+    best = iou.masked_fill(~pos, -1).argmax(1)  # (B, A)
+    one = F.one_hot(best, pos.shape[1]).transpose(1, 2).bool()
+    return torch.where(multi[:, None, :], one & pos, pos)
+
+
 @torch.no_grad()
 def assign(
     scores: torch.Tensor,
@@ -81,12 +129,7 @@ def assign(
             torch.zeros(b, a, 4),
             torch.zeros(b, a, c),
         )
-    px, py = points[:, 0], points[:, 1]
-    g = gt_boxes[:, :, None, :]  # (B, M, 1, 4)
-    cx, cy = (g[..., 0] + g[..., 2]) / 2, (g[..., 1] + g[..., 3]) / 2
-    hw = torch.maximum((g[..., 2] - g[..., 0]) / 2, radius * stride)
-    hh = torch.maximum((g[..., 3] - g[..., 1]) / 2, radius * stride)
-    cand = ((px - cx).abs() < hw) & ((py - cy).abs() < hh) & gt_valid[:, :, None]  # (B, M, A)
+    cand = _candidates(points, stride, gt_boxes, gt_valid, radius)  # (B, M, A)
 
     iou = box_iou_pairwise(gt_boxes[:, :, None, :], boxes[:, None, :, :]).clamp(min=0)  # (B, M, A)
     lab = gt_labels.clamp(min=0)[:, :, None].expand(b, m, a)
@@ -102,20 +145,8 @@ def assign(
     # fall back to the cells nearest the box centre for boxes whose alignment is all zero.
     dead = (align.amax(-1) <= 0) & gt_valid  # (B, M)
     if dead.any():
-        dist = ((px - cx) ** 2 + (py - cy) ** 2) / stride**2
-        dist = dist.masked_fill(~cand, float("inf"))
-        near = dist.topk(min(3 * len(torch.unique(stride)), a), dim=-1, largest=False).indices
-        near_pos = torch.zeros_like(cand)
-        near_pos.scatter_(-1, near, True)
-        near_pos &= cand
-        pos = torch.where(dead[..., None], near_pos, pos)
-
-    # Resolve cells claimed by several boxes: keep the box of highest IoU.
-    multi = pos.sum(1) > 1  # (B, A)
-    if multi.any():
-        best = iou.masked_fill(~pos, -1).argmax(1)  # (B, A)
-        one = F.one_hot(best, m).transpose(1, 2).bool()
-        pos = torch.where(multi[:, None, :], one & pos, pos)
+        pos = torch.where(dead[..., None], _nearest_cells(points, stride, gt_boxes, cand), pos)
+    pos = _one_box_per_cell(pos, iou)
     fg = pos.any(1)  # (B, A)
     gt_idx = pos.float().argmax(1)  # (B, A)
     target_boxes = gt_boxes.gather(1, gt_idx[..., None].expand(b, a, 4))

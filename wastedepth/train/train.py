@@ -125,6 +125,31 @@ def _log(log, rec: dict) -> None:
     log.flush()
 
 
+def _config(args: argparse.Namespace) -> dict:
+    """The run's flags as JSON-able values (tuples as lists, paths as text), for the checkpoint."""
+    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()}
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in config.items()}
+
+
+def _checkpoint(
+    path: Path, model, ema, config: dict, progress: dict, images: int, train_s: float
+) -> None:
+    """Both weights, the class names, the flags and where training is (``progress``: epoch,
+    steps, total_steps) to ``path``, from which ``--init`` continues."""
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "ema": ema.model.state_dict(),
+            "names": CLASSES,
+            "config": config,
+            **progress,
+            "images": images,
+            "train_s": train_s,
+        },
+        path,
+    )
+
+
 def train(args: argparse.Namespace) -> Path:
     """Run training as configured by ``args``; returns the checkpoint path.
 
@@ -147,8 +172,7 @@ def train(args: argparse.Namespace) -> Path:
     crit = DetectionLoss(w_cls=1.0, w_box=args.w_box)
     crop = tuple(args.crop)
     anchors = make_anchors([(crop[0] // s, crop[1] // s) for s in model.strides], model.strides)
-    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()}
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in config.items()}
+    config = _config(args)
     t0 = time.time()
     budget_s = args.time_budget_min * 60 if args.time_budget_min else None
     steps_per_epoch = (
@@ -192,20 +216,8 @@ def train(args: argparse.Namespace) -> Path:
                     "t_s": round(time.time() - t0, 1),
                 },
             )
-            torch.save(
-                {
-                    "model": model.state_dict(),
-                    "ema": ema.model.state_dict(),
-                    "names": CLASSES,
-                    "config": config,
-                    "epoch": epoch,
-                    "steps": step,
-                    "total_steps": steps_before + step,
-                    "images": len(data),
-                    "train_s": time.time() - t0,
-                },
-                ckpt_path,
-            )
+            progress = {"epoch": epoch, "steps": step, "total_steps": steps_before + step}
+            _checkpoint(ckpt_path, model, ema, config, progress, len(data), time.time() - t0)
             if not budget_s and step >= total_steps:
                 done = True
     if args.export:
