@@ -77,7 +77,7 @@ class ErrorStats:
         return d
 
     def paper_form(self, digits: int = 4) -> str:
-        """``"0.0298 +- 0.0544"``: the paper's median +- std notation (metres)."""
+        """``"0.0062 ± 0.0141"``: the paper's median ± std notation (metres)."""
         if self.n == 0:
             return "n/a"
         return f"{self.median_m:.{digits}f} ± {self.std_m:.{digits}f}"
