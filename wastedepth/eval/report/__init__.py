@@ -6,7 +6,11 @@ The two outputs live in their own modules; this one is the import path the CLI u
 - :mod:`~wastedepth.eval.report.page`: :func:`write_report`, the Markdown page
   (``docs/results.md``) and its pictures, with its sections in
   :mod:`~wastedepth.eval.report.sim` and :mod:`~wastedepth.eval.report.real`;
-- :mod:`~wastedepth.eval.report.markdown`: :func:`md_table` and the cell format both share.
+- :mod:`~wastedepth.eval.report.markdown`: :func:`md_table` and the cell format both share;
+- :mod:`~wastedepth.eval.report.template`: the page's prose, the named blocks of
+  ``results.md.tmpl`` that the section modules fill with the run's tables and numbers.
+
+The paper's own numbers that the page quotes are in :mod:`wastedepth.eval.paper_reported`.
 """
 
 from __future__ import annotations
