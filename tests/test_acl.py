@@ -60,3 +60,43 @@ def test_a_recorder_receives_every_robot_and_sends_nothing():
     acl = access_control([Identity("recorder", "rec"), Identity("client", "a")])
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subjects == {"clients": ["client:a"], "recorders": ["recorder:rec"]}
+
+
+def _published(rules: list[dict]) -> set[str]:
+    return {
+        k
+        for r in rules
+        if r["flows"] == ["ingress"] and "put" in r["messages"]
+        for k in r["key_exprs"]
+    }
+
+
+def test_ingest_publishes_its_sensors_only_and_fusion_its_objects_only():
+    """Each of a robot's services with its own certificate (issue 24): ingest cannot publish
+    objects or detections, fusion cannot publish camera frames, scans or calibration."""
+    from wastedepth.trust.acl import fusion_rules, ingest_rules
+
+    assert _published(ingest_rules("r1")) == {
+        "wastedepth/r1/camera/frame",
+        "wastedepth/r1/camera/rgb",
+        "wastedepth/r1/camera/calibration",
+        "wastedepth/r1/lidar/scan",
+        "wastedepth/r1/sim/truth",
+        "wastedepth/r1/status/ingest",
+    }
+    assert _published(fusion_rules("r1")) == {
+        "wastedepth/r1/objects",
+        "wastedepth/r1/status/fusion",
+    }
+    served = lambda rules: {  # noqa: E731
+        k for r in rules if "declare_queryable" in r["messages"] for k in r["key_exprs"]
+    }
+    assert served(ingest_rules("r1")) == {"wastedepth/r1/camera/calibration"}
+    assert served(fusion_rules("r1")) == {
+        "wastedepth/r1/query/objects",
+        "wastedepth/r1/query/map",
+        "wastedepth/r1/map/remove",
+    }
+    acl = access_control([Identity("ingest", "r1"), Identity("fusion", "r1")])
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subjects == {"ingest:r1": ["ingest:r1"], "fusion:r1": ["fusion:r1"]}

@@ -69,18 +69,20 @@ def certs_dir(tmp_path):
     """A deployment's folder as ``up --secure`` makes it."""
     d = tmp_path / "certs"
     tls_overrides(d, "router", "router", router=True)
-    for role, name in (("robot", "r1"), ("detector", "gpu"), ("client", "client")):
+    for role, name in (("ingest", "r1"), ("fusion", "r1"), ("detector", "gpu"),
+                       ("client", "client"), ("robot", "r1")):  # fmt: skip
         tls_overrides(d, role, name)
     tls_overrides(d, "recorder", "recorder")
     return d
 
 
 def _robot_session(d, endpoint: str) -> Transport:
-    over = tls_overrides(d, "robot", "r1", endpoint=endpoint)
+    """A session with ingest's certificate, as ``up --secure`` gives it."""
+    over = tls_overrides(d, "ingest", "r1", endpoint=endpoint)
     return Transport.open(make_config(cfg=_cfg(over)))
 
 
-@pytest.mark.parametrize("name", ["client", "gpu", "recorder", "r1"])
+@pytest.mark.parametrize("name", ["client", "gpu", "recorder", "r1", "ingest-r1", "fusion-r1"])
 def test_a_router_with_another_roles_certificate_is_refused(certs_dir, name):
     rogue = Rogue(certs_dir, name)
     try:
@@ -110,7 +112,7 @@ def test_ingest_gives_a_rogue_router_with_the_client_certificate_nothing(certs_d
     """The real ingest process, as ``up --secure`` starts it, pointed at the rogue: it retries
     (its log says so, twice) and the rogue has received no key."""
     rogue = Rogue(certs_dir, "client")
-    over = tls_overrides(certs_dir, "robot", "r1", endpoint=rogue.endpoint)
+    over = tls_overrides(certs_dir, "ingest", "r1", endpoint=rogue.endpoint)
     args = [f"--cfg={c}" for c in _cfg(over)]
     ingest = Service("ingest", [*args, "--robot", "r1", "--scenario", "paper_exp1"], tmp_path)
     try:

@@ -346,10 +346,13 @@ DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 DEPLOYED = {  # file: (role, name, router, endpoint) of deploy/*-mtls.json5
     "router-mtls.json5": ("router", "router", True, "tls/127.0.0.1:7447"),
     "robot-mtls.json5": ("robot", "r1", False, "tls/127.0.0.1:7447"),
+    "ingest-mtls.json5": ("ingest", "r1", False, "tls/127.0.0.1:7447"),
+    "fusion-mtls.json5": ("fusion", "r1", False, "tls/127.0.0.1:7447"),
     "gpu-mtls.json5": ("detector", "gpu", False, "tls/ROBOT_IP:7447"),
     "client-mtls.json5": ("client", "client", False, "tls/ROBOT_IP:7447"),
 }
-DEPLOY_ACL = [Identity("robot", "r1"), Identity("detector", "gpu"), Identity("client", "client")]
+DEPLOY_ACL = [Identity("ingest", "r1"), Identity("fusion", "r1"), Identity("robot", "r1"),
+              Identity("detector", "gpu"), Identity("client", "client")]  # fmt: skip
 DEPLOY_IDS = [Identity("router", "router"), *DEPLOY_ACL]
 
 
@@ -398,7 +401,7 @@ def test_deploy_mtls_configs_run(tmp_path):
 
     sessions = [open_deployed("router-mtls.json5", "listen/endpoints")]
     try:
-        robot = open_deployed("robot-mtls.json5", "connect/endpoints")
+        robot = open_deployed("fusion-mtls.json5", "connect/endpoints")
         detector = open_deployed("gpu-mtls.json5", "connect/endpoints")
         client = open_deployed("client-mtls.json5", "connect/endpoints")
         sessions += [robot, detector, client]
@@ -418,9 +421,11 @@ def test_deploy_mtls_configs_run(tmp_path):
 
 
 def test_the_services_run_over_tls_under_the_acl(tmp_path):
-    """ingest, detector and fusion as processes with tls_overrides; a client queries objects."""
+    """ingest, detector and fusion as processes with tls_overrides, each with its own
+    certificate; a client queries objects."""
     d = tmp_path / "certs"
-    ids = [Identity("robot", "r1"), Identity("detector", "gpu"), Identity("client", "client")]
+    ids = [Identity("ingest", "r1"), Identity("fusion", "r1"), Identity("detector", "gpu"),
+           Identity("client", "client")]  # fmt: skip
     ep = f"tls/127.0.0.1:{free_port()}"
     router_over = tls_overrides(d, "router", "router", router=True, endpoint=ep, acl=ids)
     router = Transport.open(make_config(cfg=_cfg(router_over)))
@@ -436,9 +441,9 @@ def test_the_services_run_over_tls_under_the_acl(tmp_path):
 
     logs = lambda: "\n".join(f"--- {s.name}\n{s.output()[-2000:]}" for s in services)  # noqa: E731
     try:
-        start("fusion", "robot", "r1")
+        start("fusion", "fusion", "r1")
         start("detector", "detector", "gpu", "--detector-id", "gpu", "--threads", "1")
-        start("ingest", "robot", "r1", "--scenario", "paper_exp1")
+        start("ingest", "ingest", "r1", "--scenario", "paper_exp1")
 
         def objects():
             replies = client.get(keys.query_objects(keys.ANY), {"format": "json"}, timeout=2.0)

@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -323,7 +324,76 @@ def test_a_fleet_of_three_robots_shares_one_detector_and_matches_each_own_truth(
     assert "_shared/detector-wastedet" in final
 
 
-def test_up_secure_runs_over_mutual_tls_and_a_client_certificate_queries_it(tmp_path):
+def _secure_session(certs: Path, role: str, name: str, endpoint: str) -> Transport:
+    import json
+
+    from wastedepth.trust.secure import tls_overrides
+
+    over = tls_overrides(certs, role, name, endpoint=endpoint)
+    return Transport.open(make_config(cfg=[f"{k}:{json.dumps(v)}" for k, v in over.items()]))
+
+
+def _forgeries_refused(certs: Path, endpoint: str) -> None:
+    """Sessions holding the real services' own certificates (ingest-r1, fusion-r1) publish what
+    the other service publishes, marked ``forged``, then something of their own (a barrier); a
+    recorder watching every key of r1 gets the barriers and the real pipeline's traffic, never a
+    forgery. Zenoh forwards one link's messages of one priority in order, so once a barrier has
+    arrived, a forgery sent before it on the same link would have too. The control: the robot's
+    own certificate (all of r1's services in one, in the access control) publishes objects."""
+    import zenoh
+
+    from wastedepth.trust.certs import issue
+
+    issue(certs, "robot", "r1")  # made only on demand (the picker's): the control's
+    seen: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on(key: str, payload: bytes) -> None:
+        with lock:
+            seen.append((key, payload))
+
+    def got(mark: bytes) -> set[str]:
+        with lock:
+            return {k for k, p in seen if mark in p}
+
+    sessions = [_secure_session(certs, "recorder", "recorder", endpoint)]
+    sessions[0].subscribe_raw(keys.everything("r1"), on)
+    block = zenoh.CongestionControl.BLOCK
+    try:
+        wait_for(lambda: {keys.camera_frame("r1"), keys.objects("r1")} <= {k for k, _ in seen},
+                 60, "the real ingest's frames and fusion's objects at the recorder")  # fmt: skip
+        forgeries = {  # certificate -> what it may not publish, then its barrier (its own)
+            ("ingest", "r1"): ([keys.objects("r1"), keys.detections("r1", "wastedet")],
+                               keys.camera_rgb("r1")),
+            ("fusion", "r1"): ([keys.camera_frame("r1"), keys.lidar_scan("r1"),
+                                keys.camera_calibration("r1"), keys.detections("r1", "wastedet")],
+                               keys.objects("r1")),
+        }  # fmt: skip
+        for (role, name), (forged, own) in forgeries.items():
+            t = _secure_session(certs, role, name, endpoint)
+            sessions.append(t)
+            mark = f"barrier-{role}".encode()
+
+            def forge_then_barrier(t=t, forged=forged, own=own, mark=mark):
+                for key in forged:
+                    t.session.put(key, b"forged " + key.encode(), congestion_control=block)
+                t.session.put(own, mark, congestion_control=block)
+                return got(mark)
+
+            wait_for(forge_then_barrier, 60, f"{role}'s barrier at the recorder")
+        robot = _secure_session(certs, "robot", "r1", endpoint)
+        sessions.append(robot)
+        wait_for(lambda: robot.session.put(keys.objects("r1"), b"control") or got(b"control"),
+                 60, "the robot certificate's objects at the recorder (the control)")  # fmt: skip
+        assert got(b"forged") == set(), "a service published what its certificate may not"
+    finally:
+        for t in reversed(sessions):
+            t.close()
+
+
+def test_up_secure_runs_over_mutual_tls_each_service_with_its_own_certificate(tmp_path):
+    """The real pipeline over TLS, ingest and fusion with certificates of their own: neither
+    can publish what the other does; a client's certificate queries the objects."""
     certs = tmp_path / "certs"
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
@@ -331,6 +401,11 @@ def test_up_secure_runs_over_mutual_tls_and_a_client_certificate_queries_it(tmp_
     try:
         wait_for(lambda: _frames_seen(log) >= 0, 120, "objects over TLS", lambda: log.read_text())
         assert (certs / "client.pem").is_file() and (certs / "client.key").is_file()
+        assert {p.name for p in certs.glob("*.pem")} == {
+            "ca.pem", "router.pem", "ingest-r1.pem", "fusion-r1.pem", "wastedet.pem",
+            "client.pem", "recorder.pem",
+        }  # fmt: skip
+        _forgeries_refused(certs, endpoint)
         conf = tmp_path / "client.json5"
         made = subprocess.run(
             [sys.executable, "-m", "wastedepth", "certs", "config", str(certs), "--role",

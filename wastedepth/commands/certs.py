@@ -1,8 +1,9 @@
 """``wastedepth certs``: the CA and certificates of a mutually authenticated TLS deployment.
 
 ``certs init DIR`` creates the CA (``DIR/ca.pem``, ``DIR/ca.key``); ``certs issue DIR --role
-router|robot|detector|client|recorder --name NAME [--host H ...]`` issues ``DIR/NAME.pem`` and
-``DIR/NAME.key`` for that role and name (hosts for a router only: the one role that serves
+router|robot|ingest|fusion|detector|client|recorder --name NAME [--host H ...]`` issues
+``DIR/NAME.pem`` and ``DIR/NAME.key`` (``DIR/ROLE-NAME.*`` for ingest and fusion, named for
+their robot) for that role and name (hosts for a router only: the one role that serves
 TLS); ``certs config DIR --role R --name N [--router] [--endpoint EP]`` prints the Zenoh JSON5
 config of that node over TLS (for the router, with the access control of every certificate in
 DIR), to save and pass as ``--config``. No file is ever overwritten.
@@ -36,7 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     def identity(q: argparse.ArgumentParser) -> None:
         q.add_argument("dir", metavar="DIR", help="certificate folder holding ca.pem and ca.key")
         q.add_argument("--role", required=True, choices=ROLES, help="what the holder may do")
-        q.add_argument("--name", required=True, help="robot name, detector id or client name")
+        q.add_argument(
+            "--name",
+            required=True,
+            help="robot name (also of ingest and fusion), detector id or client",
+        )
         q.add_argument(
             "--host",
             action="append",

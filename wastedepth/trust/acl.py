@@ -7,11 +7,18 @@ deny``), a link without a certificate included. The router sees two flows per li
 what the node sends (its publications, declarations, queries, replies) and *egress*, what the
 router forwards to it. Per role:
 
-- **robot** ``R`` (ingest, fusion and the router on the robot): publishes its camera frames and
-  RGB, LiDAR scans, calibration, objects, statuses, liveliness tokens and simulator truth under
-  ``wastedepth/R/``; receives its own frames, scans, calibration and every detector's
-  detections for ``R`` (fusion); serves ``query/objects``, ``query/map``, ``map/remove`` and
-  ``camera/calibration``; only it may ask its own ``map/remove`` (its picker).
+- **ingest** ``R`` (``wastedepth up --secure`` gives each of a robot's services its own
+  certificate): publishes ``R``'s camera frames and RGB, LiDAR scans, calibration and simulator
+  truth, and its status and liveliness token as instance ``ingest``; serves
+  ``camera/calibration``; receives ``R``'s objects and calibration (the DDS bridge, which runs
+  in ingest's place, hands the objects back to ROS 2). It cannot publish objects or detections.
+- **fusion** ``R``: receives ``R``'s frames, scans, calibration and every detector's
+  detections for ``R``; publishes ``R``'s objects, and its status and liveliness token as
+  instance ``fusion``; serves ``query/objects``, ``query/map`` and ``map/remove``; asks
+  ``camera/calibration``. It cannot publish camera frames, scans, calibration or detections.
+- **robot** ``R`` (one certificate for all of a robot's services, where they share one trust
+  domain, and the robot's picker): what ingest and fusion may do together, under any instance
+  name, and only it may ask its own ``map/remove`` (its picker).
 - **detector** ``D``: receives ``camera/rgb`` of any robot; publishes only
   ``wastedepth/*/detections/D`` (its own detector id), and its status and liveliness token as
   instance ``detector-D`` (the detector service's default instance name).
@@ -116,6 +123,81 @@ def robot_rules(robot: str) -> list[dict]:
     ]
 
 
+def _interest(published: list[str]) -> list[str]:
+    """The subscriptions a node that publishes ``published`` is told of: those on any robot's
+    keys of the same kinds (a client's ``wastedepth/*/status/*``, ``up``'s watch), and a
+    recorder's one subscription to everything (it only tells the node that someone listens;
+    what reaches the recorder is still its own receive rule's to decide)."""
+    out = [k.replace(f"{keys.ROOT}/", "", 1).split("/", 1)[1] for k in published]
+    return [f"{keys.ROOT}/{ANY}/{k}" for k in out] + [
+        keys.status(ANY, ANY),
+        keys.everything(ANY),
+    ]
+
+
+#: the status/liveliness instance of each of a robot's services (their default ``--instance``)
+SERVICE_INSTANCE = {"ingest": "ingest", "fusion": "fusion"}
+
+
+def ingest_rules(robot: str) -> list[dict]:
+    """What robot ``robot``'s ingest may send and receive: its sensors out, nothing of others."""
+    r, inst = robot, SERVICE_INSTANCE["ingest"]
+    published = [
+        keys.camera_frame(r),
+        keys.camera_rgb(r),
+        keys.camera_calibration(r),
+        keys.lidar_scan(r),
+        keys.sim_truth(r),
+        keys.status(r, inst),
+    ]
+    received = [keys.objects(r), keys.camera_calibration(r)]  # the DDS bridge's way back
+    p = f"ingest:{r}:"
+    return [
+        _rule(p + "publish", ["put", "delete"], IN, published),
+        _rule(p + "announce", ["liveliness_token"], IN, [keys.alive(r, inst)]),
+        _rule(p + "subscribe", ["declare_subscriber"], IN, received),
+        _rule(p + "receive", ["put", "delete"], OUT, received),
+        _rule(p + "serve", ["declare_queryable", "reply"], IN, [keys.camera_calibration(r)]),
+        _rule(p + "queried", ["query"], OUT, [keys.camera_calibration(r)]),
+        _rule(p + "interest", ["declare_subscriber"], OUT, _interest(published)),
+    ]
+
+
+def fusion_rules(robot: str) -> list[dict]:
+    """What robot ``robot``'s fusion (and its query process, on the same certificate) may send
+    and receive: the robot's sensors and detections in, its objects and answers out."""
+    r, inst = robot, SERVICE_INSTANCE["fusion"]
+    published = [keys.objects(r), keys.status(r, inst)]
+    received = [
+        keys.camera_frame(r),
+        keys.camera_calibration(r),
+        keys.lidar_scan(r),
+        keys.detections(r, ANY),
+    ]
+    p = f"fusion:{r}:"
+    return [
+        _rule(p + "publish", ["put", "delete"], IN, published),
+        _rule(p + "announce", ["liveliness_token"], IN, [keys.alive(r, inst)]),
+        _rule(p + "subscribe", ["declare_subscriber"], IN, received),
+        _rule(p + "receive", ["put", "delete"], OUT, received),
+        _rule(
+            p + "serve",
+            ["declare_queryable", "reply"],
+            IN,
+            [keys.query_objects(r), keys.query_map(r), keys.map_remove(r)],
+        ),
+        _rule(
+            p + "queried",
+            ["query"],
+            OUT,
+            [keys.query_objects(ANY), keys.query_map(ANY), keys.map_remove(r)],
+        ),
+        _rule(p + "ask", ["query"], IN, [keys.camera_calibration(r)]),
+        _rule(p + "answered", ["reply"], OUT, [keys.camera_calibration(r)]),
+        _rule(p + "interest", ["declare_subscriber"], OUT, _interest(published)),
+    ]
+
+
 def detector_rules(detector_id: str) -> list[dict]:
     """What detector ``detector_id`` may send and receive (any robot's RGB, its own detections)."""
     d, inst = detector_id, detector_instance(detector_id)
@@ -178,8 +260,8 @@ def recorder_rules() -> list[dict]:
 def access_control(identities: Iterable[Identity]) -> dict:
     """The router's ``access_control`` config for these identities (JSON-ready, deny by default).
 
-    One subject per robot and per detector (their rules name them), one for all clients, one
-    for all recorders.
+    One subject per robot, robot service (ingest, fusion) and detector (their rules name them),
+    one for all clients, one for all recorders.
     Deterministic: the same identities in any order give the same config.
     """
     idents = sorted(set(identities), key=lambda i: (i.role, i.name))
@@ -194,11 +276,15 @@ def access_control(identities: Iterable[Identity]) -> dict:
             {"id": subject_id, "rules": [r["id"] for r in its_rules], "subjects": [subject_id]}
         )
 
+    per_name = {
+        "robot": robot_rules,
+        "ingest": ingest_rules,
+        "fusion": fusion_rules,
+        "detector": detector_rules,
+    }
     for ident in idents:
-        if ident.role == "robot":
-            add(ident.common_name, [ident.common_name], robot_rules(ident.name))
-        elif ident.role == "detector":
-            add(ident.common_name, [ident.common_name], detector_rules(ident.name))
+        if ident.role in per_name:
+            add(ident.common_name, [ident.common_name], per_name[ident.role](ident.name))
     clients = [i.common_name for i in idents if i.role == "client"]
     if clients:
         add("clients", clients, client_rules())

@@ -2,11 +2,14 @@
 
 A certificate folder holds ``ca.pem`` (the CA certificate every node trusts), ``ca.key`` (the CA's
 private key, needed only to issue) and, per identity, ``<name>.pem`` + ``<name>.key``. An
-identity is a role (``router``, ``robot``, ``detector``, ``client``, ``recorder``) and a name (the
-router's, the robot name, the detector id, a client's name: one key chunk, see
+identity is a role (``router``, ``robot``, ``ingest``, ``fusion``, ``detector``, ``client``,
+``recorder``) and a name (the router's, the robot name, the detector id, a client's name: one key
+chunk, see
 :func:`wastedepth.schemas.keys.check_name`); both are recorded in the certificate's subject,
 ``CN=<role>:<name>, OU=<role>, O=wastedepth``, because Zenoh's access control keys on the common
-name alone (``cert_common_names``).
+name alone (``cert_common_names``). The certificates of a robot's services, ``ingest`` and
+``fusion`` (named for the robot), live in ``<role>-<robot>.pem`` + ``.key`` (:func:`file_stem`),
+every other in ``<name>.pem`` + ``.key``.
 
 Only a **router**'s certificate can serve TLS: it alone names hosts (its subject alternative
 names, by default ``localhost`` and ``127.0.0.1``: what a node's ``verify_name_on_connect``
@@ -43,6 +46,7 @@ from wastedepth.trust.tls_defaults import (  # noqa: F401
     CA_DAYS,
     CERT_DAYS,
     DEFAULT_HOSTS,
+    ROBOT_SERVICES,
     ROLES,
     ROUTER,
 )
@@ -217,13 +221,22 @@ def init_ca(folder: str | os.PathLike, days: int = CA_DAYS) -> Path:
     return cert_path
 
 
-def cert_paths(folder: str | os.PathLike, name: str) -> tuple[Path, Path]:
-    """Where the certificate and key of ``name`` live in ``folder``: ``<name>.pem``, ``.key``."""
+def file_stem(role: str, name: str) -> str:
+    """The file name (without ``.pem``/``.key``) of ``role``/``name``'s certificate: ``<name>``,
+    or ``<role>-<name>`` for a robot's services (:data:`ROBOT_SERVICES`: ingest and fusion are
+    named for their robot, as is the robot's own certificate)."""
+    return f"{role}-{name}" if role in ROBOT_SERVICES else name
+
+
+def cert_paths(folder: str | os.PathLike, name: str, role: str | None = None) -> tuple[Path, Path]:
+    """Where the certificate and key of ``name`` (of ``role``, see :func:`file_stem`) live in
+    ``folder``: ``<stem>.pem``, ``<stem>.key``."""
     check_name(name)
-    if name == "ca":
+    stem = file_stem(role, name) if role else name
+    if stem == "ca":
         raise CertificateError("name 'ca' is the CA's own; choose another")
     d = Path(folder)
-    return d / f"{name}.pem", d / f"{name}.key"
+    return d / f"{stem}.pem", d / f"{stem}.key"
 
 
 def _hosts_for(role: str, hosts: Iterable[str] | None) -> list[str]:
@@ -250,7 +263,8 @@ def issue(
     hosts: Iterable[str] | None = None,
     days: int = CERT_DAYS,
 ) -> CertFiles:
-    """Issue ``<name>.pem`` and ``<name>.key`` (0600) for ``role`` with the folder's CA.
+    """Issue ``<stem>.pem`` and ``<stem>.key`` (0600, :func:`file_stem`) for ``role`` with the
+    folder's CA.
 
     A router's certificate names ``hosts`` (default ``DEFAULT_HOSTS``) and serves both ends of
     a link (server and client authentication: a router may link to another); any other role's
@@ -265,7 +279,7 @@ def issue(
         usages.insert(0, ExtendedKeyUsageOID.SERVER_AUTH)
     ca_cert = load_cert(d / CA_CERT)
     ca_key = _load_key(d / CA_KEY)
-    cert_path, key_path = cert_paths(d, name)
+    cert_path, key_path = cert_paths(d, name, role)
     _refuse_existing(cert_path, key_path)
     key = ec.generate_private_key(ec.SECP256R1())
     now = _now()
@@ -395,7 +409,7 @@ def ensure(
     required = hosts if required_hosts is None else list(required_hosts)
     if not (d / CA_CERT).exists():
         init_ca(d)
-    cert_path, key_path = cert_paths(d, name)
+    cert_path, key_path = cert_paths(d, name, role)
     if not cert_path.exists() and not key_path.exists():
         return issue(d, role, name, hosts)
     if not key_path.exists():

@@ -412,8 +412,12 @@ def detector_id_of(args: argparse.Namespace) -> str:
 
 def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     """``--secure DIR``: the TLS endpoint, the router's config overrides (with the access control
-    of every identity of this run), and the specs with each service's own certificate. Creates
-    in DIR what is missing, the client's certificate included."""
+    of every identity of this run), and the specs with each service's own certificate: ingest
+    (or the DDS bridge in its place) ``ingest-R``, fusion ``fusion-R``, each detector its id's,
+    so that no service can publish what another's role publishes (``wastedepth.trust.acl``).
+    Creates in DIR what is missing, the client's and the recorder's certificates included; the
+    robot's own (its picker's, ``map remove``) is in the access control but made only on demand
+    (``wastedepth certs issue DIR --role robot --name R``)."""
     import json
 
     try:
@@ -431,23 +435,30 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     tls_endpoint_host(endpoint)
     det = detector_id_of(args)
     robots = robot_names(args)
-    ids = [*(Identity("robot", r) for r in robots), Identity("detector", det),
-           Identity("client", "client"), Identity("recorder", "recorder")]  # fmt: skip
+
+    def identity(sp: ServiceSpec) -> Identity:
+        kind = sp.kind or sp.name
+        if kind == "detector":  # its own --detector-id (the fallback's), else the shared one's
+            given = [a for i, a in enumerate(sp.args) if i and sp.args[i - 1] == "--detector-id"]
+            return Identity("detector", given[-1] if given else det)
+        return Identity("fusion" if kind == "fusion" else "ingest", sp.robot)
+
+    own = {sp.name: identity(sp) for sp in specs}
+    ids = sorted({*own.values(), *(Identity("robot", r) for r in robots),
+                  Identity("client", "client"), Identity("recorder", "recorder")},
+                 key=lambda i: (i.role, i.name))  # fmt: skip
     flags = lambda o: tuple(f"--cfg={k}:{json.dumps(v)}" for k, v in o.items())  # noqa: E731
     d = args.secure
     # the router's own certificate, the only one naming the endpoint's host (see certs.py)
     router = [f"{k}:{json.dumps(v)}" for k, v in tls_overrides(
         d, "router", "router", router=True, endpoint=endpoint, acl=ids).items()]  # fmt: skip
-    det_flags = flags(tls_overrides(d, "detector", det, endpoint=endpoint))
-    robot_flags = {r: flags(tls_overrides(d, "robot", r, endpoint=endpoint)) for r in robots}
+    cfg = {i: flags(tls_overrides(d, i.role, i.name, endpoint=endpoint)) for i in set(own.values())}
     tls_overrides(d, "client", "client", endpoint=endpoint)
     tls_overrides(d, "recorder", "recorder", endpoint=endpoint)
     secured = []
     for sp in specs:
-        kind = sp.kind or sp.name
-        extra = (
-            (*det_flags, f"--detector-id={det}") if kind == "detector" else robot_flags[sp.robot]
-        )
+        i = own[sp.name]
+        extra = (*cfg[i], f"--detector-id={i.name}") if i.role == "detector" else cfg[i]
         secured.append(ServiceSpec(sp.name, (*sp.args, *extra), sp.kind, sp.robot))
     return endpoint, router, secured
 
