@@ -395,6 +395,12 @@ class ServiceStatus(Message):
     rejected: dict[str, int] = Field(
         default_factory=dict, description="malformed/incompatible messages, by reason"
     )
+    refused_queries: dict[str, int] = Field(
+        default_factory=dict,
+        description="queries answered with an error for what they carry or ask, by reason: "
+        "payload, attachment, parameters_too_long (refused before any handler), "
+        "unknown_parameter, bad_parameter (added within version 3)",
+    )
     last_rejection: str | None = None
     info: dict[str, str] = Field(default_factory=dict)
 

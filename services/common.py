@@ -202,6 +202,8 @@ class ServiceRuntime:
         self.model_id: str | None = None
         self.extra_dropped: Callable[[], dict[str, int]] = dict
         self.extra_counters: Callable[[], dict[str, int]] = dict
+        # refused queries of another process (fusion's query process), beside the transport's
+        self.extra_refused: Callable[[], dict[str, int]] = dict
         self._lock = threading.Lock()
         self._started = time.monotonic()
         self._period = status_period_s
@@ -247,6 +249,8 @@ class ServiceRuntime:
         if lost:
             dropped["payload_dropped"] = lost
         counters.update(self.extra_counters())
+        refused = Counter(getattr(self.transport, "refused_queries", {}))
+        refused.update(self.extra_refused())
         return ServiceStatus(
             robot=self.status_robot,
             service=self.service,
@@ -262,6 +266,7 @@ class ServiceRuntime:
             counters=counters,
             dropped=dropped,
             rejected=self.rejects.snapshot(),
+            refused_queries=dict(refused),
             last_rejection=self.rejects.last,
             info=dict(self.info),
         )

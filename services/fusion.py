@@ -184,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
             **{f"{k}_payloads": v for k, v in t.paths.items()},
             **svc.query_process_counters(),
         }
+        rt.extra_refused = svc.query_process_refused
         if args.ros2_out:  # a subscriber of the objects above, on the same session
             out = ros2_out.start(t, args, rt.rejects)
             counters = rt.extra_counters

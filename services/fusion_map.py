@@ -17,7 +17,7 @@ from wastedepth.schemas.codec import encode, encode_json
 from wastedepth.schemas.messages import WasteEntry, WasteMap
 from wastedepth.services.fusion_objects import MAX_VALUE, quote
 
-from wastedepth.errors import InputError
+from wastedepth.errors import InputError, QueryRefused
 from wastedepth.track.wastemap import MAX_RADIUS_M
 
 MAP_PARAMETERS = ("near", "radius", "class", "max_age", "id", "format")
@@ -27,33 +27,40 @@ def _finite(k: str, v: str) -> float:
     try:
         x = float(v)
     except ValueError:
-        raise InputError(f"map parameter {k}={quote(v)}: not a number") from None
+        raise QueryRefused("bad_parameter", f"map parameter {k}={quote(v)}: not a number") from None
     if not math.isfinite(x):
-        raise InputError(f"map parameter {k}={quote(v)}: must be a finite number")
+        raise QueryRefused(
+            "bad_parameter", f"map parameter {k}={quote(v)}: must be a finite number"
+        )
     return x
 
 
 def parse_map_params(req: dict[str, str]) -> dict:
     """The map query's parameters as keyword arguments of ``WasteMap.objects`` (plus
-    ``format``); InputError naming the first bad one."""
+    ``format``); QueryRefused (``unknown_parameter``, ``bad_parameter``) naming the first
+    bad one."""
     out: dict = {}
     for k, v in req.items():
         if k not in MAP_PARAMETERS:
-            raise InputError(
-                f"unknown map parameter {quote(k)} (known: {', '.join(MAP_PARAMETERS)})"
+            raise QueryRefused(
+                "unknown_parameter",
+                f"unknown map parameter {quote(k)} (known: {', '.join(MAP_PARAMETERS)})",
             )
         if len(v) > MAX_VALUE * 3:
-            raise InputError(f"map parameter {k}={quote(v)}: too long")
+            raise QueryRefused("bad_parameter", f"map parameter {k}={quote(v)}: too long")
         if k == "near":
             parts = v.split(",")
             if len(parts) != 3:
-                raise InputError(f"map parameter near={quote(v)}: expected x,y,z metres")
+                raise QueryRefused(
+                    "bad_parameter", f"map parameter near={quote(v)}: expected x,y,z metres"
+                )
             out["centre"] = tuple(_finite(k, p) for p in parts)
         elif k == "radius":
             r = _finite(k, v)
             if not 0 <= r <= MAX_RADIUS_M:
-                raise InputError(
-                    f"map parameter radius={quote(v)}: must be in [0, {MAX_RADIUS_M:g}] m"
+                raise QueryRefused(
+                    "bad_parameter",
+                    f"map parameter radius={quote(v)}: must be in [0, {MAX_RADIUS_M:g}] m",
                 )
             out["radius_m"] = r
         elif k == "class":
@@ -61,18 +68,24 @@ def parse_map_params(req: dict[str, str]) -> dict:
         elif k == "max_age":
             a = _finite(k, v)
             if a < 0:
-                raise InputError(f"map parameter max_age={quote(v)}: must be >= 0 s")
+                raise QueryRefused(
+                    "bad_parameter", f"map parameter max_age={quote(v)}: must be >= 0 s"
+                )
             out["max_age_s"] = a
         elif k == "id":
             if not v.isdigit() or int(v) < 1:
-                raise InputError(f"map parameter id={quote(v)}: expected an integer >= 1")
+                raise QueryRefused(
+                    "bad_parameter", f"map parameter id={quote(v)}: expected an integer >= 1"
+                )
             out["map_id"] = int(v)
         elif v in ("json", "msgpack"):
             out["format"] = v
         else:
-            raise InputError(f"map parameter format={quote(v)}: expected json or msgpack")
+            raise QueryRefused(
+                "bad_parameter", f"map parameter format={quote(v)}: expected json or msgpack"
+            )
     if ("centre" in out) != ("radius_m" in out):
-        raise InputError("map parameters near and radius go together")
+        raise QueryRefused("bad_parameter", "map parameters near and radius go together")
     return out
 
 

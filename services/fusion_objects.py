@@ -18,7 +18,7 @@ from wastedepth.schemas.convert import msg_to_detections
 from wastedepth.schemas.messages import Latencies, ObjectDepth, ObjectDepthsMsg, TrackState
 from wastedepth.services.fusion_state import BOX_IMAGES, cap_boxes
 
-from wastedepth.errors import InputError
+from wastedepth.errors import InputError, QueryRefused
 
 QUERY_PARAMETERS = ("method", "shrink", "min_score", "max_age", "track_id", "format")
 # The parameters that filter the objects of the latest message.
@@ -199,7 +199,8 @@ def stale_copy(msg: ObjectDepthsMsg, now_ns: int) -> ObjectDepthsMsg:
 
 def parse_query_params(req_params: dict[str, str]) -> dict:
     """The query's parameters, parsed; the one check of them (fusion's queryable and its
-    query process alike), before anything is computed: InputError (-> reply error) naming the
+    query process alike), before anything is computed: QueryRefused (-> reply error, counted by
+    reason: ``unknown_parameter`` or ``bad_parameter``) naming the
     first that is unknown, longer than :data:`MAX_VALUE`, not a finite number or out of its
     range (``shrink`` in [0, 1), ``min_score`` in [0, 1], ``max_age`` >= 0 s), an unknown method
     or format. The error quotes at most :data:`QUOTE` characters of what was sent (an error text
@@ -209,11 +210,15 @@ def parse_query_params(req_params: dict[str, str]) -> dict:
     out: dict = {}
     for k, v in req_params.items():
         if k not in QUERY_PARAMETERS:
-            raise InputError(
-                f"unknown query parameter {quote(k)} (known: {', '.join(QUERY_PARAMETERS)})"
+            raise QueryRefused(
+                "unknown_parameter",
+                f"unknown query parameter {quote(k)} (known: {', '.join(QUERY_PARAMETERS)})",
             )
         if len(v) > MAX_VALUE:
-            raise InputError(f"query parameter {k}={quote(v)}: longer than {MAX_VALUE} characters")
+            raise QueryRefused(
+                "bad_parameter",
+                f"query parameter {k}={quote(v)}: longer than {MAX_VALUE} characters",
+            )
         try:
             if k in RANGES:
                 out[k] = _number(v, *RANGES[k])
@@ -226,7 +231,7 @@ def parse_query_params(req_params: dict[str, str]) -> dict:
             else:
                 raise ValueError("expected json or msgpack")
         except ValueError as e:
-            raise InputError(f"query parameter {k}={quote(v)}: {e}") from None
+            raise QueryRefused("bad_parameter", f"query parameter {k}={quote(v)}: {e}") from None
     return out
 
 

@@ -11,6 +11,7 @@ import time
 from wastedepth.schemas import keys
 from wastedepth.services.fusion_map import map_answer, remove_answer
 from wastedepth.services.fusion_objects import Latest
+from wastedepth.services.query_link import split_refused
 from wastedepth.services.query_parent import QueryProcess
 
 
@@ -68,7 +69,14 @@ class Serving:
         if self.query_process is None:
             return {}
         own = self.rt.counters
-        return {k: v + own.get(k, 0) for k, v in self.query_process.counters().items()}
+        plain, _ = split_refused(self.query_process.counters())
+        return {k: v + own.get(k, 0) for k, v in plain.items()}
+
+    def query_process_refused(self) -> dict[str, int]:
+        """The queries the query process refused, by reason (summed over its restarts)."""
+        if self.query_process is None:
+            return {}
+        return split_refused(self.query_process.counters())[1]
 
     def computed_ahead(self, latest: Latest, p: dict, replies: list) -> None:
         """An answer computed ahead for a new frame: the query process keeps it for its

@@ -8,6 +8,17 @@ import socket
 import threading
 from multiprocessing.connection import Connection
 
+# The query process's refused queries travel among its counters as ``refused_queries/<reason>``;
+# fusion reports them in its status's ``refused_queries`` (:func:`split_refused`).
+REFUSED_PREFIX = "refused_queries/"
+
+
+def split_refused(counters: dict[str, int]) -> tuple[dict[str, int], dict[str, int]]:
+    """``counters`` as (the counters, the refused queries by reason) (see REFUSED_PREFIX)."""
+    plain = {k: v for k, v in counters.items() if not k.startswith(REFUSED_PREFIX)}
+    n = len(REFUSED_PREFIX)
+    return plain, {k[n:]: v for k, v in counters.items() if k.startswith(REFUSED_PREFIX)}
+
 
 class Link:
     """One end of the socket pair between fusion and its query process: pickled tuples, sent

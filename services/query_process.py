@@ -13,7 +13,8 @@ queryable) and forwards a recomputing miss, once per frame and parameter set how
 (:class:`Forwarder`), to fusion's :class:`fusion_query.Recomputer`, whose answer (or ``busy``
 when its worker is full) it hands to every query waiting for it. Its counters (``queries``,
 ``queries_busy``, ``recompute_cached``, ``recompute_joined``, ``recompute_forwarded``) reach
-fusion's status. It exits when the link closes: fusion stopped or was killed (``kill -9``
+fusion's status, and so do the queries it refused (``refused_queries``: a payload, an unknown or
+bad parameter, ...). It exits when the link closes: fusion stopped or was killed (``kill -9``
 included); fusion restarts a process that died, after a backoff (``query_process_restarts``,
 logged). This module is the process's side; fusion's is :mod:`query_parent`, the link
 :mod:`query_link`.
@@ -44,7 +45,7 @@ from wastedepth.schemas.messages import ObjectDepthsMsg
 from wastedepth.services.common import open_transport, setup_logging
 from wastedepth.services.fusion_objects import Latest
 from wastedepth.services.fusion_query import Coalescer, QueryEndpoint, params_key
-from wastedepth.services.query_link import Link
+from wastedepth.services.query_link import REFUSED_PREFIX, Link
 
 from wastedepth.errors import WastedepthError
 
@@ -110,6 +111,8 @@ class QueryServer:
     ):
         self.link = link
         self.counters: Counter[str] = Counter()
+        # the session's queries refused by reason (Transport.refused_queries, once it is open)
+        self.refused: Counter[str] = Counter()
         self._lock = threading.Lock()
         self._asked: dict[tuple, float] = {}
         self.endpoint = QueryEndpoint(
@@ -128,8 +131,11 @@ class QueryServer:
             self.counters[name] += n
 
     def snapshot(self) -> dict[str, int]:
+        """The counters, and the refused queries as ``refused_queries/<reason>``."""
         with self._lock:
-            return dict(self.counters)
+            out = dict(self.counters)
+        out.update({REFUSED_PREFIX + k: v for k, v in list(self.refused.items())})
+        return out
 
     def asked(self, p: dict) -> None:
         """A recomputing query asked ``p``: told to fusion (it computes ``p`` ahead for the next
@@ -201,6 +207,7 @@ def serve(
     threading.Thread(target=read, name="link", daemon=True).start()
     with open_transport(ns, log) as t:
         session_open.set()
+        server.refused = t.refused_queries
         t.queryable(keys.query_objects(robot), server.endpoint.on_query)
         link.send(("ready", t.zid))
         threading.Thread(target=server.report_loop, args=(gone,), daemon=True).start()

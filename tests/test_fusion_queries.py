@@ -25,7 +25,7 @@ from factories import detections_message, make_calibration, make_camera, small_l
 from harness import Collector, Service, free_port, scaled, wait_for
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Array, Image
-from wastedepth.schemas.codec import decode, decode_json
+from wastedepth.schemas.codec import decode, decode_json, encode
 from wastedepth.schemas.convert import calibration_to_msg
 from wastedepth.schemas.messages import CameraFrame, ObjectDepthsMsg, ServiceStatus
 from wastedepth.services.common import ServiceRuntime
@@ -33,6 +33,7 @@ from wastedepth.services.fusion import FusionService, build_parser, check_argume
 from wastedepth.services.fusion_objects import parse_query_params, query_answer
 from wastedepth.services.fusion_query import AnswerCache
 
+from wastedepth.commands.status import format_status
 from wastedepth.errors import ConfigError
 from wastedepth.transport import Transport, make_config, open_router
 from wastedepth.transport.session import parse_parameters
@@ -85,6 +86,7 @@ def _serve(path: str, *flags: str):
     svc = FusionService(rt, build_parser().parse_args([*own, *flags]))
     svc.pub = t.publisher(keys.objects(ROBOT))
     rt.extra_counters = svc.query_process_counters
+    rt.extra_refused = svc.query_process_refused
     calib = make_calibration(make_camera(W, H, 150.0))
     svc.apply_calibration("test", calibration_to_msg(ROBOT, calib, small_lidar(), time.time_ns()))
     if path == "process":
@@ -190,6 +192,41 @@ def test_bad_parameters_are_refused_briefly(path):
             (r,) = client.get(f"{key}?{params}", timeout=2.0)
             assert r.payload is None and r.error, r
             assert len(r.error) < 250 and "x" * 81 not in r.error, r.error
+    finally:
+        close()
+
+
+def test_refused_queries_are_counted_by_reason_in_fusions_status(path):
+    """Every refused query, whichever process refused it (the query process serves
+    query/objects, fusion itself query/map), in the status fusion publishes."""
+    svc, client, close = _serve(path)
+    try:
+        svc.rt.transport.queryable(keys.query_map(ROBOT), svc.on_map_query)
+        key, kmap = keys.query_objects(ROBOT), keys.query_map(ROBOT)
+        wait_for(lambda: client.get(kmap, timeout=0.5), 10, "the map queryable")
+        asked = [
+            (key, {"payload": b"\x00" * (600 << 10)}),
+            (key, {"attachment": b"a"}),
+            (f"{key}?{'x' * 5000}=1", {}),
+            (f"{key}?colour=red", {}),
+            (f"{key}?shrink=2", {}),
+            (f"{kmap}?colour=red", {}),
+            (f"{kmap}?radius=nan", {}),
+        ]
+        for selector, kw in asked:
+            replies = list(client.session.get(selector, timeout=scaled(5), **kw))
+            assert len(replies) == 1 and replies[0].err is not None, selector[:80]
+        assert all(r.error is None for r in client.get(key, timeout=2.0))  # a good one: none
+        settle(svc)
+        status = decode(encode(svc.rt.status_message()), ServiceStatus)  # as it is published
+        assert status.refused_queries == {
+            "payload": 1,
+            "attachment": 1,
+            "parameters_too_long": 1,
+            "unknown_parameter": 2,
+            "bad_parameter": 2,
+        }
+        assert "refused queries: attachment=1 bad_parameter=2" in format_status(status, True)
     finally:
         close()
 

@@ -173,11 +173,7 @@ def test_a_query_with_a_payload_or_a_parameter_bomb_is_refused_before_its_handle
         assert errors("q/objects?m=" + "x" * (600 << 10)) == ["query parameters over 4096 bytes"]
         assert len(seen) == n and errors("q/objects?method=median") == []
         assert seen[-1] == {"method": "median"}
-        assert server.refused_queries == {
-            "a query carries parameters, not a payload": 1,
-            "a query carries no attachment": 1,
-            "query parameters over 4096 bytes": 1,
-        }
+        assert server.refused_queries == {"payload": 1, "attachment": 1, "parameters_too_long": 1}
     finally:
         client.close()
         server.close()

@@ -16,6 +16,16 @@ class InputError(WastedepthError, ValueError):
     """An array, argument or file content has the wrong shape, dtype, size or value."""
 
 
+class QueryRefused(InputError):
+    """A query refused for what it asks (an unknown parameter, a bad value, a payload): answered
+    with an error reply and counted by ``reason`` (a short name: ``unknown_parameter``,
+    ``bad_parameter``, ...) in its service's status (``ServiceStatus.refused_queries``)."""
+
+    def __init__(self, reason: str, problem: str):
+        self.reason = reason
+        super().__init__(problem)
+
+
 class CalibrationError(InputError):
     """A calibration file or object is malformed or inconsistent.
 

@@ -34,12 +34,14 @@ def format_status(s, alive: bool) -> str:
     )
     drops = " ".join(f"{k}={v}" for k, v in sorted(s.dropped.items()) if v) or "-"
     rej = " ".join(f"{k}={v}" for k, v in sorted(s.rejected.items())) or "-"
+    ref = " ".join(f"{k}={v}" for k, v in sorted(s.refused_queries.items()))
     return (
         f"{s.robot}/{s.instance}  {s.service}  {'alive' if alive else 'GONE'}  {s.state}  "
         f"pid {s.pid}@{s.host}  up {s.uptime_s:.0f}s"
         + (f"  model {s.model_id}" if s.model_id else "")
         + f"\n    rates: {rates or '-'}\n    latency median/p99: {lat or '-'}"
         f"\n    dropped: {drops}\n    rejected: {rej}"
+        + (f"\n    refused queries: {ref}" if ref else "")
     )
 
 

@@ -24,7 +24,7 @@ from typing import TypeVar
 
 import zenoh
 
-from wastedepth.errors import ConfigError, WastedepthError
+from wastedepth.errors import ConfigError, QueryRefused, WastedepthError
 from wastedepth.schemas.codec import encode
 from wastedepth.schemas.messages import Message
 from wastedepth.transport.delivery import LatestSlot, Received, Rejects
@@ -81,17 +81,19 @@ class Request:
             self.query.reply_err(text.encode())
 
 
-def query_refusal(query: zenoh.Query) -> str | None:
+def query_refusal(query: zenoh.Query) -> QueryRefused | None:
     """Why ``query`` is refused before any handler parses or queues it, or None: a wastedepth
     query carries parameters, never a payload or an attachment, and its parameters fit
     :data:`MAX_QUERY_PARAMETERS` bytes (issue 24: 600 KB query payloads from many client
     sessions grew the router and the query process by hundreds of MB)."""
     if query.payload is not None and len(query.payload):
-        return "a query carries parameters, not a payload"
+        return QueryRefused("payload", "a query carries parameters, not a payload")
     if query.attachment is not None and len(query.attachment):
-        return "a query carries no attachment"
+        return QueryRefused("attachment", "a query carries no attachment")
     if len(str(query.parameters)) > MAX_QUERY_PARAMETERS:
-        return f"query parameters over {MAX_QUERY_PARAMETERS} bytes"
+        return QueryRefused(
+            "parameters_too_long", f"query parameters over {MAX_QUERY_PARAMETERS} bytes"
+        )
     return None
 
 
@@ -130,7 +132,8 @@ class Transport:
         self.dropped_payloads: Counter[str] = Counter()
         self._shm = None
         self.paths: Counter[str] = Counter()  # big payloads received: "shm" or "net"
-        # Queries refused before their handler saw them (see query_refusal), by reason.
+        # Queries refused, by reason: before their handler saw them (see query_refusal), or by
+        # the handler for what they ask (a QueryRefused: an unknown or bad parameter).
         self.refused_queries: Counter[str] = Counter()
 
     @classmethod
@@ -293,15 +296,17 @@ class Transport:
         or None when it answers later through :meth:`Request.answer` / :meth:`Request.fail`.
 
         A handler that raises a WastedepthError (bad parameter) answers with a reply error
-        carrying the message; other exceptions are logged and answered with an error too.
+        carrying the message; a QueryRefused among them, and every query refused before the
+        handler (:func:`query_refusal`), is counted in :attr:`refused_queries` by its reason.
+        Other exceptions are logged and answered with an error too.
         """
 
         def on_query(query: zenoh.Query) -> None:
             refused = query_refusal(query)
             if refused:
-                self.refused_queries[refused] += 1
+                self.refused_queries[refused.reason] += 1
                 with query:
-                    query.reply_err(refused.encode())
+                    query.reply_err(str(refused).encode())
                 return
             req = Request(
                 str(query.key_expr),
@@ -311,6 +316,10 @@ class Transport:
             )
             try:
                 replies = handler(req)
+            except QueryRefused as e:
+                self.refused_queries[e.reason] += 1
+                req.fail(str(e))
+                return
             except WastedepthError as e:
                 req.fail(str(e))
                 return
