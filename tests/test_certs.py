@@ -47,7 +47,7 @@ def test_init_and_issue_write_what_zenoh_reads(tmp_path):
     assert certs.identity_of(cert) == Identity("router", "r1") and certs.can_serve(cert)
 
 
-@pytest.mark.parametrize("role", ["robot", "detector", "client", "recorder"])
+@pytest.mark.parametrize("role", ["robot", "ingest", "fusion", "detector", "client", "recorder"])
 def test_only_a_router_certificate_can_serve_tls(tmp_path, role):
     """Any other names no host and allows client authentication only (issue 24: a rogue router
     holding the client's certificate received a robot's frames)."""
@@ -155,6 +155,21 @@ def test_identities_lists_the_folder(tmp_path):
         Identity("detector", "gpu"),
         Identity("robot", "r1"),
     ]
+
+
+def test_a_robots_services_have_certificates_of_their_own_beside_the_robots(tmp_path):
+    """ingest and fusion are named for their robot, as the robot's own certificate is: their
+    files carry the role (``ingest-r1.pem``), so the three live in one folder."""
+    own = [certs.ensure(tmp_path, role, "r1") for role in ("robot", "ingest", "fusion")]
+    assert [f.cert.name for f in own] == ["r1.pem", "ingest-r1.pem", "fusion-r1.pem"]
+    assert [f.key.name for f in own] == ["r1.key", "ingest-r1.key", "fusion-r1.key"]
+    assert certs.ensure(tmp_path, "ingest", "r1") == own[1]  # found again, not re-issued
+    assert [certs.identity_of(certs.load_cert(f.cert)).common_name for f in own] == [
+        "robot:r1",
+        "ingest:r1",
+        "fusion:r1",
+    ]
+    assert set(certs.identities(tmp_path)) == {f.identity for f in own}
 
 
 def _cli(*args):

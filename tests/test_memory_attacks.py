@@ -79,7 +79,7 @@ def children(pid: int) -> dict[str, int]:
 class SecureUp:
     """``wastedepth up --secure`` without spares on a free TLS port; sessions of its folder."""
 
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, env: dict[str, str] | None = None):
         self.certs = tmp / "certs"
         self.endpoint = f"tls/127.0.0.1:{free_port()}"
         self.log = tmp / "up.out"
@@ -89,7 +89,7 @@ class SecureUp:
         with open(self.log, "wb") as f:
             self.proc = subprocess.Popen(
                 argv, stdout=f, stderr=subprocess.STDOUT,
-                env=dict(os.environ, PYTHONUNBUFFERED="1", TMPDIR=str(tmp)),
+                env=dict(os.environ, PYTHONUNBUFFERED="1", TMPDIR=str(tmp), **(env or {})),
             )  # fmt: skip
 
     def output(self) -> str:
@@ -174,23 +174,27 @@ class Settled:
         )
 
 
-def attack_round(up: SecureUp, barrier: Barrier, insider: Transport) -> None:
+def attack_round(up: SecureUp, barrier: Barrier, insider: Transport, strict: bool = True) -> None:
+    """One round (see the module docstring); ``strict``: every refusal and the plain query's
+    answer asserted (the control, whose router lets the 100 MB query through, asserts none)."""
     block = zenoh.CongestionControl.BLOCK
     for _ in range(SESSIONS):
         with up.session("client", "client") as t:
             got = ask(t, b"\x00" * QUERY_PAYLOAD)
-            assert got == [REFUSED], got
+            assert got == [REFUSED] or not strict, got
     barrier.after(insider, lambda: insider.session.put(
         keys.camera_frame("r1"), b"\x01" * BIG, congestion_control=block))  # fmt: skip
     with up.session("client", "client") as t:
         big = t.session.get(keys.query_objects("r1"), payload=b"\x02" * BIG, timeout=scaled(20))
-        assert ask(t) == ["ok"]  # the plain query after it, on the same link, is answered
+        answered = ask(t)  # the plain query after it, on the same link
+        assert answered == ["ok"] or not strict, answered
         del big
 
 
-def run_attack(tmp: Path, rounds: int) -> dict[str, list[float]]:
-    """The RSS (MB) of router, fusion and query process: the baseline, then after each round."""
-    up = SecureUp(tmp)
+def run_attack(tmp: Path, rounds: int, env: dict | None = None) -> dict[str, list[float]]:
+    """The RSS (MB) of router, fusion and query process: the baseline, then after each round
+    (``env``: the control's, with zenoh's own message-size limit)."""
+    up = SecureUp(tmp, env)
     try:
         pids = wait_for(up.pids, 120, "fusion and its query process", up.output)
         barrier = Barrier(up)
@@ -201,7 +205,7 @@ def run_attack(tmp: Path, rounds: int) -> dict[str, list[float]]:
         wait_for(settled, 120, "the processes' RSS to settle", lambda: str(settled.samples))
         rss = {name: [rss_mb(pid)] for name, pid in pids.items()}
         for k in range(rounds):
-            attack_round(up, barrier, insider)
+            attack_round(up, barrier, insider, strict=env is None)
             for name, pid in pids.items():
                 rss[name].append(rss_mb(pid))
             print(f"round {k + 1}: " + ", ".join(f"{n} {v[-1]:.0f}" for n, v in rss.items()),
@@ -232,3 +236,17 @@ def test_memory_returns_after_two_rounds_of_query_payloads_and_100_mb(tmp_path):
 @pytest.mark.slow
 def test_memory_returns_after_ten_rounds_of_query_payloads_and_100_mb(tmp_path):
     _check(run_attack(tmp_path, 10))
+
+
+@pytest.mark.slow
+def test_zenoh_default_message_size_keeps_the_memory_the_control(tmp_path):
+    """Every process with zenoh's 1 GiB message-size limit (a config file that sets it, so
+    wastedepth's 33 MiB is not laid over it): the 100 MB payloads get through and the memory
+    stays taken (measured, 3 rounds: router +120 MB, fusion +170, query process +112; the plain
+    query after the 100 MB one went unanswered), so the check above sees the attack."""
+    cfg = tmp_path / "zenoh-default.json5"
+    cfg.write_text("{ transport: { link: { rx: { max_message_size: 1073741825 } } } }")
+    rss = run_attack(tmp_path, 3, {"WASTEDEPTH_ZENOH_CONFIG": str(cfg)})
+    for name, values in rss.items():
+        print(f"zenoh default: {name} {values[0]:.0f} MB -> {[round(v) for v in values[1:]]}")
+    assert any(max(v[1:]) - v[0] > BUDGET_MB for v in rss.values()), rss

@@ -114,8 +114,9 @@ def _add_network_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         type=Path,
         help="mutual TLS on tls/127.0.0.1:7447 with access control by role; certificates in DIR "
-        "(created where missing: the router's as DIR/router.pem + .key, a client's as "
-        "DIR/client.pem + .key, a recorder's as DIR/recorder.pem + .key); plain TCP is refused",
+        "(created where missing: the router's as DIR/router.pem + .key, each service's own, e.g. "
+        "DIR/ingest-r1.pem, DIR/fusion-r1.pem, a client's as DIR/client.pem + .key, a recorder's "
+        "as DIR/recorder.pem + .key); plain TCP is refused",
     )
 
 
