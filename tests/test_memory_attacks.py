@@ -17,8 +17,9 @@ link that a recorder receives; after the 100 MB query, a plain query on the same
 answered. The RSS of the router (``up``), fusion and the query process is read from ``/proc``
 before the first round (after a warm-up query, once fusion has served objects) and after each
 round; each must stay within +50 MB of its baseline. The baseline waits until the RSS has
-settled (:class:`Settled`). The default run does 2 rounds; ``-m slow``
-does the issue's 10.
+settled (:class:`Settled`). Under ``-m slow`` only (each starts the whole pipeline: 2 rounds
+took 30-35 s at load 9-19): 2 rounds, the issue's 10, and the control with zenoh's own
+message-size limit.
 """
 
 from __future__ import annotations
@@ -176,7 +177,8 @@ class Settled:
 
 def attack_round(up: SecureUp, barrier: Barrier, insider: Transport, strict: bool = True) -> None:
     """One round (see the module docstring); ``strict``: every refusal and the plain query's
-    answer asserted (the control, whose router lets the 100 MB query through, asserts none)."""
+    answer asserted (the control, whose router lets the 100 MB query through and leaves the
+    plain one after it unanswered, asks none)."""
     block = zenoh.CongestionControl.BLOCK
     for _ in range(SESSIONS):
         with up.session("client", "client") as t:
@@ -186,8 +188,8 @@ def attack_round(up: SecureUp, barrier: Barrier, insider: Transport, strict: boo
         keys.camera_frame("r1"), b"\x01" * BIG, congestion_control=block))  # fmt: skip
     with up.session("client", "client") as t:
         big = t.session.get(keys.query_objects("r1"), payload=b"\x02" * BIG, timeout=scaled(20))
-        answered = ask(t)  # the plain query after it, on the same link
-        assert answered == ["ok"] or not strict, answered
+        if strict:  # the plain query after it, on the same link, is answered
+            assert ask(t) == ["ok"]
         del big
 
 
@@ -242,8 +244,8 @@ def test_memory_returns_after_ten_rounds_of_query_payloads_and_100_mb(tmp_path):
 def test_zenoh_default_message_size_keeps_the_memory_the_control(tmp_path):
     """Every process with zenoh's 1 GiB message-size limit (a config file that sets it, so
     wastedepth's 33 MiB is not laid over it): the 100 MB payloads get through and the memory
-    stays taken (measured, 3 rounds: router +120 MB, fusion +170, query process +112; the plain
-    query after the 100 MB one went unanswered), so the check above sees the attack."""
+    stays taken (measured, 3 rounds: router +120-157 MB, fusion +170-183, query process
+    +104-114; the plain query after a 100 MB one went unanswered), so the check above sees the attack."""
     cfg = tmp_path / "zenoh-default.json5"
     cfg.write_text("{ transport: { link: { rx: { max_message_size: 1073741825 } } } }")
     rss = run_attack(tmp_path, 3, {"WASTEDEPTH_ZENOH_CONFIG": str(cfg)})
