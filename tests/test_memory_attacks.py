@@ -245,7 +245,8 @@ def test_zenoh_default_message_size_keeps_the_memory_the_control(tmp_path):
     """Every process with zenoh's 1 GiB message-size limit (a config file that sets it, so
     wastedepth's 33 MiB is not laid over it): the 100 MB payloads get through and the memory
     stays taken (measured, 3 rounds: router +120-157 MB, fusion +170-183, query process
-    +104-114; the plain query after a 100 MB one went unanswered), so the check above sees the attack."""
+    +104-114; the plain query after a 100 MB one went unanswered), so the check above sees
+    the attack."""
     cfg = tmp_path / "zenoh-default.json5"
     cfg.write_text("{ transport: { link: { rx: { max_message_size: 1073741825 } } } }")
     rss = run_attack(tmp_path, 3, {"WASTEDEPTH_ZENOH_CONFIG": str(cfg)})
