@@ -244,7 +244,7 @@ def test_memory_returns_after_ten_rounds_of_query_payloads_and_100_mb(tmp_path):
 def test_zenoh_default_message_size_keeps_the_memory_the_control(tmp_path):
     """Every process with zenoh's 1 GiB message-size limit (a config file that sets it, so
     wastedepth's 33 MiB is not laid over it): the 100 MB payloads get through and the memory
-    stays taken (measured, 3 rounds: router +120-157 MB, fusion +170-183, query process
+    stays taken (measured, 3 rounds: router +111-157 MB, fusion +98-183, query process
     +104-114; the plain query after a 100 MB one went unanswered), so the check above sees
     the attack."""
     cfg = tmp_path / "zenoh-default.json5"
