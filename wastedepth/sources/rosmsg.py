@@ -400,27 +400,43 @@ def pointcloud2_to_scan(msg: Any) -> LidarScan:
         )
     rows = data[: row_step * h].reshape(h, row_step)[:, : w * step]
     pts = np.ascontiguousarray(rows).view(dtype).reshape(-1)
-    xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float32)
-    keep = np.isfinite(xyz).all(axis=1)
+    # One pass per field, each written once into its own array (a 28,800-point cloud: ~0.3 ms,
+    # where stacking, casting and a row-wise isfinite().all() took 1-4 ms; bench_ros2.py).
+    xyz = np.empty((pts.size, 3), np.float32)
+    for i, c in enumerate("xyz"):
+        xyz[:, i] = pts[c]
+    finite = np.isfinite(xyz)
+    keep = finite[:, 0] & finite[:, 1] & finite[:, 2]
+    everything = bool(keep.all())
+    # a copy either way: no array of the scan is a view into the message's buffer
+    pick = np.ascontiguousarray if everything else (lambda v: v[keep])  # noqa: E731
     stamp = header_stamp_ns(msg)
-    intensity = pts["intensity"][keep] if "intensity" in roles else None
+    intensity = pick(pts["intensity"]) if "intensity" in roles else None
     ring = None
     if "ring" in roles:
-        ring = pts["ring"][keep]
-        if ring.size and (not np.all(np.isfinite(ring)) or ring.min() < 0):
+        ring = pick(pts["ring"])
+        bad = ring.dtype.kind == "f" and not np.all(np.isfinite(ring))
+        if ring.size and (bad or ring.min() < 0):
             raise RosMessageError(
                 f"PointCloud2 field {roles['ring']!r} holds negative or non-finite rings"
             )
     time_s = None
     if "time" in roles:
-        t = pts["time"][keep]
+        t = pick(pts["time"])
         if t.dtype.kind in "iu":
             time_s = t.astype(np.float64) * 1e-9
         else:
             t = t.astype(np.float64)
-            absolute = t.size and np.nanmedian(np.abs(t)) > 1e6
+            absolute = t.size and _median_abs(t) > 1e6
             time_s = t - stamp * 1e-9 if absolute else t
-    return LidarScan(xyz[keep], intensity, ring, time_s, stamp)
+    return LidarScan(xyz if everything else xyz[keep], intensity, ring, time_s, stamp)
+
+
+def _median_abs(t: np.ndarray) -> float:
+    """The median of ``|t|`` over at most ~1000 evenly spaced values, NaN ignored (whether a
+    cloud's float times are absolute seconds: a decision, not a statistic)."""
+    sample = np.abs(t[:: max(1, t.size // 1024)])
+    return float(np.nanmedian(sample)) if np.isfinite(sample).any() else 0.0
 
 
 # --------------------------------------------------------------------------------------------
