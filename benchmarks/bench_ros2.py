@@ -12,6 +12,14 @@ nothing.
    the send to the array, and CPU (this process, both ends) per message.
 3. Out: one ObjectDepths of 10 objects to Detection3DArray + Detection2DArray + MarkerArray CDR
    (what ``--ros2-out`` adds per frame), against msgpack-encoding the ObjectDepths itself.
+4. The round the issue's goal names (<= 1.3x the native hop), interleaved in the same run: the
+   robot side sends a 640x480 Image and a 28,800-point PointCloud2 on rmw_zenoh keys; the other
+   side turns both into arrays and, once it has both, answers with a Detection3DArray (10
+   objects, built from an ObjectDepths as ``--ros2-out`` does) on an rmw_zenoh key, which the
+   robot side deserializes. Baseline: the same round on the project's own keys (CameraFrame +
+   LidarScan in, ObjectDepths out, msgpack). Latency from the first send to the answer decoded,
+   CPU (process time, both ends, zenoh's threads and the router included) per round; the ratios
+   of the medians are printed.
 
     python benchmarks/bench_ros2.py            # 300 messages per variant
     python benchmarks/bench_ros2.py --n 1000
@@ -29,7 +37,7 @@ import numpy as np
 from wastedepth.schemas import keys
 from wastedepth.schemas.array import Image
 from wastedepth.schemas.codec import decode, encode
-from wastedepth.schemas.convert import scan_to_msg
+from wastedepth.schemas.convert import msg_to_scan, scan_to_msg
 from wastedepth.schemas.messages import (
     CameraFrame,
     Latencies,
@@ -155,9 +163,8 @@ def hop_benchmark(endpoint: str, store, rgb, scan, n: int) -> None:
         rmw.subscribe(rx, wire.topic_key_any_hash(0, f"/bench/{ty.rsplit('/', 1)[1]}", ty), on_ros)
     rx.subscribe(keys.camera_frame("bench"), CameraFrame,
                  lambda k, m: (m.rgb.to_numpy(), arrived("own img")), Rejects())  # fmt: skip
-    rx.subscribe(
-        keys.lidar_scan("bench"), LidarScanMsg, lambda k, m: arrived("own scan"), Rejects()
-    )
+    rx.subscribe(keys.lidar_scan("bench"), LidarScanMsg,
+                 lambda k, m: (msg_to_scan(m), arrived("own scan")), Rejects())  # fmt: skip
     time.sleep(1.0)  # routes settle (a benchmark may wait; tests may not)
     sends = {
         "ros img": lambda: ros_pub[rt.IMAGE].publish(
@@ -185,9 +192,116 @@ def hop_benchmark(endpoint: str, store, rgb, scan, n: int) -> None:
         print(stats(f"hop {name}", lat[name]) + f"; CPU {np.median(cpu[name]):.3f} ms/msg")
     for what in ("img", "scan"):
         r = np.median(lat[f"ros {what}"]) / np.median(lat[f"own {what}"])
-        print(f"  rmw_zenoh / own keys, {what}: median latency ratio {r:.2f}")
+        c = np.median(cpu[f"ros {what}"]) / np.median(cpu[f"own {what}"])
+        print(f"  rmw_zenoh / own keys, {what}: median latency ratio {r:.2f}, CPU ratio {c:.2f}")
     tx.close()
     rx.close()
+
+
+class _Round:
+    """One side's state in :func:`round_benchmark`: the arrays of this round, then the answer."""
+
+    def __init__(self, answer):
+        self.answer, self.got, self.lock = answer, {}, threading.Lock()
+
+    def take(self, what: str, arrays) -> None:
+        with self.lock:
+            self.got[what] = arrays
+            both = len(self.got) == 2
+            if both:
+                self.got = {}
+        if both:
+            self.answer()
+
+
+def round_benchmark(endpoint: str, store, rgb, scan, n: int) -> tuple[float, float]:
+    """Image + PointCloud2 in, Detection3DArray out, against the project's own keys (module
+    docstring, 4.); returns the median latency and CPU ratios."""
+    conf = lambda: make_config(mode="peer", connect=[endpoint], multicast_scouting=False)  # noqa: E731
+    tx, rx = Transport.open(conf()), Transport.open(conf())
+    robot, wd = rmw.RmwNode(tx, 0, "bench_robot"), rmw.RmwNode(rx, 0, "bench_wastedepth")
+    h = {ty: rt.type_hash(store, ty) for ty in (rt.IMAGE, rt.POINTCLOUD2, rt.DETECTION3D_ARRAY)}
+    img_pub = robot.publisher("/camera/color/image_raw", rt.IMAGE, h[rt.IMAGE])
+    pc_pub = robot.publisher("/velodyne_points", rt.POINTCLOUD2, h[rt.POINTCLOUD2])
+    det_pub = wd.publisher("/wastedepth/bench/detections_3d", rt.DETECTION3D_ARRAY,
+                           h[rt.DETECTION3D_ARRAY])  # fmt: skip
+    objects = objects_msg()
+    K = [[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]]
+    done = threading.Event()
+
+    def ros_answer():
+        (d3,) = vision.messages(store, objects, "camera_color_optical_frame", K,
+                                types=(rt.DETECTION3D_ARRAY,)).values()  # fmt: skip
+        det_pub.publish(store.serialize_cdr(d3, rt.DETECTION3D_ARRAY))
+
+    ros_side, own_side = _Round(ros_answer), _Round(lambda: own_objects.put(objects))
+    own_objects = rx.publisher(keys.objects("bench"))
+
+    def on_ros(key, payload, att):
+        wire.Attachment.from_bytes(att)
+        _, _, ty, _ = wire.split_topic_key(key)
+        msg = store.deserialize_cdr(payload, ty)
+        if ty == rt.IMAGE:
+            ros_side.take("img", rosmsg.to_rgb(msg))
+        else:
+            ros_side.take("scan", rosmsg.pointcloud2_to_scan(msg))
+
+    rmw.subscribe(rx, wire.topic_key_any_hash(0, "/camera/color/image_raw", rt.IMAGE), on_ros)
+    rmw.subscribe(rx, wire.topic_key_any_hash(0, "/velodyne_points", rt.POINTCLOUD2), on_ros)
+    rmw.subscribe(
+        tx,
+        wire.topic_key_any_hash(0, "/wastedepth/bench/detections_3d", rt.DETECTION3D_ARRAY),
+        lambda k, p, a: (wire.Attachment.from_bytes(a),
+                         store.deserialize_cdr(p, rt.DETECTION3D_ARRAY), done.set()),
+    )  # fmt: skip
+    rejects = Rejects()
+    rx.subscribe(keys.camera_frame("bench"), CameraFrame,
+                 lambda k, m: own_side.take("img", m.rgb.to_numpy()), rejects)  # fmt: skip
+    rx.subscribe(keys.lidar_scan("bench"), LidarScanMsg,
+                 lambda k, m: own_side.take("scan", msg_to_scan(m)), rejects)  # fmt: skip
+    tx.subscribe(keys.objects("bench"), ObjectDepthsMsg, lambda k, m: done.set(), rejects)
+    own_img, own_scan = tx.publisher(keys.camera_frame("bench")), tx.publisher(
+        keys.lidar_scan("bench"))  # fmt: skip
+
+    def ros_send():
+        now = time.time_ns()
+        img_pub.publish(store.serialize_cdr(image_msg(store, rgb, now), rt.IMAGE))
+        pc_pub.publish(store.serialize_cdr(cloud_msg(store, scan, now), rt.POINTCLOUD2))
+
+    def own_send():
+        now = time.time_ns()
+        own_img.put(CameraFrame(robot="bench", frame_id="f", seq=0, stamp_ns=now,
+                                rgb=Image.rgb(rgb), published_ns=now))  # fmt: skip
+        own_scan.put(scan_to_msg("bench", 0, scan, now))
+
+    time.sleep(1.0)  # routes settle (a benchmark may wait; tests may not)
+    lat: dict[str, list] = {"ros": [], "own": []}
+    cpu: dict[str, list] = {"ros": [], "own": []}
+    lost = dict.fromkeys(lat, 0)
+    for i in range(n + 10):
+        for name, send in (("ros", ros_send), ("own", own_send)):
+            done.clear()
+            c0, t0 = time.process_time_ns(), time.perf_counter_ns()
+            send()
+            if not done.wait(2.0):
+                lost[name] += 1
+                continue
+            if i >= 10:
+                lat[name].append((time.perf_counter_ns() - t0) / 1e6)
+                cpu[name].append((time.process_time_ns() - c0) / 1e6)
+    rows = {"ros": "rmw_zenoh Image + PointCloud2 in, Detection3DArray out",
+            "own": "  baseline: own keys, CameraFrame + LidarScan in, ObjectDepths"}  # fmt: skip
+    for name, what in rows.items():
+        print(stats(f"round {what}", lat[name]) + f"; CPU median {np.median(cpu[name]):.3f} "
+              f"ms/round; lost {lost[name]}")  # fmt: skip
+    r_lat = float(np.median(lat["ros"]) / np.median(lat["own"]))
+    r_cpu = float(np.median(cpu["ros"]) / np.median(cpu["own"]))
+    added = np.median(lat["ros"]) - np.median(lat["own"])
+    print(f"  round rmw_zenoh / own keys: median latency ratio {r_lat:.2f} (added {added:+.3f} "
+          f"ms), CPU ratio {r_cpu:.2f} (goal: both <= 1.3)")  # fmt: skip
+    tx.close()
+    rx.close()
+    return r_lat, r_cpu
 
 
 def out_benchmark(store, n: int) -> None:
@@ -223,6 +337,7 @@ def main() -> int:
     router = open_router([endpoint])
     try:
         hop_benchmark(endpoint, store, rgb, scan, args.n)
+        round_benchmark(endpoint, store, rgb, scan, args.n)
     finally:
         router.close()
     return 0

@@ -28,11 +28,10 @@ from wastedepth.schemas import keys
 from wastedepth.schemas.messages import CameraCalibration, ObjectDepthsMsg
 
 from wastedepth.errors import ConfigError
+from wastedepth.ros2.vision import OUT_TOPICS, out_topic
 
 log = logging.getLogger("wastedepth.ros2_out")
-TOPICS = {"detections_3d": "vision_msgs/msg/Detection3DArray",
-          "detections_2d": "vision_msgs/msg/Detection2DArray",
-          "markers": "visualization_msgs/msg/MarkerArray"}  # fmt: skip
+TOPICS = OUT_TOPICS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
@@ -76,8 +75,7 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise ConfigError("--ros2-out needs rosbags: pip install 'wastedepth[bags]'") from None
 
 
-def topic(robot: str, name: str) -> str:
-    return f"/wastedepth/{robot}/{name}"
+topic = out_topic
 
 
 class Ros2Out:

@@ -21,9 +21,17 @@ import numpy as np
 
 from wastedepth.ros2.types import DETECTION2D_ARRAY, DETECTION3D_ARRAY, MARKER_ARRAY, POSE_ARRAY
 
+#: What ``--ros2-out`` publishes per robot: topic name under ``/wastedepth/<robot>/`` -> type.
+OUT_TOPICS = {"detections_3d": DETECTION3D_ARRAY, "detections_2d": DETECTION2D_ARRAY,
+              "markers": MARKER_ARRAY}  # fmt: skip
 MARKER_LIFETIME_NS = 500_000_000  # markers of a robot that stops publishing fade within 0.5 s
 _CLASS_COLOURS = {"plastic": (0.1, 0.5, 1.0), "carton": (0.8, 0.6, 0.2), "glass": (0.2, 0.9, 0.5),
                   "metal": (0.7, 0.7, 0.75)}  # fmt: skip
+
+
+def out_topic(robot: str, name: str) -> str:
+    """The ROS 2 topic of robot ``robot``'s output ``name``: ``/wastedepth/<robot>/<name>``."""
+    return f"/wastedepth/{robot}/{name}"
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,16 @@ and
 - **recorder** (``wastedepth record``): receives every message of any robot (what it records:
   frames, RGB, scans, calibration, detections, objects, statuses, truth); publishes, queries and
   declares nothing else.
+- **a ROS 2 robot on rmw_zenoh** (``--ros2``, ``--ros2-out``; :func:`ros2_rules`, added to robot
+  ``R``'s when it has a ROS domain): the robot's certificate, held by its ``rmw_zenohd`` (router
+  to router) or its nodes, may publish the sensor types ingest reads (Image, CompressedImage,
+  CameraInfo, PointCloud2, VelodyneScan, TFMessage, Odometry, on any topic of the domain) and
+  announce their publishers' and nodes' liveliness tokens; ingest may subscribe to them, read the
+  domain's ``@ros2_lv`` tokens and query the transient-local caches (``/tf_static``, CameraInfo);
+  fusion may publish ``/wastedepth/R/{detections_3d,detections_2d,markers}`` and announce its node
+  and their publishers; the robot's nodes may subscribe to those. No other role has any ROS key:
+  a client's or detector's publication on a sensor topic is dropped at the router. ROS topics
+  carry no robot name: robots sharing a ROS domain share its sensor keys (give each its own).
 
 Every node is a Zenoh *client* of the router (:mod:`wastedepth.trust.secure`), so all its traffic
 crosses the router and meets these rules. A declared publisher sends only when it knows of a
@@ -38,8 +48,9 @@ need wildcard rules.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
+from wastedepth.errors import ConfigError
 from wastedepth.schemas import keys
 from wastedepth.trust.certs import Identity
 
@@ -116,6 +127,63 @@ def robot_rules(robot: str) -> list[dict]:
     ]
 
 
+def ros2_keys(robot: str, domain: int) -> dict[str, list[str]]:
+    """The rmw_zenoh key expressions of robot ``robot`` on ROS domain ``domain``: ``sensors``
+    (the data keys of every sensor type ingest's ``--ros2`` reads, any topic, any type hash),
+    ``outputs`` (``--ros2-out``'s three topics), ``history`` (zenoh-ext's ``@adv`` keys of the
+    transient-local sensor publishers: their cache queryables and liveliness), ``tokens`` (the
+    liveliness tokens those publishers, fusion's output publishers and any node of the domain
+    may declare) and ``graph`` (every token of the domain: what discovery reads)."""
+    from wastedepth.ros2 import types as rt
+    from wastedepth.ros2 import vision, wire
+    from wastedepth.sources.pose import ODOMETRY
+
+    d = int(domain)
+    sensor_types = [*rt.SENSOR_TYPES, ODOMETRY]
+    latched_types = [rt.CAMERA_INFO, rt.TF_MESSAGE]
+    outputs = {vision.out_topic(robot, n): ty for n, ty in vision.OUT_TOPICS.items()}
+    lv = f"{wire.ADMIN_SPACE}/{d}/*/*/*"  # admin space, domain, zid, node id, entity id
+    tokens = [f"{lv}/{wire.NODE}/**"]
+    # ... /MP/<enclave>/<namespace>/<node>/<topic>/<type>/<hash>/<qos>
+    tokens += [f"{lv}/{wire.PUBLISHER}/*/*/*/*/{wire.dds_type(ty)}/**" for ty in sensor_types]
+    tokens += [f"{lv}/{wire.PUBLISHER}/*/*/*/{wire.mangle(wire.topic_name(t))}/"
+               f"{wire.dds_type(ty)}/**" for t, ty in outputs.items()]  # fmt: skip
+    return {
+        "sensors": [f"{d}/**/{wire.dds_type(ty)}/*" for ty in sensor_types],
+        "outputs": [wire.topic_key(d, t, ty, "*") for t, ty in outputs.items()],
+        "history": [f"{d}/**/{wire.dds_type(ty)}/*/@adv/**" for ty in latched_types],
+        "tokens": tokens,
+        "graph": [f"{wire.ADMIN_SPACE}/{d}/**"],
+    }
+
+
+def ros2_rules(robot: str, domain: int) -> list[dict]:
+    """What robot ``robot``'s certificate may do on the rmw_zenoh keys of ROS domain ``domain``
+    (the module docstring): its ROS side publishes sensors, ingest reads them, fusion publishes
+    its outputs, the ROS side reads those."""
+    k = ros2_keys(robot, domain)
+    data = k["sensors"] + k["outputs"]
+    p = f"robot:{robot}:ros2-{int(domain)}:"
+    return [
+        _rule(p + "publish", ["put"], IN, data),
+        _rule(p + "receive", ["put"], OUT, data),
+        _rule(p + "subscribe", ["declare_subscriber"], IN, data),
+        _rule(p + "interest", ["declare_subscriber"], OUT, data),
+        _rule(p + "announce", ["liveliness_token"], IN, k["tokens"] + k["history"]),
+        _rule(p + "alive", ["liveliness_token"], OUT, k["graph"] + k["history"]),
+        _rule(
+            p + "discover",
+            ["declare_liveliness_subscriber", "liveliness_query"],
+            IN,
+            k["graph"] + k["history"],
+        ),
+        _rule(p + "cache", ["declare_queryable", "reply"], IN, k["history"]),
+        _rule(p + "history", ["query"], IN, k["history"]),
+        _rule(p + "queried", ["query"], OUT, k["history"]),
+        _rule(p + "answered", ["reply"], OUT, k["graph"] + k["history"]),
+    ]
+
+
 def detector_rules(detector_id: str) -> list[dict]:
     """What detector ``detector_id`` may send and receive (any robot's RGB, its own detections)."""
     d, inst = detector_id, detector_instance(detector_id)
@@ -175,14 +243,21 @@ def recorder_rules() -> list[dict]:
     ]
 
 
-def access_control(identities: Iterable[Identity]) -> dict:
+def access_control(
+    identities: Iterable[Identity], ros2_domains: Mapping[str, int | Iterable[int]] | None = None
+) -> dict:
     """The router's ``access_control`` config for these identities (JSON-ready, deny by default).
 
     One subject per robot and per detector (their rules name them), one for all clients, one
-    for all recorders.
+    for all recorders. ``ros2_domains`` (robot name -> ROS domain id, or ids): the robots that are
+    ROS 2 robots on rmw_zenoh also get :func:`ros2_rules` for each domain.
     Deterministic: the same identities in any order give the same config.
     """
     idents = sorted(set(identities), key=lambda i: (i.role, i.name))
+    ros2_domains = dict(ros2_domains or {})
+    unknown = sorted(set(ros2_domains) - {i.name for i in idents if i.role == "robot"})
+    if unknown:
+        raise ConfigError(f"ROS 2 domain for robot(s) without a certificate: {', '.join(unknown)}")
     rules: list[dict] = []
     subjects: list[dict] = []
     policies: list[dict] = []
@@ -196,7 +271,10 @@ def access_control(identities: Iterable[Identity]) -> dict:
 
     for ident in idents:
         if ident.role == "robot":
-            add(ident.common_name, [ident.common_name], robot_rules(ident.name))
+            doms = ros2_domains.get(ident.name, ())
+            doms = sorted({int(doms)} if isinstance(doms, int) else set(map(int, doms)))
+            ros2 = [r for d in doms for r in ros2_rules(ident.name, d)]
+            add(ident.common_name, [ident.common_name], robot_rules(ident.name) + ros2)
         elif ident.role == "detector":
             add(ident.common_name, [ident.common_name], detector_rules(ident.name))
     clients = [i.common_name for i in idents if i.role == "client"]

@@ -15,7 +15,7 @@ Plain JSON data, no zenoh import: the session itself is opened by :mod:`wastedep
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from wastedepth.trust import certs
@@ -44,6 +44,7 @@ def tls_overrides(
     endpoint: str = DEFAULT_TLS_ENDPOINT,
     hosts: Iterable[str] | None = None,
     acl: Iterable[Identity] | None = None,
+    ros2_domains: Mapping[str, int | Iterable[int]] | None = None,
 ) -> dict[str, object]:
     """Config overrides for a TLS session of ``role``/``name``, creating missing files in
     ``cert_dir`` (``ca.pem`` + ``ca.key``, ``<name>.pem`` + ``<name>.key``; see
@@ -54,8 +55,10 @@ def tls_overrides(
     ``router`` (``role`` must be ``router``): a router listening on ``endpoint`` only (its
     certificate, made with ``hosts`` if missing, must name the endpoint's host), requiring a
     certificate from the CA of every link and enforcing the access control of ``acl`` (default:
-    every identity with a certificate in ``cert_dir``, plus this one). Plain TCP is not a
-    protocol of either, so it is refused.
+    every identity with a certificate in ``cert_dir``, plus this one), with the rmw_zenoh rules
+    of the robots in ``ros2_domains`` (robot -> ROS domain or domains; see
+    :func:`wastedepth.trust.acl.ros2_rules`). Plain TCP is not a protocol of either, so it is
+    refused.
     """
     host = tls_endpoint_host(endpoint)
     if router != (role == ROUTER):
@@ -93,5 +96,5 @@ def tls_overrides(
         "connect/endpoints": [],
         TLS + "listen_certificate": str(Path(files.cert).resolve()),
         TLS + "listen_private_key": str(Path(files.key).resolve()),
-        "access_control": access_control(subjects),
+        "access_control": access_control(subjects, ros2_domains),
     }

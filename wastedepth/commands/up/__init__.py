@@ -410,6 +410,23 @@ def detector_id_of(args: argparse.Namespace) -> str:
     return re.sub(r"[^A-Za-z0-9_.\-]", "_", stem)
 
 
+def ros_domains_of(args: argparse.Namespace) -> list[int]:
+    """The ROS domains of ``--ros2`` (``--ros-domain``) and ``--ros2-out`` (``--ros2-domain``,
+    else ``--ros-domain``) under up, each else ``$ROS_DOMAIN_ID``, else 0: what ingest and
+    fusion will use (an empty list without either flag)."""
+    from wastedepth.sources.ros2 import domain_from_env
+
+    of = lambda d: domain_from_env() if d is None else int(d)  # noqa: E731
+    ros_in = getattr(args, "ros_domain", None)
+    out: set[int] = set()
+    if getattr(args, "ros2", False):
+        out.add(of(ros_in))
+    if getattr(args, "ros2_out", False):
+        given = getattr(args, "ros2_domain", None)
+        out.add(of(ros_in if given is None else given))
+    return sorted(out)
+
+
 def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     """``--secure DIR``: the TLS endpoint, the router's config overrides (with the access control
     of every identity of this run), and the specs with each service's own certificate. Creates
@@ -436,8 +453,12 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
     flags = lambda o: tuple(f"--cfg={k}:{json.dumps(v)}" for k, v in o.items())  # noqa: E731
     d = args.secure
     # the router's own certificate, the only one naming the endpoint's host (see certs.py)
+    # a ROS 2 robot on rmw_zenoh (--ros2 in, --ros2-out out): its keys for the robot's certificate
+    domains = ros_domains_of(args)
+    ros2 = {r: domains for r in robots} if domains else {}
     router = [f"{k}:{json.dumps(v)}" for k, v in tls_overrides(
-        d, "router", "router", router=True, endpoint=endpoint, acl=ids).items()]  # fmt: skip
+        d, "router", "router", router=True, endpoint=endpoint, acl=ids,
+        ros2_domains=ros2).items()]  # fmt: skip
     det_flags = flags(tls_overrides(d, "detector", det, endpoint=endpoint))
     robot_flags = {r: flags(tls_overrides(d, "robot", r, endpoint=endpoint)) for r in robots}
     tls_overrides(d, "client", "client", endpoint=endpoint)
