@@ -60,3 +60,28 @@ def test_a_recorder_receives_every_robot_and_sends_nothing():
     acl = access_control([Identity("recorder", "rec"), Identity("client", "a")])
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subjects == {"clients": ["client:a"], "recorders": ["recorder:rec"]}
+
+
+def test_ros2_keys_only_for_the_robots_given_a_domain():
+    from wastedepth.trust.acl import ros2_keys
+
+    ids = [Identity("robot", "r1"), Identity("robot", "r2"), Identity("client", "c"),
+           Identity("detector", "gpu")]  # fmt: skip
+    acl = access_control(ids, {"r1": [0, 7]})
+    ros = [r for r in acl["rules"] if any(not k.startswith("wastedepth/") for k in r["key_exprs"])]
+    assert {r["id"].split(":")[1] for r in ros} == {"r1"}  # not r2, the client or the detector
+    assert {r["id"].split(":")[2] for r in ros} == {"ros2-0", "ros2-7"}
+    k = ros2_keys("r1", 7)
+    assert "7/**/sensor_msgs::msg::dds_::Image_/*" in k["sensors"]
+    assert "7/wastedepth/r1/markers/visualization_msgs::msg::dds_::MarkerArray_/*" in k["outputs"]
+    assert k["graph"] == ["@ros2_lv/7/**"]
+    assert access_control(ids) == access_control(ids, {})
+
+
+def test_ros2_domain_for_a_robot_without_a_certificate_is_an_error():
+    import pytest
+
+    from wastedepth.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="r9"):
+        access_control([Identity("robot", "r1")], {"r9": 0})

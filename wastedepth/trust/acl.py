@@ -131,7 +131,8 @@ def ros2_keys(robot: str, domain: int) -> dict[str, list[str]]:
     """The rmw_zenoh key expressions of robot ``robot`` on ROS domain ``domain``: ``sensors``
     (the data keys of every sensor type ingest's ``--ros2`` reads, any topic, any type hash),
     ``outputs`` (``--ros2-out``'s three topics), ``history`` (zenoh-ext's ``@adv`` keys of the
-    transient-local sensor publishers: their cache queryables and liveliness), ``tokens`` (the
+    transient-local sensor publishers: their cache queryables and liveliness), ``latched`` (their
+    data keys, on which a cache replies to a late subscriber's query), ``tokens`` (the
     liveliness tokens those publishers, fusion's output publishers and any node of the domain
     may declare) and ``graph`` (every token of the domain: what discovery reads)."""
     from wastedepth.ros2 import types as rt
@@ -152,6 +153,7 @@ def ros2_keys(robot: str, domain: int) -> dict[str, list[str]]:
         "sensors": [f"{d}/**/{wire.dds_type(ty)}/*" for ty in sensor_types],
         "outputs": [wire.topic_key(d, t, ty, "*") for t, ty in outputs.items()],
         "history": [f"{d}/**/{wire.dds_type(ty)}/*/@adv/**" for ty in latched_types],
+        "latched": [f"{d}/**/{wire.dds_type(ty)}/*" for ty in latched_types],
         "tokens": tokens,
         "graph": [f"{wire.ADMIN_SPACE}/{d}/**"],
     }
@@ -177,10 +179,11 @@ def ros2_rules(robot: str, domain: int) -> list[dict]:
             IN,
             k["graph"] + k["history"],
         ),
-        _rule(p + "cache", ["declare_queryable", "reply"], IN, k["history"]),
+        _rule(p + "cache", ["declare_queryable"], IN, k["history"]),
+        _rule(p + "replay", ["reply"], IN, k["latched"]),
         _rule(p + "history", ["query"], IN, k["history"]),
         _rule(p + "queried", ["query"], OUT, k["history"]),
-        _rule(p + "answered", ["reply"], OUT, k["graph"] + k["history"]),
+        _rule(p + "answered", ["reply"], OUT, k["graph"] + k["latched"]),
     ]
 
 
