@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,7 @@ from wastedepth.trust.secure import tls_overrides
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 IDS = [Identity("robot", "r1"), Identity("detector", "gpu"), Identity("client", "client")]
 IMAGE_TOPIC = "/kitti/camera/image_raw"
+RMW_ZENOHD = Path(__file__).parents[1] / "deploy" / "ros2-rmw-zenohd.json5"
 
 
 def _cfg(overrides: dict) -> list[str]:
@@ -51,16 +53,15 @@ def _open(cert_dir, role: str, name: str, endpoint: str) -> Transport:
 
 
 def rmw_zenohd(cert_dir, secure_endpoint: str, listen: str, robot: str = "r1") -> Transport:
-    """A stand-in for the robot's ``rmw_zenohd``: a router for the robot's nodes on plain TCP
-    ``listen`` that links to wastedepth's secure router over TLS with the robot's certificate
-    (the deploy/ros2-rmw-zenohd.json5 recipe)."""
-    over = tls_overrides(cert_dir, "robot", robot, endpoint=secure_endpoint)
-    over.update({
-        "mode": "router",
-        "listen/endpoints": [listen],
-        "transport/link/protocols": ["tcp", "tls"],
-    })  # fmt: skip
-    return Transport.open(make_config(cfg=_cfg(over)))
+    """A stand-in for the robot's ``rmw_zenohd``: deploy/ros2-rmw-zenohd.json5 (a router for the
+    robot's nodes on plain TCP ``listen``, linked to wastedepth's secure router over TLS with the
+    robot's certificate), its endpoints and certificate paths replaced."""
+    tls = "transport/link/tls/"
+    files = {"root_ca_certificate": "ca.pem", "connect_certificate": f"{robot}.pem",
+             "connect_private_key": f"{robot}.key"}  # fmt: skip
+    over = {"listen/endpoints": [listen], "connect/endpoints": [secure_endpoint]}
+    over.update({tls + k: str(Path(cert_dir, f)) for k, f in files.items()})
+    return Transport.open(make_config(config_file=RMW_ZENOHD, cfg=_cfg(over)))
 
 
 class Seen:
@@ -88,6 +89,7 @@ def test_robot_certificate_feeds_ros2_topics_and_others_are_refused(tmp_path, sh
                                 ros2_domains={"r1": 0})  # fmt: skip
     sessions = [Transport.open(make_config(cfg=_cfg(router_over)))]
     robot_ep = f"tcp/127.0.0.1:{free_port()}"
+    tls_overrides(d, "robot", "r1", endpoint=secure_ep)  # the robot's certificate, made here
     sessions.append(rmw_zenohd(d, secure_ep, robot_ep))
     robot = Robot(robot_ep, name="kitti_player")
     kitti = load_kitti(shared_data)

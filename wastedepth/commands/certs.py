@@ -53,6 +53,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     identity(p)
     p.add_argument("--router", action="store_true", help="the router's config (with the ACL)")
     p.add_argument(
+        "--ros2",
+        action="append",
+        metavar="ROBOT:DOMAIN",
+        help="--router: robot ROBOT is a ROS 2 robot on rmw_zenoh in ROS domain DOMAIN (--ros2 in, "
+        "--ros2-out out): its certificate also gets that domain's sensor and output keys "
+        "(repeatable)",
+    )
+    p.add_argument(
         "--endpoint",
         default=DEFAULT_TLS_ENDPOINT,
         help=f"where the router listens / nodes connect (default {DEFAULT_TLS_ENDPOINT})",
@@ -68,6 +76,21 @@ def nest(overrides: dict[str, object]) -> dict:
         for p in parents:
             node = node.setdefault(p, {})
         node[leaf] = value
+    return out
+
+
+def ros2_domains(given: list[str], router: bool) -> dict[str, list[int]]:
+    """``--ros2 ROBOT:DOMAIN`` flags as ``{robot: [domains]}`` (a ConfigError when malformed)."""
+    from wastedepth.errors import ConfigError
+
+    if given and not router:
+        raise ConfigError("--ros2: only with --router (the ACL is the router's)")
+    out: dict[str, list[int]] = {}
+    for g in given:
+        robot, _, dom = g.rpartition(":")
+        if not robot or not dom.isdigit() or not 0 <= int(dom) <= 232:
+            raise ConfigError(f"--ros2 {g}: expected ROBOT:DOMAIN, a ROS domain id 0-232")
+        out.setdefault(robot, []).append(int(dom))
     return out
 
 
@@ -101,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             router=args.router,
             endpoint=args.endpoint,
             hosts=hosts,
+            ros2_domains=ros2_domains(args.ros2 or [], args.router),
         )
         what = "router" if args.router else f"{args.role} {args.name}"
         sys.stdout.write(

@@ -505,6 +505,12 @@ def run(args: argparse.Namespace) -> int:
     specs = graph(args)
     router_cfg: list[str] = []
     if args.secure is not None:
+        if args.ros_router is not None:
+            raise ConfigError(
+                f"--ros-router {args.ros_router} and --secure: up's router speaks TLS only; the "
+                "robot's rmw_zenohd connects to it instead, with the robot's certificate "
+                "(deploy/ros2-rmw-zenohd.json5)"
+            )
         endpoint, router_cfg, specs = secure_setup(args, specs)
         listen = [endpoint]
         common = ["--connect", endpoint]
