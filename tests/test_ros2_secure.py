@@ -159,3 +159,73 @@ def test_robot_certificate_feeds_ros2_topics_and_others_are_refused(tmp_path, sh
         robot.close()
         for t in reversed(sessions):
             t.close()
+
+
+def test_up_secure_takes_a_ros2_robot_through_its_rmw_zenohd(tmp_path, shared_data):
+    """``up --secure DIR --ros2 --ros2-out``: the robot's rmw_zenohd (the deploy recipe) links
+    to up's TLS router with the robot's certificate; the robot's sensor topics reach ingest and
+    fusion (the bundled detector on the KITTI frame) and the MarkerArray and fusion's tokens
+    come back to the robot's node; the client's certificate (which up issues) cannot publish on
+    the robot's camera topic."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from wastedepth.trust import certs
+
+    d = tmp_path / "certs"
+    for role, name in (("robot", "r1"), ("client", "client")):  # the robot's, before up starts
+        certs.ensure(d, role, name)
+    up_ep = f"tls/127.0.0.1:{free_port()}"
+    robot_ep = f"tcp/127.0.0.1:{free_port()}"
+    zenohd = rmw_zenohd(d, up_ep, robot_ep)  # retries until up's router is there
+    robot = Robot(robot_ep, name="kitti_player")
+    streamer = Streamer(robot, *kitti_frame(load_kitti(shared_data)), period_s=0.2)
+    store = rt.typestore()
+    markers: list = []
+    key = wire.topic_key(0, "/wastedepth/r1/markers", rt.MARKER_ARRAY,
+                         rt.type_hash(store, rt.MARKER_ARRAY))  # fmt: skip
+    rmw.subscribe(robot.t, key, lambda k, p, a: markers.append(p))
+    queried: list = []
+    robot.t.queryable(keys.query_objects("r1"),
+                      lambda req: queried.append(1) or [(keys.query_objects("r1"), b"{}",
+                                                         "application/json")])  # fmt: skip
+    seen = Seen(robot.t)
+    log = tmp_path / "up.out"
+    with open(log, "wb") as f:
+        up = subprocess.Popen(
+            [sys.executable, "-m", "wastedepth", "up", "--no-tty", "--no-standby", "--secure",
+             str(d), "--listen", up_ep, "--ros2", "--ros2-out",
+             "--detector-args", "--threads 1 --conf 0.05"],
+            stdout=f, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )  # fmt: skip
+    client = None
+    try:
+        wait_for(lambda: markers, 150, "a MarkerArray at the robot's node", log.read_text)
+        got = store.deserialize_cdr(markers[-1], rt.MARKER_ARRAY)
+        assert got.markers and got.markers[0].header.frame_id
+        tokens = robot.t.alive_keys(f"{wire.ADMIN_SPACE}/0/**")
+        names = {wire.parse_token(k).topic for k in tokens if f"/{wire.PUBLISHER}/" in k}
+        assert {"/wastedepth/r1/detections_3d", "/wastedepth/r1/markers"} <= names
+        client = _open(d, "client", "client", up_ep)
+        forged = robot.cdr(_image(robot.store, data=np.full(24, 7, np.uint8)))
+        for _ in range(10):
+            client.session.put(robot.pubs[IMAGE_TOPIC].key, forged,
+                               attachment=wire.Attachment(1, 1, bytes(16)).to_bytes())  # fmt: skip
+        wait_for(lambda: client.get(keys.query_objects(keys.ANY), timeout=1.0) and queried, 30,
+                 "the client's query at the robot's node", log.read_text)  # fmt: skip
+        n = len(seen.snapshot())
+        wait_for(lambda: len(seen.snapshot()) > n, 30, "the robot's own images after the forged")
+        assert forged not in seen.snapshot(), "the client's image reached the robot's network"
+    finally:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+        if client is not None:
+            client.close()
+        streamer.close()
+        robot.close()
+        zenohd.close()
