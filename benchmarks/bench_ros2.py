@@ -23,6 +23,7 @@ nothing.
 
     python benchmarks/bench_ros2.py            # 300 messages per variant
     python benchmarks/bench_ros2.py --n 1000
+    python benchmarks/bench_ros2.py --round-only     # only the goal's round (4.)
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import os
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 from wastedepth.schemas import keys
@@ -198,6 +200,13 @@ def hop_benchmark(endpoint: str, store, rgb, scan, n: int) -> None:
     rx.close()
 
 
+def _restamped(msg, stamp_ns: int):
+    """``msg`` with a new header stamp (rosbags messages are dataclasses; the arrays are shared)."""
+    sec, nsec = divmod(stamp_ns, 10**9)
+    stamp = replace(msg.header.stamp, sec=sec, nanosec=nsec)
+    return replace(msg, header=replace(msg.header, stamp=stamp))
+
+
 class _Round:
     """One side's state in :func:`round_benchmark`: the arrays of this round, then the answer."""
 
@@ -263,10 +272,13 @@ def round_benchmark(endpoint: str, store, rgb, scan, n: int) -> tuple[float, flo
     own_img, own_scan = tx.publisher(keys.camera_frame("bench")), tx.publisher(
         keys.lidar_scan("bench"))  # fmt: skip
 
+    # the robot's messages built once, as a driver has them; each send restamps and serializes
+    img0, pc0 = image_msg(store, rgb, 0), cloud_msg(store, scan, 0)
+
     def ros_send():
         now = time.time_ns()
-        img_pub.publish(store.serialize_cdr(image_msg(store, rgb, now), rt.IMAGE))
-        pc_pub.publish(store.serialize_cdr(cloud_msg(store, scan, now), rt.POINTCLOUD2))
+        img_pub.publish(store.serialize_cdr(_restamped(img0, now), rt.IMAGE))
+        pc_pub.publish(store.serialize_cdr(_restamped(pc0, now), rt.POINTCLOUD2))
 
     def own_send():
         now = time.time_ns()
@@ -319,6 +331,7 @@ def out_benchmark(store, n: int) -> None:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=300, help="messages per variant (300)")
+    p.add_argument("--round-only", action="store_true", help="only 4., the goal's round")
     args = p.parse_args()
     print(f"load {open('/proc/loadavg').read().split()[:3]}, {os.cpu_count()} cores, "
           f"python {sys.version.split()[0]}")  # fmt: skip
@@ -330,13 +343,15 @@ def main() -> int:
     t = np.linspace(0, 0.1, k, dtype=np.float32)
     scan = ScanArrays(xyz, rng.random(k, np.float32), ring, t, time.time_ns())
     store = rt.typestore()
-    decode_benchmark(store, rgb, scan, args.n)
-    out_benchmark(store, args.n)
+    if not args.round_only:
+        decode_benchmark(store, rgb, scan, args.n)
+        out_benchmark(store, args.n)
     port = 20000 + os.getpid() % 20000
     endpoint = f"tcp/127.0.0.1:{port}"
     router = open_router([endpoint])
     try:
-        hop_benchmark(endpoint, store, rgb, scan, args.n)
+        if not args.round_only:
+            hop_benchmark(endpoint, store, rgb, scan, args.n)
         round_benchmark(endpoint, store, rgb, scan, args.n)
     finally:
         router.close()

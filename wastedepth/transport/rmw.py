@@ -132,10 +132,22 @@ class RmwPublisher:
         self.key = pub.key
         self.seq = 0
 
-    def publish(self, cdr: bytes, stamp_ns: int | None = None) -> int:
+    def publish(self, cdr: bytes | bytearray | memoryview, stamp_ns: int | None = None) -> int:
         """Publish one CDR payload (with its encapsulation header); returns its size."""
         from wastedepth.ros2 import wire
 
         self.seq += 1
         att = wire.Attachment(self.seq, time.time_ns() if stamp_ns is None else stamp_ns, self.gid)
-        return self._pub.put(bytes(cdr), att.to_bytes())
+        return self._pub.put(_whole_buffer(cdr), att.to_bytes())
+
+
+def _whole_buffer(cdr: bytes | bytearray | memoryview) -> bytes | bytearray:
+    """What zenoh takes, without a copy where possible: rosbags' ``serialize_cdr`` gives a
+    memoryview over the whole of a fresh bytearray, which is passed as it is (copying a
+    640x480 image into new bytes cost 0.6-1 ms of fresh pages a message; bench_ros2.py)."""
+    if isinstance(cdr, memoryview):
+        obj = cdr.obj
+        if isinstance(obj, bytearray) and cdr.contiguous and cdr.nbytes == len(obj):
+            return obj
+        return cdr.tobytes()
+    return cdr
