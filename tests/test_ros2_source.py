@@ -168,6 +168,47 @@ def test_bad_samples_are_counted_and_dropped_never_fatal(router):
         robot.close()
 
 
+def _cloud(store, n=4, point_step=16, row_step=None, data=None):
+    """A PointCloud2 of ``n`` points (x, y, z, intensity float32); sizes may be made to lie."""
+    T, H = store.types["builtin_interfaces/msg/Time"], store.types["std_msgs/msg/Header"]
+    PF = store.types["sensor_msgs/msg/PointField"]
+    fields = [PF(name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
+    fields.append(PF(name="intensity", offset=12, datatype=7, count=1))
+    pts = np.arange(n * 4, dtype=np.float32)
+    data = pts.view(np.uint8) if data is None else data
+    return store.types[rt.POINTCLOUD2](
+        header=H(stamp=T(sec=1, nanosec=0), frame_id="velodyne"), height=1, width=n,
+        fields=fields, is_bigendian=False, point_step=point_step,
+        row_step=n * point_step if row_step is None else row_step, data=data, is_dense=True,
+    )  # fmt: skip
+
+
+def test_bad_pointclouds_are_counted_and_dropped_never_fatal(router):
+    robot = Robot(router, name="velodyne")
+    pub = robot.publisher("/velodyne_points", rt.POINTCLOUD2)
+    good = robot.cdr(_cloud(robot.store))
+    try:
+        src = Ros2Source(open_peer(router), wait_s=scaled(10))
+        pump = Pump(src)
+        try:
+            pub.publish(robot.cdr(_cloud(robot.store, data=np.zeros(10, np.uint8))))  # short
+            pub.publish(robot.cdr(_cloud(robot.store, point_step=8)))  # fields past the step
+            pub.publish(robot.cdr(_cloud(robot.store, row_step=8)))  # row shorter than a point
+            huge = bytearray(good)
+            struct.pack_into("<I", huge, len(huge) - 1 - 64 - 4, 0x7FFFFFFF)  # data: said 2**31
+            pub.publish(bytes(huge))
+            pub.publish(good)
+            ev = pump.next(ScanEvent)
+            np.testing.assert_array_equal(ev.scan.xyz, np.arange(16.0).reshape(4, 4)[:, :3])
+            want = {"decode_errors": 4}
+            wait_for(lambda: all(src.stats()[k] == v for k, v in want.items()), 5,
+                     f"counters {want} (got {src.stats()})")  # fmt: skip
+        finally:
+            pump.close()
+    finally:
+        robot.close()
+
+
 SEEN = {
     "/camera/camera/color/image_raw": (rt.IMAGE, "h"),
     "/camera/camera/aligned_depth_to_color/image_raw": (rt.IMAGE, "h"),
