@@ -409,7 +409,7 @@ def pointcloud2_to_scan(msg: Any) -> LidarScan:
     keep = finite[:, 0] & finite[:, 1] & finite[:, 2]
     everything = bool(keep.all())
     # a copy either way: no array of the scan is a view into the message's buffer
-    pick = np.ascontiguousarray if everything else (lambda v: v[keep])  # noqa: E731
+    pick = np.array if everything else (lambda v: v[keep])  # noqa: E731
     stamp = header_stamp_ns(msg)
     intensity = pick(pts["intensity"]) if "intensity" in roles else None
     ring = None
@@ -436,7 +436,7 @@ def _median_abs(t: np.ndarray) -> float:
     """The median of ``|t|`` over at most ~1000 evenly spaced values, NaN ignored (whether a
     cloud's float times are absolute seconds: a decision, not a statistic)."""
     sample = np.abs(t[:: max(1, t.size // 1024)])
-    return float(np.nanmedian(sample)) if np.isfinite(sample).any() else 0.0
+    return float(np.nanmedian(sample)) if not np.isnan(sample).all() else 0.0
 
 
 # --------------------------------------------------------------------------------------------
