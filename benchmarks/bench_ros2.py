@@ -168,14 +168,15 @@ def hop_benchmark(endpoint: str, store, rgb, scan, n: int) -> None:
     rx.subscribe(keys.lidar_scan("bench"), LidarScanMsg,
                  lambda k, m: (msg_to_scan(m), arrived("own scan")), Rejects())  # fmt: skip
     time.sleep(1.0)  # routes settle (a benchmark may wait; tests may not)
+    img0, pc0 = image_msg(store, rgb, 0), cloud_msg(store, scan, 0)  # built once, restamped
     sends = {
         "ros img": lambda: ros_pub[rt.IMAGE].publish(
-            store.serialize_cdr(image_msg(store, rgb, time.time_ns()), rt.IMAGE)),
+            store.serialize_cdr(_restamped(img0, time.time_ns()), rt.IMAGE)),
         "own img": lambda: own_pub["img"].put(CameraFrame(
             robot="bench", frame_id="f", seq=0, stamp_ns=time.time_ns(), rgb=Image.rgb(rgb),
             published_ns=time.time_ns())),
         "ros scan": lambda: ros_pub[rt.POINTCLOUD2].publish(
-            store.serialize_cdr(cloud_msg(store, scan, time.time_ns()), rt.POINTCLOUD2)),
+            store.serialize_cdr(_restamped(pc0, time.time_ns()), rt.POINTCLOUD2)),
         "own scan": lambda: own_pub["scan"].put(scan_to_msg("bench", 0, scan, time.time_ns())),
     }  # fmt: skip
     for i in range(n + 10):
