@@ -100,3 +100,33 @@ def test_ingest_publishes_its_sensors_only_and_fusion_its_objects_only():
     acl = access_control([Identity("ingest", "r1"), Identity("fusion", "r1")])
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subjects == {"ingest:r1": ["ingest:r1"], "fusion:r1": ["fusion:r1"]}
+
+
+def test_ros2_keys_only_for_the_robots_given_a_domain():
+    from wastedepth.trust.acl import ros2_keys
+
+    ids = [Identity("robot", "r1"), Identity("robot", "r2"), Identity("client", "c"),
+           Identity("detector", "gpu")]  # fmt: skip
+    acl = access_control(ids, {"r1": [0, 7]})
+    ros = [r for r in acl["rules"] if any(not k.startswith("wastedepth/") for k in r["key_exprs"])]
+    assert {r["id"].split(":")[1] for r in ros} == {"r1"}  # not r2, the client or the detector
+    assert {r["id"].split(":")[2] for r in ros} == {"ros2-0", "ros2-7"}
+    k = ros2_keys("r1", 7)
+    assert "7/**/sensor_msgs::msg::dds_::Image_/*" in k["sensors"]
+    assert "7/wastedepth/r1/markers/visualization_msgs::msg::dds_::MarkerArray_/*" in k["outputs"]
+    assert k["graph"] == ["@ros2_lv/7/**"]
+    assert access_control(ids) == access_control(ids, {})
+    # a robot's ingest and fusion, each on its own certificate, get the same domain's keys
+    svc = access_control([Identity("robot", "r1"), Identity("ingest", "r1"),
+                          Identity("fusion", "r1")], {"r1": 0})  # fmt: skip
+    ros = {r["id"].rsplit(":", 1)[0] for r in svc["rules"] if ":ros2-" in r["id"]}
+    assert ros == {"robot:r1:ros2-0", "ingest:r1:ros2-0", "fusion:r1:ros2-0"}
+
+
+def test_ros2_domain_for_a_robot_without_a_certificate_is_an_error():
+    import pytest
+
+    from wastedepth.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="r9"):
+        access_control([Identity("robot", "r1")], {"r9": 0})
