@@ -37,6 +37,9 @@ from wastedepth.types import Detections
 
 STRIDES = (8, 16, 32)
 MAX_NMS = 30000  # candidates kept (by score) before NMS, as Ultralytics does
+# Boxes whose pairwise IoUs NMS takes at once (64 KB of float32): larger blocks cost more in
+# IoUs never needed than they save in Python (128 against 64 and 256, measured; see nms).
+NMS_BLOCK = 128
 
 
 @dataclass(frozen=True, eq=False)
@@ -274,25 +277,45 @@ def nms(
     """Greedy NMS: indices of kept boxes, best score first; a box is dropped when its IoU with a
     kept, higher-scoring box is above ``iou_threshold``. Stops after ``max_det`` kept boxes.
 
-    One vectorised pass over the remaining boxes per kept box. (A blocked Cluster-NMS variant
-    was measured slower on real YOLOX / NanoDet outputs at thresholds 0.25 to 0.001.)
+    The boxes, sorted by score, are taken in blocks of :data:`NMS_BLOCK`: a block's boxes
+    that a box kept from an earlier block overlaps are dropped in one (kept x block) IoU
+    array, then the block's own (block x block) IoUs settle the rest in a loop over its boxes
+    that only reads and masks rows. The same boxes as one vectorised IoU pass per kept box
+    (the IoUs are the same float32 operations), 4-10x faster: for 58 candidates of the TUM
+    frame, 12 kept, 35 against 141 us, and from 8 to 2000 random boxes 30-260 against
+    80-3000 us, measured on this machine loaded. (A blocked Cluster-NMS variant was measured
+    slower on real YOLOX / NanoDet outputs at thresholds 0.25 to 0.001.)
     """
     order = np.argsort(-score, kind="stable")
-    x1, y1, x2, y2 = (np.ascontiguousarray(xyxy[:, i], np.float32) for i in range(4))
-    area = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    keep = []
-    while order.size:
-        i = order[0]
-        keep.append(i)
-        if max_det is not None and len(keep) >= max_det:
-            break
-        rest = order[1:]
-        iw = np.clip(np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest]), 0, None)
-        ih = np.clip(np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest]), 0, None)
-        inter = iw * ih
-        iou = inter / np.maximum(area[i] + area[rest] - inter, 1e-9)
-        order = rest[iou <= iou_threshold]
-    return np.asarray(keep, np.int64)
+    boxes = np.empty((len(order), 5), np.float32)  # x1, y1, x2, y2, area, best score first
+    boxes[:, :4] = xyxy[order]
+    boxes[:, 4] = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(
+        boxes[:, 3] - boxes[:, 1], 0, None
+    )
+    limit = len(order) if max_det is None else max_det
+    keep: list[int] = []  # positions in ``boxes``
+    for start in range(0, len(order), NMS_BLOCK):
+        block = boxes[start : start + NMS_BLOCK]
+        if keep:
+            alive = (_iou(boxes[keep], block) <= iou_threshold).all(0)
+        else:
+            alive = np.ones(len(block), bool)
+        drops = ~(_iou(block, block) <= iou_threshold)  # ~(<=): a NaN IoU drops, as it did
+        for i in np.flatnonzero(alive):
+            if alive[i]:
+                keep.append(start + int(i))
+                if len(keep) >= limit:
+                    return order[keep]
+                alive[i + 1 :] &= ~drops[i, i + 1 :]
+    return order[keep] if keep else np.zeros(0, np.int64)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(A, B) IoU of (A, 5) and (B, 5) boxes given as x1, y1, x2, y2, area (float32)."""
+    iw = np.clip(np.minimum(a[:, None, 2], b[:, 2]) - np.maximum(a[:, None, 0], b[:, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, None, 3], b[:, 3]) - np.maximum(a[:, None, 1], b[:, 1]), 0, None)
+    inter = iw * ih
+    return inter / np.maximum(a[:, None, 4] + b[:, 4] - inter, 1e-9)
 
 
 def batched_nms(

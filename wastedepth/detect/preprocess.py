@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -58,6 +59,20 @@ class PreprocessSpec:
         std = np.ones(3) if self.std is None else np.asarray(self.std, np.float64)
         return (self.scale / std).astype(np.float32), (-mean / std).astype(np.float32)
 
+    @cached_property
+    def gain_offset(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`affine`, computed once (read-only arrays): each frame needs it."""
+        gain, offset = self.affine()
+        gain.flags.writeable = offset.flags.writeable = False
+        return gain, offset
+
+    @cached_property
+    def pad_fed(self) -> np.ndarray:
+        """(3,) float32 fed value of the padding, channels in fed order: what
+        :func:`to_tensor` makes of a ``pad_value`` pixel."""
+        grey = np.full((1, 1, 3), self.pad_value, np.uint8)
+        return to_tensor(grey, self)[:, 0, 0]
+
 
 @dataclass(frozen=True)
 class Transform:
@@ -93,22 +108,22 @@ class Transform:
         return self.pad_x, self.pad_y, self.pad_x + w * self.sx, self.pad_y + h * self.sy
 
 
-def resize_and_pad(rgb: np.ndarray, spec: PreprocessSpec) -> tuple[np.ndarray, Transform]:
-    """Resize (H, W, 3) uint8 to ``spec.size`` per ``spec.mode`` -> (uint8 canvas, transform)."""
+def _check_image(rgb: np.ndarray) -> np.ndarray:
+    """``rgb`` as a C-contiguous (H, W, 3) uint8 array; InputError otherwise."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise InputError(f"image: expected shape (H, W, 3), got {rgb.shape}")
     if rgb.dtype != np.uint8:
         raise InputError(f"image: expected dtype uint8, got {rgb.dtype}")
-    rgb = np.ascontiguousarray(rgb)  # OpenCV refuses negative strides (a BGR <-> RGB view)
-    h0, w0 = rgb.shape[:2]
+    return np.ascontiguousarray(rgb)  # OpenCV refuses negative strides (a BGR <-> RGB view)
+
+
+def _place(orig_hw: tuple[int, int], spec: PreprocessSpec):
+    """Where an image of ``orig_hw`` (h, w) lands in the network input: its
+    :class:`Transform` and the (top, left, h, w) integer window its resized pixels fill."""
+    h0, w0 = orig_hw
     ht, wt = spec.size
     if spec.mode == RESIZE:
-        img = (
-            rgb
-            if (h0, w0) == (ht, wt)
-            else cv2.resize(rgb, (wt, ht), interpolation=cv2.INTER_LINEAR)
-        )
-        return img, Transform(wt / w0, ht / h0, 0.0, 0.0, (h0, w0), (ht, wt))
+        return Transform(wt / w0, ht / h0, 0.0, 0.0, (h0, w0), (ht, wt)), (0, 0, ht, wt)
     r = min(ht / h0, wt / w0)
     nw, nh = min(wt, int(round(w0 * r))), min(ht, int(round(h0 * r)))
     if spec.mode == LETTERBOX_CENTRE:
@@ -116,23 +131,41 @@ def resize_and_pad(rgb: np.ndarray, spec: PreprocessSpec) -> tuple[np.ndarray, T
         left, top = int(round((wt - nw) / 2 - 0.1)), int(round((ht - nh) / 2 - 0.1))
     else:
         left, top = 0, 0
-    img = rgb if (nh, nw) == (h0, w0) else cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_LINEAR)
-    if (nh, nw) != (ht, wt):
-        canvas = np.full((ht, wt, 3), spec.pad_value, np.uint8)
+    tf = Transform(nw / w0, nh / h0, float(left), float(top), (h0, w0), (ht, wt))
+    return tf, (top, left, nh, nw)
+
+
+def _resized(rgb: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 resized to ``hw`` (h, w), bilinear; the image itself when it has that
+    size already."""
+    if hw == rgb.shape[:2]:
+        return rgb
+    return cv2.resize(rgb, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def resize_and_pad(rgb: np.ndarray, spec: PreprocessSpec) -> tuple[np.ndarray, Transform]:
+    """Resize (H, W, 3) uint8 to ``spec.size`` per ``spec.mode`` -> (uint8 canvas, transform)."""
+    rgb = _check_image(rgb)
+    tf, (top, left, nh, nw) = _place(rgb.shape[:2], spec)
+    img = _resized(rgb, (nh, nw))
+    if (nh, nw) != tuple(spec.size):
+        canvas = np.full((*spec.size, 3), spec.pad_value, np.uint8)
         canvas[top : top + nh, left : left + nw] = img
         img = canvas
-    return img, Transform(nw / w0, nh / h0, float(left), float(top), (h0, w0), (ht, wt))
+    return img, tf
 
 
 def to_tensor(img: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = None) -> np.ndarray:
     """(h, w, 3) uint8 RGB -> (3, h, w) float32 in the model's channel order and value range.
 
-    ``out`` (3, h, w) float32, if given, is filled in place (a slot of a batch tensor). The
-    channels are split into contiguous planes first (``cv2.split``) so that each conversion
-    reads and writes contiguously: 0.46 against 0.73 ms for a 640 x 480 image through a
-    strided (h, w, 3) -> (3, h, w) view, measured on this 2-core machine.
+    ``out`` (3, h, w) float32 (it may be a strided window of a bigger tensor), if given, is
+    filled in place. The channels are split into contiguous planes first (``cv2.split``) so
+    that each conversion reads contiguously: 0.46 against 0.73 ms for a 640 x 480 image through
+    a strided (h, w, 3) -> (3, h, w) view, measured on this 2-core machine. (A ``cv2.LUT`` of
+    the 256 fed values per channel gives the same values but ran slower: 0.21 against 0.14 ms
+    for 512 x 384, and ``cv2.dnn.blobFromImage`` took 2-3 ms.)
     """
-    gain, offset = spec.affine()
+    gain, offset = spec.gain_offset
     planes = cv2.split(np.ascontiguousarray(img))
     if spec.bgr:
         planes = planes[::-1]
@@ -146,9 +179,25 @@ def to_tensor(img: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = No
 
 
 def prepare(rgb: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = None):
-    """One image -> ((3, h, w) float32 input, :class:`Transform`) for a model with ``spec``."""
-    img, tf = resize_and_pad(rgb, spec)
-    return to_tensor(img, spec, out), tf
+    """One image -> ((3, h, w) float32 input, :class:`Transform`) for a model with ``spec``.
+
+    The resized image is converted straight into its window of the input (``out`` if given)
+    and only the letterbox's borders are set to the padding's fed value: no padded uint8
+    canvas is built and converted (the values are those of :func:`resize_and_pad` then
+    :func:`to_tensor`, bit for bit).
+    """
+    rgb = _check_image(rgb)
+    tf, (top, left, nh, nw) = _place(rgb.shape[:2], spec)
+    if out is None:
+        out = np.empty((3, *spec.size), np.float32)
+    to_tensor(_resized(rgb, (nh, nw)), spec, out[:, top : top + nh, left : left + nw])
+    if (nh, nw) != tuple(spec.size):
+        pad = spec.pad_fed[:, None, None]
+        out[:, :top] = pad
+        out[:, top + nh :] = pad
+        out[:, top : top + nh, :left] = pad
+        out[:, top : top + nh, left + nw :] = pad
+    return out, tf
 
 
 def prepare_batch(
