@@ -112,7 +112,7 @@ def _best_class(
         best = scores[:, 0]
     else:
         cls = scores.argmax(1)
-        best = np.take_along_axis(scores, cls[:, None], 1)[:, 0]
+        best = scores[np.arange(len(scores)), cls]
     keep = np.flatnonzero(best > conf_threshold)
     return keep, best[keep].astype(np.float32), cls[keep]
 
@@ -289,8 +289,8 @@ def nms(
     order = np.argsort(-score, kind="stable")
     boxes = np.empty((len(order), 5), np.float32)  # x1, y1, x2, y2, area, best score first
     boxes[:, :4] = xyxy[order]
-    boxes[:, 4] = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(
-        boxes[:, 3] - boxes[:, 1], 0, None
+    boxes[:, 4] = np.maximum(boxes[:, 2] - boxes[:, 0], 0) * np.maximum(
+        boxes[:, 3] - boxes[:, 1], 0
     )
     limit = len(order) if max_det is None else max_det
     keep: list[int] = []  # positions in ``boxes``
@@ -300,20 +300,21 @@ def nms(
             alive = (_iou(boxes[keep], block) <= iou_threshold).all(0)
         else:
             alive = np.ones(len(block), bool)
-        drops = ~(_iou(block, block) <= iou_threshold)  # ~(<=): a NaN IoU drops, as it did
-        for i in np.flatnonzero(alive):
+        spares = _iou(block, block) <= iou_threshold  # a NaN IoU drops, as it did
+        for i in np.flatnonzero(alive).tolist():
             if alive[i]:
-                keep.append(start + int(i))
+                keep.append(start + i)
                 if len(keep) >= limit:
                     return order[keep]
-                alive[i + 1 :] &= ~drops[i, i + 1 :]
+                alive[i + 1 :] &= spares[i, i + 1 :]
     return order[keep] if keep else np.zeros(0, np.int64)
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(A, B) IoU of (A, 5) and (B, 5) boxes given as x1, y1, x2, y2, area (float32)."""
-    iw = np.clip(np.minimum(a[:, None, 2], b[:, 2]) - np.maximum(a[:, None, 0], b[:, 0]), 0, None)
-    ih = np.clip(np.minimum(a[:, None, 3], b[:, 3]) - np.maximum(a[:, None, 1], b[:, 1]), 0, None)
+    # np.maximum(., 0), not np.clip: the same values, without clip's Python layers
+    iw = np.maximum(np.minimum(a[:, None, 2], b[:, 2]) - np.maximum(a[:, None, 0], b[:, 0]), 0)
+    ih = np.maximum(np.minimum(a[:, None, 3], b[:, 3]) - np.maximum(a[:, None, 1], b[:, 1]), 0)
     inter = iw * ih
     return inter / np.maximum(a[:, None, 4] + b[:, 4] - inter, 1e-9)
 
