@@ -2,12 +2,14 @@
 
 Prints min / median / p99 of ``Detector.detect`` (pre-processing + inference + post-processing)
 on ``rgbd_open3d_testdata/TUM_color.png``, the bare ``session.run`` on a ready tensor as a
-baseline for each model (what the runtime adds on top of onnxruntime), and images/s for a batch
+baseline for each model (what the runtime adds on top of onnxruntime), the CPU time a call of
+each (all threads: what a spinning onnxruntime burns shows there), and images/s for a batch
 of 8 frames through ``detect_batch``. Issue 3's target: bundled model median <= 15 ms on this CPU.
 A ``result`` line per model (see ``benchlib``): ``detect()``, its ratio to the bare session.run.
 ``--quick``: 10 runs, a batch of 2.
 
-    python benchmarks/bench_detect.py [--threads N] [--runs 200] [--data DIR] [--bundled MODEL]
+    python benchmarks/bench_detect.py [--threads N] [--spinning] [--runs 200] [--data DIR]
+        [--bundled MODEL]
 """
 
 from __future__ import annotations
@@ -39,34 +41,45 @@ def time_calls(fn, runs: int) -> list[float]:
     return out
 
 
-def time_interleaved(fns, runs: int) -> list[list[float]]:
+def time_interleaved(fns, runs: int) -> tuple[list[list[float]], list[float]]:
     """Seconds per call of each of ``fns``, called in turn, so that a load spike from another
-    process hits all of them alike (this machine is shared)."""
+    process hits all of them alike (this machine is shared); and each one's mean CPU seconds a
+    call, all of this process's threads (onnxruntime's intra-op threads too)."""
     out: list[list[float]] = [[] for _ in fns]
+    cpu = [0.0] * len(fns)
     for _ in range(runs):
-        for fn, times in zip(fns, out, strict=True):
-            t0 = time.perf_counter()
+        for k, (fn, times) in enumerate(zip(fns, out, strict=True)):
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             times.append(time.perf_counter() - t0)
-    return out
+            cpu[k] += time.process_time() - c0
+    return out, [c / runs for c in cpu]
 
 
 def bench(
-    label: str, path: Path, rgb: np.ndarray, runs: int, threads: int | None, batch: int
+    label: str,
+    path: Path,
+    rgb: np.ndarray,
+    runs: int,
+    threads: int | None,
+    batch: int,
+    spinning: bool = False,
 ) -> None:
-    det = Detector.load(path, intra_op_threads=threads)
+    det = Detector.load(path, intra_op_threads=threads, spinning=spinning)
     det.warmup(5)
     x, _ = prepare(rgb, det.layout.preprocess)
     x = x[None]
     model = det._model  # the bare session, for the baseline
-    full, bare = time_interleaved([lambda: det.detect(rgb), lambda: model.run(x)], runs)
+    (full, bare), (cpu_full, cpu_bare) = time_interleaved(
+        [lambda: det.detect(rgb), lambda: model.run(x)], runs
+    )
     n = len(det.detect(rgb))
     print(
         f"{label}: {det.model_id}  {det.family}  input {det.input_size[0]}x{det.input_size[1]}  "
         f"{det.provider} {det.precision}  ({n} detections)"
     )
-    print(f"  detect()      {stats_ms(full)}")
-    print(f"  session.run   {stats_ms(bare)}   (baseline: inference only)")
+    print(f"  detect()      {stats_ms(full)}   CPU {cpu_full * 1e3:6.2f} ms a call")
+    print(f"  session.run   {stats_ms(bare)}   CPU {cpu_bare * 1e3:6.2f} ms a call (baseline)")
     print(f"  overhead      median {(np.median(full) - np.median(bare)) * 1e3:.2f} ms pre + post")
     result(
         f"detect_{label.lower().replace('-', '_')}",
@@ -94,6 +107,11 @@ def main() -> int:
         default=None,
         help="onnxruntime intra-op threads (default: its choice)",
     )
+    p.add_argument(
+        "--spinning",
+        action="store_true",
+        help="idle intra-op threads spin between operators (default: they sleep)",
+    )
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--data", type=Path, default=DATA)
@@ -108,12 +126,12 @@ def main() -> int:
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     print(
         f"frame {rgb.shape[1]}x{rgb.shape[0]}, {args.runs} runs, "
-        f"threads {args.threads or 'default'}, "
+        f"threads {args.threads or 'default'}{' spinning' if args.spinning else ''}, "
         f"{os.cpu_count()} CPUs, {load()}"
     )
     bundled = args.bundled or default_model_path(must_exist=False)
     if bundled.is_file():
-        bench("bundled", bundled, rgb, args.runs, args.threads, args.batch)
+        bench("bundled", bundled, rgb, args.runs, args.threads, args.batch, args.spinning)
     else:
         print(f"bundled: skipped, {bundled} not found (train and export it first)")
     bench(
@@ -123,6 +141,7 @@ def main() -> int:
         args.runs,
         args.threads,
         args.batch,
+        args.spinning,
     )
     return 0
 

@@ -281,9 +281,9 @@ def nms(
     that a box kept from an earlier block overlaps are dropped in one (kept x block) IoU
     array, then the block's own (block x block) IoUs settle the rest in a loop over its boxes
     that only reads and masks rows. The same boxes as one vectorised IoU pass per kept box
-    (the IoUs are the same float32 operations), 4-10x faster: for 58 candidates of the TUM
-    frame, 12 kept, 35 against 141 us, and from 8 to 2000 random boxes 30-260 against
-    80-3000 us, measured on this machine loaded. (A blocked Cluster-NMS variant was measured
+    (the IoUs are the same float32 operations), 2-10x faster: for the 58 candidates of the TUM
+    frame (12 kept) 58 against 141-172 us CPU, and from 8 to 2000 random boxes 34-440
+    against 80-3000 us, measured on this machine at load 20-30. (A blocked Cluster-NMS variant was measured
     slower on real YOLOX / NanoDet outputs at thresholds 0.25 to 0.001.)
     """
     order = np.argsort(-score, kind="stable")

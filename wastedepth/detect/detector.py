@@ -181,6 +181,7 @@ class Detector:
         fp16: bool = False,
         input_size=None,
         intra_op_threads: int | None = None,
+        spinning: bool = False,
         class_map: ClassMap | str | None = None,
         agnostic_nms: bool | None = None,
     ) -> Detector:
@@ -195,6 +196,8 @@ class Detector:
             fp16: compute in fp16 where the provider and installed tools allow (else fp32, noted).
             input_size: (h, w) for models with a dynamic input size and no ``imgsz`` metadata.
             intra_op_threads: onnxruntime threads per operator (default: onnxruntime's choice).
+            spinning: let idle intra-op threads spin between operators (off: they sleep; see
+                :class:`~wastedepth.detect.runtime.OnnxModel`).
             class_map: rename the model's classes (``"bottle=plastic,cup=carton"`` or a
                 :class:`ClassMap`) and drop the classes it does not name; it acts on each box's
                 class scores before its top class and NMS (:mod:`wastedepth.detect.classmap`).
@@ -205,7 +208,13 @@ class Detector:
 
         check_postprocess(conf_threshold, iou_threshold, max_det)
         path = resolve_model_path(path)
-        model = OnnxModel(path, providers=providers, fp16=fp16, intra_op_threads=intra_op_threads)
+        model = OnnxModel(
+            path,
+            providers=providers,
+            fp16=fp16,
+            intra_op_threads=intra_op_threads,
+            spinning=spinning,
+        )
         found, source = names_mod.resolve_names(names, model.metadata, path)
         try:
             layout = resolve_layout(
