@@ -283,8 +283,8 @@ def nms(
     that only reads and masks rows. The same boxes as one vectorised IoU pass per kept box
     (the IoUs are the same float32 operations), 2-10x faster: for the 58 candidates of the TUM
     frame (12 kept) 58 against 141-172 us CPU, and from 8 to 2000 random boxes 34-440
-    against 80-3000 us, measured on this machine at load 20-30. (A blocked Cluster-NMS variant was measured
-    slower on real YOLOX / NanoDet outputs at thresholds 0.25 to 0.001.)
+    against 80-3000 us, measured on this machine at load 20-30. (A blocked Cluster-NMS variant
+    was measured slower on real YOLOX / NanoDet outputs at thresholds 0.25 to 0.001.)
     """
     order = np.argsort(-score, kind="stable")
     boxes = np.empty((len(order), 5), np.float32)  # x1, y1, x2, y2, area, best score first
