@@ -31,6 +31,7 @@ from wastedepth.transport import (
     open_router,
     parse_parameters,
 )
+from wastedepth.transport.session import LARGE_PAYLOAD, LargeSender
 
 
 def _put_all(t: Transport, key: str, *msgs: CameraFrame | bytes) -> None:
@@ -273,3 +274,106 @@ def test_router_listens_where_the_readme_says():
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     said = re.search(r"^wastedepth router +# a Zenoh router on (\S+)", readme, re.M)
     assert said and said.group(1) == "tcp/127.0.0.1:7447"
+
+
+# --------------------------------------------------------------------------- large payloads
+
+
+def _big(seq: int) -> CameraFrame:
+    """A 640x480 RGB + z16 frame (1.5 MB, over LARGE_PAYLOAD) numbered ``seq``."""
+    rgb = np.full((480, 640, 3), seq % 256, np.uint8)
+    return CameraFrame(
+        robot="r1", frame_id=f"big-{seq}", seq=seq, stamp_ns=seq, rgb=Image.rgb(rgb),
+        depth=Image.depth(np.full((480, 640), seq, np.uint16)), published_ns=0,
+    )  # fmt: skip
+
+
+def _routed(a: Transport, b: Transport, key: str) -> list[int]:
+    """Subscribe ``b`` to ``key`` (the seqs of valid frames, in arrival order) and wait until a
+    small frame from ``a`` arrives: the route stands before the large ones are counted."""
+    got: list[int] = []
+    probes: list[int] = []
+
+    def on(key: str, m: CameraFrame) -> None:
+        (probes if m.seq == _PROBE else got).append(m.seq)
+
+    b.subscribe(key, CameraFrame, on, Rejects())
+    wait_for(lambda: _put_all(a, key, _frame(_PROBE)) or probes, 10, f"a probe on {key}")
+    return got
+
+
+_PROBE = 999  # the seq of the small frames that find the route
+
+
+def test_large_payloads_are_put_in_the_callers_thread_while_the_link_keeps_up(net):
+    """Issue 25: no thread hand-off per frame while puts are fast (here any put counts as
+    fast): each put runs in the caller's thread, and every frame arrives, valid, in order."""
+    a, b, _ = net
+    got = _routed(a, b, "test/big")
+    pub = a.publisher("test/big", fast_put_s=3600.0)
+    for i in range(6):
+        assert pub.put(_big(i)) > LARGE_PAYLOAD
+    wait_for(lambda: len(got) == 6, 10, "6 large frames")
+    assert got == list(range(6))
+    assert (pub.sender.direct, pub.sender.handed) == (6, 0)
+    assert a.dropped_payloads["test/big"] == 0
+
+
+def test_large_payloads_go_to_the_sender_thread_once_a_put_was_slow(net):
+    """After a put slower than ``fast_put_s`` (here every put), the next ones go to the
+    sender's thread and the caller returns at once: each frame arrives or is counted dropped,
+    and the last one always arrives."""
+    a, b, _ = net
+    got = _routed(a, b, "test/slow")
+    pub = a.publisher("test/slow", fast_put_s=0.0)
+    n = 8
+    for i in range(n):
+        pub.put(_big(i))
+    wait_for(lambda: got and got[-1] == n - 1, 10, "the last frame")
+    assert pub.sender.direct == 1  # the first put found the link "slow"; the thread did the rest
+    dropped = a.dropped_payloads["test/slow"]
+    assert got == sorted(set(got)) and len(got) + dropped == n, (got, dropped)
+    assert pub.sender.direct + pub.sender.handed + dropped == n
+
+
+class _SlowPub:
+    """A stand-in zenoh publisher whose put waits for ``release``: one put in flight."""
+
+    def __init__(self):
+        self.release = threading.Event()
+        self.entered = threading.Event()
+        self.lock = threading.Lock()
+        self.in_flight = self.most = 0
+        self.puts: list[tuple[bytes, str]] = []
+
+    def put(self, payload) -> None:
+        with self.lock:
+            self.in_flight += 1
+            self.most = max(self.most, self.in_flight)
+        self.entered.set()
+        self.release.wait(10)
+        with self.lock:
+            self.in_flight -= 1
+            self.puts.append((payload, threading.current_thread().name))
+
+
+def test_a_send_while_a_put_is_in_flight_waits_in_the_slot_never_beside_it():
+    """The caller whose put is in flight blocks only itself: another thread's send returns at
+    once into the single slot, a newer one replaces it (counted), and the sender's thread puts
+    the newest only after the first put returned."""
+    from collections import Counter
+
+    pub, dropped = _SlowPub(), Counter()
+    sender = LargeSender(pub, "k", dropped, fast_put_s=3600.0)
+    first = threading.Thread(target=sender.send, args=(b"first",), name="caller")
+    first.start()
+    assert pub.entered.wait(10)
+    sender.send(b"second")  # returns at once: a put is in flight
+    sender.send(b"third")  # replaces the second, counted
+    assert dropped["k"] == 1 and pub.puts == []
+    pub.release.set()
+    first.join(10)
+    sender.close(10)
+    assert pub.puts == [(b"first", "caller"), (b"third", "send k")]
+    assert pub.most == 1
+    assert (sender.direct, sender.handed) == (1, 1)
