@@ -200,7 +200,6 @@ class Transport:
                 encoding=zenoh.Encoding(MSGPACK),
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.DATA_LOW,
-                express=express,
             )
             sender = LargeSender(self._keep(big), key, self.dropped_payloads, fast_put_s)
             self._senders.append(sender)
