@@ -33,7 +33,6 @@ import re
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from wastedepth.calib import Calibration, CameraIntrinsics
@@ -85,6 +84,8 @@ def _read_text(path: Path) -> str:
 
 
 def _read_opencv_xml(path: Path) -> dict:
+    import cv2  # only for this format: loading a calibration (``up`` does) loads no OpenCV
+
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
         if not fs.isOpened():

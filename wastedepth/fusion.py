@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from wastedepth.errors import ConfigError, InputError
@@ -198,7 +197,10 @@ class Fuser:
         Returns:
             FusedDepth viewing this Fuser's buffers (valid until the next call).
         """
-        # cv2's masked copy (cv2.copyTo) is 10-30x numpy's boolean-mask assignment here.
+        # cv2's masked copy (cv2.copyTo) is 10-30x numpy's boolean-mask assignment here. Imported
+        # here: ``up`` reads fusion's flags (FusionConfig) and runs no fusion (cv2: 15 MB of RSS).
+        import cv2
+
         cfg = self.config
         d, s = self._depth, self._source
         cam_sel, lid_sel, taken, tmp, tmp2 = self._m1, self._m2, self._m3, self._m4, self._m5

@@ -16,7 +16,6 @@ an all-zero depth image. Cleaning and counting NaN points is :func:`wastedepth.i
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from wastedepth.calib import Calibration, CameraIntrinsics
@@ -133,6 +132,8 @@ def unproject(
         raise InputError(f"z: expected shape ({len(uv)},), got {z.shape}")
     K = np.asarray(K, dtype=np.float64)
     if dist is not None and np.size(dist) and np.any(dist) and len(uv):
+        import cv2  # here: importing the projections (``up`` does) loads no OpenCV
+
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
         n = cv2.undistortPoints(
             uv[:, None, :], K, np.asarray(dist, np.float64), None, None, None, crit

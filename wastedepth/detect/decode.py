@@ -28,7 +28,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from wastedepth.detect.classmap import ScoreMap
@@ -391,6 +390,8 @@ def _warp_region(src: np.ndarray, region, out_hw: tuple[int, int]) -> np.ndarray
     h0, w0 = out_hw
     ax, ay = (x2 - x1) / w0, (y2 - y1) / h0
     M = np.array([[ax, 0, x1 + 0.5 * ax - 0.5], [0, ay, y1 + 0.5 * ay - 0.5]], np.float32)
+    import cv2  # here, not at the top: see the package's docstring
+
     out = cv2.warpAffine(
         np.ascontiguousarray(src),
         M,

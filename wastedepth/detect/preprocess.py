@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from wastedepth.errors import InputError
@@ -99,6 +98,8 @@ def resize_and_pad(rgb: np.ndarray, spec: PreprocessSpec) -> tuple[np.ndarray, T
         raise InputError(f"image: expected shape (H, W, 3), got {rgb.shape}")
     if rgb.dtype != np.uint8:
         raise InputError(f"image: expected dtype uint8, got {rgb.dtype}")
+    import cv2  # here, not at the top: see the package's docstring
+
     rgb = np.ascontiguousarray(rgb)  # OpenCV refuses negative strides (a BGR <-> RGB view)
     h0, w0 = rgb.shape[:2]
     ht, wt = spec.size
@@ -132,6 +133,8 @@ def to_tensor(img: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = No
     reads and writes contiguously: 0.46 against 0.73 ms for a 640 x 480 image through a
     strided (h, w, 3) -> (3, h, w) view, measured on this 2-core machine.
     """
+    import cv2  # here, not at the top: see the package's docstring
+
     gain, offset = spec.affine()
     planes = cv2.split(np.ascontiguousarray(img))
     if spec.bgr:

@@ -18,7 +18,6 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
-import cv2
 import numpy as np
 
 from wastedepth.calib import CameraIntrinsics
@@ -109,6 +108,8 @@ def as_boxes(boxes, masks) -> tuple[np.ndarray, np.ndarray | None]:
 def back_project(uv: np.ndarray, z: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
     """(N, 2) pixels (centres at integers) at depths (N,) -> (N, 3) camera-frame points."""
     if camera.has_distortion and len(uv):
+        import cv2  # here: ``up`` reads the method names from this package and needs no OpenCV
+
         xn = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
     else:
         K = camera.K

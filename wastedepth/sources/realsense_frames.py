@@ -13,18 +13,18 @@ No pyrealsense2 here: frames are opaque items with a stamp; pixels are numpy arr
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from wastedepth.errors import InputError
 
-#: colour formats (``rs.format.<name>``) a recording may hold, with their OpenCV conversion to RGB.
-COLOR_FORMATS: dict[str, int | None] = {
+#: colour formats (``rs.format.<name>``) a recording may hold, with the name of their OpenCV
+#: conversion to RGB (names, so that reading the table imports no OpenCV: ``up`` does).
+COLOR_FORMATS: dict[str, str | None] = {
     "rgb8": None,
-    "bgr8": cv2.COLOR_BGR2RGB,
-    "rgba8": cv2.COLOR_RGBA2RGB,
-    "bgra8": cv2.COLOR_BGRA2RGB,
-    "yuyv": cv2.COLOR_YUV2RGB_YUYV,
+    "bgr8": "COLOR_BGR2RGB",
+    "rgba8": "COLOR_RGBA2RGB",
+    "bgra8": "COLOR_BGRA2RGB",
+    "yuyv": "COLOR_YUV2RGB_YUYV",
 }
 
 
@@ -48,4 +48,8 @@ def rgb_from_color(data: np.ndarray, fmt: str, width: int, height: int) -> np.nd
         )
     img = buf.reshape(height, width, channels)
     code = COLOR_FORMATS[fmt]
-    return img.copy() if code is None else cv2.cvtColor(img, code)
+    if code is None:
+        return img.copy()
+    import cv2
+
+    return cv2.cvtColor(img, getattr(cv2, code))

@@ -455,11 +455,11 @@ def secure_setup(args: argparse.Namespace, specs: list[ServiceSpec]):
 def check_view(args: argparse.Namespace) -> None:
     """``--view``'s flags, before anything starts: foxglove-sdk installed, a port, and under
     ``--secure`` a loopback host unless ``--view-beyond-loopback`` says otherwise."""
-    from wastedepth.errors import ConfigError
-    from wastedepth.view_live import is_loopback
-
     if not args.view:
         return
+    from wastedepth.errors import ConfigError
+    from wastedepth.view_live import is_loopback  # its foxglove views import OpenCV (15 MB)
+
     try:
         import foxglove  # noqa: F401
     except ImportError:
