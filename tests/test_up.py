@@ -68,6 +68,24 @@ def _up(
     return up, log
 
 
+# What each process of ``up`` must not load (issue 25: each library's pages count in the RSS of
+# every process that maps them): OpenCV only in the services that process images, onnxruntime
+# only in the detector, and no plotting or SciPy anywhere.
+NOT_LOADED = {
+    "up": {"cv2", "onnxruntime"},
+    "ingest": {"onnxruntime"},
+    "fusion": {"onnxruntime"},
+    "query_process": {"cv2", "onnxruntime"},
+}
+NOWHERE = {"matplotlib", "scipy", "torch"}
+
+
+def _packages_mapped(pid: int) -> set[str]:
+    """The installed packages whose files (extension modules, bundled libraries) ``pid`` maps:
+    what it has imported of them (``/proc/<pid>/maps``, from outside the process)."""
+    return set(re.findall(r"/site-packages/([A-Za-z0-9_]+)", Path(f"/proc/{pid}/maps").read_text()))
+
+
 def _frames_seen(log: Path) -> int:
     """The latest frame number the live table showed."""
     found = re.findall(r"wastedepth up  robot \S+  frame (\d+)", log.read_text())
@@ -75,7 +93,8 @@ def _frames_seen(log: Path) -> int:
 
 
 def test_up_stops_cleanly_on_sigint_with_130_and_leaves_no_temp_folder(tmp_path):
-    """Its services and their spares stop; none is left behind."""
+    """Its services and their spares stop; none is left behind. While they run, none has loaded
+    a heavy library it does not use (:data:`NOT_LOADED`)."""
     up, log = _up(tmp_path, "--standby-after", "1", log_dir=False)
     try:
         kids = wait_for(lambda: len(_children(up.pid)) >= 3 and _children(up.pid), 60, "services")
@@ -85,6 +104,15 @@ def test_up_stops_cleanly_on_sigint_with_130_and_leaves_no_temp_folder(tmp_path)
         spares = wait_for(lambda: len(_children(up.pid, True)) >= 3 and _children(up.pid, True),
                           60, "a spare of each service")  # fmt: skip
         kids = {**kids, **spares}
+        fusion = next(p for p, m in kids.items() if m == "fusion" and p not in spares)
+        query = wait_for(lambda: _children(fusion) and next(iter(_children(fusion))), 60,
+                         "fusion's query process")  # fmt: skip
+        roles = {up.pid: "up", query: "query_process", **kids}
+        for pid, role in roles.items():
+            loaded = _packages_mapped(pid)
+            assert "numpy" in loaded and not loaded & (NOT_LOADED.get(role, set()) | NOWHERE), (
+                f"{role}{' (spare)' if pid in spares else ''} maps {sorted(loaded)}"
+            )
         up.send_signal(signal.SIGINT)
         assert up.wait(30) == 130, log.read_text()[-3000:]
     finally:
