@@ -260,12 +260,16 @@ class Fuser:
             s.fill(SOURCE_NONE)
         else:
             np.greater(lid, 0.0, out=lid_sel)
+            import cv2  # see fuse()
+
             cv2.copyTo(lid, lid_sel.view(np.uint8), d)
             np.left_shift(lid_sel.view(np.uint8), 1, out=s)  # 1 -> 2 == SOURCE_LIDAR
         return self._out
 
     def _fuse_sparse(self, c: np.ndarray, lid: np.ndarray, flat: np.ndarray) -> FusedDepth:
         """The rules with the camera dense and the LiDAR only at its pixels ``flat``."""
+        import cv2  # see fuse()
+
         cfg = self.config
         d, s = self._depth, self._source
         keep, tmp = self._m1, self._m4

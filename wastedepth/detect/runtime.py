@@ -112,13 +112,6 @@ class OnnxModel:
         # image spinning against 12.9-14.9 not (and no slower in wall time).
         opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         chosen = choose_providers(providers)
-        # On the CPU, no memory pattern: onnxruntime then takes each activation from its arena
-        # as the run needs it rather than one block planned for the whole run, which held
-        # 9 MB more at the peak of the bundled model at 512x384 (49 against 40 MB above the
-        # process after 40 runs) and was no faster (median 64 against 58 ms a run, alternated
-        # in one process, 2 cores at load 35). GPU providers keep their default.
-        if all((p[0] if isinstance(p, tuple) else p) == "CPUExecutionProvider" for p in chosen):
-            opts.enable_mem_pattern = False
         self.precision, self.precision_note = "fp32", ""
         if fp16:
             data, chosen = self._fp16(data, chosen)
