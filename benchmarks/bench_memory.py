@@ -26,8 +26,9 @@ default) alternates rounds of another checkout, and its totals are printed besid
 with the ratio of this one's to them.
 
 ``up`` is the benchmark's subject: if it exits, or does not give what a round waits for, the
-benchmark stops at once with a non-zero status and up's last lines. ``--quick``: one round of
-each, two samples, a second of settling.
+benchmark stops at once with a non-zero status and up's last lines; so it does if a service
+dropped a message for a fault of its own (``rejected message (internal)`` in its log).
+``--quick``: one round of each, two samples, a second of settling.
 
     python benchmarks/bench_memory.py
     python benchmarks/bench_memory.py --rounds 3 --baseline /work/main/.venv/bin/python
@@ -47,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_restart import SERVICES, Watch, free_port, spare_ready
-from benchlib import Subjects, add_quick, load, result, run_main
+from benchlib import BenchFailed, Subjects, add_quick, load, result, run_main
 
 FIELDS = ("Rss", "Pss", "Uss", "Pss_Anon", "Pss_File", "Pss_Shmem", "Threads")
 BARE = """
@@ -128,6 +129,17 @@ def bare_rss(endpoint: str, work: Path) -> dict[str, float]:
     return s
 
 
+def internal_errors(log_dir: Path) -> None:
+    """Fail when a service of the round dropped a message for a fault of its own (``rejected
+    message (internal)``: an exception in its code): a service that fails at its work holds
+    less than one doing it, and its memory says nothing of the service."""
+    for log in sorted(log_dir.glob("*.log")):
+        line = next((x for x in log.read_text(errors="replace").splitlines()
+                     if "rejected message (internal)" in x), None)  # fmt: skip
+        if line is not None:
+            raise BenchFailed(f"{log.name}: a service failed at its work:\n    {line[:300]}")
+
+
 def one_round(python: str, path: str | None, spares: bool, args, work: Path):
     """Start up (with or without spares), wait for objects (and ready spares), settle, sample.
     Returns ([samples], the bare process's smaps measured against the same router)."""
@@ -163,6 +175,7 @@ def one_round(python: str, path: str | None, spares: bool, args, work: Path):
             samples.append(sample(up.pid))
             subjects.sleep(args.period)
         subjects.wait_for(lambda: watch.objects_after(now), 30, "objects after sampling")
+        internal_errors(log_dir)
         bare = bare_rss(endpoint, log_dir)
     finally:
         watch.close()
