@@ -108,9 +108,11 @@ def test_up_stops_cleanly_on_sigint_with_130_and_leaves_no_temp_folder(tmp_path)
         query = wait_for(lambda: _children(fusion) and next(iter(_children(fusion))), 60,
                          "fusion's query process")  # fmt: skip
         roles = {up.pid: "up", query: "query_process", **kids}
+        wait_for(lambda: all({"numpy", "zenoh"} <= _packages_mapped(p) for p in roles), 60,
+                 "every process past its imports (a spare may still be starting)")  # fmt: skip
         for pid, role in roles.items():
             loaded = _packages_mapped(pid)
-            assert "numpy" in loaded and not loaded & (NOT_LOADED.get(role, set()) | NOWHERE), (
+            assert not loaded & (NOT_LOADED.get(role, set()) | NOWHERE), (
                 f"{role}{' (spare)' if pid in spares else ''} maps {sorted(loaded)}"
             )
         up.send_signal(signal.SIGINT)
