@@ -64,6 +64,7 @@ import logging
 import math
 import threading
 
+import cv2  # noqa: F401  (the library imports it at its first frame: a spare has it before then)
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import CameraCalibration, CameraFrame, DetectionsMsg, LidarScanMsg
 from wastedepth.services import ros2_out
