@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from wastedepth.errors import ConfigError, InputError
@@ -198,7 +197,10 @@ class Fuser:
         Returns:
             FusedDepth viewing this Fuser's buffers (valid until the next call).
         """
-        # cv2's masked copy (cv2.copyTo) is 10-30x numpy's boolean-mask assignment here.
+        # cv2's masked copy (cv2.copyTo) is 10-30x numpy's boolean-mask assignment here. Imported
+        # here: ``up`` reads fusion's flags (FusionConfig) and runs no fusion (cv2: 15 MB of RSS).
+        import cv2
+
         cfg = self.config
         d, s = self._depth, self._source
         cam_sel, lid_sel, taken, tmp, tmp2 = self._m1, self._m2, self._m3, self._m4, self._m5
@@ -258,12 +260,16 @@ class Fuser:
             s.fill(SOURCE_NONE)
         else:
             np.greater(lid, 0.0, out=lid_sel)
+            import cv2  # see fuse()
+
             cv2.copyTo(lid, lid_sel.view(np.uint8), d)
             np.left_shift(lid_sel.view(np.uint8), 1, out=s)  # 1 -> 2 == SOURCE_LIDAR
         return self._out
 
     def _fuse_sparse(self, c: np.ndarray, lid: np.ndarray, flat: np.ndarray) -> FusedDepth:
         """The rules with the camera dense and the LiDAR only at its pixels ``flat``."""
+        import cv2  # see fuse()
+
         cfg = self.config
         d, s = self._depth, self._source
         keep, tmp = self._m1, self._m4

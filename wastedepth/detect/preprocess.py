@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
-import cv2
 import numpy as np
 
 from wastedepth.errors import InputError
@@ -140,6 +139,8 @@ def _resized(rgb: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     size already."""
     if hw == rgb.shape[:2]:
         return rgb
+    import cv2  # here, not at the top: see the package's docstring
+
     return cv2.resize(rgb, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
 
 
@@ -166,6 +167,8 @@ def to_tensor(img: np.ndarray, spec: PreprocessSpec, out: np.ndarray | None = No
     for 512 x 384, and ``cv2.dnn.blobFromImage`` took 2-3 ms.)
     """
     gain, offset = spec.gain_offset
+    import cv2  # here, not at the top: see the package's docstring
+
     planes = cv2.split(np.ascontiguousarray(img))
     if spec.bgr:
         planes = planes[::-1]
