@@ -273,29 +273,10 @@ def resolve_layout(
         return ModelError(f"family {family!r}: expected {EXPECTED[family]}; {got}{why}")
 
     pre = preprocess_for(family, input_hw)
-    det = proto = -1
-    nm = 0
-    if family.endswith("-seg"):
-        if len(outs) != 2 or sorted(len(s) for s in outs) != [3, 4]:
-            raise fail()
-        det = [len(s) for s in outs].index(3)
-        proto = 1 - det
-        nm = outs[proto][1]
-        if nm is None:
-            raise fail(" (the prototype count is dynamic)")
-    elif family != "nanodet":
-        if len(outs) != 1 or len(outs[0]) != 3:
-            raise fail()
-        det = 0
-
-    if family in ("yolov8", "yolov8-seg"):
-        a = outs[det][1]
-        if a is None and num_names is not None:  # a symbolic dim: the names give the count
-            a = 4 + nm + num_names
-        if a is None or a - 4 - nm < 1:
-            raise fail()
-        nc = a - 4 - nm
-    elif family == "yolo-end2end":
+    if family == "nanodet":
+        return _nanodet_layout(output_names, outs, input_hw, pre, num_names, names_source, fail)
+    det, proto, nm = _detection_output(family, outs, fail)
+    if family == "yolo-end2end":
         if outs[det][2] != 6:
             raise fail()
         if num_names is None:
@@ -304,22 +285,50 @@ def resolve_layout(
                 "expected 'names' in the metadata, a names file or names="
             )
         return Layout(family, num_names, input_hw, pre, det_output=0, nms=False)
-    elif family in ("yolov5", "yolov5-seg", "yolox"):
-        b = outs[det][2]
-        if b is None and num_names is not None:
-            b = 5 + nm + num_names
-        if b is None or b - 5 - nm < 1:
-            raise fail()
-        nc = b - 5 - nm
-        n = outs[det][1]
-        if family == "yolox" and n is not None and n != decode.n_cells(input_hw):
-            raise fail(
-                f" (a {input_hw[0]}x{input_hw[1]} input has {decode.n_cells(input_hw)} grid cells)"
-            )
-    else:
-        return _nanodet_layout(output_names, outs, input_hw, pre, num_names, names_source, fail)
+    nc = _class_count(family, outs[det], nm, input_hw, num_names, fail)
     _check_names(nc, num_names, names_source, family)
     return Layout(family, nc, input_hw, pre, det_output=det, proto_output=proto)
+
+
+def _detection_output(family: str, outs: list[tuple], fail) -> tuple[int, int, int]:
+    """(detection output index, prototype output index or -1, prototype count nm or 0) of a
+    single-output family or a ``-seg`` one (its two outputs: the 3-D detections and the 4-D
+    prototypes, in either order); raises ``fail()`` when the outputs are not so shaped."""
+    if not family.endswith("-seg"):
+        if len(outs) != 1 or len(outs[0]) != 3:
+            raise fail()
+        return 0, -1, 0
+    if len(outs) != 2 or sorted(len(s) for s in outs) != [3, 4]:
+        raise fail()
+    det = [len(s) for s in outs].index(3)
+    nm = outs[1 - det][1]
+    if nm is None:
+        raise fail(" (the prototype count is dynamic)")
+    return det, 1 - det, nm
+
+
+def _class_count(family: str, det: tuple, nm: int, input_hw, num_names: int | None, fail) -> int:
+    """The class count C of a YOLOv8 [B, 4+C+nm, N] or YOLOv5 / YOLOX [B, N, 5+C+nm] detection
+    output ``det`` (a symbolic channel dim: from the names found, ``num_names``); raises
+    ``fail(...)`` when there is none, or when a YOLOX output's N is not the input's grid cells."""
+    if family in ("yolov8", "yolov8-seg"):
+        a = det[1]
+        if a is None and num_names is not None:  # a symbolic dim: the names give the count
+            a = 4 + nm + num_names
+        if a is None or a - 4 - nm < 1:
+            raise fail()
+        return a - 4 - nm
+    b = det[2]
+    if b is None and num_names is not None:
+        b = 5 + nm + num_names
+    if b is None or b - 5 - nm < 1:
+        raise fail()
+    n = det[1]
+    if family == "yolox" and n is not None and n != decode.n_cells(input_hw):
+        raise fail(
+            f" (a {input_hw[0]}x{input_hw[1]} input has {decode.n_cells(input_hw)} grid cells)"
+        )
+    return b - 5 - nm
 
 
 def _nanodet_layout(names, outs, input_hw, pre, num_names, names_source, fail) -> Layout:
