@@ -10,11 +10,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 # Long functions left in files that other work edits heavily; each is to be split by its owner.
-# The test fails when one of these is no longer long, so the list only shrinks.
-KNOWN = {
-    "wastedepth/detect/families.py::resolve_layout",
-    "wastedepth/estimate/occlusion.py::refine",
-}
+# The test fails when one of these is no longer long, so the list only shrinks (now empty).
+KNOWN: set[str] = set()
 
 
 def _tool():

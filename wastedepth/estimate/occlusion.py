@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from operator import is_
 
 import numpy as np
@@ -115,73 +116,120 @@ def refine(
         object's depth pixels that belong to nearer overlapping objects, NaN where the object
         has no depth or was past the budget.
     """
-    n = len(boxes)
+    f = _Frame.of(boxes, pixels, first, support, params, depth_m)
     cur = list(first)
-    occluded = np.full(n, np.nan)
-    live = [isinstance(px, Pixels) and len(px.vals) > 0 for px in pixels]
-    near = overlapping(
-        np.asarray(boxes, np.float64).reshape(-1, 4),
-        [px.region if ok else None for px, ok in zip(pixels, live, strict=True)],
-    )
-    area = _areas(boxes, depth_m)
-    owns = _OwnsMemo(pixels, boxes, params)
     # An object's reading without its others depends only on which others and their readings:
     # the same as in the round before, it is the same reading, and is not made again.
     last: dict[int, tuple[tuple, Support | Status]] = {}
     for _ in range(ROUNDS):
-        nxt = list(cur)
-        budget = _Budget(area)
-        for i in range(n):
-            if not live[i]:
-                continue
-            others = _nearest(
-                [
-                    j
-                    for j in near[i]
-                    if j != i
-                    and isinstance(cur[j], Support)
-                    and _not_behind(first[i], cur[j], params)
-                ],
-                cur,
-            )
-            if not others:
-                continue
-            if not budget.take(i, others):
-                break
-            others = [
+        cur = _exclusion_round(f, cur, last)
+    return cur, _occluded_shares(f, cur)
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    """One frame's inputs to :func:`refine` and what they give once for all its rounds: which
+    objects have depth pixels (``live``), the boxes overlapping each region (``near``), the
+    boxes' pixel counts for the :class:`_Budget` (``area``) and the ownership memo."""
+
+    boxes: np.ndarray
+    pixels: Sequence[Pixels | Status]
+    first: Sequence[Support | Status]
+    support: Callable[[int, Pixels], Support | Status]
+    params: RobustParams
+    depth_m: np.ndarray | None
+    live: list[bool]
+    near: list
+    area: np.ndarray
+    owns: _OwnsMemo
+
+    @classmethod
+    def of(cls, boxes, pixels, first, support, params, depth_m) -> _Frame:
+        live = [isinstance(px, Pixels) and len(px.vals) > 0 for px in pixels]
+        near = overlapping(
+            np.asarray(boxes, np.float64).reshape(-1, 4),
+            [px.region if ok else None for px, ok in zip(pixels, live, strict=True)],
+        )
+        area = _areas(boxes, depth_m)
+        owns = _OwnsMemo(pixels, boxes, params)
+        return cls(boxes, pixels, first, support, params, depth_m, live, near, area, owns)
+
+
+def _exclusion_round(f: _Frame, cur: list, last: dict) -> list:
+    """One round: each live object read again without the clusters of the nearer overlapping
+    objects that own them, against the readings ``cur`` of the round before, until the round's
+    :class:`_Budget` is spent (the objects after that keep ``cur``). ``last``: each object's
+    previous (others, their readings) and its reading then, reused when they are the same."""
+    nxt = list(cur)
+    budget = _Budget(f.area)
+    for i in range(len(f.boxes)):
+        if not f.live[i]:
+            continue
+        others = _nearest(
+            [
                 j
-                for j in others
-                if owns(i, j, cur[j]) and not _keeps_shared(depth_m, boxes, i, j, cur, params)
-            ]
-            if not others:
-                continue
-            key = (tuple(others), tuple(cur[j] for j in others))
-            hit = last.get(i)
-            if hit is not None and hit[0][0] == key[0] and all(map(is_, hit[0][1], key[1])):
-                nxt[i] = hit[1]
-                continue
-            nested = {j for j in others if _region_inside(pixels[j], boxes[i], params)}
-            nxt[i] = _without_nearer(
-                i, pixels[i], first[i], others, boxes, cur, support, params, depth_m, nested
-            )
-            last[i] = (key, nxt[i])
-        cur = nxt
-    budget = _Budget(area)
+                for j in f.near[i]
+                if j != i
+                and isinstance(cur[j], Support)
+                and _not_behind(f.first[i], cur[j], f.params)
+            ],
+            cur,
+        )
+        if not others:
+            continue
+        if not budget.take(i, others):
+            break
+        others = [
+            j
+            for j in others
+            if f.owns(i, j, cur[j]) and not _keeps_shared(f.depth_m, f.boxes, i, j, cur, f.params)
+        ]
+        if others:
+            nxt[i] = _reading_without(f, i, others, cur, last)
+    return nxt
+
+
+def _reading_without(
+    f: _Frame, i: int, others: list[int], cur: list, last: dict
+) -> Support | Status:
+    """Object ``i`` read without ``others`` (:func:`_without_nearer`), or the same reading as
+    the round before when ``others`` and their readings are the same objects."""
+    key = (tuple(others), tuple(cur[j] for j in others))
+    hit = last.get(i)
+    if hit is not None and hit[0][0] == key[0] and all(map(is_, hit[0][1], key[1])):
+        return hit[1]
+    nested = {j for j in others if _region_inside(f.pixels[j], f.boxes[i], f.params)}
+    est = _without_nearer(
+        i, f.pixels[i], f.first[i], others, f.boxes, cur, f.support, f.params, f.depth_m, nested
+    )
+    last[i] = (key, est)
+    return est
+
+
+def _occluded_shares(f: _Frame, cur: list) -> np.ndarray:
+    """(N,) :func:`_hidden_share` of each live object at its final reading ``cur`` (0 without
+    a depth), against its nearest nearer overlapping objects; NaN for objects without depth
+    pixels and for those past the :class:`_Budget`."""
+    n = len(f.boxes)
+    occluded = np.full(n, np.nan)
+    budget = _Budget(f.area)
     for i in range(n):
-        if not live[i]:
+        if not f.live[i]:
             continue
         if not isinstance(cur[i], Support):
             occluded[i] = 0.0
             continue
         d = cur[i].depth_m
         others = _nearest(
-            [j for j in near[i] if j != i and isinstance(cur[j], Support) and cur[j].depth_m < d],
+            [j for j in f.near[i] if j != i and isinstance(cur[j], Support) and cur[j].depth_m < d],
             cur,
         )
         if not budget.take(i, others):
             break
-        occluded[i] = _hidden_share(i, pixels[i], cur, pixels, boxes, params, others, owns)
-    return cur, occluded
+        occluded[i] = _hidden_share(
+            i, f.pixels[i], cur, f.pixels, f.boxes, f.params, others, f.owns
+        )
+    return occluded
 
 
 class _OwnsMemo:
