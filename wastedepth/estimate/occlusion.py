@@ -162,16 +162,16 @@ def _exclusion_round(f: _Frame, cur: list, last: dict) -> list:
     previous (others, their readings) and its reading then, reused when they are the same."""
     nxt = list(cur)
     budget = _Budget(f.area)
-    for i in range(len(f.boxes)):
+    boxes, first, params, depth_m, owns = f.boxes, f.first, f.params, f.depth_m, f.owns
+    for i in range(len(boxes)):
         if not f.live[i]:
             continue
+        own = first[i]
         others = _nearest(
             [
                 j
                 for j in f.near[i]
-                if j != i
-                and isinstance(cur[j], Support)
-                and _not_behind(f.first[i], cur[j], f.params)
+                if j != i and isinstance(cur[j], Support) and _not_behind(own, cur[j], params)
             ],
             cur,
         )
@@ -182,7 +182,7 @@ def _exclusion_round(f: _Frame, cur: list, last: dict) -> list:
         others = [
             j
             for j in others
-            if f.owns(i, j, cur[j]) and not _keeps_shared(f.depth_m, f.boxes, i, j, cur, f.params)
+            if owns(i, j, cur[j]) and not _keeps_shared(depth_m, boxes, i, j, cur, params)
         ]
         if others:
             nxt[i] = _reading_without(f, i, others, cur, last)
