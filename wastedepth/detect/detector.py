@@ -208,13 +208,8 @@ class Detector:
 
         check_postprocess(conf_threshold, iou_threshold, max_det)
         path = resolve_model_path(path)
-        model = OnnxModel(
-            path,
-            providers=providers,
-            fp16=fp16,
-            intra_op_threads=intra_op_threads,
-            spinning=spinning,
-        )
+        model = OnnxModel(path, providers=providers, fp16=fp16, intra_op_threads=intra_op_threads,
+                          spinning=spinning)  # fmt: skip
         found, source = names_mod.resolve_names(names, model.metadata, path)
         try:
             layout = resolve_layout(
@@ -231,8 +226,7 @@ class Detector:
             raise ModelError(f"{path}: {e}") from e
         if found is None:
             found = tuple(str(i) for i in range(layout.num_classes))
-        if isinstance(class_map, str):
-            class_map = ClassMap.parse(class_map)
+        class_map = ClassMap.parse(class_map) if isinstance(class_map, str) else class_map
         if class_map is not None:
             class_map.check(tuple(found))
         det = cls(
