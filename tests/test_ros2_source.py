@@ -145,6 +145,8 @@ def test_bad_samples_are_counted_and_dropped_never_fatal(router):
         src = Ros2Source(open_peer(router), wait_s=scaled(10))
         pump = Pump(src)
         try:
+            pub.publish(good)  # the route is up once a first sample is through (none lost before)
+            pump.next(CameraEvent)
             pub.publish(good[:30])  # malformed: cut short
             huge = bytearray(good)
             struct.pack_into("<I", huge, len(huge) - 28, 0x7FFFFFFF)  # data: 24 bytes, said 2**31
@@ -191,6 +193,8 @@ def test_bad_pointclouds_are_counted_and_dropped_never_fatal(router):
         src = Ros2Source(open_peer(router), wait_s=scaled(10))
         pump = Pump(src)
         try:
+            pub.publish(good)  # the route is up once a first sample is through (none lost before)
+            pump.next(ScanEvent)
             pub.publish(robot.cdr(_cloud(robot.store, data=np.zeros(10, np.uint8))))  # short
             pub.publish(robot.cdr(_cloud(robot.store, point_step=8)))  # fields past the step
             pub.publish(robot.cdr(_cloud(robot.store, row_step=8)))  # row shorter than a point
