@@ -60,6 +60,17 @@ class Pump:
         self.src.close()
         self.th.join(5)
 
+    def first(self, publish, kind, limit=10.0):
+        """``publish()`` until an event of ``kind`` comes through: the source subscribes in its
+        thread, so what is published before its subscription is routed is lost."""
+        deadline = time.monotonic() + scaled(limit)
+        while True:
+            publish()
+            try:
+                return self.next(kind, timeout=0.2)
+            except queue.Empty:
+                assert time.monotonic() < deadline, f"no {kind.__name__} within {limit} s"
+
 
 @pytest.mark.slow  # 2-7 s on a busy machine; the default run's live path: the bad-samples test
 def test_kitti_frame_over_rmw_zenoh_converts_as_the_bag_does(router, kitti):
@@ -145,8 +156,7 @@ def test_bad_samples_are_counted_and_dropped_never_fatal(router):
         src = Ros2Source(open_peer(router), wait_s=scaled(10))
         pump = Pump(src)
         try:
-            pub.publish(good)  # the route is up once a first sample is through (none lost before)
-            pump.next(CameraEvent)
+            pump.first(lambda: pub.publish(good), CameraEvent)  # the route is up: none is lost
             pub.publish(good[:30])  # malformed: cut short
             huge = bytearray(good)
             struct.pack_into("<I", huge, len(huge) - 28, 0x7FFFFFFF)  # data: 24 bytes, said 2**31
@@ -193,8 +203,7 @@ def test_bad_pointclouds_are_counted_and_dropped_never_fatal(router):
         src = Ros2Source(open_peer(router), wait_s=scaled(10))
         pump = Pump(src)
         try:
-            pub.publish(good)  # the route is up once a first sample is through (none lost before)
-            pump.next(ScanEvent)
+            pump.first(lambda: pub.publish(good), ScanEvent)  # the route is up: none is lost
             pub.publish(robot.cdr(_cloud(robot.store, data=np.zeros(10, np.uint8))))  # short
             pub.publish(robot.cdr(_cloud(robot.store, point_step=8)))  # fields past the step
             pub.publish(robot.cdr(_cloud(robot.store, row_step=8)))  # row shorter than a point
