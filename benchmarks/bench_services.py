@@ -100,16 +100,9 @@ def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> dict[str, list[float
     prebuilt bytes (the floor: no serialisation at all). Over the network (``ours``, ``bare``,
     ``floor``) and through shared memory (``ours_shm``: the publisher as ingest declares
     ``camera/frame``; ``bare_shm``: the two arrays copied into a buffer of zenoh-python's SHM
-    provider and put), interleaved. ``ours_thread`` is ``ours`` with every frame handed to the
-    sender's thread (``fast_put_s=0``, the transport before issue 25): the before, in the same
-    run. The variants run in a shuffled order each round (seeded): in a fixed order, the one
-    after the pause measured up to 1.7x slower on 2 loaded cores. Returns the latencies by
-    variant, ``ours_wire``: the publish -> receive part of ``ours``, and ``cpu:<variant>``: the
-    CPU time of the whole process (publisher, router, subscriber: all threads) per hop, which
-    the machine's load moves far less than latency.
+    provider and put), interleaved. Returns the latencies by variant, and ``ours_wire``: the
+    publish -> receive part of ``ours``.
     """
-    import random
-
     import zenoh
 
     rng = np.random.default_rng(0)
@@ -138,11 +131,10 @@ def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> dict[str, list[float
         lat[current[0]].append((time.perf_counter_ns() - t_sent[0]) / 1e6)
         done.set()
 
-    for k in ("ours", "ours_thread", "ours_shm"):
+    for k in ("ours", "ours_shm"):
         rx.subscribe(f"bench/hop/{k}", CameraFrame, on_msg, Rejects())
     rx.session.declare_subscriber("bench/hop/bare", on_bare)
     pubs = {k: tx.publisher(f"bench/hop/{k}", shm=k == "ours_shm") for k in ("ours", "ours_shm")}
-    pubs["ours_thread"] = tx.publisher("bench/hop/ours_thread", fast_put_s=0.0)
     bare_pub = tx.session.declare_publisher(
         "bench/hop/bare", congestion_control=zenoh.CongestionControl.DROP, express=True
     )
@@ -167,27 +159,21 @@ def hop_benchmark(endpoint: str, n: int, rate_hz: float) -> dict[str, list[float
 
     send = {
         "ours": lambda i: pubs["ours"].put(frame(i)),
-        "ours_thread": lambda i: pubs["ours_thread"].put(frame(i)),
         "bare": lambda i: bare_pub.put(rgb.tobytes() + depth.tobytes()),
         "floor": lambda i: bare_pub.put(bare_payload),
         "ours_shm": lambda i: pubs["ours_shm"].put(frame(i)),
         "bare_shm": lambda i: bare_shm(),
     }
     time.sleep(1.0)
-    order = random.Random(0)
     for i in range(n + 10):
         if i == 10:
             lat.clear()
-        variants = list(send.items())
-        order.shuffle(variants)
-        for variant, put in variants:
+        for variant, put in send.items():
             current[0] = variant
             done.clear()
-            cpu0 = time.process_time_ns()
             t_sent[0] = time.perf_counter_ns()
             put(i)
-            if done.wait(1.0):
-                lat[f"cpu:{variant}"].append((time.process_time_ns() - cpu0) / 1e6)
+            done.wait(1.0)
             time.sleep(1.0 / rate_hz)
     tx.close()
     rx.close()
@@ -199,16 +185,12 @@ def print_hop(lat: dict[str, list[float]]) -> None:
     for label, k in (
         ("services' transport (arrays -> message -> msgpack -> validated views)", "ours"),
         ("   of which publish -> receive (published_ns stamp)", "ours_wire"),
-        ("services' transport, every frame handed to the sender thread (before)", "ours_thread"),
         ("bare zenoh-python: put(rgb.tobytes() + depth.tobytes()) -> views", "bare"),
         ("bare zenoh-python, prebuilt bytes (floor)", "floor"),
         ("services' transport, shared memory (as ingest's camera/frame)", "ours_shm"),
         ("bare zenoh-python, shared memory (the arrays copied into an SHM buffer)", "bare_shm"),
     ):
         print(stats(label, lat.get(k, [])))
-    for k in ("ours", "ours_thread", "bare", "floor", "ours_shm", "bare_shm"):
-        print(stats(f"CPU per hop (publisher, router, subscriber: all threads), {k}",
-                    lat.get(f"cpu:{k}", [])))  # fmt: skip
     med = {k: float(np.median(v)) if v else float("nan") for k, v in lat.items()}
     if lat.get("ours") and lat.get("bare"):
         print(
@@ -217,10 +199,6 @@ def print_hop(lat: dict[str, list[float]]) -> None:
             "   (target <= 1.25)"
         )
         print(f"latency ratio vs floor (median) {med['ours'] / med['floor']:.2f}")
-    if lat.get("ours_thread") and lat.get("bare"):
-        print(f"before (sender thread) vs bare (median) {med['ours_thread'] / med['bare']:.2f}")
-    if lat.get("cpu:ours") and lat.get("cpu:bare"):
-        print(f"CPU per hop vs bare (median) {med['cpu:ours'] / med['cpu:bare']:.2f}")
     result(
         "services_hop",
         lat.get("ours", []),

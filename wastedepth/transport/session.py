@@ -34,17 +34,12 @@ log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Message)
 
 MSGPACK = "application/msgpack"
-# Payloads at least this big are sent with congestion control BLOCK, one at a time, by a
-# :class:`LargeSender` (in the caller's thread while the link keeps up, else its own): under
-# DROP, Zenoh gives a fragmented message 50 ms
+# Payloads at least this big are sent with congestion control BLOCK, from a sender thread (see
+# :class:`LargeSender`): under DROP, Zenoh gives a fragmented message 50 ms
 # (transport/link/tx/queue/congestion_control/drop/max_wait_before_drop_fragments) to get all
 # its 64 KB batches through a queue of 2 of them, hop by hop, and silently drops it if not: on
 # 2 loaded cores 1 in 5 16 MB payloads and 4 in 5 32 MB ones vanished through one router.
 LARGE_PAYLOAD = 1 << 20
-# A put of a large payload that took less than this found the link keeping up: the next one is
-# put in the caller's thread (see LargeSender). A 1.5 MB frame's put takes 0.3 ms over loopback
-# or shared memory, up to a few ms on 2 loaded cores; one that waits on the link takes longer.
-FAST_PUT_S = 0.005
 # Payloads from this size go through shared memory on a publisher that asks for it (smaller ones
 # cost more to allocate than to copy) and are counted by path on receipt.
 SHM_MIN_BYTES = 64 * 1024
@@ -180,16 +175,11 @@ class Transport:
         return entity
 
     # publish -------------------------------------------------------------------------------
-    def publisher(
-        self, key: str, express: bool = True, shm: bool = False, fast_put_s: float = FAST_PUT_S
-    ) -> Publisher:
+    def publisher(self, key: str, express: bool = True, shm: bool = False) -> Publisher:
         """A publisher of messages on ``key``: congestion drops, so a slow link never blocks the
         caller; payloads of :data:`LARGE_PAYLOAD` or more go through a :class:`LargeSender`
-        (delivered, or dropped by it, counted and logged, never lost unseen; the caller waits
-        for at most the one put that finds the link behind). With ``shm``,
-        payloads of :data:`SHM_MIN_BYTES` or more are published from shared memory.
-        ``fast_put_s=0`` hands every large payload to the sender's thread (as before issue 25;
-        benchmarks compare the two)."""
+        (delivered, or dropped by it, counted and logged, never lost unseen). With ``shm``,
+        payloads of :data:`SHM_MIN_BYTES` or more are published from shared memory."""
         pub = self.session.declare_publisher(
             key,
             encoding=zenoh.Encoding(MSGPACK),
@@ -204,7 +194,7 @@ class Transport:
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.DATA_LOW,
             )
-            sender = LargeSender(self._keep(big), key, self.dropped_payloads, fast_put_s)
+            sender = LargeSender(self._keep(big), key, self.dropped_payloads)
             self._senders.append(sender)
             return sender
 
@@ -407,11 +397,6 @@ class Publisher:
         self.shm_puts = 0
         self.shm_full = 0
 
-    @property
-    def sender(self) -> LargeSender | None:
-        """The :class:`LargeSender` of this key's large payloads (None before the first)."""
-        return self._large
-
     def put(self, msg: Message | bytes) -> int:
         """Publish; returns the payload size in bytes."""
         payload = msg if isinstance(msg, bytes) else encode(msg)
@@ -441,60 +426,28 @@ class Publisher:
 
 
 class LargeSender:
-    """Sends a key's large payloads with congestion control BLOCK, never two at once.
+    """Sends a key's large payloads with congestion control BLOCK from its own thread.
 
-    While the link keeps up (the last put took less than ``fast_put_s``), :meth:`send` puts in
-    the caller's thread, as a bare zenoh put does: handing every frame to a sleeping thread cost
-    a wake-up per hop, on 2 loaded cores the largest part of the hop's overhead over bare
-    zenoh-python (issue 25). When a put took longer (the link is behind) or one is in flight,
-    the payload is handed to the sender's own thread instead and the caller returns at once:
-    it waits for at most the one put that found the link slow. There the next payload waits in
-    a single slot; a newer one replaces it, and that dropped payload is counted
-    (``dropped[key]``) and logged here, where it is dropped (latest wins, as for a camera). Once
-    a put is fast again, the caller puts directly again. ``direct`` and ``handed`` count the
-    payloads put each way.
+    The caller never waits: :meth:`send` hands the payload over. While one is being sent, the
+    next waits in a single slot; a newer one replaces it, and that dropped payload is counted
+    (``dropped[key]``) and logged here, where it is dropped (latest wins, as for a camera).
     """
 
-    def __init__(self, pub, key: str, dropped: Counter, fast_put_s: float = FAST_PUT_S):
+    def __init__(self, pub, key: str, dropped: Counter):
         self._pub, self.key, self._dropped = pub, key, dropped
-        self.fast_put_s = fast_put_s
         self._cond = threading.Condition()
         self._next: bytes | None = None
-        self._busy = False  # a put is in flight (the caller's or the thread's)
-        self._fast = True  # the last put took less than fast_put_s
         self._closed = False
         self._last_log = 0.0
-        self.direct = 0
-        self.handed = 0
         self._thread = threading.Thread(target=self._run, name=f"send {key}", daemon=True)
         self._thread.start()
 
-    def send(self, payload) -> None:
+    def send(self, payload: bytes) -> None:
         with self._cond:
-            if self._busy or self._next is not None or not self._fast:
-                if self._next is not None:
-                    self._drop(len(self._next), "a newer one came while the one before was sent")
-                self._next = payload
-                self._cond.notify_all()
-                return
-            self._busy = True
-            self.direct += 1
-        self._put(payload)
-
-    def _put(self, payload) -> None:
-        """Put ``payload`` (``_busy`` set by the caller), then note whether the link kept up."""
-        t0 = time.monotonic()
-        try:
-            self._pub.put(payload)
-        except zenoh.ZError as e:  # the session is closing
-            with self._cond:
-                self._drop(len(payload), f"zenoh refused it ({e})")
-        finally:
-            took = time.monotonic() - t0
-            with self._cond:
-                self._busy = False
-                self._fast = took < self.fast_put_s
-                self._cond.notify_all()
+            if self._next is not None:
+                self._drop(len(self._next), "a newer one came while the one before was sent")
+            self._next = payload
+            self._cond.notify()
 
     def _drop(self, nbytes: int, why: str) -> None:
         self._dropped[self.key] += 1
@@ -507,22 +460,19 @@ class LargeSender:
     def _run(self) -> None:
         while True:
             with self._cond:
-                self._cond.wait_for(
-                    lambda: (
-                        (self._next is not None and not self._busy)
-                        or (self._closed and self._next is None)
-                    )
-                )
+                self._cond.wait_for(lambda: self._next is not None or self._closed)
                 if self._next is None:
                     return
                 payload, self._next = self._next, None
-                self._busy = True
-                self.handed += 1
-            self._put(payload)
+            try:
+                self._pub.put(payload)
+            except zenoh.ZError as e:  # the session is closing
+                with self._cond:
+                    self._drop(len(payload), f"zenoh refused it ({e})")
 
     def close(self, timeout: float = 2.0) -> None:
         """Send what waits (up to ``timeout`` s), then stop."""
         with self._cond:
             self._closed = True
-            self._cond.notify_all()
+            self._cond.notify()
         self._thread.join(timeout)
