@@ -273,3 +273,72 @@ def test_router_listens_where_the_readme_says():
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     said = re.search(r"^wastedepth router +# a Zenoh router on (\S+)", readme, re.M)
     assert said and said.group(1) == "tcp/127.0.0.1:7447"
+
+
+_STALLING_SUBSCRIBER = """
+import sys, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", '["%s"]')
+conf.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(conf)
+seen = []
+def on(sample):
+    if not seen:
+        print("got", flush=True)
+    seen.append(1)
+sub = s.declare_subscriber("stall/big", on)
+print("ready", flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.mark.slow
+def test_close_raises_nothing_while_a_large_put_blocks_on_a_stopped_subscriber():
+    """A subscriber process that stops reading (SIGSTOP) holds the sender's congestion-BLOCK
+    put; closing the publishing session must end and raise nothing (undeclaring the publisher
+    under that put raised "Already borrowed", the session stayed open and a service hung at its
+    exit: a replay under load did not stop on SIGINT). Slow: zenoh's own close waits for the
+    stalled link, 17 s here (the put's 5 s ``wait_before_close``, then its 10 s close timeout)."""
+    import os
+    import signal
+
+    from harness import scaled
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    t = Transport.open(make_config(mode="peer", listen=[ep], multicast_scouting=False))
+    sub = subprocess.Popen(
+        [sys.executable, "-c", _STALLING_SUBSCRIBER % ep],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert sub.stdout.readline().strip() == "ready"
+        pub = t.publisher("stall/big")
+        got = threading.Event()
+        threading.Thread(target=lambda: sub.stdout.readline() and got.set(), daemon=True).start()
+        while not got.wait(0.05):  # until the subscription is routed to this session
+            pub.put(b"probe")
+        os.kill(sub.pid, signal.SIGSTOP)
+        big = b"\x02" * (8 << 20)
+        wait_for(
+            lambda: pub.put(big) and t.dropped_payloads["stall/big"] >= 3, 60,
+            "large payloads dropped behind a put that blocks",
+        )  # fmt: skip
+        errors: list[BaseException] = []
+
+        def close() -> None:
+            try:
+                t.close()
+            except BaseException as e:  # noqa: BLE001 (the test reports what close raised)
+                errors.append(e)
+
+        closer = threading.Thread(target=close, daemon=True)
+        closer.start()
+        closer.join(scaled(40))
+        assert not closer.is_alive(), "close() is still waiting for the blocked put"
+        assert not errors, errors
+        assert t.session.is_closed()
+    finally:
+        sub.kill()
+        sub.wait()
+        t.close()

@@ -150,16 +150,24 @@ class Transport:
         self.close()
 
     def close(self) -> None:
-        for sender in self._senders:
-            sender.close()
+        # A sender still in a blocking put (a subscriber that stopped reading) holds its
+        # publisher: undeclaring it under the put raises "Already borrowed" (the session would
+        # stay open and the process hang at exit). Closing the session ends that put instead.
+        busy = {id(s.publisher) for s in self._senders if not s.close()}
         for d in reversed(self._declared):
+            if id(d) in busy:
+                log.warning("closing while a large payload is still being sent: it is dropped")
+                continue
             try:
                 d.undeclare()
             except zenoh.ZError as e:  # already gone with a closing session
                 log.debug("undeclare: %s", e)
         self._declared.clear()
         if not self.session.is_closed():
-            self.session.close()
+            try:
+                self.session.close()
+            except zenoh.ZError as e:  # a link to a peer that stopped reading never flushed
+                log.warning("closing the zenoh session: %s", e)
 
     @property
     def zid(self) -> str:
@@ -470,9 +478,14 @@ class LargeSender:
                 with self._cond:
                     self._drop(len(payload), f"zenoh refused it ({e})")
 
-    def close(self, timeout: float = 2.0) -> None:
-        """Send what waits (up to ``timeout`` s), then stop."""
+    @property
+    def publisher(self):
+        return self._pub
+
+    def close(self, timeout: float = 2.0) -> bool:
+        """Send what waits (up to ``timeout`` s), then stop; False if a put still runs."""
         with self._cond:
             self._closed = True
             self._cond.notify()
         self._thread.join(timeout)
+        return not self._thread.is_alive()
