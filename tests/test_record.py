@@ -37,7 +37,7 @@ from wastedepth.transport import Rejects
 
 pytestmark = pytest.mark.timeout(300)
 
-RECORD_S = 5
+RECORD_S = 3
 SENSOR_KEYS = {
     keys.camera_frame("r1"): "CameraFrame",
     keys.camera_rgb("r1"): "CameraFrame",
