@@ -204,16 +204,11 @@ def test_cli_query_and_status(pipe):
     assert out.returncode == 0, out.stderr
     msg = decode_json(out.stdout.strip().splitlines()[0], ObjectDepthsMsg)
     assert msg.robot == "e2e" and msg.method == "median"
-    out = subprocess.run(
-        [*env_cmd, "query", "--connect", pipe.endpoint, "--robot", "e2e"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    # The same command's table and the status command, in this process (the entry point is
+    # the one above: a fresh interpreter each would cost 0.5 s of CPU for nothing new).
+    out = cli("query", "--connect", pipe.endpoint, "--robot", "e2e")
     assert out.returncode == 0 and "depth m" in out.stdout, out.stderr
-    out = subprocess.run(
-        [*env_cmd, "status", "--connect", pipe.endpoint], capture_output=True, text=True, timeout=60
-    )
+    out = cli("status", "--connect", pipe.endpoint)
     assert out.returncode == 0, out.stderr
     for name in ("e2e/ingest", "e2e/fusion", "_shared/detector-det", "deg/fusion"):
         assert name in out.stdout, out.stdout
