@@ -22,6 +22,9 @@ foxglove = pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
 
 ROBOT = "r1"
+# The client's wait for the server's answer to its close frame: the SDK's server does not answer
+# while it is sending, and websockets would wait its default 10 s at the end of every test.
+CLOSE_S = 0.5
 T0 = 1_700_000_000_000_000_000
 
 
@@ -72,7 +75,9 @@ def test_a_foxglove_client_sees_the_channels_and_decodes_the_live_messages():
 
     async def client():
         url = f"ws://127.0.0.1:{server.port}"
-        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"]) as ws:
+        async with websockets.connect(
+            url, subprotocols=["foxglove.sdk.v1"], close_timeout=CLOSE_S
+        ) as ws:
             assert ws.subprotocol == "foxglove.sdk.v1"
             channels = {}
             while len(channels) < 5:  # camera, annotations, scene, lidar, tf
@@ -142,7 +147,7 @@ def test_serve_view_relays_what_zenoh_delivers_and_bad_flags_exit_2():
                 await asyncio.sleep(0.05)
             port = int(re.search(r":(\d+) ", said[0]).group(1))
             async with websockets.connect(
-                f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]
+                f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], close_timeout=CLOSE_S
             ) as ws:
                 for _ in range(200):
                     for key, msg in msgs:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from test_pose import drive
 from test_record_files import validate_view
-from test_view import ROBOT, T0, _messages
+from test_view import CLOSE_S, ROBOT, T0, _messages
 from wastedepth.schemas.codec import decode_json
 from wastedepth.schemas.convert import camera_pose
 from wastedepth.schemas.messages import CameraFrame, WasteMap
@@ -84,7 +84,9 @@ def test_a_foxglove_client_decodes_the_live_scene_map_and_odometry_transform():
 
     async def client():
         url = f"ws://127.0.0.1:{server.port}"
-        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"]) as ws:
+        async with websockets.connect(
+            url, subprotocols=["foxglove.sdk.v1"], close_timeout=CLOSE_S
+        ) as ws:
             channels = {}
             while not want <= set(channels):
                 m = json.loads(await asyncio.wait_for(ws.recv(), 10))

@@ -16,6 +16,7 @@ import sys
 import numpy as np
 import pytest
 from harness import Collector, free_port, interrupt, wait_for
+from test_view import CLOSE_S
 from wastedepth.schemas import keys
 from wastedepth.schemas.messages import ObjectDepthsMsg
 
@@ -31,7 +32,9 @@ WANT = (V + "camera", V + "annotations", V + "lidar")
 
 async def _client(port: int) -> tuple[dict, dict]:
     """(channels advertised, the first decoded message of each of WANT)."""
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+    async with websockets.connect(
+        f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], close_timeout=CLOSE_S
+    ) as ws:
         assert ws.subprotocol == "foxglove.sdk.v1"
         channels, got, subscribed = {}, {}, {}
         while len(got) < len(WANT):
