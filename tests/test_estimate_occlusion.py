@@ -212,10 +212,7 @@ def _reference_refine(boxes, pixels, first, support, params, depth_m=None):
 
     n = len(boxes)
     cur = list(first)
-    occluded = np.full(n, np.nan)
-    for i, px in enumerate(pixels):
-        if isinstance(px, Pixels) and len(px.vals):
-            occluded[i] = 0.0
+    occluded = np.full(n, np.nan)  # not assessed: no depth pixels, or no depth at the end
     for _ in range(occ.ROUNDS):
         nxt = list(cur)
         for i in range(n):

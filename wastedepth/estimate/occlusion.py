@@ -207,9 +207,9 @@ def _reading_without(
 
 
 def _occluded_shares(f: _Frame, cur: list) -> np.ndarray:
-    """(N,) :func:`_hidden_share` of each live object at its final reading ``cur`` (0 without
-    a depth), against its nearest nearer overlapping objects; NaN for objects without depth
-    pixels and for those past the :class:`_Budget`."""
+    """(N,) :func:`_hidden_share` of each live object at its final reading ``cur``, against its
+    nearest nearer overlapping objects; NaN (the wire's null: not assessed) for objects without
+    a depth, with or without depth pixels, and for those past the :class:`_Budget`."""
     n = len(f.boxes)
     occluded = np.full(n, np.nan)
     budget = _Budget(f.area)
@@ -217,7 +217,6 @@ def _occluded_shares(f: _Frame, cur: list) -> np.ndarray:
         if not f.live[i]:
             continue
         if not isinstance(cur[i], Support):
-            occluded[i] = 0.0
             continue
         d = cur[i].depth_m
         others = _nearest(
