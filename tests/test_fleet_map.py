@@ -80,3 +80,26 @@ def test_query_map_fleet_merges_every_robots_map_over_zenoh():
         router.close()
     bad = cli("query", "--fleet")
     assert bad.returncode == 2 and "--fleet: only with --map" in bad.stderr
+
+
+def test_a_fleet_query_asks_again_until_no_new_robot_answers():
+    """A new session's first answer can miss a robot whose route it has not learned yet (seen
+    once at load 3: the fleet map of r2 alone): a wildcard key is asked again until an answer
+    brings no new key; a robot's own key is answered by its first answer."""
+    from wastedepth.commands.query import ask
+    from wastedepth.transport.session import Reply
+
+    class Answers:  # the session's answers in turn, as zenoh gave them in the failing run
+        def __init__(self, *answers):
+            self.answers, self.asked = list(answers), 0
+
+        def get(self, key, params, timeout):
+            self.asked += 1
+            return self.answers.pop(0) if self.answers else []
+
+    r1, r2 = (Reply(f"wastedepth/{r}/query/map", b"{}") for r in ("r1", "r2"))
+    t = Answers([r2], [r1, r2], [r2, r1])
+    assert sorted(x.key for x in ask(t, "wastedepth/*/query/map", {}, 5)) == [r1.key, r2.key]
+    assert t.asked == 3
+    t = Answers([r1])
+    assert ask(t, "wastedepth/r1/query/map", {}, 5) == [r1] and t.asked == 1

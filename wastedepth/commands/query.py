@@ -222,12 +222,27 @@ def fleet_json(merged, left_out) -> str:
 
 
 def ask(t, key: str, params: dict, timeout: float) -> list:
-    """Query ``key``, retrying while a just-opened session has not yet learned the routes."""
+    """Query ``key``, retrying while a just-opened session has not yet learned the routes.
+
+    A wildcard key (``--fleet``) is asked again until an answer brings no key the answers
+    before it did not: the first answer of a new session can miss queryables whose routes it
+    has not learned yet (a fleet map of one robot in two, once at load 3). The answer kept is
+    the one from the most keys.
+    """
     deadline = time.monotonic() + timeout
+    best: list = []
     while True:
         replies = t.get(key, params, timeout=max(0.1, deadline - time.monotonic()))
-        if replies or time.monotonic() >= deadline:
+        if replies and "*" not in key:
             return replies
+        if replies:
+            keys, known = {r.key for r in replies}, {r.key for r in best}
+            if known and keys <= known:
+                return best
+            if len(keys) >= len(known):
+                best = replies
+        if time.monotonic() >= deadline:
+            return best
         time.sleep(0.1)
 
 
