@@ -226,7 +226,8 @@ def test_client_queries_objects_with_the_cli_and_sees_liveliness(net, tmp_path):
     assert q.returncode == 0, q.stderr
     got = ObjectDepthsMsg.model_validate_json(q.stdout.strip())
     assert got.robot == "r1" and got.objects[0].depth_m == 1.25
-    assert seen == [keys.query_objects(keys.ANY)]  # the CLI's wildcard query reached the robot
+    # The CLI's wildcard query reached the robot, and was asked again (no new robot answered)
+    assert set(seen) == {keys.query_objects(keys.ANY)} and len(seen) >= 2, seen
     client = net.open("client", "client")
     alive: list = []
     client.on_alive(keys.alive(keys.ANY), lambda k, up: alive.append((k, up)))
