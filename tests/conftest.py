@@ -13,8 +13,8 @@ import pytest
 # 19.2 vs 14.4 s user for test_simulate, _pipeline, _bundled_model, _densify and _sources).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # Bytecode caching on for the processes the tests start: with PYTHONDONTWRITEBYTECODE set (as
-# on this project's CI machines) every service start compiled each wastedepth module it imports
-# from source again (0.06 s of CPU of its 0.45 s import, ~150 process starts a run).
+# on this project's development machine) every service start compiled each wastedepth module it
+# imports from source again (0.06 s of CPU of its 0.45 s import, ~150 process starts a run).
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 REPO = Path(__file__).resolve().parents[1]

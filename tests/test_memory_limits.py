@@ -115,12 +115,6 @@ def attack(tmp: Path, cfg: list[str], rounds: int) -> tuple[float, list[float], 
             net.send(payload)
             after.append(rss_mb(net.router.pid))
         net.send(b"x" * 1000)  # and the router still forwards
-        # The last round's memory returns, not at once on a loaded host (+50.5 MB read at the
-        # barrier at load 5): the last reading is the first within budget, or the one at the end.
-        deadline = time.monotonic() + scaled(5)
-        while rss_mb(net.router.pid) - base > BUDGET_MB and time.monotonic() < deadline:
-            time.sleep(0.1)  # polling /proc: no event announces memory given back
-        after[-1] = rss_mb(net.router.pid)
         return base, after, list(net.got)
     finally:
         net.close()
