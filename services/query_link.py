@@ -24,12 +24,15 @@ class Link:
     """One end of the socket pair between fusion and its query process: pickled tuples, sent
     whole under a lock (any thread may send); :meth:`send` says False once the other end is
     gone, :meth:`recv` raises EOFError then. :meth:`close` shuts the socket down first, so that
-    a thread blocked in :meth:`recv` (here and at the other end) reads the end."""
+    a thread blocked in :meth:`recv` (here and at the other end) reads the end, and closes the
+    connection only once that read has returned (closing it under the read made it fail with
+    a TypeError from multiprocessing, a traceback in a fusion stopped on SIGINT under load)."""
 
     def __init__(self, sock: socket.socket):
         self._sock = sock
         self._conn = Connection(os.dup(sock.fileno()))
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # one send at a time
+        self._reading = threading.RLock()  # held while a recv runs
 
     def send(self, msg: tuple) -> bool:
         try:
@@ -40,16 +43,19 @@ class Link:
         return True
 
     def recv(self) -> tuple:
-        try:
-            return self._conn.recv()
-        except OSError:
-            raise EOFError from None
+        with self._reading:
+            if self._conn.closed:
+                raise EOFError
+            try:
+                return self._conn.recv()
+            except OSError:
+                raise EOFError from None
 
     def close(self) -> None:
         try:
-            self._sock.shutdown(socket.SHUT_RDWR)
+            self._sock.shutdown(socket.SHUT_RDWR)  # a recv under way reads the end and returns
         except OSError:  # not connected any more
             pass
         self._sock.close()
-        with self._lock:
+        with self._lock, self._reading:
             self._conn.close()
